@@ -1,0 +1,205 @@
+"""The compiled Model: every static array the step kernels read, built once from a pattern.
+
+Layout (the reason for it: stencil kernels). All pieces' grids are packed side by side into one
+(H, W) atlas, one dead column between pieces; a particle's global index is i * W + j. Dead nodes
+have zero mass and zero link stiffness, so kernels need no per-piece logic. Links are stored as
+per-node stiffness maps (kx: node -> right neighbour, ky: -> upper neighbour, kd1: -> upper right,
+kd2: -> upper left, kbx/kby: second difference centred on the node), with the rest length b per
+node. Bonding particles and hem points are embedded points (see engine.seams).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .discretize import PieceGrid, discretize_piece
+from .material import LatticeStiffness, lattice_for
+from .pattern import PatternGeom
+from .seams import Embedding, SeamPoints, embed_points, place_bonding
+
+
+@dataclass
+class PieceInfo:
+    name: str
+    col0: int  # first atlas column
+    shape: tuple[int, int]
+    grid: PieceGrid
+    lattice: LatticeStiffness
+    area: float  # polygon area, m^2
+    mass: float  # kg
+    loop: np.ndarray  # embedded point indices around the outline, in arc-length order
+
+
+@dataclass
+class Model:
+    """Static, built once. Shapes: grid arrays (H, W); per-particle (N,) with N = H * W."""
+
+    name: str
+    H: int
+    W: int
+    join: str  # "bonding" or "naive"
+    rest: np.ndarray  # (H, W) rest length b of links starting at the node
+    mass: np.ndarray  # (H, W) kg
+    inv_mass: np.ndarray  # (H, W) 1/kg, 0 for dead nodes
+    kx: np.ndarray
+    ky: np.ndarray
+    kd1: np.ndarray
+    kd2: np.ndarray
+    kbx: np.ndarray  # bending along the weft (triples along a row)
+    kby: np.ndarray  # bending along the warp (triples along a column)
+    stiffening: np.ndarray  # (H, W, 2) tangent stiffness ratio at 16.7 % strain: weft, warp
+    friction: np.ndarray  # (H, W) Coulomb coefficient against the body
+    area: np.ndarray  # (H, W) m^2 each particle represents
+    piece_id: np.ndarray  # (H, W) int, -1 dead
+    uv: np.ndarray  # (H, W, 2) rest position in the piece plane
+    x0: np.ndarray  # (H, W, 3) placed rest position, world
+    is_edge: np.ndarray  # (H, W) bool
+    emb: Embedding  # embedded points (bonding + hem)
+    pts: SeamPoints
+    emb_x0: np.ndarray  # (k, 3) placed rest positions of embedded points
+    pieces: list[PieceInfo]
+    seam_names: list[str]
+    seam_pieces: list[tuple[int, int]]
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def n_particles(self) -> int:
+        return int((self.inv_mass > 0).sum())
+
+    def link_count(self) -> dict[str, int]:
+        """Links by kind (structural, shear, bending) plus seam pairs and ties."""
+        c = {
+            "structural": int((self.kx > 0).sum() + (self.ky > 0).sum()),
+            "shear": int((self.kd1 > 0).sum() + (self.kd2 > 0).sum()),
+            "bending": int((self.kbx > 0).sum() + (self.kby > 0).sum()),
+            "seam_pairs": int(len(self.pts.pair_a)),
+            "ties": int(self.emb.n_ties[self.pts.seam >= 0].sum()),
+        }
+        c["total"] = sum(c.values())
+        return c
+
+    def summary(self) -> str:
+        lc = self.link_count()
+        lines = [f"model {self.name!r}: {self.n_particles:,} particles on a {self.H} x {self.W} atlas, "
+                 f"{lc['structural']:,} structural + {lc['shear']:,} shear + {lc['bending']:,} bending links, "
+                 f"{len(self.seam_names)} seams, {len(self.pts.pair_a):,} bonding pairs ({self.join} join), "
+                 f"{lc['ties']:,} ties, mass {self.mass.sum() * 1e3:.1f} g"]
+        for p in self.pieces:
+            n = int(p.grid.mask.sum())
+            lines.append(f"  {p.name:16s} {p.shape[0]:4d} x {p.shape[1]:<4d} grid, {n:6,d} particles, "
+                         f"{int(p.grid.edge().sum()):5,d} edge, area {p.area * 1e4:8.1f} cm^2, mass {p.mass * 1e3:7.2f} g, "
+                         f"k warp/weft/shear {p.lattice.ky:.0f}/{p.lattice.kx:.0f}/{p.lattice.kd:.0f} N/m")
+        for s, name in enumerate(self.seam_names):
+            ls, Rs, n = self.pts.seam_ls[s], self.pts.seam_Rs[s], self.pts.seam_n[s]
+            a, b = self.seam_pieces[s]
+            lines.append(f"  seam {name:20s} {self.pieces[a].name} <-> {self.pieces[b].name}: N_s = {n}, "
+                         f"l_s = {ls * 100:.2f} cm, R_s = {Rs * 1000:.2f} mm")
+        return "\n".join(lines)
+
+
+def _structural_weights(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-link share of stiffness: (#complete adjacent cells) / 2, at least 1/2; and cell mask."""
+    ny, nx = mask.shape
+    cell = mask[:-1, :-1] & mask[:-1, 1:] & mask[1:, :-1] & mask[1:, 1:]  # (ny-1, nx-1)
+    cp = np.pad(cell, 1).astype(np.float64)  # cp[i+1, j+1] = cell(i, j)
+    # x link (i,j)-(i,j+1): cells (i-1, j) and (i, j)
+    hx = np.zeros((ny, nx))
+    hx[:, :-1] = (cp[0:ny, 1:nx] + cp[1:ny + 1, 1:nx]) / 2
+    linkx = np.zeros((ny, nx), dtype=bool)
+    linkx[:, :-1] = mask[:, :-1] & mask[:, 1:]
+    hx = np.where(linkx, np.maximum(hx, 0.5), 0.0)
+    hy = np.zeros((ny, nx))
+    hy[:-1, :] = (cp[1:ny, 0:nx] + cp[1:ny, 1:nx + 1]) / 2
+    linky = np.zeros((ny, nx), dtype=bool)
+    linky[:-1, :] = mask[:-1, :] & mask[1:, :]
+    hy = np.where(linky, np.maximum(hy, 0.5), 0.0)
+    return hx, hy, cell
+
+
+def build_model(pat: PatternGeom, join: str = "bonding") -> Model:
+    """Discretise every piece, place the bonding particles, tie them, and pack the arrays."""
+    if join not in ("bonding", "naive"):
+        raise ValueError(f"join must be 'bonding' or 'naive', not {join!r}")
+    grids = [discretize_piece(pg) for pg in pat.pieces]
+    H = max(g.shape[0] for g in grids)
+    W = sum(g.shape[1] + 1 for g in grids)
+    z = lambda *s: np.zeros((H, W) + s)  # noqa: E731
+    rest, mass, area = z(), z(), z()
+    kx, ky, kd1, kd2, kbx, kby = z(), z(), z(), z(), z(), z()
+    stiff, fric = z(2), z()
+    uv, x0 = z(2), z(3)
+    piece_id = np.full((H, W), -1, dtype=np.int64)
+    is_edge = np.zeros((H, W), dtype=bool)
+    gidx = np.arange(H * W).reshape(H, W)
+    infos: list[PieceInfo] = []
+    col = 0
+    for pg, g in zip(pat.pieces, grids):
+        ny, nx = g.shape
+        sl = (slice(0, ny), slice(col, col + nx))
+        lat = lattice_for(pg.fabric, g.cell)
+        m = g.mask
+        hx, hy, cell = _structural_weights(m)
+        rest[sl] = np.where(m, g.cell, 0.0)
+        area[sl] = g.area
+        mass[sl] = g.area * pg.fabric.areal_density
+        kx[sl] = lat.kx * hx
+        ky[sl] = lat.ky * hy
+        d1 = np.zeros((ny, nx))
+        d1[:-1, :-1] = cell * lat.kd  # (i,j)-(i+1,j+1) lies in cell (i,j)
+        kd1[sl] = d1
+        d2 = np.zeros((ny, nx))
+        d2[:-1, 1:] = cell * lat.kd  # (i,j)-(i+1,j-1) lies in cell (i,j-1)
+        kd2[sl] = d2
+        bx = np.zeros((ny, nx))
+        bx[:, 1:-1] = m[:, :-2] & m[:, 1:-1] & m[:, 2:]
+        by = np.zeros((ny, nx))
+        by[1:-1, :] = m[:-2, :] & m[1:-1, :] & m[2:, :]
+        kbx[sl] = bx * lat.kb_weft
+        kby[sl] = by * lat.kb_warp
+        stiff[sl] = np.where(m[..., None], [[[pg.fabric.stiffening_weft, pg.fabric.stiffening_warp]]], 0.0)
+        fric[sl] = np.where(m, pg.fabric.friction, 0.0)
+        piece_id[sl] = np.where(m, pg.index, -1)
+        uv[sl] = g.uv
+        x0[sl] = pg.to_world(g.uv.reshape(-1, 2)).reshape(ny, nx, 3) * m[..., None]
+        is_edge[sl] = g.edge()
+        infos.append(PieceInfo(name=pg.name, col0=col, shape=(ny, nx), grid=g, lattice=lat,
+                               area=pg.polygon.area, mass=float(mass[sl].sum()), loop=np.zeros(0, np.int64)))
+        col += nx + 1
+    pts = place_bonding(pat)
+    k = len(pts.uv)
+    from .seams import MAX_WEIGHTS
+    emb = Embedding(idx=np.full((k, MAX_WEIGHTS), -1, np.int64), w=np.zeros((k, MAX_WEIGHTS)),
+                    n_ties=np.zeros(k, np.int64))
+    emb_x0 = np.zeros((k, 3))
+    naive = join == "naive"
+    for pi, (pg, info) in enumerate(zip(pat.pieces, infos)):
+        sel = np.nonzero(pts.piece == pi)[0]
+        if len(sel) == 0:
+            continue
+        ny, nx = info.shape
+        g_local = gidx[:ny, info.col0:info.col0 + nx]
+        where = [f"seam {pat.seams[pts.seam[q]].name!r} bonding particle {pts.order[q] + 1} on piece {pg.name!r}"
+                 if pts.seam[q] >= 0 else f"hem point on piece {pg.name!r}" for q in sel]
+        # hem points are always embedded properly (they only draw the outline), seams follow `join`
+        e_seam = embed_points(info.grid, g_local, pts.uv[sel], naive, where)
+        if naive:
+            e_hem = embed_points(info.grid, g_local, pts.uv[sel], False, where)
+            hem = pts.seam[sel] < 0
+            e_seam.idx[hem], e_seam.w[hem], e_seam.n_ties[hem] = e_hem.idx[hem], e_hem.w[hem], e_hem.n_ties[hem]
+        emb.idx[sel], emb.w[sel], emb.n_ties[sel] = e_seam.idx, e_seam.w, e_seam.n_ties
+        emb_x0[sel] = pg.to_world(pts.uv[sel])
+        info.loop = sel[np.lexsort((pts.seam[sel], pts.s[sel]))]
+    # naive join sews grid particles: their "rest" position is the grid particle's
+    if naive:
+        flat = x0.reshape(-1, 3)
+        bond = pts.seam >= 0
+        emb_x0[bond] = flat[emb.idx[bond, 0]]
+    inv_mass = np.where(mass > 0, 1.0 / np.where(mass > 0, mass, 1.0), 0.0)
+    return Model(name=pat.name, H=H, W=W, join=join, rest=rest, mass=mass, inv_mass=inv_mass, kx=kx, ky=ky,
+                 kd1=kd1, kd2=kd2, kbx=kbx, kby=kby, stiffening=stiff, friction=fric, area=area,
+                 piece_id=piece_id, uv=uv, x0=x0, is_edge=is_edge, emb=emb, pts=pts, emb_x0=emb_x0,
+                 pieces=infos, seam_names=[s.name for s in pat.seams],
+                 seam_pieces=[(s.a.piece, s.b.piece) for s in pat.seams],
+                 warnings=[str(w) for w in pat.warnings])

@@ -1,0 +1,521 @@
+"""The pattern format: pydantic schema, loading, and validation into resolved geometry.
+
+The schema (`Pattern`) is the single source of truth for the file format (patterns/FORMAT.md),
+the REST API's request body and its OpenAPI documentation. `check_pattern` goes beyond the schema
+(geometry, seams) and returns every problem found, each naming the piece/seam/vertex at fault.
+Lengths are converted to metres here, at the edge; nothing downstream sees pattern units.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Optional, Union
+
+import numpy as np
+import shapely
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from . import geometry
+from .fabrics import DEFAULT_FABRIC, Fabric, get_fabric, presets
+
+UNIT_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+MAX_PIECE_SIZE_M = 5.0
+DEFAULT_CELL_M = 0.01
+MIN_CELL_M, MAX_CELL_M = 1e-3, 0.2
+SEAM_RATIO_WARN, SEAM_RATIO_ERROR = 1.5, 3.0
+DEFAULT_MAX_PARTICLES = 200_000
+DUP_VERTEX_TOL_M = 1e-6
+OVERLAP_TOL_M = 1e-4
+
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
+
+
+class Curve(_Strict):
+    """A Bezier edge: control points between vertex `edge` and vertex `edge + 1`."""
+
+    edge: int = Field(ge=0)
+    kind: Literal["quadratic", "cubic"]
+    control: list[Vec2]
+
+
+class Wrap(_Strict):
+    """Start the flat piece bent on a cylinder (see FORMAT.md, Placement)."""
+
+    radius: float = Field(gt=0)
+    axis: Literal["u", "v"] = "v"
+    at: float = 0.0
+
+
+class Placement(_Strict):
+    translation: Vec3 = (0.0, 0.0, 0.0)
+    rotation_deg: Vec3 = (0.0, 0.0, 0.0)
+    wrap: Optional[Wrap] = None
+
+
+class FabricSpec(_Strict):
+    """An inline fabric, SI units (kg/m^2, N/m, N*m)."""
+
+    name: str = "custom"
+    areal_density: float = Field(gt=0, le=5.0)
+    stretch_warp: float = Field(gt=0, le=1e6)
+    stretch_weft: float = Field(gt=0, le=1e6)
+    shear: float = Field(gt=0, le=1e6)
+    bending_warp: float = Field(ge=0, le=1.0)
+    bending_weft: float = Field(ge=0, le=1.0)
+    friction: float = Field(0.5, ge=0, le=5.0)
+
+
+class Piece(_Strict):
+    name: str = Field(min_length=1)
+    outline: list[Vec2] = Field(min_length=3)
+    curves: list[Curve] = []
+    grain_deg: float = 90.0
+    fabric: Optional[Union[str, FabricSpec]] = None
+    cell_size: Optional[float] = Field(None, gt=0)
+    placement: Placement = Placement()
+
+
+class SeamSide(_Strict):
+    """One side of a seam: vertex range (from, to, dir) or arc-length range (start, end[, dir])."""
+
+    piece: str
+    from_: Optional[int] = Field(None, alias="from")
+    to: Optional[int] = None
+    dir: Optional[Literal["+", "-"]] = None
+    start: Optional[float] = None
+    end: Optional[float] = None
+
+
+class Seam(_Strict):
+    name: Optional[str] = None
+    a: SeamSide
+    b: SeamSide
+
+
+class Pattern(_Strict):
+    """A sewing pattern (patterns/FORMAT.md)."""
+
+    format: Literal["seamsim-pattern/1"] = "seamsim-pattern/1"
+    name: Optional[str] = None
+    units: Literal["mm", "cm", "m"]
+    cell_size: Optional[float] = Field(None, gt=0)
+    fabric: Union[str, FabricSpec] = DEFAULT_FABRIC
+    pieces: list[Piece] = Field(min_length=1)
+    seams: list[Seam] = []
+
+
+@dataclass(frozen=True)
+class Problem:
+    level: Literal["error", "warning"]
+    where: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.level}: {self.where}: {self.message}"
+
+
+class PatternError(ValueError):
+    """Raised with every problem of a pattern that cannot be built."""
+
+    def __init__(self, problems: list[Problem]):
+        self.problems = problems
+        super().__init__("\n".join(str(p) for p in problems))
+
+
+@dataclass
+class PieceGeom:
+    """A validated piece in metres: exact outline, polygon, grain, fabric, cell, placement."""
+
+    index: int
+    name: str
+    outline: geometry.Outline
+    polygon: shapely.Polygon
+    ccw: bool
+    grain: float  # radians, warp direction from +u
+    fabric: Fabric
+    cell: float
+    translation: np.ndarray
+    rotation: np.ndarray
+    wrap_radius: Optional[float]
+    wrap_axis: str
+    wrap_at: float
+
+    def to_world(self, uv: np.ndarray) -> np.ndarray:
+        return geometry.place(uv, self.translation, self.rotation, self.wrap_radius, self.wrap_axis, self.wrap_at)
+
+
+@dataclass
+class SideGeom:
+    piece: int
+    s0: float  # arc length of the side's start, file vertex order, metres
+    direction: int  # +1 increasing vertex order, -1 decreasing
+    length: float  # metres
+
+
+@dataclass
+class SeamGeom:
+    index: int
+    name: str
+    a: SideGeom
+    b: SideGeom
+
+
+@dataclass
+class PatternGeom:
+    """The pattern after validation: everything downstream needs, in SI units."""
+
+    name: str
+    pieces: list[PieceGeom]
+    seams: list[SeamGeom]
+    warnings: list[Problem] = field(default_factory=list)
+
+    def summary(self) -> str:
+        lines = [f"pattern {self.name!r}: {len(self.pieces)} pieces, {len(self.seams)} seams"]
+        for p in self.pieces:
+            lines.append(f"  piece {p.name!r}: area {p.polygon.area * 1e4:.1f} cm^2, perimeter "
+                         f"{p.outline.length * 100:.1f} cm, cell {p.cell * 100:.2f} cm, fabric {p.fabric.name}")
+        for s in self.seams:
+            lines.append(f"  seam {s.name!r}: {self.pieces[s.a.piece].name} {s.a.length * 100:.2f} cm <-> "
+                         f"{self.pieces[s.b.piece].name} {s.b.length * 100:.2f} cm")
+        return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# loading
+
+def read_pattern_json(source: Union[str, bytes, Path, dict]) -> dict:
+    """Parse JSON text/bytes/file/dict into a dict; PatternError (not a traceback) when broken."""
+    if isinstance(source, dict):
+        return source
+    try:
+        if isinstance(source, Path):
+            text = source.read_text(encoding="utf-8")
+        elif isinstance(source, bytes):
+            text = source.decode("utf-8")
+        else:
+            text = source
+        data = json.loads(text)
+    except FileNotFoundError:
+        raise PatternError([Problem("error", str(source), "file not found")]) from None
+    except UnicodeDecodeError as e:
+        raise PatternError([Problem("error", "file", f"not UTF-8 text ({e.reason} at byte {e.start})")]) from None
+    except json.JSONDecodeError as e:
+        raise PatternError([Problem("error", "JSON", f"{e.msg} at line {e.lineno}, column {e.colno}")]) from None
+    if not isinstance(data, dict):
+        raise PatternError([Problem("error", "JSON", "the top level must be an object with units, pieces, seams")])
+    return data
+
+
+def _where(loc: tuple, data: dict) -> str:
+    """Human location of a pydantic error: names pieces and seams, numbers vertices."""
+    parts: list[str] = []
+    i = 0
+    while i < len(loc):
+        key = loc[i]
+        nxt = loc[i + 1] if i + 1 < len(loc) else None
+        if key in ("pieces", "seams") and isinstance(nxt, int):
+            items = data.get(key) if isinstance(data, dict) else None
+            name = None
+            if isinstance(items, list) and nxt < len(items) and isinstance(items[nxt], dict):
+                name = items[nxt].get("name")
+            label = "piece" if key == "pieces" else "seam"
+            parts.append(f"{label} {name!r}" if isinstance(name, str) else f"{label} #{nxt}")
+            i += 2
+            continue
+        if key == "outline" and isinstance(nxt, int):
+            parts.append(f"outline vertex {nxt}")
+            i += 2
+            if i < len(loc) and isinstance(loc[i], int):
+                i += 1
+            continue
+        if key == "curves" and isinstance(nxt, int):
+            parts.append(f"curve #{nxt}")
+            i += 2
+            continue
+        if isinstance(key, str) and key.startswith(("function-", "lax-", "union", "tagged-")):
+            i += 1
+            continue
+        parts.append(str(key))
+        i += 1
+    return " ".join(parts) or "pattern"
+
+
+def parse_pattern(data: dict) -> tuple[Optional[Pattern], list[Problem]]:
+    """Schema check only. Returns (Pattern or None, problems)."""
+    try:
+        return Pattern.model_validate(data), []
+    except ValidationError as e:
+        probs = []
+        seen = set()
+        for err in e.errors():
+            loc = tuple(err["loc"])
+            if loc == ("units",) and err["type"] == "missing":
+                msg = "missing: declare the pattern's length unit, one of \"mm\", \"cm\", \"m\""
+            else:
+                msg = err["msg"]
+                if err["type"] == "finite_number":
+                    msg = "not a finite number (NaN or infinity)"
+            where = _where(loc, data)
+            if (where, msg) in seen:
+                continue
+            seen.add((where, msg))
+            probs.append(Problem("error", where, msg))
+        return None, probs
+
+
+# ---------------------------------------------------------------------------------------------
+# geometry checks
+
+def _resolve_fabric(spec: Union[str, FabricSpec, None], default: Union[str, FabricSpec]) -> Fabric:
+    spec = default if spec is None else spec
+    if isinstance(spec, str):
+        return get_fabric(spec)
+    return Fabric(name=spec.name, areal_density=spec.areal_density, stretch_warp=spec.stretch_warp,
+                  stretch_weft=spec.stretch_weft, shear=spec.shear, bending_warp=spec.bending_warp,
+                  bending_weft=spec.bending_weft, friction=spec.friction, source="inline")
+
+
+def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Problem],
+                cell_override: Optional[float], fabric_override: Optional[str]) -> Optional[PieceGeom]:
+    where = f"piece {pc.name!r}"
+    v = np.asarray(pc.outline, dtype=np.float64) * unit
+    n = len(v)
+    ok = True
+    ext = v.max(axis=0) - v.min(axis=0)
+    if ext.max() > MAX_PIECE_SIZE_M:
+        probs.append(Problem("error", where, f"piece is {ext.max():.2f} m across, over the {MAX_PIECE_SIZE_M:.0f} m limit "
+                                            f"(are the units {pat.units!r} right?)"))
+        ok = False
+    for k in range(n):
+        if np.linalg.norm(v[(k + 1) % n] - v[k]) <= DUP_VERTEX_TOL_M:
+            probs.append(Problem("error", f"{where} outline vertex {(k + 1) % n}",
+                                 f"duplicates vertex {k} (consecutive vertices must differ)"))
+            ok = False
+    curves: dict[int, np.ndarray] = {}
+    for c in pc.curves:
+        cw = f"{where} curve on edge {c.edge}"
+        need = 1 if c.kind == "quadratic" else 2
+        if c.edge >= n:
+            probs.append(Problem("error", cw, f"edge {c.edge} does not exist (the outline has {n} edges, 0..{n - 1})"))
+            ok = False
+        elif len(c.control) != need:
+            probs.append(Problem("error", cw, f"a {c.kind} curve needs {need} control point(s), got {len(c.control)}"))
+            ok = False
+        elif c.edge in curves:
+            probs.append(Problem("error", cw, "edge has two curves"))
+            ok = False
+        else:
+            curves[c.edge] = np.asarray(c.control, dtype=np.float64) * unit
+    if not ok:
+        return None
+    pts, vidx = [], []
+    for k in range(n):
+        vidx.append(sum(len(p) for p in pts))
+        if k in curves:
+            ctrl = np.vstack([v[k], curves[k], v[(k + 1) % n]])
+            pts.append(geometry.flatten_bezier(ctrl))
+        else:
+            pts.append(v[k:k + 1])
+    flat = np.vstack(pts)
+    outline = geometry.Outline(flat, np.asarray(vidx))
+    poly = shapely.Polygon(flat)
+    if not poly.is_valid:
+        reason = shapely.is_valid_reason(poly)
+        if "Self-intersection" in reason or "Ring Self-intersection" in reason:
+            # locate the crossing edges by vertex number for the message
+            probs.append(Problem("error", f"{where} outline", f"self-intersecting outline ({_crossing(v, curves)})"))
+        elif poly.area <= 0:
+            probs.append(Problem("error", f"{where} outline", "zero-area outline"))
+        else:
+            probs.append(Problem("error", f"{where} outline", f"invalid polygon: {reason}"))
+        return None
+    if poly.area <= 1e-8:
+        probs.append(Problem("error", f"{where} outline", f"zero-area outline (area {poly.area:.2e} m^2)"))
+        return None
+    cell = cell_override if cell_override is not None else (
+        pc.cell_size * unit if pc.cell_size is not None else
+        pat.cell_size * unit if pat.cell_size is not None else DEFAULT_CELL_M)
+    if not (MIN_CELL_M <= cell <= MAX_CELL_M):
+        probs.append(Problem("error", f"{where} cell_size", f"cell size {cell * 100:g} cm outside "
+                                                           f"{MIN_CELL_M * 100:g}..{MAX_CELL_M * 100:g} cm"))
+        return None
+    try:
+        fabric = _resolve_fabric(fabric_override if fabric_override else pc.fabric, pat.fabric)
+    except KeyError as e:
+        probs.append(Problem("error", f"{where} fabric", str(e.args[0])))
+        return None
+    pl = pc.placement
+    wrap = pl.wrap
+    return PieceGeom(
+        index=i, name=pc.name, outline=outline, polygon=poly, ccw=poly.exterior.is_ccw,
+        grain=math.radians(pc.grain_deg), fabric=fabric, cell=cell,
+        translation=np.asarray(pl.translation, dtype=np.float64) * unit,
+        rotation=geometry.rotation_xyz(pl.rotation_deg),
+        wrap_radius=wrap.radius * unit if wrap else None, wrap_axis=wrap.axis if wrap else "v",
+        wrap_at=wrap.at * unit if wrap else 0.0)
+
+
+def _crossing(v: np.ndarray, curves: dict[int, np.ndarray]) -> str:
+    """Name the first pair of crossing edges (straight chords; curves flattened coarsely)."""
+    n = len(v)
+    segs = [shapely.LineString([v[k], v[(k + 1) % n]]) for k in range(n)]
+    for a in range(n):
+        for b in range(a + 2, n):
+            if a == 0 and b == n - 1:
+                continue
+            if segs[a].intersects(segs[b]):
+                return f"edge {a} ({a}->{(a + 1) % n}) crosses edge {b} ({b}->{(b + 1) % n})"
+    return "a curved edge crosses another edge"
+
+
+def _resolve_side(side: SeamSide, pieces_by_name: dict[str, PieceGeom], unit: float, where: str,
+                  probs: list[Problem], bad_pieces: set[str]) -> Optional[SideGeom]:
+    pg = pieces_by_name.get(side.piece)
+    if pg is None:
+        if side.piece not in bad_pieces:
+            probs.append(Problem("error", where, f"names piece {side.piece!r}, which does not exist"))
+        return None
+    ol = pg.outline
+    nv = len(ol.vertex_s)
+    L = ol.length
+    vertex_form = side.from_ is not None or side.to is not None
+    arc_form = side.start is not None or side.end is not None
+    if vertex_form and arc_form:
+        probs.append(Problem("error", where, "give either from/to/dir (vertices) or start/end (arc lengths), not both"))
+        return None
+    if vertex_form:
+        if side.from_ is None or side.to is None or side.dir is None:
+            probs.append(Problem("error", where, "a vertex range needs all of \"from\", \"to\" and \"dir\" (\"+\" or \"-\")"))
+            return None
+        bad = [k for k in (side.from_, side.to) if not 0 <= k < nv]
+        if bad:
+            probs.append(Problem("error", where, f"vertex {bad[0]} does not exist on piece {pg.name!r} "
+                                                 f"(it has vertices 0..{nv - 1})"))
+            return None
+        if side.from_ == side.to:
+            probs.append(Problem("error", where, f"zero-length side: from and to are both vertex {side.to}"))
+            return None
+        s0, s1 = ol.vertex_s[side.from_], ol.vertex_s[side.to]
+        d = 1 if side.dir == "+" else -1
+        length = float(np.mod(d * (s1 - s0), L))
+    elif arc_form:
+        if side.start is None or side.end is None:
+            probs.append(Problem("error", where, "an arc-length range needs both \"start\" and \"end\""))
+            return None
+        s0, s1 = side.start * unit, side.end * unit
+        for name, s in (("start", s0), ("end", s1)):
+            if not -1e-9 <= s <= L + 1e-9:
+                probs.append(Problem("error", where, f"{name} {s / unit:g} is outside the outline of piece "
+                                                     f"{pg.name!r} (perimeter {L / unit:g} {'units'})"))
+                return None
+        if side.dir is not None:
+            d = 1 if side.dir == "+" else -1
+            length = float(np.mod(d * (s1 - s0), L))
+        else:
+            d = 1 if s1 >= s0 else -1
+            length = abs(s1 - s0)
+    else:
+        probs.append(Problem("error", where, "no stretch given: use from/to/dir or start/end"))
+        return None
+    if length <= 1e-6:
+        probs.append(Problem("error", where, "zero-length seam side"))
+        return None
+    return SideGeom(piece=pg.index, s0=float(s0), direction=d, length=length)
+
+
+def _interval(side: SideGeom) -> tuple[float, float]:
+    lo = side.s0 if side.direction > 0 else side.s0 - side.length
+    return lo, lo + side.length
+
+
+def _overlap(a: tuple[float, float], b: tuple[float, float], L: float) -> float:
+    best = 0.0
+    for k in (-2, -1, 0, 1, 2):
+        best = max(best, min(a[1], b[1] + k * L) - max(a[0], b[0] + k * L))
+    return best
+
+
+def estimate_particles(pieces: list[PieceGeom]) -> int:
+    """Grid particles the pieces will have (area / b^2 plus a boundary row)."""
+    return int(sum(p.polygon.area / p.cell ** 2 + p.outline.length / p.cell for p in pieces))
+
+
+def check_pattern(source: Union[str, bytes, Path, dict], *, max_particles: int = DEFAULT_MAX_PARTICLES,
+                  cell_override_m: Optional[float] = None, fabric_override: Optional[str] = None
+                  ) -> tuple[Optional[PatternGeom], list[Problem]]:
+    """Validate a pattern completely. Returns (geometry or None if any error, all problems)."""
+    try:
+        data = read_pattern_json(source)
+    except PatternError as e:
+        return None, e.problems
+    pat, probs = parse_pattern(data)
+    if pat is None:
+        return None, probs
+    if fabric_override is not None and fabric_override not in presets():
+        probs.append(Problem("error", "options fabric", f"unknown fabric {fabric_override!r}; presets: "
+                                                       f"{', '.join(sorted(presets()))}"))
+    unit = UNIT_M[pat.units]
+    pieces: list[PieceGeom] = []
+    names: dict[str, PieceGeom] = {}
+    bad: set[str] = set()
+    for i, pc in enumerate(pat.pieces):
+        if pc.name in names or pc.name in bad:
+            probs.append(Problem("error", f"piece {pc.name!r}", "duplicate piece name"))
+            continue
+        g = _piece_geom(len(pieces), pc, pat, unit, probs, cell_override_m, fabric_override)
+        if g is None:
+            bad.add(pc.name)
+            continue
+        pieces.append(g)
+        names[pc.name] = g
+    seams: list[SeamGeom] = []
+    by_piece: dict[int, list[tuple[str, tuple[float, float]]]] = {}
+    for k, sm in enumerate(pat.seams):
+        label = sm.name or f"#{k}"
+        a = _resolve_side(sm.a, names, unit, f"seam {label!r} side a", probs, bad)
+        b = _resolve_side(sm.b, names, unit, f"seam {label!r} side b", probs, bad)
+        if a is None or b is None:
+            continue
+        for tag, side in (("a", a), ("b", b)):
+            iv = _interval(side)
+            L = pieces[side.piece].outline.length
+            for other, oiv in by_piece.get(side.piece, []):
+                ov = _overlap(iv, oiv, L)
+                if ov > OVERLAP_TOL_M:
+                    probs.append(Problem("error", f"seam {label!r} side {tag}",
+                                         f"overlaps {other} on piece {pieces[side.piece].name!r} by {ov / unit:.3g} {pat.units}"))
+            by_piece.setdefault(side.piece, []).append((f"seam {label!r} side {tag}", iv))
+        ratio = max(a.length, b.length) / min(a.length, b.length)
+        if ratio > SEAM_RATIO_ERROR:
+            probs.append(Problem("error", f"seam {label!r}", f"side lengths {a.length / unit:.4g} and "
+                                 f"{b.length / unit:.4g} {pat.units} differ by {ratio:.2f}x, over the {SEAM_RATIO_ERROR}x limit"))
+        elif ratio > SEAM_RATIO_WARN:
+            probs.append(Problem("warning", f"seam {label!r}", f"side lengths differ by {ratio:.2f}x (over "
+                                 f"{SEAM_RATIO_WARN}x): heavy easing/gathering"))
+        seams.append(SeamGeom(index=len(seams), name=sm.name or f"seam{k}", a=a, b=b))
+    if pieces:
+        est = estimate_particles(pieces)
+        if est > max_particles:
+            probs.append(Problem("error", "pattern", f"about {est:,} particles, over the cap of {max_particles:,} "
+                                 f"(use a larger cell size)"))
+    if any(p.level == "error" for p in probs):
+        return None, probs
+    name = pat.name or (source.stem if isinstance(source, Path) else "pattern")
+    return PatternGeom(name=name, pieces=pieces, seams=seams,
+                       warnings=[p for p in probs if p.level == "warning"]), probs
+
+
+def load_pattern(source: Union[str, bytes, Path, dict], **kw: Any) -> PatternGeom:
+    """check_pattern that raises PatternError listing every error."""
+    geom, probs = check_pattern(source, **kw)
+    if geom is None:
+        raise PatternError([p for p in probs if p.level == "error"])
+    return geom
