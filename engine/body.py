@@ -8,30 +8,42 @@ Conventions: metres (no unit conversion), sign NEGATIVE INSIDE the body, ``sdf[i
 distance at ``origin + (i, j, k) * spacing``.
 
 How the field is built (``_build_sdf``):
-1. A coarse lattice (every ``COARSE_RATIO``-th fine node, 4 x 5 mm = 2 cm) gets exact libigl
-   distances (pseudonormal sign, ~110k points/s on 2 cores).
+1. A coarse lattice (every ``COARSE_RATIO``-th fine node: 4 x 5 mm = H = 2 cm) gets exact libigl
+   distances (pseudonormal sign).
 2. Each fine node gets a rigorous lower bound of |d| from the 8 corners of its coarse cell
    (distance is 1-Lipschitz: |d(p)| >= |d(c)| - |p - c|). Nodes whose bound is below ``BAND``
-   (3 cm) get exact libigl distances (near the surface libigl runs ~260k points/s).
-3. All other fine nodes keep the coarse trilinear value, pushed out to at least their lower bound:
-   their true |d| >= BAND, so the sign is right (coarse trilinear error <= H*sqrt(3)/2 = 1.7 cm
-   < 3 cm) and no far node claims to be nearer than it is.
+   (3 cm) get exact libigl distances (~260k points/s near the surface on 2 cores).
+3. All other fine nodes have |d| >= BAND > H*sqrt(3)/2, so their nearest coarse node lies inside
+   the empty ball around them and has their sign for certain. They keep the coarse trilinear
+   value, raised to at least the lower bound (no far node claims to be nearer than it is).
+   Every node of the cell around a point is exact while |d| < BAND - sqrt(3) h = 2.1 cm; between
+   2.1 and 3 cm accuracy degrades towards the coarse lattice's (~1 mm), beyond it only the sign
+   and |d| >= ~3 cm are guaranteed. Collision only ever looks at |d| of a few mm.
 
-Spacing choice (default body, measured against exact igl distances at 20,000 random points with
-|d| < 3 cm, values = |trilinear(field) - exact| in mm; build = cold build on 2 cores):
+Spacing choice (default body; |trilinear(field) - exact igl| in mm at 38,000 uniform random
+points with |d| < 2 cm, 22,000 of them outside; nodes = grid size; band = exact fine nodes):
 
-    h      mean    p99    max    nodes    exact-band nodes   build
-    4 mm   0.030   0.38   1.52   16.0M    2.06M              10.2 s
-    5 mm   0.044   0.55   1.93    8.3M    1.08M               5.6 s
-    6 mm   0.062   0.77   2.31    4.8M    0.64M               3.8 s
-    8 mm   0.107   1.25   3.59    2.1M    0.29M               2.1 s
+    h      all: mean   p99    max   outside: mean  p99   max    nodes   band    build (2 cores)
+    4 mm        0.043  0.36  1.61           0.040  0.30  1.60   17.8M   1.58M   ~5 s
+    5 mm        0.066  0.50  2.89           0.060  0.42  1.75    9.3M   0.82M   ~3 s
+    6 mm        0.090  0.66  2.68           0.082  0.54  2.02    5.7M   0.48M   ~2 s
+    8 mm        0.151  1.07  4.42           0.136  0.85  3.23    2.4M   0.21M   ~1.3 s
 
-The mean is small everywhere (smooth convex skin: error ~ h^2 / 8R); the max comes from creases
-where the distance has a kink (armpits, crotch, between fingers and toes), where trilinear
-interpolation rounds the kink off by up to ~h/3. We use h = 5 mm: the default body builds in
-~5-6 s on 2 cores, loads from cache in ~0.1 s, and is off by 0.04 mm on average and < 2 mm worst
-case (mean/max checked by tests/test_body.py). For big meshes the spacing grows so that the grid
-stays below ``MAX_NODES`` nodes (memory and build time).
+The mean is small (smooth skin: error ~ h^2 / 8R); the max comes from creases where the distance
+has a kink (armpits, crotch, between fingers and toes, inside thin fingers where the medial axis
+is) and trilinear interpolation rounds the kink off by up to ~h/2. We use h = 5 mm: the default
+body builds in ~3 s on 2 cores when the machine is quiet (up to ~2x more under load), loads from
+the cache in ~0.05 s (37 MB .npz), and is off by 0.07 mm on average, < 3 mm worst case
+(tests/test_body.py checks mean < 0.15 mm, p99 < 1 mm, max < 0.6 h). Big meshes get a coarser
+spacing so that the grid stays below ``MAX_NODES`` nodes (memory and build time).
+
+Collision (``collide_body``): Newton projection along the interpolant's gradient to phi = skin.
+In gaps narrower than 2 * skin (between toes, fingers) phi = skin does not exist; particles end
+on the gap's medial axis, still outside (phi > 0) but less than skin from the surface.
+Throughput (default body, particles within 1 cm of the skin, ~60 % in contact, 2 cores): with
+load average ~1, 6-9e6 particles/s parallel, 3-5e6/s on one thread, for 1e4 and 1e5 particles;
+with the cores already busy the parallel kernel collapses (0.5-2e6/s) while
+``collide_body_serial`` keeps ~3e6/s.
 
 Non-watertight meshes are accepted with a ``UserWarning``: the pseudonormal sign is meaningless
 across holes, so their sign comes from libigl's fast winding number instead, which is robust to
@@ -77,7 +89,7 @@ class Body:
     watertight: bool = True
     from_cache: bool = False
     build_seconds: float = 0.0
-    extra: dict = field(default_factory=dict)
+    grid_params: dict = field(default_factory=dict)  # what the cache key was built from
 
     @property
     def inv_h(self) -> float:
@@ -148,14 +160,21 @@ def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _is_watertight(faces: np.ndarray) -> bool:
-    """Every undirected edge shared by exactly two faces, consistently oriented."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    und = np.sort(e, axis=1)
-    _, counts = np.unique(und, axis=0, return_counts=True)
-    if not np.all(counts == 2):
+    """Every undirected edge shared by exactly two faces, each direction used once (oriented)."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
+    n = int(e.max()) + 1
+    directed = np.sort(e[:, 0] * n + e[:, 1])
+    if np.any(directed[1:] == directed[:-1]):
         return False
-    _, dcounts = np.unique(e, axis=0, return_counts=True)  # each directed edge once
-    return bool(np.all(dcounts == 1))
+    und = np.sort(np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1]))
+    _, counts = np.unique(und, return_counts=True)
+    return bool(np.all(counts == 2))
+
+
+def _signed_volume(V: np.ndarray, F: np.ndarray) -> float:
+    """Enclosed volume (divergence theorem); negative for an inside-out closed mesh."""
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return float(np.einsum("ij,ij->", a, np.cross(b, c)) / 6.0)
 
 
 def body_from_arrays(vertices: np.ndarray, faces: np.ndarray, *, name: str = "mesh",
@@ -183,9 +202,16 @@ def body_from_arrays(vertices: np.ndarray, faces: np.ndarray, *, name: str = "me
     if not watertight:
         warnings.warn(f"body mesh {label} is not watertight: inside/outside signs come from the "
                       "winding number and may be unreliable near holes", UserWarning, stacklevel=3)
+    elif _signed_volume(V, F) < 0.0:
+        # inside-out (inward normals): the sign of every distance would be flipped
+        warnings.warn(f"body mesh {label} is inside out (negative volume): flipping its faces",
+                      UserWarning, stacklevel=3)
+        F = np.ascontiguousarray(F[:, [0, 2, 1]])
     F32 = F.astype(np.int32)
     content_hash = hashlib.sha256(V.astype("<f8").tobytes() + F32.astype("<i4").tobytes()).hexdigest()
 
+    if spacing is not None and not (math.isfinite(spacing) and spacing > 0.0):
+        raise ValueError(f"SDF spacing must be a positive number of metres, got {spacing!r}")
     h = float(spacing) if spacing else SPACING
     origin, shape, h = _grid_layout(V, h)
     params = dict(version=CACHE_VERSION, h=h, ratio=COARSE_RATIO, band=BAND, shape=shape,
@@ -201,7 +227,7 @@ def body_from_arrays(vertices: np.ndarray, faces: np.ndarray, *, name: str = "me
             _cache_store(key, sdf)
     return Body(vertices=V, faces=F32, content_hash=content_hash, sdf=sdf, origin=origin,
                 spacing=h, name=name, watertight=watertight, from_cache=from_cache,
-                build_seconds=time.perf_counter() - t0, extra=params)
+                build_seconds=time.perf_counter() - t0, grid_params=params)
 
 
 # --------------------------------------------------------------------------------------------
@@ -258,7 +284,7 @@ def _build_sdf(V: np.ndarray, F: np.ndarray, origin: np.ndarray, h: float,
     return sdf
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _fill_from_coarse(coarse, r, h, band, sdf, need):  # pragma: no cover - numba
     """Coarse trilinear value + Lipschitz lower bound of |d| per fine node; flag band nodes.
 
@@ -268,7 +294,7 @@ def _fill_from_coarse(coarse, r, h, band, sdf, need):  # pragma: no cover - numb
     nx, ny, nz = sdf.shape
     cx, cy, cz = coarse.shape
     inv_r = 1.0 / r
-    for i in range(nx):
+    for i in prange(nx):
         i0 = min(i // r, cx - 2)
         fx = (i - i0 * r) * inv_r
         for j in range(ny):
@@ -332,7 +358,7 @@ def _cache_load(key: str, shape: tuple[int, int, int]) -> np.ndarray | None:
     if not path.is_file():
         return None
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             if str(z["key"]) != key:
                 raise ValueError("key mismatch")
             sdf = np.ascontiguousarray(z["sdf"])  # reading the member checks its CRC32
@@ -358,6 +384,7 @@ def _cache_store(key: str, sdf: np.ndarray) -> None:
         fd, tmp = tempfile.mkstemp(prefix=path.stem, suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as f:
             np.savez(f, sdf=sdf, key=np.array(key))
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; the cache may be shared between users
         os.replace(tmp, path)
         tmp = None
     except OSError as exc:
@@ -375,20 +402,27 @@ def _cache_store(key: str, sdf: np.ndarray) -> None:
 
 
 @njit(cache=True, nogil=True)
-def sdf_sample(sdf, origin, inv_h, px, py, pz):  # pragma: no cover - numba
-    """Trilinear field value and unit gradient at (px, py, pz) -> (phi, gx, gy, gz).
+def _clamp(u, hi):  # pragma: no cover - numba
+    """Clamp a grid coordinate to [0, hi]; NaN maps to 0 so a NaN position never reads outside
+    the array (int(NaN) is undefined)."""
+    u = u if u > 0.0 else 0.0
+    return u if u < hi else hi
 
-    The gradient is the exact gradient of the trilinear interpolant (consistent with phi, so
-    projection along it converges), normalised. Outside the grid: the value at the clamped point
-    plus the distance to the grid box, gradient pointing away from the box.
+
+@njit(cache=True, nogil=True)
+def _sdf_sample_raw(sdf, origin, inv_h, px, py, pz):  # pragma: no cover - numba
+    """Trilinear value and the exact (unnormalised) gradient of the trilinear interpolant.
+
+    Outside the grid: value at the clamped point + distance to the grid box, and a unit gradient
+    pointing away from the box.
     """
     nx, ny, nz = sdf.shape
     ux = (px - origin[0]) * inv_h
     uy = (py - origin[1]) * inv_h
     uz = (pz - origin[2]) * inv_h
-    cx = min(max(ux, 0.0), nx - 1.0)
-    cy = min(max(uy, 0.0), ny - 1.0)
-    cz = min(max(uz, 0.0), nz - 1.0)
+    cx = _clamp(ux, nx - 1.0)
+    cy = _clamp(uy, ny - 1.0)
+    cz = _clamp(uz, nz - 1.0)
     i = min(int(cx), nx - 2)
     j = min(int(cy), ny - 2)
     k = min(int(cz), nz - 2)
@@ -429,10 +463,60 @@ def sdf_sample(sdf, origin, inv_h, px, py, pz):  # pragma: no cover - numba
     out = math.sqrt(ox * ox + oy * oy + oz * oz)
     if out > 0.0:
         return phi + out, ox / out, oy / out, oz / out
+    return phi, gx, gy, gz
+
+
+@njit(cache=True, nogil=True)
+def sdf_value(sdf: np.ndarray, origin: np.ndarray, inv_h: float, px: float, py: float,
+              pz: float) -> float:  # pragma: no cover - numba
+    """Field value only (``sdf_sample(...)[0]`` to rounding, ~2x cheaper): for quick rejects."""
+    nx, ny, nz = sdf.shape
+    ux = (px - origin[0]) * inv_h
+    uy = (py - origin[1]) * inv_h
+    uz = (pz - origin[2]) * inv_h
+    cx = _clamp(ux, nx - 1.0)
+    cy = _clamp(uy, ny - 1.0)
+    cz = _clamp(uz, nz - 1.0)
+    i = min(int(cx), nx - 2)
+    j = min(int(cy), ny - 2)
+    k = min(int(cz), nz - 2)
+    fx = cx - i
+    fy = cy - j
+    fz = cz - k
+    c000 = np.float64(sdf[i, j, k])
+    c010 = np.float64(sdf[i, j + 1, k])
+    c001 = np.float64(sdf[i, j, k + 1])
+    c011 = np.float64(sdf[i, j + 1, k + 1])
+    c00 = c000 + (np.float64(sdf[i + 1, j, k]) - c000) * fx
+    c10 = c010 + (np.float64(sdf[i + 1, j + 1, k]) - c010) * fx
+    c01 = c001 + (np.float64(sdf[i + 1, j, k + 1]) - c001) * fx
+    c11 = c011 + (np.float64(sdf[i + 1, j + 1, k + 1]) - c011) * fx
+    c0 = c00 + (c10 - c00) * fy
+    c1 = c01 + (c11 - c01) * fy
+    phi = c0 + (c1 - c0) * fz
+    ox = ux - cx
+    oy = uy - cy
+    oz = uz - cz
+    out2 = ox * ox + oy * oy + oz * oz
+    if out2 > 0.0:
+        phi += math.sqrt(out2) / inv_h
+    return phi
+
+
+@njit(cache=True, nogil=True)
+def sdf_sample(sdf: np.ndarray, origin: np.ndarray, inv_h: float, px: float, py: float,
+               pz: float) -> tuple[float, float, float, float]:  # pragma: no cover - numba
+    """Trilinear field value and unit gradient at (px, py, pz) -> (phi, gx, gy, gz).
+
+    The gradient is that of the trilinear interpolant (consistent with phi), normalised. Outside
+    the grid: the value at the clamped point plus the distance to the grid box, gradient pointing
+    away from the box. Where the gradient vanishes (a medial axis), (0, 1, 0) is returned.
+    """
+    phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, px, py, pz)
     n = math.sqrt(gx * gx + gy * gy + gz * gz)
     if n > 1e-12:
         return phi, gx / n, gy / n, gz / n
-    return phi, 0.0, 1.0, 0.0  # flat spot (medial axis): any direction; up is a safe guess
+    return phi, 0.0, 1.0, 0.0
 
 
 @njit(cache=True, nogil=True)
@@ -445,85 +529,123 @@ def _sample_many(sdf, origin, inv_h, p, phi, grad):  # pragma: no cover - numba
         grad[n, 2] = gz
 
 
-PROJECTION_ITERS = 4
+PROJECTION_ITERS = 8  # Newton steps at most; nearly all contacts need 1-2
+PROJECTION_TOL = 1e-7  # m, accepted shortfall below the skin
+
+
+@njit(cache=True, nogil=True)
+def collide_particle(x: np.ndarray, v: np.ndarray, i: int, sdf: np.ndarray, origin: np.ndarray,
+                     inv_h: float, skin: float, mu_static: float, mu_kinetic: float,
+                     inv_dt: float) -> bool:  # pragma: no cover - numba
+    """One particle of ``collide_body`` (for fused njit kernels): True if it is in contact."""
+    px = x[i, 0]
+    py = x[i, 1]
+    pz = x[i, 2]
+    if sdf_value(sdf, origin, inv_h, px, py, pz) >= skin:
+        return False
+    phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, px, py, pz)
+    depth = skin - phi
+    # Newton steps along the interpolant's gradient: near creases its length is well below 1 and
+    # unit-length steps would converge only linearly.
+    for _ in range(PROJECTION_ITERS):
+        gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+        if gn < 1e-12:  # exactly flat (medial axis): any direction, up is a safe guess
+            gx, gy, gz, gn = 0.0, 1.0, 0.0, 1.0
+        # step length (skin - phi) / |g|, at most 1/0.3 of the shortfall on flat spots
+        step = (skin - phi) / (gn * max(gn, 0.3))
+        px += gx * step
+        py += gy * step
+        pz += gz * step
+        phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, px, py, pz)
+        if phi >= skin - PROJECTION_TOL:
+            break
+    x[i, 0] = px
+    x[i, 1] = py
+    x[i, 2] = pz
+    # contact normal at the projected point (the last sample)
+    gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+    if gn < 1e-12:
+        gx, gy, gz, gn = 0.0, 1.0, 0.0, 1.0
+    nx_ = gx / gn
+    ny_ = gy / gn
+    nz_ = gz / gn
+    vx = v[i, 0]
+    vy = v[i, 1]
+    vz = v[i, 2]
+    vn = vx * nx_ + vy * ny_ + vz * nz_
+    dvn = depth * inv_dt  # the projection counts as a normal impulse
+    if vn < 0.0:  # cancel the inward normal velocity, keep an outward one
+        dvn -= vn
+        vn = 0.0
+    tx = vx - (vx * nx_ + vy * ny_ + vz * nz_) * nx_
+    ty = vy - (vx * nx_ + vy * ny_ + vz * nz_) * ny_
+    tz = vz - (vx * nx_ + vy * ny_ + vz * nz_) * nz_
+    vt = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if vt <= mu_static * dvn:
+        scale = 0.0  # static friction: stick
+    else:
+        scale = max(0.0, 1.0 - mu_kinetic * dvn / vt)  # kinetic: Coulomb-bounded slow-down
+    v[i, 0] = vn * nx_ + tx * scale
+    v[i, 1] = vn * ny_ + ty * scale
+    v[i, 2] = vn * nz_ + tz * scale
+    return True
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def collide_body(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_kinetic, dt,
-                 active_out):  # pragma: no cover - numba
+def collide_body(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf: np.ndarray,
+                 origin: np.ndarray, inv_h: float, skin: float, mu_static: float,
+                 mu_kinetic: float, dt: float,
+                 active_out: np.ndarray) -> int:  # pragma: no cover - numba
     """Push particles out to phi = skin, cancel inward velocity, apply Coulomb friction.
 
     x, v: (N, 3) float64, modified in place for particles with inv_mass > 0. The normal velocity
     change dvn = max(0, -v.n) + depth / dt (the projection counted as an impulse) bounds the
     tangential change: |vt| <= mu_static * dvn sticks (vt = 0), otherwise
     vt *= max(0, 1 - mu_kinetic * dvn / |vt|). active_out[i] = 1 for particles in contact.
-    Returns the number of contacts. Particles are independent: parallel and deterministic.
+    Returns the number of contacts. Particles are independent: parallel yet deterministic.
     """
     n_contacts = 0
     inv_dt = 1.0 / dt if dt > 0.0 else 0.0
     for i in prange(x.shape[0]):
-        active_out[i] = 0
-        if inv_mass[i] <= 0.0:
-            continue
-        px = x[i, 0]
-        py = x[i, 1]
-        pz = x[i, 2]
-        phi, nx_, ny_, nz_ = sdf_sample(sdf, origin, inv_h, px, py, pz)
-        if phi >= skin:
-            continue
-        depth = skin - phi
-        # project; the gradient of the interpolant is approximate, so iterate a few times
-        for _ in range(PROJECTION_ITERS):
-            step = skin - phi
-            px += nx_ * step
-            py += ny_ * step
-            pz += nz_ * step
-            phi, gx, gy, gz = sdf_sample(sdf, origin, inv_h, px, py, pz)
-            if phi >= skin - 1e-9:
-                break
-            nx_ = gx
-            ny_ = gy
-            nz_ = gz
-        x[i, 0] = px
-        x[i, 1] = py
-        x[i, 2] = pz
-        # contact normal at the projected point
-        _, nx_, ny_, nz_ = sdf_sample(sdf, origin, inv_h, px, py, pz)
-        vx = v[i, 0]
-        vy = v[i, 1]
-        vz = v[i, 2]
-        vn = vx * nx_ + vy * ny_ + vz * nz_
-        dvn = depth * inv_dt
-        if vn < 0.0:
-            vx -= vn * nx_
-            vy -= vn * ny_
-            vz -= vn * nz_
-            dvn -= vn
-            vn = 0.0
-        tx = vx - vn * nx_
-        ty = vy - vn * ny_
-        tz = vz - vn * nz_
-        vt = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if vt <= mu_static * dvn:
-            scale = 0.0
-        else:
-            scale = max(0.0, 1.0 - mu_kinetic * dvn / vt)
-        v[i, 0] = vn * nx_ + tx * scale
-        v[i, 1] = vn * ny_ + ty * scale
-        v[i, 2] = vn * nz_ + tz * scale
-        active_out[i] = 1
-        n_contacts += 1
+        hit = False
+        if inv_mass[i] > 0.0:
+            hit = collide_particle(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic,
+                                   inv_dt)
+        active_out[i] = 1 if hit else 0
+        if hit:
+            n_contacts += 1
+    return n_contacts
+
+
+@njit(cache=True, nogil=True)
+def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf: np.ndarray,
+                        origin: np.ndarray, inv_h: float, skin: float, mu_static: float,
+                        mu_kinetic: float, dt: float,
+                        active_out: np.ndarray) -> int:  # pragma: no cover - numba
+    """``collide_body`` on one thread, bit-identical results: for small particle counts or a
+    machine whose cores are already busy (parallel regions then wait on descheduled threads)."""
+    n_contacts = 0
+    inv_dt = 1.0 / dt if dt > 0.0 else 0.0
+    for i in range(x.shape[0]):
+        hit = False
+        if inv_mass[i] > 0.0:
+            hit = collide_particle(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic,
+                                   inv_dt)
+        active_out[i] = 1 if hit else 0
+        if hit:
+            n_contacts += 1
     return n_contacts
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def penetration(x, sdf, origin, inv_h, tol):  # pragma: no cover - numba
+def penetration(x: np.ndarray, sdf: np.ndarray, origin: np.ndarray, inv_h: float,
+                tol: float) -> tuple[float, int]:  # pragma: no cover - numba
     """(max depth below phi = 0 in metres, number of particles with phi < -tol)."""
     n = x.shape[0]
     depths = np.zeros(n)
     count = 0
     for i in prange(n):
-        phi, _, _, _ = sdf_sample(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
+        phi = sdf_value(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
         if phi < 0.0:
             depths[i] = -phi
         if phi < -tol:

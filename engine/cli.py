@@ -75,6 +75,56 @@ def cmd_discretize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress_bar():
+    """A one-line progress bar on stderr: stage, simulated time, steps/s, seam gap."""
+    def show(p) -> None:
+        n = int(p.fraction * 30)
+        sys.stderr.write(f"\r[{'#' * n}{'.' * (30 - n)}] {p.stage:5s} t={p.t:6.3f} s  {p.steps:7d} steps "
+                         f"{p.steps_per_s:7.0f}/s  gap {p.seam_gap_max_mm:7.2f} mm ")
+        sys.stderr.flush()
+    return show
+
+
+def cmd_assemble(args: argparse.Namespace) -> int:
+    import json
+
+    from .assemble import AssembleOptions, assemble
+    from .seams import SeamError
+    from .simulate import Cancelled, SimOptions, SimulationError
+    sim = SimOptions(dt=args.dt, self_collision=not args.no_self_collision)
+    opt = AssembleOptions(body=args.body, fabric=args.fabric, cell_cm=args.cell_cm, join=args.join,
+                          seed=args.seed, sim=sim)
+    try:
+        res = assemble(resolve_pattern_path(args.pattern), opt, progress=None if args.quiet else _progress_bar())
+    except (PatternError, SeamError, ValueError) as e:
+        print(f"\n{e}", file=sys.stderr)
+        return 2
+    except (SimulationError, Cancelled) as e:
+        print(f"\nsimulation failed: {e}", file=sys.stderr)
+        return 3
+    if not args.quiet:
+        sys.stderr.write("\n")
+    m = res.metrics
+    if args.out:
+        res.export(args.out)
+    if args.metrics:
+        Path(args.metrics).write_text(json.dumps(m, indent=2))
+    print(f"{res.model.name}: {m['particles']:,} particles, {m['seams']} seams, {m['bonding_particles']:,} bonding particles")
+    print(f"  {m['stop_reason']} (converged: {m['converged']}) after {m['steps']:,} steps of {m['dt'] * 1e6:.1f} us = "
+          f"{m['sim_time_s']:.2f} s simulated in {m['wall_s']:.1f} s wall (+{m['compile_s']:.1f} s compile), "
+          f"{m['backoffs']} back-offs")
+    print(f"  seam gap max {m['seam_gap_max_mm']:.3f} mm, mean {m['seam_gap_mean_mm']:.3f} mm; seam length error max "
+          f"{m['seam_length_error_max'] * 100:.2f} %; outline deviation max {m['outline_deviation_max_mm']:.2f} mm")
+    print(f"  penetration max {m['penetration_max_mm']:.2f} mm ({m['penetrating_particles']} particles); strain p50 "
+          f"{m['strain_p50'] * 100:.2f} %, p95 {m['strain_p95'] * 100:.2f} %, max {m['strain_max'] * 100:.2f} %")
+    print(f"  passes: {', '.join(m['passes'])}")
+    if args.out:
+        print(f"  wrote {args.out}")
+    if args.metrics:
+        print(f"  wrote {args.metrics}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="seamsim", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -91,6 +141,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cell-cm", type=float)
     s.add_argument("--join", choices=["bonding", "naive"], default="bonding")
     s.set_defaults(fn=cmd_discretize)
+    s = sub.add_parser("assemble", help="sew a pattern onto the mannequin (or in free space) and drape it")
+    s.add_argument("pattern", help="a pattern file or the name of a bundled pattern")
+    s.add_argument("--body", default="default", help="default (bundled mannequin), none, or a mesh file")
+    s.add_argument("--fabric", help="override every piece's fabric with this preset")
+    s.add_argument("--cell-cm", type=float, help="override every piece's cell size (cm)")
+    s.add_argument("--join", choices=["bonding", "naive"], default="bonding")
+    s.add_argument("--out", help="result mesh: .glb, .obj or .ply")
+    s.add_argument("--metrics", help="write the metrics JSON here")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--dt", type=float, help="override the automatic time step (s)")
+    s.add_argument("--no-self-collision", action="store_true")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=cmd_assemble)
     return ap
 
 

@@ -42,24 +42,52 @@ class LatticeStiffness:
         return ky + kd * kx / (kx + kd), kx + kd * ky / (ky + kd)
 
 
+def _solve_fixed_kd(e_warp: float, e_weft: float, kd: float) -> tuple[float, float] | None:
+    """k_x, k_y (each above 2 % of its target) matching e_warp, e_weft for this k_d, or None.
+
+    With k_y(k_x) = e_warp - k_d k_x / (k_x + k_d) substituted, the weft equation
+    f(k_x) = k_x + k_d k_y / (k_y + k_d) - e_weft is strictly increasing in k_x while k_y > 0
+    (f' = 1 - k_d^4 / ((k_x + k_d)^2 (k_y + k_d)^2) > 0), so bisection finds its root to machine
+    precision however ill-conditioned the system is (k_d >> k_x, k_y: knits with E_warp ~ E_weft,
+    where plain fixed-point iteration converges arbitrarily slowly).
+    """
+    def ky_of(kx: float) -> float:
+        return e_warp - kd * kx / (kx + kd)
+
+    def f(kx: float) -> float:
+        ky = ky_of(kx)
+        return kx + kd * ky / (ky + kd) - e_weft
+
+    lo = 0.02 * e_weft
+    hi = e_weft
+    if kd > 0.98 * e_warp:  # k_y reaches its 2 % floor at this k_x
+        hi = min(hi, 0.98 * e_warp * kd / (kd - 0.98 * e_warp))
+    if hi <= lo or ky_of(lo) <= 0.02 * e_warp or f(lo) > 0 or f(hi) < 0:
+        return None
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:
+            break
+        if f(mid) < 0:
+            lo = mid
+        else:
+            hi = mid
+    kx = lo if abs(f(lo)) <= abs(f(hi)) else hi
+    ky = ky_of(kx)
+    if kx <= 0.02 * e_weft or ky <= 0.02 * e_warp:
+        return None
+    return kx, ky
+
+
 def solve_lattice(e_warp: float, e_weft: float, g: float) -> tuple[float, float, float]:
     """k_x, k_y, k_d >= 0 with the lattice's uniaxial stiffness equal to e_warp, e_weft."""
     kd = g
     for _ in range(60):
-        kx, ky = e_weft, e_warp
-        ok = True
-        for _ in range(200):
-            ky_new = e_warp - kd * kx / (kx + kd) if kd > 0 else e_warp
-            kx_new = e_weft - kd * ky_new / (ky_new + kd) if kd > 0 else e_weft
-            if ky_new <= 0.02 * e_warp or kx_new <= 0.02 * e_weft:
-                ok = False
-                break
-            done = abs(kx_new - kx) < 1e-12 * e_weft and abs(ky_new - ky) < 1e-12 * e_warp
-            kx, ky = kx_new, ky_new
-            if done:
-                break
-        if ok:
-            return kx, ky, kd
+        if kd <= 0:
+            break
+        sol = _solve_fixed_kd(e_warp, e_weft, kd)
+        if sol is not None:
+            return sol[0], sol[1], kd
         kd *= 0.85
     return e_weft, e_warp, 0.0
 

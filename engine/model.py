@@ -183,11 +183,13 @@ def build_model(pat: PatternGeom, join: str = "bonding") -> Model:
         where = [f"seam {pat.seams[pts.seam[q]].name!r} bonding particle {pts.order[q] + 1} on piece {pg.name!r}"
                  if pts.seam[q] >= 0 else f"hem point on piece {pg.name!r}" for q in sel]
         # hem points are always embedded properly (they only draw the outline), seams follow `join`
-        e_seam = embed_points(info.grid, g_local, pts.uv[sel], naive, where)
+        e_seam = embed_points(info.grid, g_local, pts.uv[sel], naive, where, require_tie=pts.seam[sel] >= 0)
         if naive:
-            e_hem = embed_points(info.grid, g_local, pts.uv[sel], False, where)
-            hem = pts.seam[sel] < 0
-            e_seam.idx[hem], e_seam.w[hem], e_seam.n_ties[hem] = e_hem.idx[hem], e_hem.w[hem], e_hem.n_ties[hem]
+            hem = pts.seam[sel] < 0  # only the hem points: a naive seam point needs no proper embedding
+            if hem.any():
+                e_hem = embed_points(info.grid, g_local, pts.uv[sel][hem], False,
+                                     [w for w, h in zip(where, hem) if h])
+                e_seam.idx[hem], e_seam.w[hem], e_seam.n_ties[hem] = e_hem.idx, e_hem.w, e_hem.n_ties
         emb.idx[sel], emb.w[sel], emb.n_ties[sel] = e_seam.idx, e_seam.w, e_seam.n_ties
         emb_x0[sel] = pg.to_world(pts.uv[sel])
         info.loop = sel[np.lexsort((pts.seam[sel], pts.s[sel]))]

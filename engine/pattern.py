@@ -205,6 +205,8 @@ def read_pattern_json(source: Union[str, bytes, Path, dict]) -> dict:
         data = json.loads(text)
     except FileNotFoundError:
         raise PatternError([Problem("error", str(source), "file not found")]) from None
+    except OSError as e:  # a directory, no permission, ...
+        raise PatternError([Problem("error", str(source), f"cannot read the file ({e.strerror or e})")]) from None
     except UnicodeDecodeError as e:
         raise PatternError([Problem("error", "file", f"not UTF-8 text ({e.reason} at byte {e.start})")]) from None
     except json.JSONDecodeError as e:
@@ -327,6 +329,10 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
     flat = np.vstack(pts)
     outline = geometry.Outline(flat, np.asarray(vidx))
     poly = shapely.Polygon(flat)
+    if shapely.MultiPoint(flat).convex_hull.area <= 1e-8:
+        # all points (nearly) collinear: shapely calls this a self-intersection, but it is no area
+        probs.append(Problem("error", f"{where} outline", "zero-area outline (its points are collinear)"))
+        return None
     if not poly.is_valid:
         reason = shapely.is_valid_reason(poly)
         if "Self-intersection" in reason or "Ring Self-intersection" in reason:
@@ -377,7 +383,7 @@ def _crossing(v: np.ndarray, curves: dict[int, np.ndarray]) -> str:
 
 
 def _resolve_side(side: SeamSide, pieces_by_name: dict[str, PieceGeom], unit: float, where: str,
-                  probs: list[Problem], bad_pieces: set[str]) -> Optional[SideGeom]:
+                  probs: list[Problem], bad_pieces: set[str], units: str = "units") -> Optional[SideGeom]:
     pg = pieces_by_name.get(side.piece)
     if pg is None:
         if side.piece not in bad_pieces:
@@ -414,7 +420,7 @@ def _resolve_side(side: SeamSide, pieces_by_name: dict[str, PieceGeom], unit: fl
         for name, s in (("start", s0), ("end", s1)):
             if not -1e-9 <= s <= L + 1e-9:
                 probs.append(Problem("error", where, f"{name} {s / unit:g} is outside the outline of piece "
-                                                     f"{pg.name!r} (perimeter {L / unit:g} {'units'})"))
+                                                     f"{pg.name!r} (perimeter {L / unit:g} {units})"))
                 return None
         if side.dir is not None:
             d = 1 if side.dir == "+" else -1
@@ -480,8 +486,8 @@ def check_pattern(source: Union[str, bytes, Path, dict], *, max_particles: int =
     by_piece: dict[int, list[tuple[str, tuple[float, float]]]] = {}
     for k, sm in enumerate(pat.seams):
         label = sm.name or f"#{k}"
-        a = _resolve_side(sm.a, names, unit, f"seam {label!r} side a", probs, bad)
-        b = _resolve_side(sm.b, names, unit, f"seam {label!r} side b", probs, bad)
+        a = _resolve_side(sm.a, names, unit, f"seam {label!r} side a", probs, bad, pat.units)
+        b = _resolve_side(sm.b, names, unit, f"seam {label!r} side b", probs, bad, pat.units)
         if a is None or b is None:
             continue
         for tag, side in (("a", a), ("b", b)):

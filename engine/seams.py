@@ -17,8 +17,13 @@ x_bond = sum_t w_t x_t of its tied particles, with weights that reproduce its re
 exactly (sum w_t = 1, sum w_t X_t = X_bond, distance-weighted least norm). It has no degrees of
 freedom of its own; forces on it are passed to its ties by the same weights (virtual work), so the
 piece keeps its size and the bonding particle stays where the outline is. When the ties are
-collinear (a straight, grid-aligned edge) the affine frame is completed with the nearest interior
-particles (within 2.5 b) -- they are "frame" particles, not ties.
+collinear (a straight, grid-aligned edge) the affine frame is completed with the nearest other
+particles (within 2.5 b) -- they are "frame" particles, not ties. At an acute corner there may be
+no edge particle within 1.5 b at all, or the ties and the particles within 2.5 b may all be
+collinear; then the frame is searched up to 4 b beyond the nearest particle (weighted on that
+scale). A BONDING particle must still have at least one tie (the paper's rule): if it has none the
+build fails loudly, naming the seam and point (use a smaller cell); hem points, which carry no
+force, may use the wider frame alone.
 
 Naive joining (the paper's baseline): each bonding particle is replaced by its nearest grid edge
 particle (weight 1): the seam then follows the grid's staircase, not the outline.
@@ -39,6 +44,7 @@ from .pattern import PatternGeom, SideGeom
 
 TIE_RADIUS = 1.5  # in cells (METHOD.md section 3)
 FRAME_RADIUS = 2.5  # in cells, only to complete a collinear tie set
+FALLBACK_RADIUS = 4.0  # in cells beyond the nearest particle: frame search at acute corners
 MAX_WEIGHTS = 16
 
 
@@ -84,7 +90,8 @@ def _affine_weights(X: np.ndarray, target: np.ndarray, scale: float) -> np.ndarr
     return phi * (A.T @ np.linalg.solve(G, c))
 
 
-def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool, where: list[str]) -> Embedding:
+def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool, where: list[str],
+                 require_tie: np.ndarray | None = None) -> Embedding:
     """Tie points (uv, in the piece plane) to the grid of one piece; gidx maps (i, j) -> global index."""
     b = grid.cell
     edge = grid.edge()
@@ -103,23 +110,38 @@ def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool,
             idx[n, 0], w[n, 0], nt[n] = gidx[ei[t], ej[t]], 1.0, 1
             continue
         ties = np.nonzero(d <= TIE_RADIUS * b * (1 + 1e-9))[0]
-        if len(ties) == 0:
-            raise SeamError(f"{where[n]}: no edge particle within 1.5 cells ({TIE_RADIUS * b * 100:.2f} cm) "
-                            f"of the bonding particle at ({uv[n][0] * 100:.2f}, {uv[n][1] * 100:.2f}) cm: "
-                            f"the piece is too thin for its cell size")
+        if len(ties) == 0 and require_tie is not None and require_tie[n]:
+            raise SeamError(f"{where[n]}: no edge particle within 1.5 cells ({TIE_RADIUS * b * 100:.2f} cm) of the "
+                            f"bonding particle at ({uv[n][0] * 100:.2f}, {uv[n][1] * 100:.2f}) cm (an acute corner "
+                            f"or a part thinner than the cell): use a smaller cell size or blunt the corner")
         ties = ties[np.argsort(d[ties], kind="stable")][:MAX_WEIGHTS]
         pts = euv[ties]
         gi = list(gidx[ei[ties], ej[ties]])
         wt = _affine_weights(pts, uv[n], b)
-        if wt is None:  # collinear ties: complete the frame with the nearest interior particles
+        if wt is None:  # collinear (or too few) ties: complete the frame with the nearest other particles
             di = np.linalg.norm(iuv - uv[n], axis=1)
-            extra = [q for q in np.argsort(di, kind="stable") if di[q] <= FRAME_RADIUS * b
-                     and gidx[ii[q], ij[q]] not in gi][: MAX_WEIGHTS - len(gi)]
+            # 2.5 b first (scale b: the weighting of every ordinary case); at an acute corner, where
+            # the particles that close are too few or collinear, ever wider frames weighted on their
+            # own scale (with scale b, particles 4 b away weigh e^-16 and the system is singular)
+            d0 = float(di.min())
+            for radius, scale in ((FRAME_RADIUS * b, b), (d0 + FRAME_RADIUS * b, (d0 + FRAME_RADIUS * b) / 2),
+                                  (d0 + FALLBACK_RADIUS * b, (d0 + FALLBACK_RADIUS * b) / 2)):
+                near = np.nonzero(di <= radius)[0]  # only these few, not every particle, in Python
+                extra = [q for q in near[np.argsort(di[near], kind="stable")]
+                         if gidx[ii[q], ij[q]] not in gi][: MAX_WEIGHTS - len(gi)]
+                wt = _affine_weights(np.vstack([pts, iuv[extra]]), uv[n], scale)
+                if wt is not None:
+                    break
+            if wt is None:
+                if len(ties) == 0:
+                    raise SeamError(f"{where[n]}: no edge particle within 1.5 cells ({TIE_RADIUS * b * 100:.2f} cm) "
+                                    f"of the bonding particle at ({uv[n][0] * 100:.2f}, {uv[n][1] * 100:.2f}) cm "
+                                    f"and the particles near it are collinear: the piece is too thin for its "
+                                    f"cell size")
+                raise SeamError(f"{where[n]}: its ties are collinear and no particle within {FALLBACK_RADIUS:g} "
+                                f"cells of the nearest completes the frame: the piece is too thin for its cell size")
             pts = np.vstack([pts, iuv[extra]])
             gi += list(gidx[ii[extra], ij[extra]])
-            wt = _affine_weights(pts, uv[n], b)
-            if wt is None:
-                raise SeamError(f"{where[n]}: its ties are collinear and no interior particle completes the frame")
         idx[n, : len(gi)] = gi
         w[n, : len(gi)] = wt
         nt[n] = len(ties)

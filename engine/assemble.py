@@ -1,0 +1,86 @@
+"""The public engine API: pattern in, assembled garment (mesh, metrics) out.
+
+`assemble()` is what the CLI and the server call; everything else in the engine is reachable
+from here. Stages: validate -> build_model -> load_body -> simulate -> tension -> mesh, metrics.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional, Union
+
+import numpy as np
+
+from .body import Body, load_body
+from .model import Model, build_model
+from .pattern import DEFAULT_MAX_PARTICLES, load_pattern
+from .simulate import Progress, SimOptions, SimResult, simulate
+
+SEED_JITTER_M = 1e-5  # seeded perturbation of the start positions: breaks exact symmetry only
+
+
+@dataclass
+class AssembleOptions:
+    body: str = "default"  # "default", "none" or a mesh path
+    fabric: Optional[str] = None  # override every piece's fabric with this preset
+    cell_cm: Optional[float] = None  # override every piece's cell size
+    join: str = "bonding"
+    seed: int = 0
+    max_particles: int = DEFAULT_MAX_PARTICLES
+    sim: SimOptions = field(default_factory=SimOptions)
+
+
+@dataclass
+class Assembly:
+    model: Model
+    body: Optional[Body]
+    result: SimResult
+    metrics: dict[str, Any]
+    strain: np.ndarray  # per grid particle, scalar tension strain (largest principal)
+    colors: tuple[np.ndarray, np.ndarray]  # sRGB uint8: per grid particle, per embedded point
+
+    def mesh(self):
+        from .export import garment_mesh
+        return garment_mesh(self.model, self.result.x, self.result.xe, self.colors)
+
+    def export(self, path: Union[str, Path]) -> Path:
+        from .export import export_mesh
+        path = Path(path)
+        export_mesh(self.mesh(), path)
+        return path
+
+
+def prepare(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions) -> tuple[Model, Optional[Body]]:
+    """Validate and compile (raises PatternError / SeamError / ValueError with clear messages)."""
+    geom = load_pattern(pattern, max_particles=opt.max_particles,
+                        cell_override_m=opt.cell_cm / 100 if opt.cell_cm else None,
+                        fabric_override=opt.fabric)
+    model = build_model(geom, join=opt.join)
+    if opt.seed:
+        rng = np.random.default_rng(opt.seed)
+        live = model.mass > 0
+        model.x0[live] += rng.normal(0.0, SEED_JITTER_M, size=(int(live.sum()), 3))
+    body = load_body(opt.body)
+    return model, body
+
+
+def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptions] = None,
+             progress: Optional[Callable[[Progress], None]] = None,
+             should_stop: Optional[Callable[[], bool]] = None) -> Assembly:
+    """Sew and drape a pattern; returns the model, the final state, tension and metrics."""
+    from .metrics import compute_metrics
+    from .tension import particle_tension, tension_colors
+    opt = opt or AssembleOptions()
+    t0 = time.perf_counter()
+    model, body = prepare(pattern, opt)
+    t_prep = time.perf_counter() - t0
+    from .simulate import warm_up
+    compile_s = warm_up()
+    result = simulate(model, body, opt.sim, progress=progress, should_stop=should_stop)
+    strain = particle_tension(model, result.x).tension
+    colors = tension_colors(model, result.x, result.xe)
+    metrics = compute_metrics(model, result, body, compile_s=compile_s)
+    metrics["prepare_s"] = t_prep
+    return Assembly(model=model, body=body, result=result, metrics=metrics, strain=strain, colors=colors)

@@ -1,0 +1,385 @@
+"""Step kernels (numba): forces on the grid stencil, seams on embedded points, leapfrog update.
+
+State is x, v (N, 3) with N = H * W (grid atlas, engine.model); the (H, W, 3) views feed the
+stencil. No allocation per step: callers pass the force buffer. All kernels are `cache=True,
+nogil=True` so a server thread keeps running while they do; fastmath is off so results are
+bit-identical between runs.
+
+Leapfrog as the paper writes it (METHOD.md section 1):
+    V_{n+1} = V_n + h M^-1 F(r_n, V_n),   r_{n+1} = r_n + h V_{n+1}
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+SQRT2 = math.sqrt(2.0)
+RHO_AIR = 1.2  # kg/m^3
+CD_PLATE = 1.2  # drag coefficient of a flat plate normal to the flow
+
+
+@njit(cache=True, nogil=True)
+def _spring(x, i, j, i2, j2, k, l0):
+    """Force on (i, j) from a linear spring to (i2, j2), and the spring's elastic energy."""
+    dx = x[i2, j2, 0] - x[i, j, 0]
+    dy = x[i2, j2, 1] - x[i, j, 1]
+    dz = x[i2, j2, 2] - x[i, j, 2]
+    l = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if l < 1e-12:
+        return 0.0, 0.0, 0.0, 0.0
+    s = k * (l - l0) / l
+    return s * dx, s * dy, s * dz, 0.5 * k * (l - l0) * (l - l0)
+
+
+@njit(cache=True, nogil=True)
+def _lap(x, i, j, di, dj, c):
+    """Component c of the second difference x[-1] - 2 x[0] + x[+1] centred on (i, j) along (di, dj)."""
+    return x[i - di, j - dj, c] - 2.0 * x[i, j, c] + x[i + di, j + dj, c]
+
+
+@njit(cache=True, nogil=True)
+def _normal(x, rest, i, j):
+    """Unit normal at grid node (i, j) from central (or one-sided) differences; nn = 0 if none."""
+    H, W = rest.shape
+    ja = j + 1 if (j + 1 < W and rest[i, j + 1] > 0.0) else j
+    jb = j - 1 if (j > 0 and rest[i, j - 1] > 0.0) else j
+    ia = i + 1 if (i + 1 < H and rest[i + 1, j] > 0.0) else i
+    ib = i - 1 if (i > 0 and rest[i - 1, j] > 0.0) else i
+    if ja == jb or ia == ib:
+        return 0.0, 0.0, 0.0, 0.0
+    ux = x[i, ja, 0] - x[i, jb, 0]
+    uy = x[i, ja, 1] - x[i, jb, 1]
+    uz = x[i, ja, 2] - x[i, jb, 2]
+    wx = x[ia, j, 0] - x[ib, j, 0]
+    wy = x[ia, j, 1] - x[ib, j, 1]
+    wz = x[ia, j, 2] - x[ib, j, 2]
+    nx = uy * wz - uz * wy
+    ny = uz * wx - ux * wz
+    nz = ux * wy - uy * wx
+    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if nn < 1e-18:
+        return 0.0, 0.0, 0.0, 0.0
+    return nx / nn, ny / nn, nz / nn, nn
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def grid_forces(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, drag, f, energy):
+    """Internal forces of every grid particle (gather form: each node sums its own links, so the
+    rows run in parallel without races) plus area- and normal-aware air drag.
+
+    energy (H,) is scratch; returns the elastic energy (each link counted once).
+    """
+    H, W = rest.shape
+    for i0 in prange(H):
+        i = np.int64(i0)  # prange indices may be unsigned; i - 1 must stay an integer
+        e_row = 0.0
+        for j in range(W):
+            if rest[i, j] == 0.0:
+                continue
+            ax = 0.0
+            ay = 0.0
+            az = 0.0
+            b = rest[i, j]
+            bd = b * SQRT2
+            e = 0.0
+            if j + 1 < W and kx[i, j] > 0.0:
+                sx, sy, sz, se = _spring(x, i, j, i, j + 1, kx[i, j], b)
+                ax += sx
+                ay += sy
+                az += sz
+                e += se
+            if j > 0 and kx[i, j - 1] > 0.0:
+                sx, sy, sz, se = _spring(x, i, j, i, j - 1, kx[i, j - 1], b)
+                ax += sx
+                ay += sy
+                az += sz
+            if i + 1 < H and ky[i, j] > 0.0:
+                sx, sy, sz, se = _spring(x, i, j, i + 1, j, ky[i, j], b)
+                ax += sx
+                ay += sy
+                az += sz
+                e += se
+            if i > 0 and ky[i - 1, j] > 0.0:
+                sx, sy, sz, se = _spring(x, i, j, i - 1, j, ky[i - 1, j], b)
+                ax += sx
+                ay += sy
+                az += sz
+            if kd1[i, j] > 0.0:
+                sx, sy, sz, se = _spring(x, i, j, i + 1, j + 1, kd1[i, j], bd)
+                ax += sx
+                ay += sy
+                az += sz
+                e += se
+            if i > 0 and j > 0 and kd1[i - 1, j - 1] > 0.0:
+                sx, sy, sz, se = _spring(x, i, j, i - 1, j - 1, kd1[i - 1, j - 1], bd)
+                ax += sx
+                ay += sy
+                az += sz
+            if kd2[i, j] > 0.0:
+                sx, sy, sz, se = _spring(x, i, j, i + 1, j - 1, kd2[i, j], bd)
+                ax += sx
+                ay += sy
+                az += sz
+                e += se
+            if i > 0 and j + 1 < W and kd2[i - 1, j + 1] > 0.0:
+                sx, sy, sz, se = _spring(x, i, j, i - 1, j + 1, kd2[i - 1, j + 1], bd)
+                ax += sx
+                ay += sy
+                az += sz
+            # bending: f_j = -kb[j-1] L[j-1] + 2 kb[j] L[j] - kb[j+1] L[j+1] (second differences)
+            for c in range(3):
+                fb = 0.0
+                if kbx[i, j] > 0.0:
+                    fb += 2.0 * kbx[i, j] * _lap(x, i, j, 0, 1, c)
+                if j > 0 and kbx[i, j - 1] > 0.0:
+                    fb -= kbx[i, j - 1] * _lap(x, i, j - 1, 0, 1, c)
+                if j + 1 < W and kbx[i, j + 1] > 0.0:
+                    fb -= kbx[i, j + 1] * _lap(x, i, j + 1, 0, 1, c)
+                if kby[i, j] > 0.0:
+                    fb += 2.0 * kby[i, j] * _lap(x, i, j, 1, 0, c)
+                if i > 0 and kby[i - 1, j] > 0.0:
+                    fb -= kby[i - 1, j] * _lap(x, i - 1, j, 1, 0, c)
+                if i + 1 < H and kby[i + 1, j] > 0.0:
+                    fb -= kby[i + 1, j] * _lap(x, i + 1, j, 1, 0, c)
+                if c == 0:
+                    ax += fb
+                elif c == 1:
+                    ay += fb
+                else:
+                    az += fb
+            if kbx[i, j] > 0.0:
+                l0 = _lap(x, i, j, 0, 1, 0)
+                l1 = _lap(x, i, j, 0, 1, 1)
+                l2 = _lap(x, i, j, 0, 1, 2)
+                e += 0.5 * kbx[i, j] * (l0 * l0 + l1 * l1 + l2 * l2)
+            if kby[i, j] > 0.0:
+                l0 = _lap(x, i, j, 1, 0, 0)
+                l1 = _lap(x, i, j, 1, 0, 1)
+                l2 = _lap(x, i, j, 1, 0, 2)
+                e += 0.5 * kby[i, j] * (l0 * l0 + l1 * l1 + l2 * l2)
+            if drag > 0.0:
+                nx, ny, nz, nn = _normal(x, rest, i, j)
+                if nn > 0.0:
+                    vn = v[i, j, 0] * nx + v[i, j, 1] * ny + v[i, j, 2] * nz
+                    s = -drag * area[i, j] * abs(vn) * vn
+                    ax += s * nx
+                    ay += s * ny
+                    az += s * nz
+            f[i, j, 0] = ax
+            f[i, j, 1] = ay
+            f[i, j, 2] = az
+            e_row += e
+        energy[i] = e_row
+    return energy.sum()
+
+
+@njit(cache=True, nogil=True)
+def embedded_positions(x, idx, w, out):
+    """x_e = sum_t w_t x_t for every embedded point (bonding particles, hem points)."""
+    for e in range(idx.shape[0]):
+        px = 0.0
+        py = 0.0
+        pz = 0.0
+        for t in range(idx.shape[1]):
+            q = idx[e, t]
+            if q < 0:
+                break
+            px += w[e, t] * x[q, 0]
+            py += w[e, t] * x[q, 1]
+            pz += w[e, t] * x[q, 2]
+        out[e, 0] = px
+        out[e, 1] = py
+        out[e, 2] = pz
+
+
+@njit(cache=True, nogil=True)
+def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
+                chain_a, chain_b, chain_rest, k_chain, f):
+    """Seam forces on embedded bonding particles, passed to their ties by the embedding weights.
+
+    Pairs: zero rest length, force k |d| capped at `cap` (ramped by the caller) until the pair has
+    closed to weld_tol; then it is welded (uncapped, for good). Chains: consecutive bonding
+    particles of one side pulled to their rest spacing (R_s at the end of the ramp).
+    Returns (max gap, mean gap, seam energy).
+    """
+    embedded_positions(x, idx, w, xe)
+    gmax = 0.0
+    gsum = 0.0
+    energy = 0.0
+    for p in range(pair_a.shape[0]):
+        a = pair_a[p]
+        b = pair_b[p]
+        dx = xe[b, 0] - xe[a, 0]
+        dy = xe[b, 1] - xe[a, 1]
+        dz = xe[b, 2] - xe[a, 2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        gsum += d
+        if d > gmax:
+            gmax = d
+        k = k_pair[p]
+        # the pull is k d, capped; once it is below the cap (the pair has closed into the linear
+        # range, so welding adds no jolt) and within weld_tol, the pair is welded: uncapped for good
+        if welded[p] == 0 and d <= weld_tol and k * d <= cap[p]:
+            welded[p] = 1
+        s = k
+        if welded[p] == 0 and k * d > cap[p]:
+            s = cap[p] / d
+        energy += 0.5 * k * d * d
+        fx = s * dx
+        fy = s * dy
+        fz = s * dz
+        for t in range(idx.shape[1]):
+            q = idx[a, t]
+            if q < 0:
+                break
+            f[q, 0] += w[a, t] * fx
+            f[q, 1] += w[a, t] * fy
+            f[q, 2] += w[a, t] * fz
+        for t in range(idx.shape[1]):
+            q = idx[b, t]
+            if q < 0:
+                break
+            f[q, 0] -= w[b, t] * fx
+            f[q, 1] -= w[b, t] * fy
+            f[q, 2] -= w[b, t] * fz
+    for c in range(chain_a.shape[0]):
+        a = chain_a[c]
+        b = chain_b[c]
+        dx = xe[b, 0] - xe[a, 0]
+        dy = xe[b, 1] - xe[a, 1]
+        dz = xe[b, 2] - xe[a, 2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if d < 1e-12:
+            continue
+        s = k_chain[c] * (d - chain_rest[c]) / d
+        energy += 0.5 * k_chain[c] * (d - chain_rest[c]) ** 2
+        for t in range(idx.shape[1]):
+            q = idx[a, t]
+            if q < 0:
+                break
+            f[q, 0] += w[a, t] * s * dx
+            f[q, 1] += w[a, t] * s * dy
+            f[q, 2] += w[a, t] * s * dz
+        for t in range(idx.shape[1]):
+            q = idx[b, t]
+            if q < 0:
+                break
+            f[q, 0] -= w[b, t] * s * dx
+            f[q, 1] -= w[b, t] * s * dy
+            f[q, 2] -= w[b, t] * s * dz
+    n = pair_a.shape[0]
+    return gmax, (gsum / n if n > 0 else 0.0), energy
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2):
+    """V += h (F/m + g - c V); r += h V  for every live particle (inv_mass > 0).
+
+    The paper's damping C v is a mass-proportional rate: C = c m. speed2 (N,) is scratch;
+    returns the max speed (for the guard and the equilibrium test).
+    """
+    n = x.shape[0]
+    for p in prange(n):
+        im = inv_mass[p]
+        speed2[p] = 0.0
+        if im == 0.0:
+            continue
+        for c in range(3):
+            g = gx if c == 0 else (gy if c == 1 else gz)
+            vc = v[p, c] + h * (f[p, c] * im + g - damping * v[p, c])
+            v[p, c] = vc
+            x[p, c] += h * vc
+        speed2[p] = v[p, 0] ** 2 + v[p, 1] ** 2 + v[p, 2] ** 2
+    return math.sqrt(speed2.max())
+
+
+@njit(cache=True, nogil=True)
+def all_finite(x, v):
+    for p in range(x.shape[0]):
+        for c in range(3):
+            if not (math.isfinite(x[p, c]) and math.isfinite(v[p, c])):
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _link(x, i, j, i2, j2, k, l0, F, pi, pj):
+    """Force on (i, j) from the spring to (i2, j2), stored at F[pi, pj]; returns its energy."""
+    dx = x[i2, j2, 0] - x[i, j, 0]
+    dy = x[i2, j2, 1] - x[i, j, 1]
+    dz = x[i2, j2, 2] - x[i, j, 2]
+    l = math.sqrt(dx * dx + dy * dy + dz * dz) + 1e-30
+    d = l - l0
+    s = k * d / l
+    F[pi, pj, 0] = s * dx
+    F[pi, pj, 1] = s * dy
+    F[pi, pj, 2] = s * dz
+    return 0.5 * k * d * d
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def grid_forces_2pass(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, drag, f, energy, buf):
+    """Same forces as grid_forces, each link evaluated ONCE.
+
+    Pass 1 (rows in parallel) stores every link's force on its lower/left end, and every bending
+    stencil's k_b * (second difference), in buf (6, H + 2, W + 2, 3) padded by one node (zero at the
+    border, and zero for absent links because their k is 0). Pass 2 gathers them per node.
+    """
+    H, W = rest.shape
+    FX, FY, F1, F2, LX, LY = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5]
+    for i0 in prange(H):
+        i = np.int64(i0)
+        e = 0.0
+        for j in range(W - 1):
+            if kx[i, j] > 0.0:
+                e += _link(x, i, j, i, j + 1, kx[i, j], rest[i, j], FX, i + 1, j + 1)
+        if i + 1 < H:
+            for j in range(W):
+                if ky[i, j] > 0.0:
+                    e += _link(x, i, j, i + 1, j, ky[i, j], rest[i, j], FY, i + 1, j + 1)
+            for j in range(W - 1):
+                if kd1[i, j] > 0.0:
+                    e += _link(x, i, j, i + 1, j + 1, kd1[i, j], rest[i, j] * SQRT2, F1, i + 1, j + 1)
+            for j in range(1, W):
+                if kd2[i, j] > 0.0:
+                    e += _link(x, i, j, i + 1, j - 1, kd2[i, j], rest[i, j] * SQRT2, F2, i + 1, j + 1)
+        for j in range(1, W - 1):
+            k = kbx[i, j]
+            if k > 0.0:
+                for c in range(3):
+                    lc = x[i, j - 1, c] - 2.0 * x[i, j, c] + x[i, j + 1, c]
+                    LX[i + 1, j + 1, c] = k * lc
+                    e += 0.5 * k * lc * lc
+        if 0 < i < H - 1:
+            for j in range(W):
+                k = kby[i, j]
+                if k > 0.0:
+                    for c in range(3):
+                        lc = x[i - 1, j, c] - 2.0 * x[i, j, c] + x[i + 1, j, c]
+                        LY[i + 1, j + 1, c] = k * lc
+                        e += 0.5 * k * lc * lc
+        energy[i] = e
+    for i0 in prange(H):
+        i = np.int64(i0)
+        I = i + 1
+        for j in range(W):
+            if rest[i, j] == 0.0:
+                continue
+            J = j + 1
+            for c in range(3):
+                f[i, j, c] = (FX[I, J, c] - FX[I, J - 1, c] + FY[I, J, c] - FY[I - 1, J, c]
+                              + F1[I, J, c] - F1[I - 1, J - 1, c] + F2[I, J, c] - F2[I - 1, J + 1, c]
+                              + 2.0 * LX[I, J, c] - LX[I, J - 1, c] - LX[I, J + 1, c]
+                              + 2.0 * LY[I, J, c] - LY[I - 1, J, c] - LY[I + 1, J, c])
+            if drag > 0.0:
+                nx, ny, nz, nn = _normal(x, rest, i, j)
+                if nn > 0.0:
+                    vn = v[i, j, 0] * nx + v[i, j, 1] * ny + v[i, j, 2] * nz
+                    s = -drag * area[i, j] * abs(vn) * vn
+                    f[i, j, 0] += s * nx
+                    f[i, j, 1] += s * ny
+                    f[i, j, 2] += s * nz
+    return energy.sum()

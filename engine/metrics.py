@@ -1,0 +1,245 @@
+"""Run metrics: one flat, JSON-serialisable dict per simulation (SI units unless the key says).
+
+Definitions
+- seam_gap_max_mm / seam_gap_mean_mm: |x_bond(n, I) - x_bond(n, II)| over all bonding pairs, at the
+  end of the run (the embedded points xe of the result).
+- seam_length_error_max: per seam, the polyline through the midpoints of its paired bonding
+  particles (in seam order) has length L; the error is |L - l_s| / l_s with l_s = min(l^I, l^II)
+  (METHOD.md section 3); the max over seams.
+- outline_deviation_max_mm / _mean_mm: how far the simulated boundary is from the designed
+  outline, measured in each piece's own fabric. For every embedded outline point e (bonding and
+  hem) and every edge particle t of its piece within 1.5 b of the point's DESIGNED position
+  (on the exact outline, SeamPoints.uv; always at least the nearest edge particle), compare the
+  simulated distance |x_e - x_t| with the designed distance |uv_e - uv_t| in the flat pattern:
+      dev_e = max_t | |x_e - x_t| - |uv_e - uv_t| |.
+  It is 0 when the outline point sits where the pattern puts it relative to the fabric around it
+  (bonding particles at rest reproduce their designed position exactly), and grows with fabric
+  distortion next to the outline and with the staircase: a naive join sews the nearest grid edge
+  particle itself (|x_e - x_t| = 0) instead of the outline point up to about b / sqrt(2) away from
+  it. Max over all points and mean of dev_e; also split by kind (_seam_, _hem_ keys).
+- outline_spacing_error_max_mm: consecutive outline points of a piece (PieceInfo.loop order),
+  | |x_a - x_b| - |uv_a - uv_b| |, max (the outline's own length distortion).
+- penetration_max_mm / penetrating_particles: engine.body.penetration over the live grid
+  particles: deepest point below the body surface (phi < 0), and the count with phi < -tol
+  (penetration_tol_mm, default 0.1 mm). 0 / 0 without a body.
+- strain_p50 / strain_p95 / strain_max: over all structural (warp and weft) links, of the
+  positive part max(eps, 0) of the link strain eps = (l - l0) / l0 (fractions, not %);
+  compression_max: the largest compression, as a positive fraction.
+- energy_final_j: elastic (grid + seams, as the step kernels count it) + kinetic energy at the end.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from typing import Any, Optional
+
+import numpy as np
+import shapely
+
+from . import tension
+
+TIE_RADIUS = 1.5  # cells: the reference edge particles of an outline point (as the ties, METHOD.md 3)
+PENETRATION_TOL_M = 1e-4
+
+_PAIRS: dict[int, tuple["weakref.ref", tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+
+
+def outline_reference_pairs(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(point e, grid particle t, designed distance |uv_e - uv_t|) for the outline deviation.
+
+    t runs over the edge particles of e's piece within 1.5 b of e's designed position, and always
+    includes the nearest one. Static per model (cached).
+    """
+    key = id(model)
+    hit = _PAIRS.get(key)
+    if hit is not None and hit[0]() is model:
+        return hit[1]
+    pts = model.pts
+    uv = model.uv.reshape(-1, 2)
+    edge = (model.is_edge & (model.mass > 0)).reshape(-1)
+    pid = model.piece_id.reshape(-1)
+    E, T = [], []
+    for p, info in enumerate(model.pieces):
+        sel = np.nonzero(pts.piece == p)[0]
+        cand = np.nonzero(edge & (pid == p))[0]
+        if not len(sel) or not len(cand):
+            continue
+        tree = shapely.STRtree(shapely.points(uv[cand]))
+        q = shapely.points(pts.uv[sel])
+        a, c = tree.query(q, predicate="dwithin", distance=TIE_RADIUS * info.grid.cell * (1 + 1e-9))
+        (na, nc) = tree.query_nearest(q, all_matches=False)
+        e = np.concatenate([sel[a], sel[na]])
+        t = np.concatenate([cand[c], cand[nc]])
+        pair = np.unique(np.stack([e, t], axis=1), axis=0)
+        E.append(pair[:, 0])
+        T.append(pair[:, 1])
+    e = np.concatenate(E) if E else np.zeros(0, np.int64)
+    t = np.concatenate(T) if T else np.zeros(0, np.int64)
+    d0 = np.linalg.norm(pts.uv[e] - uv[t], axis=1) if len(e) else np.zeros(0)
+    out = (e.astype(np.int64), t.astype(np.int64), d0)
+    try:
+        _PAIRS[key] = (weakref.ref(model, lambda _r, k=key: _PAIRS.pop(k, None)), out)
+    except TypeError:
+        pass
+    return out
+
+
+def outline_deviation(model, x: np.ndarray, xe: np.ndarray) -> np.ndarray:
+    """dev_e (metres) of every embedded outline point (see module docstring); (k,)."""
+    k = len(model.pts.uv)
+    e, t, d0 = outline_reference_pairs(model)
+    dev = np.zeros(k)
+    if len(e):
+        x = np.asarray(x).reshape(-1, 3)
+        d = np.linalg.norm(np.asarray(xe)[e] - x[t], axis=1)
+        np.maximum.at(dev, e, np.abs(d - d0))
+    return dev
+
+
+def outline_spacing_error(model, xe: np.ndarray) -> np.ndarray:
+    """| |x_a - x_b| - |uv_a - uv_b| | over consecutive outline points of every piece (metres)."""
+    out = []
+    for info in model.pieces:
+        loop = np.asarray(info.loop, dtype=np.int64)
+        if len(loop) < 2:
+            continue
+        nxt = np.roll(loop, -1)
+        d = np.linalg.norm(xe[loop] - xe[nxt], axis=1)
+        d0 = np.linalg.norm(model.pts.uv[loop] - model.pts.uv[nxt], axis=1)
+        out.append(np.abs(d - d0))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def seam_gaps(model, xe: np.ndarray) -> np.ndarray:
+    pts = model.pts
+    if not len(pts.pair_a):
+        return np.zeros(0)
+    return np.linalg.norm(xe[pts.pair_a] - xe[pts.pair_b], axis=1)
+
+
+def seam_length_errors(model, xe: np.ndarray) -> np.ndarray:
+    """Per seam |L_mid - l_s| / l_s (see module docstring)."""
+    pts = model.pts
+    S = len(model.seam_names)
+    err = np.zeros(S)
+    for s in range(S):
+        sel = np.nonzero(pts.pair_seam == s)[0]
+        if len(sel) < 2:
+            continue
+        a, b = pts.pair_a[sel], pts.pair_b[sel]
+        o = np.argsort(pts.order[a], kind="stable")
+        mid = 0.5 * (xe[a[o]] + xe[b[o]])
+        L = float(np.linalg.norm(np.diff(mid, axis=0), axis=1).sum())
+        ls = float(pts.seam_ls[s])
+        err[s] = abs(L - ls) / ls if ls > 0 else 0.0
+    return err
+
+
+def _clean(v: Any) -> Any:
+    """Plain JSON types; non-finite floats become None."""
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    if isinstance(v, np.ndarray):
+        return _clean(v.tolist())
+    if v is None or isinstance(v, str):
+        return v
+    return str(v)
+
+
+def _max(a: np.ndarray) -> float:
+    return float(a.max()) if len(a) else 0.0
+
+
+def _mean(a: np.ndarray) -> float:
+    return float(a.mean()) if len(a) else 0.0
+
+
+def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
+                    compile_s: Optional[float] = None, penetration_tol: float = PENETRATION_TOL_M) -> dict:
+    """Metrics of a finished run (engine.simulate.SimResult or anything with x, xe and the same
+    attribute names; missing run attributes count as 0 / empty). body: engine.body.Body or None.
+    wall_s defaults to result.wall_s; compile_s (numba compile time, if the caller measured it)
+    to 0."""
+    N = model.H * model.W
+    x = np.ascontiguousarray(np.asarray(result.x, dtype=np.float64).reshape(N, 3))
+    xe = np.asarray(result.xe, dtype=np.float64).reshape(-1, 3)
+    live = model.mass.reshape(-1) > 0
+    pts = model.pts
+    lc = model.link_count()
+    gaps = seam_gaps(model, xe)
+    dev = outline_deviation(model, x, xe)
+    bond = pts.seam >= 0
+    sp = outline_spacing_error(model, xe)
+    eps = tension.link_strains(model, x).structural()
+    pos = np.maximum(eps, 0.0)
+    pen_max, pen_n = 0.0, 0
+    if body is not None:
+        from .body import penetration
+        xl = np.ascontiguousarray(x[live])
+        if len(xl):
+            pen_max, pen_n = penetration(xl, body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing,
+                                         float(penetration_tol))
+    e_el = float(getattr(result, "energy_elastic", 0.0) or 0.0)
+    e_k = float(getattr(result, "energy_kinetic", 0.0) or 0.0)
+    m = {
+        "particles": int(model.n_particles),
+        "links": int(lc["total"]),
+        "link_counts": {k: int(v) for k, v in lc.items()},
+        "seams": len(model.seam_names),
+        "bonding_particles": int(bond.sum()),
+        "hem_points": int((~bond).sum()),
+        "join": model.join,
+        "steps": int(getattr(result, "steps", 0) or 0),
+        "dt": float(getattr(result, "dt", 0.0) or 0.0),
+        "sim_time_s": float(getattr(result, "sim_time", 0.0) or 0.0),
+        "wall_s": float(wall_s if wall_s is not None else (getattr(result, "wall_s", 0.0) or 0.0)),
+        "compile_s": float(compile_s or 0.0),
+        "converged": bool(getattr(result, "converged", False)),
+        "stop_reason": str(getattr(result, "stop_reason", "") or ""),
+        "seam_gap_max_mm": _max(gaps) * 1e3,
+        "seam_gap_mean_mm": _mean(gaps) * 1e3,
+        "seam_length_error_max": _max(seam_length_errors(model, xe)),
+        "outline_deviation_max_mm": _max(dev) * 1e3,
+        "outline_deviation_mean_mm": _mean(dev) * 1e3,
+        "outline_deviation_seam_max_mm": _max(dev[bond]) * 1e3,
+        "outline_deviation_hem_max_mm": _max(dev[~bond]) * 1e3,
+        "outline_spacing_error_max_mm": _max(sp) * 1e3,
+        "penetration_max_mm": float(pen_max) * 1e3,
+        "penetrating_particles": int(pen_n),
+        "penetration_tol_mm": float(penetration_tol) * 1e3 if body is not None else None,
+        "strain_p50": float(np.percentile(pos, 50)) if len(pos) else 0.0,
+        "strain_p95": float(np.percentile(pos, 95)) if len(pos) else 0.0,
+        "strain_max": _max(pos),
+        "compression_max": float(max(0.0, -eps.min())) if len(eps) else 0.0,
+        "energy_final_j": e_el + e_k,
+        "energy_elastic_j": e_el,
+        "energy_kinetic_j": e_k,
+        "passes": list(getattr(result, "passes", []) or []),
+        "backoffs": int(getattr(result, "backoffs", 0) or 0),
+    }
+    return _clean(m)
+
+
+def rest_result(model):
+    """A SimResult of the model at rest (x0, embedded points at emb_x0, no steps): for metrics of the
+    initial state and for tests."""
+    from .simulate import SimResult
+
+    N = model.H * model.W
+    x = np.ascontiguousarray(model.x0.reshape(N, 3).copy())
+    xe = np.asarray(model.emb_x0, dtype=np.float64).copy()
+    g = seam_gaps(model, xe)
+    return SimResult(x=x, v=np.zeros_like(x), xe=xe, welded=np.zeros(len(model.pts.pair_a), np.uint8), steps=0,
+                     dt=0.0, sim_time=0.0, wall_s=0.0, converged=False, stop_reason="rest", backoffs=0,
+                     seam_gap_max=_max(g), seam_gap_mean=_mean(g), energy_elastic=0.0, energy_kinetic=0.0,
+                     passes=[])

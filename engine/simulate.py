@@ -1,0 +1,369 @@
+"""Sew and drape: the staged leapfrog run from a Model to a settled garment.
+
+Stages (as real garment simulators do): SEW with gravity off and heavy damping while the seams
+close under a ramped, capped pull; once every bonding pair has closed to `weld_tol` it is welded;
+then DRAPE under full gravity until static equilibrium (max particle speed < eq_speed for eq_time
+of simulated time) or the time cap. The result says which stop happened.
+
+Step size: Gershgorin bound on the stiffness of every particle (grid links, bending stencil,
+seam springs through the embedding weights), h = safety * 2 / sqrt(max_i lambda_i / m_i);
+Gershgorin over-estimates the largest eigenvalue, so safety = 0.9 keeps a real margin.
+
+Guard: every chunk of steps checks for non-finite values and runaway speed (> max_speed); a bad
+chunk is thrown away, the run resumes from the last good state with h halved (a back-off), at most
+`max_backoffs` times; then it fails with SimulationError. Nothing non-finite is ever returned.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+from numba import njit
+
+from . import kernels
+from .model import Model
+
+G = 9.81
+
+
+class SimulationError(RuntimeError):
+    pass
+
+
+class Cancelled(RuntimeError):
+    pass
+
+
+@dataclass
+class SimOptions:
+    dt: Optional[float] = None  # None: automatic (CFL-type bound)
+    safety: float = 0.9
+    gravity: float = G
+    free_space_gravity: bool = False  # with no body there is nothing to hang on: drape without gravity
+    sew_gravity: float = 0.0  # fraction of gravity while sewing
+    sew_damping: float = 6.0  # 1/s, mass-proportional (the paper's C = c m)
+    drape_damping: float = 2.0  # 1/s
+    air_drag: bool = True
+    self_collision: bool = True
+    sew_time_max: float = 3.0  # s of simulated time
+    drape_time_max: float = 6.0
+    drape_time_min: float = 0.3
+    ramp_time: float = 0.15  # s to ramp the seam pull and the chain rest length
+    close_speed: float = 0.5  # m/s: the seam pull cap drives a piece at about this speed
+    cap_doubling_time: float = 0.1  # s: the cap doubles this often while sewing (see simulate)
+    seam_strain_cap: float = 0.1  # and never strains the fabric by more than this
+    weld_tol: float = 1e-3  # m
+    weld_factor: float = 2.0  # weld stiffness / stiffest structural spring of the two pieces
+    chain_factor: float = 1.0  # chain stiffness / stiffest structural spring
+    skin: float = 0.004  # m, collision offset from the body surface
+    friction: Optional[float] = None  # None: the fabric's
+    sew_friction: float = 0.0  # pieces slide freely over the body while sewing
+    eq_speed: float = 0.01  # m/s
+    eq_time: float = 0.2  # s
+    chunk: int = 64  # steps between checks
+    max_speed: float = 50.0  # m/s: beyond this the run is unstable
+    max_backoffs: int = 4
+    wall_cap_s: Optional[float] = None
+
+
+@dataclass
+class Progress:
+    stage: str
+    t: float
+    steps: int
+    steps_per_s: float
+    seam_gap_max_mm: float
+    max_speed: float
+    fraction: float
+    x: np.ndarray  # (N, 3) current positions (a view: copy if kept)
+
+
+@dataclass
+class SimResult:
+    x: np.ndarray  # (H*W, 3)
+    v: np.ndarray
+    xe: np.ndarray  # embedded points (bonding + hem)
+    welded: np.ndarray
+    steps: int
+    dt: float
+    sim_time: float
+    wall_s: float
+    converged: bool
+    stop_reason: str
+    backoffs: int
+    seam_gap_max: float
+    seam_gap_mean: float
+    energy_elastic: float
+    energy_kinetic: float
+    passes: list[str]
+    history: dict[str, list[float]] = field(default_factory=dict)
+
+
+@dataclass
+class SeamArrays:
+    pair_a: np.ndarray
+    pair_b: np.ndarray
+    k_pair: np.ndarray
+    cap: np.ndarray  # initial (post-ramp) cap per pair, N: drives a piece at about close_speed
+    cap_max: np.ndarray  # the cap never exceeds this: the fabric strained by seam_strain_cap
+    chain_a: np.ndarray
+    chain_b: np.ndarray
+    chain_r0: np.ndarray  # initial rest (the side's own R^p)
+    chain_r1: np.ndarray  # final rest R_s
+    k_chain: np.ndarray
+
+
+def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
+    pts = model.pts
+    S = len(model.seam_names)
+    kmax = np.array([max(p.lattice.kx, p.lattice.ky) for p in model.pieces])
+    emin = np.array([min(p.lattice.tensile()) for p in model.pieces])
+    pmass = np.array([p.mass for p in model.pieces])
+    k_seam = np.zeros(S)
+    cap_seam = np.zeros(S)
+    capmax_seam = np.zeros(S)
+    for s, (a, b) in enumerate(model.seam_pieces):
+        k_seam[s] = opt.weld_factor * max(kmax[a], kmax[b])
+        n = pts.seam_n[s]
+        cap_speed = opt.sew_damping * opt.close_speed * min(pmass[a], pmass[b]) / n
+        cap_strain = opt.seam_strain_cap * min(emin[a], emin[b]) * pts.seam_Rs[s]
+        cap_seam[s] = min(cap_speed, cap_strain)
+        capmax_seam[s] = cap_strain
+    ca, cb, r0, r1, kc = [], [], [], [], []
+    for s in range(S):
+        for side in (0, 1):
+            sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
+            sel = sel[np.argsort(pts.order[sel])]
+            ca.append(sel[:-1])
+            cb.append(sel[1:])
+            r0.append(np.full(len(sel) - 1, pts.seam_R[s, side]))
+            r1.append(np.full(len(sel) - 1, pts.seam_Rs[s]))
+            kc.append(np.full(len(sel) - 1, opt.chain_factor * max(kmax[model.seam_pieces[s][side]], 1e-9)))
+    cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
+    return SeamArrays(pair_a=pts.pair_a.astype(np.int64), pair_b=pts.pair_b.astype(np.int64),
+                      k_pair=k_seam[pts.pair_seam], cap=cap_seam[pts.pair_seam], cap_max=capmax_seam[pts.pair_seam],
+                      chain_a=cat(ca, np.int64), chain_b=cat(cb, np.int64), chain_r0=cat(r0, np.float64),
+                      chain_r1=cat(r1, np.float64), k_chain=cat(kc, np.float64))
+
+
+def stiffness_bound(model: Model, sa: SeamArrays) -> np.ndarray:
+    """Gershgorin row sums of the stiffness matrix per particle (N/m), flat (H*W,)."""
+    H, W = model.H, model.W
+    lam = np.zeros((H, W))
+    for k, di, dj in ((model.kx, 0, 1), (model.ky, 1, 0), (model.kd1, 1, 1), (model.kd2, 1, -1)):
+        lam += 2 * k
+        sh = np.zeros((H, W))  # the link's other end
+        src = k[max(0, -di):H - max(0, di), max(0, -dj):W - max(0, dj)]
+        sh[max(0, di):H - max(0, -di) if di < 0 else H, max(0, dj):(W - max(0, -dj)) if dj < 0 else W][...] = 0
+        tgt = np.zeros((H, W))
+        tgt[di:, max(dj, 0):W + min(dj, 0)] = k[:H - di, max(-dj, 0):W - max(dj, 0)]
+        lam += 2 * tgt
+    for kb, di, dj in ((model.kbx, 0, 1), (model.kby, 1, 0)):
+        # node j gets |a| row sums: centre 2*4, each neighbour 1*4
+        lam += 8 * kb
+        lam[di:, dj:] += 4 * kb[:H - di, :W - dj]
+        lam[:H - di, :W - dj] += 4 * kb[di:, dj:]
+    lam = lam.reshape(-1)
+    idx, w = model.emb.idx, model.emb.w
+    absw = np.abs(w).sum(axis=1)
+    for a, b, k in ((sa.pair_a, sa.pair_b, sa.k_pair), (sa.chain_a, sa.chain_b, sa.k_chain)):
+        for e, other in ((a, b), (b, a)):
+            rows = idx[e]
+            contrib = k[:, None] * np.abs(w[e]) * (absw[e] + absw[other])[:, None]
+            np.add.at(lam, rows[rows >= 0], contrib[rows >= 0])
+    return lam
+
+
+def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
+    lam = stiffness_bound(model, sa)
+    m = model.mass.reshape(-1)
+    live = m > 0
+    omega2 = (lam[live] / m[live]).max()
+    return float(safety * 2.0 / math.sqrt(omega2))
+
+
+@njit(cache=True, nogil=True)
+def run_chunk(n, x, v, f, x3, v3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, area, drag,
+              emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
+              chain_a, chain_b, chain_rest, k_chain, gy, damping, h, buf,
+              has_body, sdf, origin, inv_h, skin, mu_s, mu_k, contact, e_rows, speed2):
+    """n leapfrog steps; returns (max speed, max gap, mean gap, elastic energy, finite)."""
+    vmax = 0.0
+    gmax = 0.0
+    gmean = 0.0
+    e_el = 0.0
+    for _ in range(n):
+        e_el = kernels.grid_forces_2pass(x3, v3, rest, kx, ky, kd1, kd2, kbx, kby, area, drag, f3, e_rows, buf)
+        if pair_a.shape[0] > 0:
+            gmax, gmean, es = kernels.seam_forces(x, emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol,
+                                                  welded, chain_a, chain_b, chain_rest, k_chain, f)
+            e_el += es
+        vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2)
+        if has_body:
+            kernels_collide(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact)
+        if not (vmax < 1e30):
+            return vmax, gmax, gmean, e_el, False
+    return vmax, gmax, gmean, e_el, kernels.all_finite(x, v)
+
+
+from .body import collide_body as kernels_collide  # noqa: E402
+
+
+def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
+             progress: Optional[Callable[[Progress], None]] = None,
+             should_stop: Optional[Callable[[], bool]] = None,
+             progress_every_s: float = 1 / 30) -> SimResult:
+    """Run SEW then DRAPE on the model (free space when body is None)."""
+    opt = opt or SimOptions()
+    sa = seam_arrays(model, opt)
+    h = opt.dt if opt.dt else auto_dt(model, sa, opt.safety)
+    N = model.H * model.W
+    x = np.ascontiguousarray(model.x0.reshape(N, 3).copy())
+    v = np.zeros((N, 3))
+    f = np.zeros((N, 3))
+    x3, v3, f3 = x.reshape(model.H, model.W, 3), v.reshape(model.H, model.W, 3), f.reshape(model.H, model.W, 3)
+    inv_mass = model.inv_mass.reshape(N)
+    xe = np.zeros((len(model.pts.uv), 3))
+    welded = np.zeros(len(sa.pair_a), np.uint8)
+    chain_rest = sa.chain_r0.copy()
+    cap = np.zeros_like(sa.cap)
+    e_rows = np.zeros(model.H)
+    buf = np.zeros((6, model.H + 2, model.W + 2, 3))
+    speed2 = np.zeros(N)
+    contact = np.zeros(N, np.uint8)
+    drag = 0.5 * kernels.RHO_AIR * kernels.CD_PLATE if opt.air_drag else 0.0
+    if body is not None:
+        sdf, origin, inv_h = body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing
+    else:
+        sdf, origin, inv_h = np.ones((2, 2, 2), np.float32), np.zeros(3), 1.0
+    fabric_mu = float(np.median(model.friction[model.mass > 0])) if opt.friction is None else opt.friction
+    passes = ["stretch", "shear"]
+    if (model.kbx > 0).any() or (model.kby > 0).any():
+        passes.append("bending")
+    if drag > 0:
+        passes.append("air_drag")
+    passes.append("damping")
+    if body is not None or opt.free_space_gravity or opt.sew_gravity > 0:
+        passes.append("gravity")
+    if len(sa.pair_a):
+        passes.append("seams")
+    if body is not None:
+        passes.append("body_collision")
+    has_seams = len(sa.pair_a) > 0
+    stage = "sew" if has_seams else "drape"
+    t_stage = 0.0
+    t_sew = 0.0
+    t = 0.0
+    steps = 0
+    backoffs = 0
+    calm = 0.0
+    converged = False
+    stop_reason = ""
+    t_wall0 = time.perf_counter()
+    last_report = -1.0
+    hist: dict[str, list[float]] = {"t": [], "gap_max": [], "vmax": [], "energy": []}
+    good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps)
+    vmax = gmax = gmean = e_el = 0.0
+    while True:
+        if should_stop is not None and should_stop():
+            raise Cancelled("cancelled")
+        if opt.wall_cap_s is not None and time.perf_counter() - t_wall0 > opt.wall_cap_s:
+            raise SimulationError(f"wall-time cap of {opt.wall_cap_s:g} s reached at t = {t:.3f} s "
+                                  f"({stage} stage, seam gap {gmax * 1e3:.2f} mm)")
+        ramp = min(1.0, t_stage / opt.ramp_time) if stage == "sew" else 1.0
+        # the pull starts gentle (speed cap, ramped in) and doubles every cap_doubling_time while
+        # seams stay open (easing: the long side must be compressed), up to the strain cap
+        grow = 2.0 ** (t_stage / opt.cap_doubling_time) if stage == "sew" else 2.0 ** (t_sew / opt.cap_doubling_time)
+        cap[:] = np.minimum(sa.cap * ramp * grow, sa.cap_max)
+        chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ramp
+        sewing = stage == "sew"
+        g_drape = 1.0 if (body is not None or opt.free_space_gravity) else 0.0
+        gy = -opt.gravity * (opt.sew_gravity if sewing else g_drape)
+        damping = opt.sew_damping if sewing else opt.drape_damping
+        mu = opt.sew_friction if sewing else fabric_mu
+        n = opt.chunk
+        vmax, gmax, gmean, e_el, finite = run_chunk(
+            n, x, v, f, x3, v3, f3, inv_mass, model.rest, model.kx, model.ky, model.kd1, model.kd2,
+            model.kbx, model.kby, model.area, drag, model.emb.idx, model.emb.w, xe, sa.pair_a, sa.pair_b,
+            sa.k_pair, cap, opt.weld_tol, welded, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain, gy, damping, h, buf,
+            body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, e_rows, speed2)
+        if not finite or vmax > opt.max_speed:
+            backoffs += 1
+            if backoffs > opt.max_backoffs:
+                raise SimulationError(f"unstable: {'non-finite values' if not finite else f'speed {vmax:.3g} m/s'} "
+                                      f"at t = {t:.4f} s after {opt.max_backoffs} back-offs (h = {h:.3g} s)")
+            x[:], v[:], welded[:] = good[0], good[1], good[2]
+            t, t_stage, stage, steps = good[3], good[4], good[5], good[6]
+            h *= 0.5
+            continue
+        steps += n
+        t += n * h
+        t_stage += n * h
+        good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps)
+        if sewing:
+            if (welded.all() and t_stage >= opt.ramp_time) or t_stage >= opt.sew_time_max:
+                stage, t_sew, t_stage, calm = "drape", t_stage, 0.0, 0.0
+        else:
+            calm = calm + n * h if vmax < opt.eq_speed else 0.0
+            if calm >= opt.eq_time and t_stage >= opt.drape_time_min:
+                converged = bool(welded.all()) or not has_seams
+                stop_reason = "equilibrium" if converged else "equilibrium with open seams"
+                break
+            if t_stage >= opt.drape_time_max:
+                stop_reason = "time cap"
+                break
+        wall = time.perf_counter() - t_wall0
+        if steps % (opt.chunk * 8) == 0:
+            hist["t"].append(t)
+            hist["gap_max"].append(gmax)
+            hist["vmax"].append(vmax)
+            hist["energy"].append(e_el)
+        if progress is not None and wall - last_report >= progress_every_s:
+            last_report = wall
+            frac = (min(t_stage / opt.sew_time_max, 1.0) * 0.3 if sewing else
+                    0.3 + 0.7 * min(t_stage / opt.drape_time_max, 1.0))
+            progress(Progress(stage=stage, t=t, steps=steps, steps_per_s=steps / max(wall, 1e-9),
+                              seam_gap_max_mm=gmax * 1e3, max_speed=vmax, fraction=frac, x=x))
+    kernels.embedded_positions(x, model.emb.idx, model.emb.w, xe)
+    m = model.mass.reshape(-1)
+    ke = float(0.5 * (m[:, None] * v * v).sum())
+    return SimResult(x=x, v=v, xe=xe, welded=welded, steps=steps, dt=h, sim_time=t,
+                     wall_s=time.perf_counter() - t_wall0, converged=converged, stop_reason=stop_reason,
+                     backoffs=backoffs, seam_gap_max=gmax, seam_gap_mean=gmean, energy_elastic=e_el,
+                     energy_kinetic=ke, passes=passes, history=hist)
+
+
+_WARM = {"done": False}
+
+WARM_PATTERN = {
+    "units": "cm", "cell_size": 2.0,
+    "pieces": [{"name": "a", "outline": [[0, 0], [6, 0], [6, 6], [0, 6]]},
+               {"name": "b", "outline": [[0, 0], [6, 0], [6, 6], [0, 6]],
+                "placement": {"translation": [0, 0, 2]}}],
+    "seams": [{"a": {"piece": "a", "from": 0, "to": 1, "dir": "+"},
+               "b": {"piece": "b", "from": 0, "to": 1, "dir": "+"}}],
+}
+
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) every step kernel on a tiny scene; returns seconds.
+
+    Called once per process before the first run so the run's wall time excludes compilation
+    and the metrics can report it separately (compile_s).
+    """
+    if _WARM["done"]:
+        return 0.0
+    from .body import Body
+    from .model import build_model
+    from .pattern import load_pattern
+    t0 = time.perf_counter()
+    model = build_model(load_pattern(WARM_PATTERN))
+    tiny = Body(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), np.int32), content_hash="", name="warm-up",
+                sdf=np.ones((4, 4, 4), np.float32), origin=np.full(3, -10.0), spacing=1.0)
+    simulate(model, tiny, SimOptions(sew_time_max=1e-4, drape_time_max=1e-4, drape_time_min=0.0, chunk=2))
+    _WARM["done"] = True
+    return time.perf_counter() - t0

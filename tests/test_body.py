@@ -1,0 +1,394 @@
+"""engine.body: mesh loading, signed distance field, cache and the collision kernels.
+
+One SDF build of the default mannequin (~3-4 s on 2 cores) is shared by the module; everything
+else uses a small icosphere, whose exact distance is known analytically.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from engine import body as B
+
+R = 0.1  # icosphere radius, m
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory):
+    """A private SDF cache for the whole module (SEAMSIM_CACHE_DIR), never the user's."""
+    d = tmp_path_factory.mktemp("sdf_cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("SEAMSIM_CACHE_DIR", str(d))
+        yield d
+
+
+@pytest.fixture(scope="module")
+def default_body(cache_dir):
+    t0 = time.perf_counter()
+    body = B.load_body("default")
+    return body, time.perf_counter() - t0
+
+
+@pytest.fixture(scope="module")
+def sphere_path(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("meshes") / "sphere.ply"
+    trimesh.creation.icosphere(subdivisions=4, radius=R).export(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def sphere(cache_dir, sphere_path):
+    return B.load_body(sphere_path)
+
+
+def _sphere_polyhedral_gap() -> float:
+    """How far the icosphere's faces sit inside the true sphere (the deepest face centre)."""
+    m = trimesh.creation.icosphere(subdivisions=4, radius=R)
+    return float(R - np.linalg.norm(m.triangles_center, axis=1).min())
+
+
+def _near_surface_points(body, rng, n, offset):
+    """Points on the mesh moved by up to +-offset along the face normal."""
+    mesh = trimesh.Trimesh(body.vertices, body.faces, process=False)
+    pts, fi = trimesh.sample.sample_surface(mesh, n, seed=int(rng.integers(1 << 31)))
+    return pts + mesh.face_normals[fi] * rng.uniform(-offset, offset, size=(n, 1))
+
+
+def _shell_points(rng, n, r_lo, r_hi):
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return d * rng.uniform(r_lo, r_hi, size=(n, 1))
+
+
+# ---------------------------------------------------------------------------------------------
+# SDF values
+
+
+def test_sphere_sdf_sign_and_value(sphere):
+    body = sphere
+    assert body.name == "sphere" and body.watertight
+    assert body.sdf.dtype == np.float32 and body.faces.dtype == np.int32
+    assert body.origin.shape == (3,) and body.spacing == pytest.approx(B.SPACING)
+    # grid covers bbox + >= 5 cm margin
+    assert np.all(body.origin <= body.vertices.min(0) - 0.05)
+    assert np.all(body.grid_max >= body.vertices.max(0) + 0.05)
+
+    rng = np.random.default_rng(0)
+    # exact band: every node of the cell is exact while |d| < BAND - sqrt(3) h (2.1 cm)
+    p = _shell_points(rng, 20_000, R - 0.02, R + 0.02)
+    phi, grad = body.sample(p)
+    r = np.linalg.norm(p, axis=1)
+    exact = r - R
+    # bound: the polyhedron lies up to `gap` inside the sphere (+0.26 mm for subdivisions=4),
+    # trilinear error on a smooth sphere ~ h^2 / (8 R) ~ 0.03 mm, float32 storage ~ 1e-8 m.
+    gap = _sphere_polyhedral_gap()
+    err = phi - exact
+    # the polyhedron is inside the sphere, so its distance is larger outside, smaller inside
+    assert np.all(err >= -1e-4) and np.all(err <= gap + 1e-4), (err.min(), err.max(), gap)
+    assert np.abs(err).max() < 1e-3
+    far = np.abs(exact) > gap + 2e-4
+    assert np.all(np.sign(phi[far]) == np.sign(exact[far]))
+    # gradient = radial direction
+    cos = np.sum(grad * p / r[:, None], axis=1)
+    assert cos.min() > 0.99
+
+    # deep inside and far outside (beyond the exact band) keep the right sign and rough value
+    phi_c, _ = body.sample(np.zeros((1, 3)))
+    assert phi_c[0] == pytest.approx(-R, abs=0.02)
+    p_out = _shell_points(rng, 2000, R + 0.04, R + 0.07)
+    phi_o, _ = body.sample(p_out)
+    assert np.all(phi_o >= B.BAND - 2e-3)
+
+
+def test_sample_outside_grid_is_positive_and_points_outward(sphere):
+    p = np.array([[5.0, 0.0, 0.0], [0.0, -3.0, 0.0], [1.0, 1.0, 1.0]])
+    phi, grad = sphere.sample(p)
+    assert np.all(phi > np.linalg.norm(p, axis=1) - R - 0.2)
+    assert np.all(phi >= np.linalg.norm(p, axis=1) - R - 1e-9 - 0.1)
+    assert np.all(np.sum(grad * p, axis=1) > 0)
+    assert np.allclose(np.linalg.norm(grad, axis=1), 1.0)
+
+
+def test_nan_positions_do_not_crash(sphere):
+    x = np.array([[np.nan, 0.0, 0.0], [0.0, np.inf, 0.0], [-np.inf, np.nan, 1.0]])
+    v = np.zeros_like(x)
+    phi, _ = sphere.sample(x)  # no out-of-bounds read; values are meaningless but defined
+    assert phi.shape == (3,)
+    _collide(sphere, x, v)
+    B.penetration(x, sphere.sdf, sphere.origin, sphere.inv_h, 1e-4)
+
+
+def test_default_body_matches_exact_distance(default_body):
+    import igl
+
+    body, _ = default_body
+    assert body.name == "default" and body.watertight
+    assert len(body.faces) == 26_756
+    assert body.vertices.max(0)[1] - body.vertices.min(0)[1] == pytest.approx(1.666, abs=0.01)
+    assert len(body.content_hash) == 64
+
+    rng = np.random.default_rng(1)
+    V, F = body.vertices, body.faces.astype(np.int64)
+    st = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
+    # near the surface: random surface points pushed up to 2 cm along the normal (both sides)
+    p = _near_surface_points(body, rng, 20_000, 0.02)
+    exact = igl.signed_distance(p, V, F, st)[0]
+    phi, _ = body.sample(p)
+    near = np.abs(exact) < 0.02
+    err = np.abs(phi - exact)[near]
+    # documented in engine/body.py (h = 5 mm): mean ~0.07 mm, p99 ~0.5 mm, max ~2-3 mm at creases
+    assert near.sum() > 15_000
+    assert err.mean() < 1.5e-4, err.mean()
+    assert np.percentile(err, 99) < 1e-3
+    assert err.max() < 0.6 * body.spacing
+    # everywhere in the grid: the sign is right wherever |d| exceeds the interpolation error
+    lo, hi = body.origin, body.grid_max
+    q = rng.uniform(lo, hi, size=(20_000, 3))
+    exact_q = igl.signed_distance(q, V, F, st)[0]
+    phi_q, _ = body.sample(q)
+    far = np.abs(exact_q) >= 0.005
+    assert np.all(np.sign(phi_q[far]) == np.sign(exact_q[far]))
+    assert np.all(np.abs(phi_q[far]) >= np.minimum(np.abs(exact_q[far]), B.BAND) - 3e-3)
+
+
+# ---------------------------------------------------------------------------------------------
+# Cache
+
+
+def test_cache_hit_same_array_and_faster(default_body, cache_dir):
+    body, cold_s = default_body
+    assert not body.from_cache
+    assert list(cache_dir.glob("sdf_*.npz"))
+    t0 = time.perf_counter()
+    again = B.load_body("default")
+    warm_s = time.perf_counter() - t0
+    assert again.from_cache
+    assert again.content_hash == body.content_hash
+    assert np.array_equal(again.sdf, body.sdf)
+    assert np.array_equal(again.origin, body.origin) and again.spacing == body.spacing
+    assert warm_s < cold_s / 3, (warm_s, cold_s)
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncate", "flip"])
+def test_corrupt_cache_is_rebuilt(tmp_path, monkeypatch, damage):
+    monkeypatch.setenv("SEAMSIM_CACHE_DIR", str(tmp_path / "cache"))
+    sphere_path = tmp_path / "small.ply"
+    trimesh.creation.icosphere(subdivisions=2, radius=0.05).export(sphere_path)
+    sphere = B.load_body(sphere_path, spacing=0.01)  # coarse: this test is about the file
+    assert not sphere.from_cache
+    files = list((tmp_path / "cache").glob("sdf_*.npz"))
+    assert len(files) == 1 and not list((tmp_path / "cache").glob("*.tmp"))
+    f = files[0]
+    data = bytearray(f.read_bytes())
+    if damage == "garbage":
+        f.write_bytes(b"not a cache file")
+    elif damage == "truncate":
+        f.write_bytes(bytes(data[: len(data) // 2]))
+    else:  # flip bytes inside the array payload: caught by the zip CRC
+        mid = len(data) // 2
+        data[mid:mid + 8] = bytes(b ^ 0xFF for b in data[mid:mid + 8])
+        f.write_bytes(bytes(data))
+    with pytest.warns(UserWarning, match="corrupt SDF cache"):
+        rebuilt = B.load_body(sphere_path, spacing=0.01)
+    assert not rebuilt.from_cache
+    assert np.array_equal(rebuilt.sdf, sphere.sdf)
+    again = B.load_body(sphere_path, spacing=0.01)
+    assert again.from_cache and np.array_equal(again.sdf, sphere.sdf)  # rewritten file is good
+
+
+# ---------------------------------------------------------------------------------------------
+# Collision kernels
+
+
+def _collide(body, x, v, skin=0.002, mu_s=0.5, mu_k=0.3, dt=1e-3, inv_mass=None):
+    n = len(x)
+    im = np.ones(n) if inv_mass is None else inv_mass
+    active = np.zeros(n, dtype=np.uint8)
+    nc = B.collide_body(x, v, im, body.sdf, body.origin, body.inv_h, skin, mu_s, mu_k, dt, active)
+    return nc, active
+
+
+def test_collide_pushes_out_and_cancels_inward_velocity(sphere):
+    rng = np.random.default_rng(2)
+    skin = 0.002
+    x0 = _shell_points(rng, 5000, R - 0.02, R + 0.01)
+    v0 = rng.normal(size=x0.shape)
+    x, v = x0.copy(), v0.copy()
+    im = np.ones(len(x))
+    im[:10] = 0.0  # pinned particles are never touched
+    nc, active = _collide(sphere, x, v, skin=skin, inv_mass=im)
+
+    phi0, _ = sphere.sample(x0)
+    expected = (phi0 < skin) & (im > 0)
+    assert nc == expected.sum() == active.sum()
+    assert np.array_equal(active.astype(bool), expected)
+    assert np.array_equal(x[:10], x0[:10]) and np.array_equal(v[:10], v0[:10])
+
+    phi, n = sphere.sample(x)
+    assert phi[im > 0].min() >= skin - 1e-6  # no particle left below the skin
+    moved = expected
+    assert np.allclose(x[~moved], x0[~moved]) and np.allclose(v[~moved], v0[~moved])
+    vn = np.sum(v * n, axis=1)
+    assert vn[moved].min() >= -1e-9  # inward normal velocity removed
+    # outward normal velocity is kept
+    vn0 = np.sum(v0 * n, axis=1)
+    keep = moved & (vn0 > 0.1)
+    assert np.allclose(vn[keep], vn0[keep], atol=0.05)
+
+    free = im > 0
+    pen_depth, pen_count = B.penetration(x[free], sphere.sdf, sphere.origin, sphere.inv_h, 1e-5)
+    assert pen_count == 0 and pen_depth == 0.0
+    pen_depth, pen_count = B.penetration(x0, sphere.sdf, sphere.origin, sphere.inv_h, 1e-5)
+    assert pen_count == np.sum(phi0 < -1e-5) and pen_depth == pytest.approx(-phi0.min())
+
+
+def test_collide_is_deterministic(sphere):
+    rng = np.random.default_rng(3)
+    x0 = _shell_points(rng, 20_000, R - 0.01, R + 0.005)
+    v0 = rng.normal(size=x0.shape)
+    a = (x0.copy(), v0.copy())
+    b = (x0.copy(), v0.copy())
+    _collide(sphere, *a)
+    _collide(sphere, *b)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    c = (x0.copy(), v0.copy())
+    active = np.zeros(len(x0), dtype=np.uint8)
+    B.collide_body_serial(*c, np.ones(len(x0)), sphere.sdf, sphere.origin, sphere.inv_h,
+                          0.002, 0.5, 0.3, 1e-3, active)
+    assert np.array_equal(a[0], c[0]) and np.array_equal(a[1], c[1])
+
+
+def _tangent_setup(speed_t, speed_n=0.05, depth=1e-4, skin=0.002):
+    """One particle on the +x side, slightly below the skin, moving tangentially (+y) and in."""
+    x = np.array([[R + skin - depth, 0.0, 0.0]])
+    v = np.array([[-speed_n, speed_t, 0.0]])
+    return x, v
+
+
+def test_static_friction_sticks_slow_slide(sphere):
+    x, v = _tangent_setup(speed_t=0.01)
+    # dvn = 0.05 + 1e-4 / 1e-3 = 0.15 -> static limit 0.5 * 0.15 = 0.075 > 0.01
+    nc, _ = _collide(sphere, x, v, mu_s=0.5, mu_k=0.3)
+    assert nc == 1
+    assert np.linalg.norm(v) < 1e-9
+
+
+def test_kinetic_friction_slows_fast_slide(sphere):
+    x, v = _tangent_setup(speed_t=1.0)
+    nc, _ = _collide(sphere, x, v, mu_s=0.5, mu_k=0.3)
+    assert nc == 1
+    phi, n = sphere.sample(x)
+    vt = v[0] - np.dot(v[0], n[0]) * n[0]
+    # |vt| ~ 1 * (1 - 0.3 * 0.15 / 1) = 0.955 (the normal is almost exactly +x)
+    assert 0.9 < np.linalg.norm(vt) < 0.99
+    assert np.dot(v[0], n[0]) >= -1e-12
+
+
+def test_collide_on_default_body_never_leaves_particles_inside(default_body):
+    body, _ = default_body
+    rng = np.random.default_rng(4)
+    x = _near_surface_points(body, rng, 10_000, 0.01)
+    v = rng.normal(size=x.shape)
+    skin = 0.003
+    nc, active = _collide(body, x, v, skin=skin)
+    assert nc > 1000
+    phi, _ = body.sample(x)
+    assert phi.min() > 0.0  # nothing inside, even in creases
+    # in gaps narrower than 2 * skin (between toes and fingers) the skin cannot be reached
+    assert np.mean(phi < skin - 1e-6) < 2e-3
+
+
+def test_penetration_counts(sphere):
+    x = np.array([[0.0, 0.0, R - 0.01], [0.0, 0.0, R - 0.001], [0.0, 0.0, R + 0.01]])
+    depth, count = B.penetration(x, sphere.sdf, sphere.origin, sphere.inv_h, 0.005)
+    assert depth == pytest.approx(0.01, abs=5e-4)
+    assert count == 1
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading and errors
+
+
+def test_none_spec_gives_no_body():
+    assert B.load_body(None) is None
+    assert B.load_body("none") is None
+    assert B.load_body("None") is None
+
+
+def test_missing_file_is_a_clear_error(tmp_path):
+    missing = tmp_path / "nobody.obj"
+    with pytest.raises(ValueError, match="nobody.obj"):
+        B.load_body(missing)
+
+
+@pytest.mark.parametrize("name, content", [("notes.txt", b"hello, not a mesh\n"),
+                                           ("fake.obj", b"this is not an obj\n"),
+                                           ("fake.stl", b"\x00\x01\x02garbage")])
+def test_non_mesh_file_is_a_clear_error(tmp_path, name, content):
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(ValueError, match=name):
+        B.load_body(path)
+
+
+def test_bad_geometry_errors():
+    m = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
+    V = np.array(m.vertices)
+    with pytest.raises(ValueError, match="metres"):
+        B.body_from_arrays(V * 1000.0, m.faces, name="huge")  # millimetres
+    V[0, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        B.body_from_arrays(V, m.faces, name="nan")
+    with pytest.raises(ValueError, match="no triangles"):
+        B.body_from_arrays(np.zeros((0, 3)), np.zeros((0, 3), dtype=int), name="empty")
+
+
+def test_stl_with_split_vertices_is_merged_and_watertight(cache_dir, tmp_path):
+    path = tmp_path / "sphere.stl"
+    trimesh.creation.icosphere(subdivisions=3, radius=0.05).export(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "not watertight" warning
+        body = B.load_body(path)
+    assert body.watertight
+    phi, _ = body.sample(np.array([[0.0, 0.0, 0.06], [0.0, 0.0, 0.04]]))
+    assert phi[0] == pytest.approx(0.01, abs=1e-3) and phi[1] == pytest.approx(-0.01, abs=1e-3)
+
+
+def test_open_mesh_warns_but_builds(cache_dir, tmp_path):
+    m = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    m.update_faces(np.arange(len(m.faces)) != 0)  # punch a one-triangle hole
+    path = tmp_path / "open.ply"
+    m.export(path)
+    with pytest.warns(UserWarning, match="not watertight"):
+        body = B.load_body(path)
+    assert not body.watertight
+    phi, _ = body.sample(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.08]]))
+    assert phi[0] < 0 < phi[1]
+
+
+def test_glb_and_inside_out_meshes(cache_dir, tmp_path):
+    m = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    path = tmp_path / "ball.glb"
+    m.export(path)
+    body = B.load_body(path)
+    assert body.name == "ball" and body.watertight
+    probe = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.07]])
+    phi, _ = body.sample(probe)
+    assert phi[0] < -0.04 and phi[1] == pytest.approx(0.02, abs=1e-3)
+
+    with pytest.warns(UserWarning, match="inside out"):
+        flipped = B.body_from_arrays(m.vertices, m.faces[:, ::-1], name="flipped")
+    phi_f, _ = flipped.sample(probe)
+    assert np.allclose(phi_f, phi, atol=1e-6)
+
+
+def test_bad_spacing_is_rejected():
+    m = trimesh.creation.icosphere(subdivisions=1, radius=0.05)
+    with pytest.raises(ValueError, match="spacing"):
+        B.body_from_arrays(m.vertices, m.faces, spacing=-1.0)

@@ -1,0 +1,115 @@
+"""The step kernels: leapfrog's energy behaviour and order, and the two force kernels agreeing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from engine import kernels
+
+
+def _oscillator(h: float, n: int, damping: float = 0.0, k: float = 10.0, m: float = 1e-3, a: float = 1e-3,
+                half_step_start: bool = False):
+    """One x-link between a pinned node and a free one: a harmonic oscillator, via the real kernels."""
+    H, W = 1, 2
+    b = 0.01
+    rest = np.full((H, W), b)
+    z = np.zeros((H, W))
+    kx = z.copy()
+    kx[0, 0] = k
+    x = np.zeros((H, W, 3))
+    x[0, 1, 0] = b + a
+    v = np.zeros((H, W, 3))
+    w = math.sqrt(k / m)
+    if half_step_start:  # leapfrog's V_0 is the velocity at t = -h/2
+        v[0, 1, 0] = a * w * math.sin(w * h / 2)
+    f = np.zeros((H, W, 3))
+    inv_mass = np.array([0.0, 1.0 / m])
+    e_rows = np.zeros(H)
+    buf = np.zeros((6, H + 2, W + 2, 3))
+    s2 = np.zeros(2)
+    xs, vs, es = np.empty(n), np.empty(n), np.empty(n)
+    xf, vf, ff = x.reshape(-1, 3), v.reshape(-1, 3), f.reshape(-1, 3)
+    for step in range(n):
+        e_el = kernels.grid_forces_2pass(x, v, rest, kx, z, z, z, z, z, z, 0.0, f, e_rows, buf)
+        es[step] = e_el + 0.5 * m * (vf[1] ** 2).sum()  # energy of (r_n, V_n)
+        kernels.leapfrog(xf, vf, ff, inv_mass, 0.0, 0.0, 0.0, damping, h, s2)
+        xs[step] = xf[1, 0] - b
+        vs[step] = vf[1, 0]
+    return xs, vs, es, w
+
+
+def test_undamped_energy_bounded_over_1e5_steps():
+    h = 0.1 / 100.0  # omega = 100 rad/s: h omega = 0.1
+    xs, vs, es, w = _oscillator(h, 100_000)
+    e0 = 0.5 * 10.0 * 1e-6
+    # symplectic: the energy oscillates by O(h omega) but does not drift
+    assert np.abs(es / e0 - 1).max() < 0.1
+    first, last = es[:10_000], es[-10_000:]
+    assert abs(last.mean() - first.mean()) / e0 < 1e-3
+
+
+def test_damped_energy_decays():
+    h = 1e-3
+    xs, vs, es, w = _oscillator(h, 20_000, damping=5.0)
+    assert es[-1] < 1e-3 * es[0]
+    # decays monotonically when sampled once per period
+    per = int(round(2 * math.pi / w / h))
+    assert np.all(np.diff(es[::per][:30]) < 0)
+
+
+def test_half_step_velocity_is_second_order():
+    """V_{n+1} approximates v(t_n + h/2): the error falls 4x when h halves.
+
+    (Started as leapfrog is meant to be, with V_0 = v(-h/2); from V_0 = v(0) the start costs O(h).)
+    """
+    T = 0.05
+    errs = []
+    for h in (2e-4, 1e-4, 5e-5):
+        n = int(round(T / h))
+        xs, vs, es, w = _oscillator(h, n, half_step_start=True)
+        t_half = (np.arange(n) + 0.5) * h
+        exact = -1e-3 * w * np.sin(w * t_half)
+        errs.append(np.abs(vs - exact).max())
+    r1, r2 = errs[0] / errs[1], errs[1] / errs[2]
+    assert 3.5 < r1 < 4.5 and 3.5 < r2 < 4.5, errs
+
+
+def test_gather_and_two_pass_kernels_agree():
+    rng = np.random.default_rng(1)
+    H, W = 9, 13
+    mask = rng.random((H, W)) > 0.1
+    x = np.zeros((H, W, 3))
+    x[..., 0] = np.arange(W)[None] * 0.01
+    x[..., 1] = np.arange(H)[:, None] * 0.01
+    x += rng.normal(0, 1e-3, x.shape)
+    v = rng.normal(0, 1, (H, W, 3))
+    rest = np.where(mask, 0.01, 0.0)
+    ks = [rng.random((H, W)) for _ in range(6)]
+    kx, ky, kd1, kd2, kbx, kby = ks
+    kx[:, -1] = 0
+    kx[:, :-1] *= mask[:, :-1] & mask[:, 1:]
+    ky[-1] = 0
+    ky[:-1] *= mask[:-1] & mask[1:]
+    kd1[-1], kd1[:, -1] = 0, 0
+    kd1[:-1, :-1] *= mask[:-1, :-1] & mask[1:, 1:]
+    kd2[-1], kd2[:, 0] = 0, 0
+    kd2[:-1, 1:] *= mask[:-1, 1:] & mask[1:, :-1]
+    kbx[:, 0], kbx[:, -1] = 0, 0
+    kbx[:, 1:-1] *= mask[:, :-2] & mask[:, 1:-1] & mask[:, 2:]
+    kby[0], kby[-1] = 0, 0
+    kby[1:-1] *= mask[:-2] & mask[1:-1] & mask[2:]
+    area = np.full((H, W), 1e-4)
+    f1, f2 = np.zeros((H, W, 3)), np.zeros((H, W, 3))
+    e = np.zeros(H)
+    e1 = kernels.grid_forces(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, 0.7, f1, e)
+    e2 = kernels.grid_forces_2pass(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, 0.7, f2, e,
+                                   np.zeros((6, H + 2, W + 2, 3)))
+    assert e1 == pytest.approx(e2, rel=1e-12)
+    np.testing.assert_allclose(f1, f2, atol=1e-15)
+    # internal forces sum to zero (Newton's third law) when drag is off
+    kernels.grid_forces_2pass(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, 0.0, f2, e,
+                              np.zeros((6, H + 2, W + 2, 3)))
+    np.testing.assert_allclose(f2[mask].sum(axis=0), 0.0, atol=1e-14)

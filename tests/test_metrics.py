@@ -1,0 +1,124 @@
+"""engine.metrics: the run metrics dict (keys, JSON, definitions at rest and under known deformations)."""
+
+from __future__ import annotations
+
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import trimesh
+
+from engine import metrics as M
+from engine import tension as T
+from engine.model import build_model
+from engine.pattern import load_pattern
+
+REQUIRED = ["particles", "links", "seams", "bonding_particles", "steps", "dt", "sim_time_s", "wall_s", "compile_s",
+            "converged", "stop_reason", "seam_gap_max_mm", "seam_gap_mean_mm", "seam_length_error_max",
+            "outline_deviation_max_mm", "penetration_max_mm", "penetrating_particles", "strain_p50", "strain_p95",
+            "strain_max", "energy_final_j", "passes", "backoffs"]
+CELL_CM = 1.0
+
+
+def _pattern(slant: float = 5.0, gap_cm: float = 10.0) -> dict:
+    """Two pieces side by side, a's slanted right edge parallel to b's slanted left edge, gap_cm
+    apart along x, sewn along those edges."""
+    a = {"name": "a", "outline": [[0, 0], [20, 0], [20 + slant, 30], [0, 30]]}
+    b = {"name": "b", "outline": [[0, 0], [20, 0], [20, 30], [slant, 30]],
+         "placement": {"translation": [20 + gap_cm, 0, 0]}}
+    return {"units": "cm", "cell_size": CELL_CM, "pieces": [a, b],
+            "seams": [{"name": "side", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+                       "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}]}
+
+
+@pytest.fixture(scope="module")
+def models():
+    g = load_pattern(_pattern())
+    return {j: build_model(g, j) for j in ("bonding", "naive")}
+
+
+@pytest.mark.parametrize("join", ["bonding", "naive"])
+def test_keys_and_json(models, join):
+    m = models[join]
+    d = M.compute_metrics(m, M.rest_result(m), wall_s=1.5, compile_s=0.25)
+    for k in REQUIRED:
+        assert k in d, k
+    s = json.dumps(d, allow_nan=False)
+    assert json.loads(s) == d
+    assert d["particles"] == m.n_particles
+    assert d["links"] == m.link_count()["total"]
+    assert d["seams"] == 1
+    assert d["bonding_particles"] == int((m.pts.seam >= 0).sum()) == 2 * int(m.pts.seam_n[0])
+    assert d["wall_s"] == 1.5 and d["compile_s"] == 0.25
+    assert d["steps"] == 0 and d["penetrating_particles"] == 0 and d["penetration_max_mm"] == 0.0
+    assert d["strain_max"] < 1e-12 and d["energy_final_j"] == 0.0
+
+
+@pytest.mark.parametrize("join", ["bonding", "naive"])
+def test_seam_gap_at_rest_is_the_initial_distance(models, join):
+    m = models[join]
+    d = M.compute_metrics(m, M.rest_result(m))
+    gap = np.linalg.norm(m.emb_x0[m.pts.pair_a] - m.emb_x0[m.pts.pair_b], axis=1)
+    assert d["seam_gap_max_mm"] == pytest.approx(gap.max() * 1e3, rel=1e-12)
+    assert d["seam_gap_mean_mm"] == pytest.approx(gap.mean() * 1e3, rel=1e-12)
+    if join == "bonding":  # the sewn edges are parallel, 10 cm apart along x
+        assert np.allclose(gap, 0.10, atol=1e-9)
+    else:  # the staircase particles are up to a cell off the outline
+        assert np.abs(gap - 0.10).max() < 2 * CELL_CM / 100
+
+
+def test_outline_deviation_bonding_vs_naive(models):
+    b = CELL_CM / 100
+    dev = {j: M.compute_metrics(m, M.rest_result(m)) for j, m in models.items()}
+    assert dev["bonding"]["outline_deviation_max_mm"] < 1e-6
+    assert dev["bonding"]["outline_spacing_error_max_mm"] < 1e-6
+    # naive: the seam's outline points are the staircase's grid particles
+    assert dev["naive"]["outline_deviation_seam_max_mm"] > 0.1 * b * 1e3
+    assert dev["naive"]["outline_deviation_max_mm"] > 0.1 * b * 1e3
+    assert dev["naive"]["outline_deviation_hem_max_mm"] < 1e-6  # hem points stay embedded
+    assert dev["naive"]["outline_deviation_max_mm"] < 1.5 * b * 1e3
+
+
+def test_outline_deviation_grows_with_distortion(models):
+    m = models["bonding"]
+    x = m.x0.reshape(-1, 3).copy()
+    x[:, 1] *= 1.05
+    res = SimpleNamespace(x=x, xe=T.embedded_values(m, x))
+    d = M.compute_metrics(m, res)
+    # every structural link along the warp is stretched 5 %, none along the weft
+    assert d["strain_max"] == pytest.approx(0.05, rel=1e-9)
+    assert d["strain_p95"] == pytest.approx(0.05, rel=1e-9)
+    assert d["strain_p50"] < 0.05  # about half the links are weft links (0)
+    # a distance of up to 1.5 b along the warp changes by up to 5 %
+    assert 0.01 * CELL_CM * 10 < d["outline_deviation_max_mm"] <= 0.05 * 1.5 * CELL_CM * 10 + 1e-9
+    assert d["converged"] is False and d["passes"] == []
+
+
+def test_seam_length_error_when_sewn(models):
+    m = models["bonding"]
+    # move piece b onto piece a so that every bonding pair coincides
+    x = m.x0.reshape(-1, 3).copy()
+    xe = m.emb_x0.copy()
+    pid = m.piece_id.reshape(-1)
+    shift = xe[m.pts.pair_a[0]] - xe[m.pts.pair_b[0]]
+    x[pid == 1] += shift
+    xe[m.pts.piece == 1] += shift
+    d = M.compute_metrics(m, SimpleNamespace(x=x, xe=xe))
+    assert d["seam_gap_max_mm"] < 1e-9
+    assert d["seam_length_error_max"] < 1e-9  # the midpoints run along the designed seam of length l_s
+
+
+def test_penetration_with_a_body(models, tmp_path, monkeypatch):
+    from engine.body import body_from_arrays
+
+    monkeypatch.setenv("SEAMSIM_CACHE_DIR", str(tmp_path))
+    box = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
+    box.apply_translation((0.1, 0.15, 0.0))  # straddles piece a (x 0..0.2, y 0..0.3, z = 0)
+    body = body_from_arrays(box.vertices, box.faces, name="box", spacing=0.01, use_cache=False)
+    m = models["bonding"]
+    d = M.compute_metrics(m, M.rest_result(m), body)
+    assert d["penetrating_particles"] > 50  # about 10 x 10 particles inside the box
+    assert d["penetration_max_mm"] == pytest.approx(50.0, abs=5.0)  # half the box
+    assert math.isfinite(d["penetration_tol_mm"])

@@ -1,0 +1,173 @@
+"""engine.model: the packed atlas Model -- mass, layout, link counts and stiffness maps, embedded
+points, darts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from conftest import geom_of, pattern, rect, seam, side, star_pieces, two_rects
+from engine.material import lattice_for
+from engine.model import build_model
+
+
+def _rect_model(nx: int, ny: int, cell_cm: float = 1.0, grain: float = 90.0, fabric: str = "cotton"):
+    """One rectangle with exactly nx x ny grid nodes (weft x warp)."""
+    w, h = (nx - 1) * cell_cm, (ny - 1) * cell_cm
+    if grain == 0.0:
+        w, h = h, w
+    g = geom_of(pattern([rect("r", w, h, grain_deg=grain, fabric=fabric)], cell_size=cell_cm))
+    return g, build_model(g)
+
+
+@pytest.mark.parametrize("nx,ny,grain", [(41, 61, 90.0), (5, 3, 90.0), (3, 2, 90.0), (17, 30, 0.0), (2, 2, 90.0)])
+def test_rectangle_link_counts_are_a_full_lattice(nx, ny, grain):
+    g, m = _rect_model(nx, ny, grain=grain)
+    assert m.pieces[0].shape == (ny, nx)
+    assert m.n_particles == nx * ny
+    lc = m.link_count()
+    assert lc["structural"] == (nx - 1) * ny + nx * (ny - 1)
+    assert lc["shear"] == 2 * (nx - 1) * (ny - 1)
+    assert lc["bending"] == max(nx - 2, 0) * ny + nx * max(ny - 2, 0)
+    assert lc["seam_pairs"] == 0 and lc["ties"] == 0
+    assert lc["total"] == lc["structural"] + lc["shear"] + lc["bending"]
+
+
+def test_rectangle_stiffness_maps():
+    nx, ny = 9, 7
+    g, m = _rect_model(nx, ny, cell_cm=2.0, fabric="11oz-black-denim")
+    lat = lattice_for(g.pieces[0].fabric, 0.02)
+    sl = (slice(0, ny), slice(0, nx))
+    kx, ky, kd1, kd2 = m.kx[sl], m.ky[sl], m.kd1[sl], m.kd2[sl]
+    # structural: full stiffness inside, half on the boundary (one adjacent cell), none past the end
+    assert np.allclose(kx[1:-1, :-1], lat.kx) and np.allclose(kx[[0, -1], :-1], lat.kx / 2)
+    assert (kx[:, -1] == 0).all()
+    assert np.allclose(ky[:-1, 1:-1], lat.ky) and np.allclose(ky[:-1, [0, -1]], lat.ky / 2)
+    assert (ky[-1, :] == 0).all()
+    # one diagonal pair per cell
+    assert np.allclose(kd1[:-1, :-1], lat.kd) and (kd1[-1, :] == 0).all() and (kd1[:, -1] == 0).all()
+    assert np.allclose(kd2[:-1, 1:], lat.kd) and (kd2[-1, :] == 0).all() and (kd2[:, 0] == 0).all()
+    # bending centred on nodes with both neighbours
+    assert np.allclose(m.kbx[sl][:, 1:-1], lat.kb_weft) and (m.kbx[sl][:, [0, -1]] == 0).all()
+    assert np.allclose(m.kby[sl][1:-1, :], lat.kb_warp) and (m.kby[sl][[0, -1], :] == 0).all()
+    assert np.allclose(m.rest[sl], 0.02)
+    f = g.pieces[0].fabric
+    assert np.allclose(m.stiffening[sl], [f.stiffening_weft, f.stiffening_warp])
+    assert np.allclose(m.friction[sl], f.friction)
+
+
+def test_half_stiffness_on_a_slanted_boundary():
+    """A link with only one complete cell beside it is a boundary link: half stiffness."""
+    A = {"name": "A", "outline": [[0, 0], [40, 0], [30, 60], [0, 60]]}
+    g = geom_of(pattern([A]))
+    m = build_model(g)
+    lat = m.pieces[0].lattice
+    ny, nx = m.pieces[0].shape
+    mask = m.pieces[0].grid.mask
+    cell = mask[:-1, :-1] & mask[:-1, 1:] & mask[1:, :-1] & mask[1:, 1:]
+    cp = np.pad(cell, 1)
+    for i in range(ny):
+        for j in range(nx - 1):
+            if not (mask[i, j] and mask[i, j + 1]):
+                assert m.kx[i, j] == 0
+                continue
+            n_cells = int(cp[i, j + 1]) + int(cp[i + 1, j + 1])  # cells (i-1, j) and (i, j)
+            assert m.kx[i, j] == pytest.approx(lat.kx * max(n_cells, 1) / 2)
+
+
+@settings(max_examples=8)
+@given(star_pieces("p1"), star_pieces("p2"), st.sampled_from(["cotton", "11oz-black-denim", "gray-interlock"]),
+       st.sampled_from([1.0, 1.5, 2.0]))
+def test_mass_and_atlas_layout(p1, p2, fabric, cell2):
+    p2["fabric"], p2["cell_size"] = fabric, cell2
+    g = geom_of(pattern([p1, p2], cell_size=1.0))
+    m = build_model(g)
+    want = sum(pg.fabric.areal_density * pg.polygon.area for pg in g.pieces)
+    assert m.mass.sum() == pytest.approx(want, rel=1e-9)
+    for pg, info in zip(g.pieces, m.pieces):
+        assert info.mass == pytest.approx(pg.fabric.areal_density * pg.polygon.area, rel=1e-9)
+        assert info.area == pytest.approx(pg.polygon.area)
+    # layout: each piece's particles in its own columns, one dead column between pieces
+    assert m.W == sum(i.shape[1] + 1 for i in m.pieces)
+    assert m.H == max(i.shape[0] for i in m.pieces)
+    cols = np.arange(m.W)
+    for k, info in enumerate(m.pieces):
+        ny, nx = info.shape
+        own = (cols >= info.col0) & (cols < info.col0 + nx)
+        block = m.piece_id[:, own]
+        assert (block[:ny][info.grid.mask] == k).all()
+        assert (block[:ny][~info.grid.mask] == -1).all() and (block[ny:] == -1).all()
+        assert not (m.piece_id[:, ~own] == k).any()
+        assert (m.piece_id[:, info.col0 + nx] == -1).all()  # the dead column
+        assert np.allclose(m.uv[:ny, own][info.grid.mask], info.grid.uv[info.grid.mask])
+        assert np.allclose(m.rest[:ny, own][info.grid.mask], info.grid.cell)
+    alive = m.piece_id >= 0
+    assert ((m.mass > 0) == alive).all() and ((m.inv_mass > 0) == alive).all()
+    assert np.allclose(m.inv_mass[alive] * m.mass[alive], 1.0)
+    assert m.n_particles == sum(int(i.grid.mask.sum()) for i in m.pieces)
+    for arr in (m.kx, m.ky, m.kd1, m.kd2, m.kbx, m.kby, m.rest, m.friction):
+        assert (arr[~alive] == 0).all()
+    assert (m.x0[~alive] == 0).all()
+    # links never cross into a dead node or another piece
+    pid = m.piece_id
+    assert (pid[:, :-1][m.kx[:, :-1] > 0] == pid[:, 1:][m.kx[:, :-1] > 0]).all()
+    assert (pid[:-1][m.ky[:-1] > 0] == pid[1:][m.ky[:-1] > 0]).all()
+    assert (m.kx[:, -1] == 0).all() and (m.ky[-1] == 0).all()
+
+
+def test_placement_and_embedded_rest_positions():
+    d = two_rects()
+    d["pieces"][0]["placement"] = {"translation": [-20, 80, 15], "rotation_deg": [0, 30, 0]}
+    d["pieces"][1]["placement"] = {"translation": [-20, 80, -15], "rotation_deg": [0, 180, 0],
+                                   "wrap": {"radius": 18, "at": 20}}
+    g = geom_of(d)
+    m = build_model(g)
+    for pg, info in zip(g.pieces, m.pieces):
+        ny, nx = info.shape
+        x = m.x0[:ny, info.col0:info.col0 + nx][info.grid.mask]
+        assert np.allclose(x, pg.to_world(info.grid.uv[info.grid.mask]))
+        sel = m.pts.piece == pg.index
+        assert np.allclose(m.emb_x0[sel], pg.to_world(m.pts.uv[sel]))
+    assert np.allclose(m.x0[0, 0], [-0.2, 0.8, 0.15])
+
+
+def test_loops_walk_each_outline_in_arclength_order():
+    g = geom_of(two_rects())
+    m = build_model(g)
+    for pg, info in zip(g.pieces, m.pieces):
+        sel = np.nonzero(m.pts.piece == pg.index)[0]
+        assert sorted(info.loop.tolist()) == sel.tolist()
+        assert (np.diff(m.pts.s[info.loop]) >= 0).all()
+
+
+def test_dart_builds():
+    """A seam within one piece: a V notch closed by a dart."""
+    pc = {"name": "bodice", "outline": [[0, 0], [20, 0], [25, 15], [30, 0], [50, 0], [50, 40], [0, 40]]}
+    d = pattern([pc], [seam("dart", side("bodice", 1, 2), side("bodice", 3, 2, "-"))])
+    g = geom_of(d)
+    for join in ("bonding", "naive"):
+        m = build_model(g, join)
+        assert m.seam_pieces == [(0, 0)] and m.seam_names == ["dart"]
+        n = int(m.pts.seam_n[0])
+        assert n == 17  # sqrt(5^2 + 15^2) = 15.8 cm, 1 cm cells: 16 intervals
+        assert len(m.pts.pair_a) == n and (m.pts.piece[m.pts.pair_a] == 0).all()
+        assert (m.pts.piece[m.pts.pair_b] == 0).all()
+        assert np.allclose(m.pts.uv[m.pts.pair_a[0]], [0.2, 0]) and np.allclose(m.pts.uv[m.pts.pair_b[0]], [0.3, 0])
+        assert np.allclose(m.pts.uv[m.pts.pair_a[-1]], [0.25, 0.15]) and np.allclose(m.pts.uv[m.pts.pair_b[-1]], [0.25, 0.15])
+        assert (m.emb.n_ties[m.pts.seam >= 0] >= 1).all()
+        assert m.mass.sum() == pytest.approx(g.pieces[0].polygon.area * g.pieces[0].fabric.areal_density, rel=1e-9)
+        assert "dart" in m.summary()
+
+
+def test_summary_and_bad_join():
+    g = geom_of(two_rects())
+    m = build_model(g)
+    s = m.summary()
+    assert "front" in s and "back" in s and "N_s = 61" in s and "bonding join" in s
+    lc = m.link_count()
+    assert lc["seam_pairs"] == 61
+    assert lc["ties"] == int(m.emb.n_ties[m.pts.seam >= 0].sum())
+    with pytest.raises(ValueError, match="join"):
+        build_model(g, join="glue")

@@ -1,0 +1,360 @@
+"""engine.seams: bonding particles (METHOD.md section 3), their ties to the grid, hem points, and the
+naive join, for random polygons and seam stretches.
+
+The formulas: R^p = min(b^I, b^II) l^p / max(l^I, l^II); bonding particle n of side p at arc length
+R^p (n - 1) from the seam's start, on the exact outline; the same count N_s on both sides; each tied
+to the edge particles within 1.5 b^p. Rounding (engine.seams docstring): M = ceil(l_max / b_min)
+intervals, R^p = l^p / M, so both ends always carry a bonding particle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from conftest import exact_outline_dense, geom_of, pattern, rect, seam, side, star_pieces
+from engine.geometry import FLATTEN_TOL_M
+from engine.model import build_model
+from engine.pattern import check_pattern
+from engine.seams import (FALLBACK_RADIUS, FRAME_RADIUS, MAX_WEIGHTS, TIE_RADIUS, SeamError, bonding_count,
+                          bonding_spacing, place_bonding)
+
+CELLS = st.sampled_from([0.8, 1.0, 1.5, 2.0])  # cm
+UNIT = 0.01
+
+
+def _centred(x, L):
+    return (x + L / 2) % L - L / 2
+
+
+# ------------------------------------------------------------------------------------------------
+# the counting formula
+
+@settings(max_examples=200)
+@given(st.floats(0.01, 3.0), st.floats(0.01, 3.0), st.floats(0.002, 0.05), st.floats(0.002, 0.05))
+def test_spacing_never_exceeds_the_papers(l1, l2, b1, b2):
+    n = bonding_count(l1, l2, b1, b2)
+    R1, R2 = bonding_spacing(l1, l2, b1, b2)
+    bmin, lmax = min(b1, b2), max(l1, l2)
+    assert n >= 2
+    assert R1 <= bmin * l1 / lmax * (1 + 1e-9) and R2 <= bmin * l2 / lmax * (1 + 1e-9)
+    assert R1 * (n - 1) == pytest.approx(l1, rel=1e-12) and R2 * (n - 1) == pytest.approx(l2, rel=1e-12)
+    # and it is the largest such spacing: one interval fewer would exceed the paper's R
+    if n > 2:
+        assert l1 / (n - 2) > bmin * l1 / lmax * (1 - 1e-9)
+
+
+@settings(max_examples=100)
+@given(st.integers(1, 300), st.floats(0.002, 0.05), st.floats(1.0, 3.0), st.floats(0.3, 1.0))
+def test_spacing_equals_the_papers_when_whole(m, bmin, bratio, lratio):
+    lmax = m * bmin
+    l1, l2 = lmax, lmax * lratio
+    b1, b2 = bmin, bmin * bratio
+    for args in ((l1, l2, b1, b2), (l2, l1, b2, b1), (l1, l2, b2, b1)):
+        lmax_, bmin_ = max(args[:2]), min(args[2:])
+        R = bonding_spacing(*args)
+        assert bonding_count(*args) == round(lmax_ / bmin_) + 1
+        assert R[0] == pytest.approx(bmin_ * args[0] / lmax_, rel=1e-12)
+        assert R[1] == pytest.approx(bmin_ * args[1] / lmax_, rel=1e-12)
+
+
+def test_counting_examples():
+    assert bonding_count(0.6, 0.6, 0.01, 0.01) == 61
+    assert bonding_count(0.405, 0.3, 0.01, 0.02) == 42  # 40.5 cells: rounded up to 41 intervals
+    assert bonding_spacing(0.405, 0.3, 0.01, 0.02) == pytest.approx((0.405 / 41, 0.3 / 41))
+    assert bonding_count(0.001, 0.001, 0.01, 0.01) == 2  # a seam shorter than a cell still has both ends
+
+
+# ------------------------------------------------------------------------------------------------
+# random pieces and seam stretches
+
+@st.composite
+def seamed_pair(draw, curves: bool = False):
+    """Two random pieces (cm) with their own cells and one seam between random arc-length stretches
+    (either direction, possibly across vertex 0), length ratio within [0.4, 2.5]."""
+    A = draw(star_pieces("A", curves=curves))
+    B = draw(star_pieces("B", curves=curves))
+    A["cell_size"], B["cell_size"] = draw(CELLS), draw(CELLS)
+    g0, _ = check_pattern(pattern([A, B]))
+    assume(g0 is not None)
+    LA, LB = (p.outline.length / UNIT for p in g0.pieces)
+    la = draw(st.floats(0.05, 0.6)) * LA
+    lb = la * draw(st.floats(0.4, 2.5))
+    assume(0.03 * LB <= lb <= 0.9 * LB)
+    sides = []
+    for name, L, ln in (("A", LA, la), ("B", LB, lb)):
+        s0 = draw(st.floats(0.0, 0.999)) * L
+        d = draw(st.sampled_from("+-"))
+        s1 = (s0 + ln) % L if d == "+" else (s0 - ln) % L
+        sides.append({"piece": name, "start": s0, "end": s1, "dir": d})
+    data = pattern([A, B], [seam("s", *sides)])
+    g = geom_of(data)
+    return data, g
+
+
+def _check_seam_side(g, pts, q: int, t: int):
+    """Positions, spacing and ends of side t (0 = a, 1 = b) of seam q."""
+    sm = g.seams[q]
+    sd = (sm.a, sm.b)[t]
+    pg = g.pieces[sd.piece]
+    sel = np.nonzero((pts.seam == q) & (pts.side == t))[0]
+    sel = sel[np.argsort(pts.order[sel])]
+    n = int(pts.seam_n[q])
+    assert len(sel) == n and (pts.order[sel] == np.arange(n)).all()
+    assert (pts.piece[sel] == sd.piece).all()
+    uv = pts.uv[sel]
+    ring = shapely.LinearRing(pg.outline.points)  # file order, starts at vertex 0
+    L = ring.length
+    # on the (flattened) outline
+    assert shapely.distance(ring, shapely.points(uv)).max() < 1e-9
+    # consecutive particles R^p apart along the outline, walking the side's direction
+    R = pts.seam_R[q, t]
+    proj = ring.project(shapely.points(uv))
+    step = _centred(sd.direction * np.diff(proj), L)
+    assert np.allclose(step, R, atol=1e-9, rtol=0)
+    # R^p <= min(b) l^p / max(l)
+    bmin = min(g.pieces[sm.a.piece].cell, g.pieces[sm.b.piece].cell)
+    lmax = max(sm.a.length, sm.b.length)
+    assert R <= bmin * sd.length / lmax * (1 + 1e-9)
+    # the first sits at the side's start, the last at its end
+    start = np.array(ring.interpolate(sd.s0 % L).coords[0])
+    end = np.array(ring.interpolate((sd.s0 + sd.direction * sd.length) % L).coords[0])
+    assert np.linalg.norm(uv[0] - start) < 1e-9
+    assert np.linalg.norm(uv[-1] - end) < 1e-9
+    return sel
+
+
+def _check_embedding(model, pts, frame_radius: float = FRAME_RADIUS):
+    """Every embedded point: its ties are exactly the edge particles of its own piece within 1.5 b
+    (at most MAX_WEIGHTS, nearest first); the frame particles are within `frame_radius` b; the
+    affine weights sum to 1 and reproduce the rest position."""
+    uv_all = model.uv.reshape(-1, 2)
+    edge_all = model.is_edge.reshape(-1)
+    pid_all = model.piece_id.reshape(-1)
+    for k in range(len(pts.uv)):
+        idx, w, nt = model.emb.idx[k], model.emb.w[k], model.emb.n_ties[k]
+        used = idx >= 0
+        assert used[:used.sum()].all()  # -1 padding only at the end
+        ii, ww = idx[used], w[used]
+        b = model.pieces[pts.piece[k]].grid.cell
+        assert len(set(ii.tolist())) == len(ii)
+        assert (pid_all[ii] == pts.piece[k]).all()
+        own_edge = np.nonzero(edge_all & (pid_all == pts.piece[k]))[0]
+        d_edge = np.linalg.norm(uv_all[own_edge] - pts.uv[k], axis=1)
+        assert nt == min(MAX_WEIGHTS, int((d_edge <= TIE_RADIUS * b * (1 + 1e-9)).sum()))
+        ties = idx[:nt]
+        assert edge_all[ties].all()
+        if nt:
+            assert np.linalg.norm(uv_all[ties] - pts.uv[k], axis=1).max() <= TIE_RADIUS * b * (1 + 1e-9)
+        if len(ii) > nt:
+            df = np.linalg.norm(uv_all[ii[nt:]] - pts.uv[k], axis=1)
+            assert df.max() <= frame_radius * b * (1 + 1e-9)
+        assert ww.sum() == pytest.approx(1.0, abs=1e-9)
+        assert np.linalg.norm(ww @ uv_all[ii] - pts.uv[k]) < 1e-9
+
+
+def _check_loop_coverage(g, pts):
+    """Bonding + hem points walk every outline with gaps <= b (hem points fill the unsewn parts)."""
+    for pg in g.pieces:
+        s = np.sort(pts.s[pts.piece == pg.index])
+        L = pg.outline.length
+        gaps = np.diff(np.concatenate([s, [s[0] + L]]))
+        assert gaps.max() <= pg.cell * (1 + 1e-9), (pg.name, gaps.max() / pg.cell)
+        hem = pts.uv[(pts.piece == pg.index) & (pts.seam < 0)]
+        if len(hem):
+            assert shapely.distance(pg.polygon.exterior, shapely.points(hem)).max() < 1e-9
+
+
+@settings(max_examples=25)
+@given(seamed_pair())
+def test_bonding_particles_random_polygons(case):
+    data, g = case
+    pts = place_bonding(g)
+    (q,) = range(len(g.seams))
+    na = _check_seam_side(g, pts, 0, 0)
+    nb = _check_seam_side(g, pts, 0, 1)
+    assert len(na) == len(nb) == pts.seam_n[0]  # N_s equal on both sides
+    # bonding particle n of side a is sewn to bonding particle n of side b
+    assert (pts.pair_a == na).all() and (pts.pair_b == nb).all() and (pts.pair_seam == 0).all()
+    sm = g.seams[0]
+    assert pts.seam_ls[0] == pytest.approx(min(sm.a.length, sm.b.length))
+    assert pts.seam_Rs[0] == pytest.approx(pts.seam_R[0].min())
+    _check_loop_coverage(g, pts)
+
+
+@settings(max_examples=12)
+@given(seamed_pair())
+def test_ties_and_embedding_weights_random_polygons(case):
+    data, g = case
+    model = build_model(g, join="bonding")
+    _check_embedding(model, model.pts)
+
+
+@settings(max_examples=15)
+@given(seamed_pair(curves=True))
+def test_bonding_particles_on_bezier_curves(case):
+    data, g = case
+    pts = place_bonding(g)
+    for t in (0, 1):
+        _check_seam_side(g, pts, 0, t)
+    for k, pc in enumerate(data["pieces"]):
+        exact = shapely.LineString(exact_outline_dense(pc))
+        on = pts.uv[pts.piece == k]
+        d = shapely.distance(exact, shapely.points(on))
+        assert d.max() <= FLATTEN_TOL_M + 1e-7
+
+
+def test_non_whole_ratio_has_both_ends():
+    d = pattern([rect("a", 40.5, 60), rect("b", 30, 60)],
+                [seam("s", side("a", 0, 1), side("b", 0, 1))], cell_size=1.0)
+    d["pieces"][1]["cell_size"] = 2.0
+    g = geom_of(d)
+    pts = place_bonding(g)
+    assert pts.seam_n[0] == 42
+    assert pts.seam_R[0] == pytest.approx((0.405 / 41, 0.30 / 41))
+    a = pts.uv[(pts.seam == 0) & (pts.side == 0)]
+    b = pts.uv[(pts.seam == 0) & (pts.side == 1)]
+    assert np.allclose(a[0], [0, 0]) and np.allclose(a[-1], [0.405, 0])
+    assert np.allclose(b[0], [0, 0]) and np.allclose(b[-1], [0.30, 0])
+
+
+def test_vertex_sides_start_and_end_at_their_vertices():
+    A = {"name": "A", "outline": [[0, 0], [40, 0], [30, 60], [0, 60]],
+         "curves": [{"edge": 1, "kind": "quadratic", "control": [[42, 30]]}]}
+    d = pattern([A, rect("B", 40, 50)], [seam("s", side("A", 2, 0, "+"), side("B", 0, 2, "-"))])
+    g = geom_of(d)
+    pts = place_bonding(g)
+    a = pts.uv[(pts.seam == 0) & (pts.side == 0)]
+    b = pts.uv[(pts.seam == 0) & (pts.side == 1)]
+    assert np.allclose(a[0], [0.3, 0.6], atol=1e-12) and np.allclose(a[-1], [0, 0], atol=1e-12)
+    assert np.allclose(b[0], [0, 0], atol=1e-12) and np.allclose(b[-1], [0.4, 0.5], atol=1e-12)
+    # both sides are 90 cm (A: 30 + 60, B: 50 + 40) with b = 1 cm, so R = 1 cm exactly and A's
+    # 31st particle sits on vertex 3 (0, 60), B's 51st on vertex 3 (0, 50)
+    assert pts.seam_n[0] == 91
+    assert np.allclose(a[30], [0, 0.6], atol=1e-12) and np.allclose(b[50], [0, 0.5], atol=1e-12)
+
+
+def test_grid_aligned_edge_ties_need_the_frame():
+    """On a straight grid-aligned edge the ties are collinear: interior frame particles complete the
+    affine frame, and the embedding still reproduces the position."""
+    g = geom_of(pattern([rect("a"), rect("b")], [seam("s", side("a", 1, 2), side("b", 0, 3, "-"))]))
+    m = build_model(g)
+    sel = np.nonzero((m.pts.seam == 0) & (m.pts.order >= 2) & (m.pts.order <= m.pts.seam_n[0] - 3))[0]
+    assert len(sel) == 2 * 57
+    assert (m.emb.n_ties[sel] == 3).all()  # the edge particle on it and its two neighbours along the edge
+    assert ((m.emb.idx[sel] >= 0).sum(axis=1) > m.emb.n_ties[sel]).all()
+    _check_embedding(m, m.pts)
+
+
+@pytest.mark.parametrize("grain", [60.0, 75.0, 30.0])
+def test_acute_corner_builds(grain):
+    """A 27 degree gore tip: no edge particle within 1.5 b of some outline points there, or only
+    collinear ones. Hem points are embedded in a wider frame; a BONDING particle with no tie fails
+    the build loudly, naming the seam (the paper's rule), and builds with a finer cell."""
+    gore = {"name": "gore", "outline": [[0, 0], [40, 0], [0, 20]], "grain_deg": grain}
+    unsewn = geom_of(pattern([gore]))
+    m = build_model(unsewn, "bonding")
+    _check_embedding(m, m.pts, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
+    far = [np.linalg.norm(m.uv.reshape(-1, 2)[m.emb.idx[k][m.emb.idx[k] >= 0]] - m.pts.uv[k], axis=1).max()
+           for k in range(len(m.pts.uv))]
+    assert max(far) > FRAME_RADIUS * 0.01  # the wider frame was needed
+    for cell in (1.0, 0.25):
+        g = geom_of(pattern([gore, rect("b", 40, 40)], [seam("s", side("gore", 1, 2), side("b", 0, 1))],
+                            cell_size=cell))
+        build_model(g, "naive")
+        try:
+            m = build_model(g, "bonding")
+        except SeamError as e:
+            assert "seam 's' bonding particle" in str(e) and "blunt the corner" in str(e)
+            continue
+        bond = m.pts.seam >= 0
+        assert (m.emb.n_ties[bond] >= 1).all()
+        _check_embedding(m, m.pts, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
+
+
+def test_too_thin_piece_is_refused_with_its_name():
+    sliver = {"name": "sliver", "outline": [[0, 0], [40, 0], [0, 5]]}  # 7 degree tip, 1 cm cells
+    g = geom_of(pattern([sliver]))
+    with pytest.raises(SeamError, match="piece 'sliver'.*too thin"):
+        build_model(g)
+
+
+def test_hem_points_of_an_unsewn_piece():
+    g = geom_of(pattern([rect("a", 40.5, 60)]))
+    pts = place_bonding(g)
+    assert (pts.seam == -1).all() and len(pts.pair_a) == 0
+    assert len(pts.uv) == math.ceil(2.01 / 0.01)
+    _check_loop_coverage(g, pts)
+
+
+def test_several_seams_at_one_vertex():
+    d = pattern([rect("a"), rect("b"), rect("c")],
+                [seam("s1", side("a", 0, 1), side("b", 0, 1)), seam("s2", side("a", 1, 2), side("c", 0, 3, "-")),
+                 seam("s3", side("b", 1, 2), side("c", 1, 2))])
+    g = geom_of(d)
+    pts = place_bonding(g)
+    for q in range(3):
+        for t in (0, 1):
+            _check_seam_side(g, pts, q, t)
+    _check_loop_coverage(g, pts)
+    _check_embedding(build_model(g), pts)
+
+
+# ------------------------------------------------------------------------------------------------
+# naive vs bonding join (the paper's claim: only the naive join violates the outline)
+
+def _seam_point_distance(model, g, q: int = 0, t: int = 0) -> np.ndarray:
+    sel = (model.pts.seam == q) & (model.pts.side == t)
+    pg = g.pieces[(g.seams[q].a, g.seams[q].b)[t].piece]
+    x = model.emb_x0[sel]
+    assert np.abs(x[:, 2]).max() < 1e-12  # unplaced pieces lie in z = 0, world = (u, v)
+    return shapely.distance(pg.polygon.exterior, shapely.points(x[:, :2]))
+
+
+@pytest.mark.parametrize("kind", ["slanted", "curved"])
+def test_naive_join_follows_the_staircase_bonding_the_outline(kind):
+    if kind == "slanted":
+        A = {"name": "A", "outline": [[0, 0], [40, 0], [30, 60], [0, 60]]}  # edge 1 -> 2 is slanted
+    else:
+        A = rect("A", curves=[{"edge": 1, "kind": "quadratic", "control": [[48, 30]]}])
+    g = geom_of(pattern([A, rect("B", 40, 61)], [seam("s", side("A", 1, 2), side("B", 0, 3, "-"))]))
+    b = g.pieces[0].cell
+    mb, mn = build_model(g, "bonding"), build_model(g, "naive")
+    bond = _seam_point_distance(mb, g)
+    naive = _seam_point_distance(mn, g)
+    assert bond.max() < 1e-6
+    assert naive.mean() > 0.1 * b
+    assert naive.max() <= 1.5 * b
+    # B's left edge is grid aligned (61 cm = 61 cells): both joins sit on it
+    assert _seam_point_distance(mb, g, 0, 1).max() < 1e-6
+    assert _seam_point_distance(mn, g, 0, 1).max() < 1e-6
+
+
+def test_grid_aligned_straight_edge_both_joins_on_the_outline():
+    g = geom_of(pattern([rect("A"), rect("B")], [seam("s", side("A", 1, 2), side("B", 0, 3, "-"))]))
+    for join in ("bonding", "naive"):
+        m = build_model(g, join)
+        for t in (0, 1):
+            assert _seam_point_distance(m, g, 0, t).max() < 1e-9
+
+
+def test_naive_join_sews_nearest_edge_particles():
+    A = {"name": "A", "outline": [[0, 0], [40, 0], [30, 60], [0, 60]]}
+    g = geom_of(pattern([A, rect("B", 40, 61)], [seam("s", side("A", 1, 2), side("B", 0, 3, "-"))]))
+    m = build_model(g, "naive")
+    sel = np.nonzero(m.pts.seam >= 0)[0]
+    assert (m.emb.n_ties[sel] == 1).all() and (m.emb.w[sel, 0] == 1).all() and (m.emb.idx[sel, 1:] == -1).all()
+    flat_edge = m.is_edge.reshape(-1)
+    assert flat_edge[m.emb.idx[sel, 0]].all()
+    assert np.allclose(m.emb_x0[sel], m.x0.reshape(-1, 3)[m.emb.idx[sel, 0]])
+    # the same bonding particles (same N_s, same pairs) as the bonding join; only the embedding differs
+    mb = build_model(g, "bonding")
+    assert (mb.pts.seam_n == m.pts.seam_n).all() and np.allclose(mb.pts.uv, m.pts.uv)
+    # hem points stay properly embedded in the naive model
+    hem = np.nonzero(m.pts.seam < 0)[0]
+    assert np.allclose(m.emb.w[hem], mb.emb.w[hem]) and (m.emb.idx[hem] == mb.emb.idx[hem]).all()

@@ -1,0 +1,150 @@
+"""Sew and drape: seams close, physics against closed-form answers, contact, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine.body import body_from_arrays, penetration
+from engine.model import build_model
+from engine.pattern import load_pattern
+from engine.simulate import SimOptions, simulate
+
+SOFT = {"name": "soft", "areal_density": 0.2, "stretch_warp": 20.0, "stretch_weft": 20.0, "shear": 5.0,
+        "bending_warp": 1e-6, "bending_weft": 1e-6, "friction": 0.5}
+
+
+def _rect(name, w, h, tx=0.0, ty=0.0, tz=0.0, ry=0.0):
+    return {"name": name, "outline": [[0, 0], [w, 0], [w, h], [0, h]],
+            "placement": {"translation": [tx, ty, tz], "rotation_deg": [0, ry, 0]}}
+
+
+def _two_panels(h_a: float, h_b: float, gap_cm: float = 4.0, fabric=None):
+    """Panel a's right edge (1->2) sewn to panel b's left edge (0->3), b placed gap_cm to the right."""
+    return {"units": "cm", "fabric": fabric or "gray-interlock",
+            "pieces": [_rect("a", 12, h_a), _rect("b", 12, h_b, tx=12 + gap_cm, ty=(h_a - h_b) / 2)],
+            "seams": [{"name": "s", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+                       "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}]}
+
+
+def _seam_length(model, res) -> float:
+    pts = model.pts
+    mid = 0.5 * (res.xe[pts.pair_a] + res.xe[pts.pair_b])
+    return float(np.linalg.norm(np.diff(mid, axis=0), axis=1).sum())
+
+
+@pytest.mark.parametrize("h_b", [10.0, 13.0], ids=["equal", "unequal-1.3x"])
+def test_seam_closes_to_length(h_b):
+    model = build_model(load_pattern(_two_panels(10.0, h_b)))
+    res = simulate(model, None, SimOptions(drape_time_max=2.0))
+    gap = np.linalg.norm(res.xe[model.pts.pair_a] - res.xe[model.pts.pair_b], axis=1)
+    assert res.welded.all()
+    assert gap.max() * 1e3 < 0.5
+    ls = model.pts.seam_ls[0]
+    assert ls == pytest.approx(0.10)
+    assert abs(_seam_length(model, res) - ls) / ls < 0.01
+    assert np.isfinite(res.x).all()
+
+
+def _pinned(model, rows):
+    """Pin grid rows (inv_mass = 0): a clamp for the physics checks."""
+    live = model.mass > 0
+    for r in rows:
+        model.inv_mass[r][live[r]] = 0.0
+    return model
+
+
+def test_hanging_strip_stretches_as_closed_form():
+    """A strip of length L hanging from its top edge: elongation rho g L^2 / (2 E)."""
+    L, w = 0.30, 0.04
+    pat = {"units": "m", "cell_size": 0.01, "fabric": SOFT,
+           "pieces": [{"name": "strip", "outline": [[0, 0], [w, 0], [w, L], [0, L]]}]}
+    model = build_model(load_pattern(pat))
+    top = model.H - 1
+    _pinned(model, [top])
+    res = simulate(model, None, SimOptions(free_space_gravity=True, drape_damping=8.0, air_drag=False,
+                                           drape_time_max=8.0, eq_speed=1e-4))
+    x = res.x.reshape(model.H, model.W, 3)
+    live = model.mass > 0
+    y_bottom = x[0][live[0]][:, 1].mean()
+    y_top = x[top][live[top]][:, 1].mean()
+    expected = SOFT["areal_density"] * 9.81 * L ** 2 / (2 * SOFT["stretch_warp"])
+    # the lowest node carries only half a cell: its row hangs from L - b/2 of fabric
+    got = (y_top - y_bottom) - L
+    assert got == pytest.approx(expected, rel=0.07)
+
+
+def test_stretched_sheet_force_matches_tensile_stiffness():
+    """Stretch a sheet by 2 % along the warp, sides free: the clamp force is E_warp * width * strain."""
+    from engine import kernels
+    Lw, Lh = 0.10, 0.30
+    fab = dict(SOFT, stretch_warp=120.0, stretch_weft=60.0, shear=30.0)
+    pat = {"units": "m", "cell_size": 0.01, "fabric": fab,
+           "pieces": [{"name": "s", "outline": [[0, 0], [Lw, 0], [Lw, Lh], [0, Lh]]}]}
+    model = build_model(load_pattern(pat))
+    eps = 0.02
+    model.x0[..., 1] = model.uv[..., 1] * (1 + eps)
+    top = model.H - 1
+    _pinned(model, [0, top])
+    res = simulate(model, None, SimOptions(air_drag=False, drape_damping=20.0, drape_time_max=3.0, eq_speed=1e-5))
+    H, W = model.H, model.W
+    f = np.zeros((H, W, 3))
+    kernels.grid_forces_2pass(res.x.reshape(H, W, 3), res.v.reshape(H, W, 3), model.rest, model.kx, model.ky,
+                              model.kd1, model.kd2, model.kbx, model.kby, model.area, 0.0, f, np.zeros(H),
+                              np.zeros((6, H + 2, W + 2, 3)))
+    pull = -f[top][model.mass[top] > 0][:, 1].sum()  # force the top clamp exerts
+    width = np.ptp(res.x.reshape(H, W, 3)[H // 2][model.mass[H // 2] > 0][:, 0])
+    assert pull == pytest.approx(fab["stretch_warp"] * Lw * eps, rel=0.07)
+    assert width < Lw  # the free sides contracted (Poisson effect of the shear springs)
+
+
+def test_cantilever_tip_deflection():
+    """A short strip clamped horizontally: small-deflection tip drop q L^4 / (8 B)."""
+    L, w, b = 0.03, 0.01, 0.001
+    B = 2e-5
+    fab = dict(SOFT, stretch_warp=2000.0, stretch_weft=2000.0, shear=500.0, bending_warp=B, bending_weft=B,
+               areal_density=0.15)
+    # the strip lies along +y in its plane; rotate it to be horizontal: x-rotation by -90 deg maps v -> -z
+    pat = {"units": "m", "cell_size": b, "fabric": fab,
+           "pieces": [{"name": "c", "outline": [[0, -b], [w, -b], [w, L], [0, L]],
+                       "placement": {"rotation_deg": [90, 0, 0]}}]}
+    model = build_model(load_pattern(pat))
+    _pinned(model, [0, 1])  # rows at v = -b and 0: zero slope at the root
+    res = simulate(model, None, SimOptions(free_space_gravity=True, air_drag=False, drape_damping=30.0,
+                                           drape_time_max=3.0, eq_speed=1e-5))
+    x = res.x.reshape(model.H, model.W, 3)
+    tip = x[model.H - 1][model.mass[model.H - 1] > 0][:, 1].mean()
+    root = x[1][model.mass[1] > 0][:, 1].mean()
+    q = fab["areal_density"] * 9.81
+    expected = q * L ** 4 / (8 * B)
+    assert root - tip == pytest.approx(expected, rel=0.1)
+
+
+def _sphere_body():
+    import trimesh
+    s = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    return body_from_arrays(np.asarray(s.vertices), np.asarray(s.faces), name="sphere", spacing=0.005)
+
+
+def test_sheet_dropped_on_sphere_does_not_penetrate(tmp_path, monkeypatch):
+    monkeypatch.setenv("SEAMSIM_CACHE_DIR", str(tmp_path))
+    body = _sphere_body()
+    pat = {"units": "cm", "cell_size": 1.0, "fabric": "gray-interlock",
+           "pieces": [{"name": "sheet", "outline": [[-15, -15], [15, -15], [15, 15], [-15, 15]],
+                       "placement": {"translation": [0, 0.13 * 100, 0], "rotation_deg": [-90, 0, 0]}}]}
+    model = build_model(load_pattern(pat))
+    res = simulate(model, body, SimOptions(drape_time_max=2.0))
+    live = model.inv_mass.reshape(-1) > 0
+    depth, count = penetration(res.x[live], body.sdf, body.origin, body.inv_h, 1e-4)
+    assert count == 0
+    # it came to rest draped over the sphere: the centre sits on top of it
+    centre = res.x.reshape(model.H, model.W, 3)[model.H // 2, model.W // 2]
+    assert 0.10 < centre[1] < 0.11
+
+
+def test_same_inputs_same_result_bit_for_bit():
+    pat = _two_panels(10.0, 11.0)
+    r1 = simulate(build_model(load_pattern(pat)), None, SimOptions(drape_time_max=0.3))
+    r2 = simulate(build_model(load_pattern(pat)), None, SimOptions(drape_time_max=0.3))
+    assert r1.steps == r2.steps
+    assert np.array_equal(r1.x, r2.x) and np.array_equal(r1.v, r2.v)
