@@ -68,7 +68,7 @@ def prepare(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions) -> tup
 
 def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptions] = None,
              progress: Optional[Callable[[Progress], None]] = None,
-             should_stop: Optional[Callable[[], bool]] = None) -> Assembly:
+             should_stop: Optional[Callable[[], bool]] = None, progress_every_s: float = 1 / 30) -> Assembly:
     """Sew and drape a pattern; returns the model, the final state, tension and metrics."""
     from .metrics import compute_metrics
     from .tension import particle_tension, tension_colors
@@ -78,7 +78,8 @@ def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptio
     t_prep = time.perf_counter() - t0
     from .simulate import warm_up
     compile_s = warm_up()
-    result = simulate(model, body, opt.sim, progress=progress, should_stop=should_stop)
+    result = simulate(model, body, opt.sim, progress=progress, should_stop=should_stop,
+                      progress_every_s=progress_every_s)
     strain = particle_tension(model, result.x).tension
     colors = tension_colors(model, result.x, result.xe)
     metrics = compute_metrics(model, result, body, compile_s=compile_s)

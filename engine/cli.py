@@ -95,7 +95,8 @@ def cmd_assemble(args: argparse.Namespace) -> int:
     opt = AssembleOptions(body=args.body, fabric=args.fabric, cell_cm=args.cell_cm, join=args.join,
                           seed=args.seed, sim=sim)
     try:
-        res = assemble(resolve_pattern_path(args.pattern), opt, progress=None if args.quiet else _progress_bar())
+        res = assemble(resolve_pattern_path(args.pattern), opt, progress=None if args.quiet else _progress_bar(),
+                       progress_every_s=0.5)
     except (PatternError, SeamError, ValueError) as e:
         print(f"\n{e}", file=sys.stderr)
         return 2
@@ -122,6 +123,17 @@ def cmd_assemble(args: argparse.Namespace) -> int:
         print(f"  wrote {args.out}")
     if args.metrics:
         print(f"  wrote {args.metrics}")
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from server import Settings, serve
+    kw = dict(data_dir=Path(args.data_dir), host=args.host, port=args.port, demo=args.demo,
+              max_queued=args.max_queued, wall_cap_s=args.wall_cap, max_particles=args.max_particles,
+              sew_time_max=args.sew_time_max, drape_time_max=args.drape_time_max)
+    if args.workers:
+        kw["concurrency"] = args.workers
+    serve(Settings(**kw))
     return 0
 
 
@@ -154,6 +166,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-self-collision", action="store_true")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_assemble)
+    s = sub.add_parser("serve", help="run the web service: REST API, job queue, live view, browser page")
+    s.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
+    s.add_argument("--port", type=int, default=8000)
+    s.add_argument("--data-dir", default="seamsim-data", help="jobs database and results (default ./seamsim-data)")
+    s.add_argument("--workers", type=int, help="jobs run at once (default: one per two cores)")
+    s.add_argument("--max-queued", type=int, default=32, help="waiting jobs before POST /api/jobs answers 429")
+    s.add_argument("--wall-cap", type=float, default=3600.0, help="wall-time cap of one job, s")
+    s.add_argument("--max-particles", type=int, default=DEFAULT_MAX_PARTICLES, help="particle cap of one job")
+    s.add_argument("--sew-time-max", type=float, help="default cap on simulated sewing time, s")
+    s.add_argument("--drape-time-max", type=float, help="default cap on simulated draping time, s")
+    s.add_argument("--demo", metavar="PATTERN", help="queue this bundled pattern at start-up (once per data dir)")
+    s.set_defaults(fn=cmd_serve)
     return ap
 
 

@@ -67,8 +67,8 @@ def _normal(x, rest, i, j):
 
 @njit(parallel=True, cache=True, nogil=True)
 def grid_forces(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, drag, f, energy):
-    """Internal forces of every grid particle (gather form: each node sums its own links, so the
-    rows run in parallel without races) plus area- and normal-aware air drag.
+    """REFERENCE kernel (tests): the same forces as grid_forces_soa, in the plainest gather form
+    (each node sums its own links, each link evaluated twice) plus air drag computed on the spot.
 
     energy (H,) is scratch; returns the elastic energy (each link counted once).
     """
@@ -275,11 +275,12 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2):
-    """V += h (F/m + g - c V); r += h V  for every live particle (inv_mass > 0).
+def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2, normals, drag_area):
+    """V += h (F/m + g - c V + F_air/m); r += h V  for every live particle (inv_mass > 0).
 
-    The paper's damping C v is a mass-proportional rate: C = c m. speed2 (N,) is scratch;
-    returns the max speed (for the guard and the equilibrium test).
+    The paper's damping C v is a mass-proportional rate: C = c m. Air drag is quadratic in the
+    normal velocity: F_air = -drag_area |v.n| (v.n) n with drag_area = 1/2 rho_air C_d A per
+    particle (0 to switch it off). speed2 (N,) is scratch; returns the max speed.
     """
     n = x.shape[0]
     for p in prange(n):
@@ -287,13 +288,26 @@ def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2):
         speed2[p] = 0.0
         if im == 0.0:
             continue
+        vn = v[p, 0] * normals[p, 0] + v[p, 1] * normals[p, 1] + v[p, 2] * normals[p, 2]
+        a_air = -drag_area[p] * abs(vn) * vn * im
         for c in range(3):
             g = gx if c == 0 else (gy if c == 1 else gz)
-            vc = v[p, c] + h * (f[p, c] * im + g - damping * v[p, c])
+            vc = v[p, c] + h * (f[p, c] * im + g - damping * v[p, c] + a_air * normals[p, c])
             v[p, c] = vc
             x[p, c] += h * vc
         speed2[p] = v[p, 0] ** 2 + v[p, 1] ** 2 + v[p, 2] ** 2
     return math.sqrt(speed2.max())
+
+
+@njit(cache=True, nogil=True)
+def max_speed(v, inv_mass):
+    m = 0.0
+    for p in range(v.shape[0]):
+        if inv_mass[p] > 0.0:
+            s = v[p, 0] * v[p, 0] + v[p, 1] * v[p, 1] + v[p, 2] * v[p, 2]
+            if s > m:
+                m = s
+    return math.sqrt(m)
 
 
 @njit(cache=True, nogil=True)
@@ -306,80 +320,114 @@ def all_finite(x, v):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _link(x, i, j, i2, j2, k, l0, F, pi, pj):
-    """Force on (i, j) from the spring to (i2, j2), stored at F[pi, pj]; returns its energy."""
-    dx = x[i2, j2, 0] - x[i, j, 0]
-    dy = x[i2, j2, 1] - x[i, j, 1]
-    dz = x[i2, j2, 2] - x[i, j, 2]
-    l = math.sqrt(dx * dx + dy * dy + dz * dz) + 1e-30
-    d = l - l0
-    s = k * d / l
-    F[pi, pj, 0] = s * dx
-    F[pi, pj, 1] = s * dy
-    F[pi, pj, 2] = s * dz
-    return 0.5 * k * d * d
+def _soa_link(XS, FB, o, I, i, W, di, dj, k, rest, l0f):
+    """One link family (node (i, j) -> (i + di, j + dj)) over a row, structure-of-arrays.
+
+    Every node gets the same arithmetic (absent links have k = 0 and give exactly 0) so the loop
+    over j has no branches and vectorises. Writes the force on the lower/left end into FB[o:o+3].
+    """
+    for j in range(W):
+        J = j + 1
+        dx = XS[0, I + di, J + dj] - XS[0, I, J]
+        dy = XS[1, I + di, J + dj] - XS[1, I, J]
+        dz = XS[2, I + di, J + dj] - XS[2, I, J]
+        l = math.sqrt(dx * dx + dy * dy + dz * dz) + 1e-30
+        s = k[i, j] * (l - l0f * rest[i, j]) / l
+        FB[o, I, J] = s * dx
+        FB[o + 1, I, J] = s * dy
+        FB[o + 2, I, J] = s * dz
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def grid_forces_2pass(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, drag, f, energy, buf):
-    """Same forces as grid_forces, each link evaluated ONCE.
+def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB):
+    """The grid's internal forces (each link evaluated once), in structure-of-arrays form.
 
-    Pass 1 (rows in parallel) stores every link's force on its lower/left end, and every bending
-    stencil's k_b * (second difference), in buf (6, H + 2, W + 2, 3) padded by one node (zero at the
-    border, and zero for absent links because their k is 0). Pass 2 gathers them per node.
+    XS (4, H + 2, W + 2): positions per component and the live mask, with a zero border; FB
+    (18, H + 2, W + 2): per link family (weft, warp, two diagonals) the force on the link's lower
+    or left end, then k_b * second difference along weft and warp. Pass 1 computes them with
+    unit-stride branch-free loops (SIMD); pass 2 gathers f = sum of +/- neighbours' entries.
+    XS also feeds grid_normals (air drag) afterwards.
+    The elastic energy is not computed here (see grid_energy), to keep the loops reduction-free.
     """
     H, W = rest.shape
-    FX, FY, F1, F2, LX, LY = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5]
     for i0 in prange(H):
         i = np.int64(i0)
-        e = 0.0
-        for j in range(W - 1):
-            if kx[i, j] > 0.0:
-                e += _link(x, i, j, i, j + 1, kx[i, j], rest[i, j], FX, i + 1, j + 1)
-        if i + 1 < H:
+        for j in range(W):
+            for c in range(3):
+                XS[c, i + 1, j + 1] = x[i, j, c]
+            XS[3, i + 1, j + 1] = 1.0 if rest[i, j] > 0.0 else 0.0
+    for i0 in prange(H):
+        i = np.int64(i0)
+        I = i + 1
+        _soa_link(XS, FB, 0, I, i, W, 0, 1, kx, rest, 1.0)
+        _soa_link(XS, FB, 3, I, i, W, 1, 0, ky, rest, 1.0)
+        _soa_link(XS, FB, 6, I, i, W, 1, 1, kd1, rest, SQRT2)
+        _soa_link(XS, FB, 9, I, i, W, 1, -1, kd2, rest, SQRT2)
+        for c in range(3):
             for j in range(W):
-                if ky[i, j] > 0.0:
-                    e += _link(x, i, j, i + 1, j, ky[i, j], rest[i, j], FY, i + 1, j + 1)
-            for j in range(W - 1):
-                if kd1[i, j] > 0.0:
-                    e += _link(x, i, j, i + 1, j + 1, kd1[i, j], rest[i, j] * SQRT2, F1, i + 1, j + 1)
-            for j in range(1, W):
-                if kd2[i, j] > 0.0:
-                    e += _link(x, i, j, i + 1, j - 1, kd2[i, j], rest[i, j] * SQRT2, F2, i + 1, j + 1)
-        for j in range(1, W - 1):
-            k = kbx[i, j]
-            if k > 0.0:
-                for c in range(3):
-                    lc = x[i, j - 1, c] - 2.0 * x[i, j, c] + x[i, j + 1, c]
-                    LX[i + 1, j + 1, c] = k * lc
-                    e += 0.5 * k * lc * lc
-        if 0 < i < H - 1:
+                J = j + 1
+                FB[12 + c, I, J] = kbx[i, j] * (XS[c, I, J - 1] - 2.0 * XS[c, I, J] + XS[c, I, J + 1])
+                FB[15 + c, I, J] = kby[i, j] * (XS[c, I - 1, J] - 2.0 * XS[c, I, J] + XS[c, I + 1, J])
+    for i0 in prange(H):
+        i = np.int64(i0)
+        I = i + 1
+        for c in range(3):
             for j in range(W):
-                k = kby[i, j]
-                if k > 0.0:
-                    for c in range(3):
-                        lc = x[i - 1, j, c] - 2.0 * x[i, j, c] + x[i + 1, j, c]
-                        LY[i + 1, j + 1, c] = k * lc
-                        e += 0.5 * k * lc * lc
-        energy[i] = e
+                J = j + 1
+                f[i, j, c] = (FB[c, I, J] - FB[c, I, J - 1] + FB[3 + c, I, J] - FB[3 + c, I - 1, J]
+                              + FB[6 + c, I, J] - FB[6 + c, I - 1, J - 1] + FB[9 + c, I, J] - FB[9 + c, I - 1, J + 1]
+                              + 2.0 * FB[12 + c, I, J] - FB[12 + c, I, J - 1] - FB[12 + c, I, J + 1]
+                              + 2.0 * FB[15 + c, I, J] - FB[15 + c, I - 1, J] - FB[15 + c, I + 1, J])
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def grid_normals(XS, normals):
+    """Unit normal per grid node from central differences of the positions in XS (as left by
+    grid_forces_soa); an absent neighbour is replaced by the node itself (one-sided difference),
+    branch-free through the 0/1 live mask XS[3]. normals: (H, W, 3)."""
+    H, W = normals.shape[0], normals.shape[1]
     for i0 in prange(H):
         i = np.int64(i0)
         I = i + 1
         for j in range(W):
-            if rest[i, j] == 0.0:
-                continue
             J = j + 1
-            for c in range(3):
-                f[i, j, c] = (FX[I, J, c] - FX[I, J - 1, c] + FY[I, J, c] - FY[I - 1, J, c]
-                              + F1[I, J, c] - F1[I - 1, J - 1, c] + F2[I, J, c] - F2[I - 1, J + 1, c]
-                              + 2.0 * LX[I, J, c] - LX[I, J - 1, c] - LX[I, J + 1, c]
-                              + 2.0 * LY[I, J, c] - LY[I - 1, J, c] - LY[I + 1, J, c])
-            if drag > 0.0:
-                nx, ny, nz, nn = _normal(x, rest, i, j)
-                if nn > 0.0:
-                    vn = v[i, j, 0] * nx + v[i, j, 1] * ny + v[i, j, 2] * nz
-                    s = -drag * area[i, j] * abs(vn) * vn
-                    f[i, j, 0] += s * nx
-                    f[i, j, 1] += s * ny
-                    f[i, j, 2] += s * nz
-    return energy.sum()
+            mr, ml, mu, md = XS[3, I, J + 1], XS[3, I, J - 1], XS[3, I + 1, J], XS[3, I - 1, J]
+            ux = mr * XS[0, I, J + 1] + (1.0 - mr) * XS[0, I, J] - ml * XS[0, I, J - 1] - (1.0 - ml) * XS[0, I, J]
+            uy = mr * XS[1, I, J + 1] + (1.0 - mr) * XS[1, I, J] - ml * XS[1, I, J - 1] - (1.0 - ml) * XS[1, I, J]
+            uz = mr * XS[2, I, J + 1] + (1.0 - mr) * XS[2, I, J] - ml * XS[2, I, J - 1] - (1.0 - ml) * XS[2, I, J]
+            wx = mu * XS[0, I + 1, J] + (1.0 - mu) * XS[0, I, J] - md * XS[0, I - 1, J] - (1.0 - md) * XS[0, I, J]
+            wy = mu * XS[1, I + 1, J] + (1.0 - mu) * XS[1, I, J] - md * XS[1, I - 1, J] - (1.0 - md) * XS[1, I, J]
+            wz = mu * XS[2, I + 1, J] + (1.0 - mu) * XS[2, I, J] - md * XS[2, I - 1, J] - (1.0 - md) * XS[2, I, J]
+            nx = uy * wz - uz * wy
+            ny = uz * wx - ux * wz
+            nz = ux * wy - uy * wx
+            inv = XS[3, I, J] / (math.sqrt(nx * nx + ny * ny + nz * nz) + 1e-300)
+            normals[i, j, 0] = nx * inv
+            normals[i, j, 1] = ny * inv
+            normals[i, j, 2] = nz * inv
+
+
+@njit(cache=True, nogil=True)
+def grid_energy(x, rest, kx, ky, kd1, kd2, kbx, kby):
+    """Elastic energy of the grid links and bending stencils (for the guard and the metrics)."""
+    H, W = rest.shape
+    e = 0.0
+    for i in range(H):
+        for j in range(W):
+            for di, dj, k, l0f in ((0, 1, kx, 1.0), (1, 0, ky, 1.0), (1, 1, kd1, SQRT2), (1, -1, kd2, SQRT2)):
+                kk = k[i, j]
+                if kk > 0.0:
+                    dx = x[i + di, j + dj, 0] - x[i, j, 0]
+                    dy = x[i + di, j + dj, 1] - x[i, j, 1]
+                    dz = x[i + di, j + dj, 2] - x[i, j, 2]
+                    d = math.sqrt(dx * dx + dy * dy + dz * dz) - l0f * rest[i, j]
+                    e += 0.5 * kk * d * d
+            if kbx[i, j] > 0.0:
+                for c in range(3):
+                    lc = x[i, j - 1, c] - 2.0 * x[i, j, c] + x[i, j + 1, c]
+                    e += 0.5 * kbx[i, j] * lc * lc
+            if kby[i, j] > 0.0:
+                for c in range(3):
+                    lc = x[i - 1, j, c] - 2.0 * x[i, j, c] + x[i + 1, j, c]
+                    e += 0.5 * kby[i, j] * lc * lc
+    return e

@@ -22,12 +22,15 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 import numpy as np
+import numba
 from numba import njit
 
 from . import kernels
 from .model import Model
 
 G = 9.81
+PARALLEL_MIN_PARTICLES = 30_000
+NORMAL_EVERY = 8  # steps between updates of the node normals used by air drag (they turn slowly)
 
 
 class SimulationError(RuntimeError):
@@ -46,7 +49,7 @@ class SimOptions:
     free_space_gravity: bool = False  # with no body there is nothing to hang on: drape without gravity
     sew_gravity: float = 0.0  # fraction of gravity while sewing
     sew_damping: float = 6.0  # 1/s, mass-proportional (the paper's C = c m)
-    drape_damping: float = 2.0  # 1/s
+    drape_damping: float = 8.0  # 1/s: settles fast; the static equilibrium does not depend on it
     air_drag: bool = True
     self_collision: bool = True
     sew_time_max: float = 3.0  # s of simulated time
@@ -57,8 +60,8 @@ class SimOptions:
     cap_doubling_time: float = 0.1  # s: the cap doubles this often while sewing (see simulate)
     seam_strain_cap: float = 0.1  # and never strains the fabric by more than this
     weld_tol: float = 1e-3  # m
-    weld_factor: float = 2.0  # weld stiffness / stiffest structural spring of the two pieces
-    chain_factor: float = 1.0  # chain stiffness / stiffest structural spring
+    weld_factor: float = 0.5  # weld stiffness / stiffest structural spring of the two pieces
+    chain_factor: float = 3.0  # eased seams: chain stiffness / stiffest spring, per 5 % of ease
     skin: float = 0.004  # m, collision offset from the body surface
     friction: Optional[float] = None  # None: the fabric's
     sew_friction: float = 0.0  # pieces slide freely over the body while sewing
@@ -68,6 +71,10 @@ class SimOptions:
     max_speed: float = 50.0  # m/s: beyond this the run is unstable
     max_backoffs: int = 4
     wall_cap_s: Optional[float] = None
+    # numba threads for the step: 0 = automatic (all cores only for big scenes: below
+    # PARALLEL_MIN_PARTICLES the fork/join of a parallel region costs more than it saves, and on a
+    # busy machine a parallel region can stall for a scheduler tick)
+    threads: int = 0
 
 
 @dataclass
@@ -135,6 +142,12 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
         capmax_seam[s] = cap_strain
     ca, cb, r0, r1, kc = [], [], [], [], []
     for s in range(S):
+        ratio = max(pts.seam_R[s]) / pts.seam_Rs[s]
+        if ratio <= 1.0 + 1e-9:
+            continue  # equal sides: consecutive bonding particles already rest at R_s
+        # eased seam: both sides' consecutive bonding particles are pulled to R_s; the stiffness grows
+        # with the ease so that compressing the long side leaves a similar small length error
+        kfac = max(1.0, opt.chain_factor * (ratio - 1.0) / 0.05)
         for side in (0, 1):
             sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
             sel = sel[np.argsort(pts.order[sel])]
@@ -142,7 +155,7 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
             cb.append(sel[1:])
             r0.append(np.full(len(sel) - 1, pts.seam_R[s, side]))
             r1.append(np.full(len(sel) - 1, pts.seam_Rs[s]))
-            kc.append(np.full(len(sel) - 1, opt.chain_factor * max(kmax[model.seam_pieces[s][side]], 1e-9)))
+            kc.append(np.full(len(sel) - 1, kfac * max(kmax[model.seam_pieces[s][side]], 1e-9)))
     cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
     return SeamArrays(pair_a=pts.pair_a.astype(np.int64), pair_b=pts.pair_b.astype(np.int64),
                       k_pair=k_seam[pts.pair_seam], cap=cap_seam[pts.pair_seam], cap_max=capmax_seam[pts.pair_seam],
@@ -187,30 +200,39 @@ def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
 
 
 @njit(cache=True, nogil=True)
-def run_chunk(n, x, v, f, x3, v3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, area, drag,
+def run_chunk(n, x, v, f, x3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, drag_area, normals, normals3,
               emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
-              chain_a, chain_b, chain_rest, k_chain, gy, damping, h, buf,
-              has_body, sdf, origin, inv_h, skin, mu_s, mu_k, contact, e_rows, speed2):
-    """n leapfrog steps; returns (max speed, max gap, mean gap, elastic energy, finite)."""
+              chain_a, chain_b, chain_rest, k_chain, gy, damping, h, XS, FB,
+              has_body, sdf, origin, inv_h, skin, mu_s, mu_k, contact, speed2):
+    """n leapfrog steps; returns (max speed, max seam gap, mean seam gap, finite)."""
     vmax = 0.0
     gmax = 0.0
     gmean = 0.0
-    e_el = 0.0
-    for _ in range(n):
-        e_el = kernels.grid_forces_2pass(x3, v3, rest, kx, ky, kd1, kd2, kbx, kby, area, drag, f3, e_rows, buf)
+    drag_on = drag_area.shape[0] > 0 and drag_area.max() > 0.0
+    for step in range(n):
+        kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB)
+        if drag_on and step % NORMAL_EVERY == 0:
+            kernels.grid_normals(XS, normals3)
         if pair_a.shape[0] > 0:
             gmax, gmean, es = kernels.seam_forces(x, emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol,
                                                   welded, chain_a, chain_b, chain_rest, k_chain, f)
-            e_el += es
-        vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2)
+        vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area)
         if has_body:
             kernels_collide(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact)
         if not (vmax < 1e30):
-            return vmax, gmax, gmean, e_el, False
-    return vmax, gmax, gmean, e_el, kernels.all_finite(x, v)
+            return vmax, gmax, gmean, False
+    # the speed that counts is after the contact response (a particle pressed onto the body gains
+    # h * F/m in leapfrog and loses it again in the collision)
+    return kernels.max_speed(v, inv_mass), gmax, gmean, kernels.all_finite(x, v)
 
 
 from .body import collide_body as kernels_collide  # noqa: E402
+
+
+def grid_energy_of(model: Model, x: np.ndarray) -> float:
+    """Elastic energy of the grid (links + bending) at positions x (N, 3)."""
+    return float(kernels.grid_energy(x.reshape(model.H, model.W, 3), model.rest, model.kx, model.ky,
+                                     model.kd1, model.kd2, model.kbx, model.kby))
 
 
 def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
@@ -219,23 +241,28 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
              progress_every_s: float = 1 / 30) -> SimResult:
     """Run SEW then DRAPE on the model (free space when body is None)."""
     opt = opt or SimOptions()
+    threads = opt.threads or (numba.config.NUMBA_NUM_THREADS if model.n_particles >= PARALLEL_MIN_PARTICLES else 1)
+    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     sa = seam_arrays(model, opt)
     h = opt.dt if opt.dt else auto_dt(model, sa, opt.safety)
     N = model.H * model.W
     x = np.ascontiguousarray(model.x0.reshape(N, 3).copy())
     v = np.zeros((N, 3))
     f = np.zeros((N, 3))
-    x3, v3, f3 = x.reshape(model.H, model.W, 3), v.reshape(model.H, model.W, 3), f.reshape(model.H, model.W, 3)
+    x3, f3 = x.reshape(model.H, model.W, 3), f.reshape(model.H, model.W, 3)
     inv_mass = model.inv_mass.reshape(N)
     xe = np.zeros((len(model.pts.uv), 3))
     welded = np.zeros(len(sa.pair_a), np.uint8)
     chain_rest = sa.chain_r0.copy()
     cap = np.zeros_like(sa.cap)
-    e_rows = np.zeros(model.H)
-    buf = np.zeros((6, model.H + 2, model.W + 2, 3))
+    XS = np.zeros((4, model.H + 2, model.W + 2))
+    FB = np.zeros((18, model.H + 2, model.W + 2))
+    normals = np.zeros((N, 3))
+    normals3 = normals.reshape(model.H, model.W, 3)
     speed2 = np.zeros(N)
     contact = np.zeros(N, np.uint8)
     drag = 0.5 * kernels.RHO_AIR * kernels.CD_PLATE if opt.air_drag else 0.0
+    drag_area = (drag * model.area).reshape(N)
     if body is not None:
         sdf, origin, inv_h = body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing
     else:
@@ -267,7 +294,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     last_report = -1.0
     hist: dict[str, list[float]] = {"t": [], "gap_max": [], "vmax": [], "energy": []}
     good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps)
-    vmax = gmax = gmean = e_el = 0.0
+    vmax = gmax = gmean = 0.0
     while True:
         if should_stop is not None and should_stop():
             raise Cancelled("cancelled")
@@ -286,11 +313,11 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         damping = opt.sew_damping if sewing else opt.drape_damping
         mu = opt.sew_friction if sewing else fabric_mu
         n = opt.chunk
-        vmax, gmax, gmean, e_el, finite = run_chunk(
-            n, x, v, f, x3, v3, f3, inv_mass, model.rest, model.kx, model.ky, model.kd1, model.kd2,
-            model.kbx, model.kby, model.area, drag, model.emb.idx, model.emb.w, xe, sa.pair_a, sa.pair_b,
-            sa.k_pair, cap, opt.weld_tol, welded, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain, gy, damping, h, buf,
-            body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, e_rows, speed2)
+        vmax, gmax, gmean, finite = run_chunk(
+            n, x, v, f, x3, f3, inv_mass, model.rest, model.kx, model.ky, model.kd1, model.kd2,
+            model.kbx, model.kby, drag_area, normals, normals3, model.emb.idx, model.emb.w, xe, sa.pair_a,
+            sa.pair_b, sa.k_pair, cap, opt.weld_tol, welded, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain,
+            gy, damping, h, XS, FB, body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, speed2)
         if not finite or vmax > opt.max_speed:
             backoffs += 1
             if backoffs > opt.max_backoffs:
@@ -321,7 +348,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             hist["t"].append(t)
             hist["gap_max"].append(gmax)
             hist["vmax"].append(vmax)
-            hist["energy"].append(e_el)
+            hist["energy"].append(grid_energy_of(model, x))
         if progress is not None and wall - last_report >= progress_every_s:
             last_report = wall
             frac = (min(t_stage / opt.sew_time_max, 1.0) * 0.3 if sewing else
@@ -333,7 +360,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     ke = float(0.5 * (m[:, None] * v * v).sum())
     return SimResult(x=x, v=v, xe=xe, welded=welded, steps=steps, dt=h, sim_time=t,
                      wall_s=time.perf_counter() - t_wall0, converged=converged, stop_reason=stop_reason,
-                     backoffs=backoffs, seam_gap_max=gmax, seam_gap_mean=gmean, energy_elastic=e_el,
+                     backoffs=backoffs, seam_gap_max=gmax, seam_gap_mean=gmean,
+                     energy_elastic=grid_energy_of(model, x),
                      energy_kinetic=ke, passes=passes, history=hist)
 
 

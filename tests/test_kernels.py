@@ -27,15 +27,16 @@ def _oscillator(h: float, n: int, damping: float = 0.0, k: float = 10.0, m: floa
         v[0, 1, 0] = a * w * math.sin(w * h / 2)
     f = np.zeros((H, W, 3))
     inv_mass = np.array([0.0, 1.0 / m])
-    e_rows = np.zeros(H)
-    buf = np.zeros((6, H + 2, W + 2, 3))
+    XS, FB = np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2))
     s2 = np.zeros(2)
+    normals, no_drag = np.zeros((2, 3)), np.zeros(2)
     xs, vs, es = np.empty(n), np.empty(n), np.empty(n)
     xf, vf, ff = x.reshape(-1, 3), v.reshape(-1, 3), f.reshape(-1, 3)
     for step in range(n):
-        e_el = kernels.grid_forces_2pass(x, v, rest, kx, z, z, z, z, z, z, 0.0, f, e_rows, buf)
+        kernels.grid_forces_soa(x, rest, kx, z, z, z, z, z, f, XS, FB)
+        e_el = kernels.grid_energy(x, rest, kx, z, z, z, z, z)
         es[step] = e_el + 0.5 * m * (vf[1] ** 2).sum()  # energy of (r_n, V_n)
-        kernels.leapfrog(xf, vf, ff, inv_mass, 0.0, 0.0, 0.0, damping, h, s2)
+        kernels.leapfrog(xf, vf, ff, inv_mass, 0.0, 0.0, 0.0, damping, h, s2, normals, no_drag)
         xs[step] = xf[1, 0] - b
         vs[step] = vf[1, 0]
     return xs, vs, es, w
@@ -77,7 +78,7 @@ def test_half_step_velocity_is_second_order():
     assert 3.5 < r1 < 4.5 and 3.5 < r2 < 4.5, errs
 
 
-def test_gather_and_two_pass_kernels_agree():
+def test_reference_and_soa_kernels_agree():
     rng = np.random.default_rng(1)
     H, W = 9, 13
     mask = rng.random((H, W)) > 0.1
@@ -104,12 +105,20 @@ def test_gather_and_two_pass_kernels_agree():
     area = np.full((H, W), 1e-4)
     f1, f2 = np.zeros((H, W, 3)), np.zeros((H, W, 3))
     e = np.zeros(H)
-    e1 = kernels.grid_forces(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, 0.7, f1, e)
-    e2 = kernels.grid_forces_2pass(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, 0.7, f2, e,
-                                   np.zeros((6, H + 2, W + 2, 3)))
-    assert e1 == pytest.approx(e2, rel=1e-12)
+    XS, FB = np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2))
+    e1 = kernels.grid_forces(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, 0.0, f1, e)
+    kernels.grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f2, XS, FB)
+    assert e1 == pytest.approx(kernels.grid_energy(x, rest, kx, ky, kd1, kd2, kbx, kby), rel=1e-12)
     np.testing.assert_allclose(f1, f2, atol=1e-15)
-    # internal forces sum to zero (Newton's third law) when drag is off
-    kernels.grid_forces_2pass(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, 0.0, f2, e,
-                              np.zeros((6, H + 2, W + 2, 3)))
+    # internal forces sum to zero (Newton's third law)
     np.testing.assert_allclose(f2[mask].sum(axis=0), 0.0, atol=1e-14)
+    # air drag: the reference adds it on the spot; the step applies it in leapfrog with the normals
+    # from grid_normals: the same force
+    fd = np.zeros((H, W, 3))
+    kernels.grid_forces(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, 0.7, fd, e)
+    normals = np.zeros((H, W, 3))
+    kernels.grid_normals(XS, normals)
+    vn = (v * normals).sum(axis=-1)
+    f_air = -0.7 * area[..., None] * (np.abs(vn) * vn)[..., None] * normals
+    live = rest > 0
+    np.testing.assert_allclose((fd - f1)[live], f_air[live], atol=1e-14)

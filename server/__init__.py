@@ -1,0 +1,30 @@
+"""seamsim as a service: REST API + job queue + live view + browser page (see server/README.md)."""
+
+from .settings import Settings
+
+
+def create_app(settings=None, queue=None):
+    from .app import create_app as _create
+    return _create(settings, queue)
+
+
+__all__ = ["Settings", "create_app", "serve"]
+
+
+def serve(settings: Settings) -> None:
+    """Run the service with uvicorn until interrupted (Ctrl-C / SIGTERM: running jobs are re-queued)."""
+    import logging
+    import sys
+
+    import uvicorn
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+                        stream=sys.stderr)
+    sys.setswitchinterval(0.001)  # see server/README.md: short GIL hand-offs keep the simulation thread fed
+    app = create_app(settings)
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="info",
+                            timeout_graceful_shutdown=5, ws_max_size=64 * 1024 * 1024)
+    server = uvicorn.Server(config)
+    print(f"seamsim: http://{settings.host}:{settings.port}/  (API docs at /docs, data in "
+          f"{settings.data_dir.resolve()})", file=sys.stderr, flush=True)
+    server.run()

@@ -1,0 +1,468 @@
+"""Live view: one viser server per viewed job (bound to 127.0.0.1, port chosen by the OS), reached
+through the service's own port by the websocket proxy in server/app.py (/view/{job_id}).
+
+Each JobViewer has a pump thread that takes the job's latest frame (server/live.py) at most
+`viewer_hz` times a second and turns it into scene updates. Frames are dropped, never queued:
+the simulation never waits for the viewer, and viser merges pending updates of the same
+property, so a slow browser only gets the newest frame. The pump's own CPU time is held to
+`viewer_cpu_budget` of one core by a token bucket (measured with time.thread_time): positions
+are cheap, tension colours (engine.tension) cost more and are refreshed less often when needed.
+
+Scene: the mannequin (plain grey mesh, sent once), the garment twice: a GLB with per-vertex
+tension colours (server/glb.py) and a single-colour mesh ("plain fabric"); the GUI toggle shows
+one of them and only the visible one is updated. A finished job shows its result.glb.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from functools import lru_cache
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from .glb import GlbWriter, vertex_normals
+from .live import Frame, LiveJob
+from .runner import body_spec, display_model, job_dir
+from .settings import Settings
+
+log = logging.getLogger("seamsim.server")
+
+FABRIC_COLOR = (222, 208, 182)  # plain fabric (unbleached cotton)
+BODY_COLOR = (185, 188, 196)
+COLOR_REFRESH_S = 0.2  # tension colours at least this old are recomputed when the budget allows
+GUI_REFRESH_S = 0.25
+
+
+def colour_scale_html() -> str:
+    """The strain colour scale of engine.tension as an HTML legend (units: % strain)."""
+    from engine.tension import COMPRESSION_COLOR, COMPRESSION_SCALE, STRAIN_SCALE, STRETCH_STOPS
+    lo, hi = -COMPRESSION_SCALE * 100, STRAIN_SCALE * 100
+    span = hi - lo
+
+    def at(v: float) -> float:
+        return (v - lo) / span * 100
+
+    stops = [f"rgb{tuple(COMPRESSION_COLOR)} 0%"]
+    for f, c in STRETCH_STOPS:
+        stops.append(f"rgb{tuple(c)} {at(f * hi):.1f}%")
+    ticks = np.linspace(lo, hi, 7)
+    labels = "".join(f"<span>{t:+.1f}</span>".replace("+0.0", "0").replace("-0.0", "0") for t in ticks)
+    return (
+        '<div style="font-size:0.8em;line-height:1.3">'
+        f'<div style="height:14px;border-radius:3px;border:1px solid #8884;'
+        f'background:linear-gradient(to right,{",".join(stops)})"></div>'
+        f'<div style="display:flex;justify-content:space-between;margin-top:2px">{labels}</div>'
+        '<div style="margin-top:3px;opacity:0.8">tension = largest principal strain, in % '
+        f"(&minus; compression, violet at &le;{lo:.0f} %; + stretch, red at &ge;{hi:.0f} %)</div></div>")
+
+
+@lru_cache(maxsize=8)
+def _body_mesh(path: str) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+    m = trimesh.load(path, force="mesh", process=False)
+    return np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.uint32)
+
+
+def _body_arrays(spec: str, live: Optional[LiveJob]):
+    if live is not None and live.body is not None:
+        return np.asarray(live.body.vertices, np.float32), np.asarray(live.body.faces, np.uint32)
+    if spec in ("none", ""):
+        return None
+    from engine.body import DEFAULT_BODY
+    path = str(DEFAULT_BODY) if spec == "default" else spec
+    try:
+        return _body_mesh(path)
+    except Exception as e:
+        log.warning("viewer: cannot load body mesh %s: %s", path, e)
+        return None
+
+
+class Budget:
+    """Token bucket of CPU seconds: refills at `rate` per wall second, holds at most `burst`."""
+
+    def __init__(self, rate: float, burst: float = 0.05):
+        self.rate, self.burst = rate, burst
+        self.tokens = burst
+        self.t = time.perf_counter()
+        self.spent = 0.0
+
+    def refill(self) -> None:
+        now = time.perf_counter()
+        self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate)
+        self.t = now
+
+    def spend(self, s: float) -> None:
+        self.tokens -= s
+        self.spent += s
+
+
+class JobViewer:
+    def __init__(self, job_id: str, queue, settings: Settings, manager: "ViewerManager"):
+        import viser
+        self.job_id = job_id
+        self.queue = queue
+        self.settings = settings
+        self.manager = manager
+        self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False, label=f"seamsim job {job_id}")
+        self.port = self.server.get_port()
+        self.closed = False
+        self.live: Optional[LiveJob] = None
+        self.rec = queue.get(job_id)
+        self.budget = Budget(settings.viewer_cpu_budget)
+        self.cost_pos = 0.002  # EMA of CPU seconds per position update
+        self.cost_col = 0.01  # ... per tension-colour computation
+        self.frames_sent = 0
+        self.frames_skipped = 0
+        self._model = None
+        self._model_failed = False
+        self._topo = None
+        self._xe = None
+        self._writer: Optional[GlbWriter] = None
+        self._colors = None
+        self._colors_t = -1e9
+        self._seq = -1
+        self._drawn_mode = None
+        self._tension_node = None
+        self._plain_node = None
+        self._body_shown = False
+        self._result_shown = False
+        self._camera = None  # (position, look_at)
+        self._last_gui = 0.0
+        self._gui_text = None
+        self._no_client_since = time.monotonic()
+        self._dirty = threading.Event()
+        self._build_scene()
+        self.thread = threading.Thread(target=self._pump, name=f"seamsim-view-{job_id}", daemon=True)
+        self.thread.start()
+
+    # ------------------------------------------------------------------ scene and GUI
+    def _build_scene(self) -> None:
+        s = self.server
+        s.gui.configure_theme(show_share_button=False, brand_color=(70, 110, 170), control_width="medium")
+        s.scene.set_up_direction("+y")
+        s.scene.add_grid("/floor", width=4.0, height=4.0, plane="xz", cell_size=0.1, section_size=0.5,
+                         position=(0.0, 0.0, 0.0))
+        name = self.rec.name if self.rec else self.job_id
+        s.gui.add_markdown(f"### {name}\njob `{self.job_id}`", order=0)
+        self.gui_status = s.gui.add_markdown("…", order=1)
+        self.gui_progress = s.gui.add_progress_bar(0.0, animated=False, order=2)
+        self.gui_play = s.gui.add_button("Pause", icon=None, order=3, hint="pause / resume the simulation")
+        self.gui_tension = s.gui.add_checkbox("Tension colours", initial_value=True, order=4,
+                                              hint="off: plain fabric colour")
+        self.gui_scale = s.gui.add_html(colour_scale_html(), order=5)
+        self.gui_links = s.gui.add_markdown("", order=6, visible=False)
+
+        @self.gui_play.on_click
+        def _(_event) -> None:
+            try:
+                paused = self.queue.is_paused(self.job_id)
+                self.queue.set_paused(self.job_id, not paused)
+            except Exception as e:  # not running any more
+                log.info("viewer %s: play/pause ignored: %s", self.job_id, e)
+            self._last_gui = 0.0
+            self._dirty.set()
+
+        @self.gui_tension.on_update
+        def _(_event) -> None:
+            self.gui_scale.visible = self.gui_tension.value
+            self._dirty.set()
+
+        @s.on_client_connect
+        def _(client) -> None:
+            if self._camera is not None:
+                client.camera.position, client.camera.look_at = self._camera
+            self._dirty.set()
+
+    def _set_camera(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        if self._camera is not None:
+            return
+        centre = (lo + hi) / 2
+        size = float(max(hi - lo))
+        if self._body_shown:
+            centre = np.array([0.0, max(centre[1], 0.9), 0.0])
+            size = max(size, 0.9)
+        dist = max(0.6, 2.0 * size)
+        pos = centre + np.array([0.25 * dist, 0.2 * dist, dist])
+        self._camera = (tuple(map(float, pos)), tuple(map(float, centre)))
+        self.server.initial_camera.position = self._camera[0]
+        self.server.initial_camera.look_at = self._camera[1]
+        for c in self.server.get_clients().values():
+            c.camera.position, c.camera.look_at = self._camera
+
+    def _show_body(self, spec: str) -> None:
+        if self._body_shown:
+            return
+        arrs = _body_arrays(spec, self.live)
+        self._body_shown = True
+        if arrs is None:
+            return
+        V, F = arrs
+        self.server.scene.add_mesh_simple("/body", V, F, color=BODY_COLOR, side="front", cast_shadow=False)
+
+    def _update_gui(self, rec) -> None:
+        lv = self.live
+        running = rec.state == "running" and lv is not None and lv.state == "running"
+        paused = running and lv.paused
+        state = "paused" if paused else rec.state
+        pct = 100.0 * (1.0 if rec.state == "done" else (lv.progress if running else rec.progress))
+        lines = [f"**{state}**" + (f" · {lv.stage} stage" if running else "") + f" · {pct:.0f} %"]
+        t = lv.t if running else rec.sim_time
+        sps = lv.steps_per_s if running else rec.steps_per_s
+        gap = lv.seam_gap_mm if running else rec.seam_gap_mm
+        lines.append(f"simulated time: **{t:.3f} s**")
+        lines.append(f"speed: **{sps:,.0f} steps/s**")
+        lines.append(f"seam gap (max): **{gap:.2f} mm**" if gap is not None else "seam gap (max): –")
+        if rec.state == "queued":
+            pos = self.queue.queue_position(self.job_id)
+            lines.append(f"waiting in the queue (position {pos + 1 if pos is not None else '?'})")
+        if rec.error:
+            lines.append(f"error: {rec.error}")
+        text = "  \n".join(lines)
+        if text != self._gui_text:
+            self._gui_text = text
+            self.gui_status.content = text
+            self.gui_progress.value = float(max(0.0, min(100.0, pct)))
+        label = "Play" if paused else "Pause"
+        if self.gui_play.label != label:
+            self.gui_play.label = label
+        if self.gui_play.disabled == running:
+            self.gui_play.disabled = not running
+        if rec.state == "done" and not self.gui_links.visible:
+            base = f"/api/jobs/{self.job_id}"
+            self.gui_links.content = (f"download: [GLB]({base}/result.glb) · [OBJ]({base}/result.obj) · "
+                                      f"[PLY]({base}/result.ply) · [metrics]({base}/metrics.json)")
+            self.gui_links.visible = True
+
+    # ------------------------------------------------------------------ garment
+    def _ensure_model(self, rec):
+        if self._model is not None or self._model_failed:
+            return self._model
+        lv = self.live
+        if lv is not None and lv.model is not None:
+            self._model = lv.model
+        else:
+            try:
+                self._model = display_model(rec, self.settings)
+            except Exception as e:
+                log.warning("viewer %s: no display model: %s", self.job_id, e)
+                self._model_failed = True
+                return None
+        from engine.export import mesh_topology
+        self._topo = mesh_topology(self._model)
+        self._xe = np.zeros((len(self._model.pts.uv), 3))
+        self._writer = GlbWriter(self._topo.faces)
+        return self._model
+
+    def _draw_frame(self, frame: Frame, force: bool = False) -> bool:
+        """Sends one frame if the CPU budget allows (force: the final frame). True if sent."""
+        model = self._model
+        tension = bool(self.gui_tension.value)
+        colors_due = tension and (self._colors is None or time.perf_counter() - self._colors_t >= COLOR_REFRESH_S
+                                  or frame.final)
+        self.budget.refill()
+        need = self.cost_pos + (self.cost_col if colors_due else 0.0)
+        if not force and self.budget.tokens < need:
+            if colors_due and self._colors is not None and self.budget.tokens >= self.cost_pos:
+                colors_due = False  # positions now, colours when the budget has refilled
+            else:
+                self.frames_skipped += 1
+                return False
+        c0 = time.thread_time()
+        from engine.kernels import embedded_positions
+        if frame.xe is not None and len(frame.xe) == len(self._xe):
+            xe = frame.xe
+        else:
+            embedded_positions(frame.x, model.emb.idx, model.emb.w, self._xe)
+            xe = self._xe
+        V = self._topo.positions(frame.x, xe)
+        if colors_due:
+            from engine.tension import tension_colors
+            c1 = time.thread_time()
+            cp, ce = tension_colors(model, frame.x, xe)
+            self._colors = self._topo.values(cp, ce)
+            self._colors_t = time.perf_counter()
+            self.cost_col = 0.7 * self.cost_col + 0.3 * (time.thread_time() - c1)
+        c2 = time.thread_time()
+        if tension:
+            glb = self._writer.encode(V, self._colors, vertex_normals(V, self._topo.faces))
+            if self._tension_node is None:
+                self._tension_node = self.server.scene.add_glb("/garment/tension", glb)
+            else:
+                self._tension_node.glb_data = glb
+        else:
+            V32 = V.astype(np.float32)
+            if self._plain_node is None:
+                self._plain_node = self.server.scene.add_mesh_simple(
+                    "/garment/plain", V32, self._topo.faces.astype(np.uint32), color=FABRIC_COLOR, side="double")
+            else:
+                self._plain_node.vertices = V32
+        self._set_visibility(tension)
+        cost = time.thread_time() - c0
+        col_cost = (c2 - c0) if colors_due else 0.0
+        self.cost_pos = 0.7 * self.cost_pos + 0.3 * max(1e-4, cost - col_cost)
+        self.budget.spend(cost)
+        self.frames_sent += 1
+        if self._camera is None:
+            self._set_camera(V.min(axis=0), V.max(axis=0))
+        return True
+
+    def _set_visibility(self, tension: bool) -> None:
+        if self._drawn_mode == tension:
+            return
+        self._drawn_mode = tension
+        if self._tension_node is not None:
+            self._tension_node.visible = tension
+        if self._plain_node is not None:
+            self._plain_node.visible = not tension
+
+    def _show_result(self) -> None:
+        """A finished job opened afresh: its result.glb, as downloaded."""
+        path = self.queue.file(self.job_id, "result.glb")
+        if path is None:
+            return
+        import trimesh
+        data = path.read_bytes()
+        mesh = trimesh.load(path, force="mesh", process=False)
+        V = np.asarray(mesh.vertices, np.float32)
+        F = np.asarray(mesh.faces, np.uint32)
+        self._tension_node = self.server.scene.add_glb("/garment/tension", data)
+        self._plain_node = self.server.scene.add_mesh_simple("/garment/plain", V, F, color=FABRIC_COLOR, side="double")
+        self._drawn_mode = None
+        self._set_visibility(bool(self.gui_tension.value))
+        self._result_shown = True
+        self._set_camera(V.min(axis=0), V.max(axis=0))
+
+    # ------------------------------------------------------------------ pump
+    def _pump(self) -> None:
+        period = 1.0 / max(1.0, self.settings.viewer_hz)
+        last_rec = 0.0
+        while not self.closed:
+            tick = time.perf_counter()
+            try:
+                if tick - last_rec > 0.5 or self._dirty.is_set():
+                    self.rec = self.queue.get(self.job_id)
+                    last_rec = tick
+                rec = self.rec
+                if rec is None:
+                    self.manager.discard(self)
+                    break
+                lv = self.queue.live(self.job_id)
+                if lv is not None:
+                    self.live = lv
+                if not self.server.get_clients():
+                    running = self.live is not None and self.live.state == "running"
+                    if running or rec.state in ("queued", "running"):
+                        self._no_client_since = time.monotonic()
+                    elif time.monotonic() - self._no_client_since > self.settings.viewer_idle_s:
+                        self.manager.discard(self)
+                        break
+                    self._dirty.wait(0.2)
+                    self._dirty.clear()
+                    continue
+                self._no_client_since = time.monotonic()
+                dirty = self._dirty.is_set()
+                self._dirty.clear()
+                if dirty or tick - self._last_gui >= GUI_REFRESH_S:
+                    self._update_gui(rec)
+                    self._last_gui = tick
+                self._step(rec, redraw=dirty)
+            except Exception:
+                if self.closed:
+                    break
+                log.exception("viewer %s: pump error", self.job_id)
+                time.sleep(0.5)
+            left = period - (time.perf_counter() - tick)
+            if left > 0:
+                self._dirty.wait(left)
+
+    def _step(self, rec, redraw: bool) -> None:
+        lv = self.live
+        spec = lv.body_spec if lv is not None and lv.body_spec else None
+        if not self._body_shown:
+            if spec is None:
+                try:
+                    spec = body_spec(rec, self.settings)
+                except Exception:
+                    spec = "none"
+            if lv is None or lv.model is not None or rec.state != "running" or spec == "none":
+                self._show_body(spec)
+        frame = lv.frame if lv is not None else None
+        if frame is None and rec.state == "done":
+            if not self._result_shown:
+                self._show_result()
+            elif redraw:
+                self._set_visibility(bool(self.gui_tension.value))
+            return
+        if frame is None and rec.state in ("failed", "cancelled"):
+            p = self.queue.file(self.job_id, "final_x.npy")
+            if p is not None and self._seq == -1:
+                frame = Frame(seq=0, x=np.load(p), xe=None, t=rec.sim_time, final=True)
+        if frame is None:
+            return
+        if self._ensure_model(rec) is None or len(frame.x) != self._model.H * self._model.W:
+            return
+        mode_changed = self._drawn_mode is not None and self._drawn_mode != bool(self.gui_tension.value)
+        if frame.seq != self._seq or mode_changed or (redraw and self._drawn_mode is None):
+            if self._draw_frame(frame, force=frame.final or mode_changed):
+                self._seq = frame.seq
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self._dirty.set()
+        try:
+            self.server.stop()
+        except Exception:
+            pass
+
+
+class ViewerManager:
+    """Creates viewers on demand (one per job), closes idle ones."""
+
+    def __init__(self, queue, settings: Settings, max_open: int = 16):
+        self.queue, self.settings, self.max_open = queue, settings, max_open
+        self._viewers: dict[str, JobViewer] = {}
+        self._lock = threading.Lock()
+
+    def open(self, job_id: str) -> JobViewer:
+        with self._lock:
+            v = self._viewers.get(job_id)
+            if v is not None and not v.closed:
+                return v
+            if len(self._viewers) >= self.max_open:  # close the one idle longest
+                idle = sorted((x for x in self._viewers.values() if not x.server.get_clients()),
+                              key=lambda x: x._no_client_since)
+                if idle:
+                    self._viewers.pop(idle[0].job_id, None)
+                    idle[0].close()
+            v = JobViewer(job_id, self.queue, self.settings, self)
+            self._viewers[job_id] = v
+            return v
+
+    def get(self, job_id: str) -> Optional[JobViewer]:
+        with self._lock:
+            return self._viewers.get(job_id)
+
+    def discard(self, viewer: JobViewer) -> None:
+        with self._lock:
+            if self._viewers.get(viewer.job_id) is viewer:
+                self._viewers.pop(viewer.job_id)
+        viewer.close()
+
+    def close_all(self) -> None:
+        with self._lock:
+            vs = list(self._viewers.values())
+            self._viewers.clear()
+        for v in vs:
+            v.close()
+
+    def stats(self) -> dict:
+        with self._lock:
+            return {jid: {"port": v.port, "clients": len(v.server.get_clients()), "frames_sent": v.frames_sent,
+                          "frames_skipped": v.frames_skipped, "cpu_s": round(v.budget.spent, 3)}
+                    for jid, v in self._viewers.items()}
