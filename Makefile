@@ -13,7 +13,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/seamsim discretize patterns/tshirt.json
+	mkdir -p out
+	$(VENV)/bin/seamsim assemble tshirt --out out/tshirt.glb --metrics out/tshirt.json
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -200,8 +200,8 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
                 chain_a, chain_b, chain_rest, k_chain, f):
     """Seam forces on embedded bonding particles, passed to their ties by the embedding weights.
 
-    Pairs: zero rest length, force k |d| capped at `cap` (ramped by the caller) until the pair has
-    closed to weld_tol; then it is welded (uncapped, for good). Chains: consecutive bonding
+    Pairs: zero rest length, force k |d| capped at `cap` (ramped by the caller); a pair that has closed into the linear range within weld_tol is welded: from
+    then on project_seams holds it shut. Chains: consecutive bonding
     particles of one side pulled to their rest spacing (R_s at the end of the ramp).
     Returns (max gap, mean gap, seam energy).
     """
@@ -221,11 +221,11 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
             gmax = d
         k = k_pair[p]
         # the pull is k d, capped; once it is below the cap (the pair has closed into the linear
-        # range, so welding adds no jolt) and within weld_tol, the pair is welded: uncapped for good
+        # range, so welding adds no jolt) and within weld_tol, the pair is welded
         if welded[p] == 0 and d <= weld_tol and k * d <= cap[p]:
             welded[p] = 1
         s = k
-        if welded[p] == 0 and k * d > cap[p]:
+        if k * d > cap[p]:
             s = cap[p] / d
         energy += 0.5 * k * d * d
         fx = s * dx
@@ -339,7 +339,7 @@ def _soa_link(XS, FB, o, I, i, W, di, dj, k, rest, l0f):
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB):
+def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, bending=True):
     """The grid's internal forces (each link evaluated once), in structure-of-arrays form.
 
     XS (4, H + 2, W + 2): positions per component and the live mask, with a zero border; FB
@@ -363,6 +363,8 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB):
         _soa_link(XS, FB, 3, I, i, W, 1, 0, ky, rest, 1.0)
         _soa_link(XS, FB, 6, I, i, W, 1, 1, kd1, rest, SQRT2)
         _soa_link(XS, FB, 9, I, i, W, 1, -1, kd2, rest, SQRT2)
+        if not bending:  # a scene with zero bending rigidity skips the stencil (FB[12:18] stay 0)
+            continue
         for c in range(3):
             for j in range(W):
                 J = j + 1
@@ -431,3 +433,101 @@ def grid_energy(x, rest, kx, ky, kd1, kd2, kbx, kby):
                     lc = x[i - 1, j, c] - 2.0 * x[i, j, c] + x[i + 1, j, c]
                     e += 0.5 * kby[i, j] * lc * lc
     return e
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _embedded(x, idx, w, e):
+    px = 0.0
+    py = 0.0
+    pz = 0.0
+    for t in range(idx.shape[1]):
+        q = idx[e, t]
+        if q < 0:
+            break
+        px += w[e, t] * x[q, 0]
+        py += w[e, t] * x[q, 1]
+        pz += w[e, t] * x[q, 2]
+    return px, py, pz
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _weight2(idx, w, inv_mass, e):
+    s = 0.0
+    for t in range(idx.shape[1]):
+        q = idx[e, t]
+        if q < 0:
+            break
+        s += w[e, t] * w[e, t] * inv_mass[q]
+    return s
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _shift(x, v, idx, w, inv_mass, e, sx, sy, sz, inv_h):
+    """Move the ties of embedded point e by im_t w_t (sx, sy, sz); the velocity follows (PBD)."""
+    for t in range(idx.shape[1]):
+        q = idx[e, t]
+        if q < 0:
+            break
+        a = inv_mass[q] * w[e, t]
+        x[q, 0] += a * sx
+        x[q, 1] += a * sy
+        x[q, 2] += a * sz
+        v[q, 0] += a * sx * inv_h
+        v[q, 1] += a * sy * inv_h
+        v[q, 2] += a * sz * inv_h
+
+
+@njit(cache=True, nogil=True)
+def project_seams(x, v, inv_mass, idx, w, pair_a, pair_b, welded, chain_a, chain_b, chain_rest,
+                  chains_on, h, iters, relax, max_move):
+    """Hard seam constraints, projected after each leapfrog step (Gauss-Seidel, `iters` sweeps).
+
+    Welded pairs: x_e(a) = x_e(b) exactly; eased seams (chains_on): consecutive bonding particles
+    at R_s. The correction of an embedded point goes to its ties weighted by w_t / m_t (the
+    mass-weighted least-norm change that satisfies the constraint), and the velocities take the
+    same change / h so the step stays consistent. `relax` (0..1] applies that fraction per sweep:
+    a freshly welded pair closes over a few steps instead of being kicked shut, and no sweep closes
+    a constraint by more than max_move (metres), so a pair welded wide open closes at a bounded speed. This is what keeps
+    a welded seam closed under gravity without seam springs so stiff that they would shrink h.
+    """
+    inv_h = 1.0 / h
+    for _ in range(iters):
+        for p in range(pair_a.shape[0]):
+            if welded[p] == 0:
+                continue
+            a = pair_a[p]
+            b = pair_b[p]
+            ax, ay, az = _embedded(x, idx, w, a)
+            bx, by, bz = _embedded(x, idx, w, b)
+            W = _weight2(idx, w, inv_mass, a) + _weight2(idx, w, inv_mass, b)
+            if W <= 0.0:
+                continue
+            gap = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2 + (bz - az) ** 2)
+            r = relax
+            if relax * gap > max_move:
+                r = max_move / gap
+            lx = r * (bx - ax) / W
+            ly = r * (by - ay) / W
+            lz = r * (bz - az) / W
+            _shift(x, v, idx, w, inv_mass, a, lx, ly, lz, inv_h)
+            _shift(x, v, idx, w, inv_mass, b, -lx, -ly, -lz, inv_h)
+        if not chains_on:
+            continue
+        for c in range(chain_a.shape[0]):
+            a = chain_a[c]
+            b = chain_b[c]
+            ax, ay, az = _embedded(x, idx, w, a)
+            bx, by, bz = _embedded(x, idx, w, b)
+            dx = bx - ax
+            dy = by - ay
+            dz = bz - az
+            d = math.sqrt(dx * dx + dy * dy + dz * dz)
+            W = _weight2(idx, w, inv_mass, a) + _weight2(idx, w, inv_mass, b)
+            if d < 1e-12 or W <= 0.0:
+                continue
+            r = relax
+            if relax * abs(d - chain_rest[c]) > max_move:
+                r = max_move / abs(d - chain_rest[c])
+            s = r * (d - chain_rest[c]) / (d * W)
+            _shift(x, v, idx, w, inv_mass, a, s * dx, s * dy, s * dz, inv_h)
+            _shift(x, v, idx, w, inv_mass, b, -s * dx, -s * dy, -s * dz, inv_h)

@@ -87,7 +87,11 @@ def _affine_weights(X: np.ndarray, target: np.ndarray, scale: float) -> np.ndarr
     G = (A * phi) @ A.T
     if len(X) < 3 or np.linalg.cond(G) > 1e10:
         return None
-    return phi * (A.T @ np.linalg.solve(G, c))
+    w = phi * (A.T @ np.linalg.solve(G, c))
+    # an ill-conditioned frame can solve with visible error: such a frame counts as degenerate
+    if abs(w.sum() - 1.0) > 1e-12 or np.linalg.norm(w @ X - target) > 1e-11:
+        return None
+    return w
 
 
 def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool, where: list[str],

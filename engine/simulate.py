@@ -30,6 +30,8 @@ from .model import Model
 
 G = 9.81
 PARALLEL_MIN_PARTICLES = 30_000
+PROJECTION_RELAX = 1.0  # fraction of a seam constraint's violation removed per sweep
+WELD_CLOSE_SPEED = 5.0  # m/s: a seam constraint never closes faster (guards against a kick)
 NORMAL_EVERY = 8  # steps between updates of the node normals used by air drag (they turn slowly)
 
 
@@ -61,6 +63,8 @@ class SimOptions:
     seam_strain_cap: float = 0.1  # and never strains the fabric by more than this
     weld_tol: float = 1e-3  # m
     weld_factor: float = 0.5  # weld stiffness / stiffest structural spring of the two pieces
+    projection_iters: int = 2  # Gauss-Seidel sweeps of the welded-pair / eased-chain constraints per step
+    seam_dt_budget: float = 4.0  # seam springs may raise a tie's stiffness/mass to (1 + this) x the fabric's max
     chain_factor: float = 3.0  # eased seams: chain stiffness / stiffest spring, per 5 % of ease
     skin: float = 0.004  # m, collision offset from the body surface
     friction: Optional[float] = None  # None: the fabric's
@@ -157,10 +161,50 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
             r1.append(np.full(len(sel) - 1, pts.seam_Rs[s]))
             kc.append(np.full(len(sel) - 1, kfac * max(kmax[model.seam_pieces[s][side]], 1e-9)))
     cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
-    return SeamArrays(pair_a=pts.pair_a.astype(np.int64), pair_b=pts.pair_b.astype(np.int64),
-                      k_pair=k_seam[pts.pair_seam], cap=cap_seam[pts.pair_seam], cap_max=capmax_seam[pts.pair_seam],
-                      chain_a=cat(ca, np.int64), chain_b=cat(cb, np.int64), chain_r0=cat(r0, np.float64),
-                      chain_r1=cat(r1, np.float64), k_chain=cat(kc, np.float64))
+    sa = SeamArrays(pair_a=pts.pair_a.astype(np.int64), pair_b=pts.pair_b.astype(np.int64),
+                    k_pair=k_seam[pts.pair_seam], cap=cap_seam[pts.pair_seam], cap_max=capmax_seam[pts.pair_seam],
+                    chain_a=cat(ca, np.int64), chain_b=cat(cb, np.int64), chain_r0=cat(r0, np.float64),
+                    chain_r1=cat(r1, np.float64), k_chain=cat(kc, np.float64))
+    _fit_seam_stiffness(model, sa, opt.seam_dt_budget)
+    return sa
+
+
+def _fit_seam_stiffness(model: Model, sa: SeamArrays, budget: float) -> None:
+    """Lower seam spring constants where they would shrink the time step.
+
+    A seam spring acting through embedding weights adds k |w_t| (sum|w_a| + sum|w_b|) to the
+    Gershgorin bound of each tie t. Each tie gets a stiffness budget of `budget` times what the
+    fabric's stiffest particle has per unit mass (omega^2_max m_t), shared by the seam terms that
+    touch it; a spring is capped by its tightest tie. The step is then at most 1/sqrt(1 + budget)
+    of the fabric's own (instead of several times smaller at light, heavily extrapolated corners).
+    """
+    empty = SeamArrays(*(np.zeros(0, np.int64) if f in ("pair_a", "pair_b", "chain_a", "chain_b") else np.zeros(0)
+                         for f in SeamArrays.__dataclass_fields__))
+    lam = stiffness_bound(model, empty)
+    m = model.mass.reshape(-1)
+    live = m > 0
+    w2 = (lam[live] / m[live]).max()
+    cap = budget * w2 * m  # N/m each particle may take from seam springs
+    idx, w = model.emb.idx, model.emb.w
+    absw = np.abs(w).sum(axis=1)
+    terms = [(sa.pair_a, sa.pair_b, sa.k_pair), (sa.chain_a, sa.chain_b, sa.k_chain)]
+    uses = np.zeros_like(lam)
+    for a, b, _ in terms:
+        for e in (a, b):
+            rows = idx[e]
+            np.add.at(uses, rows[rows >= 0], 1.0)
+    share = np.where(uses > 0, cap / np.maximum(uses, 1.0), np.inf)
+    for a, b, k in terms:
+        if len(k) == 0:
+            continue
+        allowed = np.full(len(k), np.inf)
+        for e, other in ((a, b), (b, a)):
+            rows = idx[e]
+            per_k = np.abs(w[e]) * (absw[e] + absw[other])[:, None]  # contribution per unit k
+            lim = np.where((rows >= 0) & (per_k > 0), share[np.maximum(rows, 0)] / np.where(per_k > 0, per_k, 1.0),
+                           np.inf)
+            allowed = np.minimum(allowed, lim.min(axis=1))
+        np.minimum(k, allowed, out=k)
 
 
 def stiffness_bound(model: Model, sa: SeamArrays) -> np.ndarray:
@@ -169,10 +213,7 @@ def stiffness_bound(model: Model, sa: SeamArrays) -> np.ndarray:
     lam = np.zeros((H, W))
     for k, di, dj in ((model.kx, 0, 1), (model.ky, 1, 0), (model.kd1, 1, 1), (model.kd2, 1, -1)):
         lam += 2 * k
-        sh = np.zeros((H, W))  # the link's other end
-        src = k[max(0, -di):H - max(0, di), max(0, -dj):W - max(0, dj)]
-        sh[max(0, di):H - max(0, -di) if di < 0 else H, max(0, dj):(W - max(0, -dj)) if dj < 0 else W][...] = 0
-        tgt = np.zeros((H, W))
+        tgt = np.zeros((H, W))  # the link's other end
         tgt[di:, max(dj, 0):W + min(dj, 0)] = k[:H - di, max(-dj, 0):W - max(dj, 0)]
         lam += 2 * tgt
     for kb, di, dj in ((model.kbx, 0, 1), (model.kby, 1, 0)):
@@ -202,7 +243,7 @@ def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
 @njit(cache=True, nogil=True)
 def run_chunk(n, x, v, f, x3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, drag_area, normals, normals3,
               emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
-              chain_a, chain_b, chain_rest, k_chain, gy, damping, h, XS, FB,
+              chain_a, chain_b, chain_rest, k_chain, gy, damping, h, XS, FB, bending, chains_on, proj_iters,
               has_body, sdf, origin, inv_h, skin, mu_s, mu_k, contact, speed2):
     """n leapfrog steps; returns (max speed, max seam gap, mean seam gap, finite)."""
     vmax = 0.0
@@ -210,13 +251,17 @@ def run_chunk(n, x, v, f, x3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, dr
     gmean = 0.0
     drag_on = drag_area.shape[0] > 0 and drag_area.max() > 0.0
     for step in range(n):
-        kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB)
+        kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB, bending)
         if drag_on and step % NORMAL_EVERY == 0:
             kernels.grid_normals(XS, normals3)
         if pair_a.shape[0] > 0:
             gmax, gmean, es = kernels.seam_forces(x, emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol,
                                                   welded, chain_a, chain_b, chain_rest, k_chain, f)
         vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area)
+        if proj_iters > 0 and pair_a.shape[0] > 0:
+            kernels.project_seams(x, v, inv_mass, emb_idx, emb_w, pair_a, pair_b, welded, chain_a, chain_b,
+                                  chain_rest, chains_on, h, proj_iters, PROJECTION_RELAX,
+                                  WELD_CLOSE_SPEED * h / proj_iters)
         if has_body:
             kernels_collide(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact)
         if not (vmax < 1e30):
@@ -269,7 +314,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         sdf, origin, inv_h = np.ones((2, 2, 2), np.float32), np.zeros(3), 1.0
     fabric_mu = float(np.median(model.friction[model.mass > 0])) if opt.friction is None else opt.friction
     passes = ["stretch", "shear"]
-    if (model.kbx > 0).any() or (model.kby > 0).any():
+    has_bending = bool((model.kbx > 0).any() or (model.kby > 0).any())
+    if has_bending:
         passes.append("bending")
     if drag > 0:
         passes.append("air_drag")
@@ -317,7 +363,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             n, x, v, f, x3, f3, inv_mass, model.rest, model.kx, model.ky, model.kd1, model.kd2,
             model.kbx, model.kby, drag_area, normals, normals3, model.emb.idx, model.emb.w, xe, sa.pair_a,
             sa.pair_b, sa.k_pair, cap, opt.weld_tol, welded, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain,
-            gy, damping, h, XS, FB, body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, speed2)
+            gy, damping, h, XS, FB, has_bending, ramp >= 1.0, opt.projection_iters, body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, speed2)
         if not finite or vmax > opt.max_speed:
             backoffs += 1
             if backoffs > opt.max_backoffs:

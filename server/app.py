@@ -378,7 +378,9 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
     # ------------------------------------------------------------------ meta
     @app.get("/healthz", tags=["meta"], summary="liveness and queue figures")
     def healthz() -> dict:
-        return {"status": "ok", "version": VERSION, "queue": queue.stats(), "viewers": viewers.stats()}
+        import threading
+        return {"status": "ok", "version": VERSION, "queue": queue.stats(), "viewers": viewers.stats(),
+                "threads": {t.name: t.native_id for t in threading.enumerate()}}
 
     # ------------------------------------------------------------------ catalogue
     @app.get("/api/patterns", tags=["catalogue"], summary="the bundled patterns")

@@ -1,4 +1,5 @@
-"""A minimal, fast GLB writer for the live view: positions, normals, per-vertex colours, indices.
+"""A minimal, fast GLB writer for the live view: positions, per-vertex colours, indices (normals optional:
+viser's client recomputes vertex normals of every GLB mesh it loads, so the live view leaves them out).
 
 trimesh.export builds a whole scene graph per call; the live view only swaps vertex data of a
 fixed topology, so this writer packs the arrays straight into a glTF 2.0 binary container. The
@@ -20,7 +21,7 @@ from engine.tension import srgb8_to_linear8
 _SRGB_TO_LINEAR = srgb8_to_linear8(np.arange(256, dtype=np.uint8).repeat(3).reshape(256, 3))[:, 0].copy()
 
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
-FLOAT, UNSIGNED_BYTE, UNSIGNED_INT = 5126, 5121, 5125
+FLOAT, UNSIGNED_BYTE, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5121, 5123, 5125
 
 
 def srgb_to_linear_u8(c: np.ndarray) -> np.ndarray:
@@ -50,7 +51,10 @@ class GlbWriter:
     """Encodes frames of one fixed triangle topology as GLB bytes."""
 
     def __init__(self, faces: np.ndarray, base_color=(1.0, 1.0, 1.0, 1.0), roughness: float = 0.85):
-        self.faces = np.ascontiguousarray(faces, dtype=np.uint32)
+        faces = np.asarray(faces)
+        small = faces.size == 0 or int(faces.max()) < 65535
+        self._index_type = UNSIGNED_SHORT if small else UNSIGNED_INT
+        self.faces = np.ascontiguousarray(faces, dtype=np.uint16 if small else np.uint32)
         self._index_bytes = _pad4(self.faces.tobytes())
         self.base_color = [float(c) for c in base_color]
         self.roughness = float(roughness)
@@ -59,9 +63,6 @@ class GlbWriter:
                normals: Optional[np.ndarray] = None) -> bytes:
         pos = np.ascontiguousarray(positions, dtype=np.float32)
         nv = len(pos)
-        if normals is None:
-            normals = vertex_normals(pos.astype(np.float64), self.faces.astype(np.int64))
-        nrm = np.ascontiguousarray(normals, dtype=np.float32)
         chunks: list[bytes] = []
         views, accessors = [], []
         offset = 0
@@ -78,17 +79,19 @@ class GlbWriter:
 
         attrs = {"POSITION": add(pos.tobytes(), ARRAY_BUFFER, FLOAT, nv, "VEC3",
                                  min=pos.min(axis=0).tolist() if nv else [0, 0, 0],
-                                 max=pos.max(axis=0).tolist() if nv else [0, 0, 0]),
-                 "NORMAL": add(nrm.tobytes(), ARRAY_BUFFER, FLOAT, nv, "VEC3")}
+                                 max=pos.max(axis=0).tolist() if nv else [0, 0, 0])}
+        if normals is not None:
+            nrm = np.ascontiguousarray(normals, dtype=np.float32)
+            attrs["NORMAL"] = add(nrm.tobytes(), ARRAY_BUFFER, FLOAT, nv, "VEC3")
         if colors_srgb is not None:
             lin = srgb_to_linear_u8(np.asarray(colors_srgb)[:, :3])
             rgba = np.empty((nv, 4), dtype=np.uint8)  # 4-byte aligned vertex stride
             rgba[:, :3] = lin
             rgba[:, 3] = 255
             attrs["COLOR_0"] = add(rgba.tobytes(), ARRAY_BUFFER, UNSIGNED_BYTE, nv, "VEC4", normalized=True)
-        views.append({"buffer": 0, "byteOffset": offset, "byteLength": self.faces.size * 4,
+        views.append({"buffer": 0, "byteOffset": offset, "byteLength": self.faces.nbytes,
                       "target": ELEMENT_ARRAY_BUFFER})
-        accessors.append({"bufferView": len(views) - 1, "componentType": UNSIGNED_INT,
+        accessors.append({"bufferView": len(views) - 1, "componentType": self._index_type,
                           "count": int(self.faces.size), "type": "SCALAR"})
         chunks.append(self._index_bytes)
         offset += len(self._index_bytes)

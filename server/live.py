@@ -56,6 +56,12 @@ class LiveJob:
         self._stop = threading.Event()
         self.stop_reason: Optional[str] = None  # "cancel", "shutdown", "wall_cap"
         self.changed = threading.Event()  # set on every new frame / state change (viewers may wait on it)
+        self.watched_until = 0.0  # a viewer with a browser connected keeps pushing this forward
+        self._copied_at = -1e9
+
+    def watch(self, seconds: float = 2.0) -> None:
+        """A viewer wants every frame for the next `seconds`."""
+        self.watched_until = time.perf_counter() + seconds
 
     # ---------------------------------------------------------------- called by the engine
     def on_prepared(self, model, body) -> None:
@@ -64,14 +70,18 @@ class LiveJob:
         self._poke()
 
     def on_progress(self, p) -> None:
-        x = np.array(p.x, dtype=np.float64, copy=True)
         self.stage, self.t, self.steps = p.stage, float(p.t), int(p.steps)
         self.seam_gap_mm, self.max_speed = float(p.seam_gap_max_mm), float(p.max_speed)
         self.progress = max(0.0, min(1.0, float(p.fraction)))
         busy = self.running_wall_s()
         self.steps_per_s = self.steps / busy if busy > 0 else 0.0
-        seq = self.frame.seq + 1 if self.frame else 1
-        self.frame = Frame(seq=seq, x=x, xe=None, t=self.t)
+        now = time.perf_counter()
+        # positions are copied for a watching viewer, else once a second (the last state of a job that
+        # fails or is cancelled is kept for its view)
+        if now < self.watched_until or now - self._copied_at >= 1.0:
+            self._copied_at = now
+            seq = self.frame.seq + 1 if self.frame else 1
+            self.frame = Frame(seq=seq, x=np.array(p.x, dtype=np.float64, copy=True), xe=None, t=self.t)
         self._poke()
         if not self._resume.is_set():
             self._wait_while_paused()

@@ -29,7 +29,8 @@ class Settings:
     max_pattern_bytes: int = 5 * 1024 * 1024
     max_mesh_bytes: int = 64 * 1024 * 1024
     viewer_hz: float = 30.0  # upper bound of the live view's frame rate
-    viewer_cpu_budget: float = 0.08  # the live view's own work may use this fraction of one core
+    viewer_cpu_budget: float = 0.04  # the live view's frame building may use this fraction of one core
+    viewer_nice: int = 5  # the live view's threads run this much nicer than the simulation (Linux)
     viewer_idle_s: float = 120.0  # a viewer with no browser and no live job closes after this
     demo: Optional[str] = None  # bundled pattern queued at start-up (unless already in the data dir)
     start_worker: bool = True  # tests may build an app whose queue never runs jobs

@@ -15,26 +15,29 @@ one of them and only the visible one is updated. A finished job shows its result
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
+import os
 import threading
 import time
 from functools import lru_cache
-from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
-from .glb import GlbWriter, vertex_normals
+from .glb import GlbWriter
 from .live import Frame, LiveJob
-from .runner import body_spec, display_model, job_dir
+from .runner import body_spec, display_model
 from .settings import Settings
 
 log = logging.getLogger("seamsim.server")
 
 FABRIC_COLOR = (222, 208, 182)  # plain fabric (unbleached cotton)
 BODY_COLOR = (185, 188, 196)
-COLOR_REFRESH_S = 0.2  # tension colours at least this old are recomputed when the budget allows
+COLOR_REFRESH_S = 0.5  # tension colours at least this old are recomputed when the budget allows
 GUI_REFRESH_S = 0.25
+SWAP_DELAY_S = 0.028  # a GLB frame is shown this long after it was sent (the browser parses it meanwhile)
 
 
 def colour_scale_html() -> str:
@@ -81,6 +84,17 @@ def _body_arrays(spec: str, live: Optional[LiveJob]):
         return None
 
 
+def _lower_priority(nice: int) -> None:
+    """Raise the calling thread's nice value (Linux: per thread); the simulation thread keeps its own."""
+    if nice <= 0 or not hasattr(os, "setpriority"):
+        return
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
+    except OSError:
+        pass
+
+
 class Budget:
     """Token bucket of CPU seconds: refills at `rate` per wall second, holds at most `burst`."""
 
@@ -107,7 +121,9 @@ class JobViewer:
         self.queue = queue
         self.settings = settings
         self.manager = manager
-        self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False, label=f"seamsim job {job_id}")
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner per server: keep the log clean
+            self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False, label=f"seamsim job {job_id}")
+        log.info("viewer %s: viser server on 127.0.0.1:%d", job_id, self.server.get_port())
         self.port = self.server.get_port()
         self.closed = False
         self.live: Optional[LiveJob] = None
@@ -126,9 +142,12 @@ class JobViewer:
         self._colors_t = -1e9
         self._seq = -1
         self._drawn_mode = None
-        self._tension_node = None
+        self._glb_nodes: list = [None, None]
+        self._front: Optional[int] = None  # the GLB node on show
+        self._pending: Optional[tuple[int, float]] = None  # (node, when filled) waiting to be shown
         self._plain_node = None
         self._body_shown = False
+        self._has_body = False
         self._result_shown = False
         self._camera = None  # (position, look_at)
         self._last_gui = 0.0
@@ -142,7 +161,7 @@ class JobViewer:
     # ------------------------------------------------------------------ scene and GUI
     def _build_scene(self) -> None:
         s = self.server
-        s.gui.configure_theme(show_share_button=False, brand_color=(70, 110, 170), control_width="medium")
+        s.gui.configure_theme(show_share_button=False, brand_color=(176, 96, 48), control_width="medium")
         s.scene.set_up_direction("+y")
         s.scene.add_grid("/floor", width=4.0, height=4.0, plane="xz", cell_size=0.1, section_size=0.5,
                          position=(0.0, 0.0, 0.0))
@@ -182,10 +201,10 @@ class JobViewer:
             return
         centre = (lo + hi) / 2
         size = float(max(hi - lo))
-        if self._body_shown:
+        if self._has_body:  # frame the mannequin's upper body too
             centre = np.array([0.0, max(centre[1], 0.9), 0.0])
             size = max(size, 0.9)
-        dist = max(0.6, 2.0 * size)
+        dist = max(0.5, 1.6 * size)
         pos = centre + np.array([0.25 * dist, 0.2 * dist, dist])
         self._camera = (tuple(map(float, pos)), tuple(map(float, centre)))
         self.server.initial_camera.position = self._camera[0]
@@ -200,6 +219,7 @@ class JobViewer:
         self._body_shown = True
         if arrs is None:
             return
+        self._has_body = True
         V, F = arrs
         self.server.scene.add_mesh_simple("/body", V, F, color=BODY_COLOR, side="front", cast_shadow=False)
 
@@ -288,11 +308,7 @@ class JobViewer:
             self.cost_col = 0.7 * self.cost_col + 0.3 * (time.thread_time() - c1)
         c2 = time.thread_time()
         if tension:
-            glb = self._writer.encode(V, self._colors, vertex_normals(V, self._topo.faces))
-            if self._tension_node is None:
-                self._tension_node = self.server.scene.add_glb("/garment/tension", glb)
-            else:
-                self._tension_node.glb_data = glb
+            self._push_glb(self._writer.encode(V, self._colors))
         else:
             V32 = V.astype(np.float32)
             if self._plain_node is None:
@@ -310,12 +326,38 @@ class JobViewer:
             self._set_camera(V.min(axis=0), V.max(axis=0))
         return True
 
+    # Two GLB nodes, double-buffered: a frame goes into the hidden one, which is shown (and the other
+    # hidden) one tick later, once the browser has parsed it. viser's client drops a GLB node's old
+    # scene as soon as its data changes, so updating the visible node would make the garment blink.
+    def _push_glb(self, glb: bytes) -> None:
+        back = 1 if self._front == 0 else 0
+        node = self._glb_nodes[back]
+        if node is None:
+            self._glb_nodes[back] = self.server.scene.add_glb(f"/garment/tension{back}", glb, visible=False)
+        else:
+            node.glb_data = np.frombuffer(glb, dtype=np.uint8)  # numpy: sent raw, not zstd-compressed
+        self._pending = (back, time.perf_counter())
+
+    def _swap_ready(self) -> bool:
+        return self._pending is None or time.perf_counter() - self._pending[1] >= SWAP_DELAY_S
+
+    def _maybe_swap(self, force: bool = False) -> None:
+        if self._pending is None or not (force or self._swap_ready()):
+            return
+        back = self._pending[0]
+        self._pending = None
+        tension = bool(self.gui_tension.value)
+        self._glb_nodes[back].visible = tension
+        if self._front is not None and self._front != back:
+            self._glb_nodes[self._front].visible = False
+        self._front = back
+
     def _set_visibility(self, tension: bool) -> None:
         if self._drawn_mode == tension:
             return
         self._drawn_mode = tension
-        if self._tension_node is not None:
-            self._tension_node.visible = tension
+        if self._front is not None:
+            self._glb_nodes[self._front].visible = tension
         if self._plain_node is not None:
             self._plain_node.visible = not tension
 
@@ -329,7 +371,8 @@ class JobViewer:
         mesh = trimesh.load(path, force="mesh", process=False)
         V = np.asarray(mesh.vertices, np.float32)
         F = np.asarray(mesh.faces, np.uint32)
-        self._tension_node = self.server.scene.add_glb("/garment/tension", data)
+        self._glb_nodes[0] = self.server.scene.add_glb("/garment/tension0", data)
+        self._front, self._pending = 0, None
         self._plain_node = self.server.scene.add_mesh_simple("/garment/plain", V, F, color=FABRIC_COLOR, side="double")
         self._drawn_mode = None
         self._set_visibility(bool(self.gui_tension.value))
@@ -338,6 +381,12 @@ class JobViewer:
 
     # ------------------------------------------------------------------ pump
     def _pump(self) -> None:
+        _lower_priority(self.settings.viewer_nice)
+        try:  # viser's event-loop thread serialises and sends the frames: it yields to the simulation too
+            loop = self.server._websock_server._background_event_loop
+            loop.call_soon_threadsafe(_lower_priority, self.settings.viewer_nice)
+        except Exception:
+            pass
         period = 1.0 / max(1.0, self.settings.viewer_hz)
         last_rec = 0.0
         while not self.closed:
@@ -364,6 +413,8 @@ class JobViewer:
                     self._dirty.clear()
                     continue
                 self._no_client_since = time.monotonic()
+                if self.live is not None:
+                    self.live.watch()
                 dirty = self._dirty.is_set()
                 self._dirty.clear()
                 if dirty or tick - self._last_gui >= GUI_REFRESH_S:
@@ -405,10 +456,15 @@ class JobViewer:
             return
         if self._ensure_model(rec) is None or len(frame.x) != self._model.H * self._model.W:
             return
+        self._maybe_swap()
         mode_changed = self._drawn_mode is not None and self._drawn_mode != bool(self.gui_tension.value)
         if frame.seq != self._seq or mode_changed or (redraw and self._drawn_mode is None):
+            if not self._swap_ready():
+                return  # the previous frame is not on show yet: take the newest frame next tick
             if self._draw_frame(frame, force=frame.final or mode_changed):
                 self._seq = frame.seq
+                if self._front is None:
+                    self._maybe_swap(force=True)  # nothing on show yet: show the first frame at once
 
     def close(self) -> None:
         if self.closed:
@@ -416,7 +472,8 @@ class JobViewer:
         self.closed = True
         self._dirty.set()
         try:
-            self.server.stop()
+            with contextlib.redirect_stdout(io.StringIO()):
+                self.server.stop()
         except Exception:
             pass
 
@@ -464,5 +521,6 @@ class ViewerManager:
     def stats(self) -> dict:
         with self._lock:
             return {jid: {"port": v.port, "clients": len(v.server.get_clients()), "frames_sent": v.frames_sent,
-                          "frames_skipped": v.frames_skipped, "cpu_s": round(v.budget.spent, 3)}
+                          "frames_skipped": v.frames_skipped, "cpu_s": round(v.budget.spent, 3),
+                          "ms_per_frame": round(v.cost_pos * 1e3, 2), "ms_per_colouring": round(v.cost_col * 1e3, 2)}
                     for jid, v in self._viewers.items()}

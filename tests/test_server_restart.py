@@ -1,0 +1,106 @@
+"""A restart loses nothing: the real service (`seamsim serve` in a subprocess) is killed mid-run
+(SIGKILL, then a graceful SIGTERM), started again on the same data directory, and every job
+reaches done with a downloadable result; results finished before the restart stay as they were."""
+
+from __future__ import annotations
+
+import io
+import signal
+import subprocess
+
+import httpx
+import pytest
+import trimesh
+
+from server_util import TINY_OPTIONS, final, running, tiny_pattern, wait_job
+
+pytest.importorskip("fastapi")
+from server.viewcost import free_port, start_service  # noqa: E402
+
+MEDIUM = {"body": "none", "sew_time_max": 0.5, "drape_time_max": 1.0}  # about 2 s of wall time
+
+
+class Service:
+    def __init__(self, data_dir):
+        self.data_dir = data_dir
+        self.proc = None
+        self.base = None
+
+    def start(self):
+        port = free_port()
+        self.proc = start_service(self.data_dir, port)
+        self.base = f"http://127.0.0.1:{port}"
+        return self
+
+    def get(self, url: str) -> dict:
+        r = httpx.get(self.base + url, timeout=30)
+        r.raise_for_status()
+        return r.json()
+
+    def submit(self, pat, opts) -> str:
+        r = httpx.post(self.base + "/api/jobs", json={"pattern": pat, "options": opts}, timeout=30)
+        assert r.status_code == 202, r.text
+        return r.json()["id"]
+
+    def stop(self, sig):
+        self.proc.send_signal(sig)
+        try:
+            return self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            raise AssertionError("the service did not stop within 30 s")
+
+
+@pytest.fixture
+def service(tmp_path):
+    s = Service(tmp_path / "data")
+    yield s
+    if s.proc is not None and s.proc.poll() is None:
+        s.proc.kill()
+        s.proc.wait(10)
+
+
+def _glb(svc: Service, job_id: str) -> bytes:
+    r = httpx.get(f"{svc.base}/api/jobs/{job_id}/result.glb", timeout=30)
+    assert r.status_code == 200, r.text
+    mesh = trimesh.load(io.BytesIO(r.content), file_type="glb", force="mesh")
+    assert len(mesh.faces) > 0
+    return r.content
+
+
+def test_restart_after_kill_and_after_graceful_stop(service):
+    svc = service.start()
+    early = svc.submit(tiny_pattern("early"), TINY_OPTIONS)
+    wait_job(svc.get, early, final, 90, "finished")
+    early_glb = _glb(svc, early)
+    victim = svc.submit(tiny_pattern("victim", w=16, cell=1.0), MEDIUM)
+    queued = [svc.submit(tiny_pattern(f"queued{i}"), TINY_OPTIONS) for i in range(2)]
+    wait_job(svc.get, victim, running, 60, "running")
+    svc.stop(signal.SIGKILL)  # a crash: no chance to clean up
+
+    svc.start()
+    assert svc.get(f"/api/jobs/{early}")["state"] == "done"
+    assert _glb(svc, early) == early_glb  # finished results stay as they were
+    for jid in [victim, *queued]:
+        j = wait_job(svc.get, jid, final, 90, "finished")
+        assert j["state"] == "done", j
+        _glb(svc, jid)
+        assert svc.get(f"/api/jobs/{jid}/metrics.json")["particles"] > 0
+    assert svc.get(f"/api/jobs/{victim}")["attempts"] == 2  # it ran again
+    assert svc.get(f"/api/jobs/{queued[0]}")["attempts"] == 1
+
+    # a graceful stop (SIGTERM) while a job runs: the job goes back to the queue, nothing is lost
+    second = svc.submit(tiny_pattern("second", w=16, cell=1.0), MEDIUM)
+    after = svc.submit(tiny_pattern("after"), TINY_OPTIONS)
+    wait_job(svc.get, second, running, 60, "running")
+    assert svc.stop(signal.SIGTERM) in (0, -signal.SIGTERM)  # uvicorn re-raises the signal after its shutdown
+    log = svc.proc.log_path.read_text()
+    assert "stopped by shutdown: back in the queue" in log, log[-3000:]
+    svc.start()
+    for jid in (second, after):
+        j = wait_job(svc.get, jid, final, 90, "finished")
+        assert j["state"] == "done", j
+        _glb(svc, jid)
+    assert svc.get(f"/api/jobs/{second}")["attempts"] == 2
+    listing = svc.get("/api/jobs?limit=100")
+    assert listing["total"] == 6 and all(j["state"] == "done" for j in listing["items"])
