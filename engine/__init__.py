@@ -31,8 +31,10 @@ def _guard_numba_cache() -> None:
         if stamp.exists() and stamp.read_text() == digest:
             return
         cache.mkdir(exist_ok=True)
-        for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
-            f.unlink(missing_ok=True)
+        # the tests compile loops over these kernels too (tests/__pycache__)
+        for d in (cache, here.parent / "tests" / "__pycache__"):
+            for f in list(d.glob("*.nbi")) + list(d.glob("*.nbc")):
+                f.unlink(missing_ok=True)
         stamp.write_text(digest)
     except OSError:  # read-only install: numba falls back to its own cache locator
         pass

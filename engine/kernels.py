@@ -176,23 +176,26 @@ def grid_forces(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, drag, f, energy):
     return energy.sum()
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _embedded(x, idx, w, e):
+    px = 0.0
+    py = 0.0
+    pz = 0.0
+    for t in range(idx.shape[1]):
+        q = idx[e, t]
+        if q < 0:
+            break
+        px += w[e, t] * x[q, 0]
+        py += w[e, t] * x[q, 1]
+        pz += w[e, t] * x[q, 2]
+    return px, py, pz
+
+
 @njit(cache=True, nogil=True)
 def embedded_positions(x, idx, w, out):
     """x_e = sum_t w_t x_t for every embedded point (bonding particles, hem points)."""
     for e in range(idx.shape[0]):
-        px = 0.0
-        py = 0.0
-        pz = 0.0
-        for t in range(idx.shape[1]):
-            q = idx[e, t]
-            if q < 0:
-                break
-            px += w[e, t] * x[q, 0]
-            py += w[e, t] * x[q, 1]
-            pz += w[e, t] * x[q, 2]
-        out[e, 0] = px
-        out[e, 1] = py
-        out[e, 2] = pz
+        out[e, 0], out[e, 1], out[e, 2] = _embedded(x, idx, w, e)
 
 
 @njit(cache=True, nogil=True)
@@ -200,8 +203,9 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
                 chain_a, chain_b, chain_rest, k_chain, f):
     """Seam forces on embedded bonding particles, passed to their ties by the embedding weights.
 
-    Pairs: zero rest length, force k |d| capped at `cap` (ramped by the caller); a pair that has closed into the linear range within weld_tol is welded: from
-    then on project_seams holds it shut. Chains: consecutive bonding
+    Pairs: zero rest length, force k |d| capped at `cap` (ramped by the caller); a pair that has
+    closed into the linear range within weld_tol is welded: uncapped from then on (and, with
+    SimOptions.projection_iters > 0, also held by project_seams). Chains: consecutive bonding
     particles of one side pulled to their rest spacing (R_s at the end of the ramp).
     Returns (max gap, mean gap, seam energy).
     """
@@ -225,7 +229,7 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
         if welded[p] == 0 and d <= weld_tol and k * d <= cap[p]:
             welded[p] = 1
         s = k
-        if k * d > cap[p]:
+        if welded[p] == 0 and k * d > cap[p]:
             s = cap[p] / d
         energy += 0.5 * k * d * d
         fx = s * dx
@@ -436,21 +440,6 @@ def grid_energy(x, rest, kx, ky, kd1, kd2, kbx, kby):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _embedded(x, idx, w, e):
-    px = 0.0
-    py = 0.0
-    pz = 0.0
-    for t in range(idx.shape[1]):
-        q = idx[e, t]
-        if q < 0:
-            break
-        px += w[e, t] * x[q, 0]
-        py += w[e, t] * x[q, 1]
-        pz += w[e, t] * x[q, 2]
-    return px, py, pz
-
-
-@njit(cache=True, nogil=True, inline="always")
 def _weight2(idx, w, inv_mass, e):
     s = 0.0
     for t in range(idx.shape[1]):
@@ -462,19 +451,16 @@ def _weight2(idx, w, inv_mass, e):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _shift(x, v, idx, w, inv_mass, e, sx, sy, sz, inv_h):
-    """Move the ties of embedded point e by im_t w_t (sx, sy, sz); the velocity follows (PBD)."""
+def _shift(y, idx, w, inv_mass, e, sx, sy, sz):
+    """Move the ties of embedded point e by im_t w_t (sx, sy, sz) in y (positions or velocities)."""
     for t in range(idx.shape[1]):
         q = idx[e, t]
         if q < 0:
             break
         a = inv_mass[q] * w[e, t]
-        x[q, 0] += a * sx
-        x[q, 1] += a * sy
-        x[q, 2] += a * sz
-        v[q, 0] += a * sx * inv_h
-        v[q, 1] += a * sy * inv_h
-        v[q, 2] += a * sz * inv_h
+        y[q, 0] += a * sx
+        y[q, 1] += a * sy
+        y[q, 2] += a * sz
 
 
 @njit(cache=True, nogil=True)
@@ -482,52 +468,60 @@ def project_seams(x, v, inv_mass, idx, w, pair_a, pair_b, welded, chain_a, chain
                   chains_on, h, iters, relax, max_move):
     """Hard seam constraints, projected after each leapfrog step (Gauss-Seidel, `iters` sweeps).
 
-    Welded pairs: x_e(a) = x_e(b) exactly; eased seams (chains_on): consecutive bonding particles
-    at R_s. The correction of an embedded point goes to its ties weighted by w_t / m_t (the
-    mass-weighted least-norm change that satisfies the constraint), and the velocities take the
-    same change / h so the step stays consistent. `relax` (0..1] applies that fraction per sweep:
-    a freshly welded pair closes over a few steps instead of being kicked shut, and no sweep closes
-    a constraint by more than max_move (metres), so a pair welded wide open closes at a bounded speed. This is what keeps
-    a welded seam closed under gravity without seam springs so stiff that they would shrink h.
+    Welded pairs: x_e(a) = x_e(b); eased seams (chains_on): consecutive bonding particles at R_s.
+    The correction of an embedded point goes to its ties weighted by w_t / m_t (the mass-weighted
+    least-norm change that satisfies the constraint). Velocities are made consistent inelastically:
+    the constraint's rate (relative velocity of a welded pair; of a chain along its direction) is
+    removed the same way, so neither a closing correction nor a collision pushing a tie back makes
+    speed out of nothing. `relax` (0..1] is the fraction removed per sweep and no sweep moves a
+    constraint by more than max_move (metres): a kick guard. This keeps a welded seam closed under
+    gravity without seam springs so stiff that they would shrink h.
     """
-    inv_h = 1.0 / h
     for _ in range(iters):
         for p in range(pair_a.shape[0]):
             if welded[p] == 0:
                 continue
             a = pair_a[p]
             b = pair_b[p]
-            ax, ay, az = _embedded(x, idx, w, a)
-            bx, by, bz = _embedded(x, idx, w, b)
             W = _weight2(idx, w, inv_mass, a) + _weight2(idx, w, inv_mass, b)
             if W <= 0.0:
                 continue
-            gap = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2 + (bz - az) ** 2)
-            r = relax
-            if relax * gap > max_move:
-                r = max_move / gap
-            lx = r * (bx - ax) / W
-            ly = r * (by - ay) / W
-            lz = r * (bz - az) / W
-            _shift(x, v, idx, w, inv_mass, a, lx, ly, lz, inv_h)
-            _shift(x, v, idx, w, inv_mass, b, -lx, -ly, -lz, inv_h)
+            for y, is_x in ((x, True), (v, False)):
+                ax, ay, az = _embedded(y, idx, w, a)
+                bx, by, bz = _embedded(y, idx, w, b)
+                r = relax
+                if is_x:
+                    gap = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2 + (bz - az) ** 2)
+                    if relax * gap > max_move:
+                        r = max_move / gap
+                lx = r * (bx - ax) / W
+                ly = r * (by - ay) / W
+                lz = r * (bz - az) / W
+                _shift(y, idx, w, inv_mass, a, lx, ly, lz)
+                _shift(y, idx, w, inv_mass, b, -lx, -ly, -lz)
         if not chains_on:
             continue
         for c in range(chain_a.shape[0]):
             a = chain_a[c]
             b = chain_b[c]
+            W = _weight2(idx, w, inv_mass, a) + _weight2(idx, w, inv_mass, b)
             ax, ay, az = _embedded(x, idx, w, a)
             bx, by, bz = _embedded(x, idx, w, b)
             dx = bx - ax
             dy = by - ay
             dz = bz - az
             d = math.sqrt(dx * dx + dy * dy + dz * dz)
-            W = _weight2(idx, w, inv_mass, a) + _weight2(idx, w, inv_mass, b)
             if d < 1e-12 or W <= 0.0:
                 continue
             r = relax
             if relax * abs(d - chain_rest[c]) > max_move:
                 r = max_move / abs(d - chain_rest[c])
             s = r * (d - chain_rest[c]) / (d * W)
-            _shift(x, v, idx, w, inv_mass, a, s * dx, s * dy, s * dz, inv_h)
-            _shift(x, v, idx, w, inv_mass, b, -s * dx, -s * dy, -s * dz, inv_h)
+            _shift(x, idx, w, inv_mass, a, s * dx, s * dy, s * dz)
+            _shift(x, idx, w, inv_mass, b, -s * dx, -s * dy, -s * dz)
+            nx, ny, nz = dx / d, dy / d, dz / d
+            vax, vay, vaz = _embedded(v, idx, w, a)
+            vbx, vby, vbz = _embedded(v, idx, w, b)
+            rate = relax * ((vbx - vax) * nx + (vby - vay) * ny + (vbz - vaz) * nz) / W
+            _shift(v, idx, w, inv_mass, a, rate * nx, rate * ny, rate * nz)
+            _shift(v, idx, w, inv_mass, b, -rate * nx, -rate * ny, -rate * nz)

@@ -63,7 +63,7 @@ class SimOptions:
     seam_strain_cap: float = 0.1  # and never strains the fabric by more than this
     weld_tol: float = 1e-3  # m
     weld_factor: float = 0.5  # weld stiffness / stiffest structural spring of the two pieces
-    projection_iters: int = 2  # Gauss-Seidel sweeps of the welded-pair / eased-chain constraints per step
+    projection_iters: int = 0  # Gauss-Seidel sweeps of the welded-pair / eased-chain constraints per step
     seam_dt_budget: float = 4.0  # seam springs may raise a tie's stiffness/mass to (1 + this) x the fabric's max
     chain_factor: float = 3.0  # eased seams: chain stiffness / stiffest spring, per 5 % of ease
     skin: float = 0.004  # m, collision offset from the body surface
@@ -244,7 +244,7 @@ def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
 def run_chunk(n, x, v, f, x3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, drag_area, normals, normals3,
               emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
               chain_a, chain_b, chain_rest, k_chain, gy, damping, h, XS, FB, bending, chains_on, proj_iters,
-              has_body, sdf, origin, inv_h, skin, mu_s, mu_k, contact, speed2):
+              self_on, sc_args, has_body, sdf, origin, inv_h, skin, mu_s, mu_k, contact, speed2):
     """n leapfrog steps; returns (max speed, max seam gap, mean seam gap, finite)."""
     vmax = 0.0
     gmax = 0.0
@@ -262,6 +262,8 @@ def run_chunk(n, x, v, f, x3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, dr
             kernels.project_seams(x, v, inv_mass, emb_idx, emb_w, pair_a, pair_b, welded, chain_a, chain_b,
                                   chain_rest, chains_on, h, proj_iters, PROJECTION_RELAX,
                                   WELD_CLOSE_SPEED * h / proj_iters)
+        if self_on:
+            self_contact(x, v, h, *sc_args)
         if has_body:
             kernels_collide(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact)
         if not (vmax < 1e30):
@@ -271,7 +273,8 @@ def run_chunk(n, x, v, f, x3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, dr
     return kernels.max_speed(v, inv_mass), gmax, gmean, kernels.all_finite(x, v)
 
 
-from .body import collide_body as kernels_collide  # noqa: E402
+from .body import collide_body_serial as kernels_collide  # noqa: E402
+from .selfcontact import SelfContact, self_contact  # noqa: E402
 
 
 def grid_energy_of(model: Model, x: np.ndarray) -> float:
@@ -324,6 +327,11 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         passes.append("gravity")
     if len(sa.pair_a):
         passes.append("seams")
+    sc = SelfContact(model, enabled=opt.self_collision)
+    sc_args = sc.args()
+    self_on = len(sc.live) > 0
+    if self_on:
+        passes.append("self_collision")
     if body is not None:
         passes.append("body_collision")
     has_seams = len(sa.pair_a) > 0
@@ -363,7 +371,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             n, x, v, f, x3, f3, inv_mass, model.rest, model.kx, model.ky, model.kd1, model.kd2,
             model.kbx, model.kby, drag_area, normals, normals3, model.emb.idx, model.emb.w, xe, sa.pair_a,
             sa.pair_b, sa.k_pair, cap, opt.weld_tol, welded, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain,
-            gy, damping, h, XS, FB, has_bending, ramp >= 1.0, opt.projection_iters, body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, speed2)
+            gy, damping, h, XS, FB, has_bending, ramp >= 1.0, opt.projection_iters, self_on, sc_args,
+            body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, speed2)
         if not finite or vmax > opt.max_speed:
             backoffs += 1
             if backoffs > opt.max_backoffs:

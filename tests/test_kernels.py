@@ -6,8 +6,22 @@ import math
 
 import numpy as np
 import pytest
+from numba import njit
 
 from engine import kernels
+
+
+@njit(cache=True)
+def _run(x, v, f, rest, kx, z, inv_mass, damping, h, m, b, XS, FB, s2, normals, no_drag, xs, vs, es):
+    """The step loop of the oscillator, compiled (1e5 steps from Python would take half a minute)."""
+    xf, vf, ff = x.reshape(-1, 3), v.reshape(-1, 3), f.reshape(-1, 3)
+    for step in range(xs.shape[0]):
+        kernels.grid_forces_soa(x, rest, kx, z, z, z, z, z, f, XS, FB, True)
+        e_el = kernels.grid_energy(x, rest, kx, z, z, z, z, z)
+        es[step] = e_el + 0.5 * m * (vf[1, 0] ** 2 + vf[1, 1] ** 2 + vf[1, 2] ** 2)  # energy of (r_n, V_n)
+        kernels.leapfrog(xf, vf, ff, inv_mass, 0.0, 0.0, 0.0, damping, h, s2, normals, no_drag)
+        xs[step] = xf[1, 0] - b
+        vs[step] = vf[1, 0]
 
 
 def _oscillator(h: float, n: int, damping: float = 0.0, k: float = 10.0, m: float = 1e-3, a: float = 1e-3,
@@ -31,14 +45,7 @@ def _oscillator(h: float, n: int, damping: float = 0.0, k: float = 10.0, m: floa
     s2 = np.zeros(2)
     normals, no_drag = np.zeros((2, 3)), np.zeros(2)
     xs, vs, es = np.empty(n), np.empty(n), np.empty(n)
-    xf, vf, ff = x.reshape(-1, 3), v.reshape(-1, 3), f.reshape(-1, 3)
-    for step in range(n):
-        kernels.grid_forces_soa(x, rest, kx, z, z, z, z, z, f, XS, FB)
-        e_el = kernels.grid_energy(x, rest, kx, z, z, z, z, z)
-        es[step] = e_el + 0.5 * m * (vf[1] ** 2).sum()  # energy of (r_n, V_n)
-        kernels.leapfrog(xf, vf, ff, inv_mass, 0.0, 0.0, 0.0, damping, h, s2, normals, no_drag)
-        xs[step] = xf[1, 0] - b
-        vs[step] = vf[1, 0]
+    _run(x, v, f, rest, kx, z, inv_mass, damping, h, m, b, XS, FB, s2, normals, no_drag, xs, vs, es)
     return xs, vs, es, w
 
 

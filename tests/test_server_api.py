@@ -441,3 +441,15 @@ def test_demo_job_is_queued_once(tmp_path):
 def test_cli_has_serve():
     args = cli.build_parser().parse_args(["serve", "--data-dir", "d", "--demo", "tshirt"])
     assert args.fn is cli.cmd_serve and args.host == "127.0.0.1" and args.port == 8000 and args.demo == "tshirt"
+
+
+def test_api_stays_responsive_while_a_job_runs(client):
+    job = submit(client, tiny_pattern("busy", w=20, cell=1.0), **LONG_OPTIONS)
+    wait_job(get(client), job["id"], running, 60, "running")
+    worst = 0.0
+    for _ in range(20):
+        t = time.perf_counter()
+        assert client.get("/healthz").status_code == 200
+        worst = max(worst, time.perf_counter() - t)
+    assert worst < 1.0, f"an API call took {worst:.2f} s while a job ran"
+    assert client.delete(f"/api/jobs/{job['id']}").json()["state"] == "cancelled"

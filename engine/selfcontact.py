@@ -1,0 +1,617 @@
+"""Cloth self-collision: particle-particle contact through a spatial hash and Verlet pair lists.
+
+Every live particle is a sphere of diameter r (the contact radius). A pair closer than r that is
+not near each other in the fabric is pushed apart to r along its separation, in proportion to the
+inverse masses, and its approaching normal velocity is removed (inelastic; both corrections
+conserve momentum and the centre of mass exactly up to rounding). A pair not yet touching but
+within the speculative margin (r + margin) gets its approaching normal velocity limited to
+gap / h, so it closes to exactly r in the next step instead of sinking in and being pushed back:
+a layer stops AT r. No friction between layers (tangential velocities are kept).
+
+Contact radius r (default RADIUS_FACTOR * min b = 0.85 b, b the cell size). Its bounds:
+  * r < b: grid neighbours at rest (b apart) are never in contact; the exclusion below only
+    matters for fabric compressed in-plane;
+  * r > b / sqrt(2): a particle of one layer passing through the middle of a grid square of the
+    other (b / sqrt(2) from all four corners) is caught; at 0.85 b that happens
+    sqrt(0.85^2 - 0.5) b = 0.47 b before the plane, far more than a step's travel.
+  The price: two layers rest r apart (8.5 mm at b = 1 cm), a thick-looking fold.
+
+Exclusions (pairs that never collide):
+  * the same piece within EXCLUDE_STEPS = 2 grid steps (|di| <= 2 and |dj| <= 2): links and
+    bending act between those, and a compressed or buckled patch must not be blown apart;
+  * across a seam: the grid particles each seam's bonding particles are embedded on (ties and
+    frame particles), dilated by `seam_dilate` grid steps inside their piece, get one bit per
+    (seam, side) in a per-particle int64 mask: bit 2 (s % 32) for side a, 2 (s % 32) + 1 for
+    side b. A pair with side a of a seam on one particle and side b of the same seam on the other
+    is excluded: the seam pulls exactly those together;
+  * at seam junctions (an armpit: front, back and sleeve corners meet, though no one seam joins
+    the sleeve to both): every particle around the junction gets both bits of a junction slot,
+    so any two of them are excluded (see seam_masks).
+  (32 slots: seams, then junctions. Beyond that bits are shared: a few more exclusions between
+  particles of different seams, and only where they touch.)
+  Different pieces otherwise always collide; so do particles of one piece farther apart in the
+  grid (a fold of a piece onto itself).
+
+Verlet lists (what makes it cheap): the outer list holds every non-excluded pair closer than
+r + margin + skin at its build (from the spatial hash); the inner list, drawn from the outer one,
+those closer than r + margin + skin2, and only the inner list is walked every call. One vectorised
+pass over x per call measures how far the particles have moved since each list's build; while the
+two largest moves add up to at most that list's skin, no pair outside it can have come within
+r + margin, so no contact is ever missed. Otherwise the list is rebuilt first (the outer from the
+hash, the inner from the outer: cheap). The inner list keeps the outer list's order and leaves out
+only pairs out of reach, so walking it gives the same bits as walking the outer list. A restored
+state (a back-off) is just a large move. If the outer list overflows its preallocated capacity,
+that call resolves straight from the hash (the same pairs in the same order: the same result) and
+the next call rebuilds; `overflows` counts it.
+
+Spatial hash (for the rebuild): cells of edge `search`, hashed into a power-of-two table (>= 4 x
+live particles); the live particles are counting-sorted by bucket and by cell key inside a bucket
+(stable: index order), so every cell is one run of slots, each slot carrying the cell key (hash
+collisions are filtered exactly), position, packed (piece, i, j) and seam mask. A pair within
+`search` lies in the same or one of the 26 neighbouring cells; each pair is visited once, cell by
+cell: inside the cell, then with its 13 "forward" neighbours.
+
+Determinism: serial, fixed order (list order = scan order), corrections applied in place as pairs
+are visited (Gauss-Seidel, one sweep per call), fastmath off: bit-identical between runs.
+
+Cost, NUMBA_NUM_THREADS=1 on a shared 2-core Xeon: ~4 ns per particle per call when nothing is
+near (the move check), ~12-15 ns when two 10k-particle sheets lie on each other everywhere
+(~1.4 inner pairs per particle), plus an outer rebuild of ~400-700 ns per particle every ~30 steps
+while sewing (the t-shirt: ~30-40 ns per particle per step all told, 6-12 % of its full step).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+RADIUS_FACTOR = 0.85  # r / min b
+MARGIN_FACTOR = 0.25  # speculative margin / r
+SKIN_FACTOR = 1.0  # outer Verlet skin / r (hash rebuilds; 1.0: half as many as 0.5, lists ~2x longer)
+INNER_SKIN_FACTOR = 0.25  # inner list skin / r (the list walked every step, refilled from the outer)
+EXCLUDE_STEPS = 2  # same-piece pairs within this many grid steps (both axes) never collide
+PAIRS_PER_PARTICLE = 16  # default list capacity per live particle (two layers at r: ~4)
+_M21 = (1 << 21) - 1
+_H20 = 1 << 20
+_EVEN = 0x5555555555555555  # bit 2s of every seam s: side a
+
+
+def _forward_offsets() -> np.ndarray:
+    off = []
+    for dz in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                if dz > 0 or (dz == 0 and dy > 0) or (dz == 0 and dy == 0 and dx > 0):
+                    off.append((dx, dy, dz))
+    return np.array(off, dtype=np.int64)
+
+
+FORWARD = _forward_offsets()  # (13, 3): with the own cell, every neighbouring pair of cells once
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _key(cx, cy, cz):
+    return ((cx & _M21) << 42) | ((cy & _M21) << 21) | (cz & _M21)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _unkey(key, shift):
+    return (((key >> shift) & _M21) ^ _H20) - _H20  # sign-extend 21 bits
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _bucket(cx, cy, cz, mask):
+    return ((cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)) & mask
+
+
+@njit(cache=True, nogil=True)
+def build_hash(x, live, info, smask, inv_cell, start, s_id, s_key, s_x, s_info, s_mask, s_bucket):
+    """Counting sort of the live particles by the hash bucket of their cell (edge 1 / inv_cell).
+
+    start (nb + 1,): bucket b's slots are start[b] .. start[b + 1] - 1 (nb a power of two), sorted
+    by cell key inside the bucket; per slot (n_live,): particle id, cell key, position, packed
+    (piece, i, j), seam mask. s_bucket (n_live,) is scratch.
+    """
+    nb = start.shape[0] - 1
+    mask = nb - 1
+    for b in range(nb + 1):
+        start[b] = 0
+    n = live.shape[0]
+    for k in range(n):
+        p = live[k]
+        cx = np.int64(math.floor(x[p, 0] * inv_cell))
+        cy = np.int64(math.floor(x[p, 1] * inv_cell))
+        cz = np.int64(math.floor(x[p, 2] * inv_cell))
+        b = _bucket(cx, cy, cz, mask)
+        s_bucket[k] = b
+        s_key[k] = _key(cx, cy, cz)  # by live slot for now, moved to its sorted slot below
+        start[b] += 1
+    acc = 0
+    for b in range(nb):  # inclusive prefix: start[b] = end of bucket b
+        acc += start[b]
+        start[b] = acc
+    start[nb] = acc
+    # reverse + decrement: stable, and start[b] ends at bucket b's first slot; the keys pass
+    # through s_mask (free until filled below)
+    for k in range(n - 1, -1, -1):
+        b = s_bucket[k]
+        s = start[b] - 1
+        start[b] = s
+        s_id[s] = live[k]
+        s_mask[s] = s_key[k]
+    # inside each bucket, by cell key (insertion sort: buckets hold a few entries; stable, so a
+    # cell's particles stay in index order): every cell is then one run of consecutive slots
+    for b in range(nb):
+        lo = start[b]
+        hi = start[b + 1]
+        for s in range(lo + 1, hi):
+            kk = s_mask[s]
+            pp = s_id[s]
+            t = s - 1
+            while t >= lo and s_mask[t] > kk:
+                s_mask[t + 1] = s_mask[t]
+                s_id[t + 1] = s_id[t]
+                t -= 1
+            s_mask[t + 1] = kk
+            s_id[t + 1] = pp
+    for s in range(n):
+        p = s_id[s]
+        s_key[s] = s_mask[s]
+        s_x[s, 0] = x[p, 0]
+        s_x[s, 1] = x[p, 1]
+        s_x[s, 2] = x[p, 2]
+        s_info[s] = info[p]
+        s_mask[s] = smask[p]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _terms(dx, dy, dz, d2, r, inv_h, dvx, dvy, dvz):
+    """The correction of one pair from its separation (dx = x_p - x_q, d2 = |dx|^2) and relative
+    velocity (dvx = v_p - v_q): unit normal n (q -> p), position push c >= 0 (to distance r) and
+    normal velocity change dv >= 0 (the approach removed, or limited to gap / h when apart).
+    Scalars only: numba calls with array arguments are much slower in the pair loop."""
+    d = math.sqrt(d2)
+    if d > 1e-12:
+        inv_d = 1.0 / d
+        nx = dx * inv_d
+        ny = dy * inv_d
+        nz = dz * inv_d
+    else:  # coincident: a fixed direction, deterministic
+        nx = 0.0
+        ny = 0.0
+        nz = 1.0
+        d = 0.0
+    gap = d - r
+    c = 0.0
+    if gap < 0.0:
+        c = -gap
+        gap = 0.0
+    vn = dvx * nx + dvy * ny + dvz * nz
+    vmin = -gap * inv_h  # the gap may close within the next step, no faster
+    dv = vmin - vn if vn < vmin else 0.0
+    return nx, ny, nz, c, dv
+
+
+@njit(cache=True, nogil=True)
+def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, s_info, s_mask, forward, buf,
+          pairs, collect):
+    """Every non-excluded pair closer than `search` (at the build positions s_x) once, cell by cell:
+    the slots of a cell and of its 13 forward neighbours are gathered into `buf` (n_live,) once
+    per cell, then each particle of the cell runs down that one list (few, long inner loops: the
+    short per-neighbour loops cost more in mispredicted exits than the pair tests themselves).
+
+    collect: store them in `pairs`, return their count (-1 on overflow). Else resolve them at once
+    against the current x (pairs closer than `reach` there), return the number closer than r.
+    """
+    search2 = search * search
+    r2 = r * r
+    reach2 = reach * reach
+    mask = start.shape[0] - 2
+    cap = pairs.shape[0]
+    n = start[mask + 1]  # live particles hashed
+    count = 0
+    nf = forward.shape[0]
+    s = 0
+    while s < n:
+        key = s_key[s]
+        e = s + 1
+        while e < n and s_key[e] == key:
+            e += 1
+        cx = _unkey(key, 42)
+        cy = _unkey(key, 21)
+        cz = _unkey(key, 0)
+        m = 0
+        for t in range(s, e):  # own cell first: particle s + i pairs with buf[i + 1:]
+            buf[m] = t
+            m += 1
+        for o in range(nf):
+            ox = cx + forward[o, 0]
+            oy = cy + forward[o, 1]
+            oz = cz + forward[o, 2]
+            nkey = _key(ox, oy, oz)
+            b = _bucket(ox, oy, oz, mask)
+            t = start[b]
+            t1 = start[b + 1]
+            while t < t1 and s_key[t] != nkey:
+                t += 1
+            while t < t1 and s_key[t] == nkey:
+                buf[m] = t
+                m += 1
+                t += 1
+        for u in range(s, e):
+            px = s_x[u, 0]
+            py = s_x[u, 1]
+            pz = s_x[u, 2]
+            ia = s_info[u]
+            ma = s_mask[u]
+            for k in range(u - s + 1, m):
+                t = buf[k]
+                # branch-free filter (one well-predicted branch per entry): in range, not excluded
+                dx = px - s_x[t, 0]
+                dy = py - s_x[t, 1]
+                dz = pz - s_x[t, 2]
+                ib = s_info[t]
+                mb = s_mask[t]
+                di = ((ia >> 21) & _M21) - ((ib >> 21) & _M21)
+                dj = (ia & _M21) - (ib & _M21)
+                near = (((ia >> 42) == (ib >> 42)) & (di >= -EXCLUDE_STEPS) & (di <= EXCLUDE_STEPS)
+                        & (dj >= -EXCLUDE_STEPS) & (dj <= EXCLUDE_STEPS))
+                sewn = ((((ma & _EVEN) << 1) & mb) | (((mb & _EVEN) << 1) & ma)) != 0
+                ok = (dx * dx + dy * dy + dz * dz < search2) & (not (near | sewn))
+                if not ok:  # (NaN-safe: NaN distances fail the range test)
+                    continue
+                if collect:
+                    if count >= cap:
+                        return -1
+                    pairs[count, 0] = s_id[u]
+                    pairs[count, 1] = s_id[t]
+                    count += 1
+                else:  # (the same code as the list loop in self_contact)
+                    p = s_id[u]
+                    q = s_id[t]
+                    dx = x[p, 0] - x[q, 0]
+                    dy = x[p, 1] - x[q, 1]
+                    dz = x[p, 2] - x[q, 2]
+                    d2 = dx * dx + dy * dy + dz * dz
+                    if d2 < reach2:
+                        dvx = v[p, 0] - v[q, 0]
+                        dvy = v[p, 1] - v[q, 1]
+                        dvz = v[p, 2] - v[q, 2]
+                        # act if touching or approaching (apart and separating: nothing to do)
+                        if d2 < r2 or dvx * dx + dvy * dy + dvz * dz < 0.0:
+                            nx, ny, nz, c, dv = _terms(dx, dy, dz, d2, r, inv_h, dvx, dvy, dvz)
+                            wp = inv_mass[p]
+                            ap = wp / (wp + inv_mass[q])  # momentum: m_p ap = m_q aq
+                            aq = 1.0 - ap
+                            if c > 0.0:
+                                count += 1
+                                x[p, 0] += ap * c * nx
+                                x[p, 1] += ap * c * ny
+                                x[p, 2] += ap * c * nz
+                                x[q, 0] -= aq * c * nx
+                                x[q, 1] -= aq * c * ny
+                                x[q, 2] -= aq * c * nz
+                            if dv > 0.0:
+                                v[p, 0] += ap * dv * nx
+                                v[p, 1] += ap * dv * ny
+                                v[p, 2] += ap * dv * nz
+                                v[q, 0] -= aq * dv * nx
+                                v[q, 1] -= aq * dv * ny
+                                v[q, 2] -= aq * dv * nz
+        s = e
+    return count
+
+
+@njit(cache=True, nogil=True)
+def _far_counts(x, xb, lim2, xb2, lim2b):
+    """How many nodes moved more than sqrt(lim2) since xb and more than sqrt(lim2b) since xb2 (NaN
+    counts): one flat branch-free pass over every node (dead ones never move), so it vectorises."""
+    xf = x.reshape(x.shape[0] * 3)
+    xbf = xb.reshape(xb.shape[0] * 3)
+    xbf2 = xb2.reshape(xb2.shape[0] * 3)
+    far = 0
+    far2 = 0
+    for p in range(x.shape[0]):
+        x0 = xf[3 * p]
+        x1 = xf[3 * p + 1]
+        x2 = xf[3 * p + 2]
+        dx = x0 - xbf[3 * p]
+        dy = x1 - xbf[3 * p + 1]
+        dz = x2 - xbf[3 * p + 2]
+        far += np.int64(not (dx * dx + dy * dy + dz * dz <= lim2))
+        dx = x0 - xbf2[3 * p]
+        dy = x1 - xbf2[3 * p + 1]
+        dz = x2 - xbf2[3 * p + 2]
+        far2 += np.int64(not (dx * dx + dy * dy + dz * dz <= lim2b))
+    return far, far2
+
+
+@njit(cache=True, nogil=True)
+def _moved(x, xb, skin):
+    """Whether the two largest moves since xb add up to more than skin (NaN: True); exact, scalar
+    (called only when some node has moved more than skin / 2)."""
+    d1 = 0.0
+    d2 = 0.0
+    for p in range(x.shape[0]):
+        dx = x[p, 0] - xb[p, 0]
+        dy = x[p, 1] - xb[p, 1]
+        dz = x[p, 2] - xb[p, 2]
+        m2 = dx * dx + dy * dy + dz * dz
+        if not (m2 <= d2):
+            if not (m2 == m2):
+                return True
+            if m2 > d1:
+                d2 = d1
+                d1 = m2
+            else:
+                d2 = m2
+    return not (math.sqrt(d1) + math.sqrt(d2) <= skin)
+
+
+@njit(cache=True, nogil=True)
+def self_contact(x, v, h, inv_mass, info, smask, r, margin, skin, skin2, live, start, s_id, s_key, s_x,
+                 s_info, s_mask, s_bucket, forward, xb, pairs, xb2, ipairs, state):
+    """One self-contact sweep over all live particles; x, v (N, 3) C-contiguous, corrected in place.
+
+    Every non-excluded pair closer than r + margin: closer than r -> pushed apart to r (inverse-
+    mass weighted) and its approaching normal velocity removed; otherwise its approaching normal
+    velocity is limited to gap / h. Returns the number of pairs that were closer than r.
+
+    Two Verlet lists: `pairs` (every candidate closer than r + margin + skin at its build, from the
+    hash; positions xb) and, drawn from it, `ipairs` (closer than r + margin + skin2 at its build,
+    positions xb2), which is the one walked every call. Each is rebuilt when the two largest moves
+    since its build add up to more than its skin.
+    state (6,) int64: [pairs (-1: rebuild), builds, overflows, calls, ipairs (-1: rebuild), inner builds].
+    """
+    state[3] += 1
+    if live.shape[0] == 0:
+        return 0
+    reach = r + margin
+    inv_h = 1.0 / h
+    far, far2 = _far_counts(x, xb, 0.25 * skin * skin, xb2, 0.25 * skin2 * skin2)
+    full = state[0] < 0 or (far > 0 and _moved(x, xb, skin))
+    if full:
+        state[1] += 1
+        for p in range(x.shape[0]):
+            xb[p, 0] = x[p, 0]
+            xb[p, 1] = x[p, 1]
+            xb[p, 2] = x[p, 2]
+        search = reach + skin
+        build_hash(x, live, info, smask, 1.0 / search, start, s_id, s_key, s_x, s_info, s_mask, s_bucket)
+        npairs = _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, s_info, s_mask,
+                       forward, s_bucket, pairs, True)
+        state[0] = npairs
+        if npairs < 0:
+            state[2] += 1
+            state[4] = -1
+            return _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, s_info, s_mask,
+                         forward, s_bucket, pairs, False)
+    if full or state[4] < 0 or (far2 > 0 and _moved(x, xb2, skin2)):
+        state[5] += 1
+        for p in range(x.shape[0]):
+            xb2[p, 0] = x[p, 0]
+            xb2[p, 1] = x[p, 1]
+            xb2[p, 2] = x[p, 2]
+        search2 = (reach + skin2) * (reach + skin2)
+        m = 0
+        for k in range(state[0]):
+            p = pairs[k, 0]
+            q = pairs[k, 1]
+            dx = x[p, 0] - x[q, 0]
+            dy = x[p, 1] - x[q, 1]
+            dz = x[p, 2] - x[q, 2]
+            if not (dx * dx + dy * dy + dz * dz >= search2):  # (NaN kept)
+                ipairs[m, 0] = p
+                ipairs[m, 1] = q
+                m += 1
+        state[4] = m
+    r2 = r * r
+    reach2 = reach * reach
+    hits = 0
+    for k in range(state[4]):
+        p = ipairs[k, 0]
+        q = ipairs[k, 1]
+        dx = x[p, 0] - x[q, 0]
+        dy = x[p, 1] - x[q, 1]
+        dz = x[p, 2] - x[q, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < reach2:
+            dvx = v[p, 0] - v[q, 0]
+            dvy = v[p, 1] - v[q, 1]
+            dvz = v[p, 2] - v[q, 2]
+            # act if touching or approaching (apart and separating: nothing to do)
+            if d2 < r2 or dvx * dx + dvy * dy + dvz * dz < 0.0:
+                nx, ny, nz, c, dv = _terms(dx, dy, dz, d2, r, inv_h, dvx, dvy, dvz)
+                wp = inv_mass[p]
+                ap = wp / (wp + inv_mass[q])  # momentum: m_p ap = m_q aq
+                aq = 1.0 - ap
+                if c > 0.0:
+                    hits += 1
+                    x[p, 0] += ap * c * nx
+                    x[p, 1] += ap * c * ny
+                    x[p, 2] += ap * c * nz
+                    x[q, 0] -= aq * c * nx
+                    x[q, 1] -= aq * c * ny
+                    x[q, 2] -= aq * c * nz
+                if dv > 0.0:
+                    v[p, 0] += ap * dv * nx
+                    v[p, 1] += ap * dv * ny
+                    v[p, 2] += ap * dv * nz
+                    v[q, 0] -= aq * dv * nx
+                    v[q, 1] -= aq * dv * ny
+                    v[q, 2] -= aq * dv * nz
+    return hits
+
+
+def seam_masks(model, dilate: int = 1, junction_tol: float = 1.5) -> np.ndarray:
+    """(N,) int64 seam-exclusion bits per grid node (see the module docstring).
+
+    Seam s, side t: bit 2 (s % 32) + t on every particle within `dilate` grid steps (same piece) of
+    a particle that one of that side's bonding particles is embedded on.
+    Junctions: where seams meet (the front, back and both sleeve corners at an armpit), pieces that
+    no single seam joins are pulled to one point too. Bonding particles are clustered (union-find)
+    by their pairs and by lying within junction_tol cells of a bonding particle of another seam on
+    the same piece; a cluster spanning two or more seams is a junction J, and both bits of slot
+    (S + J) % 32 go on the particles around all its bonding particles (dilated the same way), so
+    any two of them are excluded.
+    """
+    H, W = model.H, model.W
+    N = H * W
+    out = np.zeros(N, np.int64)
+    pts, emb = model.pts, model.emb
+    pid = model.piece_id.reshape(N)
+
+    def mark(q, bits):
+        for p in emb.idx[q]:
+            if p < 0:
+                break
+            i0, j0 = divmod(int(p), W)
+            for i in range(max(0, i0 - dilate), min(H, i0 + dilate + 1)):
+                for j in range(max(0, j0 - dilate), min(W, j0 + dilate + 1)):
+                    if pid[i * W + j] == pid[p]:
+                        out[i * W + j] |= bits
+
+    bond = np.nonzero(pts.seam >= 0)[0]
+    for q in bond:
+        mark(q, np.int64(1) << np.int64(2 * (int(pts.seam[q]) % 32) + int(pts.side[q])))
+    # junctions
+    parent = np.arange(len(pts.seam))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    def union(a, b):
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+
+    for a, b in zip(pts.pair_a, pts.pair_b):
+        union(int(a), int(b))
+    for pi, info in enumerate(model.pieces):
+        sel = bond[pts.piece[bond] == pi]
+        if len(sel) < 2:
+            continue
+        d = np.linalg.norm(pts.uv[sel][:, None, :] - pts.uv[sel][None, :, :], axis=2)
+        close = (d <= junction_tol * info.grid.cell) & (pts.seam[sel][:, None] != pts.seam[sel][None, :])
+        for u, w in zip(*np.nonzero(np.triu(close, 1))):
+            union(int(sel[u]), int(sel[w]))
+    roots = np.array([find(int(q)) for q in bond], dtype=np.int64)
+    S = len(model.seam_names)
+    junction = 0
+    for root in np.unique(roots):  # ascending: a fixed numbering
+        members = bond[roots == root]
+        if len(np.unique(pts.seam[members])) < 2:
+            continue  # an ordinary bonding pair: its seam's bits already exclude it
+        slot = (S + junction) % 32
+        for q in members:
+            mark(q, np.int64(3) << np.int64(2 * slot))
+        junction += 1
+    return out
+
+
+def packed_info(model) -> np.ndarray:
+    """(N,) int64: piece << 42 | i << 21 | j per node (dead nodes: piece -1 never matches a live one)."""
+    H, W = model.H, model.W
+    if H >= _M21 or W >= _M21 or len(model.pieces) >= _M21:
+        raise ValueError(f"atlas {H} x {W} with {len(model.pieces)} pieces is too large to pack (2^21 each)")
+    i, j = np.divmod(np.arange(H * W, dtype=np.int64), W)
+    pid = model.piece_id.reshape(-1).astype(np.int64)
+    return ((pid & _M21) << 42) | (i << 21) | j
+
+
+class SelfContact:
+    """Everything self_contact needs for one model, allocated once (nothing is allocated per call).
+
+    Build once:   sc = SelfContact(model);  sc_args = sc.args()   (a tuple of arrays and floats)
+    Per step, after leapfrog's x += h V (and before the body collision, so the body has the last
+    word):
+        from Python:  sc.apply(x, v, h)
+        in numba:     self_contact(x, v, h, *sc_args)   (sc_args passed into the jitted loop)
+    x, v: the (N, 3) C-contiguous state, N = H * W. The Verlet list lives in the arrays held here
+    and persists between calls; a jump of x (a restored state) only triggers a rebuild.
+    """
+
+    def __init__(self, model, radius: float | None = None, factor: float = RADIUS_FACTOR,
+                 margin: float | None = None, skin: float | None = None, inner_skin: float | None = None,
+                 seam_dilate: int = 1,
+                 exclude_seams: bool = True, enabled: bool = True,
+                 pairs_per_particle: int = PAIRS_PER_PARTICLE):
+        H, W = model.H, model.W
+        N = H * W
+        live_mask = model.inv_mass.reshape(N) > 0
+        b_min = float(model.rest[model.rest > 0].min()) if live_mask.any() else 1.0
+        self.r = float(radius) if radius is not None else factor * b_min
+        self.margin = MARGIN_FACTOR * self.r if margin is None else float(margin)
+        self.skin = SKIN_FACTOR * self.r if skin is None else float(skin)
+        self.skin2 = min(INNER_SKIN_FACTOR * self.r, self.skin) if inner_skin is None else float(inner_skin)
+        if not (self.r > 0 and self.margin >= 0 and self.skin > 0 and 0 < self.skin2 <= self.skin):
+            raise ValueError(f"need r > 0, margin >= 0, 0 < inner_skin <= skin (got {self.r}, {self.margin}, "
+                             f"{self.skin2}, {self.skin})")
+        self.inv_mass = np.ascontiguousarray(model.inv_mass.reshape(N), dtype=np.float64)
+        self.info = packed_info(model)
+        self.smask = seam_masks(model, seam_dilate) if exclude_seams else np.zeros(N, np.int64)
+        self.live = np.nonzero(live_mask)[0].astype(np.int64) if enabled else np.zeros(0, np.int64)
+        n = len(self.live)
+        nb = 16
+        while nb < 4 * n:  # (4 x: fewer collisions, ~10 % faster builds than 2 x)
+            nb *= 2
+        m = max(n, 1)
+        self.start = np.zeros(nb + 1, np.int64)
+        self.s_id = np.zeros(m, np.int64)
+        self.s_key = np.zeros(m, np.int64)
+        self.s_x = np.zeros((m, 3))
+        self.s_info = np.zeros(m, np.int64)
+        self.s_mask = np.zeros(m, np.int64)
+        self.s_bucket = np.zeros(m, np.int64)
+        self.forward = FORWARD.copy()
+        self.xb = np.zeros((N, 3))
+        self.pairs = np.zeros((pairs_per_particle * n + 1024, 2), np.int64)
+        self.xb2 = np.zeros((N, 3))
+        self.ipairs = np.zeros_like(self.pairs)
+        self.state = np.array([-1, 0, 0, 0, -1, 0], np.int64)
+
+    def reset(self) -> None:
+        """Rebuild the list on the next call (never needed for correctness)."""
+        self.state[0] = -1
+        self.state[4] = -1
+
+    @property
+    def n_pairs(self) -> int:
+        """Candidate pairs in the current list (-1 before the first build or after an overflow)."""
+        return int(self.state[0])
+
+    @property
+    def builds(self) -> int:
+        return int(self.state[1])
+
+    @property
+    def overflows(self) -> int:
+        return int(self.state[2])
+
+    @property
+    def calls(self) -> int:
+        return int(self.state[3])
+
+    @property
+    def n_inner(self) -> int:
+        """Pairs in the inner list, walked every call (-1 before its first build)."""
+        return int(self.state[4])
+
+    @property
+    def inner_builds(self) -> int:
+        return int(self.state[5])
+
+    def args(self) -> tuple:
+        """The arguments of self_contact after (x, v, h): self_contact(x, v, h, *sc.args())."""
+        return (self.inv_mass, self.info, self.smask, self.r, self.margin, self.skin, self.skin2, self.live,
+                self.start, self.s_id, self.s_key, self.s_x, self.s_info, self.s_mask, self.s_bucket,
+                self.forward, self.xb, self.pairs, self.xb2, self.ipairs, self.state)
+
+    def apply(self, x: np.ndarray, v: np.ndarray, h: float) -> int:
+        """One self_contact call; returns the number of pairs that were closer than r."""
+        return int(self_contact(x, v, float(h), *self.args()))

@@ -1,0 +1,325 @@
+"""engine.selfcontact: particle-particle self-collision of the cloth.
+
+Scenes are free particles (no cloth forces) stepped by x += h v, then self_contact, so every
+effect seen is the contact's own: two sheets driven into each other, a sheet folded onto itself,
+compressed fabric (excluded grid neighbours), a seam's coincident edges (excluded), momentum, the
+Verlet list's completeness against brute force, the overflow fallback, and bit-for-bit repeats.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine.model import build_model
+from engine.pattern import load_pattern
+from engine.selfcontact import EXCLUDE_STEPS, RADIUS_FACTOR, SelfContact, seam_masks
+
+B = 0.005  # m: the cell of every scene here (0.5 cm)
+H_STEP = 1e-4  # s
+
+
+def _square(name: str, size: float = 10.0, z_cm: float = 0.0, dx_cm: float = 0.0, dy_cm: float = 0.0) -> dict:
+    return {"name": name, "outline": [[0, 0], [size, 0], [size, size], [0, size]],
+            "placement": {"translation": [dx_cm, dy_cm, z_cm]}}
+
+
+def _model(pieces, seams=(), cell_cm: float = B * 100):
+    return build_model(load_pattern({"units": "cm", "cell_size": cell_cm, "pieces": list(pieces),
+                                     "seams": list(seams)}))
+
+
+def _state(model):
+    N = model.H * model.W
+    return np.ascontiguousarray(model.x0.reshape(N, 3).copy()), np.zeros((N, 3))
+
+
+def _live(model):
+    return model.inv_mass.reshape(-1) > 0
+
+
+def _run(sc, x, v, live, steps, h=H_STEP, each=None):
+    hits = []
+    for k in range(steps):
+        x[live] += h * v[live]
+        hits.append(sc.apply(x, v, h))
+        if each is not None:
+            each(k)
+    return hits
+
+
+def _brute_pairs(model, x, dist, exclude_seams=True):
+    """Every non-excluded live pair (p < q) closer than dist, by brute force."""
+    live = np.nonzero(_live(model))[0]
+    W = model.W
+    xl = x[live]
+    d = np.linalg.norm(xl[:, None, :] - xl[None, :, :], axis=2)
+    a, b = np.nonzero(np.triu(d < dist, 1))
+    p, q = live[a], live[b]
+    pid = model.piece_id.reshape(-1)
+    near = (pid[p] == pid[q]) & (np.abs(p // W - q // W) <= EXCLUDE_STEPS) & (np.abs(p % W - q % W) <= EXCLUDE_STEPS)
+    keep = ~near
+    if exclude_seams:
+        m = seam_masks(model)
+        even = np.int64(0x5555555555555555)
+        sewn = ((((m[p] & even) << 1) & m[q]) | (((m[q] & even) << 1) & m[p])) != 0
+        keep &= ~sewn
+    return set(zip(p[keep].tolist(), q[keep].tolist()))
+
+
+def test_default_radius_between_half_diagonal_and_cell():
+    model = _model([_square("a")])
+    sc = SelfContact(model)
+    assert sc.r == pytest.approx(RADIUS_FACTOR * B)
+    assert B / np.sqrt(2) < sc.r < B
+
+
+def test_two_sheets_driven_together_never_cross_and_rest_at_r():
+    model = _model([_square("a"), _square("b", z_cm=0.5)])  # 5 mm apart, grids aligned
+    sc = SelfContact(model)
+    x, v = _state(model)
+    live = _live(model)
+    pid = model.piece_id.reshape(-1)
+    a, b = np.nonzero(pid == 0)[0], np.nonzero(pid == 1)[0]
+    assert len(a) == len(b) and np.allclose(x[a, :2], x[b, :2])  # b[k] lies straight above a[k]
+    v[a, 2], v[b, 2] = 1.0, -1.0
+    m = model.mass.reshape(-1)
+    p0 = (m[:, None] * v).sum(axis=0)
+    gaps = []
+    _run(sc, x, v, live, 300, each=lambda k: gaps.append((x[b, 2] - x[a, 2]).min()))
+    assert min(gaps) > 0.0  # z order kept at every step, for every pair above each other
+    sep = np.linalg.norm(x[b] - x[a], axis=1)
+    assert sep.min() >= sc.r * (1 - 1e-6)
+    assert sep.max() <= sc.r * (1 + 1e-6)  # and they stop AT r (speculative contact, no bounce)
+    assert np.abs(v[live]).max() < 1e-9  # inelastic: equal masses, opposite speeds -> at rest
+    np.testing.assert_allclose((m[:, None] * v).sum(axis=0), p0, rtol=0, atol=1e-12 * m.sum())
+    assert sc.overflows == 0
+
+
+def test_offset_sheets_through_the_square_centres_never_cross():
+    # b's particles sit over the middle of a's grid squares (b / sqrt(2) from four corners): the
+    # case that needs r > b / sqrt(2). Free particles would be squeezed sideways out of the way
+    # (no cloth holds a square together here), so both sheets move on rails, along z only: flat,
+    # rigid sheets.
+    model = _model([_square("a", size=6), _square("b", size=6, z_cm=0.5, dx_cm=0.25, dy_cm=0.25)])
+    sc = SelfContact(model)
+    x, v = _state(model)
+    live = _live(model)
+    pid = model.piece_id.reshape(-1)
+    a, b = np.nonzero(pid == 0)[0], np.nonzero(pid == 1)[0]
+    xy0 = x[:, :2].copy()
+    v[a, 2], v[b, 2] = 1.0, -1.0
+    dxy = np.linalg.norm(x[b][:, None, :2] - x[a][None, :, :2], axis=2)
+    ib, ia = np.nonzero(dxy < B)  # the pairs "above each other"
+    worst = []
+
+    def rails(k):
+        x[:, :2] = xy0
+        v[:, :2] = 0.0
+        worst.append((x[b[ib], 2] - x[a[ia], 2]).min())
+
+    _run(sc, x, v, live, 400, each=rails)
+    assert min(worst) > 0.0
+    # every pair ends (nearly: several contacts per particle, one sweep per step) r apart, so a
+    # particle over a square's centre stays sqrt(r^2 - b^2 / 2) = 0.47 b above its plane
+    assert np.linalg.norm(x[b[ib]] - x[a[ia]], axis=1).min() >= sc.r * (1 - 1e-3)
+
+
+def test_folded_sheet_keeps_its_halves_apart():
+    # one piece, 20 x 10 cm, folded at its middle column jc: column jc + k lies 3 mm above jc - k
+    model = _model([{"name": "s", "outline": [[0, 0], [20, 0], [20, 10], [0, 10]]}])
+    sc = SelfContact(model)
+    x, v = _state(model)
+    live = _live(model)
+    W = model.W
+    j = np.arange(model.H * W) % W
+    jc = int(round(0.10 / B))
+    top = live & (j > jc)
+    x[top, 0] = 2 * jc * B - x[top, 0]
+    x[top, 2] = 0.003
+    # the mirror partner below every top particle, and which pairs the contact sees (|dj| > 2)
+    flat = {(round(x[p, 0] / B), round(x[p, 1] / B)): p for p in np.nonzero(live & (j < jc))[0]}
+    tp = np.array([p for p in np.nonzero(top)[0] if 2 * (j[p] - jc) > EXCLUDE_STEPS])
+    bp = np.array([flat[(round(x[p, 0] / B), round(x[p, 1] / B))] for p in tp])
+    v[tp, 2] = -1.0  # the upper half pressed down onto the lower
+    gaps = []
+    _run(sc, x, v, live, 200, each=lambda k: gaps.append((x[tp, 2] - x[bp, 2]).min()))
+    assert min(gaps) > 0.0
+    assert np.linalg.norm(x[tp] - x[bp], axis=1).min() >= sc.r * (1 - 1e-6)
+    # the excluded band at the crease was not touched by the contact
+    band = live & (np.abs(j - jc) <= 1)
+    assert np.array_equal(x[band, 2], np.where(j[band] > jc, 0.003, 0.0))
+
+
+@pytest.mark.parametrize("squeeze", [1.0, 0.4])
+def test_grid_neighbours_are_never_pushed(squeeze):
+    # rest distances b, b sqrt 2, 2 b (and b sqrt 5, 2 b sqrt 2) are all within 2 grid steps;
+    # at rest with a radius reaching past 2 b sqrt 2, and compressed to 0.4 with the default one
+    model = _model([_square("a")])
+    sc = SelfContact(model, radius=2.5 * B) if squeeze == 1.0 else SelfContact(model)
+    x, v = _state(model)
+    x *= squeeze
+    rng = np.random.default_rng(3)
+    live = _live(model)
+    v[live] = rng.normal(0.0, 1.0, (live.sum(), 3))
+    x1, v1 = x.copy(), v.copy()
+    for _ in range(3):
+        assert sc.apply(x1, v1, H_STEP) == 0
+    assert np.array_equal(x1, x) and np.array_equal(v1, v)
+
+
+def test_three_grid_steps_apart_do_collide():
+    model = _model([_square("a")])
+    sc = SelfContact(model)
+    x, v = _state(model)
+    x *= 0.25  # 3 b -> 0.75 b < r: a crumpled patch, pairs 3 steps apart are in contact
+    assert sc.apply(x, v, H_STEP) > 0
+
+
+def _scrambled_two_sheets(seed=0, jitter=0.6e-3, speed=0.5):
+    model = _model([_square("a", size=8), _square("b", size=8, z_cm=0.3, dx_cm=0.13, dy_cm=0.31)])
+    x, v = _state(model)
+    live = _live(model)
+    rng = np.random.default_rng(seed)
+    x[live] += rng.normal(0.0, jitter, (live.sum(), 3))
+    v[live] = rng.normal(0.0, speed, (live.sum(), 3))
+    return model, x, v, live
+
+
+def test_momentum_and_centre_of_mass_are_conserved():
+    model, x, v, live = _scrambled_two_sheets()
+    # unequal masses: scale one sheet's density
+    model.mass[model.piece_id == 1] *= 3.0
+    model.inv_mass[:] = np.where(model.mass > 0, 1.0 / np.where(model.mass > 0, model.mass, 1.0), 0.0)
+    sc = SelfContact(model)
+    m = model.mass.reshape(-1)
+    p0, c0 = (m[:, None] * v).sum(axis=0), (m[:, None] * x).sum(axis=0)
+    hits = sc.apply(x, v, H_STEP)
+    assert hits > 50
+    scale_p = (m[:, None] * np.abs(v)).sum()
+    np.testing.assert_allclose((m[:, None] * v).sum(axis=0), p0, rtol=0, atol=1e-12 * scale_p)
+    np.testing.assert_allclose((m[:, None] * x).sum(axis=0), c0, rtol=0, atol=1e-12 * m.sum())
+
+
+def test_corrections_remove_approach_and_never_add_energy():
+    model, x, v, live = _scrambled_two_sheets(seed=1)
+    sc = SelfContact(model)
+    m = model.mass.reshape(-1)
+    ke0 = 0.5 * (m[:, None] * v * v).sum()
+    sc.apply(x, v, H_STEP)
+    assert 0.5 * (m[:, None] * v * v).sum() <= ke0
+
+
+def test_verlet_list_holds_every_pair_in_reach():
+    model, x, v, live = _scrambled_two_sheets(seed=2, jitter=0.3e-3, speed=0.1)
+    sc = SelfContact(model)
+    reach = sc.r + sc.margin
+    for k in range(60):
+        x[live] += 5e-4 * v[live]  # up to ~0.1 mm a step: inner rebuilds every ~3 steps, outer every ~10
+        before = x.copy()
+        sc.apply(x, v, 5e-4)
+        need = _brute_pairs(model, before, reach)
+        for name, lst, n in (("outer", sc.pairs, sc.n_pairs), ("inner", sc.ipairs, sc.n_inner)):
+            have = set(map(tuple, lst[:n].tolist()))
+            have |= {(q, p) for p, q in have}
+            assert need <= have, f"step {k}: {len(need - have)} pairs in reach missing from the {name} list"
+    assert 1 < sc.builds < sc.inner_builds < 60
+
+
+def test_overflow_falls_back_to_the_hash_with_the_same_result():
+    model, x, v, live = _scrambled_two_sheets(seed=4)
+    big, small = SelfContact(model), SelfContact(model, pairs_per_particle=0)  # capacity 1024
+    x2, v2 = x.copy(), v.copy()
+    h1 = big.apply(x, v, H_STEP)
+    h2 = small.apply(x2, v2, H_STEP)
+    assert big.n_pairs > 1024 and small.overflows == 1 and big.overflows == 0
+    assert h1 == h2 and np.array_equal(x, x2) and np.array_equal(v, v2)
+
+
+def test_bit_identical_across_runs():
+    def once():
+        model, x, v, live = _scrambled_two_sheets(seed=5)
+        sc = SelfContact(model)
+        hits = _run(sc, x, v, live, 80)
+        return x, v, hits, sc.builds
+
+    xa, va, ha, ba = once()
+    xb, vb, hb, bb = once()
+    assert ha == hb and ba == bb and sum(ha) > 0
+    assert np.array_equal(xa, xb) and np.array_equal(va, vb)
+
+
+def test_sewn_edges_are_excluded_across_their_seam():
+    # b's left edge placed right onto a's right edge: the seam's tie particles coincide
+    seam = {"name": "s", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+            "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}
+    model = _model([_square("a"), _square("b", dx_cm=10.0)], [seam])
+    x, v = _state(model)
+    masks = seam_masks(model)
+    pid = model.piece_id.reshape(-1)
+    assert (masks[pid == 0] & 1).any() and (masks[pid == 1] & 2).any()
+    assert not (masks[pid == 0] & 2).any() and not (masks[pid == 1] & 1).any()
+    x1, v1 = x.copy(), v.copy()
+    assert SelfContact(model).apply(x1, v1, H_STEP) == 0
+    assert np.array_equal(x1, x)
+    # without the exclusion the coincident edges are pushed apart
+    assert SelfContact(model, exclude_seams=False).apply(x.copy(), v.copy(), H_STEP) > 0
+
+
+def test_seam_junction_pieces_not_sewn_to_each_other_are_excluded():
+    # three flat squares meeting at one corner: A-B sewn along x = 10, A-C along y = 10; B's and
+    # C's corners lie on A's (an armpit: front, back and sleeve) though no seam joins B and C
+    seams = [{"name": "ab", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+              "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}},
+             {"name": "ac", "a": {"piece": "a", "from": 2, "to": 3, "dir": "+"},
+              "b": {"piece": "c", "from": 1, "to": 0, "dir": "-"}}]
+    model = _model([_square("a"), _square("b", dx_cm=10.0), _square("c", dy_cm=10.0)], seams)
+    x, v = _state(model)
+    pid = model.piece_id.reshape(-1)
+    live = _live(model)
+    corner = np.nonzero(live & (np.linalg.norm(x[:, :2] - 0.10, axis=1) < 1e-9))[0]
+    assert sorted(pid[corner]) == [0, 1, 2]  # the three corners coincide
+    x1, v1 = x.copy(), v.copy()
+    assert SelfContact(model).apply(x1, v1, H_STEP) == 0
+    assert np.array_equal(x1, x)
+    # the junction is what excludes B-C: the seam bits alone would push those corners apart
+    masks = seam_masks(model)
+    assert (masks[corner] >> 4 == 3).all()  # slot S + 0 = 2: both bits, on all three corners
+
+
+def test_disabled_and_restored_state():
+    model, x, v, live = _scrambled_two_sheets(seed=6)
+    off = SelfContact(model, enabled=False)
+    x1, v1 = x.copy(), v.copy()
+    assert off.apply(x1, v1, H_STEP) == 0 and np.array_equal(x1, x) and np.array_equal(v1, v)
+    # a jump back to an earlier state (a back-off) is a large move: the list is rebuilt
+    sc = SelfContact(model)
+    sc.apply(x1, v1, H_STEP)
+    n = sc.builds
+    sc.apply(x.copy() + 0.01, v.copy(), H_STEP)
+    assert sc.builds == n + 1
+
+
+def test_callable_from_a_jitted_step_loop():
+    # the way the step loop calls it: the argument tuple passed into numba, star-unpacked there
+    from numba import njit
+
+    from engine.selfcontact import self_contact
+
+    @njit
+    def loop(n, x, v, inv_mass, h, sc_args):
+        hits = 0
+        for _ in range(n):
+            for p in range(x.shape[0]):
+                if inv_mass[p] > 0.0:
+                    for c in range(3):
+                        x[p, c] += h * v[p, c]
+            hits += self_contact(x, v, h, *sc_args)
+        return hits
+
+    model, x, v, live = _scrambled_two_sheets(seed=7)
+    x2, v2 = x.copy(), v.copy()
+    sc, sc2 = SelfContact(model), SelfContact(model)
+    hits = loop(20, x, v, sc.inv_mass, H_STEP, sc.args())
+    assert hits == sum(_run(sc2, x2, v2, live, 20)) > 0
+    assert np.array_equal(x, x2) and np.array_equal(v, v2)
