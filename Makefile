@@ -13,8 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	mkdir -p out
-	$(VENV)/bin/seamsim assemble tshirt --out out/tshirt.glb --metrics out/tshirt.json
+	$(VENV)/bin/seamsim serve --host 127.0.0.1 --port 8000 --demo tshirt
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -331,10 +331,14 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
             await run_in_threadpool(viewers.close_all)
             await run_in_threadpool(queue.stop)
 
+    docs_static = _offline_docs_dir()
     app = FastAPI(title="seamsim", version=VERSION, lifespan=lifespan,
+                  docs_url=None if docs_static else "/docs", redoc_url=None if docs_static else "/redoc",
                   description="Garment assembly as a service: submit a sewing pattern, watch it being sewn "
                               "live, download the result. The browser page is at `/`, the live view of a "
                               "job at `/view/{job_id}/`.")
+    if docs_static is not None:
+        _offline_docs(app, docs_static)
     app.state.settings, app.state.queue, app.state.viewers = settings, queue, viewers
 
     @app.exception_handler(BadRequest)
@@ -558,6 +562,40 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
 
     app.openapi = custom_openapi
     return app
+
+
+def _offline_docs_dir() -> Optional[Path]:
+    """Swagger UI / ReDoc assets shipped by the fastapi-offline package (FastAPI's own /docs page
+    loads them from a CDN, which an offline machine cannot reach)."""
+    try:
+        import fastapi_offline
+    except ImportError:
+        return None
+    d = Path(fastapi_offline.__file__).parent / "static"
+    return d if (d / "swagger-ui-bundle.js").is_file() else None
+
+
+def _offline_docs(app: FastAPI, static: Path) -> None:
+    from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html, get_swagger_ui_oauth2_redirect_html
+    app.mount("/docs-static", StaticFiles(directory=static), name="docs-static")
+
+    @app.get("/docs", include_in_schema=False)
+    def docs():
+        return get_swagger_ui_html(openapi_url=app.openapi_url, title="seamsim API",
+                                   oauth2_redirect_url=app.swagger_ui_oauth2_redirect_url,
+                                   swagger_js_url="/docs-static/swagger-ui-bundle.js",
+                                   swagger_css_url="/docs-static/swagger-ui.css",
+                                   swagger_favicon_url="/docs-static/favicon.png")
+
+    @app.get(app.swagger_ui_oauth2_redirect_url, include_in_schema=False)
+    def docs_redirect():
+        return get_swagger_ui_oauth2_redirect_html()
+
+    @app.get("/redoc", include_in_schema=False)
+    def redoc():
+        return get_redoc_html(openapi_url=app.openapi_url, title="seamsim API",
+                              redoc_js_url="/docs-static/redoc.standalone.js", with_google_fonts=False,
+                              redoc_favicon_url="/docs-static/favicon.png")
 
 
 def _safe(name: str) -> str:

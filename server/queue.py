@@ -109,7 +109,11 @@ class EmbeddedQueue(JobQueue):
     def start(self) -> None:
         if self._started:
             return
+        self._lock_data_dir()
         self._started = True
+        for staged in (self.settings.data_dir / "uploads").iterdir():  # uploads of requests that died
+            if staged.is_file():
+                staged.unlink(missing_ok=True)
         again = self.store.requeue_running()
         if again:
             log.warning("re-queued %d job(s) left running by the previous process: %s", len(again), ", ".join(again))
@@ -141,6 +145,31 @@ class EmbeddedQueue(JobQueue):
             log.warning("%d worker(s) did not stop within %.0f s", len(alive), timeout)
         else:
             self.store.close()
+        fh = getattr(self, "_lock_fh", None)
+        if fh is not None:
+            fh.close()  # releases the lock
+            self._lock_fh = None
+
+    def _lock_data_dir(self) -> None:
+        """One service per data directory (two would run the same queued jobs twice)."""
+        path = self.settings.data_dir / "seamsim.lock"
+        fh = open(path, "a+")
+        try:
+            import fcntl
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except ImportError:  # pragma: no cover - not POSIX
+            pass
+        except OSError:
+            fh.seek(0)
+            other = fh.read().strip()
+            fh.close()
+            raise RuntimeError(f"the data directory {self.settings.data_dir} is in use by another seamsim service"
+                               f"{f' (pid {other})' if other else ''}") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(str(os.getpid()))
+        fh.flush()
+        self._lock_fh = fh
 
     # ------------------------------------------------------------------ workers
     def _worker(self) -> None:

@@ -121,8 +121,11 @@ def main(argv=None) -> int:
             if j["state"] not in ("running", "queued"):
                 raise RuntimeError(f"job ended early: {j['state']} {j['error']}")
             if n > 0:
-                return jid
+                break
             time.sleep(0.2)
+        if job.get("view") is not None:
+            job["view"](jid, 2.0)  # the viewer of a new job builds its display model once: not measured
+        return jid
 
     try:
         if args.browser:
@@ -130,15 +133,34 @@ def main(argv=None) -> int:
             pw = sync_playwright().start()
             browser = pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=BROWSER_ARGS)
 
-            def view(jid: str, seconds: float) -> None:
-                page = browser.new_page(viewport={"width": 1000, "height": 700})
-                page.goto(f"{base}/view/{jid}/")
-                page.wait_for_timeout(seconds * 1000)
-                page.close()
+            class Session:  # playwright's sync API stays in this thread; the browser renders on its own
+                def __init__(self, jid: str, seconds: float):
+                    self.jid = jid
+
+                def start(self):
+                    self.page = browser.new_page(viewport={"width": 1000, "height": 700})
+                    self.page.goto(f"{base}/view/{self.jid}/")
+
+                def join(self):
+                    self.page.close()
         else:
-            def view(jid: str, seconds: float) -> None:
-                watch_sync(f"ws://127.0.0.1:{port}/view/{jid}", seconds)
-        view(ensure_job(), 3.0)  # warm-up: the viewer builds its display model and topology once
+            class Session:
+                def __init__(self, jid: str, seconds: float):
+                    self.t = threading.Thread(target=watch_sync, args=(f"ws://127.0.0.1:{port}/view/{jid}", seconds))
+
+                def start(self):
+                    self.t.start()
+
+                def join(self):
+                    self.t.join()
+
+        def view(jid: str, seconds: float) -> None:
+            s = Session(jid, seconds)
+            s.start()
+            time.sleep(seconds)
+            s.join()
+        job["view"] = view
+        ensure_job()
         rows = []
         c = 0
         while c < args.cycles:
@@ -147,7 +169,7 @@ def main(argv=None) -> int:
                 jid = ensure_job()
                 th = None
                 if mode == "on":
-                    th = threading.Thread(target=view, args=(jid, args.window + 1.0))
+                    th = Session(jid, args.window + 1.0)
                     th.start()
                     time.sleep(1.0)  # connected and streaming
                 n0, t0, _ = steps_of(base, jid)

@@ -5,7 +5,7 @@ Each JobViewer has a pump thread that takes the job's latest frame (server/live.
 `viewer_hz` times a second and turns it into scene updates. Frames are dropped, never queued:
 the simulation never waits for the viewer, and viser merges pending updates of the same
 property, so a slow browser only gets the newest frame. The pump's own CPU time is held to
-`viewer_cpu_budget` of one core by a token bucket (measured with time.thread_time): positions
+`viewer_cpu_budget` of one core by a token bucket (timed with perf_counter): positions
 are cheap, tension colours (engine.tension) cost more and are refreshed less often when needed.
 
 Scene: the mannequin (plain grey mesh, sent once), the garment twice: a GLB with per-vertex
@@ -16,6 +16,7 @@ one of them and only the visible one is updated. A finished job shows its result
 from __future__ import annotations
 
 import contextlib
+import html
 import io
 import logging
 import os
@@ -38,6 +39,14 @@ BODY_COLOR = (185, 188, 196)
 COLOR_REFRESH_S = 0.5  # tension colours at least this old are recomputed when the budget allows
 GUI_REFRESH_S = 0.25
 SWAP_DELAY_S = 0.028  # a GLB frame is shown this long after it was sent (the browser parses it meanwhile)
+
+
+def md_text(text: str) -> str:
+    """User text (job names, error messages) safe inside viser's markdown, which renders raw HTML."""
+    out = html.escape(str(text), quote=True)
+    for ch in "\\`*_[]#|~":
+        out = out.replace(ch, "\\" + ch)
+    return out.replace("\n", " ")
 
 
 def colour_scale_html() -> str:
@@ -104,9 +113,11 @@ class Budget:
         self.t = time.perf_counter()
         self.spent = 0.0
 
-    def refill(self) -> None:
+    def refill(self, need: float = 0.0) -> None:
+        """Add the tokens earned since the last call; the bucket holds enough for two of the `need`
+        (an operation dearer than the burst must still get its turn, just less often)."""
         now = time.perf_counter()
-        self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate)
+        self.tokens = min(max(self.burst, 2.0 * need), self.tokens + (now - self.t) * self.rate)
         self.t = now
 
     def spend(self, s: float) -> None:
@@ -166,7 +177,7 @@ class JobViewer:
         s.scene.add_grid("/floor", width=4.0, height=4.0, plane="xz", cell_size=0.1, section_size=0.5,
                          position=(0.0, 0.0, 0.0))
         name = self.rec.name if self.rec else self.job_id
-        s.gui.add_markdown(f"### {name}\njob `{self.job_id}`", order=0)
+        s.gui.add_markdown(f"### {md_text(name)}\njob `{self.job_id}`", order=0)
         self.gui_status = s.gui.add_markdown("…", order=1)
         self.gui_progress = s.gui.add_progress_bar(0.0, animated=False, order=2)
         self.gui_play = s.gui.add_button("Pause", icon=None, order=3, hint="pause / resume the simulation")
@@ -240,7 +251,7 @@ class JobViewer:
             pos = self.queue.queue_position(self.job_id)
             lines.append(f"waiting in the queue (position {pos + 1 if pos is not None else '?'})")
         if rec.error:
-            lines.append(f"error: {rec.error}")
+            lines.append(f"error: {md_text(rec.error)}")
         text = "  \n".join(lines)
         if text != self._gui_text:
             self._gui_text = text
@@ -272,9 +283,17 @@ class JobViewer:
                 self._model_failed = True
                 return None
         from engine.export import mesh_topology
+        from engine.kernels import embedded_positions
+        from engine.tension import tension_colors
         self._topo = mesh_topology(self._model)
         self._xe = np.zeros((len(self._model.pts.uv), 3))
         self._writer = GlbWriter(self._topo.faces)
+        # first calls load compiled kernels and warm caches: keep them out of the per-frame costs
+        x0 = np.ascontiguousarray(self._model.x0.reshape(-1, 3), dtype=np.float64)
+        embedded_positions(x0, self._model.emb.idx, self._model.emb.w, self._xe)
+        t0 = time.perf_counter()
+        tension_colors(self._model, x0, self._xe)
+        self.cost_col = time.perf_counter() - t0
         return self._model
 
     def _draw_frame(self, frame: Frame, force: bool = False) -> bool:
@@ -283,15 +302,17 @@ class JobViewer:
         tension = bool(self.gui_tension.value)
         colors_due = tension and (self._colors is None or time.perf_counter() - self._colors_t >= COLOR_REFRESH_S
                                   or frame.final)
-        self.budget.refill()
         need = self.cost_pos + (self.cost_col if colors_due else 0.0)
+        self.budget.refill(need)
         if not force and self.budget.tokens < need:
             if colors_due and self._colors is not None and self.budget.tokens >= self.cost_pos:
                 colors_due = False  # positions now, colours when the budget has refilled
             else:
                 self.frames_skipped += 1
                 return False
-        c0 = time.thread_time()
+        # costs are timed with perf_counter: thread_time is a syscall costing ~0.3 ms on some VMs, and
+        # wall time is an upper bound of the CPU time, so the budget stays conservative
+        c0 = time.perf_counter()
         from engine.kernels import embedded_positions
         if frame.xe is not None and len(frame.xe) == len(self._xe):
             xe = frame.xe
@@ -299,14 +320,15 @@ class JobViewer:
             embedded_positions(frame.x, model.emb.idx, model.emb.w, self._xe)
             xe = self._xe
         V = self._topo.positions(frame.x, xe)
+        col_cost = 0.0
         if colors_due:
             from engine.tension import tension_colors
-            c1 = time.thread_time()
+            c1 = time.perf_counter()
             cp, ce = tension_colors(model, frame.x, xe)
             self._colors = self._topo.values(cp, ce)
             self._colors_t = time.perf_counter()
-            self.cost_col = 0.7 * self.cost_col + 0.3 * (time.thread_time() - c1)
-        c2 = time.thread_time()
+            col_cost = self._colors_t - c1
+            self.cost_col = 0.7 * self.cost_col + 0.3 * min(col_cost, 3.0 * self.cost_col + 0.005)
         if tension:
             self._push_glb(self._writer.encode(V, self._colors))
         else:
@@ -317,9 +339,9 @@ class JobViewer:
             else:
                 self._plain_node.vertices = V32
         self._set_visibility(tension)
-        cost = time.thread_time() - c0
-        col_cost = (c2 - c0) if colors_due else 0.0
-        self.cost_pos = 0.7 * self.cost_pos + 0.3 * max(1e-4, cost - col_cost)
+        cost = time.perf_counter() - c0
+        # one slow frame (the machine was busy) must not hold the view back for long: samples are capped
+        self.cost_pos = 0.7 * self.cost_pos + 0.3 * min(max(1e-4, cost - col_cost), 3.0 * self.cost_pos + 0.005)
         self.budget.spend(cost)
         self.frames_sent += 1
         if self._camera is None:

@@ -59,7 +59,12 @@ def test_healthz(client):
 
 
 def test_openapi_docs_list_every_endpoint(client):
-    assert client.get("/docs").status_code == 200
+    docs = client.get("/docs")
+    assert docs.status_code == 200 and "/openapi.json" in docs.text
+    assert "cdn" not in docs.text.lower()  # the Swagger UI assets are served locally (works offline)
+    for url in ("/docs-static/swagger-ui-bundle.js", "/docs-static/swagger-ui.css"):
+        assert client.get(url).status_code == 200
+    assert client.get("/redoc").status_code == 200
     spec = client.get("/openapi.json").json()
     paths = spec["paths"]
     for p in ("/api/jobs", "/api/jobs/{job_id}", "/api/jobs/{job_id}/result.{fmt}", "/api/jobs/{job_id}/metrics.json",
@@ -453,3 +458,18 @@ def test_api_stays_responsive_while_a_job_runs(client):
         worst = max(worst, time.perf_counter() - t)
     assert worst < 1.0, f"an API call took {worst:.2f} s while a job ran"
     assert client.delete(f"/api/jobs/{job['id']}").json()["state"] == "cancelled"
+
+
+def test_one_service_per_data_dir(tmp_path):
+    with TestClient(create_app(Settings(data_dir=tmp_path, start_worker=False))):
+        with pytest.raises(RuntimeError, match="in use by another seamsim service"):
+            with TestClient(create_app(Settings(data_dir=tmp_path, start_worker=False))):
+                pass
+    with TestClient(create_app(Settings(data_dir=tmp_path, start_worker=False))) as c:  # released on stop
+        assert c.get("/healthz").status_code == 200
+
+
+def test_user_text_is_escaped_in_the_view():
+    from server.viewer import md_text
+    out = md_text("<img src=x onerror=alert(1)> *x* [l](u)")
+    assert "<" not in out and ">" not in out and "\\*x\\*" in out and "\\[l\\]" in out

@@ -80,7 +80,7 @@ def test_browser_upload_watch_download(service, tmp_path):
     with sync_playwright() as pw:
         ctx = pw.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=str(CHROMIUM),
                                                     headless=True, args=ARGS, accept_downloads=True,
-                                                    viewport={"width": 1400, "height": 1100})
+                                                    viewport={"width": 1100, "height": 850})
         try:
             page = ctx.new_page()
             errors = []
@@ -105,7 +105,7 @@ def test_browser_upload_watch_download(service, tmp_path):
             page.select_option("#fabric", "royal-target")
             page.click("details summary")
             page.fill("#sew-time", "2")
-            page.fill("#drape-time", "3")
+            page.fill("#drape-time", "2")
             page.click("#submit")
             expect(page.locator("#form-message")).to_contain_text("queued", timeout=15_000)
             row = page.locator("#job-rows tr[data-job]").first
@@ -167,5 +167,11 @@ def test_browser_upload_watch_download(service, tmp_path):
             mesh = trimesh.load(str(path), force="mesh")
             assert len(mesh.faces) > 100 and np.isfinite(mesh.vertices).all()
             assert not errors, errors
+
+            # the API docs render offline (local Swagger UI assets)
+            docs = ctx.new_page()
+            docs.goto(base + "/docs")
+            expect(docs.locator(".opblock").first).to_be_visible(timeout=20_000)
+            assert docs.locator(".opblock").count() >= 15
         finally:
             ctx.close()
