@@ -20,7 +20,6 @@ def serve(settings: Settings) -> None:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         stream=sys.stderr)
-    sys.setswitchinterval(0.001)  # see server/README.md: short GIL hand-offs keep the simulation thread fed
     app = create_app(settings)
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="info",
                             timeout_graceful_shutdown=5, ws_max_size=64 * 1024 * 1024)

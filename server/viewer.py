@@ -310,8 +310,8 @@ class JobViewer:
             else:
                 self.frames_skipped += 1
                 return False
-        # costs are timed with perf_counter: thread_time is a syscall costing ~0.3 ms on some VMs, and
-        # wall time is an upper bound of the CPU time, so the budget stays conservative
+        # costs are timed with perf_counter (wall clock, an upper bound of the CPU time): on a busy machine
+        # the view then slows down before the simulation does
         c0 = time.perf_counter()
         from engine.kernels import embedded_positions
         if frame.xe is not None and len(frame.xe) == len(self._xe):

@@ -104,8 +104,8 @@ def test_browser_upload_watch_download(service, tmp_path):
             page.select_option("#body", "none")
             page.select_option("#fabric", "royal-target")
             page.click("details summary")
-            page.fill("#sew-time", "2")
-            page.fill("#drape-time", "2")
+            page.fill("#sew-time", "1.5")
+            page.fill("#drape-time", "1")
             page.click("#submit")
             expect(page.locator("#form-message")).to_contain_text("queued", timeout=15_000)
             row = page.locator("#job-rows tr[data-job]").first
