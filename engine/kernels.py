@@ -198,6 +198,18 @@ def embedded_positions(x, idx, w, out):
         out[e, 0], out[e, 1], out[e, 2] = _embedded(x, idx, w, e)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _scatter(f, idx, w, e, fx, fy, fz):
+    """Pass a force on embedded point e to its ties: f_t += w_t (fx, fy, fz) (virtual work)."""
+    for t in range(idx.shape[1]):
+        q = idx[e, t]
+        if q < 0:
+            break
+        f[q, 0] += w[e, t] * fx
+        f[q, 1] += w[e, t] * fy
+        f[q, 2] += w[e, t] * fz
+
+
 @njit(cache=True, nogil=True)
 def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
                 chain_a, chain_b, chain_rest, k_chain, f):
@@ -235,20 +247,8 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
         fx = s * dx
         fy = s * dy
         fz = s * dz
-        for t in range(idx.shape[1]):
-            q = idx[a, t]
-            if q < 0:
-                break
-            f[q, 0] += w[a, t] * fx
-            f[q, 1] += w[a, t] * fy
-            f[q, 2] += w[a, t] * fz
-        for t in range(idx.shape[1]):
-            q = idx[b, t]
-            if q < 0:
-                break
-            f[q, 0] -= w[b, t] * fx
-            f[q, 1] -= w[b, t] * fy
-            f[q, 2] -= w[b, t] * fz
+        _scatter(f, idx, w, a, fx, fy, fz)
+        _scatter(f, idx, w, b, -fx, -fy, -fz)
     for c in range(chain_a.shape[0]):
         a = chain_a[c]
         b = chain_b[c]
@@ -260,20 +260,8 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
             continue
         s = k_chain[c] * (d - chain_rest[c]) / d
         energy += 0.5 * k_chain[c] * (d - chain_rest[c]) ** 2
-        for t in range(idx.shape[1]):
-            q = idx[a, t]
-            if q < 0:
-                break
-            f[q, 0] += w[a, t] * s * dx
-            f[q, 1] += w[a, t] * s * dy
-            f[q, 2] += w[a, t] * s * dz
-        for t in range(idx.shape[1]):
-            q = idx[b, t]
-            if q < 0:
-                break
-            f[q, 0] -= w[b, t] * s * dx
-            f[q, 1] -= w[b, t] * s * dy
-            f[q, 2] -= w[b, t] * s * dz
+        _scatter(f, idx, w, a, s * dx, s * dy, s * dz)
+        _scatter(f, idx, w, b, -s * dx, -s * dy, -s * dz)
     n = pair_a.shape[0]
     return gmax, (gsum / n if n > 0 else 0.0), energy
 

@@ -25,6 +25,8 @@ ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
         "--disable-component-update", "--disable-sync", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 
+# Justified skip: the test needs a real browser; .ci/run installs Debian's chromium, so this only
+# fires on a machine without it, and says so loudly.
 if not CHROMIUM.exists():
     msg = ("\n" + "!" * 78 + "\n!! BROWSER TEST SKIPPED: /usr/bin/chromium is missing (apt-get install -y chromium)"
            "\n" + "!" * 78)
