@@ -70,6 +70,7 @@ COARSE_RATIO = 4  # coarse lattice = every 4th fine node (2 cm)
 BAND = 0.03  # m, |d| below which fine nodes hold exact distances
 MARGIN = 0.05  # m, grid extends this far (plus a few cells) beyond the mesh bounding box
 MARGIN_CELLS = 3
+NEAR_LIMIT = 0.02  # m: the collision kernel's clearance cache trusts the field's slope below this
 MAX_EXTENT = 5.0  # m, larger bounding boxes are rejected (probably millimetres or centimetres)
 MAX_NODES = 24_000_000  # spacing grows beyond this (about 100 MB of float32)
 CACHE_VERSION = 1  # bump when the build changes so stale cache files are not reused
@@ -90,6 +91,7 @@ class Body:
     from_cache: bool = False
     build_seconds: float = 0.0
     grid_params: dict = field(default_factory=dict)  # what the cache key was built from
+    _lipschitz: float | None = field(default=None, repr=False)
 
     @property
     def inv_h(self) -> float:
@@ -100,6 +102,21 @@ class Body:
     def grid_max(self) -> np.ndarray:
         """Position of the last grid node sdf[-1, -1, -1]."""
         return self.origin + (np.array(self.sdf.shape) - 1) * self.spacing
+
+    @property
+    def lipschitz(self) -> float:
+        """A bound on |grad phi| of the sampled (trilinear) field wherever 0 <= phi < NEAR_LIMIT.
+
+        Per axis: the largest node difference / spacing over the cells that hold points with
+        0 <= phi < NEAR_LIMIT (a cell's extremes are at its corners), combined as a Euclidean norm: sqrt(3)
+        for an exact distance field. Only the exact band counts (the far field's bounded coarse
+        values jump more). Lets the collision kernel skip particles that cannot have reached the
+        skin: from a point with phi = d, reaching phi = skin takes a move of at least
+        (min(d, NEAR_LIMIT) - skin) / lipschitz."""
+        if self._lipschitz is None:
+            la = _field_slopes(self.sdf, NEAR_LIMIT) / self.spacing
+            self._lipschitz = float(np.sqrt(np.sum(np.maximum(la, 1.0) ** 2))) * (1.0 + 1e-6)
+        return self._lipschitz
 
     def sample(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Field value and unit gradient at (N, 3) points, for tests and tools (not the step)."""
@@ -402,6 +419,33 @@ def _cache_store(key: str, sdf: np.ndarray) -> None:
 
 
 @njit(cache=True, nogil=True)
+def _field_slopes(sdf, near_limit):  # pragma: no cover - numba
+    """Per axis, the largest |node difference| over the cells holding points with
+    0 <= phi < near_limit (min corner < near_limit, max corner >= 0): see Body.lipschitz."""
+    nx, ny, nz = sdf.shape
+    out = np.zeros(3)
+    for i in range(nx - 1):
+        for j in range(ny - 1):
+            for k in range(nz - 1):
+                lo = np.inf
+                hi = -np.inf
+                for a in range(2):
+                    for b in range(2):
+                        for c in range(2):
+                            val = sdf[i + a, j + b, k + c]
+                            lo = min(lo, val)
+                            hi = max(hi, val)
+                if lo >= near_limit or hi < 0.0:
+                    continue
+                for a in range(2):
+                    for b in range(2):
+                        out[0] = max(out[0], abs(sdf[i + 1, j + a, k + b] - sdf[i, j + a, k + b]))
+                        out[1] = max(out[1], abs(sdf[i + a, j + 1, k + b] - sdf[i + a, j, k + b]))
+                        out[2] = max(out[2], abs(sdf[i + a, j + b, k + 1] - sdf[i + a, j + b, k]))
+    return out
+
+
+@njit(cache=True, nogil=True)
 def _clamp(u, hi):  # pragma: no cover - numba
     """Clamp a grid coordinate to [0, hi]; NaN maps to 0 so a NaN position never reads outside
     the array (int(NaN) is undefined)."""
@@ -620,19 +664,44 @@ def collide_body(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf: np.nda
 @njit(cache=True, nogil=True)
 def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf: np.ndarray,
                         origin: np.ndarray, inv_h: float, skin: float, mu_static: float,
-                        mu_kinetic: float, dt: float,
-                        active_out: np.ndarray) -> int:  # pragma: no cover - numba
-    """``collide_body`` on one thread, bit-identical results: for small particle counts or a
-    machine whose cores are already busy (parallel regions then wait on descheduled threads)."""
+                        mu_kinetic: float, dt: float, active_out: np.ndarray,
+                        x_ref: np.ndarray, clear: np.ndarray,
+                        lipschitz: float, near_limit: float) -> int:  # pragma: no cover - numba
+    """``collide_body`` on one thread, bit-identical results, with a clearance cache.
+
+    Why the cache: sampling the 37 MB field costs ~100-150 ns a particle (cache misses), most of
+    a step's time, while most particles are far from the body most of the time. A particle whose
+    last sample (at x_ref[i]) found phi - skin = d >= 0 cannot reach the skin before it has moved
+    (min(d, near_limit) - skin) / L, L = ``Body.lipschitz`` (the sampled field's own bound on
+    |grad phi| below near_limit = NEAR_LIMIT, about sqrt(3)).
+    Until then it is skipped after one distance check against x_ref (any motion counts: the
+    leapfrog step, self-contact, a back-off restore). The skip never changes a result: contacts
+    are exactly those of the uncached kernel. clear[i] < 0 forces a sample (initialise to -1).
+    For small particle counts or a machine whose cores are already busy (parallel regions then
+    wait on descheduled threads) this serial kernel beats the parallel one."""
     n_contacts = 0
     inv_dt = 1.0 / dt if dt > 0.0 else 0.0
     for i in range(x.shape[0]):
-        hit = False
-        if inv_mass[i] > 0.0:
-            hit = collide_particle(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic,
-                                   inv_dt)
-        active_out[i] = 1 if hit else 0
-        if hit:
+        active_out[i] = 0
+        if inv_mass[i] <= 0.0:
+            continue
+        c = clear[i]
+        if c > 0.0:
+            dx = x[i, 0] - x_ref[i, 0]
+            dy = x[i, 1] - x_ref[i, 1]
+            dz = x[i, 2] - x_ref[i, 2]
+            if dx * dx + dy * dy + dz * dz < c * c:
+                continue
+        phi = sdf_value(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
+        if phi >= skin:
+            x_ref[i, 0] = x[i, 0]
+            x_ref[i, 1] = x[i, 1]
+            x_ref[i, 2] = x[i, 2]
+            clear[i] = (min(phi, near_limit) - skin) / lipschitz
+            continue
+        clear[i] = -1.0
+        if collide_particle(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt):
+            active_out[i] = 1
             n_contacts += 1
     return n_contacts
 

@@ -212,13 +212,17 @@ def _scatter(f, idx, w, e, fx, fy, fz):
 
 @njit(cache=True, nogil=True)
 def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
-                chain_a, chain_b, chain_rest, k_chain, f):
+                chain_a, chain_b, chain_rest, k_chain, f, lam_pair, lam_chain):
     """Seam forces on embedded bonding particles, passed to their ties by the embedding weights.
 
     Pairs: zero rest length, force k |d| capped at `cap` (ramped by the caller); a pair that has
     closed into the linear range within weld_tol is welded: uncapped from then on (and, with
     SimOptions.projection_iters > 0, also held by project_seams). Chains: consecutive bonding
-    particles of one side pulled to their rest spacing (R_s at the end of the ramp).
+    particles of one side pulled to their rest spacing (R_s at the end of the ramp), tension only
+    (a thread: it gathers the long side of an eased seam and keeps a sewn seam from stretching,
+    but never pushes).
+    Welded pairs and chains also carry their multiplier force (lam_pair (P, 3), lam_chain (C,),
+    see update_multipliers): the spring only takes what the multiplier has not yet learnt.
     Returns (max gap, mean gap, seam energy).
     """
     embedded_positions(x, idx, w, xe)
@@ -244,9 +248,9 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
         if welded[p] == 0 and k * d > cap[p]:
             s = cap[p] / d
         energy += 0.5 * k * d * d
-        fx = s * dx
-        fy = s * dy
-        fz = s * dz
+        fx = s * dx + lam_pair[p, 0]
+        fy = s * dy + lam_pair[p, 1]
+        fz = s * dz + lam_pair[p, 2]
         _scatter(f, idx, w, a, fx, fy, fz)
         _scatter(f, idx, w, b, -fx, -fy, -fz)
     for c in range(chain_a.shape[0]):
@@ -258,12 +262,52 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
         d = math.sqrt(dx * dx + dy * dy + dz * dz)
         if d < 1e-12:
             continue
-        s = k_chain[c] * (d - chain_rest[c]) / d
-        energy += 0.5 * k_chain[c] * (d - chain_rest[c]) ** 2
+        s = max(0.0, k_chain[c] * (d - chain_rest[c]) + lam_chain[c]) / d  # a thread: tension only
+        energy += 0.5 * k_chain[c] * max(0.0, d - chain_rest[c]) ** 2
         _scatter(f, idx, w, a, s * dx, s * dy, s * dz)
         _scatter(f, idx, w, b, -s * dx, -s * dy, -s * dz)
     n = pair_a.shape[0]
     return gmax, (gsum / n if n > 0 else 0.0), energy
+
+
+@njit(cache=True, nogil=True)
+def update_multipliers(x, idx, w, xe, pair_a, pair_b, k_pair, welded, lam_pair, lam_cap,
+                       chain_a, chain_b, chain_rest, k_chain, lam_chain, chain_cap, beta, chains_on):
+    """Augmented-Lagrangian update of the seam multipliers: lam += beta * k * violation.
+
+    Why: a welded pair held by a spring alone opens by load / k (a knit T-shirt hanging from its
+    shoulders: ~2 mm), and k cannot grow without shrinking the step. The multiplier learns the
+    load a little at a time (beta = rate * chunk time, << 1, called between step chunks, so the
+    spring's own response stays explicit and stable), and the gap and the eased seams' length
+    error go to 0 as the run settles. |lam| is capped (lam_cap, chain_cap: the force that would
+    strain the fabric by SimOptions.seam_strain_cap, times weld_load_factor for welded pairs) so a
+    seam that cannot close never pulls harder than that; a chain's is >= 0 (tension). Unwelded pairs keep lam = 0; chains learn only once their rest is final.
+    """
+    embedded_positions(x, idx, w, xe)
+    for p in range(pair_a.shape[0]):
+        if welded[p] == 0:
+            continue
+        a = pair_a[p]
+        b = pair_b[p]
+        gx = lam_pair[p, 0] + beta * k_pair[p] * (xe[b, 0] - xe[a, 0])
+        gy = lam_pair[p, 1] + beta * k_pair[p] * (xe[b, 1] - xe[a, 1])
+        gz = lam_pair[p, 2] + beta * k_pair[p] * (xe[b, 2] - xe[a, 2])
+        n = math.sqrt(gx * gx + gy * gy + gz * gz)
+        sc = lam_cap[p] / n if n > lam_cap[p] else 1.0
+        lam_pair[p, 0] = gx * sc
+        lam_pair[p, 1] = gy * sc
+        lam_pair[p, 2] = gz * sc
+    if not chains_on:
+        return
+    for c in range(chain_a.shape[0]):
+        a = chain_a[c]
+        b = chain_b[c]
+        dx = xe[b, 0] - xe[a, 0]
+        dy = xe[b, 1] - xe[a, 1]
+        dz = xe[b, 2] - xe[a, 2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        lc = lam_chain[c] + beta * k_chain[c] * (d - chain_rest[c])
+        lam_chain[c] = max(0.0, min(chain_cap[c], lc))
 
 
 @njit(parallel=True, cache=True, nogil=True)

@@ -63,6 +63,9 @@ class SimOptions:
     seam_strain_cap: float = 0.1  # and never strains the fabric by more than this
     weld_tol: float = 1e-3  # m
     weld_factor: float = 0.5  # weld stiffness / stiffest structural spring of the two pieces
+    seam_integral_rate: float = 10.0  # 1/s: welded pairs' and chains' multipliers learn their load at this rate
+    seam_thread: bool = True  # equal seams get a tension-only chain too: a sewn seam does not stretch
+    weld_load_factor: float = 4.0  # welded pairs and chains may carry this x the seam's strain-cap force
     projection_iters: int = 0  # Gauss-Seidel sweeps of the welded-pair / eased-chain constraints per step
     seam_dt_budget: float = 4.0  # seam springs may raise a tie's stiffness/mass to (1 + this) x the fabric's max
     chain_factor: float = 3.0  # eased seams: chain stiffness / stiffest spring, per 5 % of ease
@@ -111,6 +114,7 @@ class SimResult:
     energy_elastic: float
     energy_kinetic: float
     passes: list[str]
+    lam_pair: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # welded pairs' learnt load, N
     history: dict[str, list[float]] = field(default_factory=dict)
 
 
@@ -126,6 +130,7 @@ class SeamArrays:
     chain_r0: np.ndarray  # initial rest (the side's own R^p)
     chain_r1: np.ndarray  # final rest R_s
     k_chain: np.ndarray
+    chain_cap: np.ndarray  # |multiplier| cap per chain link, N (as cap_max)
 
 
 def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
@@ -144,15 +149,17 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
         cap_strain = opt.seam_strain_cap * min(emin[a], emin[b]) * pts.seam_Rs[s]
         cap_seam[s] = min(cap_speed, cap_strain)
         capmax_seam[s] = cap_strain
-    ca, cb, r0, r1, kc = [], [], [], [], []
+    ca, cb, r0, r1, kc, cc = [], [], [], [], [], []
     for s in range(S):
         ratio = max(pts.seam_R[s]) / pts.seam_Rs[s]
-        if ratio <= 1.0 + 1e-9:
+        eased = ratio > 1.0 + 1e-9
+        if not eased and not opt.seam_thread:
             continue  # equal sides: consecutive bonding particles already rest at R_s
         # eased seam: both sides' consecutive bonding particles are pulled to R_s; the stiffness grows
-        # with the ease so that compressing the long side leaves a similar small length error
+        # with the ease so that compressing the long side leaves a similar small length error.
+        # Equal seam: one side's chain is the stitch thread (the welded pairs carry it to the other)
         kfac = max(1.0, opt.chain_factor * (ratio - 1.0) / 0.05)
-        for side in (0, 1):
+        for side in ((0, 1) if eased else (0,)):
             sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
             sel = sel[np.argsort(pts.order[sel])]
             ca.append(sel[:-1])
@@ -160,11 +167,12 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
             r0.append(np.full(len(sel) - 1, pts.seam_R[s, side]))
             r1.append(np.full(len(sel) - 1, pts.seam_Rs[s]))
             kc.append(np.full(len(sel) - 1, kfac * max(kmax[model.seam_pieces[s][side]], 1e-9)))
+            cc.append(np.full(len(sel) - 1, capmax_seam[s]))
     cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
     sa = SeamArrays(pair_a=pts.pair_a.astype(np.int64), pair_b=pts.pair_b.astype(np.int64),
                     k_pair=k_seam[pts.pair_seam], cap=cap_seam[pts.pair_seam], cap_max=capmax_seam[pts.pair_seam],
                     chain_a=cat(ca, np.int64), chain_b=cat(cb, np.int64), chain_r0=cat(r0, np.float64),
-                    chain_r1=cat(r1, np.float64), k_chain=cat(kc, np.float64))
+                    chain_r1=cat(r1, np.float64), k_chain=cat(kc, np.float64), chain_cap=cat(cc, np.float64))
     _fit_seam_stiffness(model, sa, opt.seam_dt_budget)
     return sa
 
@@ -243,8 +251,9 @@ def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
 @njit(cache=True, nogil=True)
 def run_chunk(n, x, v, f, x3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, drag_area, normals, normals3,
               emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
-              chain_a, chain_b, chain_rest, k_chain, gy, damping, h, XS, FB, bending, chains_on, proj_iters,
-              self_on, sc_args, has_body, sdf, origin, inv_h, skin, mu_s, mu_k, contact, speed2):
+              chain_a, chain_b, chain_rest, k_chain, lam_pair, lam_chain, gy, damping, h, XS, FB, bending, chains_on, proj_iters,
+              self_on, sc_args, has_body, sdf, origin, inv_h, skin, mu_s, mu_k, contact, x_ref, clear, lipschitz,
+              speed2):
     """n leapfrog steps; returns (max speed, max seam gap, mean seam gap, finite)."""
     vmax = 0.0
     gmax = 0.0
@@ -256,7 +265,8 @@ def run_chunk(n, x, v, f, x3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, dr
             kernels.grid_normals(XS, normals3)
         if pair_a.shape[0] > 0:
             gmax, gmean, es = kernels.seam_forces(x, emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol,
-                                                  welded, chain_a, chain_b, chain_rest, k_chain, f)
+                                                  welded, chain_a, chain_b, chain_rest, k_chain, f,
+                                                  lam_pair, lam_chain)
         vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area)
         if proj_iters > 0 and pair_a.shape[0] > 0:
             kernels.project_seams(x, v, inv_mass, emb_idx, emb_w, pair_a, pair_b, welded, chain_a, chain_b,
@@ -265,7 +275,8 @@ def run_chunk(n, x, v, f, x3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, dr
         if self_on:
             self_contact(x, v, h, *sc_args)
         if has_body:
-            kernels_collide(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact)
+            kernels_collide(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact, x_ref, clear,
+                            lipschitz, NEAR_LIMIT)
         if not (vmax < 1e30):
             return vmax, gmax, gmean, False
     # the speed that counts is after the contact response (a particle pressed onto the body gains
@@ -273,7 +284,7 @@ def run_chunk(n, x, v, f, x3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, dr
     return kernels.max_speed(v, inv_mass), gmax, gmean, kernels.all_finite(x, v)
 
 
-from .body import collide_body_serial as kernels_collide  # noqa: E402
+from .body import NEAR_LIMIT, collide_body_serial as kernels_collide  # noqa: E402
 from .selfcontact import SelfContact, self_contact  # noqa: E402
 
 
@@ -302,6 +313,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     xe = np.zeros((len(model.pts.uv), 3))
     welded = np.zeros(len(sa.pair_a), np.uint8)
     chain_rest = sa.chain_r0.copy()
+    lam_pair = np.zeros((len(sa.pair_a), 3))  # seam multipliers (kernels.update_multipliers)
+    lam_chain = np.zeros(len(sa.chain_a))
     cap = np.zeros_like(sa.cap)
     XS = np.zeros((4, model.H + 2, model.W + 2))
     FB = np.zeros((18, model.H + 2, model.W + 2))
@@ -313,8 +326,11 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     drag_area = (drag * model.area).reshape(N)
     if body is not None:
         sdf, origin, inv_h = body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing
+        lipschitz = body.lipschitz
     else:
-        sdf, origin, inv_h = np.ones((2, 2, 2), np.float32), np.zeros(3), 1.0
+        sdf, origin, inv_h, lipschitz = np.ones((2, 2, 2), np.float32), np.zeros(3), 1.0, 2.0
+    x_ref = np.zeros((N, 3))  # collision clearance cache (engine.body.collide_body_serial)
+    clear = np.full(N, -1.0)
     fabric_mu = float(np.median(model.friction[model.mass > 0])) if opt.friction is None else opt.friction
     passes = ["stretch", "shear"]
     has_bending = bool((model.kbx > 0).any() or (model.kby > 0).any())
@@ -347,7 +363,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     t_wall0 = time.perf_counter()
     last_report = -1.0
     hist: dict[str, list[float]] = {"t": [], "gap_max": [], "vmax": [], "energy": []}
-    good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps)
+    good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps, lam_pair.copy(), lam_chain.copy())
     vmax = gmax = gmean = 0.0
     while True:
         if should_stop is not None and should_stop():
@@ -371,8 +387,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             n, x, v, f, x3, f3, inv_mass, model.rest, model.kx, model.ky, model.kd1, model.kd2,
             model.kbx, model.kby, drag_area, normals, normals3, model.emb.idx, model.emb.w, xe, sa.pair_a,
             sa.pair_b, sa.k_pair, cap, opt.weld_tol, welded, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain,
-            gy, damping, h, XS, FB, has_bending, ramp >= 1.0, opt.projection_iters, self_on, sc_args,
-            body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, speed2)
+            lam_pair, lam_chain, gy, damping, h, XS, FB, has_bending, ramp >= 1.0, opt.projection_iters, self_on, sc_args,
+            body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, x_ref, clear, lipschitz, speed2)
         if not finite or vmax > opt.max_speed:
             backoffs += 1
             if backoffs > opt.max_backoffs:
@@ -380,12 +396,18 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                                       f"at t = {t:.4f} s after {opt.max_backoffs} back-offs (h = {h:.3g} s)")
             x[:], v[:], welded[:] = good[0], good[1], good[2]
             t, t_stage, stage, steps = good[3], good[4], good[5], good[6]
+            lam_pair[:], lam_chain[:] = good[7], good[8]
             h *= 0.5
             continue
         steps += n
         t += n * h
         t_stage += n * h
-        good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps)
+        if has_seams and opt.seam_integral_rate > 0:
+            kernels.update_multipliers(x, model.emb.idx, model.emb.w, xe, sa.pair_a, sa.pair_b, sa.k_pair, welded,
+                                       lam_pair, opt.weld_load_factor * sa.cap_max, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain,
+                                       lam_chain, opt.weld_load_factor * sa.chain_cap, min(0.5, opt.seam_integral_rate * n * h),
+                                       ramp >= 1.0)
+        good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps, lam_pair.copy(), lam_chain.copy())
         if sewing:
             if (welded.all() and t_stage >= opt.ramp_time) or t_stage >= opt.sew_time_max:
                 stage, t_sew, t_stage, calm = "drape", t_stage, 0.0, 0.0
@@ -417,7 +439,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      wall_s=time.perf_counter() - t_wall0, converged=converged, stop_reason=stop_reason,
                      backoffs=backoffs, seam_gap_max=gmax, seam_gap_mean=gmean,
                      energy_elastic=grid_energy_of(model, x),
-                     energy_kinetic=ke, passes=passes, history=hist)
+                     energy_kinetic=ke, passes=passes, lam_pair=lam_pair, history=hist)
 
 
 _WARM = {"done": False}

@@ -260,7 +260,8 @@ def test_collide_is_deterministic(sphere):
     c = (x0.copy(), v0.copy())
     active = np.zeros(len(x0), dtype=np.uint8)
     B.collide_body_serial(*c, np.ones(len(x0)), sphere.sdf, sphere.origin, sphere.inv_h,
-                          0.002, 0.5, 0.3, 1e-3, active)
+                          0.002, 0.5, 0.3, 1e-3, active, np.zeros_like(x0), np.full(len(x0), -1.0),
+                          sphere.lipschitz, B.NEAR_LIMIT)
     assert np.array_equal(a[0], c[0]) and np.array_equal(a[1], c[1])
 
 

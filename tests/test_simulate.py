@@ -33,11 +33,7 @@ def _seam_length(model, res) -> float:
     return float(np.linalg.norm(np.diff(mid, axis=0), axis=1).sum())
 
 
-# Known gap (issue "Sew and drape" stays open): with the default seam springs the 1.3x eased seam
-# ends 0.74 mm open (limit 0.5 mm); strict, so this fails loudly as soon as it is fixed.
-@pytest.mark.parametrize("h_b", [10.0, pytest.param(13.0, marks=pytest.mark.xfail(
-    strict=True, reason="1.3x eased seam: gap 0.74 mm > 0.5 mm with the default seam springs"))],
-    ids=["equal", "unequal-1.3x"])
+@pytest.mark.parametrize("h_b", [10.0, 13.0], ids=["equal", "unequal-1.3x"])
 def test_seam_closes_to_length(h_b):
     model = build_model(load_pattern(_two_panels(10.0, h_b)))
     res = simulate(model, None, SimOptions(drape_time_max=2.0))
