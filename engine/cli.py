@@ -137,6 +137,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench.run import from_args
+    return from_args(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="seamsim", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -178,6 +183,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--drape-time-max", type=float, help="default cap on simulated draping time, s")
     s.add_argument("--demo", metavar="PATTERN", help="queue this bundled pattern at start-up (once per data dir)")
     s.set_defaults(fn=cmd_serve)
+    s = sub.add_parser("bench", help="benchmarks: run time against error, bonding vs naive, stability, throughput")
+    from .bench.run import add_arguments
+    add_arguments(s)
+    s.set_defaults(fn=cmd_bench)
     return ap
 
 

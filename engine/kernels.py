@@ -271,19 +271,21 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
 
 
 @njit(cache=True, nogil=True)
-def update_multipliers(x, idx, w, xe, pair_a, pair_b, k_pair, welded, lam_pair, lam_cap,
+def update_multipliers(xe, pair_a, pair_b, k_pair, welded, lam_pair, lam_cap,
                        chain_a, chain_b, chain_rest, k_chain, lam_chain, chain_cap, beta, chains_on):
     """Augmented-Lagrangian update of the seam multipliers: lam += beta * k * violation.
 
     Why: a welded pair held by a spring alone opens by load / k (a knit T-shirt hanging from its
     shoulders: ~2 mm), and k cannot grow without shrinking the step. The multiplier learns the
-    load a little at a time (beta = rate * chunk time, << 1, called between step chunks, so the
-    spring's own response stays explicit and stable), and the gap and the eased seams' length
-    error go to 0 as the run settles. |lam| is capped (lam_cap, chain_cap: the force that would
-    strain the fabric by SimOptions.seam_strain_cap, times weld_load_factor for welded pairs) so a
-    seam that cannot close never pulls harder than that; a chain's is >= 0 (tension). Unwelded pairs keep lam = 0; chains learn only once their rest is final.
+    load a little at a time (beta = rate * h << 1, so the spring's own response stays explicit
+    and stable), and the gap and the eased seams' length error go to 0 as the run settles.
+    Called every step right after seam_forces, whose embedded positions xe it reuses: the force
+    then changes smoothly (updated once per chunk of steps, each jump of lam kicked the ties'
+    stiff, nearly undamped modes, which rang at up to tens of m/s). |lam| is capped (lam_cap,
+    chain_cap: the force that would strain the fabric by SimOptions.seam_strain_cap, times
+    weld_load_factor) so a seam that cannot close never pulls harder than that; a chain's lam is
+    >= 0 (tension). Unwelded pairs keep lam = 0; chains learn only once their rest is final.
     """
-    embedded_positions(x, idx, w, xe)
     for p in range(pair_a.shape[0]):
         if welded[p] == 0:
             continue
@@ -311,12 +313,14 @@ def update_multipliers(x, idx, w, xe, pair_a, pair_b, k_pair, welded, lam_pair, 
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2, normals, drag_area):
-    """V += h (F/m + g - c V + F_air/m); r += h V  for every live particle (inv_mass > 0).
+def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2, normals, drag_area, gscale):
+    """V += h (F/M + (m g - C V)/M + F_air/M); r += h V  for every live particle (inv_mass > 0).
 
     The paper's damping C v is a mass-proportional rate: C = c m. Air drag is quadratic in the
     normal velocity: F_air = -drag_area |v.n| (v.n) n with drag_area = 1/2 rho_air C_d A per
-    particle (0 to switch it off). speed2 (N,) is scratch; returns the max speed.
+    particle (0 to switch it off). M is the inertial mass (1 / inv_mass) and gscale = m / M: 1
+    everywhere unless the simulation scales some inertial masses up (SimOptions.mass_scaling),
+    which leaves weight and damping force as they are. speed2 (N,) is scratch; returns the max speed.
     """
     n = x.shape[0]
     for p in prange(n):
@@ -328,7 +332,7 @@ def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2, normals, drag_ar
         a_air = -drag_area[p] * abs(vn) * vn * im
         for c in range(3):
             g = gx if c == 0 else (gy if c == 1 else gz)
-            vc = v[p, c] + h * (f[p, c] * im + g - damping * v[p, c] + a_air * normals[p, c])
+            vc = v[p, c] + h * (f[p, c] * im + (g - damping * v[p, c]) * gscale[p] + a_air * normals[p, c])
             v[p, c] = vc
             x[p, c] += h * vc
         speed2[p] = v[p, 0] ** 2 + v[p, 1] ** 2 + v[p, 2] ** 2

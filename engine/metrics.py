@@ -226,6 +226,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "energy_kinetic_j": e_k,
         "passes": list(getattr(result, "passes", []) or []),
         "backoffs": int(getattr(result, "backoffs", 0) or 0),
+        "mass_scaled": int(getattr(result, "mass_scaled", 0) or 0),
     }
     return _clean(m)
 

@@ -2,8 +2,14 @@
 
 Stages (as real garment simulators do): SEW with gravity off and heavy damping while the seams
 close under a ramped, capped pull; once every bonding pair has closed to `weld_tol` it is welded;
-then DRAPE under full gravity until static equilibrium (max particle speed < eq_speed for eq_time
-of simulated time) or the time cap. The result says which stop happened.
+then DRAPE under full gravity until static equilibrium or the time cap. The result says which
+stop happened. Equilibrium: for eq_time of simulated time, over every chunk of steps, the particles' drift
+speed |x_end - x_start| / chunk time has its eq_quantile (99 %) below eq_speed (1 cm/s) and its
+max below eq_speed_max (10 cm/s). Why drift, not the instantaneous speed, and not the max alone: a
+particle ticking against the body or another layer (a contact resolved each step) or ringing in a
+stiff, nearly undamped mode keeps its instantaneous speed at cm/s to dm/s long after the garment
+has stopped moving, while its position stays put; the bound on the max still rules out any real
+sliding or swinging.
 
 Step size: Gershgorin bound on the stiffness of every particle (grid links, bending stencil,
 seam springs through the embedding weights), h = safety * 2 / sqrt(max_i lambda_i / m_i);
@@ -46,6 +52,7 @@ class Cancelled(RuntimeError):
 @dataclass
 class SimOptions:
     dt: Optional[float] = None  # None: automatic (CFL-type bound)
+    mass_scaling: float = 0.9  # quantile of stiffness/mass the step is set by (see inertia); 0: off
     safety: float = 0.9
     gravity: float = G
     free_space_gravity: bool = False  # with no body there is nothing to hang on: drape without gravity
@@ -54,7 +61,7 @@ class SimOptions:
     drape_damping: float = 8.0  # 1/s: settles fast; the static equilibrium does not depend on it
     air_drag: bool = True
     self_collision: bool = True
-    sew_time_max: float = 3.0  # s of simulated time
+    sew_time_max: float = 1.0  # s of simulated time; pairs still open then keep pulling (and weld) while draping
     drape_time_max: float = 6.0
     drape_time_min: float = 0.3
     ramp_time: float = 0.15  # s to ramp the seam pull and the chain rest length
@@ -72,7 +79,9 @@ class SimOptions:
     skin: float = 0.004  # m, collision offset from the body surface
     friction: Optional[float] = None  # None: the fabric's
     sew_friction: float = 0.0  # pieces slide freely over the body while sewing
-    eq_speed: float = 0.01  # m/s
+    eq_speed: float = 0.01  # m/s, for the eq_quantile of particle speeds
+    eq_quantile: float = 0.99
+    eq_speed_max: float = 0.1  # m/s, for the fastest particle
     eq_time: float = 0.2  # s
     chunk: int = 64  # steps between checks
     max_speed: float = 50.0  # m/s: beyond this the run is unstable
@@ -115,6 +124,7 @@ class SimResult:
     energy_kinetic: float
     passes: list[str]
     lam_pair: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # welded pairs' learnt load, N
+    mass_scaled: int = 0  # particles whose inertial mass was raised (see inertia)
     history: dict[str, list[float]] = field(default_factory=dict)
 
 
@@ -215,6 +225,16 @@ def _fit_seam_stiffness(model: Model, sa: SeamArrays, budget: float) -> None:
         np.minimum(k, allowed, out=k)
 
 
+def _drift_speeds(x: np.ndarray, x_prev: np.ndarray, free: np.ndarray, dt: float, q: float) -> tuple[float, float]:
+    """(q-quantile, max) over free particles of |x - x_prev| / dt: the speed over a whole chunk."""
+    d = x[free] - x_prev[free]
+    sp = np.sqrt(np.einsum("ij,ij->i", d, d)) / dt
+    if len(sp) == 0:
+        return 0.0, 0.0
+    k = min(len(sp) - 1, int(q * len(sp)))
+    return float(np.partition(sp, k)[k]), float(sp.max())
+
+
 def stiffness_bound(model: Model, sa: SeamArrays) -> np.ndarray:
     """Gershgorin row sums of the stiffness matrix per particle (N/m), flat (H*W,)."""
     H, W = model.H, model.W
@@ -240,6 +260,36 @@ def stiffness_bound(model: Model, sa: SeamArrays) -> np.ndarray:
     return lam
 
 
+def inertia(model: Model, sa: SeamArrays, opt: SimOptions) -> tuple[np.ndarray, np.ndarray, float]:
+    """Inertial inverse masses, the weight/damping factor m / M and the step h.
+
+    Selective mass scaling (why: only the run's end state, a static equilibrium, is reported, and
+    it does not depend on inertia): a few particles (light outline corners, seam ties) are much
+    stiffer per unit mass than the rest and would set the step alone. Their inertial mass M is
+    raised to lambda_i / omega_t^2, omega_t^2 the `mass_scaling` quantile of lambda_i / m_i over
+    the live particles, so that no particle needs a smaller step than that quantile; weight
+    (m g), damping (c m v) and air drag keep the true mass. mass_scaling = 0 (or a user step
+    opt.dt) keeps the paper's M = m everywhere. The metric `mass_scaled` counts the particles.
+    """
+    N = model.H * model.W
+    inv_mass = model.inv_mass.reshape(N).copy()
+    gscale = np.ones(N)
+    if opt.dt:
+        return inv_mass, gscale, float(opt.dt)
+    lam = stiffness_bound(model, sa)
+    m = model.mass.reshape(-1)
+    live = m > 0
+    omega2 = lam[live] / m[live]
+    q = opt.mass_scaling
+    target = float(np.quantile(omega2, q)) if 0.0 < q < 1.0 else float(omega2.max())
+    free = live & (inv_mass > 0)
+    big = free & (lam > target * m)
+    M = lam[big] / target
+    inv_mass[big] = 1.0 / M
+    gscale[big] = m[big] / M
+    return inv_mass, gscale, float(opt.safety * 2.0 / math.sqrt(target))
+
+
 def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
     lam = stiffness_bound(model, sa)
     m = model.mass.reshape(-1)
@@ -249,9 +299,9 @@ def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
 
 
 @njit(cache=True, nogil=True)
-def run_chunk(n, x, v, f, x3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, drag_area, normals, normals3,
+def run_chunk(n, x, v, f, x3, f3, inv_mass, gscale, rest, kx, ky, kd1, kd2, kbx, kby, drag_area, normals, normals3,
               emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
-              chain_a, chain_b, chain_rest, k_chain, lam_pair, lam_chain, gy, damping, h, XS, FB, bending, chains_on, proj_iters,
+              chain_a, chain_b, chain_rest, k_chain, lam_pair, lam_chain, lam_cap, chain_cap, beta, gy, damping, h, XS, FB, bending, chains_on, proj_iters,
               self_on, sc_args, has_body, sdf, origin, inv_h, skin, mu_s, mu_k, contact, x_ref, clear, lipschitz,
               speed2):
     """n leapfrog steps; returns (max speed, max seam gap, mean seam gap, finite)."""
@@ -267,7 +317,10 @@ def run_chunk(n, x, v, f, x3, f3, inv_mass, rest, kx, ky, kd1, kd2, kbx, kby, dr
             gmax, gmean, es = kernels.seam_forces(x, emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol,
                                                   welded, chain_a, chain_b, chain_rest, k_chain, f,
                                                   lam_pair, lam_chain)
-        vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area)
+            if beta > 0.0:
+                kernels.update_multipliers(xe, pair_a, pair_b, k_pair, welded, lam_pair, lam_cap, chain_a, chain_b,
+                                           chain_rest, k_chain, lam_chain, chain_cap, beta, chains_on)
+        vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area, gscale)
         if proj_iters > 0 and pair_a.shape[0] > 0:
             kernels.project_seams(x, v, inv_mass, emb_idx, emb_w, pair_a, pair_b, welded, chain_a, chain_b,
                                   chain_rest, chains_on, h, proj_iters, PROJECTION_RELAX,
@@ -303,18 +356,19 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     threads = opt.threads or (numba.config.NUMBA_NUM_THREADS if model.n_particles >= PARALLEL_MIN_PARTICLES else 1)
     numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     sa = seam_arrays(model, opt)
-    h = opt.dt if opt.dt else auto_dt(model, sa, opt.safety)
     N = model.H * model.W
+    inv_mass, gscale, h = inertia(model, sa, opt)
     x = np.ascontiguousarray(model.x0.reshape(N, 3).copy())
     v = np.zeros((N, 3))
     f = np.zeros((N, 3))
     x3, f3 = x.reshape(model.H, model.W, 3), f.reshape(model.H, model.W, 3)
-    inv_mass = model.inv_mass.reshape(N)
     xe = np.zeros((len(model.pts.uv), 3))
     welded = np.zeros(len(sa.pair_a), np.uint8)
     chain_rest = sa.chain_r0.copy()
     lam_pair = np.zeros((len(sa.pair_a), 3))  # seam multipliers (kernels.update_multipliers)
     lam_chain = np.zeros(len(sa.chain_a))
+    lam_cap = opt.weld_load_factor * sa.cap_max
+    chain_cap = opt.weld_load_factor * sa.chain_cap
     cap = np.zeros_like(sa.cap)
     XS = np.zeros((4, model.H + 2, model.W + 2))
     FB = np.zeros((18, model.H + 2, model.W + 2))
@@ -329,6 +383,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         lipschitz = body.lipschitz
     else:
         sdf, origin, inv_h, lipschitz = np.ones((2, 2, 2), np.float32), np.zeros(3), 1.0, 2.0
+    free = inv_mass > 0
     x_ref = np.zeros((N, 3))  # collision clearance cache (engine.body.collide_body_serial)
     clear = np.full(N, -1.0)
     fabric_mu = float(np.median(model.friction[model.mass > 0])) if opt.friction is None else opt.friction
@@ -344,6 +399,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     if len(sa.pair_a):
         passes.append("seams")
     sc = SelfContact(model, enabled=opt.self_collision)
+    sc.inv_mass[:] = inv_mass
     sc_args = sc.args()
     self_on = len(sc.live) > 0
     if self_on:
@@ -384,10 +440,10 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         mu = opt.sew_friction if sewing else fabric_mu
         n = opt.chunk
         vmax, gmax, gmean, finite = run_chunk(
-            n, x, v, f, x3, f3, inv_mass, model.rest, model.kx, model.ky, model.kd1, model.kd2,
+            n, x, v, f, x3, f3, inv_mass, gscale, model.rest, model.kx, model.ky, model.kd1, model.kd2,
             model.kbx, model.kby, drag_area, normals, normals3, model.emb.idx, model.emb.w, xe, sa.pair_a,
             sa.pair_b, sa.k_pair, cap, opt.weld_tol, welded, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain,
-            lam_pair, lam_chain, gy, damping, h, XS, FB, has_bending, ramp >= 1.0, opt.projection_iters, self_on, sc_args,
+            lam_pair, lam_chain, lam_cap, chain_cap, min(0.01, opt.seam_integral_rate * h), gy, damping, h, XS, FB, has_bending, ramp >= 1.0, opt.projection_iters, self_on, sc_args,
             body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, x_ref, clear, lipschitz, speed2)
         if not finite or vmax > opt.max_speed:
             backoffs += 1
@@ -402,17 +458,15 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         steps += n
         t += n * h
         t_stage += n * h
-        if has_seams and opt.seam_integral_rate > 0:
-            kernels.update_multipliers(x, model.emb.idx, model.emb.w, xe, sa.pair_a, sa.pair_b, sa.k_pair, welded,
-                                       lam_pair, opt.weld_load_factor * sa.cap_max, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain,
-                                       lam_chain, opt.weld_load_factor * sa.chain_cap, min(0.5, opt.seam_integral_rate * n * h),
-                                       ramp >= 1.0)
+        x_prev = good[0]
         good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps, lam_pair.copy(), lam_chain.copy())
         if sewing:
             if (welded.all() and t_stage >= opt.ramp_time) or t_stage >= opt.sew_time_max:
                 stage, t_sew, t_stage, calm = "drape", t_stage, 0.0, 0.0
         else:
-            calm = calm + n * h if vmax < opt.eq_speed else 0.0
+            sq, smax = _drift_speeds(x, x_prev, free, n * h, opt.eq_quantile)
+            still = sq < opt.eq_speed and smax < opt.eq_speed_max
+            calm = calm + n * h if still else 0.0
             if calm >= opt.eq_time and t_stage >= opt.drape_time_min:
                 converged = bool(welded.all()) or not has_seams
                 stop_reason = "equilibrium" if converged else "equilibrium with open seams"
@@ -439,7 +493,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      wall_s=time.perf_counter() - t_wall0, converged=converged, stop_reason=stop_reason,
                      backoffs=backoffs, seam_gap_max=gmax, seam_gap_mean=gmean,
                      energy_elastic=grid_energy_of(model, x),
-                     energy_kinetic=ke, passes=passes, lam_pair=lam_pair, history=hist)
+                     energy_kinetic=ke, passes=passes, lam_pair=lam_pair,
+                     mass_scaled=int((gscale < 1.0).sum()), history=hist)
 
 
 _WARM = {"done": False}

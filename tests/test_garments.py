@@ -1,10 +1,10 @@
 """Every bundled garment assembles on the default mannequin: converged, seams closed to length,
 nothing inside the body.
 
-The tube runs in `make test`. The other garments take minutes each on 2 cores at the engine's
-present speed and the T-shirt's armpit junction does not yet close to 1 mm (issue "Sew and drape"
-stays open for both): they are marked `slow` and run with `make test-all`, so their numbers are
-checked, not hidden.
+The tube and the T-shirt run in `make test` (~8 s and ~12 s of simulation on one core). The cotton
+garments (skirt, dress, trousers) need a step of 20-40 us (cotton is ~40x stiffer than the
+T-shirt's interlock) and take minutes each on 2 cores: they are marked `slow` and run with
+`make test-all`, so their numbers are checked, not hidden (issue "Sew and drape" stays open).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import pytest
 from engine.assemble import AssembleOptions, assemble
 
 PATTERNS = {p.stem: p for p in sorted((Path(__file__).resolve().parent.parent / "patterns").glob("*.json"))}
-FAST = {"tube"}
+FAST = {"tube", "tshirt"}
 
 
 def _check(name: str, tmp_path: Path) -> None:

@@ -19,7 +19,7 @@ def _run(x, v, f, rest, kx, z, inv_mass, damping, h, m, b, XS, FB, s2, normals, 
         kernels.grid_forces_soa(x, rest, kx, z, z, z, z, z, f, XS, FB, True)
         e_el = kernels.grid_energy(x, rest, kx, z, z, z, z, z)
         es[step] = e_el + 0.5 * m * (vf[1, 0] ** 2 + vf[1, 1] ** 2 + vf[1, 2] ** 2)  # energy of (r_n, V_n)
-        kernels.leapfrog(xf, vf, ff, inv_mass, 0.0, 0.0, 0.0, damping, h, s2, normals, no_drag)
+        kernels.leapfrog(xf, vf, ff, inv_mass, 0.0, 0.0, 0.0, damping, h, s2, normals, no_drag, np.ones(len(inv_mass)))
         xs[step] = xf[1, 0] - b
         vs[step] = vf[1, 0]
 

@@ -191,7 +191,11 @@ def test_bonding_particles_random_polygons(case):
 @given(seamed_pair())
 def test_ties_and_embedding_weights_random_polygons(case):
     data, g = case
-    model = build_model(g, join="bonding")
+    try:
+        model = build_model(g, join="bonding")
+    except SeamError as exc:  # the documented refusal (an acute corner thinner than the tie radius)
+        assert "no edge particle within 1.5 cells" in str(exc) and "smaller cell" in str(exc)
+        assume(False)
     # ill-conditioned frames (near-collinear ties) fall back to the documented wider frame
     _check_embedding(model, model.pts, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
 

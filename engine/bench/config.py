@@ -1,0 +1,129 @@
+"""Every size of the benchmark in one place: tune the run time here.
+
+Three presets: FULL (`seamsim bench`, designed for ~15-20 min on 2 cores at the engine's speed of
+2026-12; the cost of a garment run grows like b^-3: particles b^-2 times steps b^-1), QUICK
+(`seamsim bench --quick`, < 3 min) and TINY (tests/test_bench.py, seconds). A preset is a plain
+frozen dataclass: `dataclasses.replace(QUICK, sections=("pareto",))` makes a variant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Optional
+
+SECTIONS = ("pareto", "join", "stability", "throughput", "warp")
+
+
+@dataclass(frozen=True)
+class GarmentSweep:
+    """One bundled pattern of sections 1 and 2 (run time against error, bonding against naive)."""
+
+    pattern: str  # bundled pattern name (engine.cli.bundled_patterns) or a file path
+    cells: tuple[float, ...]  # cm, swept with every safety
+    safeties: tuple[float, ...]  # SimOptions.safety
+    ref: tuple[float, float]  # (cell cm, safety) of the reference run the errors are measured against
+    naive_cells: tuple[float, ...] = ()  # join="naive" grids (run at the default safety)
+    run_default: bool = True  # also run the default setting (else the table shows the nearest run)
+
+
+@dataclass(frozen=True)
+class StabilityConfig:
+    """Section 3: a small sewn scene swept over step size, stiffness, mass and seam pull."""
+
+    scene_cell_cm: float = 1.0  # the two-panel scene (engine.bench.stability.two_panels)
+    dt_factors: tuple[float, ...] = (0.25, 0.5, 0.9, 1.0, 1.5, 2.0, 4.0)  # h / automatic bound (safety 1)
+    stiffness_scales: tuple[float, ...] = (0.1, 1.0, 10.0, 100.0)  # x kx, ky, kd1, kd2
+    mass_scales: tuple[float, ...] = (0.3, 1.0, 2.0, 4.0)  # x mass (silk-light .. denim-heavy)
+    close_speeds: tuple[float, ...] = (0.1, 0.5, 2.0, 8.0)  # SimOptions.close_speed, m/s
+    strain_caps: tuple[float, ...] = (0.02, 0.1, 0.3)  # SimOptions.seam_strain_cap
+    sew_time_max: float = 0.6  # s simulated, per cell
+    drape_time_max: float = 0.6
+    case_wall_cap_s: float = 60.0  # a cell slower than this is recorded as failed (wall-time cap)
+    adversarial: bool = True
+    adversarial_drape_s: float = 1.0
+    energy_steps: int = 200_000  # undamped leapfrog, energy drift per 1e5 steps
+    energy_grid: int = 16  # n x n free sheet
+
+
+@dataclass(frozen=True)
+class ThroughputConfig:
+    """Section 4: kernel and step throughput, scaling, optional passes, NVIDIA Warp side by side."""
+
+    grids: tuple[int, ...] = (64, 128, 256, 512)  # n x n particles, grid_forces_soa
+    threads: tuple[int, ...] = (1, 2)
+    min_time_s: float = 0.3  # each kernel timing repeats until it has run this long (best of 3)
+    step_grids: tuple[int, ...] = (32, 64, 128)  # full simulate() steps of a free sheet
+    step_count: int = 512
+    sphere_subdivisions: tuple[int, ...] = (2, 3, 4, 5)  # icosphere bodies: 320 .. 10,240 triangles
+    default_body: bool = True  # the mannequin too
+    body_sheet: int = 40  # n x n sheet dropped on each body
+    pass_pattern: str = "tube"  # the scene of the on/off comparison of the optional passes
+    pass_cell_cm: float = 2.0
+    passes: tuple[str, ...] = ("all on", "no body collision", "no self collision", "no bending", "no air drag",
+                               "sleeping")
+    pass_time_caps: Optional[tuple[float, float]] = None  # (sew, drape) s simulated; None: the engine's
+    warp_grids: tuple[int, ...] = (64, 128)
+    warp_steps: int = 200
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    name: str
+    garments: tuple[GarmentSweep, ...]
+    stability: StabilityConfig = field(default_factory=StabilityConfig)
+    throughput: ThroughputConfig = field(default_factory=ThroughputConfig)
+    body: str = "default"  # the mannequin of sections 1 and 2
+    default_cell: float = 1.0  # the engine's default setting, labelled in the plots
+    default_safety: float = 0.9
+    case_wall_cap_s: float = 300.0  # SimOptions.wall_cap_s of every garment run
+    garment_time_caps: Optional[tuple[float, float]] = None  # (sew, drape) s simulated; None: the engine's
+    sections: tuple[str, ...] = SECTIONS
+
+
+# Measured 2026-12 on one core (s, safety 0.9): tube b=3/2/1 2.2/4.6/22, t-shirt b=3/1 4.7/70,
+# skirt b=1.5 140 (its darts need b <= 1.5 cm; b = 1 would take ~8 min). Estimated full run at that
+# speed: tube ~4.5 min, skirt ~7 min, t-shirt ~5 min, sections 3-4 ~4 min.
+FULL = BenchConfig(
+    name="full",
+    garments=(
+        GarmentSweep("tube", cells=(3.0, 2.0, 1.5, 1.0), safeties=(0.45, 0.9, 1.2), ref=(0.7, 0.45),
+                     naive_cells=(3.0, 2.0, 1.5, 1.0)),
+        GarmentSweep("skirt", cells=(1.5,), safeties=(0.9,), ref=(1.5, 0.45), run_default=False),
+        GarmentSweep("tshirt", cells=(3.0, 2.0, 1.5), safeties=(0.9, 1.2), ref=(1.0, 0.45),
+                     naive_cells=(2.0, 1.5)),
+    ),
+    case_wall_cap_s=600.0,
+)
+
+QUICK = BenchConfig(
+    name="quick",
+    garments=(GarmentSweep("tube", cells=(3.0, 2.0), safeties=(0.45, 0.9, 1.2), ref=(1.5, 0.45),
+                           naive_cells=(3.0, 2.0), run_default=False),),
+    stability=StabilityConfig(dt_factors=(0.5, 1.0, 2.0, 4.0), stiffness_scales=(0.1, 1.0, 10.0),
+                              mass_scales=(0.3, 1.0, 4.0), close_speeds=(0.5, 4.0), strain_caps=(0.1, 0.3),
+                              sew_time_max=0.3, drape_time_max=0.3, case_wall_cap_s=20.0,
+                              adversarial_drape_s=0.5, energy_steps=100_000),
+    throughput=ThroughputConfig(grids=(64, 128), min_time_s=0.15, step_grids=(32, 64), step_count=256,
+                                sphere_subdivisions=(2, 4), default_body=False, body_sheet=24,
+                                pass_cell_cm=3.0, warp_grids=(64,), warp_steps=100),
+    default_cell=1.0,
+    case_wall_cap_s=60.0,
+)
+
+TINY = replace(
+    QUICK, name="tiny",
+    garments=(GarmentSweep("tube", cells=(3.0,), safeties=(0.9,), ref=(3.0, 0.45), naive_cells=(3.0,),
+                           run_default=False),),
+    stability=StabilityConfig(scene_cell_cm=2.0, dt_factors=(1.0, 4.0), stiffness_scales=(1.0,), mass_scales=(1.0,),
+                              close_speeds=(0.5,), strain_caps=(0.1,), sew_time_max=0.1, drape_time_max=0.1,
+                              case_wall_cap_s=10.0, adversarial=False, energy_steps=5_000, energy_grid=6),
+    throughput=ThroughputConfig(grids=(16,), threads=(1,), min_time_s=0.01, step_grids=(8,), step_count=64,
+                                sphere_subdivisions=(1,), default_body=False, body_sheet=8, pass_cell_cm=3.0,
+                                passes=("all on", "no bending", "sleeping"), pass_time_caps=(0.2, 0.2),
+                                warp_grids=(8,), warp_steps=5),
+    case_wall_cap_s=30.0,
+    garment_time_caps=(0.3, 0.3),
+    sections=("pareto", "join", "stability", "throughput"),
+)
+
+PRESETS = {"full": FULL, "quick": QUICK, "tiny": TINY}
