@@ -32,7 +32,7 @@ def _guard_numba_cache() -> None:
             return
         cache.mkdir(exist_ok=True)
         # the tests compile loops over these kernels too (tests/__pycache__)
-        for d in (cache, here.parent / "tests" / "__pycache__"):
+        for d in (cache, here / "bench" / "__pycache__", here.parent / "tests" / "__pycache__"):
             for f in list(d.glob("*.nbi")) + list(d.glob("*.nbc")):
                 f.unlink(missing_ok=True)
         stamp.write_text(digest)
