@@ -212,15 +212,16 @@ def _scatter(f, idx, w, e, fx, fy, fz):
 
 @njit(cache=True, nogil=True)
 def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
-                chain_a, chain_b, chain_rest, k_chain, f, lam_pair, lam_chain):
+                chain_a, chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor):
     """Seam forces on embedded bonding particles, passed to their ties by the embedding weights.
 
     Pairs: zero rest length, force k |d| capped at `cap` (ramped by the caller); a pair that has
     closed into the linear range within weld_tol is welded: uncapped from then on (and, with
     SimOptions.projection_iters > 0, also held by project_seams). Chains: consecutive bonding
-    particles of one side pulled to their rest spacing (R_s at the end of the ramp), tension only
-    (a thread: it gathers the long side of an eased seam and keeps a sewn seam from stretching,
-    but never pushes).
+    particles of one side pulled to their rest spacing (R_s at the end of the ramp): the seam line
+    gathers the long side of an eased seam and keeps a sewn seam from stretching. chain_floor[c]
+    > 0: tension only (a thread); <= 0: the spring resists compression too, and the multiplier
+    may push with at most -chain_floor[c].
     Welded pairs and chains also carry their multiplier force (lam_pair (P, 3), lam_chain (C,),
     see update_multipliers): the spring only takes what the multiplier has not yet learnt.
     Returns (max gap, mean gap, seam energy).
@@ -262,8 +263,14 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
         d = math.sqrt(dx * dx + dy * dy + dz * dz)
         if d < 1e-12:
             continue
-        s = max(0.0, k_chain[c] * (d - chain_rest[c]) + lam_chain[c]) / d  # a thread: tension only
-        energy += 0.5 * k_chain[c] * max(0.0, d - chain_rest[c]) ** 2
+        fc = k_chain[c] * (d - chain_rest[c]) + lam_chain[c]
+        if chain_floor[c] > 0.0:  # a thread: tension only
+            fc = max(0.0, fc)
+            energy += 0.5 * k_chain[c] * max(0.0, d - chain_rest[c]) ** 2
+        else:  # a seam line: its spring resists compression too (its multiplier never pushes
+            # harder than -chain_floor)
+            energy += 0.5 * k_chain[c] * (d - chain_rest[c]) ** 2
+        s = fc / d
         _scatter(f, idx, w, a, s * dx, s * dy, s * dz)
         _scatter(f, idx, w, b, -s * dx, -s * dy, -s * dz)
     n = pair_a.shape[0]
@@ -272,7 +279,7 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
 
 @njit(cache=True, nogil=True)
 def update_multipliers(xe, pair_a, pair_b, k_pair, welded, lam_pair, lam_cap,
-                       chain_a, chain_b, chain_rest, k_chain, lam_chain, chain_cap, beta, chains_on):
+                       chain_a, chain_b, chain_rest, k_chain, lam_chain, chain_cap, chain_floor, beta, chains_on):
     """Augmented-Lagrangian update of the seam multipliers: lam += beta * k * violation.
 
     Why: a welded pair held by a spring alone opens by load / k (a knit T-shirt hanging from its
@@ -309,7 +316,7 @@ def update_multipliers(xe, pair_a, pair_b, k_pair, welded, lam_pair, lam_cap,
         dz = xe[b, 2] - xe[a, 2]
         d = math.sqrt(dx * dx + dy * dy + dz * dz)
         lc = lam_chain[c] + beta * k_chain[c] * (d - chain_rest[c])
-        lam_chain[c] = max(0.0, min(chain_cap[c], lc))
+        lam_chain[c] = max(min(0.0, chain_floor[c]), min(chain_cap[c], lc))
 
 
 @njit(parallel=True, cache=True, nogil=True)

@@ -71,7 +71,13 @@ class SimOptions:
     weld_tol: float = 1e-3  # m
     weld_factor: float = 0.5  # weld stiffness / stiffest structural spring of the two pieces
     seam_integral_rate: float = 10.0  # 1/s: welded pairs' and chains' multipliers learn their load at this rate
-    seam_thread: bool = True  # equal seams get a tension-only chain too: a sewn seam does not stretch
+    seam_thread: bool = True  # equal seams get a chain too: a sewn seam keeps its length l_s
+    # seam chains: their multipliers pull (up to the cap) to keep the seam from stretching; with
+    # seam_line_compression their spring also resists compression (a stitched seam hardly gathers),
+    # and their multipliers push with at most seam_line_push x the cap (0: the spring alone; pushing
+    # multipliers buckle the fabric beside a compressed seam and the dress then never settles)
+    seam_line_compression: bool = True
+    seam_line_push: float = 0.0
     weld_load_factor: float = 4.0  # welded pairs and chains may carry this x the seam's strain-cap force
     projection_iters: int = 0  # Gauss-Seidel sweeps of the welded-pair / eased-chain constraints per step
     seam_dt_budget: float = 4.0  # seam springs may raise a tie's stiffness/mass to (1 + this) x the fabric's max
@@ -168,7 +174,7 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
         # eased seam: both sides' consecutive bonding particles are pulled to R_s; the stiffness grows
         # with the ease so that compressing the long side leaves a similar small length error.
         # Equal seam: one side's chain is the stitch thread (the welded pairs carry it to the other)
-        kfac = max(1.0, opt.chain_factor * (ratio - 1.0) / 0.05)
+        kfac = max(1.0, opt.chain_factor * (ratio - 1.0) / 0.05) if eased else 1.0
         for side in ((0, 1) if eased else (0,)):
             sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
             sel = sel[np.argsort(pts.order[sel])]
@@ -223,6 +229,22 @@ def _fit_seam_stiffness(model: Model, sa: SeamArrays, budget: float) -> None:
                            np.inf)
             allowed = np.minimum(allowed, lim.min(axis=1))
         np.minimum(k, allowed, out=k)
+
+
+def _check_start_outside(model: Model, body, x: np.ndarray, free: np.ndarray) -> None:
+    """Refuse a start with fabric inside the body (why: contact pushes a particle out only to the
+    nearest surface, so a piece placed through the body is torn across it and the run explodes;
+    the cause must be named, not reported as an instability)."""
+    idx = np.nonzero(free)[0]
+    phi, _ = body.sample(x[idx])
+    bad = phi < 0.0
+    if not bad.any():
+        return
+    pid = model.piece_id.reshape(-1)[idx[bad]]
+    names = ", ".join(f"'{model.pieces[p].name}' ({int((pid == p).sum())} particles)" for p in np.unique(pid))
+    raise SimulationError(f"pieces start inside the body ({body.name}): {names}, up to "
+                          f"{-phi[bad].min() * 100:.1f} cm deep; move them outside (the pieces' placement) "
+                          f"or assemble with --body none")
 
 
 def _drift_speeds(x: np.ndarray, x_prev: np.ndarray, free: np.ndarray, dt: float, q: float) -> tuple[float, float]:
@@ -301,7 +323,7 @@ def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
 @njit(cache=True, nogil=True)
 def run_chunk(n, x, v, f, x3, f3, inv_mass, gscale, rest, kx, ky, kd1, kd2, kbx, kby, drag_area, normals, normals3,
               emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
-              chain_a, chain_b, chain_rest, k_chain, lam_pair, lam_chain, lam_cap, chain_cap, beta, gy, damping, h, XS, FB, bending, chains_on, proj_iters,
+              chain_a, chain_b, chain_rest, k_chain, lam_pair, lam_chain, lam_cap, chain_cap, chain_floor, beta, gy, damping, h, XS, FB, bending, chains_on, proj_iters,
               self_on, sc_args, has_body, sdf, origin, inv_h, skin, mu_s, mu_k, contact, x_ref, clear, lipschitz,
               speed2):
     """n leapfrog steps; returns (max speed, max seam gap, mean seam gap, finite)."""
@@ -316,10 +338,10 @@ def run_chunk(n, x, v, f, x3, f3, inv_mass, gscale, rest, kx, ky, kd1, kd2, kbx,
         if pair_a.shape[0] > 0:
             gmax, gmean, es = kernels.seam_forces(x, emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol,
                                                   welded, chain_a, chain_b, chain_rest, k_chain, f,
-                                                  lam_pair, lam_chain)
+                                                  lam_pair, lam_chain, chain_floor)
             if beta > 0.0:
                 kernels.update_multipliers(xe, pair_a, pair_b, k_pair, welded, lam_pair, lam_cap, chain_a, chain_b,
-                                           chain_rest, k_chain, lam_chain, chain_cap, beta, chains_on)
+                                           chain_rest, k_chain, lam_chain, chain_cap, chain_floor, beta, chains_on)
         vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area, gscale)
         if proj_iters > 0 and pair_a.shape[0] > 0:
             kernels.project_seams(x, v, inv_mass, emb_idx, emb_w, pair_a, pair_b, welded, chain_a, chain_b,
@@ -369,6 +391,9 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     lam_chain = np.zeros(len(sa.chain_a))
     lam_cap = opt.weld_load_factor * sa.cap_max
     chain_cap = opt.weld_load_factor * sa.chain_cap
+    # > 0: tension only (a thread); <= 0: the chain spring also resists compression, its multiplier
+    # pushing with at most -chain_floor (0: the spring alone)
+    chain_floor = np.full_like(chain_cap, 1.0) if not opt.seam_line_compression else -opt.seam_line_push * chain_cap
     cap = np.zeros_like(sa.cap)
     XS = np.zeros((4, model.H + 2, model.W + 2))
     FB = np.zeros((18, model.H + 2, model.W + 2))
@@ -384,6 +409,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     else:
         sdf, origin, inv_h, lipschitz = np.ones((2, 2, 2), np.float32), np.zeros(3), 1.0, 2.0
     free = inv_mass > 0
+    if body is not None:
+        _check_start_outside(model, body, x, free)
     x_ref = np.zeros((N, 3))  # collision clearance cache (engine.body.collide_body_serial)
     clear = np.full(N, -1.0)
     fabric_mu = float(np.median(model.friction[model.mass > 0])) if opt.friction is None else opt.friction
@@ -443,7 +470,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             n, x, v, f, x3, f3, inv_mass, gscale, model.rest, model.kx, model.ky, model.kd1, model.kd2,
             model.kbx, model.kby, drag_area, normals, normals3, model.emb.idx, model.emb.w, xe, sa.pair_a,
             sa.pair_b, sa.k_pair, cap, opt.weld_tol, welded, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain,
-            lam_pair, lam_chain, lam_cap, chain_cap, min(0.01, opt.seam_integral_rate * h), gy, damping, h, XS, FB, has_bending, ramp >= 1.0, opt.projection_iters, self_on, sc_args,
+            lam_pair, lam_chain, lam_cap, chain_cap, chain_floor, min(0.01, opt.seam_integral_rate * h), gy, damping, h, XS, FB, has_bending, ramp >= 1.0, opt.projection_iters, self_on, sc_args,
             body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, x_ref, clear, lipschitz, speed2)
         if not finite or vmax > opt.max_speed:
             backoffs += 1

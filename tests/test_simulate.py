@@ -8,7 +8,7 @@ import pytest
 from engine.body import body_from_arrays, penetration
 from engine.model import build_model
 from engine.pattern import load_pattern
-from engine.simulate import SimOptions, simulate
+from engine.simulate import SimulationError, SimOptions, simulate
 
 SOFT = {"name": "soft", "areal_density": 0.2, "stretch_warp": 20.0, "stretch_weft": 20.0, "shear": 5.0,
         "bending_warp": 1e-6, "bending_weft": 1e-6, "friction": 0.5}
@@ -139,6 +139,17 @@ def test_sheet_dropped_on_sphere_does_not_penetrate(tmp_path, monkeypatch):
     # it came to rest draped over the sphere: the centre sits on top of it
     centre = res.x.reshape(model.H, model.W, 3)[model.H // 2, model.W // 2]
     assert 0.10 < centre[1] < 0.11
+
+
+def test_piece_starting_inside_the_body_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("SEAMSIM_CACHE_DIR", str(tmp_path))
+    body = _sphere_body()
+    pat = {"units": "cm", "cell_size": 1.0, "fabric": "gray-interlock",
+           "pieces": [{"name": "through", "outline": [[-15, -15], [15, -15], [15, 15], [-15, 15]],
+                       "placement": {"rotation_deg": [-90, 0, 0]}}]}  # a sheet through the sphere's centre
+    model = build_model(load_pattern(pat))
+    with pytest.raises(SimulationError, match=r"pieces start inside the body \(sphere\): 'through' \(\d+ particles\)"):
+        simulate(model, body, SimOptions(drape_time_max=0.1))
 
 
 def test_same_inputs_same_result_bit_for_bit():
