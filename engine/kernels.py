@@ -278,7 +278,7 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
 
 
 @njit(cache=True, nogil=True)
-def update_multipliers(xe, pair_a, pair_b, k_pair, welded, lam_pair, lam_cap,
+def update_multipliers(xe, pair_a, pair_b, k_pair, welded, cap, lam_pair, lam_cap,
                        chain_a, chain_b, chain_rest, k_chain, lam_chain, chain_cap, chain_floor, beta, chains_on):
     """Augmented-Lagrangian update of the seam multipliers: lam += beta * k * violation.
 
@@ -291,13 +291,19 @@ def update_multipliers(xe, pair_a, pair_b, k_pair, welded, lam_pair, lam_cap,
     stiff, nearly undamped modes, which rang at up to tens of m/s). |lam| is capped (lam_cap,
     chain_cap: the force that would strain the fabric by SimOptions.seam_strain_cap, times
     weld_load_factor) so a seam that cannot close never pulls harder than that; a chain's lam is
-    >= 0 (tension). Unwelded pairs keep lam = 0; chains learn only once their rest is final.
+    >= 0 (tension). Pairs learn once their pull is in the linear range (welded, or k d below the
+    cap: a pair near a dart tip, whose two sides are tied to overlapping fabric, closes only so);
+    chains learn only once their rest is final.
     """
     for p in range(pair_a.shape[0]):
-        if welded[p] == 0:
-            continue
         a = pair_a[p]
         b = pair_b[p]
+        if welded[p] == 0:
+            dx = xe[b, 0] - xe[a, 0]
+            dy = xe[b, 1] - xe[a, 1]
+            dz = xe[b, 2] - xe[a, 2]
+            if k_pair[p] * math.sqrt(dx * dx + dy * dy + dz * dz) > cap[p]:
+                continue  # still pulled at its cap: not yet in the linear range
         gx = lam_pair[p, 0] + beta * k_pair[p] * (xe[b, 0] - xe[a, 0])
         gy = lam_pair[p, 1] + beta * k_pair[p] * (xe[b, 1] - xe[a, 1])
         gz = lam_pair[p, 2] + beta * k_pair[p] * (xe[b, 2] - xe[a, 2])

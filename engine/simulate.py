@@ -3,8 +3,8 @@
 Stages (as real garment simulators do): SEW with gravity off and heavy damping while the seams
 close under a ramped, capped pull; once every bonding pair has closed to `weld_tol` it is welded;
 then DRAPE under full gravity until static equilibrium or the time cap. The result says which
-stop happened. Equilibrium: for eq_time of simulated time, over every chunk of steps, the particles' drift
-speed |x_end - x_start| / chunk time has its eq_quantile (99 %) below eq_speed (1 cm/s) and its
+stop happened. Equilibrium: for eq_time of simulated time, over every window of eq_window (20 ms, whatever the
+step), the particles' drift speed |x_end - x_start| / window has its eq_quantile (99 %) below eq_speed (1 cm/s) and its
 max below eq_speed_max (10 cm/s). Why drift, not the instantaneous speed, and not the max alone: a
 particle ticking against the body or another layer (a contact resolved each step) or ringing in a
 stiff, nearly undamped mode keeps its instantaneous speed at cm/s to dm/s long after the garment
@@ -88,6 +88,7 @@ class SimOptions:
     eq_speed: float = 0.01  # m/s, for the eq_quantile of particle speeds
     eq_quantile: float = 0.99
     eq_speed_max: float = 0.1  # m/s, for the fastest particle
+    eq_window: float = 0.02  # s of simulated time over which drift speeds are measured
     eq_time: float = 0.2  # s
     chunk: int = 64  # steps between checks
     max_speed: float = 50.0  # m/s: beyond this the run is unstable
@@ -248,7 +249,7 @@ def _check_start_outside(model: Model, body, x: np.ndarray, free: np.ndarray) ->
 
 
 def _drift_speeds(x: np.ndarray, x_prev: np.ndarray, free: np.ndarray, dt: float, q: float) -> tuple[float, float]:
-    """(q-quantile, max) over free particles of |x - x_prev| / dt: the speed over a whole chunk."""
+    """(q-quantile, max) over free particles of |x - x_prev| / dt: the speed over a window."""
     d = x[free] - x_prev[free]
     sp = np.sqrt(np.einsum("ij,ij->i", d, d)) / dt
     if len(sp) == 0:
@@ -340,7 +341,7 @@ def run_chunk(n, x, v, f, x3, f3, inv_mass, gscale, rest, kx, ky, kd1, kd2, kbx,
                                                   welded, chain_a, chain_b, chain_rest, k_chain, f,
                                                   lam_pair, lam_chain, chain_floor)
             if beta > 0.0:
-                kernels.update_multipliers(xe, pair_a, pair_b, k_pair, welded, lam_pair, lam_cap, chain_a, chain_b,
+                kernels.update_multipliers(xe, pair_a, pair_b, k_pair, welded, cap, lam_pair, lam_cap, chain_a, chain_b,
                                            chain_rest, k_chain, lam_chain, chain_cap, chain_floor, beta, chains_on)
         vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area, gscale)
         if proj_iters > 0 and pair_a.shape[0] > 0:
@@ -441,6 +442,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     steps = 0
     backoffs = 0
     calm = 0.0
+    win_x: Optional[np.ndarray] = None  # positions at the start of the current equilibrium window
+    win_t = 0.0
     converged = False
     stop_reason = ""
     t_wall0 = time.perf_counter()
@@ -480,20 +483,25 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             x[:], v[:], welded[:] = good[0], good[1], good[2]
             t, t_stage, stage, steps = good[3], good[4], good[5], good[6]
             lam_pair[:], lam_chain[:] = good[7], good[8]
+            win_x, calm = None, 0.0
             h *= 0.5
             continue
         steps += n
         t += n * h
         t_stage += n * h
-        x_prev = good[0]
         good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps, lam_pair.copy(), lam_chain.copy())
         if sewing:
             if (welded.all() and t_stage >= opt.ramp_time) or t_stage >= opt.sew_time_max:
                 stage, t_sew, t_stage, calm = "drape", t_stage, 0.0, 0.0
+                win_x, win_t = x.copy(), t
         else:
-            sq, smax = _drift_speeds(x, x_prev, free, n * h, opt.eq_quantile)
-            still = sq < opt.eq_speed and smax < opt.eq_speed_max
-            calm = calm + n * h if still else 0.0
+            if win_x is None:
+                win_x, win_t = x.copy(), t
+            if t - win_t >= opt.eq_window * (1 - 1e-9):
+                sq, smax = _drift_speeds(x, win_x, free, t - win_t, opt.eq_quantile)
+                still = sq < opt.eq_speed and smax < opt.eq_speed_max
+                calm = calm + (t - win_t) if still else 0.0
+                win_x, win_t = x.copy(), t
             if calm >= opt.eq_time and t_stage >= opt.drape_time_min:
                 converged = bool(welded.all()) or not has_seams
                 stop_reason = "equilibrium" if converged else "equilibrium with open seams"

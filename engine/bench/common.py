@@ -92,6 +92,17 @@ def save_figure(fig, out: Path, name: str) -> Path:
     return p
 
 
+def _git_commit() -> str | None:
+    """The engine's commit (results are only comparable at the same code), or None outside git."""
+    import subprocess
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                             text=True, timeout=10)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
 def machine_info() -> dict:
     """Date, CPU, cores, load and library versions: what a timing needs to be read by others."""
     import numba
@@ -118,6 +129,7 @@ def machine_info() -> dict:
         "numpy": np.__version__,
         "numba": numba.__version__,
         "platform": platform.platform(),
+        "git_commit": _git_commit(),
     }
     try:
         import warp
