@@ -84,7 +84,7 @@ class SimOptions:
     chain_factor: float = 3.0  # eased seams: chain stiffness / stiffest spring, per 5 % of ease
     skin: float = 0.004  # m, collision offset from the body surface
     friction: Optional[float] = None  # None: the fabric's
-    sew_friction: float = 0.0  # pieces slide freely over the body while sewing
+    sew_friction: float = 0.0  # pieces slide freely over the body while sewing (and while any pair is open)
     eq_speed: float = 0.01  # m/s, for the eq_quantile of particle speeds
     eq_quantile: float = 0.99
     eq_speed_max: float = 0.1  # m/s, for the fastest particle
@@ -467,7 +467,9 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         g_drape = 1.0 if (body is not None or opt.free_space_gravity) else 0.0
         gy = -opt.gravity * (opt.sew_gravity if sewing else g_drape)
         damping = opt.sew_damping if sewing else opt.drape_damping
-        mu = opt.sew_friction if sewing else fabric_mu
+        # friction only once the garment is closed: an open seam whose sides lie on the body would
+        # otherwise be held open by the friction of the fabric pressed around it (the trousers' waist)
+        mu = opt.sew_friction if (sewing or not welded.all()) else fabric_mu
         n = opt.chunk
         vmax, gmax, gmean, finite = run_chunk(
             n, x, v, f, x3, f3, inv_mass, gscale, model.rest, model.kx, model.ky, model.kd1, model.kd2,
