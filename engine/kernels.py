@@ -279,7 +279,8 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
 
 @njit(cache=True, nogil=True)
 def update_multipliers(xe, pair_a, pair_b, k_pair, welded, cap, lam_pair, lam_cap,
-                       chain_a, chain_b, chain_rest, k_chain, lam_chain, chain_cap, chain_floor, beta, chains_on):
+                       chain_a, chain_b, chain_rest, k_chain, lam_chain, chain_cap, chain_floor, beta, chains_on,
+                       deadband):
     """Augmented-Lagrangian update of the seam multipliers: lam += beta * k * violation.
 
     Why: a welded pair held by a spring alone opens by load / k (a knit T-shirt hanging from its
@@ -293,17 +294,21 @@ def update_multipliers(xe, pair_a, pair_b, k_pair, welded, cap, lam_pair, lam_ca
     weld_load_factor) so a seam that cannot close never pulls harder than that; a chain's lam is
     >= 0 (tension). Pairs learn once their pull is in the linear range (welded, or k d below the
     cap: a pair near a dart tip, whose two sides are tied to overlapping fabric, closes only so);
-    chains learn only once their rest is final.
+    chains learn only once their rest is final. Violations below `deadband` (m) are left alone: a
+    multiplier that kept learning a 0.01 mm gap held by friction wound up until the seam slipped,
+    and the garment never settled (stick-slip).
     """
     for p in range(pair_a.shape[0]):
         a = pair_a[p]
         b = pair_b[p]
-        if welded[p] == 0:
-            dx = xe[b, 0] - xe[a, 0]
-            dy = xe[b, 1] - xe[a, 1]
-            dz = xe[b, 2] - xe[a, 2]
-            if k_pair[p] * math.sqrt(dx * dx + dy * dy + dz * dz) > cap[p]:
-                continue  # still pulled at its cap: not yet in the linear range
+        dx = xe[b, 0] - xe[a, 0]
+        dy = xe[b, 1] - xe[a, 1]
+        dz = xe[b, 2] - xe[a, 2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if d < deadband:
+            continue  # closed: learning on would only wind up against friction (stick-slip)
+        if welded[p] == 0 and k_pair[p] * d > cap[p]:
+            continue  # still pulled at its cap: not yet in the linear range
         gx = lam_pair[p, 0] + beta * k_pair[p] * (xe[b, 0] - xe[a, 0])
         gy = lam_pair[p, 1] + beta * k_pair[p] * (xe[b, 1] - xe[a, 1])
         gz = lam_pair[p, 2] + beta * k_pair[p] * (xe[b, 2] - xe[a, 2])
@@ -321,6 +326,8 @@ def update_multipliers(xe, pair_a, pair_b, k_pair, welded, cap, lam_pair, lam_ca
         dy = xe[b, 1] - xe[a, 1]
         dz = xe[b, 2] - xe[a, 2]
         d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if abs(d - chain_rest[c]) < deadband:
+            continue
         lc = lam_chain[c] + beta * k_chain[c] * (d - chain_rest[c])
         lam_chain[c] = max(min(0.0, chain_floor[c]), min(chain_cap[c], lc))
 

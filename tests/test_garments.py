@@ -1,10 +1,12 @@
 """Every bundled garment assembles on the default mannequin: converged, seams closed to length,
 nothing inside the body.
 
-The tube and the T-shirt run in `make test` (~8 s and ~12 s of simulation on one core). The cotton
-garments (skirt, dress, trousers) need a step of 20-40 us (cotton is ~40x stiffer than the
-T-shirt's interlock) and take minutes each on 2 cores: they are marked `slow` and run with
-`make test-all`, so their numbers are checked, not hidden (issue "Sew and drape" stays open).
+The tube and the T-shirt run in `make test` (~8 s of simulation each on one core). The cotton
+garments need a step of ~39 us (cotton is ~40x stiffer than the T-shirt's interlock) and do not
+all meet the bars yet: the dress converges in ~45 s with a seam length error of 1.01 %, the skirt's
+front dart tips and the trousers' waist ends of the outseams stay open (README "Status"). They are
+marked `slow` and run with `make test-all`, so their numbers are checked, not hidden (issue
+"Sew and drape" stays open).
 """
 
 from __future__ import annotations
