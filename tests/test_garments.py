@@ -1,12 +1,10 @@
 """Every bundled garment assembles on the default mannequin: converged, seams closed to length,
 nothing inside the body.
 
-The tube and the T-shirt run in `make test` (~8 s of simulation each on one core). The cotton
-garments need a step of ~39 us (cotton is ~40x stiffer than the T-shirt's interlock) and do not
-all meet the bars yet: the dress converges in ~45 s with a seam length error of 1.01 %, the skirt's
-front dart tips and the trousers' waist ends of the outseams stay open (README "Status"). They are
-marked `slow` and run with `make test-all`, so their numbers are checked, not hidden (issue
-"Sew and drape" stays open).
+Tube, T-shirt, dress and skirt run in `make test` (~6, ~7, ~45 and ~85 s of simulation on one core;
+cotton needs a step of ~39 us, the T-shirt's interlock 290 us). The trousers are marked `slow` and run
+with `make test-all`, so their numbers are checked, not hidden: the top (waist) pair of each outseam
+stays 5-10 mm open (issue "Sew and drape" stays open).
 """
 
 from __future__ import annotations
@@ -19,7 +17,7 @@ import pytest
 from engine.assemble import AssembleOptions, assemble
 
 PATTERNS = {p.stem: p for p in sorted((Path(__file__).resolve().parent.parent / "patterns").glob("*.json"))}
-FAST = {"tube", "tshirt"}
+FAST = {"tube", "tshirt", "dress", "skirt"}
 
 
 def _check(name: str, tmp_path: Path) -> None:

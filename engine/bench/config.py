@@ -80,17 +80,17 @@ class BenchConfig:
     sections: tuple[str, ...] = SECTIONS
 
 
-# Measured 2026-12 on one core (s, safety 0.9): tube b=3/2/1 2.2/4.6/22, t-shirt b=3/1 4.7/70,
-# skirt b=1.5 140 (its darts need b <= 1.5 cm; b = 1 would take ~8 min). Estimated full run at that
-# speed: tube ~4.5 min, skirt ~7 min, t-shirt ~5 min, sections 3-4 ~4 min.
+# Measured 2026-12-13 on one core (s, safety 0.9, engine at 19802b6): tube b=1 7, t-shirt b=1 9.4,
+# skirt b=1 ~85 (its darts need b <= 1.5 cm); the previous full preset ran in 5.6 min. This one adds the
+# finer references (tube 0.5 cm, t-shirt 0.7 cm) and the skirt at b = 1: ~15 min.
 FULL = BenchConfig(
     name="full",
     garments=(
-        GarmentSweep("tube", cells=(3.0, 2.0, 1.5, 1.0), safeties=(0.45, 0.9, 1.2), ref=(0.7, 0.45),
-                     naive_cells=(3.0, 2.0, 1.5, 1.0)),
-        GarmentSweep("skirt", cells=(1.5,), safeties=(0.9,), ref=(1.5, 0.45), run_default=False),
-        GarmentSweep("tshirt", cells=(3.0, 2.0, 1.5), safeties=(0.9, 1.2), ref=(1.0, 0.45),
-                     naive_cells=(2.0, 1.5)),
+        GarmentSweep("tube", cells=(3.0, 2.0, 1.5, 1.0, 0.7), safeties=(0.45, 0.9, 1.2), ref=(0.5, 0.45),
+                     naive_cells=(3.0, 2.0, 1.5, 1.0, 0.7)),
+        GarmentSweep("skirt", cells=(1.5, 1.0), safeties=(0.9,), ref=(1.0, 0.45), naive_cells=(1.5,)),
+        GarmentSweep("tshirt", cells=(3.0, 2.0, 1.5, 1.0), safeties=(0.9, 1.2), ref=(0.7, 0.45),
+                     naive_cells=(2.0, 1.5, 1.0)),
     ),
     case_wall_cap_s=600.0,
 )
