@@ -210,10 +210,27 @@ def _scatter(f, idx, w, e, fx, fy, fz):
         f[q, 2] += w[e, t] * fz
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _learn_pair(lam_pair, p, dx, dy, dz, d, k, linear, lam_cap, beta, deadband):
+    """lam += beta * k * (separation) for pair p, capped at |lam| <= lam_cap (see seam_forces)."""
+    if d < deadband or not linear:
+        return
+    gx = lam_pair[p, 0] + beta * k * dx
+    gy = lam_pair[p, 1] + beta * k * dy
+    gz = lam_pair[p, 2] + beta * k * dz
+    n = math.sqrt(gx * gx + gy * gy + gz * gz)
+    sc = lam_cap / n if n > lam_cap else 1.0
+    lam_pair[p, 0] = gx * sc
+    lam_pair[p, 1] = gy * sc
+    lam_pair[p, 2] = gz * sc
+
+
 @njit(cache=True, nogil=True)
 def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
-                chain_a, chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor):
-    """Seam forces on embedded bonding particles, passed to their ties by the embedding weights.
+                chain_a, chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor,
+                lam_cap, chain_cap, beta, chains_on, deadband):
+    """Seam forces on embedded bonding particles, passed to their ties by the embedding weights,
+    and the augmented-Lagrangian update of the seam multipliers (lam += beta * k * violation).
 
     Pairs: zero rest length, force k |d| capped at `cap` (ramped by the caller); a pair that has
     closed into the linear range within weld_tol is welded: uncapped from then on (and, with
@@ -222,8 +239,24 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
     gathers the long side of an eased seam and keeps a sewn seam from stretching. chain_floor[c]
     > 0: tension only (a thread); <= 0: the spring resists compression too, and the multiplier
     may push with at most -chain_floor[c].
-    Welded pairs and chains also carry their multiplier force (lam_pair (P, 3), lam_chain (C,),
-    see update_multipliers): the spring only takes what the multiplier has not yet learnt.
+    Pairs and chains also carry their multiplier force (lam_pair (P, 3), lam_chain (C,)): the
+    spring only takes what the multiplier has not yet learnt.
+
+    Multipliers, why: a welded pair held by a spring alone opens by load / k (a knit T-shirt
+    hanging from its shoulders: ~2 mm), and k cannot grow without shrinking the step. The
+    multiplier learns the load a little at a time (beta = rate * h << 1, so the spring's own
+    response stays explicit and stable; beta = 0: no learning), and the gap and the eased seams'
+    length error go to 0 as the run settles. It learns every step, from the separation just used
+    for the force: the force then changes smoothly (updated once per chunk of steps, each jump of
+    lam kicked the ties' stiff, nearly undamped modes, which rang at up to tens of m/s). |lam| is
+    capped (lam_cap, chain_cap: the force that would strain the fabric by
+    SimOptions.seam_strain_cap, times weld_load_factor) so a seam that cannot close never pulls
+    harder than that; a chain's lam stays >= min(0, chain_floor). Pairs learn once their pull is
+    in the linear range (welded, or k d below the cap: a pair near a dart tip, whose two sides are
+    tied to overlapping fabric, closes only so); chains learn only once their rest is final
+    (chains_on). Violations below `deadband` (m) are left alone: a multiplier that kept learning a
+    0.01 mm gap held by friction wound up until the seam slipped, and the garment never settled
+    (stick-slip).
     Returns (max gap, mean gap, seam energy).
     """
     embedded_positions(x, idx, w, xe)
@@ -254,6 +287,9 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
         fz = s * dz + lam_pair[p, 2]
         _scatter(f, idx, w, a, fx, fy, fz)
         _scatter(f, idx, w, b, -fx, -fy, -fz)
+        if beta > 0.0:
+            _learn_pair(lam_pair, p, dx, dy, dz, d, k, welded[p] != 0 or k * d <= cap[p], lam_cap[p], beta,
+                        deadband)
     for c in range(chain_a.shape[0]):
         a = chain_a[c]
         b = chain_b[c]
@@ -261,75 +297,22 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
         dy = xe[b, 1] - xe[a, 1]
         dz = xe[b, 2] - xe[a, 2]
         d = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if d < 1e-12:
-            continue
-        fc = k_chain[c] * (d - chain_rest[c]) + lam_chain[c]
-        if chain_floor[c] > 0.0:  # a thread: tension only
-            fc = max(0.0, fc)
-            energy += 0.5 * k_chain[c] * max(0.0, d - chain_rest[c]) ** 2
-        else:  # a seam line: its spring resists compression too (its multiplier never pushes
-            # harder than -chain_floor)
-            energy += 0.5 * k_chain[c] * (d - chain_rest[c]) ** 2
-        s = fc / d
-        _scatter(f, idx, w, a, s * dx, s * dy, s * dz)
-        _scatter(f, idx, w, b, -s * dx, -s * dy, -s * dz)
+        if d >= 1e-12:
+            fc = k_chain[c] * (d - chain_rest[c]) + lam_chain[c]
+            if chain_floor[c] > 0.0:  # a thread: tension only
+                fc = max(0.0, fc)
+                energy += 0.5 * k_chain[c] * max(0.0, d - chain_rest[c]) ** 2
+            else:  # a seam line: its spring resists compression too (its multiplier never pushes
+                # harder than -chain_floor)
+                energy += 0.5 * k_chain[c] * (d - chain_rest[c]) ** 2
+            s = fc / d
+            _scatter(f, idx, w, a, s * dx, s * dy, s * dz)
+            _scatter(f, idx, w, b, -s * dx, -s * dy, -s * dz)
+        if beta > 0.0 and chains_on and abs(d - chain_rest[c]) >= deadband:
+            lc = lam_chain[c] + beta * k_chain[c] * (d - chain_rest[c])
+            lam_chain[c] = max(min(0.0, chain_floor[c]), min(chain_cap[c], lc))
     n = pair_a.shape[0]
     return gmax, (gsum / n if n > 0 else 0.0), energy
-
-
-@njit(cache=True, nogil=True)
-def update_multipliers(xe, pair_a, pair_b, k_pair, welded, cap, lam_pair, lam_cap,
-                       chain_a, chain_b, chain_rest, k_chain, lam_chain, chain_cap, chain_floor, beta, chains_on,
-                       deadband):
-    """Augmented-Lagrangian update of the seam multipliers: lam += beta * k * violation.
-
-    Why: a welded pair held by a spring alone opens by load / k (a knit T-shirt hanging from its
-    shoulders: ~2 mm), and k cannot grow without shrinking the step. The multiplier learns the
-    load a little at a time (beta = rate * h << 1, so the spring's own response stays explicit
-    and stable), and the gap and the eased seams' length error go to 0 as the run settles.
-    Called every step right after seam_forces, whose embedded positions xe it reuses: the force
-    then changes smoothly (updated once per chunk of steps, each jump of lam kicked the ties'
-    stiff, nearly undamped modes, which rang at up to tens of m/s). |lam| is capped (lam_cap,
-    chain_cap: the force that would strain the fabric by SimOptions.seam_strain_cap, times
-    weld_load_factor) so a seam that cannot close never pulls harder than that; a chain's lam is
-    >= 0 (tension). Pairs learn once their pull is in the linear range (welded, or k d below the
-    cap: a pair near a dart tip, whose two sides are tied to overlapping fabric, closes only so);
-    chains learn only once their rest is final. Violations below `deadband` (m) are left alone: a
-    multiplier that kept learning a 0.01 mm gap held by friction wound up until the seam slipped,
-    and the garment never settled (stick-slip).
-    """
-    for p in range(pair_a.shape[0]):
-        a = pair_a[p]
-        b = pair_b[p]
-        dx = xe[b, 0] - xe[a, 0]
-        dy = xe[b, 1] - xe[a, 1]
-        dz = xe[b, 2] - xe[a, 2]
-        d = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if d < deadband:
-            continue  # closed: learning on would only wind up against friction (stick-slip)
-        if welded[p] == 0 and k_pair[p] * d > cap[p]:
-            continue  # still pulled at its cap: not yet in the linear range
-        gx = lam_pair[p, 0] + beta * k_pair[p] * (xe[b, 0] - xe[a, 0])
-        gy = lam_pair[p, 1] + beta * k_pair[p] * (xe[b, 1] - xe[a, 1])
-        gz = lam_pair[p, 2] + beta * k_pair[p] * (xe[b, 2] - xe[a, 2])
-        n = math.sqrt(gx * gx + gy * gy + gz * gz)
-        sc = lam_cap[p] / n if n > lam_cap[p] else 1.0
-        lam_pair[p, 0] = gx * sc
-        lam_pair[p, 1] = gy * sc
-        lam_pair[p, 2] = gz * sc
-    if not chains_on:
-        return
-    for c in range(chain_a.shape[0]):
-        a = chain_a[c]
-        b = chain_b[c]
-        dx = xe[b, 0] - xe[a, 0]
-        dy = xe[b, 1] - xe[a, 1]
-        dz = xe[b, 2] - xe[a, 2]
-        d = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if abs(d - chain_rest[c]) < deadband:
-            continue
-        lc = lam_chain[c] + beta * k_chain[c] * (d - chain_rest[c])
-        lam_chain[c] = max(min(0.0, chain_floor[c]), min(chain_cap[c], lc))
 
 
 @njit(parallel=True, cache=True, nogil=True)

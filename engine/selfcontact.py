@@ -268,7 +268,9 @@ def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, s_in
                     pairs[count, 0] = s_id[u]
                     pairs[count, 1] = s_id[t]
                     count += 1
-                else:  # (the same code as the list loop in self_contact)
+                else:  # (the same code as the list loop in self_contact; kept as two copies on
+                    # purpose: one shared helper taking x, v, inv_mass, inlined or not, made the
+                    # list walk 4-5x slower, 50-60 -> 270-290 us per call on two touching 60 cm sheets)
                     p = s_id[u]
                     q = s_id[t]
                     dx = x[p, 0] - x[q, 0]
@@ -410,7 +412,7 @@ def self_contact(x, v, h, inv_mass, info, smask, r, margin, skin, skin2, live, s
     r2 = r * r
     reach2 = reach * reach
     hits = 0
-    for k in range(state[4]):
+    for k in range(state[4]):  # (the same code as in _scan: see the note there)
         p = ipairs[k, 0]
         q = ipairs[k, 1]
         dx = x[p, 0] - x[q, 0]

@@ -38,7 +38,7 @@ G = 9.81
 PARALLEL_MIN_PARTICLES = 30_000
 PROJECTION_RELAX = 1.0  # fraction of a seam constraint's violation removed per sweep
 WELD_CLOSE_SPEED = 5.0  # m/s: a seam constraint never closes faster (guards against a kick)
-SEAM_DEADBAND = 5e-5  # m: seam multipliers stop learning below this violation (kernels.update_multipliers)
+SEAM_DEADBAND = 5e-5  # m: seam multipliers stop learning below this violation (kernels.seam_forces)
 NORMAL_EVERY = 8  # steps between updates of the node normals used by air drag (they turn slowly)
 
 
@@ -340,11 +340,8 @@ def run_chunk(n, x, v, f, x3, f3, inv_mass, gscale, rest, kx, ky, kd1, kd2, kbx,
         if pair_a.shape[0] > 0:
             gmax, gmean, es = kernels.seam_forces(x, emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol,
                                                   welded, chain_a, chain_b, chain_rest, k_chain, f,
-                                                  lam_pair, lam_chain, chain_floor)
-            if beta > 0.0:
-                kernels.update_multipliers(xe, pair_a, pair_b, k_pair, welded, cap, lam_pair, lam_cap, chain_a, chain_b,
-                                           chain_rest, k_chain, lam_chain, chain_cap, chain_floor, beta, chains_on,
-                                           SEAM_DEADBAND)
+                                                  lam_pair, lam_chain, chain_floor, lam_cap, chain_cap, beta,
+                                                  chains_on, SEAM_DEADBAND)
         vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area, gscale)
         if proj_iters > 0 and pair_a.shape[0] > 0:
             kernels.project_seams(x, v, inv_mass, emb_idx, emb_w, pair_a, pair_b, welded, chain_a, chain_b,
@@ -390,7 +387,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     xe = np.zeros((len(model.pts.uv), 3))
     welded = np.zeros(len(sa.pair_a), np.uint8)
     chain_rest = sa.chain_r0.copy()
-    lam_pair = np.zeros((len(sa.pair_a), 3))  # seam multipliers (kernels.update_multipliers)
+    lam_pair = np.zeros((len(sa.pair_a), 3))  # seam multipliers (kernels.seam_forces)
     lam_chain = np.zeros(len(sa.chain_a))
     lam_cap = opt.weld_load_factor * sa.cap_max
     chain_cap = opt.weld_load_factor * sa.chain_cap

@@ -165,6 +165,8 @@ def _pass_case(tc: ThroughputConfig, which: str, base: Optional[tuple]) -> tuple
         kw = {"air_drag": False}
     elif which == "sleeping":
         if "sleep" not in SimOptions.__dataclass_fields__:
+            # sleeping of settled regions is not built yet (issue "Sew and drape"): the row says so
+            # instead of timing a pass that does not exist; it fills in once SimOptions grows `sleep`
             raise NotImplementedError("not available: SimOptions has no `sleep` option")
         kw = {"sleep": True}
     run = simulate_model(model, body, sim_options(**kw, **time_caps(tc.pass_time_caps)))
