@@ -26,6 +26,10 @@ MAX_PIECE_SIZE_M = 5.0
 DEFAULT_CELL_M = 0.01
 MIN_CELL_M, MAX_CELL_M = 1e-3, 0.2
 SEAM_RATIO_WARN, SEAM_RATIO_ERROR = 1.5, 3.0
+# where a seam ends on a free edge, the two corners there should add up to ~180 deg so the edge runs on
+# across the seam; this far off, the sewn corners must fold into a cone (too much) or tear a notch
+SEAM_END_ANGLE_WARN_DEG = 60.0
+SEAM_END_PROBE_M = 3e-3  # arc length over which a corner's tangents are taken
 DEFAULT_MAX_PARTICLES = 200_000
 DUP_VERTEX_TOL_M = 1e-6
 OVERLAP_TOL_M = 1e-4
@@ -449,6 +453,42 @@ def _overlap(a: tuple[float, float], b: tuple[float, float], L: float) -> float:
     return best
 
 
+def interior_angle_at(pg: PieceGeom, s: float, eps: float = SEAM_END_PROBE_M) -> float:
+    """Interior angle (degrees) of the piece's outline at arc length s (180 on a straight stretch)."""
+    p0, p1, p2 = pg.outline.point_at(np.array([s - eps, s, s + eps]))
+    t_in, t_out = p1 - p0, p2 - p1
+    turn = math.atan2(t_in[0] * t_out[1] - t_in[1] * t_out[0], float(t_in @ t_out))
+    return math.degrees(math.pi - turn if pg.ccw else math.pi + turn)
+
+
+def _covered(s: float, intervals: list[tuple[float, float]], L: float) -> bool:
+    return any(lo - 1e-9 <= s + k * L <= hi + 1e-9 for lo, hi in intervals for k in (-1, 0, 1))
+
+
+def seam_end_corners(pieces: list[PieceGeom], seams: list[SeamGeom]) -> list[tuple[SeamGeom, str, float, float]]:
+    """(seam, "start"|"end", angle on side a, angle on side b) for every seam end where both sides
+    continue into a free (unsewn) edge: the corners that must meet on one smooth edge."""
+    by_piece: dict[int, list[tuple[float, float]]] = {}
+    for sm in seams:
+        for side in (sm.a, sm.b):
+            by_piece.setdefault(side.piece, []).append(_interval(side))
+    out = []
+    for sm in seams:
+        for which in ("start", "end"):
+            angles = []
+            for side in (sm.a, sm.b):
+                pg = pieces[side.piece]
+                s = side.s0 if which == "start" else side.s0 + side.direction * side.length
+                beyond = s - side.direction * 2 * SEAM_END_PROBE_M if which == "start" else \
+                    s + side.direction * 2 * SEAM_END_PROBE_M
+                if _covered(beyond, by_piece[side.piece], pg.outline.length):
+                    break
+                angles.append(interior_angle_at(pg, s))
+            else:
+                out.append((sm, which, angles[0], angles[1]))
+    return out
+
+
 def estimate_particles(pieces: list[PieceGeom]) -> int:
     """Grid particles the pieces will have (area / b^2 plus a boundary row)."""
     return int(sum(p.polygon.area / p.cell ** 2 + p.outline.length / p.cell for p in pieces))
@@ -507,6 +547,13 @@ def check_pattern(source: Union[str, bytes, Path, dict], *, max_particles: int =
             probs.append(Problem("warning", f"seam {label!r}", f"side lengths differ by {ratio:.2f}x (over "
                                  f"{SEAM_RATIO_WARN}x): heavy easing/gathering"))
         seams.append(SeamGeom(index=len(seams), name=sm.name or f"seam{k}", a=a, b=b))
+    for sm, which, ang_a, ang_b in seam_end_corners(pieces, seams):
+        if abs(ang_a + ang_b - 180.0) > SEAM_END_ANGLE_WARN_DEG:
+            probs.append(Problem("warning", f"seam {sm.name!r} {which}", (
+                f"the corners of {pieces[sm.a.piece].name!r} ({ang_a:.0f} deg) and {pieces[sm.b.piece].name!r} "
+                f"({ang_b:.0f} deg) add up to {ang_a + ang_b:.0f} deg; the free edge across the seam needs "
+                f"about 180, so the sewn corners must {'fold into a cone' if ang_a + ang_b > 180 else 'open a notch'} "
+                f"and may not close")))
     if pieces:
         est = estimate_particles(pieces)
         if est > max_particles:

@@ -1,44 +1,59 @@
 """Every bundled garment assembles on the default mannequin: converged, seams closed to length,
 nothing inside the body.
 
-Tube, T-shirt, dress and skirt run in `make test` (~6, ~7, ~45 and ~85 s of simulation on one core;
-cotton needs a step of ~39 us, the T-shirt's interlock 290 us). The trousers are marked `slow` and run
-with `make test-all`, so their numbers are checked, not hidden: the top (waist) pair of each outseam
-stays 5-10 mm open (issue "Sew and drape" stays open).
+All five run in `make test`. One assembly runs on one core (the engine uses one thread below
+30k particles), so the module assembles the garments in a pool of worker processes, one per core,
+longest first: on 2 cores the five take about 2 minutes (trousers ~80 s, skirt
+~85 s, dress ~45 s, T-shirt ~7 s, tube ~6 s on one core, numba cache warm). Processes, not threads:
+numba's default (workqueue) threading layer must not be entered from two threads at once. Each
+assembly is deterministic, so where it runs does not change what it returns.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+import tempfile
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from engine.assemble import AssembleOptions, assemble
-
 PATTERNS = {p.stem: p for p in sorted((Path(__file__).resolve().parent.parent / "patterns").glob("*.json"))}
-FAST = {"tube", "tshirt", "dress", "skirt"}
+# one-core seconds, measured; only used to start the longest first
+COST = {"trousers": 80, "skirt": 85, "dress": 45, "tshirt": 7, "tube": 6}
 
 
-def _check(name: str, tmp_path: Path) -> None:
-    res = assemble(PATTERNS[name], AssembleOptions(body="default"))
-    m = res.metrics
+def assemble_and_measure(path: str) -> dict:
+    """Worker: assemble one pattern on the default body; what the checks need, as plain data."""
+    import numpy as np
+
+    from engine.assemble import AssembleOptions, assemble
+
+    res = assemble(Path(path), AssembleOptions(body="default"))
+    with tempfile.TemporaryDirectory() as d:
+        glb = res.export(Path(d) / "garment.glb").stat().st_size
+    return {"metrics": res.metrics, "finite": bool(np.isfinite(res.result.x).all()), "glb_bytes": glb}
+
+
+@pytest.fixture(scope="module")
+def assembled() -> dict[str, Future]:
+    workers = max(1, min(len(PATTERNS), len(os.sched_getaffinity(0))))
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    order = sorted(PATTERNS, key=lambda n: -COST.get(n, 1000))
+    futures = {n: pool.submit(assemble_and_measure, str(PATTERNS[n])) for n in order}
+    yield futures
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+@pytest.mark.parametrize("name", sorted(PATTERNS))
+def test_bundled_garment_assembles(name, assembled):
+    out = assembled[name].result()
+    m = out["metrics"]
     assert m["converged"], m["stop_reason"]
     assert m["seam_gap_max_mm"] <= 1.0
     assert m["seam_length_error_max"] <= 0.01
     assert m["penetrating_particles"] == 0
     assert m["backoffs"] == 0
-    assert np.isfinite(res.result.x).all()
-    out = res.export(tmp_path / f"{name}.glb")
-    assert out.stat().st_size > 1000
-
-
-@pytest.mark.parametrize("name", sorted(FAST))
-def test_bundled_garment_assembles(name, tmp_path):
-    _check(name, tmp_path)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(set(PATTERNS) - FAST))
-def test_bundled_garment_assembles_slow(name, tmp_path):
-    _check(name, tmp_path)
+    assert out["finite"]
+    assert out["glb_bytes"] > 1000

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from conftest import PATTERNS_DIR, errors_of, geom_of, pattern, rect, seam, side, two_rects
-from engine.pattern import (DEFAULT_MAX_PARTICLES, Pattern, PatternError, check_pattern, load_pattern,
-                            read_pattern_json)
+from engine.pattern import (DEFAULT_MAX_PARTICLES, Pattern, PatternError, check_pattern, interior_angle_at,
+                            load_pattern, read_pattern_json, seam_end_corners)
 
 BUNDLED = sorted(PATTERNS_DIR.glob("*.json"))
 EXPECTED_PATTERNS = ["tube", "skirt", "dress", "tshirt", "trousers"]
@@ -29,6 +29,7 @@ def test_bundled_pattern_validates(path):
     errors = [str(p) for p in probs if p.level == "error"]
     assert g is not None and not errors, errors
     assert g.pieces
+    assert not g.warnings, [str(p) for p in g.warnings]  # the bundled patterns are drafted cleanly
     # the file is also plain schema-valid JSON
     Pattern.model_validate(json.loads(path.read_text()))
 
@@ -124,6 +125,44 @@ def test_ratio_over_1_5_warns_but_validates():
     warn = [p for p in probs if p.level == "warning"]
     assert len(warn) == 1 and "gather" in warn[0].where and "1.52" in warn[0].message
     assert g.warnings == warn
+
+
+@pytest.mark.parametrize("ccw", [True, False])
+def test_interior_angle_of_the_outline(ccw):
+    ol = [[0, 0], [40, 0], [40, 60], [0, 60]]
+    g = geom_of(pattern([rect("a") | {"outline": ol if ccw else ol[::-1]}]))
+    pg = g.pieces[0]
+    for k in range(4):
+        assert interior_angle_at(pg, pg.outline.vertex_s[k]) == pytest.approx(90.0, abs=1e-6)
+    assert interior_angle_at(pg, 0.2) == pytest.approx(180.0, abs=1e-6)  # mid-edge
+
+
+def test_blunt_corners_at_a_seam_end_warn():
+    """A seam that ends where both pieces' free edges run on almost in line with it (169 + 169 deg)
+    leaves the edge across the seam 158 deg too long: the corners can only meet as a cone."""
+    a = {"name": "a", "outline": [[0, 0], [20, 0], [20, 20], [16, 40], [0, 40]]}
+    b = {"name": "b", "outline": [[0, 0], [20, 0], [20, 40], [4, 40], [0, 20]]}
+    g, probs = check_pattern(pattern([a, b], [seam("side", side("a", 1, 2, "+"), side("b", 0, 4, "-"))]))
+    assert g is not None
+    ends = {w: (x, y) for _, w, x, y in seam_end_corners(g.pieces, g.seams)}
+    assert ends["start"] == (pytest.approx(90.0), pytest.approx(90.0))
+    assert ends["end"][0] == pytest.approx(180 - math.degrees(math.atan2(4, 20)))
+    assert ends["end"][1] == pytest.approx(ends["end"][0])
+    warn = [p for p in probs if p.level == "warning"]
+    assert len(warn) == 1 and warn[0].where == "seam 'side' end" and "337 deg" in warn[0].message
+    assert "cone" in warn[0].message
+
+
+def test_seam_end_inside_another_seam_is_not_a_corner():
+    """Where the outline goes on into another seam (a dart tip, a side seam meeting a sleeve) there is
+    no free edge to keep smooth, so no corner is reported."""
+    g = geom_of(two_rects())
+    assert len(seam_end_corners(g.pieces, g.seams)) == 2  # both ends free
+    d = pattern([rect("front"), rect("back")],
+                [seam("side", side("front", 1, 2, "+"), side("back", 0, 3, "-")),
+                 seam("top", side("front", 2, 3, "+"), side("back", 3, 2, "-"))])
+    g = geom_of(d)
+    assert [(sm.name, w) for sm, w, _, _ in seam_end_corners(g.pieces, g.seams)] == [("side", "start"), ("top", "end")]
 
 
 def test_overrides_cell_and_fabric():
