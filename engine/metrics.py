@@ -227,6 +227,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "passes": list(getattr(result, "passes", []) or []),
         "backoffs": int(getattr(result, "backoffs", 0) or 0),
         "mass_scaled": int(getattr(result, "mass_scaled", 0) or 0),
+        "sleep_potential": float(getattr(result, "sleep_potential", 0.0) or 0.0),
     }
     return _clean(m)
 

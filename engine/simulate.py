@@ -11,6 +11,13 @@ stiff, nearly undamped mode keeps its instantaneous speed at cm/s to dm/s long a
 has stopped moving, while its position stays put; the bound on the max still rules out any real
 sliding or swinging.
 
+Sleeping (freezing settled regions) is measured, not built: every drape window the run counts the
+8 x 8 grid tiles whose particles all drifted below SLEEP_SPEED over this window and the one before,
+and reports the share of particle-steps spent in such tiles (`sleep_potential`): an upper bound on
+the work sleeping could save. On the bundled garments it is a few percent (the whole garment settles
+together, only the last tenths of a second have still tiles), too little for the error a frozen
+region brings (it stops creeping, so the result depends on when it fell asleep).
+
 Step size: Gershgorin bound on the stiffness of every particle (grid links, bending stencil,
 seam springs through the embedding weights), h = safety * 2 / sqrt(max_i lambda_i / m_i);
 Gershgorin over-estimates the largest eigenvalue, so safety = 0.9 keeps a real margin.
@@ -40,6 +47,8 @@ PROJECTION_RELAX = 1.0  # fraction of a seam constraint's violation removed per 
 WELD_CLOSE_SPEED = 5.0  # m/s: a seam constraint never closes faster (guards against a kick)
 SEAM_DEADBAND = 5e-5  # m: seam multipliers stop learning below this violation (kernels.seam_forces)
 NORMAL_EVERY = 8  # steps between updates of the node normals used by air drag (they turn slowly)
+SLEEP_TILE = 8  # grid nodes per side of a tile that could sleep (sleep_potential)
+SLEEP_SPEED = 2e-3  # m/s: drift below which a tile counts as settled
 
 
 class SimulationError(RuntimeError):
@@ -133,6 +142,7 @@ class SimResult:
     passes: list[str]
     lam_pair: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # welded pairs' learnt load, N
     mass_scaled: int = 0  # particles whose inertial mass was raised (see inertia)
+    sleep_potential: float = 0.0  # share of particle-steps in settled tiles (see SleepMeter)
     history: dict[str, list[float]] = field(default_factory=dict)
 
 
@@ -257,6 +267,36 @@ def _drift_speeds(x: np.ndarray, x_prev: np.ndarray, free: np.ndarray, dt: float
         return 0.0, 0.0
     k = min(len(sp) - 1, int(q * len(sp)))
     return float(np.partition(sp, k)[k]), float(sp.max())
+
+
+class SleepMeter:
+    """Measures what sleeping could save: the share of particle-steps spent in SLEEP_TILE-square
+    tiles of the grid whose live particles all drifted below SLEEP_SPEED over two windows in a row."""
+
+    def __init__(self, H: int, W: int, live: np.ndarray, tile: int = SLEEP_TILE):
+        self.H, self.W, self.tile = H, W, tile
+        self.ph, self.pw = (-H) % tile, (-W) % tile
+        self.live = live.reshape(H, W)
+        self.count = self._tiles(self.live.astype(np.float64), np.sum)  # live particles per tile
+        self.total = float(self.count.sum())
+        self.prev = np.zeros_like(self.count, dtype=bool)
+        self.sleepy = 0.0  # particle-steps in settled tiles
+
+    def _tiles(self, a: np.ndarray, reduce) -> np.ndarray:
+        a = np.pad(a, ((0, self.ph), (0, self.pw)))
+        t = self.tile
+        return reduce(a.reshape(a.shape[0] // t, t, a.shape[1] // t, t), axis=(1, 3))
+
+    def window(self, x: np.ndarray, x_prev: np.ndarray, dt: float, steps: int) -> None:
+        d = x - x_prev
+        sp = np.sqrt(np.einsum("ij,ij->i", d, d)).reshape(self.H, self.W) / dt
+        still = (self._tiles(np.where(self.live, sp, 0.0), np.max) < SLEEP_SPEED) & (self.count > 0)
+        if self.total > 0:
+            self.sleepy += steps * self.count[still & self.prev].sum() / self.total
+        self.prev = still
+
+    def potential(self, steps: int) -> float:
+        return self.sleepy / steps if steps > 0 else 0.0
 
 
 def stiffness_bound(model: Model, sa: SeamArrays) -> np.ndarray:
@@ -443,6 +483,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     calm = 0.0
     win_x: Optional[np.ndarray] = None  # positions at the start of the current equilibrium window
     win_t = 0.0
+    win_steps = 0
+    sleep = SleepMeter(model.H, model.W, free)
     converged = False
     stop_reason = ""
     t_wall0 = time.perf_counter()
@@ -485,6 +527,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             t, t_stage, stage, steps = good[3], good[4], good[5], good[6]
             lam_pair[:], lam_chain[:] = good[7], good[8]
             win_x, calm = None, 0.0
+            sleep.prev[:] = False
             h *= 0.5
             continue
         steps += n
@@ -494,15 +537,16 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         if sewing:
             if (welded.all() and t_stage >= opt.ramp_time) or t_stage >= opt.sew_time_max:
                 stage, t_sew, t_stage, calm = "drape", t_stage, 0.0, 0.0
-                win_x, win_t = x.copy(), t
+                win_x, win_t, win_steps = x.copy(), t, steps
         else:
             if win_x is None:
-                win_x, win_t = x.copy(), t
+                win_x, win_t, win_steps = x.copy(), t, steps
             if t - win_t >= opt.eq_window * (1 - 1e-9):
                 sq, smax = _drift_speeds(x, win_x, free, t - win_t, opt.eq_quantile)
                 still = sq < opt.eq_speed and smax < opt.eq_speed_max
                 calm = calm + (t - win_t) if still else 0.0
-                win_x, win_t = x.copy(), t
+                sleep.window(x, win_x, t - win_t, steps - win_steps)
+                win_x, win_t, win_steps = x.copy(), t, steps
             if calm >= opt.eq_time and t_stage >= opt.drape_time_min:
                 converged = bool(welded.all()) or not has_seams
                 stop_reason = "equilibrium" if converged else "equilibrium with open seams"
@@ -530,7 +574,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      backoffs=backoffs, seam_gap_max=gmax, seam_gap_mean=gmean,
                      energy_elastic=grid_energy_of(model, x),
                      energy_kinetic=ke, passes=passes, lam_pair=lam_pair,
-                     mass_scaled=int((gscale < 1.0).sum()), history=hist)
+                     mass_scaled=int((gscale < 1.0).sum()), sleep_potential=sleep.potential(steps),
+                     history=hist)
 
 
 _WARM = {"done": False}

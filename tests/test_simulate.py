@@ -8,7 +8,7 @@ import pytest
 from engine.body import body_from_arrays, penetration
 from engine.model import build_model
 from engine.pattern import load_pattern
-from engine.simulate import SimulationError, SimOptions, simulate
+from engine.simulate import SLEEP_SPEED, SLEEP_TILE, SimulationError, SimOptions, SleepMeter, simulate
 
 SOFT = {"name": "soft", "areal_density": 0.2, "stretch_warp": 20.0, "stretch_weft": 20.0, "shear": 5.0,
         "bending_warp": 1e-6, "bending_weft": 1e-6, "friction": 0.5}
@@ -158,3 +158,29 @@ def test_same_inputs_same_result_bit_for_bit():
     r2 = simulate(build_model(load_pattern(pat)), None, SimOptions(drape_time_max=0.3))
     assert r1.steps == r2.steps
     assert np.array_equal(r1.x, r2.x) and np.array_equal(r1.v, r2.v)
+
+
+def test_sleep_meter_counts_tiles_settled_two_windows_in_a_row():
+    """sleep_potential: particle-steps in SLEEP_TILE-square tiles whose live particles all drifted
+    below SLEEP_SPEED over this window and the one before, over all steps."""
+    T = SLEEP_TILE
+    H, W = 2 * T, T + 3  # the right column of tiles is partial (3 nodes wide)
+    live = np.ones((H, W), bool)
+    live[T:, :T] = False  # the lower-left tile has no live particle: never counted
+    meter = SleepMeter(H, W, live.reshape(-1))
+    x0 = np.zeros((H * W, 3))
+    dt = 0.02
+    moving = np.zeros((H, W, 3))
+    moving[1, 1, 0] = 1.5 * SLEEP_SPEED * dt  # one particle of the upper-left tile drifts too fast
+    moving[T + 1, T + 1, 1] = 0.5 * SLEEP_SPEED * dt  # slow drift: still settled
+    moving[T + 2, 2, 2] = 10.0  # a pinned (dead) particle may move: ignored
+    x1 = x0 + moving.reshape(-1, 3)
+    meter.window(x1, x0, dt, steps=100)  # first window: nothing had settled before
+    assert meter.sleepy == 0.0
+    meter.window(x1 + moving.reshape(-1, 3), x1, dt, steps=50)
+    n_live = live.sum()
+    settled = n_live - T * T  # all but the upper-left tile (64 live particles)
+    assert meter.sleepy == pytest.approx(50 * settled / n_live)
+    assert meter.potential(150) == pytest.approx(50 * settled / n_live / 150)
+    meter.window(x1 + 50 * moving.reshape(-1, 3), x1, dt, steps=10)  # now the slow one is fast too
+    assert meter.sleepy == pytest.approx(50 * settled / n_live + 10 * (settled - 3 * T) / n_live)

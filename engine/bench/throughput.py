@@ -150,7 +150,6 @@ def body_rows(tc: ThroughputConfig, log=print) -> list[dict]:
 
 
 def _pass_case(tc: ThroughputConfig, which: str, base: Optional[tuple]) -> tuple[dict, tuple]:
-    from ..simulate import SimOptions
     model = build(tc.pass_pattern, tc.pass_cell_cm)
     body = get_body("default")
     kw: dict = {}
@@ -164,16 +163,17 @@ def _pass_case(tc: ThroughputConfig, which: str, base: Optional[tuple]) -> tuple
     elif which == "no air drag":
         kw = {"air_drag": False}
     elif which == "sleeping":
-        if "sleep" not in SimOptions.__dataclass_fields__:
-            # sleeping of settled regions is not built yet (issue "Sew and drape"): the row says so
-            # instead of timing a pass that does not exist; it fills in once SimOptions grows `sleep`
-            raise NotImplementedError("not available: SimOptions has no `sleep` option")
-        kw = {"sleep": True}
+        # sleeping is measured, not built (engine.simulate, SleepMeter): the row gives the all-on
+        # run's sleep_potential, the most it could save, instead of timing a pass that does not exist
+        pot = base[2] if base is not None else None
+        raise NotImplementedError("not built: settled tiles held " + (f"{100 * pot:.1f} %" if pot is not None else
+                                  "an unknown share (the all-on run failed)") + " of the all-on run's particle-steps "
+                                  "(sleep_potential), the most sleeping could save")
     run = simulate_model(model, body, sim_options(**kw, **time_caps(tc.pass_time_caps)))
     mesh = run.mesh()
     r = dict(run.row, passes=run.result.passes)
     if base is not None:
-        r.update(surface_distance_mm(np.asarray(mesh.vertices), *base))
+        r.update(surface_distance_mm(np.asarray(mesh.vertices), *base[:2]))
     return r, (np.asarray(mesh.vertices), np.asarray(mesh.faces))
 
 
@@ -187,7 +187,7 @@ def pass_rows(tc: ThroughputConfig, log=print) -> list[dict]:
             return r
         r = guarded(case, scene=f"{tc.pass_pattern} b={tc.pass_cell_cm:g} cm on the mannequin", variant=which)
         if which == "all on" and r["status"] == "ok":
-            base = holder["mesh"]
+            base = (*holder["mesh"], r["sleep_potential"])
             r.update(dist_mean_mm=0.0, dist_p95_mm=0.0, dist_max_mm=0.0)
         rows.append(r)
     ref = rows[0] if rows and rows[0]["status"] == "ok" and rows[0]["variant"] == "all on" else None
