@@ -362,18 +362,43 @@ def all_finite(x, v):
     return True
 
 
+def row_spans(live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The runs of live nodes in each row of an (H, W) mask, CSR style: row i's runs are
+    runs[ptr[i]:ptr[i + 1]], each (j0, j1) with j0 <= j < j1. ptr (H + 1,) int64, runs (K, 2) uint64.
+
+    The atlas lays pieces side by side, so 25-45 % of its nodes are dead (outside every piece);
+    grid_forces_soa walks only these runs. Unsigned on purpose: numba wraps negative indices, and
+    for a loop that starts at a loaded (signed) value it cannot rule that out, so the per-element
+    check keeps LLVM from vectorising the loop (measured: 3x slower per link family)."""
+    live = np.asarray(live, dtype=bool)
+    d = np.diff(np.pad(live.astype(np.int8), ((0, 0), (1, 1))), axis=1)
+    i0, j0 = np.nonzero(d == 1)
+    _, j1 = np.nonzero(d == -1)  # row-major order: the k-th end belongs to the k-th start
+    ptr = np.searchsorted(i0, np.arange(live.shape[0] + 1)).astype(np.int64)
+    return ptr, np.ascontiguousarray(np.stack([j0, j1], axis=1).astype(np.uint64)).reshape(-1, 2)
+
+
+def full_spans(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
+    """One run per row covering every node: grid_forces_soa over the whole (H, W) grid."""
+    return np.arange(H + 1, dtype=np.int64), np.tile(np.array([[0, W]], np.uint64), (H, 1))
+
+
 @njit(cache=True, nogil=True, inline="always")
-def _soa_link(XS, FB, o, I, i, W, di, dj, k, rest, l0f):
-    """One link family (node (i, j) -> (i + di, j + dj)) over a row, structure-of-arrays.
+def _soa_link(XS, FB, o, I, i, j0, j1, di, dj1, k, rest, l0f):
+    """One link family (node (i, j) -> (i + di, j + dj)) over a run of a row, structure-of-arrays.
 
     Every node gets the same arithmetic (absent links have k = 0 and give exactly 0) so the loop
-    over j has no branches and vectorises. Writes the force on the lower/left end into FB[o:o+3].
+    over j has no branches and vectorises. j is unsigned (see row_spans); dj1 = dj + 1 >= 0 is
+    the neighbour's column offset in the bordered arrays. Writes the force on the lower/left end
+    into FB[o:o+3].
     """
-    for j in range(W):
-        J = j + 1
-        dx = XS[0, I + di, J + dj] - XS[0, I, J]
-        dy = XS[1, I + di, J + dj] - XS[1, I, J]
-        dz = XS[2, I + di, J + dj] - XS[2, I, J]
+    one = np.uint64(1)
+    for j in range(j0, j1):
+        J = j + one
+        Jn = j + dj1
+        dx = XS[0, I + di, Jn] - XS[0, I, J]
+        dy = XS[1, I + di, Jn] - XS[1, I, J]
+        dz = XS[2, I + di, Jn] - XS[2, I, J]
         l = math.sqrt(dx * dx + dy * dy + dz * dz) + 1e-30
         s = k[i, j] * (l - l0f * rest[i, j]) / l
         FB[o, I, J] = s * dx
@@ -382,7 +407,7 @@ def _soa_link(XS, FB, o, I, i, W, di, dj, k, rest, l0f):
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, bending=True):
+def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, runs, bending=True):
     """The grid's internal forces (each link evaluated once), in structure-of-arrays form.
 
     XS (4, H + 2, W + 2): positions per component and the live mask, with a zero border; FB
@@ -390,39 +415,49 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, bending=True
     or left end, then k_b * second difference along weft and warp. Pass 1 computes them with
     unit-stride branch-free loops (SIMD); pass 2 gathers f = sum of +/- neighbours' entries.
     XS also feeds grid_normals (air drag) afterwards.
-    The elastic energy is not computed here (see grid_energy), to keep the loops reduction-free.
+    Only the nodes in the runs (row_spans of the live mask, or full_spans) are visited. Every link
+    with k > 0 starts at a live node, so the entries of dead nodes are never written: XS, FB and f
+    must come zeroed (as simulate allocates them) and the result equals the full-grid walk bit for
+    bit. The elastic energy is not computed here (see grid_energy), to keep the loops reduction-free.
     """
     H, W = rest.shape
+    one = np.uint64(1)
     for i0 in prange(H):
         i = np.int64(i0)
-        for j in range(W):
+        for r in range(run_ptr[i], run_ptr[i + 1]):
+            for j in range(runs[r, 0], runs[r, 1]):
+                for c in range(3):
+                    XS[c, i + 1, j + one] = x[i, j, c]
+                XS[3, i + 1, j + one] = 1.0 if rest[i, j] > 0.0 else 0.0
+    for i0 in prange(H):
+        i = np.int64(i0)
+        I = i + 1
+        for r in range(run_ptr[i], run_ptr[i + 1]):
+            j0, j1 = runs[r, 0], runs[r, 1]
+            _soa_link(XS, FB, 0, I, i, j0, j1, 0, np.uint64(2), kx, rest, 1.0)
+            _soa_link(XS, FB, 3, I, i, j0, j1, 1, np.uint64(1), ky, rest, 1.0)
+            _soa_link(XS, FB, 6, I, i, j0, j1, 1, np.uint64(2), kd1, rest, SQRT2)
+            _soa_link(XS, FB, 9, I, i, j0, j1, 1, np.uint64(0), kd2, rest, SQRT2)
+            if not bending:  # a scene with zero bending rigidity skips the stencil (FB[12:18] stay 0)
+                continue
             for c in range(3):
-                XS[c, i + 1, j + 1] = x[i, j, c]
-            XS[3, i + 1, j + 1] = 1.0 if rest[i, j] > 0.0 else 0.0
+                for j in range(j0, j1):
+                    J = j + one
+                    FB[12 + c, I, J] = kbx[i, j] * (XS[c, I, J - one] - 2.0 * XS[c, I, J] + XS[c, I, J + one])
+                    FB[15 + c, I, J] = kby[i, j] * (XS[c, I - 1, J] - 2.0 * XS[c, I, J] + XS[c, I + 1, J])
     for i0 in prange(H):
         i = np.int64(i0)
         I = i + 1
-        _soa_link(XS, FB, 0, I, i, W, 0, 1, kx, rest, 1.0)
-        _soa_link(XS, FB, 3, I, i, W, 1, 0, ky, rest, 1.0)
-        _soa_link(XS, FB, 6, I, i, W, 1, 1, kd1, rest, SQRT2)
-        _soa_link(XS, FB, 9, I, i, W, 1, -1, kd2, rest, SQRT2)
-        if not bending:  # a scene with zero bending rigidity skips the stencil (FB[12:18] stay 0)
-            continue
-        for c in range(3):
-            for j in range(W):
-                J = j + 1
-                FB[12 + c, I, J] = kbx[i, j] * (XS[c, I, J - 1] - 2.0 * XS[c, I, J] + XS[c, I, J + 1])
-                FB[15 + c, I, J] = kby[i, j] * (XS[c, I - 1, J] - 2.0 * XS[c, I, J] + XS[c, I + 1, J])
-    for i0 in prange(H):
-        i = np.int64(i0)
-        I = i + 1
-        for c in range(3):
-            for j in range(W):
-                J = j + 1
-                f[i, j, c] = (FB[c, I, J] - FB[c, I, J - 1] + FB[3 + c, I, J] - FB[3 + c, I - 1, J]
-                              + FB[6 + c, I, J] - FB[6 + c, I - 1, J - 1] + FB[9 + c, I, J] - FB[9 + c, I - 1, J + 1]
-                              + 2.0 * FB[12 + c, I, J] - FB[12 + c, I, J - 1] - FB[12 + c, I, J + 1]
-                              + 2.0 * FB[15 + c, I, J] - FB[15 + c, I - 1, J] - FB[15 + c, I + 1, J])
+        for r in range(run_ptr[i], run_ptr[i + 1]):
+            j0, j1 = runs[r, 0], runs[r, 1]
+            for c in range(3):
+                for j in range(j0, j1):
+                    J = j + one
+                    f[i, j, c] = (FB[c, I, J] - FB[c, I, J - one] + FB[3 + c, I, J] - FB[3 + c, I - 1, J]
+                                  + FB[6 + c, I, J] - FB[6 + c, I - 1, J - one] + FB[9 + c, I, J]
+                                  - FB[9 + c, I - 1, J + one]
+                                  + 2.0 * FB[12 + c, I, J] - FB[12 + c, I, J - one] - FB[12 + c, I, J + one]
+                                  + 2.0 * FB[15 + c, I, J] - FB[15 + c, I - 1, J] - FB[15 + c, I + 1, J])
 
 
 @njit(parallel=True, cache=True, nogil=True)

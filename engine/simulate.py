@@ -365,7 +365,7 @@ def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
 @njit(cache=True, nogil=True)
 def run_chunk(n, x, v, f, x3, f3, inv_mass, gscale, rest, kx, ky, kd1, kd2, kbx, kby, drag_area, normals, normals3,
               emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
-              chain_a, chain_b, chain_rest, k_chain, lam_pair, lam_chain, lam_cap, chain_cap, chain_floor, beta, gy, damping, h, XS, FB, bending, chains_on, proj_iters,
+              chain_a, chain_b, chain_rest, k_chain, lam_pair, lam_chain, lam_cap, chain_cap, chain_floor, beta, gy, damping, h, XS, FB, spans, bending, chains_on, proj_iters,
               self_on, sc_args, has_body, sdf, origin, inv_h, skin, mu_s, mu_k, contact, x_ref, clear, lipschitz,
               speed2):
     """n leapfrog steps; returns (max speed, max seam gap, mean seam gap, finite)."""
@@ -374,7 +374,7 @@ def run_chunk(n, x, v, f, x3, f3, inv_mass, gscale, rest, kx, ky, kd1, kd2, kbx,
     gmean = 0.0
     drag_on = drag_area.shape[0] > 0 and drag_area.max() > 0.0
     for step in range(n):
-        kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB, bending)
+        kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB, spans[0], spans[1], bending)
         if drag_on and step % NORMAL_EVERY == 0:
             kernels.grid_normals(XS, normals3)
         if pair_a.shape[0] > 0:
@@ -436,6 +436,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     chain_floor = np.full_like(chain_cap, 1.0) if not opt.seam_line_compression else -opt.seam_line_push * chain_cap
     cap = np.zeros_like(sa.cap)
     XS = np.zeros((4, model.H + 2, model.W + 2))
+    spans = kernels.row_spans(model.rest > 0)  # grid_forces_soa walks only the live runs of each row
     FB = np.zeros((18, model.H + 2, model.W + 2))
     normals = np.zeros((N, 3))
     normals3 = normals.reshape(model.H, model.W, 3)
@@ -516,7 +517,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             n, x, v, f, x3, f3, inv_mass, gscale, model.rest, model.kx, model.ky, model.kd1, model.kd2,
             model.kbx, model.kby, drag_area, normals, normals3, model.emb.idx, model.emb.w, xe, sa.pair_a,
             sa.pair_b, sa.k_pair, cap, opt.weld_tol, welded, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain,
-            lam_pair, lam_chain, lam_cap, chain_cap, chain_floor, min(0.01, opt.seam_integral_rate * h), gy, damping, h, XS, FB, has_bending, ramp >= 1.0, opt.projection_iters, self_on, sc_args,
+            lam_pair, lam_chain, lam_cap, chain_cap, chain_floor, min(0.01, opt.seam_integral_rate * h), gy, damping, h, XS, FB, spans, has_bending, ramp >= 1.0, opt.projection_iters, self_on, sc_args,
             body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, x_ref, clear, lipschitz, speed2)
         if not finite or vmax > opt.max_speed:
             backoffs += 1

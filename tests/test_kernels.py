@@ -12,11 +12,11 @@ from engine import kernels
 
 
 @njit(cache=True)
-def _run(x, v, f, rest, kx, z, inv_mass, damping, h, m, b, XS, FB, s2, normals, no_drag, xs, vs, es):
+def _run(x, v, f, rest, kx, z, inv_mass, damping, h, m, b, XS, FB, spans, s2, normals, no_drag, xs, vs, es):
     """The step loop of the oscillator, compiled (1e5 steps from Python would take half a minute)."""
     xf, vf, ff = x.reshape(-1, 3), v.reshape(-1, 3), f.reshape(-1, 3)
     for step in range(xs.shape[0]):
-        kernels.grid_forces_soa(x, rest, kx, z, z, z, z, z, f, XS, FB, True)
+        kernels.grid_forces_soa(x, rest, kx, z, z, z, z, z, f, XS, FB, spans[0], spans[1], True)
         e_el = kernels.grid_energy(x, rest, kx, z, z, z, z, z)
         es[step] = e_el + 0.5 * m * (vf[1, 0] ** 2 + vf[1, 1] ** 2 + vf[1, 2] ** 2)  # energy of (r_n, V_n)
         kernels.leapfrog(xf, vf, ff, inv_mass, 0.0, 0.0, 0.0, damping, h, s2, normals, no_drag, np.ones(len(inv_mass)))
@@ -45,7 +45,7 @@ def _oscillator(h: float, n: int, damping: float = 0.0, k: float = 10.0, m: floa
     s2 = np.zeros(2)
     normals, no_drag = np.zeros((2, 3)), np.zeros(2)
     xs, vs, es = np.empty(n), np.empty(n), np.empty(n)
-    _run(x, v, f, rest, kx, z, inv_mass, damping, h, m, b, XS, FB, s2, normals, no_drag, xs, vs, es)
+    _run(x, v, f, rest, kx, z, inv_mass, damping, h, m, b, XS, FB, kernels.full_spans(H, W), s2, normals, no_drag, xs, vs, es)
     return xs, vs, es, w
 
 
@@ -114,7 +114,18 @@ def test_reference_and_soa_kernels_agree():
     e = np.zeros(H)
     XS, FB = np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2))
     e1 = kernels.grid_forces(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, 0.0, f1, e)
-    kernels.grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f2, XS, FB)
+    kernels.grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f2, XS, FB, *kernels.full_spans(H, W))
+    # walking only the live runs of each row gives the same forces bit for bit (dead nodes stay 0)
+    ptr, runs = kernels.row_spans(mask)
+    assert len(ptr) == H + 1 and (runs[:, 1] > runs[:, 0]).all()
+    walked = np.zeros_like(mask)
+    for i in range(H):
+        for j0, j1 in runs[ptr[i]:ptr[i + 1]]:
+            walked[i, j0:j1] = True
+    assert np.array_equal(walked, mask)
+    f3, XS3, FB3 = np.zeros((H, W, 3)), np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2))
+    kernels.grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS3, FB3, ptr, runs)
+    assert np.array_equal(f3, np.where(mask[..., None], f2, 0.0))
     assert e1 == pytest.approx(kernels.grid_energy(x, rest, kx, ky, kd1, kd2, kbx, kby), rel=1e-12)
     np.testing.assert_allclose(f1, f2, atol=1e-15)
     # internal forces sum to zero (Newton's third law)

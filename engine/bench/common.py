@@ -340,11 +340,11 @@ def fmt(v: Any, spec: str = ".3g") -> str:
 
 
 @njit(cache=True)
-def kernel_steps(x3, x, v, f3, f, rest, kx, ky, kd1, kd2, kbx, kby, inv_mass, h, XS, FB, s2, normals, no_drag,
-                 n):  # pragma: no cover - numba
+def kernel_steps(x3, x, v, f3, f, rest, kx, ky, kd1, kd2, kbx, kby, inv_mass, h, XS, FB, spans, s2, normals,
+                 no_drag, n):  # pragma: no cover - numba
     """n undamped, gravity-free steps with the engine's own kernels (grid_forces_soa + leapfrog), the
     core of the engine's step without seams, contact or drag (energy drift, Warp comparison)."""
     gscale = np.ones(inv_mass.shape[0])  # true inertia everywhere (no mass scaling)
     for _ in range(n):
-        kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB, True)
+        kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB, spans[0], spans[1], True)
         kernels.leapfrog(x, v, f, inv_mass, 0.0, 0.0, 0.0, 0.0, h, s2, normals, no_drag, gscale)

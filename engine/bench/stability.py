@@ -251,13 +251,14 @@ def _run_energy(model, x, v, h, steps, every) -> np.ndarray:
     inv_mass = model.inv_mass.reshape(N)
     m = model.mass.reshape(N)
     args = (model.rest, model.kx, model.ky, model.kd1, model.kd2, model.kbx, model.kby)
+    spans = kernels.row_spans(model.rest > 0)
     out = np.empty(steps // every + 1)
     x3, f3 = x.reshape(H, W, 3), f.reshape(H, W, 3)
     for c in range(len(out)):
         out[c] = kernels.grid_energy(x3, *args) + 0.5 * float((m[:, None] * v * v).sum())
         if c == len(out) - 1:
             break
-        kernel_steps(x3, x, v, f3, f, *args, inv_mass, h, XS, FB, s2, normals, no_drag, every)
+        kernel_steps(x3, x, v, f3, f, *args, inv_mass, h, XS, FB, spans, s2, normals, no_drag, every)
     return out
 
 

@@ -67,6 +67,7 @@ def kernel_rows(tc: ThroughputConfig, log=print) -> list[dict]:
         H = W = n
         f = np.zeros((H, W, 3))
         XS, FB = np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2))
+        spans = kernels.full_spans(H, W)
         for t in tc.threads:
             def case(t=t) -> dict:
                 why = _threads_available(t)
@@ -74,7 +75,7 @@ def kernel_rows(tc: ThroughputConfig, log=print) -> list[dict]:
                     raise RuntimeError(why)
                 numba.set_num_threads(t)
                 sec = best_time(lambda: kernels.grid_forces_soa(s["x"], s["rest"], s["kx"], s["ky"], s["kd1"], s["kd2"],
-                                                                s["kbx"], s["kby"], f, XS, FB, True), tc.min_time_s)
+                                                                s["kbx"], s["kby"], f, XS, FB, *spans, True), tc.min_time_s)
                 return {"us_per_call": sec * 1e6, "link_evals_per_s": s["links"] / sec,
                         "particle_steps_per_s": n * n / sec, "ns_per_link": sec / s["links"] * 1e9}
             r = guarded(case, kernel="grid_forces_soa", grid=f"{n}x{n}", particles=n * n, links=s["links"], threads=t)

@@ -19,6 +19,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from .. import kernels
 from .common import finite_state, guarded, kernel_steps, write_table
 from .config import BenchConfig
 from .throughput import SHEET_K, sheet_arrays
@@ -46,15 +47,16 @@ def seamsim_time(n: int, steps: int, h: float) -> dict:
     XS, FB = np.zeros((4, n + 2, n + 2)), np.zeros((18, n + 2, n + 2))
     inv_mass = 1.0 / s["mass"].reshape(N)
     args = (s["rest"], s["kx"], s["ky"], s["kd1"], s["kd2"], s["kbx"], s["kby"])
+    spans = kernels.full_spans(n, n)
     before = numba.get_num_threads()
     numba.set_num_threads(1)
     try:
-        kernel_steps(x.reshape(n, n, 3), x, v, f.reshape(n, n, 3), f, *args, inv_mass, h, XS, FB, np.zeros(N),
+        kernel_steps(x.reshape(n, n, 3), x, v, f.reshape(n, n, 3), f, *args, inv_mass, h, XS, FB, spans, np.zeros(N),
                      np.zeros((N, 3)), np.zeros(N), 1)  # compile / load
         x[:] = s["x"].reshape(N, 3)
         v[:] = 0.0
         t0 = time.perf_counter()
-        kernel_steps(x.reshape(n, n, 3), x, v, f.reshape(n, n, 3), f, *args, inv_mass, h, XS, FB, np.zeros(N),
+        kernel_steps(x.reshape(n, n, 3), x, v, f.reshape(n, n, 3), f, *args, inv_mass, h, XS, FB, spans, np.zeros(N),
                      np.zeros((N, 3)), np.zeros(N), steps)
         sec = time.perf_counter() - t0
     finally:
