@@ -114,6 +114,7 @@ def cmd_assemble(args: argparse.Namespace) -> int:
     print(f"  {m['stop_reason']} (converged: {m['converged']}) after {m['steps']:,} steps of {m['dt'] * 1e6:.1f} us = "
           f"{m['sim_time_s']:.2f} s simulated in {m['wall_s']:.1f} s wall (+{m['compile_s']:.1f} s compile), "
           f"{m['backoffs']} back-offs")
+    print(f"  sewing ended {m['sew_end'] or '-'} after {m['sew_time_s']:.2f} s")
     print(f"  seam gap max {m['seam_gap_max_mm']:.3f} mm, mean {m['seam_gap_mean_mm']:.3f} mm; seam length error max "
           f"{m['seam_length_error_max'] * 100:.2f} %; outline deviation max {m['outline_deviation_max_mm']:.2f} mm")
     print(f"  penetration max {m['penetration_max_mm']:.2f} mm ({m['penetrating_particles']} particles); strain p50 "

@@ -228,6 +228,8 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "backoffs": int(getattr(result, "backoffs", 0) or 0),
         "mass_scaled": int(getattr(result, "mass_scaled", 0) or 0),
         "sleep_potential": float(getattr(result, "sleep_potential", 0.0) or 0.0),
+        "sew_end": str(getattr(result, "sew_end", "") or ""),
+        "sew_time_s": float(getattr(result, "sew_time", 0.0) or 0.0),
     }
     return _clean(m)
 

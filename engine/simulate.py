@@ -72,6 +72,10 @@ class SimOptions:
     air_drag: bool = True
     self_collision: bool = True
     sew_time_max: float = 1.0  # s of simulated time; pairs still open then keep pulling (and weld) while draping
+    # sewing also ends when it stalls: a few pairs (at most sew_stall_open of them) still open and the
+    # largest gap not 10 % smaller for sew_stall_time; they keep pulling, and weld, while draping
+    sew_stall_time: float = 0.15
+    sew_stall_open: float = 0.02  # fraction of the pairs
     drape_time_max: float = 6.0
     drape_time_min: float = 0.3
     ramp_time: float = 0.15  # s to ramp the seam pull and the chain rest length
@@ -143,6 +147,8 @@ class SimResult:
     lam_pair: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # welded pairs' learnt load, N
     mass_scaled: int = 0  # particles whose inertial mass was raised (see inertia)
     sleep_potential: float = 0.0  # share of particle-steps in settled tiles (see SleepMeter)
+    sew_end: str = ""  # how sewing ended: "all welded", "stalled" (SewProgress), "time cap", "no seams"
+    sew_time: float = 0.0  # s of simulated time spent sewing
     history: dict[str, list[float]] = field(default_factory=dict)
 
 
@@ -267,6 +273,24 @@ def _drift_speeds(x: np.ndarray, x_prev: np.ndarray, free: np.ndarray, dt: float
         return 0.0, 0.0
     k = min(len(sp) - 1, int(q * len(sp)))
     return float(np.partition(sp, k)[k]), float(sp.max())
+
+
+class SewProgress:
+    """Ends a sewing stage that has stalled: at most `open_frac` of the pairs still open and the
+    largest gap not 10 % smaller for `stall_time` (s of simulated time). The last pairs are then
+    often held apart by the fabric pressed on the body (the T-shirt's armhole at the shoulder blade,
+    1.7-2.4 mm for 0.6 s) and close once gravity drapes the garment; they keep pulling, and weld,
+    in the drape stage."""
+
+    def __init__(self, stall_time: float, open_frac: float, min_time: float):
+        self.stall_time, self.open_frac, self.min_time = stall_time, open_frac, min_time
+        self.best, self.t_best = math.inf, 0.0
+
+    def stalled(self, t: float, gap_max: float, n_open: int, n_pairs: int) -> bool:
+        if gap_max < 0.9 * self.best:
+            self.best, self.t_best = gap_max, t
+        return (t >= self.min_time and t - self.t_best >= self.stall_time and 0 < n_open
+                and n_open <= self.open_frac * n_pairs)
 
 
 class SleepMeter:
@@ -478,6 +502,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     stage = "sew" if has_seams else "drape"
     t_stage = 0.0
     t_sew = 0.0
+    sew_watch = SewProgress(opt.sew_stall_time, opt.sew_stall_open, opt.ramp_time)
+    sew_end, sew_time = ("", 0.0) if has_seams else ("no seams", 0.0)
     t = 0.0
     steps = 0
     backoffs = 0
@@ -536,8 +562,13 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         t_stage += n * h
         good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps, lam_pair.copy(), lam_chain.copy())
         if sewing:
-            if (welded.all() and t_stage >= opt.ramp_time) or t_stage >= opt.sew_time_max:
-                stage, t_sew, t_stage, calm = "drape", t_stage, 0.0, 0.0
+            stalled = sew_watch.stalled(t_stage, gmax, int((welded == 0).sum()), len(welded))
+            done = welded.all() and t_stage >= opt.ramp_time
+            if done or stalled or t_stage >= opt.sew_time_max:
+                sew_end = "all welded" if done else ("stalled" if stalled else "time cap")
+                sew_time = t_stage
+                # a stalled sew drapes with the caps it would have reached at sew_time_max
+                stage, t_sew, t_stage, calm = "drape", (opt.sew_time_max if stalled else t_stage), 0.0, 0.0
                 win_x, win_t, win_steps = x.copy(), t, steps
         else:
             if win_x is None:
@@ -576,6 +607,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      energy_elastic=grid_energy_of(model, x),
                      energy_kinetic=ke, passes=passes, lam_pair=lam_pair,
                      mass_scaled=int((gscale < 1.0).sum()), sleep_potential=sleep.potential(steps),
+                     sew_end=sew_end, sew_time=sew_time,
                      history=hist)
 
 

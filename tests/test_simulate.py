@@ -8,7 +8,7 @@ import pytest
 from engine.body import body_from_arrays, penetration
 from engine.model import build_model
 from engine.pattern import load_pattern
-from engine.simulate import SLEEP_SPEED, SLEEP_TILE, SimulationError, SimOptions, SleepMeter, simulate
+from engine.simulate import SLEEP_SPEED, SLEEP_TILE, SewProgress, SimulationError, SimOptions, SleepMeter, simulate
 
 SOFT = {"name": "soft", "areal_density": 0.2, "stretch_warp": 20.0, "stretch_weft": 20.0, "shear": 5.0,
         "bending_warp": 1e-6, "bending_weft": 1e-6, "friction": 0.5}
@@ -39,6 +39,7 @@ def test_seam_closes_to_length(h_b):
     res = simulate(model, None, SimOptions(drape_time_max=2.0))
     gap = np.linalg.norm(res.xe[model.pts.pair_a] - res.xe[model.pts.pair_b], axis=1)
     assert res.welded.all()
+    assert res.sew_end == "all welded" and 0 < res.sew_time < SimOptions().sew_time_max
     assert gap.max() * 1e3 < 0.5
     ls = model.pts.seam_ls[0]
     assert ls == pytest.approx(0.10)
@@ -185,3 +186,19 @@ def test_sleep_meter_counts_tiles_settled_two_windows_in_a_row():
     assert meter.potential(150) == pytest.approx(50 * settled / n_live / 150)
     meter.window(x1 + 50 * moving.reshape(-1, 3), x1, dt, steps=10)  # now the slow one is fast too
     assert meter.sleepy == pytest.approx(50 * settled / n_live + 10 * (settled - 3 * T) / n_live)
+
+
+def test_sewing_stalls_only_with_few_pairs_open_and_no_progress():
+    """SewProgress: the stage ends once at most open_frac of the pairs are open and the largest gap
+    has not fallen by 10 % for stall_time; never before min_time (the ramp) and never with none open."""
+    w = SewProgress(stall_time=0.15, open_frac=0.02, min_time=0.15)
+    gaps = {0.00: 0.20, 0.05: 0.10, 0.10: 0.01, 0.15: 0.0021, 0.20: 0.0020, 0.25: 0.0022, 0.29: 0.0019}
+    for t, g in gaps.items():
+        assert not w.stalled(t, g, n_open=1, n_pairs=100), t  # still closing, or not stalled long enough
+    assert w.stalled(0.30, 0.0020, n_open=1, n_pairs=100)  # 0.15 s since the gap last fell 10 % (2.1 mm)
+    assert not w.stalled(0.31, 0.0020, n_open=3, n_pairs=100)  # too many open: keep sewing
+    assert not w.stalled(0.32, 0.0020, n_open=0, n_pairs=100)  # all welded is the ordinary end
+    assert not w.stalled(0.33, 0.0017, n_open=1, n_pairs=100)  # progress again (-15 %) resets the clock
+    assert w.stalled(0.49, 0.0017, n_open=1, n_pairs=100)
+    early = SewProgress(stall_time=0.0, open_frac=1.0, min_time=0.15)
+    assert not early.stalled(0.1, 0.05, n_open=1, n_pairs=1)  # inside the ramp
