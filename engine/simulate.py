@@ -72,9 +72,11 @@ class SimOptions:
     air_drag: bool = True
     self_collision: bool = True
     sew_time_max: float = 1.0  # s of simulated time; pairs still open then keep pulling (and weld) while draping
-    # sewing also ends when it stalls: a few pairs (at most sew_stall_open of them) still open and the
-    # largest gap not 10 % smaller for sew_stall_time; they keep pulling, and weld, while draping
-    sew_stall_time: float = 0.15
+    # opt-in: sewing also ends when it stalls, a few pairs (at most sew_stall_open of them) still open
+    # and the largest gap not 10 % smaller for sew_stall_time s; they keep pulling, and weld, while
+    # draping. Off by default: on the T-shirt it saves 21 % of the steps (10 % of the wall time) but
+    # moves the drape (p95 4.9 mm, max 29 mm) and the outline deviation max goes 2.4 -> 3.7 mm
+    sew_stall_time: Optional[float] = None  # None: off (0.15 is the measured setting)
     sew_stall_open: float = 0.02  # fraction of the pairs
     drape_time_max: float = 6.0
     drape_time_min: float = 0.3
@@ -502,7 +504,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     stage = "sew" if has_seams else "drape"
     t_stage = 0.0
     t_sew = 0.0
-    sew_watch = SewProgress(opt.sew_stall_time, opt.sew_stall_open, opt.ramp_time)
+    sew_watch = SewProgress(opt.sew_stall_time, opt.sew_stall_open, opt.ramp_time) if opt.sew_stall_time else None
     sew_end, sew_time = ("", 0.0) if has_seams else ("no seams", 0.0)
     t = 0.0
     steps = 0
@@ -562,7 +564,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         t_stage += n * h
         good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps, lam_pair.copy(), lam_chain.copy())
         if sewing:
-            stalled = sew_watch.stalled(t_stage, gmax, int((welded == 0).sum()), len(welded))
+            stalled = sew_watch is not None and sew_watch.stalled(t_stage, gmax, int((welded == 0).sum()), len(welded))
             done = welded.all() and t_stage >= opt.ramp_time
             if done or stalled or t_stage >= opt.sew_time_max:
                 sew_end = "all welded" if done else ("stalled" if stalled else "time cap")
