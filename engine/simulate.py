@@ -462,7 +462,11 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     chain_floor = np.full_like(chain_cap, 1.0) if not opt.seam_line_compression else -opt.seam_line_push * chain_cap
     cap = np.zeros_like(sa.cap)
     XS = np.zeros((4, model.H + 2, model.W + 2))
-    spans = kernels.row_spans(model.rest > 0)  # grid_forces_soa walks only the live runs of each row
+    # grid_forces_soa walks only the live runs of each row; that needs every link to start at a
+    # live node (as build_model makes them), else the whole grid is walked
+    live2 = model.rest > 0
+    dead_links = any(k[~live2].any() for k in (model.kx, model.ky, model.kd1, model.kd2, model.kbx, model.kby))
+    spans = kernels.full_spans(model.H, model.W) if dead_links else kernels.row_spans(live2)
     FB = np.zeros((18, model.H + 2, model.W + 2))
     normals = np.zeros((N, 3))
     normals3 = normals.reshape(model.H, model.W, 3)
