@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import kernels
 from .discretize import PieceGrid, discretize_piece
 from .material import LatticeStiffness, lattice_for
 from .pattern import PatternGeom
@@ -63,6 +64,15 @@ class Model:
     seam_names: list[str]
     seam_pieces: list[tuple[int, int]]
     warnings: list[str] = field(default_factory=list)
+
+    def grid_runs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The rows' runs of nodes grid_forces_soa must visit (kernels.row_spans): every live node
+        and every node a link or bending stencil starts at (build_model makes those live anyway;
+        a model whose stiffness arrays were edited stays exact). Derived from the current arrays."""
+        owners = self.rest > 0
+        for k in (self.kx, self.ky, self.kd1, self.kd2, self.kbx, self.kby):
+            owners = owners | (k != 0)
+        return kernels.row_spans(owners)
 
     @property
     def n_particles(self) -> int:

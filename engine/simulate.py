@@ -267,10 +267,15 @@ def _check_start_outside(model: Model, body, x: np.ndarray, free: np.ndarray) ->
                           f"or assemble with --body none")
 
 
-def _drift_speeds(x: np.ndarray, x_prev: np.ndarray, free: np.ndarray, dt: float, q: float) -> tuple[float, float]:
-    """(q-quantile, max) over free particles of |x - x_prev| / dt: the speed over a window."""
-    d = x[free] - x_prev[free]
-    sp = np.sqrt(np.einsum("ij,ij->i", d, d)) / dt
+def drift_speed(x: np.ndarray, x_prev: np.ndarray, dt: float) -> np.ndarray:
+    """|x - x_prev| / dt per particle (N,): the speed over a window."""
+    d = x - x_prev
+    return np.sqrt(np.einsum("ij,ij->i", d, d)) / dt
+
+
+def _drift_speeds(speed: np.ndarray, free: np.ndarray, q: float) -> tuple[float, float]:
+    """(q-quantile, max) over free particles of the window speeds (drift_speed)."""
+    sp = speed[free]
     if len(sp) == 0:
         return 0.0, 0.0
     k = min(len(sp) - 1, int(q * len(sp)))
@@ -313,9 +318,9 @@ class SleepMeter:
         t = self.tile
         return reduce(a.reshape(a.shape[0] // t, t, a.shape[1] // t, t), axis=(1, 3))
 
-    def window(self, x: np.ndarray, x_prev: np.ndarray, dt: float, steps: int) -> None:
-        d = x - x_prev
-        sp = np.sqrt(np.einsum("ij,ij->i", d, d)).reshape(self.H, self.W) / dt
+    def window(self, speed: np.ndarray, steps: int) -> None:
+        """One drift window of `steps` steps; speed (N,): each particle's drift speed (drift_speed)."""
+        sp = speed.reshape(self.H, self.W)
         still = (self._tiles(np.where(self.live, sp, 0.0), np.max) < SLEEP_SPEED) & (self.count > 0)
         if self.total > 0:
             self.sleepy += steps * self.count[still & self.prev].sum() / self.total
@@ -462,11 +467,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     chain_floor = np.full_like(chain_cap, 1.0) if not opt.seam_line_compression else -opt.seam_line_push * chain_cap
     cap = np.zeros_like(sa.cap)
     XS = np.zeros((4, model.H + 2, model.W + 2))
-    # grid_forces_soa walks only the live runs of each row; that needs every link to start at a
-    # live node (as build_model makes them), else the whole grid is walked
-    live2 = model.rest > 0
-    dead_links = any(k[~live2].any() for k in (model.kx, model.ky, model.kd1, model.kd2, model.kbx, model.kby))
-    spans = kernels.full_spans(model.H, model.W) if dead_links else kernels.row_spans(live2)
+    spans = model.grid_runs()  # grid_forces_soa skips the atlas's dead nodes
     FB = np.zeros((18, model.H + 2, model.W + 2))
     normals = np.zeros((N, 3))
     normals3 = normals.reshape(model.H, model.W, 3)
@@ -580,10 +581,11 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             if win_x is None:
                 win_x, win_t, win_steps = x.copy(), t, steps
             if t - win_t >= opt.eq_window * (1 - 1e-9):
-                sq, smax = _drift_speeds(x, win_x, free, t - win_t, opt.eq_quantile)
+                speed = drift_speed(x, win_x, t - win_t)
+                sq, smax = _drift_speeds(speed, free, opt.eq_quantile)
                 still = sq < opt.eq_speed and smax < opt.eq_speed_max
                 calm = calm + (t - win_t) if still else 0.0
-                sleep.window(x, win_x, t - win_t, steps - win_steps)
+                sleep.window(speed, steps - win_steps)
                 win_x, win_t, win_steps = x.copy(), t, steps
             if calm >= opt.eq_time and t_stage >= opt.drape_time_min:
                 converged = bool(welded.all()) or not has_seams

@@ -171,3 +171,21 @@ def test_summary_and_bad_join():
     assert lc["ties"] == int(m.emb.n_ties[m.pts.seam >= 0].sum())
     with pytest.raises(ValueError, match="join"):
         build_model(g, join="glue")
+
+
+def test_grid_runs_cover_exactly_the_live_nodes_and_every_link_owner():
+    """grid_forces_soa visits only Model.grid_runs(): for a built model those are the live nodes
+    (every link starts at one); a stiffness put on a dead node by hand widens the runs to it."""
+    m = build_model(geom_of(two_rects(20, 30)))
+    ptr, runs = m.grid_runs()
+    walked = np.zeros((m.H, m.W), bool)
+    for i in range(m.H):
+        for j0, j1 in runs[ptr[i]:ptr[i + 1]]:
+            walked[i, j0:j1] = True
+    assert np.array_equal(walked, m.rest > 0)
+    dead = np.argwhere(m.rest == 0)
+    assert len(dead)  # the atlas has dead nodes (between and around the pieces)
+    i, j = dead[0]
+    m.kbx[i, j] = 1e-6
+    ptr, runs = m.grid_runs()
+    assert any(j0 <= j < j1 for j0, j1 in runs[ptr[i]:ptr[i + 1]])

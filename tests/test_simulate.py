@@ -8,7 +8,8 @@ import pytest
 from engine.body import body_from_arrays, penetration
 from engine.model import build_model
 from engine.pattern import load_pattern
-from engine.simulate import SLEEP_SPEED, SLEEP_TILE, SewProgress, SimulationError, SimOptions, SleepMeter, simulate
+from engine.simulate import (SLEEP_SPEED, SLEEP_TILE, SewProgress, SimulationError, SimOptions, SleepMeter,
+                             drift_speed, simulate)
 
 SOFT = {"name": "soft", "areal_density": 0.2, "stretch_warp": 20.0, "stretch_weft": 20.0, "shear": 5.0,
         "bending_warp": 1e-6, "bending_weft": 1e-6, "friction": 0.5}
@@ -92,7 +93,7 @@ def test_stretched_sheet_force_matches_tensile_stiffness():
     f = np.zeros((H, W, 3))
     kernels.grid_forces_soa(res.x.reshape(H, W, 3), model.rest, model.kx, model.ky, model.kd1, model.kd2,
                             model.kbx, model.kby, f, np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2)),
-                            *kernels.row_spans(model.rest > 0))
+                            *model.grid_runs())
     pull = -f[top][model.mass[top] > 0][:, 1].sum()  # force the top clamp exerts
     width = np.ptp(res.x.reshape(H, W, 3)[H // 2][model.mass[H // 2] > 0][:, 0])
     assert pull == pytest.approx(fab["stretch_warp"] * Lw * eps, rel=0.07)
@@ -177,14 +178,14 @@ def test_sleep_meter_counts_tiles_settled_two_windows_in_a_row():
     moving[T + 1, T + 1, 1] = 0.5 * SLEEP_SPEED * dt  # slow drift: still settled
     moving[T + 2, 2, 2] = 10.0  # a pinned (dead) particle may move: ignored
     x1 = x0 + moving.reshape(-1, 3)
-    meter.window(x1, x0, dt, steps=100)  # first window: nothing had settled before
+    meter.window(drift_speed(x1, x0, dt), steps=100)  # first window: nothing had settled before
     assert meter.sleepy == 0.0
-    meter.window(x1 + moving.reshape(-1, 3), x1, dt, steps=50)
+    meter.window(drift_speed(x1 + moving.reshape(-1, 3), x1, dt), steps=50)
     n_live = live.sum()
     settled = n_live - T * T  # all but the upper-left tile (64 live particles)
     assert meter.sleepy == pytest.approx(50 * settled / n_live)
     assert meter.potential(150) == pytest.approx(50 * settled / n_live / 150)
-    meter.window(x1 + 50 * moving.reshape(-1, 3), x1, dt, steps=10)  # now the slow one is fast too
+    meter.window(drift_speed(x1 + 50 * moving.reshape(-1, 3), x1, dt), steps=10)  # now the slow one is fast too
     assert meter.sleepy == pytest.approx(50 * settled / n_live + 10 * (settled - 3 * T) / n_live)
 
 

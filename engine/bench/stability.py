@@ -251,7 +251,7 @@ def _run_energy(model, x, v, h, steps, every) -> np.ndarray:
     inv_mass = model.inv_mass.reshape(N)
     m = model.mass.reshape(N)
     args = (model.rest, model.kx, model.ky, model.kd1, model.kd2, model.kbx, model.kby)
-    spans = kernels.row_spans(model.rest > 0)
+    spans = model.grid_runs()
     out = np.empty(steps // every + 1)
     x3, f3 = x.reshape(H, W, 3), f.reshape(H, W, 3)
     for c in range(len(out)):
