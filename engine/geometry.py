@@ -39,6 +39,35 @@ def flatten_bezier(ctrl: np.ndarray, tol: float = FLATTEN_TOL_M) -> np.ndarray:
         n *= 2
 
 
+def flatten_beziers(ctrls: np.ndarray, tol: float = FLATTEN_TOL_M) -> list[np.ndarray]:
+    """flatten_bezier for m curves of one degree at once (ctrls (m, k, 2)), with the same points:
+    the same refinement per curve, evaluated for all the curves still refining in one array."""
+    ctrls = np.asarray(ctrls, dtype=np.float64)
+    out: list[np.ndarray] = [None] * len(ctrls)  # type: ignore[list-item]
+    todo = np.arange(len(ctrls))
+    n = MIN_CURVE_SEGMENTS
+    while len(todo):
+        t = np.linspace(0.0, 1.0, n + 1)
+        p = _bezier_points(ctrls[todo], t)
+        mid = _bezier_points(ctrls[todo], (t[:-1] + t[1:]) / 2)
+        err = np.linalg.norm(mid - (p[:, :-1] + p[:, 1:]) / 2, axis=2).max(axis=1)
+        done = (err <= tol) | (n >= 4096)
+        for j in np.flatnonzero(done):
+            out[todo[j]] = p[j, :-1]
+        todo = todo[~done]
+        n *= 2
+    return out
+
+
+def _bezier_points(ctrl: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """bezier_point for m curves: ctrl (m, k, 2) -> (m, len(t), 2), the same arithmetic."""
+    pts = np.repeat(ctrl[:, None, :, :], len(t), axis=1)
+    tt = t[None, :, None, None]
+    while pts.shape[2] > 1:
+        pts = (1.0 - tt) * pts[:, :, :-1] + tt * pts[:, :, 1:]
+    return pts[:, :, 0]
+
+
 class Outline:
     """A closed flattened outline with arc-length parametrisation.
 

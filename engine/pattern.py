@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional, Union
+from typing import Annotated, Any, Literal, Optional, Union
 
 import numpy as np
 import shapely
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from . import geometry
 from .fabrics import DEFAULT_FABRIC, Fabric, get_fabric, presets
@@ -33,6 +34,16 @@ SEAM_END_PROBE_M = 3e-3  # arc length over which a corner's tangents are taken
 DEFAULT_MAX_PARTICLES = 200_000
 DUP_VERTEX_TOL_M = 1e-6
 OVERLAP_TOL_M = 1e-4
+# Size limits: every check below is near-linear, and these bound the work one pattern can ask for
+# (the largest GarmentCode patterns have ~30 pieces, ~200 vertices and ~80 seams).
+MAX_PIECES = 100
+MAX_SEAMS = 200
+MAX_VERTICES_PER_PIECE = 5_000  # outline vertices of one piece
+MAX_VERTICES = 20_000  # outline vertices and curve control points, all pieces together
+MAX_OUTLINE_POINTS = 100_000  # points of all outlines once curves are flattened (at most 4,096 a curve)
+MAX_NAME_LENGTH = 200  # piece, seam, pattern and fabric names
+MAX_JSON_DEPTH = 64  # nesting of arrays and objects in a pattern file
+MAX_PROBLEMS = 50  # problems reported per check (the rest are counted)
 
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
@@ -45,9 +56,9 @@ class _Strict(BaseModel):
 class Curve(_Strict):
     """A Bezier edge: control points between vertex `edge` and vertex `edge + 1`."""
 
-    edge: int = Field(ge=0)
+    edge: int = Field(ge=0, lt=MAX_VERTICES_PER_PIECE)
     kind: Literal["quadratic", "cubic"]
-    control: list[Vec2]
+    control: list[Vec2] = Field(max_length=2)
 
 
 class Wrap(_Strict):
@@ -67,7 +78,7 @@ class Placement(_Strict):
 class FabricSpec(_Strict):
     """An inline fabric, SI units (kg/m^2, N/m, N*m)."""
 
-    name: str = "custom"
+    name: str = Field("custom", max_length=MAX_NAME_LENGTH)
     areal_density: float = Field(gt=0, le=5.0)
     stretch_warp: float = Field(gt=0, le=1e6)
     stretch_weft: float = Field(gt=0, le=1e6)
@@ -78,11 +89,11 @@ class FabricSpec(_Strict):
 
 
 class Piece(_Strict):
-    name: str = Field(min_length=1)
-    outline: list[Vec2] = Field(min_length=3)
-    curves: list[Curve] = []
+    name: str = Field(min_length=1, max_length=MAX_NAME_LENGTH)
+    outline: list[Vec2] = Field(min_length=3, max_length=MAX_VERTICES_PER_PIECE)
+    curves: list[Curve] = Field([], max_length=MAX_VERTICES_PER_PIECE)
     grain_deg: float = 90.0
-    fabric: Optional[Union[str, FabricSpec]] = None
+    fabric: Optional[Union[Annotated[str, Field(max_length=MAX_NAME_LENGTH)], FabricSpec]] = None
     cell_size: Optional[float] = Field(None, gt=0)
     placement: Placement = Placement()
 
@@ -90,7 +101,7 @@ class Piece(_Strict):
 class SeamSide(_Strict):
     """One side of a seam: vertex range (from, to, dir) or arc-length range (start, end[, dir])."""
 
-    piece: str
+    piece: str = Field(max_length=MAX_NAME_LENGTH)
     from_: Optional[int] = Field(None, alias="from")
     to: Optional[int] = None
     dir: Optional[Literal["+", "-"]] = None
@@ -99,7 +110,7 @@ class SeamSide(_Strict):
 
 
 class Seam(_Strict):
-    name: Optional[str] = None
+    name: Optional[str] = Field(None, max_length=MAX_NAME_LENGTH)
     a: SeamSide
     b: SeamSide
 
@@ -108,12 +119,19 @@ class Pattern(_Strict):
     """A sewing pattern (patterns/FORMAT.md)."""
 
     format: Literal["seamsim-pattern/1"] = "seamsim-pattern/1"
-    name: Optional[str] = None
+    name: Optional[str] = Field(None, max_length=MAX_NAME_LENGTH)
     units: Literal["mm", "cm", "m"]
     cell_size: Optional[float] = Field(None, gt=0)
-    fabric: Union[str, FabricSpec] = DEFAULT_FABRIC
-    pieces: list[Piece] = Field(min_length=1)
-    seams: list[Seam] = []
+    fabric: Union[Annotated[str, Field(max_length=MAX_NAME_LENGTH)], FabricSpec] = DEFAULT_FABRIC
+    pieces: list[Piece] = Field(min_length=1, max_length=MAX_PIECES)
+    seams: list[Seam] = Field([], max_length=MAX_SEAMS)
+
+    @model_validator(mode="after")
+    def _total_size(self) -> "Pattern":
+        n = sum(len(p.outline) + sum(len(c.control) for c in p.curves) for p in self.pieces)
+        if n > MAX_VERTICES:
+            raise ValueError(f"{n:,} outline vertices and control points in all, over the limit of {MAX_VERTICES:,}")
+        return self
 
 
 @dataclass(frozen=True)
@@ -199,6 +217,9 @@ def read_pattern_json(source: Union[str, bytes, Path, dict]) -> dict:
     """Parse JSON text/bytes/file/dict into a dict; PatternError (not a traceback) when broken."""
     if isinstance(source, dict):
         return source
+    if not isinstance(source, (str, bytes, Path)):
+        raise PatternError([Problem("error", "pattern", f"expected a JSON object (or its text), got "
+                                                        f"{_json_type(source)}")])
     try:
         if isinstance(source, Path):
             text = source.read_text(encoding="utf-8")
@@ -206,6 +227,7 @@ def read_pattern_json(source: Union[str, bytes, Path, dict]) -> dict:
             text = source.decode("utf-8")
         else:
             text = source
+        check_json_depth(text)
         data = json.loads(text)
     except FileNotFoundError:
         raise PatternError([Problem("error", str(source), "file not found")]) from None
@@ -215,9 +237,36 @@ def read_pattern_json(source: Union[str, bytes, Path, dict]) -> dict:
         raise PatternError([Problem("error", "file", f"not UTF-8 text ({e.reason} at byte {e.start})")]) from None
     except json.JSONDecodeError as e:
         raise PatternError([Problem("error", "JSON", f"{e.msg} at line {e.lineno}, column {e.colno}")]) from None
+    except RecursionError:
+        raise PatternError([Problem("error", "JSON", "nested too deeply")]) from None
     if not isinstance(data, dict):
         raise PatternError([Problem("error", "JSON", "the top level must be an object with units, pieces, seams")])
     return data
+
+
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+
+
+def json_depth(text: Union[str, bytes]) -> int:
+    """Deepest nesting of arrays/objects in JSON text (strings skipped), in linear time: a parser
+    would recurse that deep first."""
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", errors="replace")
+    b = np.frombuffer(_JSON_STRING.sub('""', text).encode("utf-8"), dtype=np.uint8)
+    step = np.isin(b, (ord("["), ord("{"))).astype(np.int32) - np.isin(b, (ord("]"), ord("}")))
+    return int(np.cumsum(step).max(initial=0))
+
+
+def check_json_depth(text: Union[str, bytes], limit: int = MAX_JSON_DEPTH) -> None:
+    depth = json_depth(text)
+    if depth > limit:
+        raise PatternError([Problem("error", "JSON", f"nested {depth} levels deep, over the limit of {limit} "
+                                                     "(a pattern needs about 6)")])
+
+
+def _json_type(o: Any) -> str:
+    return {list: "an array", int: "a number", float: "a number", bool: "a boolean", type(None): "null",
+            tuple: "an array"}.get(type(o), type(o).__name__)
 
 
 def _where(loc: tuple, data: dict) -> str:
@@ -261,7 +310,12 @@ def parse_pattern(data: dict) -> tuple[Optional[Pattern], list[Problem]]:
     except ValidationError as e:
         probs = []
         seen = set()
-        for err in e.errors():
+        errors = e.errors()
+        for err in errors:
+            if len(probs) >= MAX_PROBLEMS:
+                probs.append(Problem("error", "pattern", f"{len(errors) - MAX_PROBLEMS:,} more schema errors "
+                                                         "not listed"))
+                break
             loc = tuple(err["loc"])
             if loc == ("units",) and err["type"] == "missing":
                 msg = "missing: declare the pattern's length unit, one of \"mm\", \"cm\", \"m\""
@@ -290,7 +344,8 @@ def _resolve_fabric(spec: Union[str, FabricSpec, None], default: Union[str, Fabr
 
 
 def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Problem],
-                cell_override: Optional[float], fabric_override: Optional[str]) -> Optional[PieceGeom]:
+                cell_override: Optional[float], fabric_override: Optional[str],
+                points_left: int = MAX_OUTLINE_POINTS) -> Optional[PieceGeom]:
     where = f"piece {pc.name!r}"
     v = np.asarray(pc.outline, dtype=np.float64) * unit
     n = len(v)
@@ -300,11 +355,13 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
         probs.append(Problem("error", where, f"piece is {ext.max():.2f} m across, over the {MAX_PIECE_SIZE_M:.0f} m limit "
                                             f"(are the units {pat.units!r} right?)"))
         ok = False
-    for k in range(n):
-        if np.linalg.norm(v[(k + 1) % n] - v[k]) <= DUP_VERTEX_TOL_M:
-            probs.append(Problem("error", f"{where} outline vertex {(k + 1) % n}",
-                                 f"duplicates vertex {k} (consecutive vertices must differ)"))
-            ok = False
+    dup = np.flatnonzero(np.linalg.norm(np.roll(v, -1, axis=0) - v, axis=1) <= DUP_VERTEX_TOL_M)
+    for k in dup[:MAX_PROBLEMS]:
+        probs.append(Problem("error", f"{where} outline vertex {(k + 1) % n}",
+                             f"duplicates vertex {k} (consecutive vertices must differ)"))
+    if len(dup) > MAX_PROBLEMS:
+        probs.append(Problem("error", f"{where} outline", f"{len(dup) - MAX_PROBLEMS:,} more duplicate vertices"))
+    ok = len(dup) == 0
     curves: dict[int, np.ndarray] = {}
     for c in pc.curves:
         cw = f"{where} curve on edge {c.edge}"
@@ -322,26 +379,35 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
             curves[c.edge] = np.asarray(c.control, dtype=np.float64) * unit
     if not ok:
         return None
-    pts, vidx = [], []
-    for k in range(n):
-        vidx.append(sum(len(p) for p in pts))
-        if k in curves:
-            ctrl = np.vstack([v[k], curves[k], v[(k + 1) % n]])
-            pts.append(geometry.flatten_bezier(ctrl))
-        else:
-            pts.append(v[k:k + 1])
+    pts: list[np.ndarray] = [v[k:k + 1] for k in range(n)]
+    count = n
+    for deg in (1, 2):  # flattened in batches; stops once the point budget is spent
+        edges = [k for k, c in curves.items() if len(c) == deg]
+        for c0 in range(0, len(edges), 256):
+            batch = edges[c0:c0 + 256]
+            b = np.asarray(batch)
+            ctrl = np.concatenate([v[b][:, None], np.stack([curves[k] for k in batch]), v[(b + 1) % n][:, None]], axis=1)
+            for k, flat_k in zip(batch, geometry.flatten_beziers(ctrl)):
+                pts[k] = flat_k
+                count += len(flat_k) - 1
+            if count > points_left:
+                probs.append(Problem("error", f"{where} outline", "too many points once its curves are flattened: "
+                                     f"the outlines' limit is {MAX_OUTLINE_POINTS:,} points in all"))
+                return None
+    vidx = np.concatenate([[0], np.cumsum([len(p) for p in pts])[:-1]])  # first point of each edge
     flat = np.vstack(pts)
-    outline = geometry.Outline(flat, np.asarray(vidx))
+    outline = geometry.Outline(flat, vidx)
     poly = shapely.Polygon(flat)
-    if shapely.MultiPoint(flat).convex_hull.area <= 1e-8:
+    valid = poly.is_valid
+    if (not valid or poly.area <= 1e-8) and shapely.MultiPoint(flat).convex_hull.area <= 1e-8:
         # all points (nearly) collinear: shapely calls this a self-intersection, but it is no area
         probs.append(Problem("error", f"{where} outline", "zero-area outline (its points are collinear)"))
         return None
-    if not poly.is_valid:
+    if not valid:
         reason = shapely.is_valid_reason(poly)
         if "Self-intersection" in reason or "Ring Self-intersection" in reason:
             # locate the crossing edges by vertex number for the message
-            probs.append(Problem("error", f"{where} outline", f"self-intersecting outline ({_crossing(v, curves)})"))
+            probs.append(Problem("error", f"{where} outline", f"self-intersecting outline ({_crossing(flat, vidx, reason)})"))
         elif poly.area <= 0:
             probs.append(Problem("error", f"{where} outline", "zero-area outline"))
         else:
@@ -373,17 +439,28 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
         wrap_at=wrap.at * unit if wrap else 0.0)
 
 
-def _crossing(v: np.ndarray, curves: dict[int, np.ndarray]) -> str:
-    """Name the first pair of crossing edges (straight chords; curves flattened coarsely)."""
-    n = len(v)
-    segs = [shapely.LineString([v[k], v[(k + 1) % n]]) for k in range(n)]
-    for a in range(n):
-        for b in range(a + 2, n):
-            if a == 0 and b == n - 1:
-                continue
-            if segs[a].intersects(segs[b]):
-                return f"edge {a} ({a}->{(a + 1) % n}) crosses edge {b} ({b}->{(b + 1) % n})"
-    return "a curved edge crosses another edge"
+def _crossing(flat: np.ndarray, vidx: np.ndarray, reason: str) -> str:
+    """Name a pair of crossing edges by vertex number. GEOS reports one crossing point (its
+    validity check is a sweep, O(n log n)); the segments through it come from an STRtree."""
+    n = len(flat)
+    m = re.search(r"\[\s*([-+0-9.eE]+)\s+([-+0-9.eE]+)", reason)
+    if m is None:
+        return "its edges cross"
+    at = shapely.Point(float(m.group(1)), float(m.group(2))).buffer(1e-9 + 1e-9 * float(np.abs(flat).max()))
+    segs = shapely.linestrings(np.stack([flat, np.roll(flat, -1, axis=0)], axis=1))
+    near = np.sort(shapely.STRtree(segs).query(at, predicate="intersects"))[:64]
+    edge = np.searchsorted(vidx, near, side="right") - 1  # the file edge each flattened segment is on
+    nv = len(vidx)
+    for i, a in enumerate(near):
+        for j in range(i + 1, len(near)):
+            b = near[j]
+            if b - a in (1, n - 1) or not segs[a].intersects(segs[b]):
+                continue  # neighbours share a point
+            ea, eb = int(edge[i]), int(edge[j])
+            if ea == eb:
+                return f"edge {ea} ({ea}->{(ea + 1) % nv}) crosses itself"
+            return f"edge {ea} ({ea}->{(ea + 1) % nv}) crosses edge {eb} ({eb}->{(eb + 1) % nv})"
+    return "its edges cross"
 
 
 def _resolve_side(side: SeamSide, pieces_by_name: dict[str, PieceGeom], unit: float, where: str,
@@ -516,7 +593,8 @@ def check_pattern(source: Union[str, bytes, Path, dict], *, max_particles: int =
         if pc.name in names or pc.name in bad:
             probs.append(Problem("error", f"piece {pc.name!r}", "duplicate piece name"))
             continue
-        g = _piece_geom(len(pieces), pc, pat, unit, probs, cell_override_m, fabric_override)
+        g = _piece_geom(len(pieces), pc, pat, unit, probs, cell_override_m, fabric_override,
+                        MAX_OUTLINE_POINTS - sum(len(p.outline.points) for p in pieces))
         if g is None:
             bad.add(pc.name)
             continue
