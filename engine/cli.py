@@ -131,11 +131,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from server import Settings, serve
     kw = dict(data_dir=Path(args.data_dir), host=args.host, port=args.port, demo=args.demo,
               max_queued=args.max_queued, wall_cap_s=args.wall_cap, max_particles=args.max_particles,
-              sew_time_max=args.sew_time_max, drape_time_max=args.drape_time_max)
+              sew_time_max=args.sew_time_max, drape_time_max=args.drape_time_max,
+              allowed_hosts=tuple(args.allowed_host or ()))
+    if args.token:
+        kw["token"] = args.token
     if args.workers:
         kw["concurrency"] = args.workers
-    serve(Settings(**kw))
-    return 0
+    try:
+        settings = Settings(**kw)
+    except ValueError as e:
+        print(f"seamsim serve: {e}", file=sys.stderr)
+        return 2
+    return serve(settings)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -183,6 +190,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sew-time-max", type=float, help="default cap on simulated sewing time, s")
     s.add_argument("--drape-time-max", type=float, help="default cap on simulated draping time, s")
     s.add_argument("--demo", metavar="PATTERN", help="queue this bundled pattern at start-up (once per data dir)")
+    s.add_argument("--token", help="require this secret on every API call and the live view (or set SEAMSIM_TOKEN); "
+                                   "needed to bind to anything but loopback")
+    s.add_argument("--allowed-host", action="append", metavar="NAME",
+                   help="accept this Host header too (a reverse proxy's name); repeatable")
     s.set_defaults(fn=cmd_serve)
     s = sub.add_parser("bench", help="benchmarks: run time against error, bonding vs naive, stability, throughput")
     from .bench.run import add_arguments

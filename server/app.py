@@ -12,6 +12,7 @@ import datetime as _dt
 import gzip
 import json
 import logging
+import sqlite3
 import uuid
 from contextlib import asynccontextmanager
 from functools import lru_cache
@@ -20,21 +21,25 @@ from typing import Any, Optional
 
 from fastapi import FastAPI, HTTPException, Query, Request, WebSocket
 from fastapi.concurrency import run_in_threadpool
+from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, Field, ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from engine.cli import bundled_patterns
-from engine.pattern import Pattern
+from engine.pattern import MAX_JSON_DEPTH, Pattern, PatternError, check_json_depth
 
+from . import sandbox
+from .guard import BodyTooLarge, Guard
 from .options import NONE, UPLOAD, JobOptions, bundled_bodies
 from .queue import EmbeddedQueue, JobConflict, JobNotFound, JobQueue, QueueFull
 from .runner import RESULT_FORMATS
 from .settings import Settings
-from .store import STATES, JobRecord
-from .validation import Checked, check_submission, pattern_name, problem
-from .viewer import ViewerManager
+from .store import STATES, JobRecord, StoreUnavailable
+from .validation import Verdict, check_light, pattern_name, problem
+from .viewer import PROXY_HEADER, PROXY_KEY, ViewerManager
 
 log = logging.getLogger("seamsim.server")
 
@@ -66,6 +71,23 @@ class ProblemsOut(BaseModel):
     detail: str
     valid: bool = False
     problems: list[ProblemOut]
+
+
+class ErrorOut(BaseModel):
+    detail: str = Field(description="what went wrong, in words")
+
+
+MAX_LISTED_PROBLEMS = 100
+# every route can answer these (server/guard.py, the store); FastAPI's own 422 format is replaced by ProblemsOut
+COMMON_RESPONSES: dict = {
+    400: {"model": ErrorOut, "description": "malformed request"},
+    401: {"model": ErrorOut, "description": "the service has a token and it was not sent"},
+    403: {"model": ErrorOut, "description": "cross-origin request"},
+    413: {"model": ErrorOut, "description": "request body over the limit"},
+    421: {"model": ErrorOut, "description": "the Host header does not name this service"},
+    422: {"model": ProblemsOut, "description": "invalid request: every problem found"},
+    503: {"model": ErrorOut, "description": "the job database is busy or unavailable (see Retry-After)"},
+}
 
 
 class ValidateOut(BaseModel):
@@ -108,6 +130,14 @@ class JobOut(BaseModel):
     urls: JobUrls
 
 
+class HealthOut(BaseModel):
+    status: str = Field(description='"ok", or "unhealthy" (503) while jobs cannot run: no live worker, database down')
+    problems: list[str] = Field(description="why not ok")
+    version: str
+    queue: dict
+    viewers: dict
+
+
 class JobList(BaseModel):
     items: list[JobOut]
     total: int
@@ -141,7 +171,12 @@ def job_out(rec: JobRecord, queue: JobQueue) -> dict:
 
 
 def problems_response(checked_problems: list[dict], detail: str, status: int = 422) -> JSONResponse:
-    return JSONResponse(status_code=status, content={"detail": detail, "valid": False, "problems": checked_problems})
+    probs = checked_problems
+    if len(probs) > MAX_LISTED_PROBLEMS:
+        more = len(probs) - MAX_LISTED_PROBLEMS
+        probs = probs[:MAX_LISTED_PROBLEMS] + [problem("error", "request", f"{more:,} more problems not listed",
+                                                       probs[MAX_LISTED_PROBLEMS]["field"])]
+    return JSONResponse(status_code=status, content={"detail": detail, "valid": False, "problems": probs})
 
 
 def _options_problems(e: ValidationError) -> list[dict]:
@@ -178,21 +213,10 @@ async def parse_submission(request: Request, settings: Settings) -> Submission:
     """JSON {"pattern", "options"} or multipart (pattern file, body_mesh file, options as fields)."""
     sub = Submission()
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
-    limit = settings.max_pattern_bytes + settings.max_mesh_bytes + 1024 * 1024
-    length = request.headers.get("content-length")
-    if length and length.isdigit() and int(length) > limit:
-        raise BadRequest(413, f"request body of {int(length):,} bytes is over the limit of {limit:,} bytes")
     opts_raw: dict[str, Any] = {}
     if ctype == "application/json":
-        raw = await request.body()
-        if len(raw) > settings.max_pattern_bytes + 1024 * 1024:
-            raise BadRequest(413, f"JSON body of {len(raw):,} bytes is over the limit of "
-                                  f"{settings.max_pattern_bytes:,} bytes")
-        try:
-            doc = json.loads(raw)
-        except (UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise BadRequest(422, "the request body is not valid JSON",
-                             [problem("error", "request", f"not valid JSON: {e}", "pattern")])
+        raw = await request.body()  # bounded while it streams (server/guard.py)
+        doc = await run_in_threadpool(_parse_json, raw, "request body")
         if not isinstance(doc, dict):
             raise BadRequest(422, "the request body must be an object",
                              [problem("error", "request", 'expected {"pattern": {...}, "options": {...}}', "pattern")])
@@ -205,10 +229,16 @@ async def parse_submission(request: Request, settings: Settings) -> Submission:
             sub.problems.append(problem("error", "options", "options must be an object", "options"))
             opts_raw = {}
         sub.pattern_source = doc.get("pattern")
+        if sub.pattern_source is not None and not isinstance(sub.pattern_source, dict):
+            sub.problems.append(problem("error", "pattern", "the pattern must be a JSON object (patterns/FORMAT.md), "
+                                        f"got {_json_kind(sub.pattern_source)}", "pattern"))
+            sub.pattern_source = None
         name = doc.get("pattern_name")
-        if sub.pattern_source is None and name is not None:
-            sub.pattern_source = _bundled_pattern(str(name), sub)
-            sub.fallback_name = str(name)
+        if name is not None and not isinstance(name, str):
+            sub.problems.append(problem("error", "pattern_name", "pattern_name must be a string", "pattern"))
+        elif sub.pattern_source is None and name is not None:
+            sub.pattern_source = _bundled_pattern(name, sub)
+            sub.fallback_name = name
     elif ctype == "multipart/form-data":
         form = await request.form(max_files=4, max_fields=100)
         try:
@@ -251,13 +281,18 @@ async def parse_submission(request: Request, settings: Settings) -> Submission:
                         sub.pattern_source = _bundled_pattern(str(value), sub)
                         sub.fallback_name = str(value)
                 elif key == "options":
+                    if isinstance(value, str):
+                        text = value
+                    else:
+                        text = (await value.read(SMALL_FIELD + 1)).decode("utf-8", errors="replace")
                     try:
-                        extra = json.loads(str(value)) if str(value).strip() else {}
+                        extra = _parse_json(text, "options field") if text.strip() else {}
                         if not isinstance(extra, dict):
                             raise ValueError("not an object")
                         opts_raw.update(extra)
-                    except ValueError as e:
-                        sub.problems.append(problem("error", "options", f"options field is not a JSON object ({e})",
+                    except (ValueError, BadRequest) as e:
+                        msg = e.problems[0]["message"] if isinstance(e, BadRequest) and e.problems else str(e)
+                        sub.problems.append(problem("error", "options", f"options field is not a JSON object ({msg})",
                                                     "options"))
                 else:
                     if isinstance(value, str) and value.strip() != "":
@@ -285,6 +320,30 @@ async def parse_submission(request: Request, settings: Settings) -> Submission:
     return sub
 
 
+SMALL_FIELD = 64 * 1024
+
+
+def _json_kind(o: Any) -> str:
+    return {list: "an array", str: "a string", bool: "a boolean", int: "a number", float: "a number"}.get(
+        type(o), type(o).__name__)
+
+
+def _parse_json(raw: Any, what: str) -> Any:
+    """json.loads with the nesting depth checked first (a parser recurses that deep)."""
+    try:
+        check_json_depth(raw, MAX_JSON_DEPTH)
+        return json.loads(raw)
+    except PatternError as e:
+        raise BadRequest(422, f"the {what} is nested too deeply",
+                         [problem("error", "request", e.problems[0].message, "pattern")])
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise BadRequest(422, f"the {what} is not valid JSON",
+                         [problem("error", "request", f"not valid JSON: {e}", "pattern")])
+    except RecursionError:
+        raise BadRequest(422, f"the {what} is nested too deeply",
+                         [problem("error", "request", "nested too deeply", "pattern")])
+
+
 def _bundled_pattern(name: str, sub: Submission) -> Optional[bytes]:
     path = bundled_patterns().get(name)
     if path is None:
@@ -294,13 +353,25 @@ def _bundled_pattern(name: str, sub: Submission) -> Optional[bytes]:
     return path.read_bytes()
 
 
-def check(sub: Submission, settings: Settings) -> Checked:
+async def check(sub: Submission, settings: Settings, request: Request) -> Verdict:
+    """The checks of server/validation.py in a child process with a CPU, wall-time and memory budget,
+    stopped as soon as the client disconnects (server/sandbox.py)."""
     if sub.pattern_source is None:
-        return Checked(problems=list(sub.problems))
-    c = check_submission(sub.pattern_source, sub.options, max_particles=settings.max_particles,
-                         body_mesh=sub.body_mesh, body_mesh_label=sub.body_mesh_label)
-    c.problems = sub.problems + c.problems
-    return c
+        return Verdict(problems=list(sub.problems))
+    try:
+        out = await sandbox.run_bounded(check_light, sub.pattern_source, sub.options, settings.max_particles,
+                                        sub.body_mesh, sub.body_mesh_label, cpu_s=settings.validate_cpu_s,
+                                        wall_s=settings.validate_wall_s, mem_mb=settings.validate_mem_mb,
+                                        disconnected=request.is_disconnected)
+    except sandbox.BudgetExceeded as e:
+        field = "body_mesh" if sub.body_mesh is not None else "pattern"
+        return Verdict(problems=sub.problems + [problem("error", "request", f"validation stopped: {e} (make the "
+                                                        "pattern or mesh smaller)", field)])
+    except sandbox.ChildFailed as e:
+        log.error("validation failed: %s", e)
+        raise HTTPException(500, f"validation failed: {e}")
+    return Verdict(pattern=out["pattern"], problems=sub.problems + out["problems"], summary=out["summary"],
+                   particles_estimate=out["particles_estimate"])
 
 
 # ---------------------------------------------------------------------------------------- viewer page
@@ -321,6 +392,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         queue.start()
+        asyncio.get_running_loop().run_in_executor(None, sandbox.warm)
         if settings.demo:
             _queue_demo(queue, settings)
         log.info("seamsim service ready on http://%s:%s (data in %s)", settings.host, settings.port,
@@ -332,7 +404,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
             await run_in_threadpool(queue.stop)
 
     docs_static = _offline_docs_dir()
-    app = FastAPI(title="seamsim", version=VERSION, lifespan=lifespan,
+    app = FastAPI(title="seamsim", version=VERSION, lifespan=lifespan, responses=COMMON_RESPONSES,
                   docs_url=None if docs_static else "/docs", redoc_url=None if docs_static else "/redoc",
                   description="Garment assembly as a service: submit a sewing pattern, watch it being sewn "
                               "live, download the result. The browser page is at `/`, the live view of a "
@@ -340,12 +412,47 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
     if docs_static is not None:
         _offline_docs(app, docs_static)
     app.state.settings, app.state.queue, app.state.viewers = settings, queue, viewers
+    app.add_middleware(Guard, settings=settings)
 
     @app.exception_handler(BadRequest)
     async def _bad_request(request: Request, exc: BadRequest):
         if exc.problems or exc.status == 422:
             return problems_response(exc.problems, exc.detail, exc.status)
         return JSONResponse(status_code=exc.status, content={"detail": exc.detail})
+
+    @app.exception_handler(BodyTooLarge)
+    async def _too_large(request: Request, exc: BodyTooLarge):
+        return JSONResponse(status_code=413, content={"detail": str(exc)}, headers={"Connection": "close"})
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError):
+        probs = []
+        for err in exc.errors()[:MAX_LISTED_PROBLEMS]:
+            loc = [str(x) for x in err.get("loc", ())]
+            name = loc[-1] if loc else "request"
+            probs.append(problem("error", " ".join(loc) or "request", str(err.get("msg", "invalid")), name))
+        return problems_response(probs, "invalid request")
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException):
+        if exc.status_code == 422:
+            return problems_response([problem("error", "request", str(exc.detail), "request")], str(exc.detail))
+        return JSONResponse(status_code=exc.status_code, content={"detail": str(exc.detail)},
+                            headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(StoreUnavailable)
+    async def _store_down(request: Request, exc: StoreUnavailable):
+        return JSONResponse(status_code=503, content={"detail": str(exc)}, headers={"Retry-After": "5"})
+
+    @app.exception_handler(sqlite3.Error)
+    async def _db_error(request: Request, exc: sqlite3.Error):
+        log.error("database error on %s %s: %s", request.method, request.url.path, exc)
+        return JSONResponse(status_code=503, content={"detail": f"the job database failed: {exc}"},
+                            headers={"Retry-After": "5"})
+
+    @app.exception_handler(sandbox.ClientGone)
+    async def _gone(request: Request, exc: sandbox.ClientGone):
+        return Response(status_code=400)  # nobody is listening any more
 
     @app.exception_handler(QueueFull)
     async def _full(request: Request, exc: QueueFull):
@@ -380,11 +487,16 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
             }}}
 
     # ------------------------------------------------------------------ meta
-    @app.get("/healthz", tags=["meta"], summary="liveness and queue figures")
-    def healthz() -> dict:
-        import threading
-        return {"status": "ok", "version": VERSION, "queue": queue.stats(), "viewers": viewers.stats(),
-                "threads": {t.name: t.native_id for t in threading.enumerate()}}
+    @app.get("/healthz", tags=["meta"], summary="liveness and queue figures (503 while jobs cannot run)",
+             response_model=HealthOut)
+    def healthz():
+        problems = queue.health_problems()
+        out = {"status": "unhealthy" if problems else "ok", "problems": problems, "version": VERSION,
+               "queue": queue.stats(), "viewers": viewers.stats()}
+        if settings.health_threads:
+            import threading
+            out["threads"] = {t.name: t.native_id for t in threading.enumerate()}
+        return JSONResponse(status_code=503 if problems else 200, content=out)
 
     # ------------------------------------------------------------------ catalogue
     @app.get("/api/patterns", tags=["catalogue"], summary="the bundled patterns")
@@ -420,28 +532,28 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
               openapi_extra=body_doc, response_model=ValidateOut,
               responses={422: {"model": ProblemsOut, "description": "invalid: every problem, as `seamsim "
                                                                      "validate` prints it"},
-                         413: {"description": "too large"}, 415: {"description": "unsupported content type"}})
+                         413: {"model": ErrorOut, "description": "too large"},
+                         415: {"model": ErrorOut, "description": "unsupported content type"}})
     async def validate(request: Request):
         sub = await parse_submission(request, settings)
         try:
-            c = await run_in_threadpool(check, sub, settings)
+            c = await check(sub, settings, request)
         finally:
             sub.discard()
         if not c.ok:
             return problems_response(c.problems, "invalid")
-        from engine.pattern import estimate_particles
-        return {"valid": True, "problems": c.problems, "summary": c.summary(),
-                "particles_estimate": estimate_particles(c.geom.pieces) if c.geom else None}
+        return {"valid": True, "problems": c.problems, "summary": c.summary, "particles_estimate": c.particles_estimate}
 
     @app.post("/api/jobs", tags=["jobs"], status_code=202, summary="submit a job (validated first)",
               openapi_extra=body_doc, response_model=JobOut,
               responses={422: {"model": ProblemsOut, "description": "invalid pattern or options"},
-                         429: {"description": "the queue is full (see Retry-After)"},
-                         413: {"description": "too large"}, 415: {"description": "unsupported content type"}})
+                         429: {"model": ErrorOut, "description": "the queue is full (see Retry-After)"},
+                         413: {"model": ErrorOut, "description": "too large"},
+                         415: {"model": ErrorOut, "description": "unsupported content type"}})
     async def submit(request: Request):
         sub = await parse_submission(request, settings)
         try:
-            c = await run_in_threadpool(check, sub, settings)
+            c = await check(sub, settings, request)
             if not c.ok:
                 return problems_response(c.problems, "invalid")
             opts = sub.options.model_dump(exclude_none=True)
@@ -455,7 +567,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
         return JSONResponse(status_code=202, content=out, headers={"Location": out["urls"]["self"]})
 
     @app.get("/api/jobs", tags=["jobs"], response_model=JobList, summary="jobs, newest first (paged)")
-    def list_jobs(offset: int = Query(0, ge=0), limit: int = Query(20, ge=1, le=200),
+    def list_jobs(offset: int = Query(0, ge=0, le=10**9), limit: int = Query(20, ge=1, le=200),
                   state: Optional[str] = Query(None, description=" | ".join(STATES))):
         if state is not None and state not in STATES:
             raise HTTPException(422, f"unknown state {state!r}; one of {', '.join(STATES)}")
@@ -467,13 +579,13 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
                 "next": nxt}
 
     @app.get("/api/jobs/{job_id}", tags=["jobs"], response_model=JobOut, summary="one job",
-             responses={404: {"description": "no such job"}})
+             responses={404: {"model": ErrorOut, "description": "no such job"}})
     def get_one(job_id: str):
         return job_out(get_job(job_id), queue)
 
     @app.delete("/api/jobs/{job_id}", tags=["jobs"], response_model=JobOut,
                 summary="cancel a queued or running job (the simulation stops)",
-                responses={404: {"description": "no such job"}, 409: {"description": "already finished"}})
+                responses={404: {"model": ErrorOut, "description": "no such job"}, 409: {"model": ErrorOut, "description": "already finished"}})
     async def cancel(job_id: str):
         try:
             rec = await run_in_threadpool(queue.cancel, job_id)
@@ -484,12 +596,12 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
         return job_out(rec, queue)
 
     @app.post("/api/jobs/{job_id}/pause", tags=["jobs"], response_model=JobOut, summary="pause a running job",
-              responses={404: {"description": "no such job"}, 409: {"description": "not running"}})
+              responses={404: {"model": ErrorOut, "description": "no such job"}, 409: {"model": ErrorOut, "description": "not running"}})
     def pause(job_id: str):
         return _set_paused(job_id, True)
 
     @app.post("/api/jobs/{job_id}/resume", tags=["jobs"], response_model=JobOut, summary="resume a paused job",
-              responses={404: {"description": "no such job"}, 409: {"description": "not running"}})
+              responses={404: {"model": ErrorOut, "description": "no such job"}, 409: {"model": ErrorOut, "description": "not running"}})
     def resume(job_id: str):
         return _set_paused(job_id, False)
 
@@ -512,7 +624,10 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
         return FileResponse(path, media_type=media, filename=filename)
 
     @app.get("/api/jobs/{job_id}/result.{fmt}", tags=["results"], summary="the assembled garment (glb, obj, ply)",
-             responses={404: {"description": "no such job or format"}, 409: {"description": "not done"}})
+             response_class=FileResponse,
+             responses={200: {"content": {m: {} for m in MEDIA.values()}, "description": "the mesh file"},
+                        404: {"model": ErrorOut, "description": "no such job or format"},
+                        409: {"model": ErrorOut, "description": "not done"}})
     def result(job_id: str, fmt: str):
         if fmt not in RESULT_FORMATS:
             raise HTTPException(404, f"no result format {fmt!r}; use {', '.join(RESULT_FORMATS)}")
@@ -520,7 +635,10 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
         return _finished_file(job_id, f"result.{fmt}", MEDIA[fmt], f"{_safe(rec.name)}-{job_id}.{fmt}")
 
     @app.get("/api/jobs/{job_id}/metrics.json", tags=["results"], summary="the job's metrics",
-             responses={404: {"description": "no such job"}, 409: {"description": "not done"}})
+             response_class=FileResponse,
+             responses={200: {"content": {"application/json": {}}, "description": "the metrics"},
+                        404: {"model": ErrorOut, "description": "no such job"},
+                        409: {"model": ErrorOut, "description": "not done"}})
     def metrics(job_id: str):
         rec = get_job(job_id)
         return _finished_file(job_id, "metrics.json", "application/json", f"{_safe(rec.name)}-{job_id}-metrics.json")
@@ -663,6 +781,7 @@ async def proxy_viewer(ws: WebSocket, job_id: str, queue: JobQueue, viewers: Vie
     viewer = await run_in_threadpool(viewers.open, job_id)
     try:
         upstream = await connect(f"ws://127.0.0.1:{viewer.port}", subprotocols=[proto] if proto else None,
+                                 additional_headers={PROXY_HEADER: PROXY_KEY},
                                  max_size=None, compression=None, open_timeout=10, ping_interval=None,
                                  max_queue=4)
     except Exception as e:

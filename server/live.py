@@ -4,7 +4,9 @@ The simulation thread calls `on_progress` (engine progress callback, ~30 Hz) and
 (every chunk of steps). Both only touch plain attributes and events: the thread never waits for
 a reader. `on_progress` copies the positions into a fresh array and swaps a reference (readers
 take the latest frame and drop the ones they missed). The one place the simulation does wait is
-a pause asked for by a person (the viewer's play/pause or POST /api/jobs/{id}/pause).
+a pause asked for by a person (the viewer's play/pause or POST /api/jobs/{id}/pause): while it
+waits it gives its worker slot back (`release_slot`), and on resume it waits for a free slot
+(`acquire_slot`) before it steps on; a pause longer than `max_pause_s` cancels the job.
 """
 
 from __future__ import annotations
@@ -29,8 +31,12 @@ class Frame:
 class LiveJob:
     """Live state of one job run by this process (positions, numbers, pause and stop switches)."""
 
-    def __init__(self, job_id: str, name: str, wall_cap_s: float):
+    def __init__(self, job_id: str, name: str, wall_cap_s: float, max_pause_s: Optional[float] = None):
         self.job_id = job_id
+        self.max_pause_s = max_pause_s
+        self.release_slot = None  # set by the queue: give the worker slot back / take one again
+        self.acquire_slot = None
+        self.waiting_for_slot = False
         self.name = name
         self.wall_cap_s = wall_cap_s
         self.model = None  # engine Model, once prepared
@@ -124,9 +130,22 @@ class LiveJob:
         self.resume()  # a paused simulation must wake up to stop
 
     def _wait_while_paused(self) -> None:
+        if self.release_slot is not None:
+            self.release_slot()
         while not self._resume.wait(0.25):
             if self._stop.is_set():
                 break
+            if self.max_pause_s and self._pause_t0 is not None and \
+                    time.perf_counter() - self._pause_t0 > self.max_pause_s:
+                self.request_stop("pause_timeout")
+                break
+        if self.acquire_slot is not None and not self._stop.is_set():
+            self.waiting_for_slot = True
+            self._poke()
+            t0 = time.perf_counter()
+            self.acquire_slot(self._stop)
+            self.paused_s += time.perf_counter() - t0  # waiting for a worker is not running time either
+            self.waiting_for_slot = False
 
     # ---------------------------------------------------------------- results
     def finish(self, state: str, *, error: Optional[str] = None, metrics: Optional[dict] = None,

@@ -116,6 +116,9 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
         if reason == "shutdown":
             return Outcome("requeue")
         _save_last_frame(live, d)
+        if reason == "pause_timeout":
+            return Outcome("cancelled", error=f"paused for more than {live.max_pause_s:g} s: cancelled at t = "
+                                              f"{live.t:.3f} s simulated ({live.stage} stage)")
         if reason == "wall_cap":
             return Outcome("failed", error=f"wall-time cap of {live.wall_cap_s:g} s reached at t = {live.t:.3f} s "
                                            f"simulated ({live.stage} stage, seam gap "

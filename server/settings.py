@@ -10,6 +10,9 @@ from typing import Optional
 from engine.pattern import DEFAULT_MAX_PARTICLES
 
 
+LOOPBACK = {"127.0.0.1", "localhost", "::1"}
+
+
 def default_concurrency() -> int:
     """Jobs run at once: one per two cores (each job's kernels use the cores it is given), at least 1."""
     return max(1, (os.cpu_count() or 1) // 2)
@@ -34,6 +37,18 @@ class Settings:
     viewer_idle_s: float = 120.0  # a viewer with no browser and no live job closes after this
     demo: Optional[str] = None  # bundled pattern queued at start-up (unless already in the data dir)
     start_worker: bool = True  # tests may build an app whose queue never runs jobs
+    # who may talk to the service (server/guard.py)
+    token: Optional[str] = field(default_factory=lambda: os.environ.get("SEAMSIM_TOKEN") or None)
+    allowed_hosts: tuple[str, ...] = ()  # Host names accepted besides the bound address (a reverse proxy's)
+    # budget of one upload's validation, in a child process (server/sandbox.py)
+    validate_cpu_s: float = 20.0
+    validate_wall_s: float = 30.0
+    validate_mem_mb: float = 2048.0
+    db_timeout_s: float = 5.0  # one SQLite call waits this long for a lock, then retries with backoff
+    max_paused: int = 4  # paused jobs held in memory at once (each gives its worker slot back)
+    # /healthz lists thread names and ids only when asked (server/viewcost.py reads them): never by default
+    health_threads: bool = field(default_factory=lambda: os.environ.get("SEAMSIM_HEALTH_THREADS") == "1")
+    max_pause_s: float = 3600.0  # a job paused longer than this is cancelled (its memory is given back)
 
     def __post_init__(self) -> None:
         self.data_dir = Path(self.data_dir)
@@ -41,3 +56,9 @@ class Settings:
             raise ValueError("concurrency must be >= 1")
         if self.max_queued < 1:
             raise ValueError("max_queued must be >= 1")
+        if self.token is not None and len(self.token) < 16:
+            raise ValueError("the token must be at least 16 characters (e.g. `python -c 'import secrets; "
+                             "print(secrets.token_urlsafe())'`)")
+        if self.host.strip("[]").lower() not in LOOPBACK and not self.token:
+            raise ValueError(f"binding to {self.host} (not loopback) needs a token: pass --token or set "
+                             "SEAMSIM_TOKEN; every API call and the live view then require it")

@@ -50,6 +50,20 @@ class Checked:
         return self.geom.summary() if self.geom is not None else None
 
 
+@dataclass
+class Verdict:
+    """What the API needs from a validation (plain data: it comes back from the validation process)."""
+
+    pattern: Optional[dict] = None
+    problems: list[dict] = field(default_factory=list)
+    summary: Optional[str] = None
+    particles_estimate: Optional[int] = None
+
+    @property
+    def ok(self) -> bool:
+        return not any(p["level"] == "error" for p in self.problems)
+
+
 def check_body_mesh(path: Path, label: str) -> list[dict]:
     """The checks engine.body applies to a mesh, without building its distance field."""
     from engine.body import MAX_EXTENT, _is_watertight, _read_mesh
@@ -104,6 +118,17 @@ def check_submission(pattern_source: Any, opts: Optional[JobOptions], *, max_par
     out.problems += [from_problem(p, opts) for p in probs]
     out.geom = geom
     return out
+
+
+def check_light(pattern_source: Any, opts: Optional[JobOptions], max_particles: int,
+                body_mesh: Optional[Path] = None, body_mesh_label: str = "body mesh") -> dict:
+    """check_submission reduced to plain data (what crosses back from the validation process):
+    the parsed pattern, the problems, the summary and the particle estimate."""
+    from engine.pattern import estimate_particles
+    c = check_submission(pattern_source, opts, max_particles=max_particles, body_mesh=body_mesh,
+                         body_mesh_label=body_mesh_label)
+    return {"pattern": c.pattern, "problems": c.problems, "summary": c.summary(),
+            "particles_estimate": estimate_particles(c.geom.pieces) if c.geom is not None else None}
 
 
 def pattern_name(pattern: Optional[dict], fallback: str = "pattern") -> str:

@@ -35,7 +35,8 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_service(data_dir: Path, port: int, *extra: str, log: Path | None = None) -> subprocess.Popen:
+def start_service(data_dir: Path, port: int, *extra: str, log: Path | None = None,
+                  env: dict | None = None) -> subprocess.Popen:
     """`seamsim serve` in a subprocess (its log appended to `log`, default data_dir/../service.log)."""
     exe = Path(sys.executable).with_name("seamsim")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "engine.cli"]
@@ -44,7 +45,8 @@ def start_service(data_dir: Path, port: int, *extra: str, log: Path | None = Non
     log.parent.mkdir(parents=True, exist_ok=True)
     with log.open("a") as fh:  # a file, not a pipe: a full pipe would block the service
         proc = subprocess.Popen([*cmd, "serve", "--port", str(port), "--data-dir", str(data_dir), *extra],
-                                cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True)
+                                cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True,
+                                env={**os.environ, **(env or {})})
     proc.log_path = log
     base = f"http://127.0.0.1:{port}"
     for _ in range(600):
@@ -101,7 +103,7 @@ def main(argv=None) -> int:
     data_dir = Path(tempfile.mkdtemp(prefix="seamsim-viewcost-"))
     port = free_port()
     base = f"http://127.0.0.1:{port}"
-    proc = start_service(data_dir, port)
+    proc = start_service(data_dir, port, env={"SEAMSIM_HEALTH_THREADS": "1"})
     browser = None
     opts = {"body": args.body, "sew_time_max": 30, "drape_time_max": 120, "name": "viewcost"}
     if args.cell_cm:

@@ -16,10 +16,13 @@ one of them and only the visible one is updated. A finished job shows its result
 from __future__ import annotations
 
 import contextlib
+import hmac
 import html
+import http
 import io
 import logging
 import os
+import secrets
 import threading
 import time
 from functools import lru_cache
@@ -39,6 +42,49 @@ BODY_COLOR = (185, 188, 196)
 COLOR_REFRESH_S = 0.5  # tension colours at least this old are recomputed when the budget allows
 GUI_REFRESH_S = 0.25
 SWAP_DELAY_S = 0.028  # a GLB frame is shown this long after it was sent (the browser parses it meanwhile)
+
+
+PROXY_HEADER = "X-Seamsim-Proxy"
+PROXY_KEY = secrets.token_urlsafe(24)  # per process: only the service's own proxy knows it
+
+
+class _Shim:
+    """Stands in for a module inside viser's infra: every attribute is the real one except those given."""
+
+    def __init__(self, real, **override):
+        self._real, self._override = real, override
+
+    def __getattr__(self, name):
+        if name in self._override:
+            return self._override[name]
+        return getattr(self._real, name)
+
+
+def guard_viser() -> bool:
+    """Make the viser servers of this process answer 403 to every connection but the service's own
+    proxy (which sends PROXY_HEADER): the live-view ports are on loopback, and a page in a local
+    browser or another local program must not reach them around the service's checks. True when
+    the guard is in place (viser's infra module as expected)."""
+    try:
+        from viser.infra import _infra
+        real = _infra.websockets
+        if isinstance(real, _Shim):
+            return True
+        serve = real.asyncio.server.serve
+    except (ImportError, AttributeError) as e:  # pragma: no cover - another viser version
+        log.warning("live view: cannot guard viser's ports (%s); they stay on loopback only", e)
+        return False
+
+    def guarded_serve(handler, *a, process_request=None, **kw):
+        def check(connection, request):
+            if not hmac.compare_digest(request.headers.get(PROXY_HEADER, ""), PROXY_KEY):
+                return connection.respond(http.HTTPStatus.FORBIDDEN, "reach the live view through the seamsim service\n")
+            return process_request(connection, request) if process_request is not None else None
+        return serve(handler, *a, process_request=check, **kw)
+
+    server_mod = _Shim(real.asyncio.server, serve=guarded_serve)
+    _infra.websockets = _Shim(real, asyncio=_Shim(real.asyncio, server=server_mod))
+    return True
 
 
 def md_text(text: str) -> str:
@@ -128,6 +174,7 @@ class Budget:
 class JobViewer:
     def __init__(self, job_id: str, queue, settings: Settings, manager: "ViewerManager"):
         import viser
+        guard_viser()
         self.job_id = job_id
         self.queue = queue
         self.settings = settings
@@ -542,7 +589,7 @@ class ViewerManager:
 
     def stats(self) -> dict:
         with self._lock:
-            return {jid: {"port": v.port, "clients": len(v.server.get_clients()), "frames_sent": v.frames_sent,
+            return {jid: {"clients": len(v.server.get_clients()), "frames_sent": v.frames_sent,
                           "frames_skipped": v.frames_skipped, "cpu_s": round(v.budget.spent, 3),
                           "ms_per_frame": round(v.cost_pos * 1e3, 2), "ms_per_colouring": round(v.cost_col * 1e3, 2)}
                     for jid, v in self._viewers.items()}

@@ -7,6 +7,7 @@ from typing import Callable
 
 from conftest import two_rects
 
+BASE = "http://127.0.0.1"  # TestClient's Host: the service accepts only its own names (server/guard.py)
 # tiny jobs: two 10 x 10 cm panels at 2 cm cells, free space, short simulated-time caps: ~1 s each
 TINY_OPTIONS = {"body": "none", "sew_time_max": 0.2, "drape_time_max": 0.3}
 # a job that runs until cancelled (the tests cancel it)

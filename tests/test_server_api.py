@@ -14,7 +14,7 @@ import trimesh
 from conftest import PATTERNS_DIR, pattern, rect, seam, side
 from engine import cli
 from engine.pattern import check_pattern
-from server_util import LONG_OPTIONS, TINY_OPTIONS, final, running, tiny_pattern, wait_job
+from server_util import BASE, LONG_OPTIONS, TINY_OPTIONS, final, running, tiny_pattern, wait_job
 
 fastapi = pytest.importorskip("fastapi")
 from fastapi.testclient import TestClient  # noqa: E402
@@ -31,7 +31,7 @@ def client(tmp_path_factory):
     d = tmp_path_factory.mktemp("seamsim-data")
     app = create_app(Settings(data_dir=d, concurrency=1, max_particles=20_000, wall_cap_s=120,
                               max_pattern_bytes=200_000, viewer_idle_s=5))
-    with TestClient(app) as c:
+    with TestClient(app, base_url=BASE) as c:
         c.data_dir = d
         yield c
 
@@ -56,6 +56,7 @@ def test_healthz(client):
     assert r.status_code == 200
     h = r.json()
     assert h["status"] == "ok" and h["queue"]["workers_alive"] == 1 and h["queue"]["concurrency"] == 1
+    assert h["problems"] == [] and "threads" not in h and "pid" not in h["queue"]  # nothing to aim at
 
 
 def test_openapi_docs_list_every_endpoint(client):
@@ -346,7 +347,7 @@ def test_wall_time_cap_fails_the_job_with_a_clear_error(client):
 
 def test_full_queue_is_429_with_retry_after(tmp_path):
     app = create_app(Settings(data_dir=tmp_path, max_queued=2, start_worker=False))
-    with TestClient(app) as c:
+    with TestClient(app, base_url=BASE) as c:
         for i in range(2):
             assert c.post("/api/jobs", json={"pattern": tiny_pattern(f"q{i}")}).status_code == 202
         r = c.post("/api/jobs", json={"pattern": tiny_pattern("q3")})
@@ -379,7 +380,7 @@ def test_view_page_and_proxied_live_stream(client):
     page = client.get(job["urls"]["view"])
     assert page.status_code == 200 and "<html" in page.text.lower() and len(page.content) > 100_000
     assert client.get(f"/view/{job['id']}").status_code == 200
-    with client.websocket_connect(f"/view/{job['id']}", subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+    with client.websocket_connect(f"ws://127.0.0.1/view/{job['id']}", subprotocols=[f"viser-v{viser.__version__}"]) as ws:
         assert ws.accepted_subprotocol == f"viser-v{viser.__version__}"
         ws.send_bytes(camera_message())
         sizes = [len(ws.receive_bytes()) for _ in range(12)]
@@ -397,7 +398,7 @@ def test_view_page_and_proxied_live_stream(client):
 def test_view_socket_for_unknown_job_is_refused(client):
     from starlette.websockets import WebSocketDisconnect
     with pytest.raises(WebSocketDisconnect) as e:
-        with client.websocket_connect("/view/nope", subprotocols=["viser-v1"]) as ws:
+        with client.websocket_connect("ws://127.0.0.1/view/nope", subprotocols=["viser-v1"]) as ws:
             ws.receive_bytes()
     assert e.value.code == 4404
 
@@ -423,7 +424,7 @@ def test_finished_job_reopens_in_the_viewer(client):
     from server.viewclient import camera_message
     job = submit(client, tiny_pattern("reopened"))
     assert finished(client, job["id"])["state"] == "done"
-    with client.websocket_connect(f"/view/{job['id']}", subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+    with client.websocket_connect(f"ws://127.0.0.1/view/{job['id']}", subprotocols=[f"viser-v{viser.__version__}"]) as ws:
         ws.send_bytes(camera_message())
         total = sum(len(ws.receive_bytes()) for _ in range(2))
         viewer = client.app.state.viewers.get(job["id"])
@@ -437,7 +438,7 @@ def test_finished_job_reopens_in_the_viewer(client):
 
 def test_demo_job_is_queued_once(tmp_path):
     for _ in range(2):  # a second start on the same data dir does not queue it again
-        with TestClient(create_app(Settings(data_dir=tmp_path, demo="tube", start_worker=False))) as c:
+        with TestClient(create_app(Settings(data_dir=tmp_path, demo="tube", start_worker=False)), base_url=BASE) as c:
             jobs = c.get("/api/jobs").json()
             assert jobs["total"] == 1 and jobs["items"][0]["name"] == "tube"
             assert jobs["items"][0]["state"] == "queued" and jobs["items"][0]["options"]["body"] == "default"
@@ -461,11 +462,11 @@ def test_api_stays_responsive_while_a_job_runs(client):
 
 
 def test_one_service_per_data_dir(tmp_path):
-    with TestClient(create_app(Settings(data_dir=tmp_path, start_worker=False))):
+    with TestClient(create_app(Settings(data_dir=tmp_path, start_worker=False)), base_url=BASE):
         with pytest.raises(RuntimeError, match="in use by another seamsim service"):
-            with TestClient(create_app(Settings(data_dir=tmp_path, start_worker=False))):
+            with TestClient(create_app(Settings(data_dir=tmp_path, start_worker=False)), base_url=BASE):
                 pass
-    with TestClient(create_app(Settings(data_dir=tmp_path, start_worker=False))) as c:  # released on stop
+    with TestClient(create_app(Settings(data_dir=tmp_path, start_worker=False)), base_url=BASE) as c:  # released on stop
         assert c.get("/healthz").status_code == 200
 
 
