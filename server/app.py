@@ -17,7 +17,7 @@ import uuid
 from contextlib import asynccontextmanager
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Literal, Optional
 
 from fastapi import FastAPI, HTTPException, Query, Request, WebSocket
 from fastapi.concurrency import run_in_threadpool
@@ -75,6 +75,11 @@ class ProblemsOut(BaseModel):
 
 class ErrorOut(BaseModel):
     detail: str = Field(description="what went wrong, in words")
+
+
+def _json_error(description: str) -> dict:
+    """An error answer documented as JSON on a route whose own answers are not (HTML, files)."""
+    return {"description": description, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorOut"}}}}
 
 
 MAX_LISTED_PROBLEMS = 100
@@ -435,6 +440,11 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException):
+        if exc.status_code == 405:  # Starlette names the methods of one route only: name them all
+            allowed = sorted({m for r in app.routes if getattr(r, "methods", None) and r.path_regex.match(request.url.path)
+                              for m in r.methods} - {"HEAD"})
+            return JSONResponse(status_code=405, content={"detail": "method not allowed"},
+                                headers={"Allow": ", ".join(allowed)})
         if exc.status_code == 422:
             return problems_response([problem("error", "request", str(exc.detail), "request")], str(exc.detail))
         return JSONResponse(status_code=exc.status_code, content={"detail": str(exc.detail)},
@@ -503,7 +513,10 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
     def list_patterns() -> list[dict]:
         return [_pattern_info(name, path) for name, path in bundled_patterns().items()]
 
-    @app.get("/api/patterns/{name}", tags=["catalogue"], summary="a bundled pattern's JSON")
+    @app.get("/api/patterns/{name}", tags=["catalogue"], summary="a bundled pattern's JSON",
+             responses={200: {"content": {"application/json": {"schema": {"type": "object"}}},
+                              "description": "the pattern (patterns/FORMAT.md)"},
+                        404: {"model": ErrorOut, "description": "no such bundled pattern"}})
     def get_pattern(name: str) -> Response:
         path = bundled_patterns().get(name)
         if path is None:
@@ -568,7 +581,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
 
     @app.get("/api/jobs", tags=["jobs"], response_model=JobList, summary="jobs, newest first (paged)")
     def list_jobs(offset: int = Query(0, ge=0, le=10**9), limit: int = Query(20, ge=1, le=200),
-                  state: Optional[str] = Query(None, description=" | ".join(STATES))):
+                  state: Optional[Literal[STATES]] = Query(None, description="only jobs in this state")):
         if state is not None and state not in STATES:
             raise HTTPException(422, f"unknown state {state!r}; one of {', '.join(STATES)}")
         recs, total = queue.list(offset, limit, state)
@@ -626,8 +639,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
     @app.get("/api/jobs/{job_id}/result.{fmt}", tags=["results"], summary="the assembled garment (glb, obj, ply)",
              response_class=FileResponse,
              responses={200: {"content": {m: {} for m in MEDIA.values()}, "description": "the mesh file"},
-                        404: {"model": ErrorOut, "description": "no such job or format"},
-                        409: {"model": ErrorOut, "description": "not done"}})
+                        404: _json_error("no such job or format"), 409: _json_error("not done")})
     def result(job_id: str, fmt: str):
         if fmt not in RESULT_FORMATS:
             raise HTTPException(404, f"no result format {fmt!r}; use {', '.join(RESULT_FORMATS)}")
@@ -637,8 +649,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
     @app.get("/api/jobs/{job_id}/metrics.json", tags=["results"], summary="the job's metrics",
              response_class=FileResponse,
              responses={200: {"content": {"application/json": {}}, "description": "the metrics"},
-                        404: {"model": ErrorOut, "description": "no such job"},
-                        409: {"model": ErrorOut, "description": "not done"}})
+                        404: _json_error("no such job"), 409: _json_error("not done")})
     def metrics(job_id: str):
         rec = get_job(job_id)
         return _finished_file(job_id, "metrics.json", "application/json", f"{_safe(rec.name)}-{job_id}-metrics.json")
@@ -646,7 +657,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
     # ------------------------------------------------------------------ live view
     @app.get("/view/{job_id}", include_in_schema=False)
     @app.get("/view/{job_id}/", tags=["view"], summary="the live view of a job (viser client page)",
-             response_class=HTMLResponse)
+             response_class=HTMLResponse, responses={404: _json_error("no such job")})
     def view_page(job_id: str, request: Request):
         get_job(job_id)
         raw, gz = _viser_index()

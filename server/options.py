@@ -27,11 +27,11 @@ def bundled_bodies() -> dict[str, Path]:
 class JobOptions(BaseModel):
     """How to assemble a pattern. Every field is optional."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # 1e309, "inf", NaN: 422, not a job
 
-    body: str = Field("default", description='a bundled body name (GET /api/bodies), "none" (free space), or '
+    body: str = Field("default", max_length=200, description='a bundled body name (GET /api/bodies), "none" (free space), or '
                                              '"upload" (the mesh sent in the multipart field `body_mesh`)')
-    fabric: Optional[str] = Field(None, description="override every piece's fabric with this preset "
+    fabric: Optional[str] = Field(None, max_length=200, description="override every piece's fabric with this preset "
                                                     "(GET /api/fabrics); default: the pattern's own")
     cell_cm: Optional[float] = Field(None, ge=MIN_CELL_M * 100, le=MAX_CELL_M * 100,
                                      description="override every piece's grid cell size, cm")
@@ -40,8 +40,8 @@ class JobOptions(BaseModel):
     seed: int = Field(0, ge=0, le=2**31 - 1, description="seeded jitter of the start positions (0: none)")
     sew_time_max: Optional[float] = Field(None, gt=0, le=60, description="cap on simulated sewing time, s")
     drape_time_max: Optional[float] = Field(None, gt=0, le=120, description="cap on simulated draping time, s")
-    wall_time_cap_s: Optional[float] = Field(None, gt=0, description="wall-time cap of this job, s (at most the "
-                                                                     "server's cap)")
+    wall_time_cap_s: Optional[float] = Field(None, gt=0, le=7 * 24 * 3600.0,
+                                             description="wall-time cap of this job, s (at most the server's cap)")
     name: Optional[str] = Field(None, max_length=120, description="display name (default: the pattern's name)")
 
 

@@ -24,7 +24,7 @@ from typing import Any, Awaitable, Callable, Optional
 
 log = logging.getLogger("seamsim.server")
 
-PRELOAD = ["server.validation", "trimesh"]
+PRELOAD = ["server.sandbox", "server.validation", "trimesh", "server._forkserver_ready"]
 _ctx_lock = threading.Lock()
 _ctx = None
 
@@ -81,6 +81,8 @@ def _vm_bytes() -> int:
 
 
 def _child(conn, fn: Callable, args: tuple, kwargs: dict, cpu_s: float, mem_mb: Optional[float]) -> None:
+    import gc
+    gc.disable()  # short-lived: a collection would copy pages shared with the fork server
     cpu = max(1, math.ceil(cpu_s))
     resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu + 1))  # SIGXCPU at the soft limit ends the process
     if mem_mb:
@@ -99,6 +101,7 @@ def _child(conn, fn: Callable, args: tuple, kwargs: dict, cpu_s: float, mem_mb: 
     except MemoryError:
         conn.send(("memory", None))
     conn.close()
+    os._exit(0)  # no interpreter teardown (unloading numba and friends takes ~0.4 s)
 
 
 async def run_bounded(fn: Callable, *args: Any, cpu_s: float, wall_s: float, mem_mb: Optional[float] = None,

@@ -1,0 +1,57 @@
+"""The API fuzzed from its own OpenAPI document (schemathesis): every operation gets generated
+requests, valid and invalid; no answer may be a server error, and every answer must be one the
+document lists (status, content type, headers, body schema). Runs against a real uvicorn on a
+loopback port (real HTTP: a reset connection fails too), with a queue that stores jobs but does
+not run them, about 40 s on 2 cores."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+schemathesis = pytest.importorskip("schemathesis", reason="schemathesis is in the test extra")
+import httpx  # noqa: E402
+import uvicorn  # noqa: E402
+from hypothesis import HealthCheck, Phase, settings  # noqa: E402
+
+from schemathesis.specs.openapi.checks import positive_data_acceptance  # noqa: E402
+
+from server import Settings, create_app  # noqa: E402
+from server.viewcost import free_port  # noqa: E402
+
+EXAMPLES = 12  # per operation (about 250 requests in all)
+
+
+@pytest.fixture(scope="module")
+def base_url(tmp_path_factory):
+    port = free_port()
+    app = create_app(Settings(data_dir=tmp_path_factory.mktemp("fuzz-data"), port=port, start_worker=False,
+                              max_queued=8, max_particles=20_000, max_pattern_bytes=200_000, max_mesh_bytes=200_000))
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    t = threading.Thread(target=server.run, daemon=True)
+    t.start()
+    base = f"http://127.0.0.1:{port}"
+    for _ in range(300):
+        try:
+            if httpx.get(base + "/healthz", timeout=1).status_code in (200, 503):
+                break
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    yield base
+    server.should_exit = True
+    t.join(20)
+
+
+# the document as the service serves it (building an app opens nothing: the data dir is never made)
+schema = schemathesis.openapi.from_dict(create_app(Settings(data_dir="unused-fuzz-dir", start_worker=False)).openapi())
+
+
+@schema.parametrize()
+@settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
+          phases=(Phase.explicit, Phase.generate), suppress_health_check=list(HealthCheck))
+def test_api_conforms_to_its_openapi_document(case, base_url):
+    # every check but "a schema-valid request is accepted": a pattern can match the schema and still
+    # be refused with its problems (422) by the geometry checks, which is the API working
+    case.call_and_validate(base_url=base_url, timeout=30, excluded_checks=[positive_data_acceptance])
