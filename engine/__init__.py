@@ -11,8 +11,8 @@ __version__ = "0.1.0"
 def _guard_numba_cache() -> None:
     """Drop numba's on-disk cache when any kernel source changed.
 
-    numba keys a cached function on its own file only: run_chunk (simulate.py) inlines kernels from
-    kernels.py and body.py, and a stale cached copy of it crashes after those change. One hash over
+    numba keys a cached function on its own file only: run_steps (step.py) inlines kernels from
+    kernels.py, body.py and selfcontact.py, and a stale cached copy of it crashes after those change. One hash over
     the kernel files, stored beside the cache, decides.
     """
     import hashlib
@@ -21,7 +21,7 @@ def _guard_numba_cache() -> None:
     here = Path(__file__).parent
     cache = here / "__pycache__"
     h = hashlib.sha256()
-    for name in ("kernels.py", "body.py", "simulate.py", "selfcontact.py"):
+    for name in ("kernels.py", "body.py", "step.py", "selfcontact.py"):
         p = here / name
         if p.exists():
             h.update(p.read_bytes())

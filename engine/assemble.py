@@ -18,16 +18,13 @@ from .model import Model, build_model
 from .pattern import DEFAULT_MAX_PARTICLES, load_pattern
 from .simulate import Progress, SimOptions, SimResult, simulate
 
-SEED_JITTER_M = 1e-5  # seeded perturbation of the start positions: breaks exact symmetry only
-
-
 @dataclass
 class AssembleOptions:
     body: str = "default"  # "default", "none" or a mesh path
     fabric: Optional[str] = None  # override every piece's fabric with this preset
     cell_cm: Optional[float] = None  # override every piece's cell size
     join: str = "bonding"
-    seed: int = 0
+    seed: int = 0  # seeded jitter of the start positions (Model.state), 0: none
     max_particles: int = DEFAULT_MAX_PARTICLES
     sim: SimOptions = field(default_factory=SimOptions)
 
@@ -58,10 +55,6 @@ def prepare(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions) -> tup
                         cell_override_m=opt.cell_cm / 100 if opt.cell_cm else None,
                         fabric_override=opt.fabric)
     model = build_model(geom, join=opt.join)
-    if opt.seed:
-        rng = np.random.default_rng(opt.seed)
-        live = model.mass > 0
-        model.x0[live] += rng.normal(0.0, SEED_JITTER_M, size=(int(live.sum()), 3))
     body = load_body(opt.body)
     return model, body
 
@@ -79,7 +72,7 @@ def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptio
     from .simulate import warm_up
     compile_s = warm_up()
     result = simulate(model, body, opt.sim, progress=progress, should_stop=should_stop,
-                      progress_every_s=progress_every_s)
+                      progress_every_s=progress_every_s, state=model.state(opt.seed))
     strain = particle_tension(model, result.x).tension
     colors = tension_colors(model, result.x, result.xe)
     metrics = compute_metrics(model, result, body, compile_s=compile_s)

@@ -31,64 +31,19 @@ Definitions
 from __future__ import annotations
 
 import math
-import weakref
 from typing import Any, Optional
 
 import numpy as np
-import shapely
 
 from . import tension
 
-TIE_RADIUS = 1.5  # cells: the reference edge particles of an outline point (as the ties, METHOD.md 3)
 PENETRATION_TOL_M = 1e-4
-
-_PAIRS: dict[int, tuple["weakref.ref", tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
-
-
-def outline_reference_pairs(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(point e, grid particle t, designed distance |uv_e - uv_t|) for the outline deviation.
-
-    t runs over the edge particles of e's piece within 1.5 b of e's designed position, and always
-    includes the nearest one. Static per model (cached).
-    """
-    key = id(model)
-    hit = _PAIRS.get(key)
-    if hit is not None and hit[0]() is model:
-        return hit[1]
-    pts = model.pts
-    uv = model.uv.reshape(-1, 2)
-    edge = (model.is_edge & (model.mass > 0)).reshape(-1)
-    pid = model.piece_id.reshape(-1)
-    E, T = [], []
-    for p, info in enumerate(model.pieces):
-        sel = np.nonzero(pts.piece == p)[0]
-        cand = np.nonzero(edge & (pid == p))[0]
-        if not len(sel) or not len(cand):
-            continue
-        tree = shapely.STRtree(shapely.points(uv[cand]))
-        q = shapely.points(pts.uv[sel])
-        a, c = tree.query(q, predicate="dwithin", distance=TIE_RADIUS * info.grid.cell * (1 + 1e-9))
-        (na, nc) = tree.query_nearest(q, all_matches=False)
-        e = np.concatenate([sel[a], sel[na]])
-        t = np.concatenate([cand[c], cand[nc]])
-        pair = np.unique(np.stack([e, t], axis=1), axis=0)
-        E.append(pair[:, 0])
-        T.append(pair[:, 1])
-    e = np.concatenate(E) if E else np.zeros(0, np.int64)
-    t = np.concatenate(T) if T else np.zeros(0, np.int64)
-    d0 = np.linalg.norm(pts.uv[e] - uv[t], axis=1) if len(e) else np.zeros(0)
-    out = (e.astype(np.int64), t.astype(np.int64), d0)
-    try:
-        _PAIRS[key] = (weakref.ref(model, lambda _r, k=key: _PAIRS.pop(k, None)), out)
-    except TypeError:
-        pass
-    return out
 
 
 def outline_deviation(model, x: np.ndarray, xe: np.ndarray) -> np.ndarray:
     """dev_e (metres) of every embedded outline point (see module docstring); (k,)."""
     k = len(model.pts.uv)
-    e, t, d0 = outline_reference_pairs(model)
+    e, t, d0 = model.outline_pairs
     dev = np.zeros(k)
     if len(e):
         x = np.asarray(x).reshape(-1, 3)

@@ -10,7 +10,9 @@ node. Bonding particles and hem points are embedded points (see engine.seams).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -18,7 +20,10 @@ from . import kernels
 from .discretize import PieceGrid, discretize_piece
 from .material import LatticeStiffness, lattice_for
 from .pattern import PatternGeom
-from .seams import Embedding, SeamPoints, embed_points, place_bonding
+from .seams import TIE_RADIUS, Embedding, SeamPoints, embed_points, place_bonding
+from .state import State
+
+SEED_JITTER_M = 1e-5  # seeded perturbation of the start positions (Model.state): breaks exact symmetry only
 
 
 @dataclass
@@ -34,8 +39,24 @@ class PieceInfo:
 
 
 @dataclass
+class SeamChains:
+    """The seam lines: consecutive bonding particles of one side of a seam, linked (a -> b).
+
+    Both sides of an eased seam (their lengths differ: both are pulled to R_s), one side of an
+    equal seam (the stitch thread, `thread` True; SimOptions.seam_thread can leave those out)."""
+
+    a: np.ndarray  # (C,) embedded point indices
+    b: np.ndarray
+    seam: np.ndarray  # (C,) seam index
+    side: np.ndarray  # (C,) 0 or 1
+    thread: np.ndarray  # (C,) bool: an equal seam's thread
+
+
+@dataclass
 class Model:
-    """Static, built once. Shapes: grid arrays (H, W); per-particle (N,) with N = H * W."""
+    """Static, built once, never written: its arrays are read-only (a run's changing values live in
+    a State, `model.state(seed)`; derived static data is built once, on first use). Shapes: grid
+    arrays (H, W); per-particle (N,) with N = H * W. `replaced(**arrays)` gives an edited copy."""
 
     name: str
     H: int
@@ -65,14 +86,84 @@ class Model:
     seam_pieces: list[tuple[int, int]]
     warnings: list[str] = field(default_factory=list)
 
-    def grid_runs(self) -> tuple[np.ndarray, np.ndarray]:
+    def __post_init__(self) -> None:
+        for obj in (self, self.emb, self.pts):
+            _read_only(*(getattr(obj, f.name) for f in dataclasses.fields(obj)))
+        _read_only(*(p.loop for p in self.pieces))
+
+    def replaced(self, **changes) -> "Model":
+        """A new Model with some fields replaced (a bench scaling the stiffness, a test editing the
+        masses); its derived data is built afresh."""
+        return dataclasses.replace(self, **changes)
+
+    def state(self, seed: int = 0) -> State:
+        """The initial State: at rest at x0 (with `seed`, each live particle moved by a seeded
+        N(0, SEED_JITTER_M) offset per axis), every seam open, sewing (draping if there are no seams)."""
+        N = self.H * self.W
+        x = np.ascontiguousarray(self.x0.reshape(N, 3).copy())
+        if seed:
+            rng = np.random.default_rng(seed)
+            live = (self.mass > 0).reshape(N)
+            x[live] += rng.normal(0.0, SEED_JITTER_M, size=(int(live.sum()), 3))
+        P = len(self.pts.pair_a)
+        return State(x=x, v=np.zeros((N, 3)), welded=np.zeros(P, np.uint8), lam_pair=np.zeros((P, 3)),
+                     lam_chain=np.zeros(len(self.seam_chains.a)), stage="sew" if P else "drape",
+                     sew_end="" if P else "no seams")
+
+    @cached_property
+    def spans(self) -> tuple[np.ndarray, np.ndarray]:
         """The rows' runs of nodes grid_forces_soa must visit (kernels.row_spans): every live node
-        and every node a link or bending stencil starts at (build_model makes those live anyway;
-        a model whose stiffness arrays were edited stays exact). Derived from the current arrays."""
+        and every node a link or bending stencil starts at (build_model makes those live anyway)."""
         owners = self.rest > 0
         for k in (self.kx, self.ky, self.kd1, self.kd2, self.kbx, self.kby):
             owners = owners | (k != 0)
-        return kernels.row_spans(owners)
+        return _read_only(*kernels.row_spans(owners))
+
+    @cached_property
+    def seam_chains(self) -> SeamChains:
+        """The seam lines (SeamChains), in seam order, each side's links in seam order."""
+        pts = self.pts
+        parts: list[tuple] = []
+        for s in range(len(self.seam_names)):
+            eased = max(pts.seam_R[s]) / pts.seam_Rs[s] > 1.0 + 1e-9
+            for side in ((0, 1) if eased else (0,)):
+                sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
+                sel = sel[np.argsort(pts.order[sel])]
+                n = len(sel) - 1
+                parts.append((sel[:-1], sel[1:], np.full(n, s), np.full(n, side), np.full(n, not eased)))
+        dts = (np.int64, np.int64, np.int64, np.int64, bool)
+        cols = [np.concatenate(c).astype(dt) for c, dt in zip(zip(*parts), dts)] if parts else \
+            [np.zeros(0, dt) for dt in dts]
+        return SeamChains(*_read_only(*cols))
+
+    @cached_property
+    def outline_pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(point e, grid particle t, designed distance |uv_e - uv_t|): the outline deviation's
+        references (engine.metrics). t runs over the edge particles of e's piece within TIE_RADIUS
+        cells of e's designed position, and always includes the nearest one."""
+        import shapely
+        pts = self.pts
+        uv = self.uv.reshape(-1, 2)
+        edge = (self.is_edge & (self.mass > 0)).reshape(-1)
+        pid = self.piece_id.reshape(-1)
+        E, T = [], []
+        for p, info in enumerate(self.pieces):
+            sel = np.nonzero(pts.piece == p)[0]
+            cand = np.nonzero(edge & (pid == p))[0]
+            if not len(sel) or not len(cand):
+                continue
+            tree = shapely.STRtree(shapely.points(uv[cand]))
+            q = shapely.points(pts.uv[sel])
+            a, c = tree.query(q, predicate="dwithin", distance=TIE_RADIUS * info.grid.cell * (1 + 1e-9))
+            (na, nc) = tree.query_nearest(q, all_matches=False)
+            pair = np.unique(np.stack([np.concatenate([sel[a], sel[na]]), np.concatenate([cand[c], cand[nc]])],
+                                      axis=1), axis=0)
+            E.append(pair[:, 0])
+            T.append(pair[:, 1])
+        e = np.concatenate(E) if E else np.zeros(0, np.int64)
+        t = np.concatenate(T) if T else np.zeros(0, np.int64)
+        d0 = np.linalg.norm(pts.uv[e] - uv[t], axis=1) if len(e) else np.zeros(0)
+        return _read_only(e.astype(np.int64), t.astype(np.int64), d0)
 
     @property
     def n_particles(self) -> int:
@@ -107,6 +198,14 @@ class Model:
             lines.append(f"  seam {name:20s} {self.pieces[a].name} <-> {self.pieces[b].name}: N_s = {n}, "
                          f"l_s = {ls * 100:.2f} cm, R_s = {Rs * 1000:.2f} mm")
         return "\n".join(lines)
+
+
+def _read_only(*arrays):
+    """Mark the numpy arrays among `arrays` read-only; returns them as a tuple."""
+    for a in arrays:
+        if isinstance(a, np.ndarray):
+            a.flags.writeable = False
+    return arrays
 
 
 def _structural_weights(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -542,10 +542,12 @@ class SelfContact:
                  margin: float | None = None, skin: float | None = None, inner_skin: float | None = None,
                  seam_dilate: int = 1,
                  exclude_seams: bool = True, enabled: bool = True,
-                 pairs_per_particle: int = PAIRS_PER_PARTICLE):
+                 pairs_per_particle: int = PAIRS_PER_PARTICLE, inv_mass: np.ndarray | None = None):
         H, W = model.H, model.W
         N = H * W
-        live_mask = model.inv_mass.reshape(N) > 0
+        # inv_mass: the run's (mass scaling, pinned particles: those never move, so never collide)
+        self.inv_mass = np.array(model.inv_mass.reshape(N) if inv_mass is None else inv_mass, dtype=np.float64)
+        live_mask = self.inv_mass > 0
         b_min = float(model.rest[model.rest > 0].min()) if live_mask.any() else 1.0
         self.r = float(radius) if radius is not None else factor * b_min
         self.margin = MARGIN_FACTOR * self.r if margin is None else float(margin)
@@ -554,7 +556,6 @@ class SelfContact:
         if not (self.r > 0 and self.margin >= 0 and self.skin > 0 and 0 < self.skin2 <= self.skin):
             raise ValueError(f"need r > 0, margin >= 0, 0 < inner_skin <= skin (got {self.r}, {self.margin}, "
                              f"{self.skin2}, {self.skin})")
-        self.inv_mass = np.ascontiguousarray(model.inv_mass.reshape(N), dtype=np.float64)
         self.info = packed_info(model)
         self.smask = seam_masks(model, seam_dilate) if exclude_seams else np.zeros(N, np.int64)
         self.live = np.nonzero(live_mask)[0].astype(np.int64) if enabled else np.zeros(0, np.int64)

@@ -18,13 +18,16 @@ the work sleeping could save. On the bundled garments it is a few percent (the w
 together, only the last tenths of a second have still tiles), too little for the error a frozen
 region brings (it stops creeping, so the result depends on when it fell asleep).
 
-Step size: Gershgorin bound on the stiffness of every particle (grid links, bending stencil,
-seam springs through the embedding weights), h = safety * 2 / sqrt(max_i lambda_i / m_i);
-Gershgorin over-estimates the largest eigenvalue, so safety = 0.9 keeps a real margin.
+The step itself, and everything it needs that stays fixed during a run (the time step with mass
+scaling, seam springs, contact set-up), is engine.integrator.Integrator; the State (engine.state)
+holds what changes. This module is the staging loop: each chunk of steps gets its Control from
+Stages (seam ramp and cap growth, gravity, damping, friction), then Stages decides whether the
+stage, or the run, is over.
 
 Guard: every chunk of steps checks for non-finite values and runaway speed (> max_speed); a bad
-chunk is thrown away, the run resumes from the last good state with h halved (a back-off), at most
-`max_backoffs` times; then it fails with SimulationError. Nothing non-finite is ever returned.
+chunk is thrown away, the run resumes from the last good state (state.restore) with h halved (a
+back-off), at most `max_backoffs` times; then it fails with SimulationError. Nothing non-finite is
+ever returned.
 """
 
 from __future__ import annotations
@@ -35,18 +38,13 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 import numpy as np
-import numba
-from numba import njit
 
 from . import kernels
+from .integrator import Control, Integrator, StepStats
 from .model import Model
+from .state import State
 
 G = 9.81
-PARALLEL_MIN_PARTICLES = 30_000
-PROJECTION_RELAX = 1.0  # fraction of a seam constraint's violation removed per sweep
-WELD_CLOSE_SPEED = 5.0  # m/s: a seam constraint never closes faster (guards against a kick)
-SEAM_DEADBAND = 5e-5  # m: seam multipliers stop learning below this violation (kernels.seam_forces)
-NORMAL_EVERY = 8  # steps between updates of the node normals used by air drag (they turn slowly)
 SLEEP_TILE = 8  # grid nodes per side of a tile that could sleep (sleep_potential)
 SLEEP_SPEED = 2e-3  # m/s: drift below which a tile counts as settled
 
@@ -154,103 +152,6 @@ class SimResult:
     history: dict[str, list[float]] = field(default_factory=dict)
 
 
-@dataclass
-class SeamArrays:
-    pair_a: np.ndarray
-    pair_b: np.ndarray
-    k_pair: np.ndarray
-    cap: np.ndarray  # initial (post-ramp) cap per pair, N: drives a piece at about close_speed
-    cap_max: np.ndarray  # the cap never exceeds this: the fabric strained by seam_strain_cap
-    chain_a: np.ndarray
-    chain_b: np.ndarray
-    chain_r0: np.ndarray  # initial rest (the side's own R^p)
-    chain_r1: np.ndarray  # final rest R_s
-    k_chain: np.ndarray
-    chain_cap: np.ndarray  # |multiplier| cap per chain link, N (as cap_max)
-
-
-def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
-    pts = model.pts
-    S = len(model.seam_names)
-    kmax = np.array([max(p.lattice.kx, p.lattice.ky) for p in model.pieces])
-    emin = np.array([min(p.lattice.tensile()) for p in model.pieces])
-    pmass = np.array([p.mass for p in model.pieces])
-    k_seam = np.zeros(S)
-    cap_seam = np.zeros(S)
-    capmax_seam = np.zeros(S)
-    for s, (a, b) in enumerate(model.seam_pieces):
-        k_seam[s] = opt.weld_factor * max(kmax[a], kmax[b])
-        n = pts.seam_n[s]
-        cap_speed = opt.sew_damping * opt.close_speed * min(pmass[a], pmass[b]) / n
-        cap_strain = opt.seam_strain_cap * min(emin[a], emin[b]) * pts.seam_Rs[s]
-        cap_seam[s] = min(cap_speed, cap_strain)
-        capmax_seam[s] = cap_strain
-    ca, cb, r0, r1, kc, cc = [], [], [], [], [], []
-    for s in range(S):
-        ratio = max(pts.seam_R[s]) / pts.seam_Rs[s]
-        eased = ratio > 1.0 + 1e-9
-        if not eased and not opt.seam_thread:
-            continue  # equal sides: consecutive bonding particles already rest at R_s
-        # eased seam: both sides' consecutive bonding particles are pulled to R_s; the stiffness grows
-        # with the ease so that compressing the long side leaves a similar small length error.
-        # Equal seam: one side's chain is the stitch thread (the welded pairs carry it to the other)
-        kfac = max(1.0, opt.chain_factor * (ratio - 1.0) / 0.05) if eased else 1.0
-        for side in ((0, 1) if eased else (0,)):
-            sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
-            sel = sel[np.argsort(pts.order[sel])]
-            ca.append(sel[:-1])
-            cb.append(sel[1:])
-            r0.append(np.full(len(sel) - 1, pts.seam_R[s, side]))
-            r1.append(np.full(len(sel) - 1, pts.seam_Rs[s]))
-            kc.append(np.full(len(sel) - 1, kfac * max(kmax[model.seam_pieces[s][side]], 1e-9)))
-            cc.append(np.full(len(sel) - 1, capmax_seam[s]))
-    cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
-    sa = SeamArrays(pair_a=pts.pair_a.astype(np.int64), pair_b=pts.pair_b.astype(np.int64),
-                    k_pair=k_seam[pts.pair_seam], cap=cap_seam[pts.pair_seam], cap_max=capmax_seam[pts.pair_seam],
-                    chain_a=cat(ca, np.int64), chain_b=cat(cb, np.int64), chain_r0=cat(r0, np.float64),
-                    chain_r1=cat(r1, np.float64), k_chain=cat(kc, np.float64), chain_cap=cat(cc, np.float64))
-    _fit_seam_stiffness(model, sa, opt.seam_dt_budget)
-    return sa
-
-
-def _fit_seam_stiffness(model: Model, sa: SeamArrays, budget: float) -> None:
-    """Lower seam spring constants where they would shrink the time step.
-
-    A seam spring acting through embedding weights adds k |w_t| (sum|w_a| + sum|w_b|) to the
-    Gershgorin bound of each tie t. Each tie gets a stiffness budget of `budget` times what the
-    fabric's stiffest particle has per unit mass (omega^2_max m_t), shared by the seam terms that
-    touch it; a spring is capped by its tightest tie. The step is then at most 1/sqrt(1 + budget)
-    of the fabric's own (instead of several times smaller at light, heavily extrapolated corners).
-    """
-    empty = SeamArrays(*(np.zeros(0, np.int64) if f in ("pair_a", "pair_b", "chain_a", "chain_b") else np.zeros(0)
-                         for f in SeamArrays.__dataclass_fields__))
-    lam = stiffness_bound(model, empty)
-    m = model.mass.reshape(-1)
-    live = m > 0
-    w2 = (lam[live] / m[live]).max()
-    cap = budget * w2 * m  # N/m each particle may take from seam springs
-    idx, w = model.emb.idx, model.emb.w
-    absw = np.abs(w).sum(axis=1)
-    terms = [(sa.pair_a, sa.pair_b, sa.k_pair), (sa.chain_a, sa.chain_b, sa.k_chain)]
-    uses = np.zeros_like(lam)
-    for a, b, _ in terms:
-        for e in (a, b):
-            rows = idx[e]
-            np.add.at(uses, rows[rows >= 0], 1.0)
-    share = np.where(uses > 0, cap / np.maximum(uses, 1.0), np.inf)
-    for a, b, k in terms:
-        if len(k) == 0:
-            continue
-        allowed = np.full(len(k), np.inf)
-        for e, other in ((a, b), (b, a)):
-            rows = idx[e]
-            per_k = np.abs(w[e]) * (absw[e] + absw[other])[:, None]  # contribution per unit k
-            lim = np.where((rows >= 0) & (per_k > 0), share[np.maximum(rows, 0)] / np.where(per_k > 0, per_k, 1.0),
-                           np.inf)
-            allowed = np.minimum(allowed, lim.min(axis=1))
-        np.minimum(k, allowed, out=k)
-
-
 def _check_start_outside(model: Model, body, x: np.ndarray, free: np.ndarray) -> None:
     """Refuse a start with fabric inside the body (why: contact pushes a particle out only to the
     nearest surface, so a piece placed through the body is torn across it and the run explodes;
@@ -330,293 +231,172 @@ class SleepMeter:
         return self.sleepy / steps if steps > 0 else 0.0
 
 
-def stiffness_bound(model: Model, sa: SeamArrays) -> np.ndarray:
-    """Gershgorin row sums of the stiffness matrix per particle (N/m), flat (H*W,)."""
-    H, W = model.H, model.W
-    lam = np.zeros((H, W))
-    for k, di, dj in ((model.kx, 0, 1), (model.ky, 1, 0), (model.kd1, 1, 1), (model.kd2, 1, -1)):
-        lam += 2 * k
-        tgt = np.zeros((H, W))  # the link's other end
-        tgt[di:, max(dj, 0):W + min(dj, 0)] = k[:H - di, max(-dj, 0):W - max(dj, 0)]
-        lam += 2 * tgt
-    for kb, di, dj in ((model.kbx, 0, 1), (model.kby, 1, 0)):
-        # node j gets |a| row sums: centre 2*4, each neighbour 1*4
-        lam += 8 * kb
-        lam[di:, dj:] += 4 * kb[:H - di, :W - dj]
-        lam[:H - di, :W - dj] += 4 * kb[di:, dj:]
-    lam = lam.reshape(-1)
-    idx, w = model.emb.idx, model.emb.w
-    absw = np.abs(w).sum(axis=1)
-    for a, b, k in ((sa.pair_a, sa.pair_b, sa.k_pair), (sa.chain_a, sa.chain_b, sa.k_chain)):
-        for e, other in ((a, b), (b, a)):
-            rows = idx[e]
-            contrib = k[:, None] * np.abs(w[e]) * (absw[e] + absw[other])[:, None]
-            np.add.at(lam, rows[rows >= 0], contrib[rows >= 0])
-    return lam
-
-
-def inertia(model: Model, sa: SeamArrays, opt: SimOptions) -> tuple[np.ndarray, np.ndarray, float]:
-    """Inertial inverse masses, the weight/damping factor m / M and the step h.
-
-    Selective mass scaling (why: only the run's end state, a static equilibrium, is reported, and
-    it does not depend on inertia): a few particles (light outline corners, seam ties) are much
-    stiffer per unit mass than the rest and would set the step alone. Their inertial mass M is
-    raised to lambda_i / omega_t^2, omega_t^2 the `mass_scaling` quantile of lambda_i / m_i over
-    the live particles, so that no particle needs a smaller step than that quantile; weight
-    (m g), damping (c m v) and air drag keep the true mass. mass_scaling = 0 (or a user step
-    opt.dt) keeps the paper's M = m everywhere. The metric `mass_scaled` counts the particles.
-    """
-    N = model.H * model.W
-    inv_mass = model.inv_mass.reshape(N).copy()
-    gscale = np.ones(N)
-    if opt.dt:
-        return inv_mass, gscale, float(opt.dt)
-    lam = stiffness_bound(model, sa)
-    m = model.mass.reshape(-1)
-    live = m > 0
-    omega2 = lam[live] / m[live]
-    q = opt.mass_scaling
-    target = float(np.quantile(omega2, q)) if 0.0 < q < 1.0 else float(omega2.max())
-    free = live & (inv_mass > 0)
-    big = free & (lam > target * m)
-    M = lam[big] / target
-    inv_mass[big] = 1.0 / M
-    gscale[big] = m[big] / M
-    return inv_mass, gscale, float(opt.safety * 2.0 / math.sqrt(target))
-
-
-def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
-    lam = stiffness_bound(model, sa)
-    m = model.mass.reshape(-1)
-    live = m > 0
-    omega2 = (lam[live] / m[live]).max()
-    return float(safety * 2.0 / math.sqrt(omega2))
-
-
-@njit(cache=True, nogil=True)
-def run_chunk(n, x, v, f, x3, f3, inv_mass, gscale, rest, kx, ky, kd1, kd2, kbx, kby, drag_area, normals, normals3,
-              emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
-              chain_a, chain_b, chain_rest, k_chain, lam_pair, lam_chain, lam_cap, chain_cap, chain_floor, beta, gy, damping, h, XS, FB, spans, bending, chains_on, proj_iters,
-              self_on, sc_args, has_body, sdf, origin, inv_h, skin, mu_s, mu_k, contact, x_ref, clear, lipschitz,
-              speed2):
-    """n leapfrog steps; returns (max speed, max seam gap, mean seam gap, finite)."""
-    vmax = 0.0
-    gmax = 0.0
-    gmean = 0.0
-    drag_on = drag_area.shape[0] > 0 and drag_area.max() > 0.0
-    for step in range(n):
-        kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB, spans[0], spans[1], bending)
-        if drag_on and step % NORMAL_EVERY == 0:
-            kernels.grid_normals(XS, normals3)
-        if pair_a.shape[0] > 0:
-            gmax, gmean, es = kernels.seam_forces(x, emb_idx, emb_w, xe, pair_a, pair_b, k_pair, cap, weld_tol,
-                                                  welded, chain_a, chain_b, chain_rest, k_chain, f,
-                                                  lam_pair, lam_chain, chain_floor, lam_cap, chain_cap, beta,
-                                                  chains_on, SEAM_DEADBAND)
-        vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area, gscale)
-        if proj_iters > 0 and pair_a.shape[0] > 0:
-            kernels.project_seams(x, v, inv_mass, emb_idx, emb_w, pair_a, pair_b, welded, chain_a, chain_b,
-                                  chain_rest, chains_on, h, proj_iters, PROJECTION_RELAX,
-                                  WELD_CLOSE_SPEED * h / proj_iters)
-        if self_on:
-            self_contact(x, v, h, *sc_args)
-        if has_body:
-            kernels_collide(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact, x_ref, clear,
-                            lipschitz, NEAR_LIMIT)
-        if not (vmax < 1e30):
-            return vmax, gmax, gmean, False
-    # the speed that counts is after the contact response (a particle pressed onto the body gains
-    # h * F/m in leapfrog and loses it again in the collision)
-    return kernels.max_speed(v, inv_mass), gmax, gmean, kernels.all_finite(x, v)
-
-
-from .body import NEAR_LIMIT, collide_body_serial as kernels_collide  # noqa: E402
-from .selfcontact import SelfContact, self_contact  # noqa: E402
-
-
 def grid_energy_of(model: Model, x: np.ndarray) -> float:
     """Elastic energy of the grid (links + bending) at positions x (N, 3)."""
     return float(kernels.grid_energy(x.reshape(model.H, model.W, 3), model.rest, model.kx, model.ky,
                                      model.kd1, model.kd2, model.kbx, model.kby))
 
 
+class Stages:
+    """The sew/drape schedule (module docstring): each chunk's Control, and when a stage ends.
+
+    Holds the equilibrium test's window (positions at its start) and its calm time, the stall
+    watch and the sleep meter; what the State holds (stage, its time, t_sew) is read from it."""
+
+    def __init__(self, model: Model, body, opt: SimOptions, free: np.ndarray):
+        self.opt, self.free = opt, free
+        self.has_seams = len(model.pts.pair_a) > 0
+        self.g_drape = 1.0 if (body is not None or opt.free_space_gravity) else 0.0
+        self.fabric_mu = float(np.median(model.friction[model.mass > 0])) if opt.friction is None else opt.friction
+        self.sew_watch = SewProgress(opt.sew_stall_time, opt.sew_stall_open, opt.ramp_time) if opt.sew_stall_time \
+            else None
+        self.sleep = SleepMeter(model.H, model.W, free)
+        self.window: Optional[tuple[np.ndarray, float, int]] = None  # (x, t, steps) at the window's start
+        self.calm = 0.0  # s of simulated time the drift has stayed below the bounds
+        self.converged = False
+        self.stop_reason = ""
+
+    def control(self, s: State) -> Control:
+        opt = self.opt
+        sewing = s.stage == "sew"
+        ramp = min(1.0, s.t_stage / opt.ramp_time) if sewing else 1.0
+        # the pull starts gentle (speed cap, ramped in) and doubles every cap_doubling_time while
+        # seams stay open (easing: the long side must be compressed), up to the strain cap
+        grow = 2.0 ** (s.t_stage / opt.cap_doubling_time) if sewing else 2.0 ** (s.t_sew / opt.cap_doubling_time)
+        # friction only once the garment is closed: an open seam whose sides lie on the body would
+        # otherwise be held open by the friction of the fabric pressed around it (the trousers' waist)
+        mu = opt.sew_friction if (sewing or not s.welded.all()) else self.fabric_mu
+        return Control(ramp=ramp, grow=grow, gravity=-opt.gravity * (opt.sew_gravity if sewing else self.g_drape),
+                       damping=opt.sew_damping if sewing else opt.drape_damping, friction=mu)
+
+    def backed_off(self) -> None:
+        """The state went back to a snapshot: the drift windows start afresh."""
+        self.window, self.calm = None, 0.0
+        self.sleep.prev[:] = False
+
+    def after_chunk(self, s: State, gap_max: float) -> bool:
+        """After a good chunk: sewing ends once every pair is welded (or it stalled, or ran out of
+        time); draping once the garment is at rest or out of time. True: the run is over."""
+        if s.stage == "sew":
+            self._end_sewing(s, gap_max)
+            return False
+        return self._drape_over(s)
+
+    def _end_sewing(self, s: State, gap_max: float) -> None:
+        opt = self.opt
+        stalled = self.sew_watch is not None and self.sew_watch.stalled(s.t_stage, gap_max, int((s.welded == 0).sum()),
+                                                                       len(s.welded))
+        done = s.welded.all() and s.t_stage >= opt.ramp_time
+        if done or stalled or s.t_stage >= opt.sew_time_max:
+            s.sew_end = "all welded" if done else ("stalled" if stalled else "time cap")
+            s.sew_time = s.t_stage
+            # a stalled sew drapes with the caps it would have reached at sew_time_max
+            s.stage, s.t_sew, s.t_stage = "drape", (opt.sew_time_max if stalled else s.t_stage), 0.0
+            self.calm = 0.0
+            self.window = (s.x.copy(), s.t, s.steps)
+
+    def _drape_over(self, s: State) -> bool:
+        opt = self.opt
+        if self.window is None:
+            self.window = (s.x.copy(), s.t, s.steps)
+        x0, t0, steps0 = self.window
+        if s.t - t0 >= opt.eq_window * (1 - 1e-9):
+            speed = drift_speed(s.x, x0, s.t - t0)
+            sq, smax = _drift_speeds(speed, self.free, opt.eq_quantile)
+            still = sq < opt.eq_speed and smax < opt.eq_speed_max
+            self.calm = self.calm + (s.t - t0) if still else 0.0
+            self.sleep.window(speed, s.steps - steps0)
+            self.window = (s.x.copy(), s.t, s.steps)
+        if self.calm >= opt.eq_time and s.t_stage >= opt.drape_time_min:
+            self.converged = bool(s.welded.all()) or not self.has_seams
+            self.stop_reason = "equilibrium" if self.converged else "equilibrium with open seams"
+            return True
+        if s.t_stage >= opt.drape_time_max:
+            self.stop_reason = "time cap"
+            return True
+        return False
+
+
+class _Watch:
+    """What a run reports on the way: cancellation, the wall-time cap, history samples, progress."""
+
+    def __init__(self, opt: SimOptions, progress: Optional[Callable[[Progress], None]],
+                 should_stop: Optional[Callable[[], bool]], every_s: float):
+        self.opt, self.progress, self.should_stop, self.every_s = opt, progress, should_stop, every_s
+        self.t0 = time.perf_counter()
+        self.last_report = -1.0
+        self.hist: dict[str, list[float]] = {"t": [], "gap_max": [], "vmax": [], "energy": []}
+
+    def wall(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def check(self, s: State, gap_max: float) -> None:
+        if self.should_stop is not None and self.should_stop():
+            raise Cancelled("cancelled")
+        cap = self.opt.wall_cap_s
+        if cap is not None and self.wall() > cap:
+            raise SimulationError(f"wall-time cap of {cap:g} s reached at t = {s.t:.3f} s "
+                                  f"({s.stage} stage, seam gap {gap_max * 1e3:.2f} mm)")
+
+    def record(self, model: Model, s: State, st: StepStats, sewing: bool) -> None:
+        opt, wall = self.opt, self.wall()
+        if s.steps % (opt.chunk * 8) == 0:
+            for k, val in (("t", s.t), ("gap_max", st.gap_max), ("vmax", st.max_speed),
+                           ("energy", grid_energy_of(model, s.x))):
+                self.hist[k].append(val)
+        if self.progress is not None and wall - self.last_report >= self.every_s:
+            self.last_report = wall
+            frac = (min(s.t_stage / opt.sew_time_max, 1.0) * 0.3 if sewing else
+                    0.3 + 0.7 * min(s.t_stage / opt.drape_time_max, 1.0))
+            self.progress(Progress(stage=s.stage, t=s.t, steps=s.steps, steps_per_s=s.steps / max(wall, 1e-9),
+                                   seam_gap_max_mm=st.gap_max * 1e3, max_speed=st.max_speed, fraction=frac, x=s.x))
+
+
 def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
              progress: Optional[Callable[[Progress], None]] = None,
              should_stop: Optional[Callable[[], bool]] = None,
-             progress_every_s: float = 1 / 30) -> SimResult:
-    """Run SEW then DRAPE on the model (free space when body is None)."""
+             progress_every_s: float = 1 / 30, state: Optional[State] = None,
+             pinned: Optional[np.ndarray] = None) -> SimResult:
+    """Run SEW then DRAPE on the model (free space when body is None) from `state` (default
+    model.state(): at rest, no jitter), advancing it in place; `pinned` (H, W) bool particles stay
+    where they are (see Integrator)."""
     opt = opt or SimOptions()
-    threads = opt.threads or (numba.config.NUMBA_NUM_THREADS if model.n_particles >= PARALLEL_MIN_PARTICLES else 1)
-    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
-    sa = seam_arrays(model, opt)
-    N = model.H * model.W
-    inv_mass, gscale, h = inertia(model, sa, opt)
-    x = np.ascontiguousarray(model.x0.reshape(N, 3).copy())
-    v = np.zeros((N, 3))
-    f = np.zeros((N, 3))
-    x3, f3 = x.reshape(model.H, model.W, 3), f.reshape(model.H, model.W, 3)
-    xe = np.zeros((len(model.pts.uv), 3))
-    welded = np.zeros(len(sa.pair_a), np.uint8)
-    chain_rest = sa.chain_r0.copy()
-    lam_pair = np.zeros((len(sa.pair_a), 3))  # seam multipliers (kernels.seam_forces)
-    lam_chain = np.zeros(len(sa.chain_a))
-    lam_cap = opt.weld_load_factor * sa.cap_max
-    chain_cap = opt.weld_load_factor * sa.chain_cap
-    # > 0: tension only (a thread); <= 0: the chain spring also resists compression, its multiplier
-    # pushing with at most -chain_floor (0: the spring alone)
-    chain_floor = np.full_like(chain_cap, 1.0) if not opt.seam_line_compression else -opt.seam_line_push * chain_cap
-    cap = np.zeros_like(sa.cap)
-    XS = np.zeros((4, model.H + 2, model.W + 2))
-    spans = model.grid_runs()  # grid_forces_soa skips the atlas's dead nodes
-    FB = np.zeros((18, model.H + 2, model.W + 2))
-    normals = np.zeros((N, 3))
-    normals3 = normals.reshape(model.H, model.W, 3)
-    speed2 = np.zeros(N)
-    contact = np.zeros(N, np.uint8)
-    drag = 0.5 * kernels.RHO_AIR * kernels.CD_PLATE if opt.air_drag else 0.0
-    drag_area = (drag * model.area).reshape(N)
+    integ = Integrator(model, body, opt, pinned)
+    state = model.state() if state is None else state
     if body is not None:
-        sdf, origin, inv_h = body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing
-        lipschitz = body.lipschitz
-    else:
-        sdf, origin, inv_h, lipschitz = np.ones((2, 2, 2), np.float32), np.zeros(3), 1.0, 2.0
-    free = inv_mass > 0
-    if body is not None:
-        _check_start_outside(model, body, x, free)
-    x_ref = np.zeros((N, 3))  # collision clearance cache (engine.body.collide_body_serial)
-    clear = np.full(N, -1.0)
-    fabric_mu = float(np.median(model.friction[model.mass > 0])) if opt.friction is None else opt.friction
-    passes = ["stretch", "shear"]
-    has_bending = bool((model.kbx > 0).any() or (model.kby > 0).any())
-    if has_bending:
-        passes.append("bending")
-    if drag > 0:
-        passes.append("air_drag")
-    passes.append("damping")
-    if body is not None or opt.free_space_gravity or opt.sew_gravity > 0:
-        passes.append("gravity")
-    if len(sa.pair_a):
-        passes.append("seams")
-    sc = SelfContact(model, enabled=opt.self_collision)
-    sc.inv_mass[:] = inv_mass
-    sc_args = sc.args()
-    self_on = len(sc.live) > 0
-    if self_on:
-        passes.append("self_collision")
-    if body is not None:
-        passes.append("body_collision")
-    has_seams = len(sa.pair_a) > 0
-    stage = "sew" if has_seams else "drape"
-    t_stage = 0.0
-    t_sew = 0.0
-    sew_watch = SewProgress(opt.sew_stall_time, opt.sew_stall_open, opt.ramp_time) if opt.sew_stall_time else None
-    sew_end, sew_time = ("", 0.0) if has_seams else ("no seams", 0.0)
-    t = 0.0
-    steps = 0
+        _check_start_outside(model, body, state.x, integ.free)
+    stages = Stages(model, body, opt, integ.free)
+    watch = _Watch(opt, progress, should_stop, progress_every_s)
+    good = state.copy()
     backoffs = 0
-    calm = 0.0
-    win_x: Optional[np.ndarray] = None  # positions at the start of the current equilibrium window
-    win_t = 0.0
-    win_steps = 0
-    sleep = SleepMeter(model.H, model.W, free)
-    converged = False
-    stop_reason = ""
-    t_wall0 = time.perf_counter()
-    last_report = -1.0
-    hist: dict[str, list[float]] = {"t": [], "gap_max": [], "vmax": [], "energy": []}
-    good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps, lam_pair.copy(), lam_chain.copy())
-    vmax = gmax = gmean = 0.0
+    st = StepStats(0.0, 0.0, 0.0, True)
     while True:
-        if should_stop is not None and should_stop():
-            raise Cancelled("cancelled")
-        if opt.wall_cap_s is not None and time.perf_counter() - t_wall0 > opt.wall_cap_s:
-            raise SimulationError(f"wall-time cap of {opt.wall_cap_s:g} s reached at t = {t:.3f} s "
-                                  f"({stage} stage, seam gap {gmax * 1e3:.2f} mm)")
-        ramp = min(1.0, t_stage / opt.ramp_time) if stage == "sew" else 1.0
-        # the pull starts gentle (speed cap, ramped in) and doubles every cap_doubling_time while
-        # seams stay open (easing: the long side must be compressed), up to the strain cap
-        grow = 2.0 ** (t_stage / opt.cap_doubling_time) if stage == "sew" else 2.0 ** (t_sew / opt.cap_doubling_time)
-        cap[:] = np.minimum(sa.cap * ramp * grow, sa.cap_max)
-        chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ramp
-        sewing = stage == "sew"
-        g_drape = 1.0 if (body is not None or opt.free_space_gravity) else 0.0
-        gy = -opt.gravity * (opt.sew_gravity if sewing else g_drape)
-        damping = opt.sew_damping if sewing else opt.drape_damping
-        # friction only once the garment is closed: an open seam whose sides lie on the body would
-        # otherwise be held open by the friction of the fabric pressed around it (the trousers' waist)
-        mu = opt.sew_friction if (sewing or not welded.all()) else fabric_mu
-        n = opt.chunk
-        vmax, gmax, gmean, finite = run_chunk(
-            n, x, v, f, x3, f3, inv_mass, gscale, model.rest, model.kx, model.ky, model.kd1, model.kd2,
-            model.kbx, model.kby, drag_area, normals, normals3, model.emb.idx, model.emb.w, xe, sa.pair_a,
-            sa.pair_b, sa.k_pair, cap, opt.weld_tol, welded, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain,
-            lam_pair, lam_chain, lam_cap, chain_cap, chain_floor, min(0.01, opt.seam_integral_rate * h), gy, damping, h, XS, FB, spans, has_bending, ramp >= 1.0, opt.projection_iters, self_on, sc_args,
-            body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, x_ref, clear, lipschitz, speed2)
-        if not finite or vmax > opt.max_speed:
+        watch.check(state, st.gap_max)
+        sewing = state.stage == "sew"
+        st = integ.step(state, opt.chunk, stages.control(state))
+        if not st.finite or st.max_speed > opt.max_speed:
             backoffs += 1
             if backoffs > opt.max_backoffs:
-                raise SimulationError(f"unstable: {'non-finite values' if not finite else f'speed {vmax:.3g} m/s'} "
-                                      f"at t = {t:.4f} s after {opt.max_backoffs} back-offs (h = {h:.3g} s)")
-            x[:], v[:], welded[:] = good[0], good[1], good[2]
-            t, t_stage, stage, steps = good[3], good[4], good[5], good[6]
-            lam_pair[:], lam_chain[:] = good[7], good[8]
-            win_x, calm = None, 0.0
-            sleep.prev[:] = False
-            h *= 0.5
+                why = "non-finite values" if not st.finite else f"speed {st.max_speed:.3g} m/s"
+                raise SimulationError(f"unstable: {why} at t = {good.t:.4f} s after {opt.max_backoffs} back-offs "
+                                      f"(h = {integ.h:.3g} s)")
+            state.restore(good)
+            stages.backed_off()
+            integ.halve_step()
             continue
-        steps += n
-        t += n * h
-        t_stage += n * h
-        good = (x.copy(), v.copy(), welded.copy(), t, t_stage, stage, steps, lam_pair.copy(), lam_chain.copy())
-        if sewing:
-            stalled = sew_watch is not None and sew_watch.stalled(t_stage, gmax, int((welded == 0).sum()), len(welded))
-            done = welded.all() and t_stage >= opt.ramp_time
-            if done or stalled or t_stage >= opt.sew_time_max:
-                sew_end = "all welded" if done else ("stalled" if stalled else "time cap")
-                sew_time = t_stage
-                # a stalled sew drapes with the caps it would have reached at sew_time_max
-                stage, t_sew, t_stage, calm = "drape", (opt.sew_time_max if stalled else t_stage), 0.0, 0.0
-                win_x, win_t, win_steps = x.copy(), t, steps
-        else:
-            if win_x is None:
-                win_x, win_t, win_steps = x.copy(), t, steps
-            if t - win_t >= opt.eq_window * (1 - 1e-9):
-                speed = drift_speed(x, win_x, t - win_t)
-                sq, smax = _drift_speeds(speed, free, opt.eq_quantile)
-                still = sq < opt.eq_speed and smax < opt.eq_speed_max
-                calm = calm + (t - win_t) if still else 0.0
-                sleep.window(speed, steps - win_steps)
-                win_x, win_t, win_steps = x.copy(), t, steps
-            if calm >= opt.eq_time and t_stage >= opt.drape_time_min:
-                converged = bool(welded.all()) or not has_seams
-                stop_reason = "equilibrium" if converged else "equilibrium with open seams"
-                break
-            if t_stage >= opt.drape_time_max:
-                stop_reason = "time cap"
-                break
-        wall = time.perf_counter() - t_wall0
-        if steps % (opt.chunk * 8) == 0:
-            hist["t"].append(t)
-            hist["gap_max"].append(gmax)
-            hist["vmax"].append(vmax)
-            hist["energy"].append(grid_energy_of(model, x))
-        if progress is not None and wall - last_report >= progress_every_s:
-            last_report = wall
-            frac = (min(t_stage / opt.sew_time_max, 1.0) * 0.3 if sewing else
-                    0.3 + 0.7 * min(t_stage / opt.drape_time_max, 1.0))
-            progress(Progress(stage=stage, t=t, steps=steps, steps_per_s=steps / max(wall, 1e-9),
-                              seam_gap_max_mm=gmax * 1e3, max_speed=vmax, fraction=frac, x=x))
-    kernels.embedded_positions(x, model.emb.idx, model.emb.w, xe)
+        good = state.copy()
+        if stages.after_chunk(state, st.gap_max):
+            break
+        watch.record(model, state, st, sewing)
     m = model.mass.reshape(-1)
-    ke = float(0.5 * (m[:, None] * v * v).sum())
-    return SimResult(x=x, v=v, xe=xe, welded=welded, steps=steps, dt=h, sim_time=t,
-                     wall_s=time.perf_counter() - t_wall0, converged=converged, stop_reason=stop_reason,
-                     backoffs=backoffs, seam_gap_max=gmax, seam_gap_mean=gmean,
-                     energy_elastic=grid_energy_of(model, x),
-                     energy_kinetic=ke, passes=passes, lam_pair=lam_pair,
-                     mass_scaled=int((gscale < 1.0).sum()), sleep_potential=sleep.potential(steps),
-                     sew_end=sew_end, sew_time=sew_time,
-                     history=hist)
+    return SimResult(x=state.x, v=state.v, xe=integ.embedded(state), welded=state.welded, steps=state.steps,
+                     dt=integ.h, sim_time=state.t, wall_s=watch.wall(), converged=stages.converged,
+                     stop_reason=stages.stop_reason, backoffs=backoffs, seam_gap_max=st.gap_max,
+                     seam_gap_mean=st.gap_mean, energy_elastic=grid_energy_of(model, state.x),
+                     energy_kinetic=float(0.5 * (m[:, None] * state.v * state.v).sum()), passes=integ.passes,
+                     lam_pair=state.lam_pair, mass_scaled=int((integ.gscale < 1.0).sum()),
+                     sleep_potential=stages.sleep.potential(state.steps), sew_end=state.sew_end,
+                     sew_time=state.sew_time, history=watch.hist)
 
 
 _WARM = {"done": False}

@@ -6,22 +6,9 @@ import math
 
 import numpy as np
 import pytest
-from numba import njit
 
 from engine import kernels
-
-
-@njit(cache=True)
-def _run(x, v, f, rest, kx, z, inv_mass, damping, h, m, b, XS, FB, spans, s2, normals, no_drag, xs, vs, es):
-    """The step loop of the oscillator, compiled (1e5 steps from Python would take half a minute)."""
-    xf, vf, ff = x.reshape(-1, 3), v.reshape(-1, 3), f.reshape(-1, 3)
-    for step in range(xs.shape[0]):
-        kernels.grid_forces_soa(x, rest, kx, z, z, z, z, z, f, XS, FB, spans[0], spans[1], True)
-        e_el = kernels.grid_energy(x, rest, kx, z, z, z, z, z)
-        es[step] = e_el + 0.5 * m * (vf[1, 0] ** 2 + vf[1, 1] ** 2 + vf[1, 2] ** 2)  # energy of (r_n, V_n)
-        kernels.leapfrog(xf, vf, ff, inv_mass, 0.0, 0.0, 0.0, damping, h, s2, normals, no_drag, np.ones(len(inv_mass)))
-        xs[step] = xf[1, 0] - b
-        vs[step] = vf[1, 0]
+from engine.step import grid_group, grid_only, run_steps
 
 
 def _oscillator(h: float, n: int, damping: float = 0.0, k: float = 10.0, m: float = 1e-3, a: float = 1e-3,
@@ -39,13 +26,18 @@ def _oscillator(h: float, n: int, damping: float = 0.0, k: float = 10.0, m: floa
     w = math.sqrt(k / m)
     if half_step_start:  # leapfrog's V_0 is the velocity at t = -h/2
         v[0, 1, 0] = a * w * math.sin(w * h / 2)
-    f = np.zeros((H, W, 3))
     inv_mass = np.array([0.0, 1.0 / m])
-    XS, FB = np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2))
-    s2 = np.zeros(2)
-    normals, no_drag = np.zeros((2, 3)), np.zeros(2)
-    xs, vs, es = np.empty(n), np.empty(n), np.empty(n)
-    _run(x, v, f, rest, kx, z, inv_mass, damping, h, m, b, XS, FB, kernels.full_spans(H, W), s2, normals, no_drag, xs, vs, es)
+    # the engine's step loop on a bare grid, tracing the free node: (x, v) after every step
+    trace = np.empty((n, 6))
+    grid = grid_group(rest, kx, z, z, z, z, z, kernels.full_spans(H, W))
+    xf, vf = x.reshape(-1, 3), v.reshape(-1, 3)
+    x_start, v_start = xf[1].copy(), vf[1].copy()
+    run_steps(n, *grid_only(xf, vf, grid, inv_mass, h, damping), None, None, None, (1, trace))
+    xs, vs = trace[:, 0] - b, trace[:, 3]
+    # energy of (r_n, V_n), the state before step n: the link's 1/2 k (l - b)^2 plus 1/2 m V^2
+    xn = np.vstack([x_start, trace[:-1, :3]])
+    vn = np.vstack([v_start, trace[:-1, 3:]])
+    es = 0.5 * k * (np.linalg.norm(xn, axis=1) - b) ** 2 + 0.5 * m * (vn ** 2).sum(axis=1)
     return xs, vs, es, w
 
 

@@ -174,10 +174,10 @@ def test_summary_and_bad_join():
 
 
 def test_grid_runs_cover_exactly_the_live_nodes_and_every_link_owner():
-    """grid_forces_soa visits only Model.grid_runs(): for a built model those are the live nodes
-    (every link starts at one); a stiffness put on a dead node by hand widens the runs to it."""
+    """grid_forces_soa visits only Model.spans: for a built model those are the live nodes
+    (every link starts at one); a stiffness put on a dead node widens the runs to it."""
     m = build_model(geom_of(two_rects(20, 30)))
-    ptr, runs = m.grid_runs()
+    ptr, runs = m.spans
     walked = np.zeros((m.H, m.W), bool)
     for i in range(m.H):
         for j0, j1 in runs[ptr[i]:ptr[i + 1]]:
@@ -186,6 +186,34 @@ def test_grid_runs_cover_exactly_the_live_nodes_and_every_link_owner():
     dead = np.argwhere(m.rest == 0)
     assert len(dead)  # the atlas has dead nodes (between and around the pieces)
     i, j = dead[0]
-    m.kbx[i, j] = 1e-6
-    ptr, runs = m.grid_runs()
+    kbx = m.kbx.copy()
+    kbx[i, j] = 1e-6
+    ptr, runs = m.replaced(kbx=kbx).spans
     assert any(j0 <= j < j1 for j0, j1 in runs[ptr[i]:ptr[i + 1]])
+    assert not any(j0 <= j < j1 for j0, j1 in m.spans[1][m.spans[0][i]:m.spans[0][i + 1]])
+
+
+def test_model_is_read_only_and_state_holds_the_run():
+    """Nothing writes into a Model: its arrays (and its embedding's) are read-only; a run's values
+    live in the State it gives, with the seed's jitter, and a snapshot restores in place."""
+    m = build_model(geom_of(two_rects(20, 30)))
+    for a in (m.x0, m.inv_mass, m.kx, m.emb.w, m.pts.pair_a, m.spans[1], m.outline_pairs[0]):
+        with pytest.raises(ValueError, match="read-only"):
+            a[...] = 0
+    s0, s1 = m.state(), m.state(seed=7)
+    N = m.H * m.W
+    live = (m.mass > 0).reshape(N)
+    assert s0.x.shape == (N, 3) and s0.x.flags.writeable and np.array_equal(s0.x, m.x0.reshape(N, 3))
+    d = s1.x - s0.x
+    assert (d[~live] == 0).all() and (d[live] != 0).all() and np.abs(d).max() < 1e-4
+    assert np.array_equal(m.state(seed=7).x, s1.x)  # seeded: reproducible
+    assert s0.stage == "sew" and s0.welded.shape == (len(m.pts.pair_a),) and s0.lam_pair.shape == (len(m.pts.pair_a), 3)
+    assert len(s0.lam_chain) == len(m.seam_chains.a) > 0
+    snap = s1.copy()
+    x_arr = s1.x
+    s1.x += 1.0
+    s1.welded[:] = 1
+    s1.t, s1.stage, s1.steps = 0.5, "drape", 64
+    s1.restore(snap)
+    assert s1.x is x_arr and np.array_equal(s1.x, snap.x) and not s1.welded.any()
+    assert (s1.t, s1.stage, s1.steps) == (0.0, "sew", 0)

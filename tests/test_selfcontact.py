@@ -189,8 +189,8 @@ def _scrambled_two_sheets(seed=0, jitter=0.6e-3, speed=0.5):
 def test_momentum_and_centre_of_mass_are_conserved():
     model, x, v, live = _scrambled_two_sheets()
     # unequal masses: scale one sheet's density
-    model.mass[model.piece_id == 1] *= 3.0
-    model.inv_mass[:] = np.where(model.mass > 0, 1.0 / np.where(model.mass > 0, model.mass, 1.0), 0.0)
+    mass = np.where(model.piece_id == 1, 3.0 * model.mass, model.mass)
+    model = model.replaced(mass=mass, inv_mass=np.where(mass > 0, 1.0 / np.where(mass > 0, mass, 1.0), 0.0))
     sc = SelfContact(model)
     m = model.mass.reshape(-1)
     p0, c0 = (m[:, None] * v).sum(axis=0), (m[:, None] * x).sum(axis=0)

@@ -49,11 +49,10 @@ def test_seam_closes_to_length(h_b):
 
 
 def _pinned(model, rows):
-    """Pin grid rows (inv_mass = 0): a clamp for the physics checks."""
-    live = model.mass > 0
-    for r in rows:
-        model.inv_mass[r][live[r]] = 0.0
-    return model
+    """The live particles of grid rows, as simulate's `pinned` mask: a clamp for the physics checks."""
+    pin = np.zeros((model.H, model.W), bool)
+    pin[rows] = model.mass[rows] > 0
+    return pin
 
 
 def test_hanging_strip_stretches_as_closed_form():
@@ -63,9 +62,8 @@ def test_hanging_strip_stretches_as_closed_form():
            "pieces": [{"name": "strip", "outline": [[0, 0], [w, 0], [w, L], [0, L]]}]}
     model = build_model(load_pattern(pat))
     top = model.H - 1
-    _pinned(model, [top])
     res = simulate(model, None, SimOptions(free_space_gravity=True, drape_damping=8.0, air_drag=False,
-                                           drape_time_max=8.0, eq_speed=1e-4))
+                                           drape_time_max=8.0, eq_speed=1e-4), pinned=_pinned(model, [top]))
     x = res.x.reshape(model.H, model.W, 3)
     live = model.mass > 0
     y_bottom = x[0][live[0]][:, 1].mean()
@@ -85,15 +83,16 @@ def test_stretched_sheet_force_matches_tensile_stiffness():
            "pieces": [{"name": "s", "outline": [[0, 0], [Lw, 0], [Lw, Lh], [0, Lh]]}]}
     model = build_model(load_pattern(pat))
     eps = 0.02
-    model.x0[..., 1] = model.uv[..., 1] * (1 + eps)
+    start = model.state()
+    start.x.reshape(model.H, model.W, 3)[..., 1] = model.uv[..., 1] * (1 + eps)
     top = model.H - 1
-    _pinned(model, [0, top])
-    res = simulate(model, None, SimOptions(air_drag=False, drape_damping=20.0, drape_time_max=3.0, eq_speed=1e-5))
+    res = simulate(model, None, SimOptions(air_drag=False, drape_damping=20.0, drape_time_max=3.0, eq_speed=1e-5),
+                   state=start, pinned=_pinned(model, [0, top]))
     H, W = model.H, model.W
     f = np.zeros((H, W, 3))
     kernels.grid_forces_soa(res.x.reshape(H, W, 3), model.rest, model.kx, model.ky, model.kd1, model.kd2,
                             model.kbx, model.kby, f, np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2)),
-                            *model.grid_runs())
+                            *model.spans)
     pull = -f[top][model.mass[top] > 0][:, 1].sum()  # force the top clamp exerts
     width = np.ptp(res.x.reshape(H, W, 3)[H // 2][model.mass[H // 2] > 0][:, 0])
     assert pull == pytest.approx(fab["stretch_warp"] * Lw * eps, rel=0.07)
@@ -111,9 +110,9 @@ def test_cantilever_tip_deflection():
            "pieces": [{"name": "c", "outline": [[0, -b], [w, -b], [w, L], [0, L]],
                        "placement": {"rotation_deg": [90, 0, 0]}}]}
     model = build_model(load_pattern(pat))
-    _pinned(model, [0, 1])  # rows at v = -b and 0: zero slope at the root
     res = simulate(model, None, SimOptions(free_space_gravity=True, air_drag=False, drape_damping=30.0,
-                                           drape_time_max=3.0, eq_speed=1e-5))
+                                           drape_time_max=3.0, eq_speed=1e-5),
+                   pinned=_pinned(model, [0, 1]))  # rows at v = -b and 0: zero slope at the root
     x = res.x.reshape(model.H, model.W, 3)
     tip = x[model.H - 1][model.mass[model.H - 1] > 0][:, 1].mean()
     root = x[1][model.mass[1] > 0][:, 1].mean()

@@ -20,9 +20,6 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Optional, Union
 
 import numpy as np
-from numba import njit
-
-from .. import kernels
 from ..metrics import _clean
 
 PatternSpec = Union[str, Path, dict]
@@ -337,14 +334,3 @@ def fmt(v: Any, spec: str = ".3g") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
     return format(v, spec) if isinstance(v, (int, float)) else str(v)
-
-
-@njit(cache=True)
-def kernel_steps(x3, x, v, f3, f, rest, kx, ky, kd1, kd2, kbx, kby, inv_mass, h, XS, FB, spans, s2, normals,
-                 no_drag, n):  # pragma: no cover - numba
-    """n undamped, gravity-free steps with the engine's own kernels (grid_forces_soa + leapfrog), the
-    core of the engine's step without seams, contact or drag (energy drift, Warp comparison)."""
-    gscale = np.ones(inv_mass.shape[0])  # true inertia everywhere (no mass scaling)
-    for _ in range(n):
-        kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB, spans[0], spans[1], True)
-        kernels.leapfrog(x, v, f, inv_mass, 0.0, 0.0, 0.0, 0.0, h, s2, normals, no_drag, gscale)

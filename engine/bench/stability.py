@@ -19,7 +19,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .. import kernels
-from .common import (build, finite_state, fmt, get_body, guarded, kernel_steps, pattern_dict, pyplot, save_figure,
+from .common import (build, finite_state, fmt, get_body, guarded, pattern_dict, pyplot, save_figure,
                      sim_options, simulate_model, write_table)
 from .config import BenchConfig, StabilityConfig
 
@@ -38,19 +38,15 @@ def two_panels(cell_cm: float = 1.0, h_a: float = 10.0, h_b: float = 10.0, gap_c
                        "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}]}
 
 
-def scale_stiffness(model, s: float) -> None:
-    for k in (model.kx, model.ky, model.kd1, model.kd2):
-        k *= s
-
-
-def scale_mass(model, s: float) -> None:
-    model.mass *= s
-    model.inv_mass /= s
+def scaled(model, stiffness: float = 1.0, mass: float = 1.0):
+    """The model with its link stiffness and its masses scaled (a new Model: a Model is never edited)."""
+    return model.replaced(kx=model.kx * stiffness, ky=model.ky * stiffness, kd1=model.kd1 * stiffness,
+                          kd2=model.kd2 * stiffness, mass=model.mass * mass, inv_mass=model.inv_mass / mass)
 
 
 def bound_dt(model, sim) -> float:
     """The automatic step bound at safety 1 for this model and these seam options."""
-    from ..simulate import auto_dt, seam_arrays
+    from ..integrator import auto_dt, seam_arrays
     return auto_dt(model, seam_arrays(model, sim), 1.0)
 
 
@@ -63,9 +59,7 @@ def outcome(row: dict) -> str:
 def _cell(sc: StabilityConfig, dt_factor: Optional[float] = None, stiffness: float = 1.0, mass: float = 1.0,
           **sim_kw) -> dict:
     """One map cell: build, scale, pick h, run; the row of numbers."""
-    model = build(two_panels(sc.scene_cell_cm))
-    scale_stiffness(model, stiffness)
-    scale_mass(model, mass)
+    model = scaled(build(two_panels(sc.scene_cell_cm)), stiffness, mass)
     base = dict(sew_time_max=sc.sew_time_max, drape_time_max=sc.drape_time_max, wall_cap_s=sc.case_wall_cap_s,
                 **sim_kw)
     bound = bound_dt(model, sim_options(**base))
@@ -242,23 +236,20 @@ def energy_drift(sc: StabilityConfig) -> dict:
 
 
 def _run_energy(model, x, v, h, steps, every) -> np.ndarray:
-    """Step with the engine's kernels in chunks of `every` (numba loop per chunk: fast, no copies)."""
-    H, W = model.H, model.W
-    N = H * W
-    f = np.zeros((N, 3))
-    XS, FB = np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2))
-    s2, normals, no_drag = np.zeros(N), np.zeros((N, 3)), np.zeros(N)
-    inv_mass = model.inv_mass.reshape(N)
+    """Step with the engine's step loop (engine.step.run_steps on the bare grid: no seams, contact,
+    drag or damping) in chunks of `every`; the energy before each chunk."""
+    from ..step import grid_group, grid_only, run_steps
+    N = model.H * model.W
     m = model.mass.reshape(N)
     args = (model.rest, model.kx, model.ky, model.kd1, model.kd2, model.kbx, model.kby)
-    spans = model.grid_runs()
+    grid = grid_only(x, v, grid_group(*args, model.spans), np.array(model.inv_mass.reshape(N)), h)
     out = np.empty(steps // every + 1)
-    x3, f3 = x.reshape(H, W, 3), f.reshape(H, W, 3)
+    x3 = x.reshape(model.H, model.W, 3)
     for c in range(len(out)):
         out[c] = kernels.grid_energy(x3, *args) + 0.5 * float((m[:, None] * v * v).sum())
         if c == len(out) - 1:
             break
-        kernel_steps(x3, x, v, f3, f, *args, inv_mass, h, XS, FB, spans, s2, normals, no_drag, every)
+        run_steps(every, *grid, None, None, None, None)
     return out
 
 

@@ -6,7 +6,7 @@ difference; Warp's rest lengths come from the initial positions, so it starts fr
 sheet and then gets the same seeded ripple as seamsim). Warp: ModelBuilder.add_particle /
 add_spring, no contact (radius 0, ground off), no gravity, no spring damping,
 SemiImplicitIntegrator (symplectic Euler = the paper's leapfrog). seamsim: grid_forces_soa +
-leapfrog (engine.bench.common.kernel_steps) on one numba thread. Same step count, same h. Warp's
+leapfrog (engine.step.run_steps on the bare grid) on one numba thread. Same step count, same h. Warp's
 compile time (first step) is reported apart. Warp is optional: missing -> a row saying so.
 """
 
@@ -20,7 +20,8 @@ import numba
 import numpy as np
 
 from .. import kernels
-from .common import finite_state, guarded, kernel_steps, write_table
+from ..step import grid_group, grid_only, run_steps
+from .common import finite_state, guarded, write_table
 from .config import BenchConfig
 from .throughput import SHEET_K, sheet_arrays
 
@@ -43,21 +44,18 @@ def seamsim_time(n: int, steps: int, h: float) -> dict:
     s = sheet_arrays(n)
     N = n * n
     x = s["x"].reshape(N, 3).copy()
-    v, f = np.zeros((N, 3)), np.zeros((N, 3))
-    XS, FB = np.zeros((4, n + 2, n + 2)), np.zeros((18, n + 2, n + 2))
+    v = np.zeros((N, 3))
     inv_mass = 1.0 / s["mass"].reshape(N)
-    args = (s["rest"], s["kx"], s["ky"], s["kd1"], s["kd2"], s["kbx"], s["kby"])
-    spans = kernels.full_spans(n, n)
+    grid = grid_group(s["rest"], s["kx"], s["ky"], s["kd1"], s["kd2"], s["kbx"], s["kby"], kernels.full_spans(n, n))
     before = numba.get_num_threads()
     numba.set_num_threads(1)
     try:
-        kernel_steps(x.reshape(n, n, 3), x, v, f.reshape(n, n, 3), f, *args, inv_mass, h, XS, FB, spans, np.zeros(N),
-                     np.zeros((N, 3)), np.zeros(N), 1)  # compile / load
+        run_steps(1, *grid_only(x, v, grid, inv_mass, h), None, None, None, None)  # compile / load
         x[:] = s["x"].reshape(N, 3)
         v[:] = 0.0
+        args = grid_only(x, v, grid, inv_mass, h)
         t0 = time.perf_counter()
-        kernel_steps(x.reshape(n, n, 3), x, v, f.reshape(n, n, 3), f, *args, inv_mass, h, XS, FB, spans, np.zeros(N),
-                     np.zeros((N, 3)), np.zeros(N), steps)
+        run_steps(steps, *args, None, None, None, None)
         sec = time.perf_counter() - t0
     finally:
         numba.set_num_threads(before)

@@ -1,0 +1,294 @@
+"""The integrator of a run: everything the steps need that stays fixed for the run, built once,
+and `step(state, n, control)` (Warp's integrator.simulate(model, state_in, state_out, dt), MuJoCo's
+mj_step(model, data)).
+
+Built once per run: the seam springs (seam_arrays, fitted to the step: _fit_seam_stiffness), the
+inertia and the step h (inertia: Gershgorin bound, selective mass scaling), air drag per particle,
+the body's distance field and its clearance cache, the self-contact lists, scratch buffers. Per
+chunk of steps the staging loop (engine.simulate) passes a Control: the seam ramp and cap growth,
+gravity, damping, friction. The steps run in engine.step.run_steps.
+
+Step size: Gershgorin bound on the stiffness of every particle (grid links, bending stencil,
+seam springs through the embedding weights), h = safety * 2 / sqrt(max_i lambda_i / m_i);
+Gershgorin over-estimates the largest eigenvalue, so safety = 0.9 keeps a real margin.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Optional
+
+import numba
+import numpy as np
+
+from . import kernels
+from .model import Model
+from .selfcontact import SelfContact
+from .state import State
+from .step import buffers, control, grid_group, run_steps
+
+if TYPE_CHECKING:
+    from .simulate import SimOptions
+
+PARALLEL_MIN_PARTICLES = 30_000
+
+
+@dataclass
+class SeamArrays:
+    pair_a: np.ndarray
+    pair_b: np.ndarray
+    k_pair: np.ndarray
+    cap: np.ndarray  # initial (post-ramp) cap per pair, N: drives a piece at about close_speed
+    cap_max: np.ndarray  # the cap never exceeds this: the fabric strained by seam_strain_cap
+    chain_a: np.ndarray
+    chain_b: np.ndarray
+    chain_r0: np.ndarray  # initial rest (the side's own R^p)
+    chain_r1: np.ndarray  # final rest R_s
+    k_chain: np.ndarray
+    chain_cap: np.ndarray  # |multiplier| cap per chain link, N (as cap_max)
+    chain_sel: Optional[np.ndarray] = None  # the chains' indices in Model.seam_chains if not all of them
+
+
+def seam_arrays(model: Model, opt: "SimOptions") -> SeamArrays:
+    """The seam springs of a run: stiffness, pull caps and the chains' rest lengths per pair and per
+    chain link (Model.seam_chains, less the equal seams' threads without opt.seam_thread)."""
+    pts = model.pts
+    S = len(model.seam_names)
+    kmax = np.array([max(p.lattice.kx, p.lattice.ky) for p in model.pieces])
+    emin = np.array([min(p.lattice.tensile()) for p in model.pieces])
+    pmass = np.array([p.mass for p in model.pieces])
+    k_seam = np.zeros(S)
+    cap_seam = np.zeros(S)
+    capmax_seam = np.zeros(S)
+    for s, (a, b) in enumerate(model.seam_pieces):
+        k_seam[s] = opt.weld_factor * max(kmax[a], kmax[b])
+        n = pts.seam_n[s]
+        cap_speed = opt.sew_damping * opt.close_speed * min(pmass[a], pmass[b]) / n
+        cap_strain = opt.seam_strain_cap * min(emin[a], emin[b]) * pts.seam_Rs[s]
+        cap_seam[s] = min(cap_speed, cap_strain)
+        capmax_seam[s] = cap_strain
+    ch = model.seam_chains
+    sel = np.nonzero(np.ones(len(ch.a), bool) if opt.seam_thread else ~ch.thread)[0]
+    cs, side = ch.seam[sel], ch.side[sel]
+    ratio = pts.seam_R.max(axis=1) / pts.seam_Rs if S else np.zeros(0)
+    # eased seam: both sides' consecutive bonding particles are pulled to R_s; the stiffness grows
+    # with the ease so that compressing the long side leaves a similar small length error.
+    # Equal seam: one side's chain is the stitch thread (the welded pairs carry it to the other)
+    kfac = np.where(ratio > 1.0 + 1e-9, np.maximum(1.0, opt.chain_factor * (ratio - 1.0) / 0.05), 1.0)
+    piece = np.asarray(model.seam_pieces, np.int64).reshape(-1, 2)[cs, side]
+    sa = SeamArrays(pair_a=pts.pair_a.astype(np.int64), pair_b=pts.pair_b.astype(np.int64),
+                    k_pair=k_seam[pts.pair_seam], cap=cap_seam[pts.pair_seam], cap_max=capmax_seam[pts.pair_seam],
+                    chain_a=ch.a[sel].copy(), chain_b=ch.b[sel].copy(),
+                    chain_r0=pts.seam_R[cs, side].astype(np.float64), chain_r1=pts.seam_Rs[cs].astype(np.float64),
+                    k_chain=kfac[cs] * np.maximum(kmax[piece], 1e-9) if len(sel) else np.zeros(0),
+                    chain_cap=capmax_seam[cs], chain_sel=sel if len(sel) < len(ch.a) else None)
+    _fit_seam_stiffness(model, sa, opt.seam_dt_budget)
+    return sa
+
+
+def _fit_seam_stiffness(model: Model, sa: SeamArrays, budget: float) -> None:
+    """Lower seam spring constants where they would shrink the time step.
+
+    A seam spring acting through embedding weights adds k |w_t| (sum|w_a| + sum|w_b|) to the
+    Gershgorin bound of each tie t. Each tie gets a stiffness budget of `budget` times what the
+    fabric's stiffest particle has per unit mass (omega^2_max m_t), shared by the seam terms that
+    touch it; a spring is capped by its tightest tie. The step is then at most 1/sqrt(1 + budget)
+    of the fabric's own (instead of several times smaller at light, heavily extrapolated corners).
+    """
+    empty = SeamArrays(*(np.zeros(0, np.int64) if f in ("pair_a", "pair_b", "chain_a", "chain_b") else np.zeros(0)
+                         for f in SeamArrays.__dataclass_fields__ if f != "chain_sel"))
+    lam = stiffness_bound(model, empty)
+    m = model.mass.reshape(-1)
+    live = m > 0
+    w2 = (lam[live] / m[live]).max()
+    cap = budget * w2 * m  # N/m each particle may take from seam springs
+    idx, w = model.emb.idx, model.emb.w
+    absw = np.abs(w).sum(axis=1)
+    terms = [(sa.pair_a, sa.pair_b, sa.k_pair), (sa.chain_a, sa.chain_b, sa.k_chain)]
+    uses = np.zeros_like(lam)
+    for a, b, _ in terms:
+        for e in (a, b):
+            rows = idx[e]
+            np.add.at(uses, rows[rows >= 0], 1.0)
+    share = np.where(uses > 0, cap / np.maximum(uses, 1.0), np.inf)
+    for a, b, k in terms:
+        if len(k) == 0:
+            continue
+        allowed = np.full(len(k), np.inf)
+        for e, other in ((a, b), (b, a)):
+            rows = idx[e]
+            per_k = np.abs(w[e]) * (absw[e] + absw[other])[:, None]  # contribution per unit k
+            lim = np.where((rows >= 0) & (per_k > 0), share[np.maximum(rows, 0)] / np.where(per_k > 0, per_k, 1.0),
+                           np.inf)
+            allowed = np.minimum(allowed, lim.min(axis=1))
+        np.minimum(k, allowed, out=k)
+
+
+def stiffness_bound(model: Model, sa: SeamArrays) -> np.ndarray:
+    """Gershgorin row sums of the stiffness matrix per particle (N/m), flat (H*W,)."""
+    H, W = model.H, model.W
+    lam = np.zeros((H, W))
+    for k, di, dj in ((model.kx, 0, 1), (model.ky, 1, 0), (model.kd1, 1, 1), (model.kd2, 1, -1)):
+        lam += 2 * k
+        tgt = np.zeros((H, W))  # the link's other end
+        tgt[di:, max(dj, 0):W + min(dj, 0)] = k[:H - di, max(-dj, 0):W - max(dj, 0)]
+        lam += 2 * tgt
+    for kb, di, dj in ((model.kbx, 0, 1), (model.kby, 1, 0)):
+        # node j gets |a| row sums: centre 2*4, each neighbour 1*4
+        lam += 8 * kb
+        lam[di:, dj:] += 4 * kb[:H - di, :W - dj]
+        lam[:H - di, :W - dj] += 4 * kb[di:, dj:]
+    lam = lam.reshape(-1)
+    idx, w = model.emb.idx, model.emb.w
+    absw = np.abs(w).sum(axis=1)
+    for a, b, k in ((sa.pair_a, sa.pair_b, sa.k_pair), (sa.chain_a, sa.chain_b, sa.k_chain)):
+        for e, other in ((a, b), (b, a)):
+            rows = idx[e]
+            contrib = k[:, None] * np.abs(w[e]) * (absw[e] + absw[other])[:, None]
+            np.add.at(lam, rows[rows >= 0], contrib[rows >= 0])
+    return lam
+
+
+def inertia(model: Model, sa: SeamArrays, opt: "SimOptions",
+            pinned: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """Inertial inverse masses, the weight/damping factor m / M and the step h.
+
+    Selective mass scaling (why: only the run's end state, a static equilibrium, is reported, and
+    it does not depend on inertia): a few particles (light outline corners, seam ties) are much
+    stiffer per unit mass than the rest and would set the step alone. Their inertial mass M is
+    raised to lambda_i / omega_t^2, omega_t^2 the `mass_scaling` quantile of lambda_i / m_i over
+    the live particles, so that no particle needs a smaller step than that quantile; weight
+    (m g), damping (c m v) and air drag keep the true mass. mass_scaling = 0 (or a user step
+    opt.dt) keeps the paper's M = m everywhere. The metric `mass_scaled` counts the particles.
+    pinned (H, W) or (N,) bool: particles held where they are for this run (inverse mass 0).
+    """
+    N = model.H * model.W
+    inv_mass = model.inv_mass.reshape(N).copy()
+    if pinned is not None:
+        inv_mass[np.asarray(pinned, bool).reshape(N)] = 0.0
+    gscale = np.ones(N)
+    if opt.dt:
+        return inv_mass, gscale, float(opt.dt)
+    lam = stiffness_bound(model, sa)
+    m = model.mass.reshape(-1)
+    live = m > 0
+    omega2 = lam[live] / m[live]
+    q = opt.mass_scaling
+    target = float(np.quantile(omega2, q)) if 0.0 < q < 1.0 else float(omega2.max())
+    free = live & (inv_mass > 0)
+    big = free & (lam > target * m)
+    M = lam[big] / target
+    inv_mass[big] = 1.0 / M
+    gscale[big] = m[big] / M
+    return inv_mass, gscale, float(opt.safety * 2.0 / math.sqrt(target))
+
+
+def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
+    lam = stiffness_bound(model, sa)
+    m = model.mass.reshape(-1)
+    live = m > 0
+    omega2 = (lam[live] / m[live]).max()
+    return float(safety * 2.0 / math.sqrt(omega2))
+
+
+@dataclass
+class Control:
+    """What the staging loop (engine.simulate) sets for the next chunk of steps."""
+
+    ramp: float  # 0..1: the seam pull ramps in (and the chains' rest goes from R^p to R_s)
+    grow: float  # the seam pull cap's growth factor (it doubles while seams stay open)
+    gravity: float  # m/s^2, the y component (negative: down)
+    damping: float  # 1/s, mass-proportional (C = c m)
+    friction: float  # Coulomb coefficient against the body (kinetic; static 1.2 x)
+
+
+@dataclass
+class StepStats:
+    max_speed: float  # m/s, after the last step
+    gap_max: float  # m, the widest bonding pair (before the last step's update)
+    gap_mean: float
+    finite: bool
+
+
+class Integrator:
+    """The fixed part of a run (module docstring), and step(state, n, control).
+
+    pinned (H, W) or (N,) bool: particles held fixed in this run (a clamp in a test). The Model
+    is only read. threads: numba threads (SimOptions.threads; 0 = all cores only for scenes of at
+    least PARALLEL_MIN_PARTICLES, where a parallel region pays for its fork/join).
+    """
+
+    def __init__(self, model: Model, body, opt: "SimOptions", pinned: Optional[np.ndarray] = None):
+        self.model, self.body, self.opt = model, body, opt
+        N = model.H * model.W
+        self.seams = sa = seam_arrays(model, opt)
+        self.inv_mass, self.gscale, self.h = inertia(model, sa, opt, pinned)
+        self.free = self.inv_mass > 0
+        threads = opt.threads or (numba.config.NUMBA_NUM_THREADS if self.free.sum() >= PARALLEL_MIN_PARTICLES else 1)
+        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+        drag = 0.5 * kernels.RHO_AIR * kernels.CD_PLATE if opt.air_drag else 0.0
+        self.grid = grid_group(model.rest, model.kx, model.ky, model.kd1, model.kd2, model.kbx, model.kby,
+                               model.spans)
+        self.parts = (self.inv_mass, self.gscale, (drag * model.area).reshape(N))
+        self.bufs = buffers(model.H, model.W, len(model.pts.uv))
+        self.cap = np.zeros_like(sa.cap)
+        self.chain_rest = sa.chain_r0.copy()
+        chain_cap = opt.weld_load_factor * sa.chain_cap
+        # > 0: tension only (a thread); <= 0: the chain spring also resists compression, its multiplier
+        # pushing with at most -chain_floor (0: the spring alone)
+        chain_floor = np.full_like(chain_cap, 1.0) if not opt.seam_line_compression else -opt.seam_line_push * chain_cap
+        self.seam_group = (model.emb.idx, model.emb.w, sa.pair_a, sa.pair_b, sa.k_pair, self.cap,
+                           opt.weld_load_factor * sa.cap_max, sa.chain_a, sa.chain_b, self.chain_rest, sa.k_chain,
+                           chain_cap, chain_floor) if len(sa.pair_a) else None
+        self._lam_chain = np.zeros(len(sa.chain_a))  # the used chains' multipliers (sa.chain_sel)
+        if body is not None:  # + the collision clearance cache (engine.body.collide_body_serial)
+            self._body = (body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing, float(opt.skin),
+                          float(body.lipschitz), np.zeros(N, np.uint8), np.zeros((N, 3)), np.full(N, -1.0))
+        self.self_contact = SelfContact(model, enabled=opt.self_collision, inv_mass=self.inv_mass)
+        self.selfc = self.self_contact.args() if len(self.self_contact.live) else None
+        self.passes = self._passes(drag > 0)
+
+    def _passes(self, drag: bool) -> list[str]:
+        """The force and contact passes this run's step makes, in order (reported in the metrics)."""
+        opt, body = self.opt, self.body
+        return (["stretch", "shear"] + (["bending"] if self.grid[-1] else []) + (["air_drag"] if drag else [])
+                + ["damping"]
+                + (["gravity"] if body is not None or opt.free_space_gravity or opt.sew_gravity > 0 else [])
+                + (["seams"] if self.seam_group is not None else [])
+                + (["self_collision"] if self.selfc is not None else [])
+                + (["body_collision"] if body is not None else []))
+
+    def step(self, state: State, n: int, ctrl: Control) -> StepStats:
+        """n steps from state, in place (time and step count advanced too)."""
+        opt, sa, h = self.opt, self.seams, self.h
+        self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, sa.cap_max)
+        self.chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ctrl.ramp
+        ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, opt.seam_integral_rate * h), opt.weld_tol,
+                      ctrl.ramp >= 1.0, opt.projection_iters)
+        body = None
+        if self.body is not None:
+            sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = self._body
+            body = (sdf, origin, inv_h, skin, 1.2 * ctrl.friction, ctrl.friction, lipschitz, contact, x_ref, clear)
+        lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
+        if sa.chain_sel is not None:
+            lam_chain[:] = state.lam_chain[sa.chain_sel]
+        vmax, gmax, gmean, finite = run_steps(n, (state.x, state.v, state.welded, state.lam_pair, lam_chain),
+                                              self.grid, self.parts, self.bufs, ctl, self.seam_group, body,
+                                              self.selfc, None)
+        if sa.chain_sel is not None:
+            state.lam_chain[sa.chain_sel] = lam_chain
+        state.steps += n
+        state.t += n * h
+        state.t_stage += n * h
+        return StepStats(vmax, gmax, gmean, finite)
+
+    def halve_step(self) -> None:
+        """A back-off: the step h is halved for the rest of the run."""
+        self.h *= 0.5
+
+    def embedded(self, state: State) -> np.ndarray:
+        """The embedded points' positions (bonding + hem) at state.x, (k, 3)."""
+        xe = np.zeros((len(self.model.pts.uv), 3))
+        kernels.embedded_positions(state.x, self.model.emb.idx, self.model.emb.w, xe)
+        return xe
