@@ -7,7 +7,7 @@ from here. Stages: validate -> build_model -> load_body -> simulate -> tension -
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Optional, Union
 
@@ -15,19 +15,9 @@ import numpy as np
 
 from .body import Body, load_body
 from .model import Model, build_model
-from .pattern import DEFAULT_MAX_PARTICLES, load_pattern
-from .simulate import Progress, SimOptions, SimResult, simulate
-
-@dataclass
-class AssembleOptions:
-    body: str = "default"  # "default", "none" or a mesh path
-    fabric: Optional[str] = None  # override every piece's fabric with this preset
-    cell_cm: Optional[float] = None  # override every piece's cell size
-    join: str = "bonding"
-    seed: int = 0  # seeded jitter of the start positions (Model.state), 0: none
-    max_particles: int = DEFAULT_MAX_PARTICLES
-    sim: SimOptions = field(default_factory=SimOptions)
-
+from .options import AssembleOptions
+from .pattern import load_pattern
+from .simulate import Progress, SimResult, simulate
 
 @dataclass
 class Assembly:

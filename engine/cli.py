@@ -88,12 +88,11 @@ def _progress_bar():
 def cmd_assemble(args: argparse.Namespace) -> int:
     import json
 
-    from .assemble import AssembleOptions, assemble
+    from .assemble import assemble
+    from .options import options_from_args
     from .seams import SeamError
-    from .simulate import Cancelled, SimOptions, SimulationError
-    sim = SimOptions(dt=args.dt, self_collision=not args.no_self_collision)
-    opt = AssembleOptions(body=args.body, fabric=args.fabric, cell_cm=args.cell_cm, join=args.join,
-                          seed=args.seed, sim=sim)
+    from .simulate import Cancelled, SimulationError
+    opt = options_from_args(args)
     try:
         res = assemble(resolve_pattern_path(args.pattern), opt, progress=None if args.quiet else _progress_bar(),
                        progress_every_s=0.5)
@@ -159,18 +158,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cell-cm", type=float)
     s.add_argument("--join", choices=["bonding", "naive"], default="bonding")
     s.set_defaults(fn=cmd_discretize)
-    s = sub.add_parser("assemble", help="sew a pattern onto the mannequin (or in free space) and drape it")
+    s = sub.add_parser("assemble", help="sew a pattern onto the mannequin (or in free space) and drape it",
+                       description="Every option of engine.options, by group (bounds with their units in parentheses).")
     s.add_argument("pattern", help="a pattern file or the name of a bundled pattern")
-    s.add_argument("--body", default="default", help="default (bundled mannequin), none, or a mesh file")
-    s.add_argument("--fabric", help="override every piece's fabric with this preset")
-    s.add_argument("--cell-cm", type=float, help="override every piece's cell size (cm)")
-    s.add_argument("--join", choices=["bonding", "naive"], default="bonding")
     s.add_argument("--out", help="result mesh: .glb, .obj or .ply")
     s.add_argument("--metrics", help="write the metrics JSON here")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--dt", type=float, help="override the automatic time step (s)")
-    s.add_argument("--no-self-collision", action="store_true")
     s.add_argument("--quiet", action="store_true")
+    from .options import add_cli_flags
+    add_cli_flags(s)
     s.set_defaults(fn=cmd_assemble)
     s = sub.add_parser("serve", help="run the web service: REST API, job queue, live view, browser page")
     s.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")

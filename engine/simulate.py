@@ -42,9 +42,9 @@ import numpy as np
 from . import kernels
 from .integrator import Control, Integrator, StepStats
 from .model import Model
+from .options import SimOptions
 from .state import State
 
-G = 9.81
 SLEEP_TILE = 8  # grid nodes per side of a tile that could sleep (sleep_potential)
 SLEEP_SPEED = 2e-3  # m/s: drift below which a tile counts as settled
 
@@ -55,63 +55,6 @@ class SimulationError(RuntimeError):
 
 class Cancelled(RuntimeError):
     pass
-
-
-@dataclass
-class SimOptions:
-    dt: Optional[float] = None  # None: automatic (CFL-type bound)
-    mass_scaling: float = 0.9  # quantile of stiffness/mass the step is set by (see inertia); 0: off
-    safety: float = 0.9
-    gravity: float = G
-    free_space_gravity: bool = False  # with no body there is nothing to hang on: drape without gravity
-    sew_gravity: float = 0.0  # fraction of gravity while sewing
-    sew_damping: float = 6.0  # 1/s, mass-proportional (the paper's C = c m)
-    drape_damping: float = 8.0  # 1/s: settles fast; the static equilibrium does not depend on it
-    air_drag: bool = True
-    self_collision: bool = True
-    sew_time_max: float = 1.0  # s of simulated time; pairs still open then keep pulling (and weld) while draping
-    # opt-in: sewing also ends when it stalls, a few pairs (at most sew_stall_open of them) still open
-    # and the largest gap not 10 % smaller for sew_stall_time s; they keep pulling, and weld, while
-    # draping. Off by default: on the T-shirt it saves 21 % of the steps (10 % of the wall time) but
-    # moves the drape (p95 4.9 mm, max 29 mm) and the outline deviation max goes 2.4 -> 3.7 mm
-    sew_stall_time: Optional[float] = None  # None: off (0.15 is the measured setting)
-    sew_stall_open: float = 0.02  # fraction of the pairs
-    drape_time_max: float = 6.0
-    drape_time_min: float = 0.3
-    ramp_time: float = 0.15  # s to ramp the seam pull and the chain rest length
-    close_speed: float = 0.5  # m/s: the seam pull cap drives a piece at about this speed
-    cap_doubling_time: float = 0.1  # s: the cap doubles this often while sewing (see simulate)
-    seam_strain_cap: float = 0.1  # and never strains the fabric by more than this
-    weld_tol: float = 1e-3  # m
-    weld_factor: float = 0.5  # weld stiffness / stiffest structural spring of the two pieces
-    seam_integral_rate: float = 10.0  # 1/s: welded pairs' and chains' multipliers learn their load at this rate
-    seam_thread: bool = True  # equal seams get a chain too: a sewn seam keeps its length l_s
-    # seam chains: their multipliers pull (up to the cap) to keep the seam from stretching; with
-    # seam_line_compression their spring also resists compression (a stitched seam hardly gathers),
-    # and their multipliers push with at most seam_line_push x the cap (0: the spring alone; pushing
-    # multipliers buckle the fabric beside a compressed seam and the dress then never settles)
-    seam_line_compression: bool = True
-    seam_line_push: float = 0.0
-    weld_load_factor: float = 4.0  # welded pairs and chains may carry this x the seam's strain-cap force
-    projection_iters: int = 0  # Gauss-Seidel sweeps of the welded-pair / eased-chain constraints per step
-    seam_dt_budget: float = 4.0  # seam springs may raise a tie's stiffness/mass to (1 + this) x the fabric's max
-    chain_factor: float = 3.0  # eased seams: chain stiffness / stiffest spring, per 5 % of ease
-    skin: float = 0.004  # m, collision offset from the body surface
-    friction: Optional[float] = None  # None: the fabric's
-    sew_friction: float = 0.0  # pieces slide freely over the body while sewing (and while any pair is open)
-    eq_speed: float = 0.01  # m/s, for the eq_quantile of particle speeds
-    eq_quantile: float = 0.99
-    eq_speed_max: float = 0.1  # m/s, for the fastest particle
-    eq_window: float = 0.02  # s of simulated time over which drift speeds are measured
-    eq_time: float = 0.2  # s
-    chunk: int = 64  # steps between checks
-    max_speed: float = 50.0  # m/s: beyond this the run is unstable
-    max_backoffs: int = 4
-    wall_cap_s: Optional[float] = None
-    # numba threads for the step: 0 = automatic (all cores only for big scenes: below
-    # PARALLEL_MIN_PARTICLES the fork/join of a parallel region costs more than it saves, and on a
-    # busy machine a parallel region can stall for a scheduler tick)
-    threads: int = 0
 
 
 @dataclass

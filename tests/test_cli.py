@@ -1,4 +1,4 @@
-"""engine.cli: `seamsim validate`, `patterns`, `fabrics`, `discretize` through main([...])."""
+"""engine.cli: `seamsim validate`, `patterns`, `fabrics`, `discretize`, `assemble` through main([...])."""
 
 from __future__ import annotations
 
@@ -113,3 +113,20 @@ def test_discretize_broken_returns_2(tmp_path, capsys):
 def test_bad_subcommand_exits():
     with pytest.raises(SystemExit):
         cli.main(["frobnicate"])
+
+
+def test_assemble_takes_every_declared_option(tmp_path, capsys):
+    """`seamsim assemble` reads its flags from engine.options: a flag changes the run, a bad value
+    is refused before anything runs, naming the option's bounds."""
+    from engine.simulate import WARM_PATTERN
+    f = tmp_path / "p.json"
+    f.write_text(json.dumps(WARM_PATTERN))
+    out = tmp_path / "m.json"
+    assert cli.main(["assemble", str(f), "--body", "none", "--quiet", "--metrics", str(out), "--sew-time-max", "0.02",
+                     "--drape-time-max", "0.01", "--drape-time-min", "0", "--no-self-collision", "--chunk", "16"]) == 0
+    m = json.loads(out.read_text())
+    assert m["steps"] % 16 == 0 and "self_collision" not in m["passes"]
+    assert m["sim_time_s"] == pytest.approx(0.03, abs=m["dt"] * 16)
+    with pytest.raises(SystemExit):
+        cli.main(["assemble", str(f), "--body", "none", "--weld-tol", "-1"])
+    assert "argument --weld-tol: -1 is outside (0, 0.1] m" in capsys.readouterr().err

@@ -1,0 +1,365 @@
+"""Every option of an assembly, declared once: type, default, bounds, unit and a one-line help.
+
+Groups (dataclasses; a field's metadata holds the rest): Assembly (what is built: body, fabric,
+grid, join, seed), Integration (the time step), Staging (sew then drape), Seams, Contact,
+Equilibrium (when the drape has settled), Run (checks, caps, threads). SimOptions is all the
+simulation groups in one flat dataclass (opt.sew_damping, ...), AssembleOptions the Assembly group
+plus a SimOptions. Both check their values against the bounds when made (ValueError naming the
+option). From the same declarations:
+    add_cli_flags(parser)      argparse flags, one argument group per option group, --help with
+                               unit, bounds and default; options_from_args(args) reads them back
+    rest_model(name)           a pydantic model of every option (the REST schema: its bounds give
+                               the 422 messages); options_from_flat(values) makes AssembleOptions
+    describe()                 one plain dict per option (a form can be built from it)
+Adding an option is one field here (and the code that reads it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+from .pattern import DEFAULT_MAX_PARTICLES, MAX_CELL_M, MIN_CELL_M
+
+G = 9.81  # m/s^2
+
+
+def opt(default: Any, help: str, unit: str = "", lo: Optional[float] = None, hi: Optional[float] = None,
+        lo_open: bool = False, hi_open: bool = False, none: str = "", choices: tuple = ()) -> Any:
+    """A declared option: `none` says what None means (for an Optional), lo/hi are inclusive unless
+    lo_open/hi_open."""
+    return field(default=default, metadata={"help": help, "unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open,
+                                            "hi_open": hi_open, "none": none, "choices": tuple(choices)})
+
+
+@dataclass
+class Assembly:
+    body: str = opt("default", "the body: default (the bundled mannequin), none (free space), or a mesh file")
+    fabric: Optional[str] = opt(None, "override every piece's fabric with this preset (seamsim fabrics)",
+                                none="each piece's own")
+    cell_cm: Optional[float] = opt(None, "override every piece's grid cell size", "cm", MIN_CELL_M * 100,
+                                   MAX_CELL_M * 100, none="each piece's own")
+    join: str = opt("bonding", "seam join: bonding particles (the method) or naive (nearest grid particles)",
+                    choices=("bonding", "naive"))
+    seed: int = opt(0, "seeded jitter of the start positions; 0: none", lo=0, hi=2**31 - 1)
+    max_particles: int = opt(DEFAULT_MAX_PARTICLES, "refuse patterns that would need more particles", lo=1)
+
+
+@dataclass
+class Integration:
+    dt: Optional[float] = opt(None, "time step", "s", 0.0, 0.01, lo_open=True,
+                              none="automatic: safety x the stability bound")
+    mass_scaling: float = opt(0.9, "quantile of stiffness/mass the automatic step is set by (stiffer particles "
+                                   "get inertial mass); 0: off", lo=0.0, hi=1.0)
+    safety: float = opt(0.9, "fraction of the stability bound (Gershgorin) the automatic step uses", lo=0.0,
+                        hi=4.0, lo_open=True)
+    gravity: float = opt(G, "gravitational acceleration", "m/s^2", 0.0, 100.0)
+
+
+@dataclass
+class Staging:
+    free_space_gravity: bool = opt(False, "drape under gravity in free space too (with no body nothing holds "
+                                          "the garment: off by default)")
+    sew_gravity: float = opt(0.0, "fraction of gravity while sewing", lo=0.0, hi=1.0)
+    sew_damping: float = opt(6.0, "mass-proportional damping while sewing (the paper's C = c m)", "1/s", 0.0, 1000.0)
+    drape_damping: float = opt(8.0, "damping while draping (settles fast; the equilibrium does not depend on "
+                                    "it)", "1/s", 0.0, 1000.0)
+    sew_time_max: float = opt(1.0, "cap on simulated sewing time; pairs still open then keep pulling (and "
+                                   "weld) while draping", "s", 0.0, 3600.0, lo_open=True)
+    sew_stall_time: Optional[float] = opt(None, "end sewing once it stalls this long: a few pairs open, the "
+                                                "largest gap not 10 % smaller (0.15 is the measured setting; "
+                                                "it moves the drape)", "s", 0.0, 3600.0, none="off")
+    sew_stall_open: float = opt(0.02, "a stalled sew has at most this fraction of the pairs open", lo=0.0, hi=1.0)
+    drape_time_max: float = opt(6.0, "cap on simulated draping time", "s", 0.0, 3600.0, lo_open=True)
+    drape_time_min: float = opt(0.3, "simulated draping time before equilibrium may end the run", "s", 0.0, 3600.0)
+    ramp_time: float = opt(0.15, "the seam pull and the chains' rest length ramp in over this time", "s", 0.0,
+                           60.0, lo_open=True)
+
+
+@dataclass
+class Seams:
+    close_speed: float = opt(0.5, "the seam pull cap drives a piece at about this speed", "m/s", 0.0, 100.0,
+                             lo_open=True)
+    cap_doubling_time: float = opt(0.1, "the pull cap doubles this often while seams stay open", "s", 0.0, 60.0,
+                                   lo_open=True)
+    seam_strain_cap: float = opt(0.1, "the pull never strains the fabric by more than this (fraction)", lo=0.0,
+                                 hi=10.0, lo_open=True)
+    weld_tol: float = opt(1e-3, "a bonding pair closed to this is welded", "m", 0.0, 0.1, lo_open=True)
+    weld_factor: float = opt(0.5, "weld stiffness / stiffest structural spring of the two pieces", lo=0.0,
+                             hi=100.0, lo_open=True)
+    seam_integral_rate: float = opt(10.0, "welded pairs' and chains' multipliers learn their load at this rate",
+                                    "1/s", 0.0, 1000.0)
+    seam_thread: bool = opt(True, "equal seams get a chain too: a sewn seam keeps its length l_s")
+    seam_line_compression: bool = opt(True, "seam chains also resist compression (a stitched seam hardly "
+                                            "gathers)")
+    seam_line_push: float = opt(0.0, "seam chains' multipliers push with at most this x the cap (pushing "
+                                     "buckles the fabric beside a compressed seam)", lo=0.0, hi=10.0)
+    weld_load_factor: float = opt(4.0, "welded pairs and chains carry at most this x the seam's strain-cap force",
+                                  lo=0.0, hi=1000.0)
+    projection_iters: int = opt(0, "Gauss-Seidel sweeps of the welded-pair / eased-chain constraints per step",
+                                lo=0, hi=100)
+    seam_dt_budget: float = opt(4.0, "seam springs may raise a tie's stiffness/mass to (1 + this) x the "
+                                     "fabric's max", lo=0.0, hi=1000.0)
+    chain_factor: float = opt(3.0, "eased seams: chain stiffness / stiffest spring, per 5 % of ease", lo=0.0,
+                              hi=1000.0)
+
+
+@dataclass
+class Contact:
+    air_drag: bool = opt(True, "quadratic air drag on each particle's area")
+    self_collision: bool = opt(True, "cloth self-collision (layers do not pass through each other)")
+    skin: float = opt(0.004, "collision offset from the body surface", "m", 0.0, 0.1)
+    friction: Optional[float] = opt(None, "Coulomb friction against the body (static: 1.2 x)", lo=0.0, hi=10.0,
+                                    none="the fabric's")
+    sew_friction: float = opt(0.0, "friction while sewing and while any pair is open (pieces slide over the "
+                                   "body)", lo=0.0, hi=10.0)
+
+
+@dataclass
+class Equilibrium:
+    eq_speed: float = opt(0.01, "the eq_quantile of the particles' drift speeds must stay below this", "m/s",
+                          0.0, 100.0, lo_open=True)
+    eq_quantile: float = opt(0.99, "quantile of the drift speeds held to eq_speed", lo=0.0, hi=1.0, lo_open=True)
+    eq_speed_max: float = opt(0.1, "the fastest particle's drift speed must stay below this", "m/s", 0.0, 100.0,
+                              lo_open=True)
+    eq_window: float = opt(0.02, "simulated time over which drift speeds are measured", "s", 0.0, 60.0,
+                           lo_open=True)
+    eq_time: float = opt(0.2, "simulated time the drift must stay below the bounds", "s", 0.0)
+
+
+@dataclass
+class Run:
+    chunk: int = opt(64, "steps between checks (stability, stage, equilibrium)", "steps", 1, 1_000_000)
+    max_speed: float = opt(50.0, "beyond this speed the run is unstable (a back-off)", "m/s", 0.0, 1e4,
+                           lo_open=True)
+    max_backoffs: int = opt(4, "back-offs (h halved, the last good state restored) before the run fails", lo=0,
+                            hi=100)
+    wall_cap_s: Optional[float] = opt(None, "wall-time cap of the simulation", "s", 0.0, lo_open=True,
+                                      none="no cap")
+    threads: int = opt(0, "numba threads for the step; 0: automatic (all cores only for scenes of 30k "
+                          "particles and more)", lo=0, hi=1024)
+
+
+SIM_GROUPS: tuple[type, ...] = (Integration, Staging, Seams, Contact, Equilibrium, Run)
+GROUPS: tuple[type, ...] = (Assembly,) + SIM_GROUPS
+
+
+def _checked(obj: Any) -> None:
+    for f in dataclasses.fields(obj):
+        if f.metadata:
+            check(f.name, getattr(obj, f.name))
+
+
+@dataclass
+class SimOptions(Integration, Staging, Seams, Contact, Equilibrium, Run):
+    """The simulation's options: every field of the simulation groups, flat (engine.simulate)."""
+
+    def __post_init__(self) -> None:
+        _checked(self)
+
+
+@dataclass
+class AssembleOptions(Assembly):
+    """What engine.assemble builds (the Assembly group) and how it simulates it (sim)."""
+
+    sim: SimOptions = field(default_factory=SimOptions)
+
+    def __post_init__(self) -> None:
+        _checked(self)
+
+
+def _specs() -> dict[str, tuple[type, dataclasses.Field, Any]]:
+    """name -> (group, field, resolved type) of every declared option."""
+    out = {}
+    for g in GROUPS:
+        hints = typing.get_type_hints(g)
+        for f in dataclasses.fields(g):
+            out[f.name] = (g, f, hints[f.name])
+    return out
+
+
+SPECS = _specs()
+
+
+def _base(tp: Any) -> tuple[type, bool]:
+    """(scalar type, optional) of a declared type."""
+    args = [a for a in typing.get_args(tp) if a is not type(None)]
+    return (args[0], True) if args else (tp, False)
+
+
+def _num(v: float) -> str:
+    return str(v) if isinstance(v, int) else f"{v:g}"
+
+
+def bounds_text(name: str) -> str:
+    """The bounds of an option with its unit: '(0, 0.01] s', '>= 0 s', 'one of bonding, naive'."""
+    md = SPECS[name][1].metadata
+    lo, hi = md["lo"], md["hi"]
+    if md["choices"]:
+        return "one of " + ", ".join(md["choices"])
+    if lo is None and hi is None:
+        return ""
+    if hi is None:
+        text = f"> {_num(lo)}" if md["lo_open"] else f">= {_num(lo)}"
+    elif lo is None:
+        text = f"< {_num(hi)}" if md["hi_open"] else f"<= {_num(hi)}"
+    else:
+        text = f"{'(' if md['lo_open'] else '['}{_num(lo)}, {_num(hi)}{')' if md['hi_open'] else ']'}"
+    return text + (f" {md['unit']}" if md["unit"] else "")
+
+
+def check(name: str, value: Any) -> Any:
+    """value, if it is a valid value of option `name`; else ValueError naming the option and its bounds."""
+    _, f, tp = SPECS[name]
+    md = f.metadata
+    scalar, optional = _base(tp)
+    if value is None:
+        if optional:
+            return value
+        raise ValueError(f"option {name}: a value is required")
+    if scalar is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"option {name}: must be true or false, not {value!r}")
+        return value
+    if scalar in (int, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and (scalar is float or
+                                                                                 float(value).is_integer())
+        if not ok or not math.isfinite(value):
+            raise ValueError(f"option {name}: must be a finite {'integer' if scalar is int else 'number'}, "
+                             f"not {value!r}")
+        lo, hi = md["lo"], md["hi"]
+        if ((lo is not None and (value < lo or (md["lo_open"] and value == lo)))
+                or (hi is not None and (value > hi or (md["hi_open"] and value == hi)))):
+            raise ValueError(f"option {name}: {_num(value)} is outside {bounds_text(name)}")
+        return value
+    if md["choices"] and value not in md["choices"]:
+        raise ValueError(f"option {name}: {value!r} is not {bounds_text(name)}")
+    return value
+
+
+def help_text(name: str) -> str:
+    """The help line of an option: what it does, its bounds with unit, its default."""
+    f = SPECS[name][1]
+    md = f.metadata
+    bits = [bounds_text(name)] if bounds_text(name) and not md["choices"] else []
+    d = f.default
+    if d is None and md["none"]:
+        bits.append(f"default: {md['none']}")
+    elif d is not None and not isinstance(d, bool):
+        unit = f" {md['unit']}" if md["unit"] and isinstance(d, (int, float)) else ""
+        bits.append(f"default {d:g}{unit}" if isinstance(d, float) else f"default {d}{unit}")
+    return md["help"] + (f" ({'; '.join(bits)})" if bits else "")
+
+
+def describe() -> list[dict]:
+    """One dict per option: name, group, type, default, unit, lo, hi, open ends, choices, help, none."""
+    out = []
+    for name, (g, f, tp) in SPECS.items():
+        scalar, optional = _base(tp)
+        md = f.metadata
+        out.append({"name": name, "group": g.__name__.lower(), "type": scalar.__name__, "optional": optional,
+                    "default": f.default if f.default is not dataclasses.MISSING else None, "unit": md["unit"],
+                    "lo": md["lo"], "hi": md["hi"], "lo_open": md["lo_open"], "hi_open": md["hi_open"],
+                    "choices": list(md["choices"]), "none": md["none"], "help": md["help"],
+                    "bounds": bounds_text(name)})
+    return out
+
+
+def options_from_flat(values: dict[str, Any]) -> AssembleOptions:
+    """AssembleOptions from one flat mapping of option names (unknown names: ValueError); the rest
+    keep their defaults."""
+    unknown = sorted(set(values) - set(SPECS))
+    if unknown:
+        raise ValueError(f"unknown option(s): {', '.join(unknown)}")
+    asm = {k: v for k, v in values.items() if SPECS[k][0] is Assembly}
+    sim = {k: v for k, v in values.items() if SPECS[k][0] is not Assembly}
+    return AssembleOptions(**asm, sim=SimOptions(**sim))
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+
+
+def _cli_type(name: str, scalar: type):
+    def parse(text: str):
+        try:
+            v = scalar(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a{'n integer' if scalar is int else ' number'}: {text!r}")
+        try:
+            return check(name, v)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e).split(": ", 1)[1])
+    parse.__name__ = scalar.__name__
+    return parse
+
+
+def flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def add_cli_flags(parser: argparse.ArgumentParser, groups: tuple[type, ...] = GROUPS) -> None:
+    """One argparse flag per option (--sew-damping; booleans --air-drag / --no-air-drag), in one
+    argument group per option group. Flags not given stay out of the namespace (options_from_args
+    then keeps the defaults)."""
+    for g in groups:
+        ag = parser.add_argument_group(f"{g.__name__.lower()} options")
+        for name, (owner, f, tp) in SPECS.items():
+            if owner is not g:
+                continue
+            scalar, _ = _base(tp)
+            kw: dict[str, Any] = {"default": argparse.SUPPRESS, "dest": name,
+                                  "help": help_text(name).replace("%", "%%")}
+            if scalar is bool:
+                kw.update(action=argparse.BooleanOptionalAction)
+                kw["help"] += f" (default: {'on' if f.default else 'off'})"
+            elif f.metadata["choices"]:
+                kw.update(choices=f.metadata["choices"])
+            elif scalar in (int, float):
+                kw.update(type=_cli_type(name, scalar), metavar=scalar.__name__.upper())
+            ag.add_argument(flag(name), **kw)
+
+
+def options_from_args(args: argparse.Namespace) -> AssembleOptions:
+    """AssembleOptions from the flags add_cli_flags added (those not given keep their defaults)."""
+    return options_from_flat({k: v for k, v in vars(args).items() if k in SPECS})
+
+
+# --------------------------------------------------------------------------------------------
+# REST
+
+
+def rest_model(name: str = "AssembleRequest", include: Optional[set[str]] = None, base: Any = None,
+               **extra: Any) -> Any:
+    """A pydantic model with one field per option (all optional: a field left out keeps the engine's
+    default, shown in the schema), bounded as declared: a value outside answers 422 with pydantic's
+    message ("Input should be greater than 0"). include: only these options; base: a pydantic base
+    class (its fields come first); extra: more fields as pydantic.create_model takes them.
+    `options_from_flat(m.model_dump(exclude_unset=True))` turns a request into AssembleOptions."""
+    from pydantic import ConfigDict, Field, create_model
+    fields: dict[str, Any] = {}
+    for opt_name, (g, f, tp) in SPECS.items():
+        if include is not None and opt_name not in include:
+            continue
+        md = f.metadata
+        scalar, optional = _base(tp)
+        kw: dict[str, Any] = {"description": help_text(opt_name),
+                              "json_schema_extra": {"group": g.__name__.lower(), "unit": md["unit"]}}
+        if scalar in (int, float):
+            for key, val, open_ in (("g", md["lo"], md["lo_open"]), ("l", md["hi"], md["hi_open"])):
+                if val is not None:
+                    kw[key + ("t" if open_ else "e")] = val
+        ann: Any = scalar
+        if md["choices"]:
+            ann = typing.Literal[md["choices"]]
+        if optional:
+            ann = Optional[ann]
+        fields[opt_name] = (ann, Field(f.default, **kw))
+    fields.update(extra)
+    if base is not None:
+        return create_model(name, __base__=base, **fields)
+    return create_model(name, __config__=ConfigDict(extra="forbid"), **fields)

@@ -1,0 +1,104 @@
+"""engine.options: one declaration per option gives the dataclasses, their checks, the CLI flags
+and the REST model, all agreeing."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import pytest
+from pydantic import ValidationError
+
+from engine import options as O
+from engine.options import AssembleOptions, SimOptions
+
+
+def test_every_option_is_declared_once_with_help_type_and_group():
+    sim = {f.name for f in dataclasses.fields(SimOptions)}
+    asm = {f.name for f in dataclasses.fields(AssembleOptions)} - {"sim"}
+    assert sim | asm == set(O.SPECS) and not sim & asm
+    for d in O.describe():
+        assert d["help"] and d["type"] in ("bool", "int", "float", "str"), d
+        assert d["group"] in {"assembly", "integration", "staging", "seams", "contact", "equilibrium", "run"}
+        if d["default"] is None:
+            assert d["optional"] and d["none"], d  # what None means is said
+        if d["lo"] is not None and d["default"] is not None:
+            O.check(d["name"], d["default"])  # every default is inside its own bounds
+
+
+@pytest.mark.parametrize("name, ok, bad", [
+    ("dt", [1e-5, 0.01, None], [0.0, -1e-4, 0.02]),  # (0, 0.01], None: automatic
+    ("mass_scaling", [0.0, 1.0], [-0.1, 1.5]),  # [0, 1]
+    ("chunk", [1, 64], [0, 2.5]),  # an integer >= 1
+    ("eq_time", [0.0, 1e9], [-1.0, float("nan")]),  # >= 0, finite
+    ("join", ["bonding", "naive"], ["glue"]),
+    ("air_drag", [True, False], [1]),
+])
+def test_bounds_are_checked_when_options_are_made(name, ok, bad):
+    make = (lambda v: AssembleOptions(**{name: v})) if O.SPECS[name][0] is O.Assembly else \
+        (lambda v: SimOptions(**{name: v}))
+    for v in ok:
+        assert getattr(make(v), name) == v
+    for v in bad:
+        with pytest.raises(ValueError, match=f"option {name}: "):
+            make(v)
+
+
+def test_bounds_text_and_help_carry_unit_interval_and_default():
+    assert O.bounds_text("dt") == "(0, 0.01] s"
+    assert O.bounds_text("eq_time") == ">= 0 s"
+    assert O.help_text("sew_damping") == ("mass-proportional damping while sewing (the paper's C = c m) "
+                                          "([0, 1000] 1/s; default 6 1/s)")
+    assert "default: automatic" in O.help_text("dt")
+    with pytest.raises(ValueError, match=r"option dt: 0.02 is outside \(0, 0.01\] s"):
+        O.check("dt", 0.02)
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="t", exit_on_error=False)
+    O.add_cli_flags(p)
+    return p
+
+
+def test_cli_flags_round_trip_and_keep_defaults():
+    args = _parser().parse_args(["--dt", "1e-4", "--no-self-collision", "--join", "naive", "--seed", "3",
+                                 "--sew-stall-time", "0.15", "--chunk", "32"])
+    opt = O.options_from_args(args)
+    assert (opt.join, opt.seed) == ("naive", 3)
+    assert (opt.sim.dt, opt.sim.self_collision, opt.sim.sew_stall_time, opt.sim.chunk) == (1e-4, False, 0.15, 32)
+    rest = dataclasses.replace(opt.sim, dt=None, self_collision=True, sew_stall_time=None, chunk=64)
+    assert rest == SimOptions()  # everything not given is the default
+    assert O.options_from_args(_parser().parse_args([])) == AssembleOptions()
+
+
+def test_cli_flag_out_of_bounds_names_the_bounds(capsys):
+    p = argparse.ArgumentParser(prog="t")
+    O.add_cli_flags(p)
+    with pytest.raises(SystemExit):
+        p.parse_args(["--dt", "0.5"])
+    assert "argument --dt: 0.5 is outside (0, 0.01] s" in capsys.readouterr().err
+    text = p.format_help()
+    assert "staging options:" in text and "--sew-damping FLOAT" in text and "[0, 1000] 1/s" in text
+
+
+def test_rest_model_validates_with_the_same_bounds_and_defaults():
+    M = O.rest_model("Job")
+    m = M(dt=1e-4, join="naive", friction=None)
+    assert O.options_from_flat(m.model_dump(exclude_unset=True)) == AssembleOptions(join="naive",
+                                                                                   sim=SimOptions(dt=1e-4))
+    assert M().model_dump() == {**dataclasses.asdict(SimOptions()),
+                                **{k: v for k, v in dataclasses.asdict(AssembleOptions()).items() if k != "sim"}}
+    for bad, msg in (({"dt": 0}, "greater than 0"), ({"mass_scaling": 2}, "less than or equal to 1"),
+                     ({"join": "glue"}, "'bonding' or 'naive'"), ({"nope": 1}, "Extra inputs")):
+        with pytest.raises(ValidationError, match=msg):
+            M(**bad)
+    schema = M.model_json_schema()["properties"]["sew_damping"]
+    assert schema["minimum"] == 0 and schema["maximum"] == 1000 and schema["unit"] == "1/s"
+    assert schema["group"] == "staging" and "1/s" in schema["description"]
+    only = O.rest_model("Small", include={"seed", "drape_time_max"})
+    assert set(only.model_fields) == {"seed", "drape_time_max"}
+
+
+def test_unknown_option_is_refused():
+    with pytest.raises(ValueError, match="unknown option"):
+        O.options_from_flat({"sew_dampin": 1.0})
