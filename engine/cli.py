@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .pattern import DEFAULT_MAX_PARTICLES, PatternError, check_pattern, load_pattern
+from .pattern import DEFAULT_MAX_PARTICLES, PatternError, Problem, check_pattern, load_pattern
 
 PATTERNS_DIR = Path(__file__).resolve().parent.parent / "patterns"
 
@@ -73,6 +73,34 @@ def cmd_discretize(args: argparse.Namespace) -> int:
         return 2
     print(model.summary())
     return 0
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    """GarmentCode specification (or our format) -> our format, written as editable JSON."""
+    from .garmentcode import convert, dumps, is_garmentcode
+    from .pattern import read_pattern_json
+    src = Path(args.input)
+    try:
+        data = read_pattern_json(src) if not args.fit_body else _read_raw(src)
+        if args.fit_body:
+            if not is_garmentcode(data):
+                raise PatternError([Problem("error", str(src), "--fit-body needs a GarmentCode specification")])
+            data = convert(data, name=src.stem.removesuffix("_specification"), body=args.fit_body)
+    except (PatternError, ValueError) as e:
+        print(e, file=sys.stderr)
+        return 2
+    geom, probs = check_pattern(data)
+    for p in probs:
+        print(p, file=sys.stderr)
+    Path(args.output).write_text(dumps(data))
+    print(f"wrote {args.output}: {len(data['pieces'])} pieces, {len(data.get('seams', []))} seams"
+          + ("" if geom is not None else " (it does not validate: see the errors above)"))
+    return 0 if geom is not None else 2
+
+
+def _read_raw(src: Path) -> dict:
+    from .pattern import _read_json
+    return _read_json(src)
 
 
 def _progress_bar():
@@ -159,6 +187,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cell-cm", type=float)
     s.add_argument("--join", choices=["bonding", "naive"], default="bonding")
     s.set_defaults(fn=cmd_discretize)
+    s = sub.add_parser("convert", help="convert a GarmentCode *_specification.json to our pattern format")
+    s.add_argument("input")
+    s.add_argument("output")
+    s.add_argument("--fit-body", metavar="BODY", help="move the panels from GarmentCode's body to this one "
+                   "(default = the bundled mannequin, or a mesh file); see FORMAT.md")
+    s.set_defaults(fn=cmd_convert)
     s = sub.add_parser("assemble", help="sew a pattern onto the mannequin (or in free space) and drape it")
     s.add_argument("pattern", help="a pattern file or the name of a bundled pattern")
     s.add_argument("--body", default="default", help="default (bundled mannequin), none, or a mesh file")

@@ -196,7 +196,20 @@ class PatternGeom:
 # loading
 
 def read_pattern_json(source: Union[str, bytes, Path, dict]) -> dict:
-    """Parse JSON text/bytes/file/dict into a dict; PatternError (not a traceback) when broken."""
+    """Parse JSON text/bytes/file/dict into a dict; PatternError (not a traceback) when broken.
+
+    A GarmentCode specification is recognised and converted to our format here (engine.garmentcode),
+    so every reader (CLI, REST API, upload page) accepts one as it is.
+    """
+    data = _read_json(source)
+    from .garmentcode import convert, is_garmentcode
+    if is_garmentcode(data):
+        stem = source.stem.removesuffix("_specification") if isinstance(source, Path) else None
+        data = convert(data, name=stem)
+    return data
+
+
+def _read_json(source: Union[str, bytes, Path, dict]) -> dict:
     if isinstance(source, dict):
         return source
     try:
