@@ -29,6 +29,7 @@ class AssembleOptions:
     join: str = "bonding"
     seed: int = 0
     max_particles: int = DEFAULT_MAX_PARTICLES
+    fit_body: bool = False  # a GarmentCode specification: move its panels onto `body` (engine.garmentcode_fit)
     sim: SimOptions = field(default_factory=SimOptions)
 
 
@@ -54,6 +55,11 @@ class Assembly:
 
 def prepare(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions) -> tuple[Model, Optional[Body]]:
     """Validate and compile (raises PatternError / SeamError / ValueError with clear messages)."""
+    body = None
+    if opt.fit_body:
+        from .garmentcode_fit import fit_source
+        body = load_body(opt.body)
+        pattern = fit_source(pattern, body)
     geom = load_pattern(pattern, max_particles=opt.max_particles,
                         cell_override_m=opt.cell_cm / 100 if opt.cell_cm else None,
                         fabric_override=opt.fabric)
@@ -62,7 +68,8 @@ def prepare(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions) -> tup
         rng = np.random.default_rng(opt.seed)
         live = model.mass > 0
         model.x0[live] += rng.normal(0.0, SEED_JITTER_M, size=(int(live.sum()), 3))
-    body = load_body(opt.body)
+    if body is None:
+        body = load_body(opt.body)
     return model, body
 
 

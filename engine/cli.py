@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .pattern import DEFAULT_MAX_PARTICLES, PatternError, Problem, check_pattern, load_pattern
+from .pattern import DEFAULT_MAX_PARTICLES, PatternError, check_pattern, load_pattern
 
 PATTERNS_DIR = Path(__file__).resolve().parent.parent / "patterns"
 
@@ -77,15 +77,12 @@ def cmd_discretize(args: argparse.Namespace) -> int:
 
 def cmd_convert(args: argparse.Namespace) -> int:
     """GarmentCode specification (or our format) -> our format, written as editable JSON."""
-    from .garmentcode import convert, dumps, is_garmentcode
+    from .garmentcode import dumps
+    from .garmentcode_fit import fit_source
     from .pattern import read_pattern_json
     src = Path(args.input)
     try:
-        data = read_pattern_json(src) if not args.fit_body else _read_raw(src)
-        if args.fit_body:
-            if not is_garmentcode(data):
-                raise PatternError([Problem("error", str(src), "--fit-body needs a GarmentCode specification")])
-            data = convert(data, name=src.stem.removesuffix("_specification"), body=args.fit_body)
+        data = fit_source(src, args.fit_body) if args.fit_body else read_pattern_json(src)
     except (PatternError, ValueError) as e:
         print(e, file=sys.stderr)
         return 2
@@ -96,11 +93,6 @@ def cmd_convert(args: argparse.Namespace) -> int:
     print(f"wrote {args.output}: {len(data['pieces'])} pieces, {len(data.get('seams', []))} seams"
           + ("" if geom is not None else " (it does not validate: see the errors above)"))
     return 0 if geom is not None else 2
-
-
-def _read_raw(src: Path) -> dict:
-    from .pattern import _read_json
-    return _read_json(src)
 
 
 def _progress_bar():
@@ -121,7 +113,7 @@ def cmd_assemble(args: argparse.Namespace) -> int:
     from .simulate import Cancelled, SimOptions, SimulationError
     sim = SimOptions(dt=args.dt, self_collision=not args.no_self_collision)
     opt = AssembleOptions(body=args.body, fabric=args.fabric, cell_cm=args.cell_cm, join=args.join,
-                          seed=args.seed, sim=sim)
+                          seed=args.seed, sim=sim, fit_body=args.fit_body)
     try:
         res = assemble(resolve_pattern_path(args.pattern), opt, progress=None if args.quiet else _progress_bar(),
                        progress_every_s=0.5)
@@ -204,6 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--dt", type=float, help="override the automatic time step (s)")
     s.add_argument("--no-self-collision", action="store_true")
+    s.add_argument("--fit-body", action="store_true", help="a GarmentCode specification: move its panels from "
+                   "GarmentCode's body onto --body (see FORMAT.md)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_assemble)
     s = sub.add_parser("serve", help="run the web service: REST API, job queue, live view, browser page")
