@@ -31,8 +31,8 @@ def _guard_numba_cache() -> None:
         if stamp.exists() and stamp.read_text() == digest:
             return
         cache.mkdir(exist_ok=True)
-        # the tests compile loops over these kernels too (tests/__pycache__)
-        for d in (cache, here / "bench" / "__pycache__", here.parent / "tests" / "__pycache__"):
+        # the bench and the tests of a source checkout compile loops over these kernels too
+        for d in (cache, here.parent / "bench" / "__pycache__", here.parent / "tests" / "__pycache__"):
             for f in list(d.glob("*.nbi")) + list(d.glob("*.nbc")):
                 f.unlink(missing_ok=True)
         stamp.write_text(digest)

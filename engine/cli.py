@@ -6,22 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from .catalogue import bundled_patterns, patterns_dir, resolve_pattern_path
 from .pattern import DEFAULT_MAX_PARTICLES, PatternError, check_pattern, load_pattern
 
-PATTERNS_DIR = Path(__file__).resolve().parent.parent / "patterns"
-
-
-def bundled_patterns() -> dict[str, Path]:
-    """Bundled sample patterns by name (patterns/<name>.json)."""
-    return {p.stem: p for p in sorted(PATTERNS_DIR.glob("*.json"))}
-
-
-def resolve_pattern_path(arg: str) -> Path:
-    """A file path, or the name of a bundled pattern."""
-    p = Path(arg)
-    if p.exists() or p.suffix:
-        return p
-    return bundled_patterns().get(arg, p)
 
 
 def cmd_patterns(args: argparse.Namespace) -> int:
@@ -34,7 +21,7 @@ def cmd_patterns(args: argparse.Namespace) -> int:
             area = sum(p.polygon.area for p in geom.pieces)
             rows.append(f"{name:12s} {len(geom.pieces):2d} pieces {len(geom.seams):3d} seams  "
                         f"{area * 1e4:8.0f} cm^2  {path}")
-    print("\n".join(rows) if rows else f"no patterns in {PATTERNS_DIR}")
+    print("\n".join(rows) if rows else f"no patterns in {patterns_dir()}")
     return 0
 
 
@@ -138,9 +125,28 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+BENCH_MISSING = ("seamsim bench runs from a source checkout: the benchmarks (bench/) and their committed results are "
+                 "not part of the installed package. Clone the repository, `pip install -e '.[bench]'` in it and run "
+                 "`seamsim bench` (or `python -m bench`) there.")
+
+
+def _bench_run():
+    """bench.run from the source checkout this engine was installed from (editable), or from the cwd."""
+    import importlib
+    for root in (Path(__file__).resolve().parent.parent, Path.cwd()):
+        if (root / "bench" / "run.py").exists():
+            if str(root) not in sys.path:
+                sys.path.insert(0, str(root))
+            return importlib.import_module("bench.run")
+    return None
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench.run import from_args
-    return from_args(args)
+    run = _bench_run()
+    if run is None:
+        print(BENCH_MISSING, file=sys.stderr)
+        return 2
+    return run.from_args(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -185,8 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--demo", metavar="PATTERN", help="queue this bundled pattern at start-up (once per data dir)")
     s.set_defaults(fn=cmd_serve)
     s = sub.add_parser("bench", help="benchmarks: run time against error, bonding vs naive, stability, throughput")
-    from .bench.run import add_arguments
-    add_arguments(s)
+    run = _bench_run()
+    if run is not None:
+        run.add_arguments(s)
     s.set_defaults(fn=cmd_bench)
     return ap
 

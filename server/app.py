@@ -25,7 +25,7 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, Field, ValidationError
 
-from engine.cli import bundled_patterns
+from engine.catalogue import bundled_patterns
 from engine.pattern import Pattern
 
 from .options import NONE, UPLOAD, JobOptions, bundled_bodies

@@ -1,7 +1,7 @@
 """A protocol-level viser client: connects to a live view like a browser does (subprotocol
 viser-v<version>, one camera message so viser counts it as a client) and consumes its frames.
 
-Used by the tests and by `python -m server.viewcost` to measure what streaming costs the
+Used by the tests and by `python -m bench.viewcost` to measure what streaming costs the
 simulation without a browser's own CPU use in the figure.
 """
 

@@ -1,4 +1,4 @@
-"""engine.bench: a smoke test of `seamsim bench` on its tiny preset (seconds), plus its helpers.
+"""bench: a smoke test of `seamsim bench` on its tiny preset (seconds), plus its helpers.
 
 Benchmarks print numbers, they do not pass or fail on them: this only checks that every section
 runs, writes its tables and plots, and that the numbers in them are finite where they must be.
@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from engine import cli
-from engine.bench import TINY, run_bench
-from engine.bench.common import near_seam_strain, surface_distance_mm, write_table
-from engine.bench.pareto import pareto_mask
-from engine.bench.throughput import link_count_formula, sheet_arrays
+from bench import TINY, run_bench
+from bench.common import near_seam_strain, surface_distance_mm, write_table
+from bench.pareto import pareto_mask
+from bench.throughput import link_count_formula, sheet_arrays
 
 
 def _rows(path):
@@ -105,8 +105,8 @@ def test_surface_distance_of_a_plane():
 
 
 def test_near_seam_strain_is_zero_at_rest():
-    from engine.bench.common import build
-    from engine.bench.stability import two_panels
+    from bench.common import build
+    from bench.stability import two_panels
     model = build(two_panels(2.0))
     s = near_seam_strain(model, model.x0.reshape(-1, 3))
     assert s["near_seam_links"] > 0 and s["near_seam_strain_p95"] == pytest.approx(0.0, abs=1e-12)
@@ -122,7 +122,7 @@ def test_write_table_keeps_every_column_and_clears_non_finite(tmp_path):
 @pytest.mark.slow
 def test_warp_side_by_side(tmp_path):
     pytest.importorskip("warp")
-    from engine.bench import warp_compare
+    from bench import warp_compare
     res = warp_compare.run(TINY, tmp_path, log=lambda s: None)
     row = res["rows"][0]
     assert row["seamsim_status"] == "ok" and row["warp_status"] == "ok", row

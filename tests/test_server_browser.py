@@ -40,7 +40,7 @@ import httpx  # noqa: E402
 import trimesh  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from server.viewcost import free_port, start_service  # noqa: E402
+from bench.viewcost import free_port, start_service  # noqa: E402
 
 
 def saturated_pixels(png: Path) -> tuple[int, int]:

@@ -15,7 +15,7 @@ import trimesh
 from server_util import TINY_OPTIONS, final, running, tiny_pattern, wait_job
 
 pytest.importorskip("fastapi")
-from server.viewcost import free_port, start_service  # noqa: E402
+from bench.viewcost import free_port, start_service  # noqa: E402
 
 MEDIUM = {"body": "none", "sew_time_max": 0.5, "drape_time_max": 1.0}  # about 2 s of wall time
 

@@ -18,7 +18,7 @@ SECTIONS = ("pareto", "join", "stability", "throughput", "warp")
 class GarmentSweep:
     """One bundled pattern of sections 1 and 2 (run time against error, bonding against naive)."""
 
-    pattern: str  # bundled pattern name (engine.cli.bundled_patterns) or a file path
+    pattern: str  # bundled pattern name (engine.catalogue.bundled_patterns) or a file path
     cells: tuple[float, ...]  # cm, swept with every safety
     safeties: tuple[float, ...]  # SimOptions.safety
     ref: tuple[float, float]  # (cell cm, safety) of the reference run the errors are measured against
@@ -30,7 +30,7 @@ class GarmentSweep:
 class StabilityConfig:
     """Section 3: a small sewn scene swept over step size, stiffness, mass and seam pull."""
 
-    scene_cell_cm: float = 1.0  # the two-panel scene (engine.bench.stability.two_panels)
+    scene_cell_cm: float = 1.0  # the two-panel scene (bench.stability.two_panels)
     dt_factors: tuple[float, ...] = (0.25, 0.5, 0.9, 1.0, 1.5, 2.0, 4.0)  # h / automatic bound (safety 1)
     stiffness_scales: tuple[float, ...] = (0.1, 1.0, 10.0, 100.0)  # x kx, ky, kd1, kd2
     mass_scales: tuple[float, ...] = (0.3, 1.0, 2.0, 4.0)  # x mass (silk-light .. denim-heavy)

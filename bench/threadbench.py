@@ -1,4 +1,4 @@
-"""Thread or process for the frame work? `python -m server.threadbench [--body none] [--cycles 3]`
+"""Thread or process for the frame work? `python -m bench.threadbench [--body none] [--cycles 3]`
 
 Runs the T-shirt in a simulation thread (no end: equilibrium disabled) and alternates 4-s windows:
 nothing else running; the live view's per-frame work (embedded points, vertex positions, tension
@@ -41,7 +41,7 @@ def _setup(model=None):
     from engine.model import build_model
     from engine.pattern import load_pattern
 
-    from .glb import GlbWriter
+    from server.glb import GlbWriter
     m = model if model is not None else build_model(load_pattern(PAT))
     topo = mesh_topology(m)
     return m, topo, GlbWriter(topo.faces), np.zeros((len(m.pts.uv), 3))

@@ -15,7 +15,7 @@ from typing import Callable, Optional, Sequence
 
 from .config import PRESETS, SECTIONS, BenchConfig
 
-RESULTS_DIR = Path(__file__).resolve().parent / "results"  # the full run's default (committed)
+RESULTS_DIR = Path(__file__).resolve().parent / "results"  # the full run's default (committed, bench/results)
 QUICK_DIR = Path("out") / "bench-quick"  # --quick's default (out/ is git-ignored)
 
 TITLES = {"pareto": "1. run time against error", "join": "2. bonding against naive join",
@@ -44,7 +44,7 @@ def run_bench(cfg: BenchConfig, out: Path, sections: Optional[Sequence[str]] = N
     Writes machine.json/.txt first, then per section its CSV/JSON tables and PNG plots, and at the
     end summary.txt / summary.json. Never raises for a failing case or section.
     """
-    from ..simulate import warm_up
+    from engine.simulate import warm_up
     from .common import error_fields, write_json, write_machine
     from .garments import GarmentRuns
     out = Path(out)

@@ -18,7 +18,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .. import kernels
+from engine import kernels
 from .common import (build, finite_state, fmt, get_body, guarded, kernel_steps, pattern_dict, pyplot, save_figure,
                      sim_options, simulate_model, write_table)
 from .config import BenchConfig, StabilityConfig
@@ -50,7 +50,7 @@ def scale_mass(model, s: float) -> None:
 
 def bound_dt(model, sim) -> float:
     """The automatic step bound at safety 1 for this model and these seam options."""
-    from ..simulate import auto_dt, seam_arrays
+    from engine.simulate import auto_dt, seam_arrays
     return auto_dt(model, seam_arrays(model, sim), 1.0)
 
 
@@ -158,7 +158,7 @@ def _scene_spike(sc: StabilityConfig) -> tuple:
 def _thin_plate_body():
     """A 30 x 30 cm plate 3 mm thick (thinner than the 5 mm SDF spacing) at y = 0."""
     import trimesh
-    from ..body import body_from_arrays
+    from engine.body import body_from_arrays
     box = trimesh.creation.box(extents=(0.30, 0.003, 0.30))
     return body_from_arrays(np.asarray(box.vertices), np.asarray(box.faces), name="thin-plate")
 
@@ -214,7 +214,7 @@ def adversarial(sc: StabilityConfig, log=print) -> list[dict]:
 def energy_drift(sc: StabilityConfig) -> dict:
     """Undamped free sheet, stretched 3 % with a seeded out-of-plane ripple, v = 0: how the total
     (elastic + kinetic) energy moves over sc.energy_steps steps at h = 0.9 x the bound."""
-    from ..simulate import grid_energy_of
+    from engine.simulate import grid_energy_of
     n = sc.energy_grid
     pat = {"units": "cm", "cell_size": 1.0, "fabric": "cotton",
            "pieces": [{"name": "sheet", "outline": [[0, 0], [n - 1, 0], [n - 1, n - 1], [0, n - 1]]}]}

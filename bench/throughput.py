@@ -21,7 +21,7 @@ from typing import Optional
 import numba
 import numpy as np
 
-from .. import kernels
+from engine import kernels
 from .common import (best_time, build, fmt, get_body, guarded, log_axes, pyplot, save_figure, sim_options,
                      simulate_model, surface_distance_mm, time_caps, write_table)
 from .config import BenchConfig, ThroughputConfig
@@ -119,7 +119,7 @@ def step_rows(tc: ThroughputConfig, log=print) -> list[dict]:
 
 def _bodies(tc: ThroughputConfig) -> list[tuple[str, object]]:
     import trimesh
-    from ..body import body_from_arrays
+    from engine.body import body_from_arrays
     out = []
     for s in tc.sphere_subdivisions:
         m = trimesh.creation.icosphere(subdivisions=s, radius=0.15)

@@ -6,7 +6,7 @@ difference; Warp's rest lengths come from the initial positions, so it starts fr
 sheet and then gets the same seeded ripple as seamsim). Warp: ModelBuilder.add_particle /
 add_spring, no contact (radius 0, ground off), no gravity, no spring damping,
 SemiImplicitIntegrator (symplectic Euler = the paper's leapfrog). seamsim: grid_forces_soa +
-leapfrog (engine.bench.common.kernel_steps) on one numba thread. Same step count, same h. Warp's
+leapfrog (bench.common.kernel_steps) on one numba thread. Same step count, same h. Warp's
 compile time (first step) is reported apart. Warp is optional: missing -> a row saying so.
 """
 
@@ -19,7 +19,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from .. import kernels
+from engine import kernels
 from .common import finite_state, guarded, kernel_steps, write_table
 from .config import BenchConfig
 from .throughput import SHEET_K, sheet_arrays

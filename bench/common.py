@@ -22,8 +22,8 @@ from typing import Any, Callable, Iterable, Optional, Union
 import numpy as np
 from numba import njit
 
-from .. import kernels
-from ..metrics import _clean
+from engine import kernels
+from engine.metrics import _clean
 
 PatternSpec = Union[str, Path, dict]
 
@@ -197,7 +197,7 @@ def pattern_source(spec: PatternSpec) -> Union[Path, dict]:
     """A bundled pattern name, a file path or a pattern dict, as engine.assemble.prepare takes it."""
     if isinstance(spec, dict):
         return spec
-    from ..cli import resolve_pattern_path
+    from engine.catalogue import resolve_pattern_path
     return resolve_pattern_path(str(spec))
 
 
@@ -212,7 +212,7 @@ _BODIES: dict[str, Any] = {}
 
 def get_body(spec: Optional[str]):
     """engine.body.load_body, loaded once per process (the mannequin's SDF takes ~1 s from cache)."""
-    from ..body import load_body
+    from engine.body import load_body
     key = str(spec)
     if key not in _BODIES:
         _BODIES[key] = load_body(spec)
@@ -221,7 +221,7 @@ def get_body(spec: Optional[str]):
 
 def build(pattern: PatternSpec, cell_cm: Optional[float] = None, join: str = "bonding"):
     """The compiled Model of a pattern (engine.assemble.prepare without loading a body)."""
-    from ..assemble import AssembleOptions, prepare
+    from engine.assemble import AssembleOptions, prepare
     model, _ = prepare(pattern_source(pattern), AssembleOptions(body="none", cell_cm=cell_cm, join=join))
     return model
 
@@ -236,14 +236,14 @@ class Run:
     body: Any
 
     def mesh(self):
-        from ..export import garment_mesh
+        from engine.export import garment_mesh
         return garment_mesh(self.model, self.result.x, self.result.xe)
 
 
 def simulate_model(model, body, sim) -> Run:
     """simulate + compute_metrics, plus a few checks of our own (finite state, energy growth)."""
-    from ..metrics import compute_metrics
-    from ..simulate import simulate, warm_up
+    from engine.metrics import compute_metrics
+    from engine.simulate import simulate, warm_up
     compile_s = warm_up()
     res = simulate(model, body, sim)
     m = compute_metrics(model, res, body, compile_s=compile_s)
@@ -271,7 +271,7 @@ def energy_growth(energy: Iterable[float]) -> Optional[float]:
 def near_seam_strain(model, x: np.ndarray, radius_cells: int = 2) -> dict:
     """Positive strain of the structural links with both ends within radius_cells (Chebyshev, same
     piece) of a seam tie particle: where a join distorts the fabric. Mean, p95, count."""
-    from ..tension import link_strains
+    from engine.tension import link_strains
     H, W = model.H, model.W
     bond = model.pts.seam >= 0
     idx = model.emb.idx[bond]
@@ -321,7 +321,7 @@ def surface_distance_mm(points: np.ndarray, ref_vertices: np.ndarray, ref_faces:
 
 def sim_options(**overrides: Any):
     """engine.simulate.SimOptions with overrides; unknown names are an error (no silent typo)."""
-    from ..simulate import SimOptions
+    from engine.simulate import SimOptions
     return SimOptions(**overrides)
 
 

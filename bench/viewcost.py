@@ -1,4 +1,4 @@
-"""Measure what the live view costs the simulation: `python -m server.viewcost`.
+"""Measure what the live view costs the simulation: `python -m bench.viewcost`.
 
 Starts `seamsim serve` on a free loopback port with a fresh data directory, runs one long job
 and alternates windows without and with a connected viewer (the protocol-level client of
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import httpx
 
-from .viewclient import watch_sync
+from server.viewclient import watch_sync
 
 ROOT = Path(__file__).resolve().parent.parent
 
