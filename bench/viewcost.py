@@ -38,7 +38,7 @@ def free_port() -> int:
 def start_service(data_dir: Path, port: int, *extra: str, log: Path | None = None) -> subprocess.Popen:
     """`seamsim serve` in a subprocess (its log appended to `log`, default data_dir/../service.log)."""
     exe = Path(sys.executable).with_name("seamsim")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "engine.cli"]
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "seamsim"]
     data_dir = Path(data_dir)
     log = Path(log) if log else data_dir.parent / "service.log"
     log.parent.mkdir(parents=True, exist_ok=True)

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from engine import cli
+from seamsim import cli
 from bench import TINY, run_bench
 from bench.common import near_seam_strain, surface_distance_mm, write_table
 from bench.pareto import pareto_mask

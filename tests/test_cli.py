@@ -1,4 +1,4 @@
-"""engine.cli: `seamsim validate`, `patterns`, `fabrics`, `discretize` through main([...])."""
+"""seamsim.cli: `seamsim validate`, `patterns`, `fabrics`, `discretize` through main([...])."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 import pytest
 
 from conftest import PATTERNS_DIR, pattern, rect, seam, side, two_rects
-from engine import cli
+from seamsim import cli
 
 BUNDLED = sorted(PATTERNS_DIR.glob("*.json"))
 

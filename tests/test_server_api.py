@@ -12,7 +12,7 @@ import pytest
 import trimesh
 
 from conftest import PATTERNS_DIR, pattern, rect, seam, side
-from engine import cli
+from seamsim import cli
 from engine.pattern import check_pattern
 from server_util import LONG_OPTIONS, TINY_OPTIONS, final, running, tiny_pattern, wait_job
 

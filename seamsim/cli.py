@@ -1,4 +1,4 @@
-"""`seamsim` command line: patterns, validate, fabrics, discretize (more subcommands per stage)."""
+"""`seamsim` command line (the top layer): patterns, validate, fabrics, discretize, assemble, serve, bench."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from .catalogue import bundled_patterns, patterns_dir, resolve_pattern_path
-from .pattern import DEFAULT_MAX_PARTICLES, PatternError, check_pattern, load_pattern
+from engine.catalogue import bundled_patterns, patterns_dir, resolve_pattern_path
+from engine.pattern import DEFAULT_MAX_PARTICLES, PatternError, check_pattern, load_pattern
 
 
 
@@ -39,7 +39,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_fabrics(args: argparse.Namespace) -> int:
-    from .fabrics import presets
+    from engine.fabrics import presets
     print(f"{'name':20s} {'g/m2':>6s} {'warp N/m':>9s} {'weft N/m':>9s} {'shear':>7s} {'B warp uNm':>10s} {'B weft':>7s}  description")
     for f in presets().values():
         print(f"{f.name:20s} {f.areal_density * 1e3:6.0f} {f.stretch_warp:9.1f} {f.stretch_weft:9.1f} {f.shear:7.1f} "
@@ -49,8 +49,8 @@ def cmd_fabrics(args: argparse.Namespace) -> int:
 
 
 def cmd_discretize(args: argparse.Namespace) -> int:
-    from .model import build_model
-    from .seams import SeamError
+    from engine.model import build_model
+    from engine.seams import SeamError
     try:
         geom = load_pattern(resolve_pattern_path(args.file),
                             cell_override_m=args.cell_cm / 100 if args.cell_cm else None)
@@ -75,9 +75,9 @@ def _progress_bar():
 def cmd_assemble(args: argparse.Namespace) -> int:
     import json
 
-    from .assemble import AssembleOptions, assemble
-    from .seams import SeamError
-    from .simulate import Cancelled, SimOptions, SimulationError
+    from engine.assemble import AssembleOptions, assemble
+    from engine.seams import SeamError
+    from engine.simulate import Cancelled, SimOptions, SimulationError
     sim = SimOptions(dt=args.dt, self_collision=not args.no_self_collision)
     opt = AssembleOptions(body=args.body, fabric=args.fabric, cell_cm=args.cell_cm, join=args.join,
                           seed=args.seed, sim=sim)
