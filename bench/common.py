@@ -63,6 +63,23 @@ def write_json(out: Path, name: str, obj: Any) -> Path:
     return p
 
 
+PLOTS_EXTRA = "pip install -e '.[bench]'"  # the extra that brings matplotlib
+
+
+def has_matplotlib() -> bool:
+    """Whether the plots can be drawn; the tables never need matplotlib."""
+    import importlib.util
+    try:
+        return importlib.util.find_spec("matplotlib") is not None
+    except (ImportError, ValueError):  # a None entry in sys.modules (blocked) raises ValueError
+        return False
+
+
+def plot_files(plot: Callable[..., Path], *args: Any) -> list[Path]:
+    """[plot(*args)] (a PNG), or [] without matplotlib: a plain install still gets every table."""
+    return [plot(*args)] if has_matplotlib() else []
+
+
 def pyplot():
     """matplotlib.pyplot on the Agg backend (no display; benchmarks run headless)."""
     import matplotlib

@@ -17,7 +17,7 @@ from typing import Optional
 
 import numpy as np
 
-from .common import fmt, log_axes, pyplot, save_figure, write_table
+from .common import fmt, log_axes, plot_files, pyplot, save_figure, write_table
 from .config import BenchConfig
 from .garments import GarmentRuns, garment_name
 
@@ -45,7 +45,7 @@ def run(cfg: BenchConfig, out: Path, runs: GarmentRuns, log=print) -> dict:
             side.append(row)
         match.append(naive_to_match(name, side, target))
     files = write_table(out, "join", side) + write_table(out, "join_match", match)
-    files.append(plot(side, out))
+    files += plot_files(plot, side, out)
     return {"rows": side, "match": match, "files": files, "summary": summary(side, match, cfg)}
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import fmt, log_axes, pyplot, save_figure, write_table
+from .common import fmt, log_axes, plot_files, pyplot, save_figure, write_table
 from .config import BenchConfig
 from .garments import GarmentRuns, garment_name
 
@@ -50,7 +50,7 @@ def run(cfg: BenchConfig, out: Path, runs: GarmentRuns, log=print) -> dict:
     files = write_table(out, "pareto", rows)
     defaults = [dict(runs.default(g), ref_cell_cm=g.ref[0], ref_safety=g.ref[1]) for g in cfg.garments]
     files += write_table(out, "pareto_default", defaults)
-    files.append(plot(rows, cfg, out, defaults))
+    files += plot_files(plot, rows, cfg, out, defaults)
     return {"rows": rows, "defaults": defaults, "files": files, "summary": summary(rows, defaults)}
 
 

@@ -45,7 +45,7 @@ def run_bench(cfg: BenchConfig, out: Path, sections: Optional[Sequence[str]] = N
     end summary.txt / summary.json. Never raises for a failing case or section.
     """
     from engine.simulate import warm_up
-    from .common import error_fields, write_json, write_machine
+    from .common import PLOTS_EXTRA, error_fields, has_matplotlib, write_json, write_machine
     from .garments import GarmentRuns
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -55,6 +55,9 @@ def run_bench(cfg: BenchConfig, out: Path, sections: Optional[Sequence[str]] = N
     write_machine(out, {"preset": cfg.name, "sections": sections, "numba_compile_s": compile_s,
                         "config": dataclasses.asdict(cfg)})
     log(f"seamsim bench ({cfg.name}) -> {out}   numba compile/load {compile_s:.1f} s")
+    plots = has_matplotlib()
+    if not plots:
+        log(f"matplotlib is not installed: every table is written, no plots ({PLOTS_EXTRA} brings them)")
     runs = GarmentRuns(cfg, log)
     results: dict = {}
     for name in sections:
@@ -68,8 +71,10 @@ def run_bench(cfg: BenchConfig, out: Path, sections: Optional[Sequence[str]] = N
         results[name] = res
     total = time.perf_counter() - t0
     lines = summary_lines(results, total, compile_s)
+    if not plots:
+        lines.append(f"plots: none (matplotlib is not installed; {PLOTS_EXTRA} brings them)")
     (out / "summary.txt").write_text("\n".join(lines) + "\n")
-    write_json(out, "summary", {"total_s": total, "numba_compile_s": compile_s,
+    write_json(out, "summary", {"total_s": total, "numba_compile_s": compile_s, "plots": plots,
                                 "sections": {k: {"summary": v.get("summary", []), "section_s": v["section_s"],
                                                  "files": [Path(f).name for f in v.get("files", [])]}
                                              for k, v in results.items()}})

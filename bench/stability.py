@@ -19,8 +19,8 @@ from typing import Callable, Optional
 import numpy as np
 
 from engine import kernels
-from .common import (build, finite_state, fmt, get_body, guarded, kernel_steps, pattern_dict, pyplot, save_figure,
-                     sim_options, simulate_model, write_table)
+from .common import (build, finite_state, fmt, get_body, guarded, kernel_steps, pattern_dict, plot_files, pyplot,
+                     save_figure, sim_options, simulate_model, write_table)
 from .config import BenchConfig, StabilityConfig
 
 OUTCOMES = ("stable", "recovered", "failed")
@@ -277,7 +277,7 @@ def plot_energy(series, out: Path) -> Path:
 def run(cfg: BenchConfig, out: Path, log=print) -> dict:
     sc = cfg.stability
     rows = maps(sc, log)
-    files = write_table(out, "stability", rows) + [plot_maps(rows, out)]
+    files = write_table(out, "stability", rows) + plot_files(plot_maps, rows, out)
     adv = adversarial(sc, log) if sc.adversarial else []
     if adv:
         files += write_table(out, "adversarial", adv)
@@ -285,7 +285,7 @@ def run(cfg: BenchConfig, out: Path, log=print) -> dict:
     series = en.pop("_series", None)
     files += write_table(out, "energy_drift", [en])
     if series is not None:
-        files.append(plot_energy(series, out))
+        files += plot_files(plot_energy, series, out)
     return {"rows": rows, "adversarial": adv, "energy": en, "files": files, "summary": summary(rows, adv, en)}
 
 

@@ -22,7 +22,7 @@ import numba
 import numpy as np
 
 from engine import kernels
-from .common import (best_time, build, fmt, get_body, guarded, log_axes, pyplot, save_figure, sim_options,
+from .common import (best_time, build, fmt, get_body, guarded, log_axes, plot_files, pyplot, save_figure, sim_options,
                      simulate_model, surface_distance_mm, time_caps, write_table)
 from .config import BenchConfig, ThroughputConfig
 
@@ -244,7 +244,7 @@ def run(cfg: BenchConfig, out: Path, log=print) -> dict:
     passes = pass_rows(tc, log)
     files = (write_table(out, "throughput_kernel", kernel) + write_table(out, "throughput_step", steps)
              + write_table(out, "throughput_bodies", bodies) + write_table(out, "passes", passes))
-    files.append(plot(kernel, steps, bodies, out))
+    files += plot_files(plot, kernel, steps, bodies, out)
     return {"kernel": kernel, "steps": steps, "bodies": bodies, "passes": passes, "files": files,
             "summary": summary(kernel, steps, bodies, passes)}
 

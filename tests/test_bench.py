@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -127,3 +128,19 @@ def test_warp_side_by_side(tmp_path):
     row = res["rows"][0]
     assert row["seamsim_status"] == "ok" and row["warp_status"] == "ok", row
     assert row["warp_links"] == row["links"] and row["warp_over_seamsim"] > 0
+
+
+def test_bench_without_matplotlib_writes_every_table(tmp_path, monkeypatch):
+    """A plain install (no `bench` extra): every table is written, no plot, and the summary says which extra."""
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # `import matplotlib` raises ImportError, as when absent
+    lines: list[str] = []
+    res = run_bench(TINY, tmp_path, log=lines.append)
+    assert set(res) == set(TINY.sections)
+    for name in ("pareto.csv", "pareto_default.csv", "join.csv", "join_match.csv", "stability.csv",
+                 "energy_drift.csv", "throughput_kernel.csv", "throughput_step.csv", "throughput_bodies.csv",
+                 "passes.csv", "summary.txt"):
+        assert (tmp_path / name).is_file() and (tmp_path / name).stat().st_size > 0, name
+    assert not list(tmp_path.glob("*.png"))
+    summary = (tmp_path / "summary.txt").read_text()
+    assert "section failed" not in summary and "[bench]" in summary and "matplotlib is not installed" in summary
+    assert json.loads((tmp_path / "summary.json").read_text())["plots"] is False
