@@ -68,14 +68,21 @@ def prepare(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions) -> tup
 
 def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptions] = None,
              progress: Optional[Callable[[Progress], None]] = None,
-             should_stop: Optional[Callable[[], bool]] = None, progress_every_s: float = 1 / 30) -> Assembly:
-    """Sew and drape a pattern; returns the model, the final state, tension and metrics."""
+             should_stop: Optional[Callable[[], bool]] = None, progress_every_s: float = 1 / 30,
+             on_prepared: Optional[Callable[[Model, Optional[Body]], None]] = None) -> Assembly:
+    """Sew and drape a pattern; returns the model, the final state, tension and metrics.
+
+    on_prepared(model, body) is called once, after the build and before the run: a live view shows
+    the mannequin and draws the garment from the very Model the run uses (nothing built twice).
+    """
     from .metrics import compute_metrics
     from .tension import particle_tension, tension_colors
     opt = opt or AssembleOptions()
     t0 = time.perf_counter()
     model, body = prepare(pattern, opt)
     t_prep = time.perf_counter() - t0
+    if on_prepared is not None:
+        on_prepared(model, body)
     from .simulate import warm_up
     compile_s = warm_up()
     result = simulate(model, body, opt.sim, progress=progress, should_stop=should_stop,

@@ -148,12 +148,12 @@ def load_body(spec: "str | os.PathLike[str] | None", *, spacing: float | None = 
     else:
         path = Path(spec).expanduser()
         name = path.stem
-    vertices, faces = _read_mesh(path)
+    vertices, faces = read_mesh(path)
     return body_from_arrays(vertices, faces, name=name, spacing=spacing, use_cache=use_cache,
                             source=str(path))
 
 
-def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Read and validate a triangle mesh file; every failure is a ValueError naming the file."""
     import trimesh
 
@@ -176,7 +176,7 @@ def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
 
 
-def _is_watertight(faces: np.ndarray) -> bool:
+def is_watertight(faces: np.ndarray) -> bool:
     """Every undirected edge shared by exactly two faces, each direction used once (oriented)."""
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
     n = int(e.max()) + 1
@@ -215,7 +215,7 @@ def body_from_arrays(vertices: np.ndarray, faces: np.ndarray, *, name: str = "me
                          "it must be in metres")
     if float(extent.max()) <= 0.0:
         raise ValueError(f"body mesh {label} is degenerate (zero size)")
-    watertight = _is_watertight(F)
+    watertight = is_watertight(F)
     if not watertight:
         warnings.warn(f"body mesh {label} is not watertight: inside/outside signs come from the "
                       "winding number and may be unreliable near holes", UserWarning, stacklevel=3)

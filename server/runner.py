@@ -6,7 +6,6 @@ running in their own threads while this one simulates (see server/README.md for 
 
 from __future__ import annotations
 
-import inspect
 import json
 import logging
 import os
@@ -31,7 +30,6 @@ from .store import JobRecord
 log = logging.getLogger("seamsim.server")
 
 RESULT_FORMATS = ("glb", "obj", "ply")
-_HAS_PREPARED_HOOK = "prepared" in inspect.signature(assemble).parameters
 
 
 @dataclass
@@ -80,7 +78,9 @@ def wall_cap(rec: JobRecord, settings: Settings) -> float:
 
 
 def display_model(rec: JobRecord, settings: Settings):
-    """The job's model built again for display (same pattern and options, no body, no run)."""
+    """The model of a job this process does not run (a finished job reopened): built again for display.
+
+    A running job's viewer takes the run's own Model from LiveJob.on_prepared instead."""
     from engine.model import build_model
     from engine.pattern import load_pattern
     opt = assemble_options(rec, settings)
@@ -107,10 +107,10 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
     try:
         opt = assemble_options(rec, settings)
         live.body_spec = opt.body
-        kw = {"prepared": live.on_prepared} if _HAS_PREPARED_HOOK else {}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            asm = assemble(rec.pattern, opt, progress=live.on_progress, should_stop=live.should_stop, **kw)
+            asm = assemble(rec.pattern, opt, progress=live.on_progress, should_stop=live.should_stop,
+                           on_prepared=live.on_prepared)
     except Cancelled:
         reason = live.stop_reason or "cancel"
         if reason == "shutdown":
@@ -147,8 +147,6 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
     except Exception as e:
         log.error("job %s: export failed:\n%s", rec.id, traceback.format_exc())
         return Outcome("failed", error=f"export failed: {type(e).__name__}: {e}")
-    live.model = live.model or asm.model
-    live.body = live.body or asm.body
     live.finish("done", metrics=metrics, x=asm.result.x, xe=asm.result.xe)
     return Outcome("done", metrics=metrics, results=results)
 

@@ -52,10 +52,10 @@ class Checked:
 
 def check_body_mesh(path: Path, label: str) -> list[dict]:
     """The checks engine.body applies to a mesh, without building its distance field."""
-    from engine.body import MAX_EXTENT, _is_watertight, _read_mesh
+    from engine.body import MAX_EXTENT, is_watertight, read_mesh
 
     try:
-        V, F = _read_mesh(path)
+        V, F = read_mesh(path)
     except ValueError as e:
         return [problem("error", "body_mesh", str(e).replace(str(path), label), "body_mesh")]
     where = "body_mesh"
@@ -67,7 +67,7 @@ def check_body_mesh(path: Path, label: str) -> list[dict]:
                                         "metres", "body_mesh")]
     if extent <= 0:
         return [problem("error", where, f"{label} is degenerate (zero size)", "body_mesh")]
-    if not _is_watertight(F):
+    if not is_watertight(F):
         return [problem("warning", where, f"{label} is not watertight: inside/outside signs come from the "
                                           "winding number and may be unreliable near holes", "body_mesh")]
     return []

@@ -454,6 +454,9 @@ class JobViewer:
 
     def _step(self, rec, redraw: bool) -> None:
         lv = self.live
+        # the frame is read before the body check: on_prepared (model, body) precedes every frame, so a
+        # frame read here never reaches the scene before the mannequin
+        frame = lv.frame if lv is not None else None
         spec = lv.body_spec if lv is not None and lv.body_spec else None
         if not self._body_shown:
             if spec is None:
@@ -463,7 +466,6 @@ class JobViewer:
                     spec = "none"
             if lv is None or lv.model is not None or rec.state != "running" or spec == "none":
                 self._show_body(spec)
-        frame = lv.frame if lv is not None else None
         if frame is None and rec.state == "done":
             if not self._result_shown:
                 self._show_result()

@@ -394,6 +394,37 @@ def test_view_page_and_proxied_live_stream(client):
     assert client.delete(f"/api/jobs/{job['id']}").json()["state"] == "cancelled"
 
 
+def test_running_job_view_shows_the_mannequin_before_the_garment(client):
+    """engine.assemble's on_prepared hands the run's Model and Body to the view: the mannequin is in
+    the scene before the first garment frame, and the view draws the run's own Model (not a rebuilt one)."""
+    import viser
+    from server.viewclient import camera_message
+
+    pat = tiny_pattern("in front of the mannequin", w=20, cell=2.0)
+    for piece, x in zip(pat["pieces"], (-20, 0)):
+        piece["placement"] = {"translation": [x, 100, 40]}  # cm: a sheet 40 cm in front of the chest
+    job = submit(client, pat, **{**LONG_OPTIONS, "body": "default"})
+    wait_job(get(client), job["id"], running, 120, "running")
+    assert client.get(job["urls"]["view"]).status_code == 200
+    with client.websocket_connect(f"/view/{job['id']}", subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+        ws.send_bytes(camera_message())
+        for _ in range(12):
+            ws.receive_bytes()
+    viewer = client.app.state.viewers.get(job["id"])
+    deadline = time.monotonic() + 30
+    while viewer.frames_sent < 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert viewer.frames_sent >= 1
+    ids = {(type(m).__name__, getattr(m, "name", None)): i
+           for i, m in viewer.server._websock_server._broadcast_buffer.message_from_id.items()}
+    body, garment = ids.get(("MeshMessage", "/body")), ids.get(("GlbMessage", "/garment/tension0"))
+    assert body is not None and garment is not None and body < garment
+    live = viewer.live
+    assert live is not None and live.model is not None and live.body is not None
+    assert viewer._model is live.model  # nothing built twice
+    assert client.delete(f"/api/jobs/{job['id']}").json()["state"] == "cancelled"
+
+
 def test_view_socket_for_unknown_job_is_refused(client):
     from starlette.websockets import WebSocketDisconnect
     with pytest.raises(WebSocketDisconnect) as e:
