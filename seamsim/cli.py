@@ -1,4 +1,4 @@
-"""`seamsim` command line: patterns, validate, fabrics, discretize (more subcommands per stage)."""
+"""`seamsim` command line (the top layer): patterns, validate, fabrics, discretize, assemble, serve, bench."""
 
 from __future__ import annotations
 
@@ -6,22 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from .pattern import DEFAULT_MAX_PARTICLES, PatternError, check_pattern, load_pattern
+from engine.catalogue import bundled_patterns, patterns_dir, resolve_pattern_path
+from engine.pattern import DEFAULT_MAX_PARTICLES, PatternError, check_pattern, load_pattern
 
-PATTERNS_DIR = Path(__file__).resolve().parent.parent / "patterns"
-
-
-def bundled_patterns() -> dict[str, Path]:
-    """Bundled sample patterns by name (patterns/<name>.json)."""
-    return {p.stem: p for p in sorted(PATTERNS_DIR.glob("*.json"))}
-
-
-def resolve_pattern_path(arg: str) -> Path:
-    """A file path, or the name of a bundled pattern."""
-    p = Path(arg)
-    if p.exists() or p.suffix:
-        return p
-    return bundled_patterns().get(arg, p)
 
 
 def cmd_patterns(args: argparse.Namespace) -> int:
@@ -34,7 +21,7 @@ def cmd_patterns(args: argparse.Namespace) -> int:
             area = sum(p.polygon.area for p in geom.pieces)
             rows.append(f"{name:12s} {len(geom.pieces):2d} pieces {len(geom.seams):3d} seams  "
                         f"{area * 1e4:8.0f} cm^2  {path}")
-    print("\n".join(rows) if rows else f"no patterns in {PATTERNS_DIR}")
+    print("\n".join(rows) if rows else f"no patterns in {patterns_dir()}")
     return 0
 
 
@@ -52,7 +39,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_fabrics(args: argparse.Namespace) -> int:
-    from .fabrics import presets
+    from engine.fabrics import presets
     print(f"{'name':20s} {'g/m2':>6s} {'warp N/m':>9s} {'weft N/m':>9s} {'shear':>7s} {'B warp uNm':>10s} {'B weft':>7s}  description")
     for f in presets().values():
         print(f"{f.name:20s} {f.areal_density * 1e3:6.0f} {f.stretch_warp:9.1f} {f.stretch_weft:9.1f} {f.shear:7.1f} "
@@ -62,8 +49,8 @@ def cmd_fabrics(args: argparse.Namespace) -> int:
 
 
 def cmd_discretize(args: argparse.Namespace) -> int:
-    from .model import build_model
-    from .seams import SeamError
+    from engine.model import build_model
+    from engine.seams import SeamError
     try:
         geom = load_pattern(resolve_pattern_path(args.file),
                             cell_override_m=args.cell_cm / 100 if args.cell_cm else None)
@@ -108,9 +95,9 @@ def _progress_bar():
 def cmd_assemble(args: argparse.Namespace) -> int:
     import json
 
-    from .assemble import AssembleOptions, assemble
-    from .seams import SeamError
-    from .simulate import Cancelled, SimOptions, SimulationError
+    from engine.assemble import AssembleOptions, assemble
+    from engine.seams import SeamError
+    from engine.simulate import Cancelled, SimOptions, SimulationError
     sim = SimOptions(dt=args.dt, self_collision=not args.no_self_collision)
     opt = AssembleOptions(body=args.body, fabric=args.fabric, cell_cm=args.cell_cm, join=args.join,
                           seed=args.seed, sim=sim, fit_body=args.fit_body)
@@ -158,9 +145,28 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+BENCH_MISSING = ("seamsim bench runs from a source checkout: the benchmarks (bench/) and their committed results are "
+                 "not part of the installed package. Clone the repository, `pip install -e '.[bench]'` in it and run "
+                 "`seamsim bench` (or `python -m bench`) there.")
+
+
+def _bench_run():
+    """bench.run from the source checkout this engine was installed from (editable), or from the cwd."""
+    import importlib
+    for root in (Path(__file__).resolve().parent.parent, Path.cwd()):
+        if (root / "bench" / "run.py").exists():
+            if str(root) not in sys.path:
+                sys.path.insert(0, str(root))
+            return importlib.import_module("bench.run")
+    return None
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench.run import from_args
-    return from_args(args)
+    run = _bench_run()
+    if run is None:
+        print(BENCH_MISSING, file=sys.stderr)
+        return 2
+    return run.from_args(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -213,8 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--demo", metavar="PATTERN", help="queue this bundled pattern at start-up (once per data dir)")
     s.set_defaults(fn=cmd_serve)
     s = sub.add_parser("bench", help="benchmarks: run time against error, bonding vs naive, stability, throughput")
-    from .bench.run import add_arguments
-    add_arguments(s)
+    run = _bench_run()
+    if run is not None:
+        run.add_arguments(s)
     s.set_defaults(fn=cmd_bench)
     return ap
 
