@@ -8,8 +8,9 @@ Conventions: metres (no unit conversion), sign NEGATIVE INSIDE the body, ``sdf[i
 distance at ``origin + (i, j, k) * spacing``.
 
 How the field is built (``_build_sdf``):
-1. A coarse lattice (every ``COARSE_RATIO``-th fine node: 4 x 5 mm = H = 2 cm) gets exact libigl
-   distances (pseudonormal sign).
+1. A coarse lattice (every ``COARSE_RATIO``-th fine node: 4 x 5 mm = H = 2 cm) gets exact
+   distances (``_SolidDistance``: libigl's unsigned distance to the skin faces, sign from the
+   generalised winding number).
 2. Each fine node gets a rigorous lower bound of |d| from the 8 corners of its coarse cell
    (distance is 1-Lipschitz: |d(p)| >= |d(c)| - |p - c|). Nodes whose bound is below ``BAND``
    (3 cm) get exact libigl distances (~260k points/s near the surface on 2 cores).
@@ -45,14 +46,28 @@ load average ~1, 6-9e6 particles/s parallel, 3-5e6/s on one thread, for 1e4 and 
 with the cores already busy the parallel kernel collapses (0.5-2e6/s) while
 ``collide_body_serial`` keeps ~3e6/s.
 
-Non-watertight meshes are accepted with a ``UserWarning``: the pseudonormal sign is meaningless
-across holes, so their sign comes from libigl's fast winding number instead, which is robust to
-small holes but may still be wrong near large gaps (the warning says so).
+Sign: the generalised winding number w (libigl's fast winding number: inside where w > 1/2),
+not the pseudonormal at the nearest point. Why: real body meshes intersect themselves (GarmentCode's
+mean_all body: the arm's skin runs 24 triangles deep into the left shoulder). The pseudonormal of
+such a buried sheet points into the torso, so an 11 x 5 x 4 cm region inside the shoulder read as
+~3 cm outside and the field's slope bound was 49.6. The winding number counts the enclosing
+surfaces and is right there. Distance: buried faces (whose outer side is still inside, w > 1/2)
+are dropped before the distance is taken, so |phi| is the distance to the solid's real skin.
+
+Checks (``check_field``, stored with the cached field): the slope bound (``Body.lipschitz``) and
+the field's sign against libigl's exact winding number on a fixed sample of points (uniform in
+the mesh's box and near its skin, counted where |phi| > 0.6 h, the interpolation error). A slope
+bound above ``LIPSCHITZ_WARN`` or any disagreement is a warning (``Body.warnings``, in the
+metrics); more than ``SIGN_ERROR_FRACTION`` of the sample on the wrong side is an error.
+
+Meshes that are not watertight are repaired when they can be (vertices merged, holes filled with
+trimesh) with a warning, and refused otherwise: inside and outside are not defined across holes.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import os
 import tempfile
@@ -73,7 +88,10 @@ MARGIN_CELLS = 3
 NEAR_LIMIT = 0.02  # m: the collision kernel's clearance cache trusts the field's slope below this
 MAX_EXTENT = 5.0  # m, larger bounding boxes are rejected (probably millimetres or centimetres)
 MAX_NODES = 24_000_000  # spacing grows beyond this (about 100 MB of float32)
-CACHE_VERSION = 1  # bump when the build changes so stale cache files are not reused
+LIPSCHITZ_WARN = 3.0  # slope bound above this: the field has jumps (sqrt(3) for an exact field)
+SIGN_ERROR_FRACTION = 0.01  # more than this share of the check sample on the wrong side: refused
+CHECK_POINTS = 3000  # sample size of the sign check (half uniform, half near the skin)
+CACHE_VERSION = 2  # 2: winding-number sign, buried faces dropped, field check stored; bump when the build changes so stale cache files are not reused
 
 
 @dataclass(eq=False)
@@ -91,6 +109,8 @@ class Body:
     from_cache: bool = False
     build_seconds: float = 0.0
     grid_params: dict = field(default_factory=dict)  # what the cache key was built from
+    check: dict = field(default_factory=dict)  # check_field: sign_checked, sign_disagreements
+    repaired: str = ""  # what was done to make the mesh watertight ("" when nothing)
     _lipschitz: float | None = field(default=None, repr=False)
 
     @property
@@ -118,6 +138,25 @@ class Body:
             self._lipschitz = float(np.sqrt(np.sum(np.maximum(la, 1.0) ** 2))) * (1.0 + 1e-6)
         return self._lipschitz
 
+    @property
+    def warnings(self) -> list[str]:
+        """Why this body's field may be wrong (empty when it passed ``check_field``)."""
+        out = [f"body mesh {self.name} was not watertight and was repaired ({self.repaired})"] if self.repaired else []
+        if self.lipschitz > LIPSCHITZ_WARN:
+            out.append(f"body {self.name}: the distance field's slope bound is {self.lipschitz:.2f} "
+                       f"(> {LIPSCHITZ_WARN:g}; an exact field has 1.73): it jumps somewhere near the skin")
+        bad = int(self.check.get("sign_disagreements", 0))
+        if bad:
+            out.append(f"body {self.name}: the distance field's sign disagrees with the winding number at "
+                       f"{bad} of {int(self.check.get('sign_checked', 0))} check points")
+        return out
+
+    def field_report(self) -> dict:
+        """The field check as numbers, for the metrics."""
+        return {"lipschitz": self.lipschitz, "sign_checked": int(self.check.get("sign_checked", 0)),
+                "sign_disagreements": int(self.check.get("sign_disagreements", 0)),
+                "buried_faces": int(self.check.get("buried_faces", 0)), "repaired": self.repaired}
+
     def sample(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Field value and unit gradient at (N, 3) points, for tests and tools (not the step)."""
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
@@ -136,8 +175,8 @@ def load_body(spec: "str | os.PathLike[str] | None", *, spacing: float | None = 
     """Load a collision body: "default" (bundled mannequin), "none"/None (no body) or a mesh path.
 
     Any trimesh-loadable mesh (OBJ/STL/PLY/GLB/...) in metres. Raises ValueError naming the file
-    for missing, unreadable, empty, non-finite or absurdly large (> 5 m) meshes; warns (and
-    switches to winding-number signs) for meshes that are not watertight.
+    for missing, unreadable, empty, non-finite or absurdly large (> 5 m) meshes and for open
+    meshes that cannot be repaired; warns when it repaired one or when the field looks suspicious.
     """
     if spec is None:
         return None
@@ -197,7 +236,8 @@ def _signed_volume(V: np.ndarray, F: np.ndarray) -> float:
 def body_from_arrays(vertices: np.ndarray, faces: np.ndarray, *, name: str = "mesh",
                      spacing: float | None = None, use_cache: bool = True,
                      source: str | None = None) -> Body:
-    """Validate a mesh given as arrays and build (or load from cache) its SDF."""
+    """Validate a mesh given as arrays, repair or refuse it if it is open, and build (or load from
+    cache) its SDF; the field is checked (``check_field``) and refused when badly broken."""
     import time
 
     label = source or name
@@ -215,11 +255,14 @@ def body_from_arrays(vertices: np.ndarray, faces: np.ndarray, *, name: str = "me
                          "it must be in metres")
     if float(extent.max()) <= 0.0:
         raise ValueError(f"body mesh {label} is degenerate (zero size)")
-    watertight = _is_watertight(F)
-    if not watertight:
-        warnings.warn(f"body mesh {label} is not watertight: inside/outside signs come from the "
-                      "winding number and may be unreliable near holes", UserWarning, stacklevel=3)
-    elif _signed_volume(V, F) < 0.0:
+    repaired = ""
+    if not _is_watertight(F):
+        V, F, repaired = repair_mesh(V, F, label)
+    vol = _signed_volume(V, F)
+    if abs(vol) <= 1e-6 * float(extent.max()) ** 3:
+        raise ValueError(f"body mesh {label} encloses no volume ({abs(vol) * 1e6:.3g} cm^3): a body must be a "
+                         "closed surface, not a sheet")
+    if vol < 0.0:
         # inside-out (inward normals): the sign of every distance would be flipped
         warnings.warn(f"body mesh {label} is inside out (negative volume): flipping its faces",
                       UserWarning, stacklevel=3)
@@ -232,19 +275,117 @@ def body_from_arrays(vertices: np.ndarray, faces: np.ndarray, *, name: str = "me
     h = float(spacing) if spacing else SPACING
     origin, shape, h = _grid_layout(V, h)
     params = dict(version=CACHE_VERSION, h=h, ratio=COARSE_RATIO, band=BAND, shape=shape,
-                  origin=origin.tolist(), sign="pseudonormal" if watertight else "fwn")
+                  origin=origin.tolist(), sign="winding number", check=CHECK_POINTS)
     key = hashlib.sha256((content_hash + repr(sorted(params.items()))).encode()).hexdigest()[:32]
 
     t0 = time.perf_counter()
-    sdf = _cache_load(key, shape) if use_cache else None
-    from_cache = sdf is not None
-    if sdf is None:
-        sdf = _build_sdf(V, F, origin, h, shape, watertight)
+    cached = _cache_load(key, shape) if use_cache else None
+    from_cache = cached is not None
+    if cached is None:
+        dist = _SolidDistance(V, F)
+        sdf = _build_sdf(dist, origin, h, shape)
+        check = check_field(sdf, origin, h, V, F)
+        check["buried_faces"] = int(dist.buried.sum())
         if use_cache:
-            _cache_store(key, sdf)
-    return Body(vertices=V, faces=F32, content_hash=content_hash, sdf=sdf, origin=origin,
-                spacing=h, name=name, watertight=watertight, from_cache=from_cache,
-                build_seconds=time.perf_counter() - t0, grid_params=params)
+            _cache_store(key, sdf, check)
+    else:
+        sdf, check = cached
+    body = Body(vertices=V, faces=F32, content_hash=content_hash, sdf=sdf, origin=origin,
+                spacing=h, name=name, watertight=True, from_cache=from_cache,
+                build_seconds=time.perf_counter() - t0, grid_params=params, check=check, repaired=repaired)
+    _refuse_broken_field(body, label)
+    for w in body.warnings:
+        warnings.warn(w, UserWarning, stacklevel=3)
+    return body
+
+
+def _refuse_broken_field(body: Body, label: str) -> None:
+    """A field with more than SIGN_ERROR_FRACTION of its check sample on the wrong side is unusable."""
+    n, bad = int(body.check.get("sign_checked", 0)), int(body.check.get("sign_disagreements", 0))
+    if n and bad > SIGN_ERROR_FRACTION * n:
+        raise ValueError(f"body mesh {label}: its distance field puts {bad} of {n} check points on the wrong "
+                         f"side of the skin (winding number); the mesh is probably broken (overlapping shells, "
+                         f"flipped parts)")
+
+
+def repair_mesh(V: np.ndarray, F: np.ndarray, label: str) -> tuple[np.ndarray, np.ndarray, str]:
+    """Make an open mesh watertight or refuse it (ValueError naming the file).
+
+    Why refuse: inside and outside are defined only for a closed surface; a winding-number sign
+    across a large gap is a guess. Repairs tried: merging vertices that share a position (OBJ/STL
+    split them at UV seams), dropping degenerate and duplicate faces, then closing each boundary
+    loop with a fan around its centroid (a cut-off neck, wrist or ankle of a scan)."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(V, F, process=False)
+    done = []
+    nv = len(mesh.vertices)
+    mesh.merge_vertices(merge_tex=True, merge_norm=True)
+    mesh.update_faces(mesh.nondegenerate_faces())
+    mesh.update_faces(mesh.unique_faces())
+    mesh.remove_unreferenced_vertices()
+    if len(mesh.vertices) < nv:
+        done.append(f"{nv - len(mesh.vertices)} duplicate vertices merged")
+    trimesh.repair.fix_winding(mesh)
+    V2, F2 = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    if not _is_watertight(F2):
+        loops = _boundary_loops(F2)
+        if loops is None:
+            raise ValueError(f"body mesh {label} is not watertight and cannot be repaired: its open edges do "
+                             f"not form simple loops (non-manifold); close it in a mesh editor")
+        V2, F2 = _fill_loops(V2, F2, loops)
+        done.append(f"{len(loops)} hole{'s' if len(loops) != 1 else ''} filled "
+                    f"({sum(len(lp) for lp in loops)} boundary edges)")
+    if len(F2) == 0 or not _is_watertight(F2):
+        raise ValueError(f"body mesh {label} is not watertight and cannot be repaired (every edge must be "
+                         f"shared by exactly two triangles); close it in a mesh editor")
+    return V2, F2, ", ".join(done) or "faces re-oriented"
+
+
+def _boundary_loops(F: np.ndarray) -> list[np.ndarray] | None:
+    """The open boundary as loops of vertex ids in the faces' edge direction, or None when a
+    vertex has more than one outgoing boundary edge (or an edge is used twice in one direction)."""
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    n = int(F.max()) + 1
+    code = e[:, 0] * n + e[:, 1]
+    if len(np.unique(code)) < len(code):
+        return None
+    rev = e[:, 1] * n + e[:, 0]
+    open_e = e[~np.isin(rev, code)]
+    if len(open_e) == 0:
+        return []
+    if len(np.unique(open_e[:, 0])) < len(open_e):
+        return None
+    nxt = dict(zip(open_e[:, 0].tolist(), open_e[:, 1].tolist()))
+    loops, seen = [], set()
+    for start in nxt:
+        if start in seen:
+            continue
+        loop, v = [], start
+        while v not in seen:
+            seen.add(v)
+            loop.append(v)
+            v = nxt.get(v)
+            if v is None:
+                return None
+        if v != start:
+            return None
+        loops.append(np.array(loop, np.int64))
+    return loops
+
+
+def _fill_loops(V: np.ndarray, F: np.ndarray, loops: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Close each boundary loop with a fan around a new vertex at its centroid, oriented so that
+    every boundary edge (a -> b) gets its reverse (b -> a)."""
+    newV, newF = [V], [F]
+    nv = len(V)
+    for loop in loops:
+        c = nv
+        nv += 1
+        newV.append(V[loop].mean(0, keepdims=True))
+        a, b = loop, np.roll(loop, -1)
+        newF.append(np.stack([b, a, np.full(len(loop), c)], axis=1))
+    return np.concatenate(newV), np.concatenate(newF)
 
 
 # --------------------------------------------------------------------------------------------
@@ -267,20 +408,44 @@ def _grid_layout(V: np.ndarray, h: float) -> tuple[np.ndarray, tuple[int, int, i
     return origin.astype(np.float64), shape, h  # type: ignore[return-value]
 
 
-def _exact(P: np.ndarray, V: np.ndarray, F: np.ndarray, watertight: bool) -> np.ndarray:
-    """Exact signed distance from libigl, negative inside."""
+class _SolidDistance:
+    """Exact signed distance to the solid a closed mesh bounds, negative inside (see the module
+    docstring): unsigned distance to the skin faces, sign from the generalised winding number."""
+
+    def __init__(self, V: np.ndarray, F: np.ndarray):
+        self.V = np.ascontiguousarray(V, dtype=np.float64)
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        self.buried = buried_faces(self.V, self.F)
+        self.F_skin = np.ascontiguousarray(self.F[~self.buried])
+
+    def __call__(self, P: np.ndarray) -> np.ndarray:
+        import igl
+
+        if len(P) == 0:
+            return np.zeros(0)
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        d = igl.signed_distance(P, self.V, self.F_skin, igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_UNSIGNED)[0]
+        w = igl.fast_winding_number(self.V, self.F, P)
+        return np.where(w > 0.5, -np.abs(d), np.abs(d))
+
+
+def buried_faces(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(F,) bool: faces whose outer side is inside the solid (winding number > 1/2 just outside
+    the face centre), i.e. skin of a self-intersecting mesh that runs inside another part."""
     import igl
 
-    st = (igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL if watertight
-          else igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER)
-    if len(P) == 0:
-        return np.zeros(0)
-    S = igl.signed_distance(np.ascontiguousarray(P, dtype=np.float64), V, F, st)[0]
-    return np.asarray(S, dtype=np.float64)
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    n = np.cross(b - a, c - a)
+    ln = np.linalg.norm(n, axis=1)
+    ok = ln > 0.0
+    edge = float(np.median(np.linalg.norm(b - a, axis=1)))
+    probe = (a + b + c) / 3.0 + (1e-2 * edge) * n / np.where(ok, ln, 1.0)[:, None]
+    w = igl.fast_winding_number(V, F, np.ascontiguousarray(probe))
+    return ok & (w > 0.5)
 
 
-def _build_sdf(V: np.ndarray, F: np.ndarray, origin: np.ndarray, h: float,
-               shape: tuple[int, int, int], watertight: bool) -> np.ndarray:
+def _build_sdf(dist: _SolidDistance, origin: np.ndarray, h: float,
+               shape: tuple[int, int, int]) -> np.ndarray:
     """Coarse exact lattice + exact narrow band + bounded coarse values elsewhere (see docstring)."""
     r = COARSE_RATIO
     nx, ny, nz = shape
@@ -288,7 +453,7 @@ def _build_sdf(V: np.ndarray, F: np.ndarray, origin: np.ndarray, h: float,
     H = h * r
     ci = [origin[a] + H * np.arange(cshape[a]) for a in range(3)]
     CP = np.stack(np.meshgrid(*ci, indexing="ij"), axis=-1).reshape(-1, 3)
-    coarse = _exact(CP, V, F, watertight).reshape(cshape)
+    coarse = dist(CP).reshape(cshape)
 
     sdf = np.empty(shape, dtype=np.float32)
     need = np.zeros(shape, dtype=np.bool_)
@@ -297,8 +462,42 @@ def _build_sdf(V: np.ndarray, F: np.ndarray, origin: np.ndarray, h: float,
     if len(idx):
         ii, jj, kk = np.unravel_index(idx, shape)
         P = origin + h * np.stack([ii, jj, kk], axis=1).astype(np.float64)
-        sdf.reshape(-1)[idx] = _exact(P, V, F, watertight).astype(np.float32)
+        sdf.reshape(-1)[idx] = dist(P).astype(np.float32)
     return sdf
+
+
+def check_points(V: np.ndarray, F: np.ndarray, n: int = CHECK_POINTS) -> np.ndarray:
+    """A fixed (seeded) sample for the field check: half uniform in the mesh's box plus 2 cm, half
+    on the skin moved up to 2 cm along the face normal (both sides)."""
+    rng = np.random.default_rng(12345)
+    lo, hi = V.min(0) - 0.02, V.max(0) + 0.02
+    uni = rng.uniform(lo, hi, size=(n - n // 2, 3))
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    cr = np.cross(b - a, c - a)
+    area = np.linalg.norm(cr, axis=1)
+    fi = rng.choice(len(F), size=n // 2, p=area / area.sum())
+    u, v = rng.uniform(size=(2, n // 2, 1))
+    flip = (u + v) > 1.0
+    u, v = np.where(flip, 1.0 - u, u), np.where(flip, 1.0 - v, v)
+    on = a[fi] + u * (b[fi] - a[fi]) + v * (c[fi] - a[fi])
+    nrm = cr[fi] / np.maximum(area[fi], 1e-300)[:, None]
+    near = on + nrm * rng.uniform(-0.02, 0.02, size=(n // 2, 1))
+    return np.concatenate([uni, near])
+
+
+def check_field(sdf: np.ndarray, origin: np.ndarray, h: float, V: np.ndarray, F: np.ndarray) -> dict:
+    """The field's sign against libigl's exact winding number on ``check_points``, counted where
+    the field is farther than 0.6 h (its interpolation error) from the skin."""
+    import igl
+
+    P = check_points(V, F)
+    phi = np.empty(len(P))
+    grad = np.empty((len(P), 3))
+    _sample_many(sdf, origin, 1.0 / h, P, phi, grad)
+    sure = np.abs(phi) > 0.6 * h
+    w = igl.winding_number(V, np.ascontiguousarray(F, dtype=np.int64), np.ascontiguousarray(P[sure]))
+    bad = (w > 0.5) != (phi[sure] < 0.0)
+    return {"sign_checked": int(sure.sum()), "sign_disagreements": int(bad.sum())}
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -369,8 +568,8 @@ def _cache_path(key: str) -> Path:
     return cache_dir() / f"sdf_{key}.npz"
 
 
-def _cache_load(key: str, shape: tuple[int, int, int]) -> np.ndarray | None:
-    """The cached field, or None if absent, unreadable, corrupt (zip CRC) or mismatched."""
+def _cache_load(key: str, shape: tuple[int, int, int]) -> tuple[np.ndarray, dict] | None:
+    """The cached field and its check, or None if absent, unreadable, corrupt (zip CRC) or mismatched."""
     path = _cache_path(key)
     if not path.is_file():
         return None
@@ -379,9 +578,10 @@ def _cache_load(key: str, shape: tuple[int, int, int]) -> np.ndarray | None:
             if str(z["key"]) != key:
                 raise ValueError("key mismatch")
             sdf = np.ascontiguousarray(z["sdf"])  # reading the member checks its CRC32
+            check = json.loads(str(z["check"]))
         if sdf.shape != tuple(shape) or sdf.dtype != np.float32 or not np.all(np.isfinite(sdf)):
             raise ValueError("bad array")
-        return sdf
+        return sdf, check
     except Exception as exc:  # corrupt or foreign file: rebuild, never crash
         warnings.warn(f"ignoring corrupt SDF cache file {path} ({exc}); rebuilding", UserWarning,
                       stacklevel=4)
@@ -392,7 +592,7 @@ def _cache_load(key: str, shape: tuple[int, int, int]) -> np.ndarray | None:
         return None
 
 
-def _cache_store(key: str, sdf: np.ndarray) -> None:
+def _cache_store(key: str, sdf: np.ndarray, check: dict) -> None:
     """Write atomically (tmp file in the same directory + os.replace); failures only warn."""
     path = _cache_path(key)
     tmp = None
@@ -400,7 +600,7 @@ def _cache_store(key: str, sdf: np.ndarray) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=path.stem, suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, sdf=sdf, key=np.array(key))
+            np.savez(f, sdf=sdf, key=np.array(key), check=np.array(json.dumps(check)))
         os.chmod(tmp, 0o644)  # mkstemp makes 0600; the cache may be shared between users
         os.replace(tmp, path)
         tmp = None

@@ -120,6 +120,8 @@ def cmd_assemble(args: argparse.Namespace) -> int:
     print(f"  penetration max {m['penetration_max_mm']:.2f} mm ({m['penetrating_particles']} particles); strain p50 "
           f"{m['strain_p50'] * 100:.2f} %, p95 {m['strain_p95'] * 100:.2f} %, max {m['strain_max'] * 100:.2f} %")
     print(f"  passes: {', '.join(m['passes'])}")
+    for w in m.get("warnings") or []:
+        print(f"  warning: {w}")
     if args.out:
         print(f"  wrote {args.out}")
     if args.metrics:

@@ -26,6 +26,10 @@ Definitions
   positive part max(eps, 0) of the link strain eps = (l - l0) / l0 (fractions, not %);
   compression_max: the largest compression, as a positive fraction.
 - energy_final_j: elastic (grid + seams, as the step kernels count it) + kinetic energy at the end.
+- warnings: what the user should know about the run's inputs (a body mesh repaired or with a
+  suspicious distance field, pieces pushed out of the body before sewing), one sentence each.
+- body_field: the body's distance-field check (engine.body.Body.field_report: slope bound, sign
+  disagreements with the winding number on a fixed sample, buried faces, repair); None without a body.
 """
 
 from __future__ import annotations
@@ -230,6 +234,8 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "sleep_potential": float(getattr(result, "sleep_potential", 0.0) or 0.0),
         "sew_end": str(getattr(result, "sew_end", "") or ""),
         "sew_time_s": float(getattr(result, "sew_time", 0.0) or 0.0),
+        "warnings": (list(body.warnings) if body is not None else []) + list(getattr(result, "warnings", []) or []),
+        "body_field": body.field_report() if body is not None else None,
     }
     return _clean(m)
 

@@ -361,16 +361,31 @@ def test_stl_with_split_vertices_is_merged_and_watertight(cache_dir, tmp_path):
     assert phi[0] == pytest.approx(0.01, abs=1e-3) and phi[1] == pytest.approx(-0.01, abs=1e-3)
 
 
-def test_open_mesh_warns_but_builds(cache_dir, tmp_path):
+def test_open_mesh_is_repaired(cache_dir, tmp_path):
     m = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
-    m.update_faces(np.arange(len(m.faces)) != 0)  # punch a one-triangle hole
+    m.update_faces(~np.any(m.faces == 0, axis=1))  # punch a hole: the fan of triangles around vertex 0
+    assert not m.is_watertight
     path = tmp_path / "open.ply"
     m.export(path)
-    with pytest.warns(UserWarning, match="not watertight"):
+    with pytest.warns(UserWarning, match="not watertight and was repaired .*1 hole filled"):
         body = B.load_body(path)
-    assert not body.watertight
+    assert body.repaired and body.field_report()["repaired"] == body.repaired
+    assert B._is_watertight(body.faces.astype(np.int64))
     phi, _ = body.sample(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.08]]))
-    assert phi[0] < 0 < phi[1]
+    assert phi[0] < -0.04 and phi[1] == pytest.approx(0.03, abs=2e-3)
+
+
+def test_open_meshes_that_cannot_be_repaired_are_refused(cache_dir):
+    # three triangles on one edge (non-manifold): no loop to fill
+    V = np.array([[0, 0, 0], [0.1, 0, 0], [0.05, 0.1, 0], [0.05, -0.1, 0], [0.05, 0, 0.1]], float)
+    F = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])
+    with pytest.raises(ValueError, match="book.*not watertight and cannot be repaired"):
+        B.body_from_arrays(V, F, name="book")
+    # a flat sheet is one loop: "repaired" into a closed double sheet it would enclose nothing
+    sheet = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
+    sheet.update_faces(sheet.face_normals[:, 2] > 0.5)  # the top face only
+    with pytest.raises(ValueError, match="sheet.*encloses no volume"):
+        B.body_from_arrays(sheet.vertices, sheet.faces, name="sheet")
 
 
 def test_glb_and_inside_out_meshes(cache_dir, tmp_path):
@@ -393,3 +408,96 @@ def test_bad_spacing_is_rejected():
     m = trimesh.creation.icosphere(subdivisions=1, radius=0.05)
     with pytest.raises(ValueError, match="spacing"):
         B.body_from_arrays(m.vertices, m.faces, spacing=-1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Sign from the winding number: self-intersecting meshes and every body we know
+
+
+def _two_overlapping_spheres():
+    """One mesh made of two spheres (r = 5 cm, centres 6 cm apart) that run through each other:
+    each sphere's skin inside the other is buried (a body's arm pushed into its torso)."""
+    a = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    b = a.copy()
+    b.apply_translation([0.06, 0.0, 0.0])
+    return np.concatenate([a.vertices, b.vertices]), np.concatenate([a.faces, b.faces + len(a.vertices)])
+
+
+def _field_vs_winding_number(body, P):
+    """(points counted, disagreements): the field's sign against libigl's exact winding number
+    where |phi| exceeds the interpolation error (0.6 h)."""
+    import igl
+
+    phi, _ = body.sample(P)
+    sure = np.abs(phi) > 0.6 * body.spacing
+    w = igl.winding_number(body.vertices, body.faces.astype(np.int64), np.ascontiguousarray(P[sure]))
+    return int(sure.sum()), int(((w > 0.5) != (phi[sure] < 0)).sum())
+
+
+def test_self_intersecting_mesh_sign_from_winding_number(cache_dir):
+    V, F = _two_overlapping_spheres()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a good field: no warning
+        body = B.body_from_arrays(V, F, name="twins")
+    rep = body.field_report()
+    assert rep["buried_faces"] > 50 and rep["sign_disagreements"] == 0 and rep["sign_checked"] > 2000
+    assert body.lipschitz < 1.74 and not body.warnings
+    rng = np.random.default_rng(3)
+    n, bad = _field_vs_winding_number(body, rng.uniform([-0.07, -0.07, -0.07], [0.13, 0.07, 0.07], (20_000, 3)))
+    assert n > 15_000 and bad == 0
+    # inside the lens: (1.2, 0, 0) cm is 0.2 cm from the other sphere's buried skin (the
+    # pseudonormal sign read it as 0.2 cm outside) but 4.39 cm from the union's real skin, the
+    # circle (x = 3 cm, radius 4 cm) where the two skins meet; the lens centre is 4 cm from it.
+    # (The polyhedra's circle lies up to ~2 mm off the spheres'.)
+    phi, _ = body.sample(np.array([[0.012, 0.0, 0.0], [0.03, 0.0, 0.0]]))
+    assert phi == pytest.approx([-np.hypot(0.018, 0.04), -0.040], abs=2.5e-3)
+
+
+def test_field_check_refuses_the_pseudonormal_sign_on_a_self_intersecting_mesh(cache_dir, monkeypatch):
+    """The field check catches the old bug: with the sign taken from the pseudonormal of the
+    nearest face, the buried skin flips the inside of the lens to outside."""
+    import igl
+
+    class Pseudonormal(B._SolidDistance):
+        def __call__(self, P):
+            st = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
+            return igl.signed_distance(np.ascontiguousarray(P), self.V, self.F, st)[0]
+
+    monkeypatch.setattr(B, "_SolidDistance", Pseudonormal)
+    V, F = _two_overlapping_spheres()
+    with pytest.raises(ValueError, match="twins: its distance field puts .* on the wrong side"):
+        B.body_from_arrays(V, F, name="twins", use_cache=False)
+
+
+def test_suspicious_field_warns():
+    V, F = _two_overlapping_spheres()
+    body = B.body_from_arrays(V, F, name="twins", use_cache=False)
+    i, j, k = np.argwhere((body.sdf > 0.002) & (body.sdf < 0.01))[0]
+    body.sdf[i, j, k] = 0.05  # a jump of 4+ cm next to the skin (as the old shoulder): the slope bound sees it
+    body._lipschitz = None
+    body.check = {"sign_checked": 1000, "sign_disagreements": 3}
+    msgs = body.warnings
+    assert any("slope bound" in m for m in msgs) and any("3 of 1000" in m for m in msgs)
+
+
+BODIES = Path(__file__).parent / "data" / "bodies"
+
+
+@pytest.mark.parametrize("name", ["default", "garmentcode_mean_all", "anny_notoes_collapse10pc"])
+def test_every_body_field_sign_matches_winding_number(cache_dir, default_body, name):
+    """The sign is right for every body we have, by libigl's exact winding number: uniform points
+    over the grid and points within 2 cm of the skin. GarmentCode's mean_all body self-intersects
+    at the left shoulder (the region the pseudonormal sign put ~3 cm outside)."""
+    body = default_body[0] if name == "default" else B.load_body(BODIES / f"{name}.obj")
+    rng = np.random.default_rng(7)
+    P = np.concatenate([rng.uniform(body.origin, body.grid_max, (6000, 3)),
+                        _near_surface_points(body, rng, 6000, 0.02)])
+    n, bad = _field_vs_winding_number(body, P)
+    assert n > 9000 and bad == 0
+    assert body.lipschitz < 1.74 and not body.warnings
+    assert body.check["sign_disagreements"] == 0
+    if name == "garmentcode_mean_all":
+        assert body.check["buried_faces"] > 0
+        # inside the left shoulder, where the old field read ~30 mm outside
+        phi, _ = body.sample(np.array([[0.136, 1.3285, -0.0005], [0.150, 1.321, 0.0008]]))
+        assert np.all(phi < -0.02), phi

@@ -18,7 +18,7 @@ from engine.pattern import load_pattern
 REQUIRED = ["particles", "links", "seams", "bonding_particles", "steps", "dt", "sim_time_s", "wall_s", "compile_s",
             "converged", "stop_reason", "seam_gap_max_mm", "seam_gap_mean_mm", "seam_length_error_max",
             "outline_deviation_max_mm", "penetration_max_mm", "penetrating_particles", "strain_p50", "strain_p95",
-            "strain_max", "energy_final_j", "passes", "backoffs"]
+            "strain_max", "energy_final_j", "passes", "backoffs", "warnings", "body_field"]
 CELL_CM = 1.0
 
 
@@ -119,6 +119,8 @@ def test_penetration_with_a_body(models, tmp_path, monkeypatch):
     body = body_from_arrays(box.vertices, box.faces, name="box", spacing=0.01, use_cache=False)
     m = models["bonding"]
     d = M.compute_metrics(m, M.rest_result(m), body)
+    assert d["body_field"]["sign_disagreements"] == 0 and d["body_field"]["lipschitz"] < 3.0
+    assert d["warnings"] == []
     assert d["penetrating_particles"] > 50  # about 10 x 10 particles inside the box
     assert d["penetration_max_mm"] == pytest.approx(50.0, abs=5.0)  # half the box
     assert math.isfinite(d["penetration_tol_mm"])
