@@ -75,6 +75,26 @@ def cmd_discretize(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_convert(args: argparse.Namespace) -> int:
+    """GarmentCode specification (or our format) -> our format, written as editable JSON."""
+    from .garmentcode import dumps
+    from .garmentcode_fit import fit_source
+    from .pattern import read_pattern_json
+    src = Path(args.input)
+    try:
+        data = fit_source(src, args.fit_body) if args.fit_body else read_pattern_json(src)
+    except (PatternError, ValueError) as e:
+        print(e, file=sys.stderr)
+        return 2
+    geom, probs = check_pattern(data)
+    for p in probs:
+        print(p, file=sys.stderr)
+    Path(args.output).write_text(dumps(data))
+    print(f"wrote {args.output}: {len(data['pieces'])} pieces, {len(data.get('seams', []))} seams"
+          + ("" if geom is not None else " (it does not validate: see the errors above)"))
+    return 0 if geom is not None else 2
+
+
 def _progress_bar():
     """A one-line progress bar on stderr: stage, simulated time, steps/s, seam gap."""
     def show(p) -> None:
@@ -93,7 +113,7 @@ def cmd_assemble(args: argparse.Namespace) -> int:
     from .simulate import Cancelled, SimOptions, SimulationError
     sim = SimOptions(dt=args.dt, self_collision=not args.no_self_collision)
     opt = AssembleOptions(body=args.body, fabric=args.fabric, cell_cm=args.cell_cm, join=args.join,
-                          seed=args.seed, sim=sim)
+                          seed=args.seed, sim=sim, fit_body=args.fit_body)
     try:
         res = assemble(resolve_pattern_path(args.pattern), opt, progress=None if args.quiet else _progress_bar(),
                        progress_every_s=0.5)
@@ -161,6 +181,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cell-cm", type=float)
     s.add_argument("--join", choices=["bonding", "naive"], default="bonding")
     s.set_defaults(fn=cmd_discretize)
+    s = sub.add_parser("convert", help="convert a GarmentCode *_specification.json to our pattern format")
+    s.add_argument("input")
+    s.add_argument("output")
+    s.add_argument("--fit-body", metavar="BODY", help="move the panels from GarmentCode's body to this one "
+                   "(default = the bundled mannequin, or a mesh file); see FORMAT.md")
+    s.set_defaults(fn=cmd_convert)
     s = sub.add_parser("assemble", help="sew a pattern onto the mannequin (or in free space) and drape it")
     s.add_argument("pattern", help="a pattern file or the name of a bundled pattern")
     s.add_argument("--body", default="default", help="default (bundled mannequin), none, or a mesh file")
@@ -172,6 +198,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--dt", type=float, help="override the automatic time step (s)")
     s.add_argument("--no-self-collision", action="store_true")
+    s.add_argument("--fit-body", action="store_true", help="a GarmentCode specification: move its panels from "
+                   "GarmentCode's body onto --body (see FORMAT.md)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=cmd_assemble)
     s = sub.add_parser("serve", help="run the web service: REST API, job queue, live view, browser page")
