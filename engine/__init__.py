@@ -2,7 +2,9 @@
 
 Pipeline (one module per stage of ../METHOD, see README):
 pattern (schema, validation) -> discretize (square grid, masses, links) -> seams (bonding
-particles, ties) -> model (flat arrays, built once) -> kernels (state -> state) -> tension/export.
+particles, ties) -> model (flat arrays, built once, read-only) -> state (what a run changes) ->
+integrator + step (state -> state, over the kernels), staged by simulate -> tension/export.
+Options: engine.options (declared once).
 """
 
 __version__ = "0.1.0"
@@ -12,8 +14,8 @@ def _guard_numba_cache() -> None:
     """Drop numba's on-disk cache when any kernel source changed.
 
     numba keys a cached function on its own file only: run_steps (step.py) inlines kernels from
-    kernels.py, body.py and selfcontact.py, and a stale cached copy of it crashes after those change. One hash over
-    the kernel files, stored beside the cache, decides.
+    kernels.py, body.py and selfcontact.py, and a stale cached copy of it crashes after those
+    change. One hash over the kernel files, stored beside the cache, decides.
     """
     import hashlib
     from pathlib import Path
@@ -31,8 +33,8 @@ def _guard_numba_cache() -> None:
         if stamp.exists() and stamp.read_text() == digest:
             return
         cache.mkdir(exist_ok=True)
-        # the tests compile loops over these kernels too (tests/__pycache__)
-        for d in (cache, here / "bench" / "__pycache__", here.parent / "tests" / "__pycache__"):
+        # the bench and the tests of a source checkout compile loops over these kernels too
+        for d in (cache, here.parent / "bench" / "__pycache__", here.parent / "tests" / "__pycache__"):
             for f in list(d.glob("*.nbi")) + list(d.glob("*.nbc")):
                 f.unlink(missing_ok=True)
         stamp.write_text(digest)
