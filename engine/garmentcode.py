@@ -25,6 +25,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
+from .geometry import bezier_point, flatten_bezier
 from .pattern import Problem, PatternError
 
 # an arc is split into cubic pieces whose radial error is at most this (metres): well inside the
@@ -118,7 +119,6 @@ def arc_cubics(p0: np.ndarray, p1: np.ndarray, radius: float, large_arc: bool, s
 
 
 def _sample(ctrl: np.ndarray, n: int = 16) -> np.ndarray:
-    from .geometry import bezier_point
     return bezier_point(ctrl, np.linspace(0.0, 1.0, n + 1)[:-1])
 
 
@@ -213,6 +213,34 @@ def _loop_order(where: str, edges: list, nv: int, probs: list[Problem]) -> Optio
     return ends
 
 
+def _edge_kind(edge: dict) -> str:
+    cv = edge.get("curvature")
+    return "straight" if cv is None else "quadratic" if isinstance(cv, list) else str(cv.get("type"))
+
+
+def _no_crossings(where: str, edges: list, flat: list[np.ndarray], tol: float, probs: list[Problem]) -> bool:
+    """The exact outline (curves within tol) must not cross itself; a crossing is named by its
+    GarmentCode edges and where it is. (GarmentCode's own check splits arcs into 11 chords and can
+    miss crossings near an arc's ends.)"""
+    import shapely
+    lines = [shapely.LineString(f) for f in flat]
+    ne = len(lines)
+    for i in range(ne):
+        for j in range(i + 1, ne):
+            if not lines[i].intersects(lines[j]):
+                continue
+            x = lines[i].intersection(lines[j])
+            shared = ([flat[j][0]] if j == i + 1 else []) + ([flat[0][0]] if (i, j) == (0, ne - 1) else [])
+            pts = [g for g in shapely.get_parts(x) if not g.is_empty and
+                   (g.geom_type != "Point" or all(g.distance(shapely.Point(q)) > tol for q in shared))]
+            if pts:
+                at = ", ".join(f"({c.x:.2f}, {c.y:.2f})" for c in (g.representative_point() for g in pts[:2]))
+                probs.append(Problem("error", f"{where} edge {i}", f"the {_edge_kind(edges[i])} edge {i} crosses the "
+                                     f"{_edge_kind(edges[j])} edge {j} at {at}: the outline intersects itself"))
+                return False
+    return True
+
+
 def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translation: bool, tol: float,
            probs: list[Problem]) -> Optional[_Panel]:
     where = f"GarmentCode panel {name!r}"
@@ -251,11 +279,13 @@ def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translati
     edge_vertex: list[tuple[int, int]] = []
     edge_len: list[float] = []
     dense: list[np.ndarray] = []
+    flat: list[np.ndarray] = []  # per GarmentCode edge, the polyline our engine will see (0.1 mm)
     for k, (a, b) in enumerate(ends):
         segs = _edge_segments(f"{where} edge {k}", edges[k], V[a], V[b], absolute, scale, tol, probs)
         if segs is None:
             return None
         first = len(outline)
+        poly: list[np.ndarray] = []
         p = V[a]
         length = 0.0
         for kind, ctrl, q in segs:
@@ -267,9 +297,13 @@ def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translati
             pts = np.vstack([_sample(cp, 64), q])
             length += float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
             dense.append(pts[:-1])
+            poly.append(flatten_bezier(cp, 10 * tol) if kind != "line" else cp[:1])
             p = q
+        flat.append(np.vstack(poly + [p]))
         edge_vertex.append((first, None))  # end filled below: the next edge's first vertex
         edge_len.append(length)
+    if not _no_crossings(where, edges, flat, 10 * tol, probs):
+        return None
     n = len(outline)
     edge_vertex = [(s0, edge_vertex[(k + 1) % len(edge_vertex)][0] % n) for k, (s0, _) in enumerate(edge_vertex)]
     P = np.vstack(dense)
