@@ -25,7 +25,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from .geometry import bezier_point, flatten_bezier
+from .geometry import flatten_bezier
 from .pattern import Problem, PatternError
 
 # an arc is split into cubic pieces whose radial error is at most this (metres): well inside the
@@ -116,10 +116,6 @@ def arc_cubics(p0: np.ndarray, p1: np.ndarray, radius: float, large_arc: bool, s
     out[0][0] = p0
     out[-1][3] = p1
     return out
-
-
-def _sample(ctrl: np.ndarray, n: int = 16) -> np.ndarray:
-    return bezier_point(ctrl, np.linspace(0.0, 1.0, n + 1)[:-1])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -279,7 +275,7 @@ def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translati
     edge_vertex: list[tuple[int, int]] = []
     edge_len: list[float] = []
     dense: list[np.ndarray] = []
-    flat: list[np.ndarray] = []  # per GarmentCode edge, the polyline our engine will see (0.1 mm)
+    flat: list[np.ndarray] = []  # per GarmentCode edge, its polyline as the engine will flatten it (0.1 mm)
     for k, (a, b) in enumerate(ends):
         segs = _edge_segments(f"{where} edge {k}", edges[k], V[a], V[b], absolute, scale, tol, probs)
         if segs is None:
@@ -287,21 +283,18 @@ def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translati
         first = len(outline)
         poly: list[np.ndarray] = []
         p = V[a]
-        length = 0.0
         for kind, ctrl, q in segs:
             i = len(outline)
             outline.append(p)
             if kind != "line":
                 curves.append({"edge": i, "kind": kind, "control": [c.tolist() for c in ctrl]})
             cp = np.vstack([p, *ctrl, q])
-            pts = np.vstack([_sample(cp, 64), q])
-            length += float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
-            dense.append(pts[:-1])
             poly.append(flatten_bezier(cp, 10 * tol) if kind != "line" else cp[:1])
             p = q
         flat.append(np.vstack(poly + [p]))
+        dense.append(flat[-1][:-1])
+        edge_len.append(float(np.linalg.norm(np.diff(flat[-1], axis=0), axis=1).sum()))
         edge_vertex.append((first, None))  # end filled below: the next edge's first vertex
-        edge_len.append(length)
     if not _no_crossings(where, edges, flat, 10 * tol, probs):
         return None
     n = len(outline)
