@@ -369,7 +369,7 @@ def test_read_pattern_json_converts_and_names_from_the_file():
 
 
 def test_cli_convert_writes_a_valid_pattern(tmp_path, capsys):
-    from engine.cli import main
+    from seamsim.cli import main
     out = tmp_path / "skirt.json"
     assert main(["convert", str(GC_DIR / "gc_skirt_2panel_gathered_wb.json"), str(out)]) == 0
     d = json.loads(out.read_text())
