@@ -1,9 +1,21 @@
 """seamsim engine: sewing patterns -> square-grid particles + bonding particles -> leapfrog drape.
 
-Pipeline (one module per stage of ../METHOD, see README):
+Pipeline (one module per stage of docs/METHOD.md, see README):
 pattern (schema, validation) -> discretize (square grid, masses, links) -> seams (bonding
 particles, ties) -> model (flat arrays, built once) -> kernels (state -> state) -> tension/export.
+
+The public API is `__all__` below: `from engine import assemble, AssembleOptions` (or from the module
+that defines a name, `from engine.assemble import assemble`). The service (server/) and the command
+line (seamsim/) use nothing else; tests/test_layers.py checks it. The engine imports neither of them.
+Names load lazily (importing `engine` stays cheap for `seamsim validate`); `engine.assemble` and
+`engine.simulate` are the functions, their modules are `sys.modules["engine.assemble"]`, ...
 """
+
+from __future__ import annotations
+
+import importlib
+import sys
+import types
 
 __version__ = "0.1.0"
 
@@ -41,3 +53,52 @@ def _guard_numba_cache() -> None:
 
 
 _guard_numba_cache()
+
+
+# public name -> the module that defines it
+_API: dict[str, str] = {
+    **dict.fromkeys(["assemble", "prepare", "AssembleOptions", "Assembly"], "assemble"),
+    **dict.fromkeys(["bundled_patterns", "patterns_dir", "resolve_pattern_path"], "catalogue"),
+    **dict.fromkeys(["Pattern", "PatternGeom", "PatternError", "Problem", "check_pattern", "load_pattern",
+                     "read_pattern_json", "estimate_particles", "DEFAULT_MAX_PARTICLES", "MIN_CELL_M",
+                     "MAX_CELL_M"], "pattern"),
+    **dict.fromkeys(["Model", "build_model"], "model"),
+    **dict.fromkeys(["SeamError"], "seams"),
+    **dict.fromkeys(["simulate", "SimOptions", "SimResult", "Progress", "SimulationError", "Cancelled",
+                     "warm_up"], "simulate"),
+    **dict.fromkeys(["Body", "load_body", "body_from_arrays", "read_mesh", "is_watertight", "DEFAULT_BODY",
+                     "MAX_EXTENT"], "body"),
+    **dict.fromkeys(["Fabric", "presets", "get_fabric", "DEFAULT_FABRIC"], "fabrics"),
+    **dict.fromkeys(["garment_mesh", "export_mesh", "mesh_topology", "MeshTopology", "FORMATS"], "export"),
+    **dict.fromkeys(["embedded_positions"], "kernels"),
+    **dict.fromkeys(["particle_tension", "tension_colors", "link_strains", "srgb8_to_linear8", "STRAIN_SCALE",
+                     "COMPRESSION_SCALE", "STRETCH_STOPS", "COMPRESSION_COLOR"], "tension"),
+    **dict.fromkeys(["compute_metrics"], "metrics"),
+}
+__all__ = sorted(_API)
+
+
+def __getattr__(name: str):
+    """Load a public name on first use (PEP 562)."""
+    mod = _API.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'engine' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    object.__setattr__(sys.modules[__name__], name, value)
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+class _Engine(types.ModuleType):
+    """Importing the submodule engine.assemble must not turn `engine.assemble` (the function) into it."""
+
+    def __setattr__(self, name: str, value) -> None:
+        if name in _API and isinstance(value, types.ModuleType):
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Engine
