@@ -12,8 +12,13 @@ _HERE = Path(__file__).resolve().parent
 
 
 def patterns_dir() -> Path:
-    """The folder of the bundled patterns (patterns/ beside the engine package in a checkout)."""
-    return _HERE.parent / "patterns"
+    """The folder of the bundled patterns.
+
+    A wheel carries the repository's patterns/ as engine/patterns/ (pyproject.toml maps it); a source
+    checkout (and the editable install) reads patterns/ beside the engine package.
+    """
+    installed = _HERE / "patterns"
+    return installed if installed.is_dir() else _HERE.parent / "patterns"
 
 
 def bundled_patterns() -> dict[str, Path]:

@@ -194,12 +194,16 @@ def build_parser() -> argparse.ArgumentParser:
     run = _bench_run()
     if run is not None:
         run.add_arguments(s)
+    s.set_defaults(bench_absent=run is None)  # an installed wheel: any arguments, then where the bench is
     s.set_defaults(fn=cmd_bench)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    ap = build_parser()
+    args, extra = ap.parse_known_args(argv)
+    if extra and not getattr(args, "bench_absent", False):
+        ap.error(f"unrecognized arguments: {' '.join(extra)}")
     return int(args.fn(args) or 0)
 
 

@@ -30,6 +30,7 @@ from engine.pattern import Pattern
 
 from .options import NONE, UPLOAD, JobOptions, bundled_bodies
 from .queue import EmbeddedQueue, JobConflict, JobNotFound, JobQueue, QueueFull
+from .resources import STATIC_DIR
 from .runner import RESULT_FORMATS
 from .settings import Settings
 from .store import STATES, JobRecord
@@ -38,7 +39,6 @@ from .viewer import ViewerManager
 
 log = logging.getLogger("seamsim.server")
 
-STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
 MEDIA = {"glb": "model/gltf-binary", "obj": "model/obj", "ply": "application/octet-stream"}
 VERSION = "0.1.0"
