@@ -25,7 +25,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from .pattern import Problem, PatternError
+from .problems import PatternError, Problem
 
 # an arc is split into cubic pieces whose radial error is at most this (metres): well inside the
 # 0.1 mm the flattened outline is allowed (engine.geometry.FLATTEN_TOL_M)
@@ -416,11 +416,10 @@ def dumps(pattern: dict) -> str:
                   lambda m: "[" + ", ".join(g for g in m.groups() if g is not None) + "]", text) + "\n"
 
 
-def convert(data: dict, *, name: Optional[str] = None, body: Any = None) -> dict:
+def convert(data: dict, *, name: Optional[str] = None) -> dict:
     """A GarmentCode specification as a pattern dict in our format ("seamsim-pattern/1").
 
-    body: fit the placement to this body (a path, "default", or an engine.body.Body) instead of
-    GarmentCode's mean body (see fit_placement); None keeps GarmentCode's placement as written.
+    GarmentCode's placement is kept as written (engine.garmentcode_fit.fit_source fits it to a body).
     Raises GarmentCodeError (a PatternError) listing every problem, each naming panel and edge.
     """
     parts = _convert_parts(data)
@@ -430,7 +429,4 @@ def convert(data: dict, *, name: Optional[str] = None, body: Any = None) -> dict
     out["units"] = parts["unit"]
     out["pieces"] = [p.piece for p in parts["panels"].values()]
     out["seams"] = parts["seams"]
-    if body is not None:
-        from .garmentcode_fit import fit_placement
-        out = fit_placement(out, body)
     return out

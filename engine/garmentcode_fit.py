@@ -145,4 +145,4 @@ def fit_source(pattern: Union[str, bytes, Any, dict], body: Any) -> dict:
         raise PatternError([Problem("error", "options fit_body", "fitting the placement to a body needs a "
                                     "GarmentCode specification (our own patterns are placed for their body)")])
     name = pattern.stem.removesuffix("_specification") if isinstance(pattern, Path) else None
-    return convert(data, name=name, body=body)
+    return fit_placement(convert(data, name=name), body)

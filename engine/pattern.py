@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from . import geometry
 from .fabrics import DEFAULT_FABRIC, Fabric, get_fabric, presets
+from .problems import PatternError, Problem
 
 UNIT_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 MAX_PIECE_SIZE_M = 5.0
@@ -132,24 +133,6 @@ class Pattern(_Strict):
         if n > MAX_VERTICES:
             raise ValueError(f"{n:,} outline vertices and control points in all, over the limit of {MAX_VERTICES:,}")
         return self
-
-
-@dataclass(frozen=True)
-class Problem:
-    level: Literal["error", "warning"]
-    where: str
-    message: str
-
-    def __str__(self) -> str:
-        return f"{self.level}: {self.where}: {self.message}"
-
-
-class PatternError(ValueError):
-    """Raised with every problem of a pattern that cannot be built."""
-
-    def __init__(self, problems: list[Problem]):
-        self.problems = problems
-        super().__init__("\n".join(str(p) for p in problems))
 
 
 @dataclass

@@ -64,9 +64,9 @@ def cmd_discretize(args: argparse.Namespace) -> int:
 
 def cmd_convert(args: argparse.Namespace) -> int:
     """GarmentCode specification (or our format) -> our format, written as editable JSON."""
-    from .garmentcode import dumps
-    from .garmentcode_fit import fit_source
-    from .pattern import read_pattern_json
+    from engine.garmentcode import dumps
+    from engine.garmentcode_fit import fit_source
+    from engine.pattern import read_pattern_json
     src = Path(args.input)
     try:
         data = fit_source(src, args.fit_body) if args.fit_body else read_pattern_json(src)

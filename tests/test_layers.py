@@ -1,4 +1,4 @@
-"""The layers import downward only: engine <- server <- bench <- seamsim (the CLI), read from the source (ast).
+"""The layers import downward only: engine <- server <- bench, tools <- seamsim (the CLI), read from the source (ast).
 
 - no import runs back up a layer (the engine knows nothing of the service, the bench or the CLI);
 - no import cycle among the modules (imports inside functions count: a loop is a loop);
@@ -16,7 +16,7 @@ import pytest
 import engine
 
 ROOT = Path(__file__).resolve().parent.parent
-LAYERS = {"engine": 0, "server": 1, "bench": 2, "seamsim": 3}
+LAYERS = {"engine": 0, "server": 1, "bench": 2, "tools": 2, "seamsim": 3}
 
 
 def _modules() -> dict[str, Path]:

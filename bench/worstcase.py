@@ -1,6 +1,6 @@
 """The largest patterns the limits of engine/pattern.py accept, and how long they take to validate.
 
-`python -m server.worstcase` prints, for each worst case, its size and the time check_pattern
+`python -m bench.worstcase` prints, for each worst case, its size and the time check_pattern
 takes (one core); tests/test_server_limits.py checks that they are accepted (or refused only by
 the particle cap) and prints the same figures. Each case pushes one limit to the edge:
 
