@@ -30,6 +30,7 @@ class AssembleOptions:
     seed: int = 0
     max_particles: int = DEFAULT_MAX_PARTICLES
     sim: SimOptions = field(default_factory=SimOptions)
+    export: str = "welded"  # exported mesh: "welded" (one garment mesh) or "pieces" (engine.export)
 
 
 @dataclass
@@ -40,10 +41,11 @@ class Assembly:
     metrics: dict[str, Any]
     strain: np.ndarray  # per grid particle, scalar tension strain (largest principal)
     colors: tuple[np.ndarray, np.ndarray]  # sRGB uint8: per grid particle, per embedded point
+    export_mode: str = "welded"  # "welded" or "pieces" (engine.export.garment_mesh)
 
     def mesh(self):
         from .export import garment_mesh
-        return garment_mesh(self.model, self.result.x, self.result.xe, self.colors)
+        return garment_mesh(self.model, self.result.x, self.result.xe, self.colors, export=self.export_mode)
 
     def export(self, path: Union[str, Path]) -> Path:
         from .export import export_mesh
@@ -73,6 +75,9 @@ def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptio
     from .metrics import compute_metrics
     from .tension import particle_tension, tension_colors
     opt = opt or AssembleOptions()
+    from .export import EXPORT_MODES
+    if opt.export not in EXPORT_MODES:
+        raise ValueError(f"export must be one of {', '.join(EXPORT_MODES)}, not {opt.export!r}")
     t0 = time.perf_counter()
     model, body = prepare(pattern, opt)
     t_prep = time.perf_counter() - t0
@@ -84,4 +89,5 @@ def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptio
     colors = tension_colors(model, result.x, result.xe)
     metrics = compute_metrics(model, result, body, compile_s=compile_s)
     metrics["prepare_s"] = t_prep
-    return Assembly(model=model, body=body, result=result, metrics=metrics, strain=strain, colors=colors)
+    return Assembly(model=model, body=body, result=result, metrics=metrics, strain=strain, colors=colors,
+                    export_mode=opt.export)

@@ -93,7 +93,7 @@ def cmd_assemble(args: argparse.Namespace) -> int:
     from .simulate import Cancelled, SimOptions, SimulationError
     sim = SimOptions(dt=args.dt, self_collision=not args.no_self_collision)
     opt = AssembleOptions(body=args.body, fabric=args.fabric, cell_cm=args.cell_cm, join=args.join,
-                          seed=args.seed, sim=sim)
+                          seed=args.seed, sim=sim, export=args.export)
     try:
         res = assemble(resolve_pattern_path(args.pattern), opt, progress=None if args.quiet else _progress_bar(),
                        progress_every_s=0.5)
@@ -119,6 +119,8 @@ def cmd_assemble(args: argparse.Namespace) -> int:
           f"{m['seam_length_error_max'] * 100:.2f} %; outline deviation max {m['outline_deviation_max_mm']:.2f} mm")
     print(f"  penetration max {m['penetration_max_mm']:.2f} mm ({m['penetrating_particles']} particles); strain p50 "
           f"{m['strain_p50'] * 100:.2f} %, p95 {m['strain_p95'] * 100:.2f} %, max {m['strain_max'] * 100:.2f} %")
+    print(f"  self-crossings {m['self_crossings']} (cloth edges through cloth; {m['welded_seams']} of {m['seams']} "
+          f"seams welded)")
     print(f"  passes: {', '.join(m['passes'])}")
     if args.out:
         print(f"  wrote {args.out}")
@@ -167,6 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--join", choices=["bonding", "naive"], default="bonding")
     s.add_argument("--out", help="result mesh: .glb, .obj or .ply")
     s.add_argument("--metrics", help="write the metrics JSON here")
+    s.add_argument("--export", choices=["welded", "pieces"], default="welded",
+                   help="mesh of --out: welded (default: one connected mesh, closed seams share vertices) "
+                        "or pieces (one mesh per piece)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--dt", type=float, help="override the automatic time step (s)")
     s.add_argument("--no-self-collision", action="store_true")

@@ -74,6 +74,14 @@ class MeshTopology:
     n_cell_faces: int
     n_band_faces: int
     warnings: list[str] = field(default_factory=list)
+    # welded topologies (engine.weld): vertex mix_vertex[i] is the sum of mix_weight[i] x point
+    # mix_point[i] (particle g, or H*W + embedded e) over its terms; its vertex_particle /
+    # vertex_embedded is then only its first point
+    mix_vertex: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    mix_point: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    mix_weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    welded_seams: tuple[int, ...] = ()
+    welded_slots: int = 0  # vertices saved by the weld (pieces' vertices + split ones - welded vertices)
 
     @property
     def n_vertices(self) -> int:
@@ -86,16 +94,35 @@ class MeshTopology:
     def positions(self, x: np.ndarray, xe: np.ndarray) -> np.ndarray:
         """(V, 3) vertex positions from particle positions x (H*W, 3) and embedded points xe (k, 3)."""
         n = self.n_particle_vertices
+        x, xe = np.asarray(x).reshape(-1, 3), np.asarray(xe).reshape(-1, 3)
         out = np.empty((self.n_vertices, 3))
-        out[:n] = np.asarray(x).reshape(-1, 3)[self.vertex_particle[:n]]
-        out[n:] = np.asarray(xe).reshape(-1, 3)[self.vertex_embedded[n:]]
+        out[:n] = x[self.vertex_particle[:n]]
+        out[n:] = xe[self.vertex_embedded[n:]]
+        if len(self.mix_vertex):
+            self._mix(out, x, xe)
         return out
+
+    def _mix(self, out: np.ndarray, pp: np.ndarray, pe: np.ndarray) -> None:
+        """Overwrite the welded vertices' rows of out (V, c) by their weighted points."""
+        N = len(pp)
+        mp = self.mix_point
+        src = np.where((mp < N)[:, None], pp[np.minimum(mp, N - 1)], pe[np.clip(mp - N, 0, max(len(pe) - 1, 0))])
+        rows = np.unique(self.mix_vertex)
+        acc = np.zeros((len(out),) + out.shape[1:])
+        np.add.at(acc, self.mix_vertex, src.astype(np.float64) * self.mix_weight.reshape((-1,) + (1,) * (src.ndim - 1)))
+        if np.issubdtype(out.dtype, np.integer):
+            out[rows] = np.clip(np.rint(acc[rows]), np.iinfo(out.dtype).min, np.iinfo(out.dtype).max)
+        else:
+            out[rows] = acc[rows]
 
     def values(self, per_particle: np.ndarray, per_embedded: np.ndarray) -> np.ndarray:
         """Per-vertex values (V, ...) from per-particle (H*W, ...) and per-embedded-point (k, ...) ones."""
         pp, pe = np.asarray(per_particle), np.asarray(per_embedded)
         n = self.n_particle_vertices
-        return np.concatenate([pp[self.vertex_particle[:n]], pe[self.vertex_embedded[n:]]], axis=0)
+        out = np.concatenate([pp[self.vertex_particle[:n]], pe[self.vertex_embedded[n:]]], axis=0)
+        if len(self.mix_vertex):
+            self._mix(out, pp, pe)
+        return out
 
 
 _CACHE: dict[int, tuple["weakref.ref", MeshTopology]] = {}
@@ -362,14 +389,30 @@ def _vertex_colors(model, topo: MeshTopology, x: np.ndarray, colors) -> Optional
                      f"{model.H * model.W} (grid particles)")
 
 
-def garment_mesh(model, x: np.ndarray, xe: np.ndarray, colors=None) -> trimesh.Trimesh:
+EXPORT_MODES = ("welded", "pieces")
+
+
+def export_topology(model, xe: np.ndarray, export: str = "welded") -> MeshTopology:
+    """The topology an export uses: "welded" (every seam closed at embedded positions xe is one
+    surface, engine.weld) or "pieces" (one mesh per piece, mesh_topology)."""
+    if export not in EXPORT_MODES:
+        raise ValueError(f"export must be one of {', '.join(EXPORT_MODES)}, not {export!r}")
+    if export == "pieces":
+        return mesh_topology(model)
+    from .weld import closed_seams, welded_topology
+    return welded_topology(model, closed_seams(model, xe))
+
+
+def garment_mesh(model, x: np.ndarray, xe: np.ndarray, colors=None, export: str = "welded") -> trimesh.Trimesh:
     """The garment's triangle mesh at particle positions x (H*W, 3) and embedded points xe (k, 3).
 
     colors: None; "tension" (the strain map of engine.tension); an sRGB uint8 array per mesh
     vertex (V, 3|4) or per grid particle (H*W, 3|4) (embedded points then interpolate); or a
-    (per_particle, per_embedded) pair. Faces are mesh_topology(model).faces (static).
+    (per_particle, per_embedded) pair. export: "welded" (default: the two sides of every closed
+    seam share their vertices, one connected mesh per garment) or "pieces" (separate pieces, the
+    static mesh_topology(model) a live view uses).
     """
-    topo = mesh_topology(model)
+    topo = export_topology(model, xe, export)
     vc = _vertex_colors(model, topo, x, colors)
     mesh = trimesh.Trimesh(vertices=topo.positions(x, xe), faces=topo.faces, vertex_colors=vc, process=False,
                            validate=False)

@@ -26,6 +26,11 @@ Definitions
   positive part max(eps, 0) of the link strain eps = (l - l0) / l0 (fractions, not %);
   compression_max: the largest compression, as a positive fraction.
 - energy_final_j: elastic (grid + seams, as the step kernels count it) + kinetic energy at the end.
+- self_crossings: cloth edges of the exported (welded) garment mesh that cross a cloth triangle
+  sharing no vertex with them (engine.crossings; GarmentCode's quality gate). Counted on the
+  welded mesh (engine.weld: every closed seam one surface), so the two sides of a seam are
+  adjacent and a crossing at a seam is counted once; welded_seams says how many seams were closed
+  enough to weld (the others count as separate pieces).
 """
 
 from __future__ import annotations
@@ -164,6 +169,14 @@ def _mean(a: np.ndarray) -> float:
     return float(a.mean()) if len(a) else 0.0
 
 
+def self_crossing_count(model, x: np.ndarray, xe: np.ndarray) -> tuple[int, int]:
+    """(self_crossings, welded seams) of the welded garment mesh at x, xe (module docstring)."""
+    from .crossings import self_crossings
+    from .export import export_topology
+    topo = export_topology(model, xe, "welded")
+    return self_crossings(topo.positions(x, xe), topo.faces), len(topo.welded_seams)
+
+
 def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
                     compile_s: Optional[float] = None, penetration_tol: float = PENETRATION_TOL_M) -> dict:
     """Metrics of a finished run (engine.simulate.SimResult or anything with x, xe and the same
@@ -189,6 +202,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         if len(xl):
             pen_max, pen_n = penetration(xl, body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing,
                                          float(penetration_tol))
+    n_cross, n_welded = self_crossing_count(model, x, xe)
     e_el = float(getattr(result, "energy_elastic", 0.0) or 0.0)
     e_k = float(getattr(result, "energy_kinetic", 0.0) or 0.0)
     m = {
@@ -221,6 +235,8 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "strain_p95": float(np.percentile(pos, 95)) if len(pos) else 0.0,
         "strain_max": _max(pos),
         "compression_max": float(max(0.0, -eps.min())) if len(eps) else 0.0,
+        "self_crossings": int(n_cross),
+        "welded_seams": int(n_welded),
         "energy_final_j": e_el + e_k,
         "energy_elastic_j": e_el,
         "energy_kinetic_j": e_k,

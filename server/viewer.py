@@ -247,6 +247,9 @@ class JobViewer:
         lines.append(f"simulated time: **{t:.3f} s**")
         lines.append(f"speed: **{sps:,.0f} steps/s**")
         lines.append(f"seam gap (max): **{gap:.2f} mm**" if gap is not None else "seam gap (max): –")
+        crossings = (getattr(rec, "metrics", None) or {}).get("self_crossings")
+        if crossings is not None:
+            lines.append(f"self-crossings: **{crossings}**")
         if rec.state == "queued":
             pos = self.queue.queue_position(self.job_id)
             lines.append(f"waiting in the queue (position {pos + 1 if pos is not None else '?'})")

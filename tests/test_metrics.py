@@ -18,7 +18,7 @@ from engine.pattern import load_pattern
 REQUIRED = ["particles", "links", "seams", "bonding_particles", "steps", "dt", "sim_time_s", "wall_s", "compile_s",
             "converged", "stop_reason", "seam_gap_max_mm", "seam_gap_mean_mm", "seam_length_error_max",
             "outline_deviation_max_mm", "penetration_max_mm", "penetrating_particles", "strain_p50", "strain_p95",
-            "strain_max", "energy_final_j", "passes", "backoffs"]
+            "strain_max", "energy_final_j", "passes", "backoffs", "self_crossings", "welded_seams"]
 CELL_CM = 1.0
 
 
@@ -122,3 +122,36 @@ def test_penetration_with_a_body(models, tmp_path, monkeypatch):
     assert d["penetrating_particles"] > 50  # about 10 x 10 particles inside the box
     assert d["penetration_max_mm"] == pytest.approx(50.0, abs=5.0)  # half the box
     assert math.isfinite(d["penetration_tol_mm"])
+
+
+def _rotate_about(p: np.ndarray, a: np.ndarray, axis: np.ndarray, deg: float) -> np.ndarray:
+    k = axis / np.linalg.norm(axis)
+    t = math.radians(deg)
+    q = p - a
+    return a + q * math.cos(t) + np.cross(k, q) * math.sin(t) + np.outer(q @ k, k) * (1 - math.cos(t))
+
+
+def test_self_crossings_of_the_welded_mesh(models):
+    m = models["bonding"]
+    x = m.x0.reshape(-1, 3).copy()
+    pid = m.piece_id.reshape(-1)
+    xe0 = m.emb_x0
+    x[pid == 1] += xe0[m.pts.pair_a[0]] - xe0[m.pts.pair_b[0]]  # b sewn onto a: one flat sheet
+    xe = T.embedded_values(m, x)
+    d = M.compute_metrics(m, SimpleNamespace(x=x, xe=xe))
+    assert d["self_crossings"] == 0 and d["welded_seams"] == 1
+    # fold b over a about the seam (170 deg: b above a, touching it only along the seam)
+    a0, a1 = xe[m.pts.pair_a[0]], xe[m.pts.pair_a[-1]]
+    xf = x.copy()
+    xf[pid == 1] = _rotate_about(x[pid == 1], a0, a1 - a0, 170.0)
+    d = M.compute_metrics(m, SimpleNamespace(x=xf, xe=T.embedded_values(m, xf)))
+    assert d["self_crossings"] == 0 and d["welded_seams"] == 1
+    # push b's far half 4 cm towards a (1.7-3.5 cm above it), through a: its edges now cross a's triangles
+    xa = x[pid == 0]
+    n = np.cross(xa[1] - xa[0], a1 - a0)
+    n /= np.linalg.norm(n)
+    up = np.sign(np.median((xf[pid == 1] - a0) @ n))
+    far = (pid == 1) & (np.linalg.norm(np.cross(xf - a0, (a1 - a0) / np.linalg.norm(a1 - a0)), axis=1) > 0.1)
+    xf[far] -= 0.04 * up * n
+    d = M.compute_metrics(m, SimpleNamespace(x=xf, xe=T.embedded_values(m, xf)))
+    assert d["self_crossings"] > 10

@@ -249,7 +249,8 @@ def simulate_model(model, body, sim) -> Run:
     m = compute_metrics(model, res, body, compile_s=compile_s)
     keep = ("particles", "links", "steps", "dt", "sim_time_s", "wall_s", "compile_s", "converged", "stop_reason",
             "backoffs", "seam_gap_max_mm", "seam_gap_mean_mm", "seam_length_error_max", "outline_deviation_max_mm",
-            "outline_deviation_mean_mm", "penetration_max_mm", "penetrating_particles", "strain_p95", "strain_max", "sleep_potential")
+            "outline_deviation_mean_mm", "penetration_max_mm", "penetrating_particles", "strain_p95", "strain_max", "sleep_potential",
+            "self_crossings")
     row = {k: m.get(k) for k in keep}
     row["dt_us"] = res.dt * 1e6
     row["us_per_step"] = res.wall_s / max(res.steps, 1) * 1e6

@@ -1,0 +1,395 @@
+"""One garment mesh: the two sides of every closed seam share their vertices (welded).
+
+engine.export builds one mesh per piece (`pieces` topology). A welded topology zips each chosen
+seam: along the seam both sides' mesh boundaries are chains of vertices, and each vertex gets a
+seam parameter t in [0, 1] (t = n / (N_s - 1) at bonding particle n, linear in the rest chord
+length between bonding particles, so the parameter is the one the bonding pairs sew together).
+- Vertices of the two sides at the same t (within MATCH_TOL of the smaller cell, mutual nearest)
+  become one vertex. In the usual case these are exactly the bonding pairs.
+- A vertex of one side with no partner on the other (a seam along a grid line with bonding
+  spacing R != b: the mesh boundary there is the cells' edges, whose grid particles are not
+  bonding particles) is given one: a new vertex on the other side's boundary edge at that t,
+  the edge's face split there (ear clipping in the piece plane keeps the faces' orientation and
+  avoids zero-area triangles). The seam ends (t = 0, 1) always have a vertex on both sides.
+- Corners where several seams meet (an armpit) merge every vertex there (union-find).
+A welded vertex is the average of its members (each a grid particle, an embedded point, or the
+interpolation of two on a split edge), so a sewn pair is drawn at its midpoint; colours and
+strain average the same way. Faces that collapse (two corners in one vertex: a dart's tip) are
+dropped, and so are duplicates.
+
+UVs: the meshes carry positions, normals and colours, no texture coordinates. Welded is one
+primitive with shared seam vertices. A per-piece UV (the pattern plane) would give a seam vertex
+two UVs, which glTF cannot hold on one vertex: whoever needs UVs takes the `pieces` export, whose
+seam vertices are separate.
+"""
+
+from __future__ import annotations
+
+import weakref
+from typing import Optional, Sequence
+
+import numpy as np
+import shapely
+
+MATCH_TOL = 0.05  # of the smaller cell: chain vertices this close along the seam are one vertex
+CLOSED_GAP = 0.25  # of the smaller cell: a seam is welded when its widest pair gap is within this
+
+_WELD_CACHE: dict[int, tuple["weakref.ref", dict]] = {}
+
+
+def closed_seams(model, xe: np.ndarray, frac: float = CLOSED_GAP) -> tuple[int, ...]:
+    """Seams whose every bonding pair is within frac x (smaller cell) at embedded positions xe."""
+    pts = model.pts
+    if not len(pts.pair_a):
+        return ()
+    xe = np.asarray(xe, dtype=np.float64).reshape(-1, 3)
+    gap = np.linalg.norm(xe[pts.pair_a] - xe[pts.pair_b], axis=1)
+    worst = np.zeros(len(model.seam_names))
+    np.maximum.at(worst, pts.pair_seam, gap)
+    out = []
+    for s, (a, b) in enumerate(model.seam_pieces):
+        if (pts.pair_seam == s).any() and worst[s] <= frac * min(model.pieces[a].grid.cell, model.pieces[b].grid.cell):
+            out.append(s)
+    return tuple(out)
+
+
+def welded_topology(model, seams: Optional[Sequence[int]] = None):
+    """The MeshTopology with the given seams (default: all) welded; cached per model and seam set."""
+    from .export import mesh_topology
+    key = tuple(sorted(range(len(model.seam_names)) if seams is None else {int(s) for s in seams}))
+    hit = _WELD_CACHE.get(id(model))
+    if hit is not None and hit[0]() is model and key in hit[1]:
+        return hit[1][key]
+    topo = mesh_topology(model)
+    out = weld(model, topo, key) if key else topo
+    try:
+        if hit is None or hit[0]() is not model:
+            ref = weakref.ref(model, lambda _r, k=id(model): _WELD_CACHE.pop(k, None))
+            hit = (ref, {})
+            _WELD_CACHE[id(model)] = hit
+        hit[1][key] = out
+    except TypeError:
+        pass
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# seam chains
+
+
+def _rest_uv(model, topo) -> np.ndarray:
+    """Rest position in its piece plane of every vertex of a (pieces) topology."""
+    from .export import _rest_uv_embedded
+    emb_uv = _rest_uv_embedded(model)
+    uv = np.empty((topo.n_vertices, 2))
+    vp, ve = topo.vertex_particle, topo.vertex_embedded
+    uv[vp >= 0] = model.uv.reshape(-1, 2)[vp[vp >= 0]]
+    uv[ve >= 0] = emb_uv[ve[ve >= 0]]
+    return uv
+
+
+def _boundary(faces: np.ndarray) -> dict[tuple[int, int], int]:
+    """Edges (low, high) used by exactly one face, with that face's index."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    fid = np.tile(np.arange(len(faces)), 3)
+    u, inv, cnt = np.unique(e, axis=0, return_inverse=True, return_counts=True)
+    one = cnt[inv.reshape(-1)] == 1
+    return {(int(a), int(b)): int(f) for (a, b), f in zip(e[one], fid[one])}
+
+
+def _side_t(model, p: int, ring_xy: np.ndarray, bond_xy: np.ndarray, vert_xy: np.ndarray) -> np.ndarray:
+    """Seam parameter of points vert_xy on piece p's outline ring, given the side's bonding
+    particles (in seam order) on the same ring; linear in chord length, extrapolated past the ends."""
+    ring = shapely.LineString(np.vstack([ring_xy, ring_xy[:1]]))
+    P = ring.length
+    cb = shapely.line_locate_point(ring, shapely.points(bond_xy))
+    cv = shapely.line_locate_point(ring, shapely.points(vert_xy))
+    n = len(bond_xy)
+    d = 1.0 if ((cb[1] - cb[0]) % P) < P / 2 else -1.0
+    ub = np.mod(d * (cb - cb[0]), P)
+    if n > 2 and ub[-1] < ub[-2]:  # a seam all around the outline: its end is its start
+        ub[-1] += P
+    ub = np.maximum.accumulate(ub)
+    mid = ub[-1] / 2
+    uv_ = np.mod(d * (cv - cb[0]) - mid + P / 2, P) - P / 2 + mid
+    tb = np.arange(n) / (n - 1)
+    t = np.interp(uv_, ub, tb)
+    lo, hi = uv_ < ub[0], uv_ > ub[-1]
+    s0 = (tb[1] - tb[0]) / max(ub[1] - ub[0], 1e-12)
+    s1 = (tb[-1] - tb[-2]) / max(ub[-1] - ub[-2], 1e-12)
+    t[lo] = (uv_[lo] - ub[0]) * s0
+    t[hi] = 1.0 + (uv_[hi] - ub[-1]) * s1
+    return t
+
+
+def _chain(model, topo, p: int, s: int, side: int, uv: np.ndarray, bverts: np.ndarray,
+           bset: dict, tol_t: float) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """(vertices, t) of piece p's mesh boundary along one side of seam s, from the last vertex at or
+    before t = 0 to the first at or after t = 1; None if the boundary there is not one chain."""
+    from .export import _rest_uv_embedded
+    pts = model.pts
+    sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
+    sel = sel[np.argsort(pts.order[sel])]
+    loop = np.asarray(model.pieces[p].loop, dtype=np.int64)
+    if len(sel) < 2 or len(loop) < 3 or not len(bverts):
+        return None
+    emb_uv = _rest_uv_embedded(model)
+    t = _side_t(model, p, emb_uv[loop], emb_uv[sel], uv[bverts])
+    o = np.argsort(t, kind="stable")
+    vs, ts = bverts[o], t[o]
+    i0 = np.nonzero(ts <= tol_t)[0]
+    i1 = np.nonzero(ts >= 1 - tol_t)[0]
+    if not len(i0) or not len(i1):
+        return None
+    a, b = int(i0[-1]), int(i1[0])
+    if b <= a:
+        return None
+    vs, ts = vs[a:b + 1], ts[a:b + 1]
+    for u, w in zip(vs[:-1], vs[1:]):
+        if (min(u, w), max(u, w)) not in bset:
+            return None
+    return vs, ts
+
+
+def _match(ta: np.ndarray, tb: np.ndarray, tol: float) -> list[tuple[int, int]]:
+    """Mutual-nearest pairs (i, j) with |ta[i] - tb[j]| <= tol (both sorted)."""
+    if not len(ta) or not len(tb):
+        return []
+    ja = np.clip(np.searchsorted(tb, ta), 1, len(tb) - 1) if len(tb) > 1 else np.zeros(len(ta), int)
+    na = np.where(np.abs(tb[ja - 1] - ta) <= np.abs(tb[ja] - ta), ja - 1, ja) if len(tb) > 1 else ja
+    ib = np.clip(np.searchsorted(ta, tb), 1, len(ta) - 1) if len(ta) > 1 else np.zeros(len(tb), int)
+    nb = np.where(np.abs(ta[ib - 1] - tb) <= np.abs(ta[ib] - tb), ib - 1, ib) if len(ta) > 1 else ib
+    return [(i, int(j)) for i, j in enumerate(na) if nb[j] == i and abs(ta[i] - tb[j]) <= tol]
+
+
+# ------------------------------------------------------------------------------------------------
+# the weld
+
+
+class _Slots:
+    """Vertices of the welded mesh before merging: the pieces' vertices, then new split vertices."""
+
+    def __init__(self, n: int):
+        self.n0 = n
+        self.split: dict[tuple[int, int], list[list]] = {}  # edge (lo, hi) -> [[lam, slot], ...]
+        self.mix: list[tuple[int, int, float]] = []  # (slot, lo, lam) of every new slot
+        self.pairs: list[tuple[int, int]] = []
+
+    def on_edge(self, u: int, w: int, lam_uw: float, tol: float) -> int:
+        """The slot at fraction lam_uw along u -> w (a new one unless one is within tol)."""
+        lo, hi = (u, w) if u < w else (w, u)
+        lam = lam_uw if u < w else 1.0 - lam_uw
+        lst = self.split.setdefault((lo, hi), [])
+        for item in lst:
+            if abs(item[0] - lam) <= tol:
+                return item[1]
+        slot = self.n0 + len(self.mix)
+        self.mix.append((slot, lo, lam))
+        lst.append([lam, slot])
+        return slot
+
+    def at(self, vs: np.ndarray, ts: np.ndarray, t: float, tol_lam: float) -> int:
+        """The slot of chain (vs, ts) at parameter t: a vertex if one is at t, else a split."""
+        k = int(np.clip(np.searchsorted(ts, t), 1, len(ts) - 1))
+        t0, t1 = ts[k - 1], ts[k]
+        lam = float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0)) if t1 > t0 else 0.0
+        if lam <= tol_lam:
+            return int(vs[k - 1])
+        if lam >= 1 - tol_lam:
+            return int(vs[k])
+        return self.on_edge(int(vs[k - 1]), int(vs[k]), lam, tol_lam)
+
+
+def _zip_seam(model, topo, s: int, chains: dict, slots: _Slots, warnings: list[str]) -> None:
+    """Pairs of slots (one per side) along seam s."""
+    (va, ta), (vb, tb) = chains
+    pa, pb = model.seam_pieces[s]
+    b = min(model.pieces[pa].grid.cell, model.pieces[pb].grid.cell)
+    ls = float(model.pts.seam_ls[s])
+    tol = MATCH_TOL * b / max(ls, 1e-12)
+    ina = (ta >= -tol) & (ta <= 1 + tol)
+    inb = (tb >= -tol) & (tb <= 1 + tol)
+    ia, ib = np.nonzero(ina)[0], np.nonzero(inb)[0]
+    matched = _match(ta[ia], tb[ib], tol)
+    done_a, done_b = set(), set()
+    for i, j in matched:
+        slots.pairs.append((int(va[ia[i]]), int(vb[ib[j]])))
+        done_a.add(i)
+        done_b.add(j)
+    for i in range(len(ia)):
+        if i not in done_a:
+            t = float(np.clip(ta[ia[i]], 0, 1))
+            slots.pairs.append((int(va[ia[i]]), slots.at(vb, tb, t, 1e-9)))
+    for j in range(len(ib)):
+        if j not in done_b:
+            t = float(np.clip(tb[ib[j]], 0, 1))
+            slots.pairs.append((slots.at(va, ta, t, 1e-9), int(vb[ib[j]])))
+    for t in (0.0, 1.0):  # the seam's ends on both sides
+        slots.pairs.append((slots.at(va, ta, t, tol), slots.at(vb, tb, t, tol)))
+
+
+def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+
+def _ear_clip(poly: list[int], xy: dict[int, np.ndarray]) -> list[tuple[int, int, int]]:
+    """Triangles of a convex polygon (counter-clockwise, collinear points allowed), none degenerate.
+    An ear is valid when no other vertex lies in it or on its chord; the widest valid ear goes first."""
+    idx = list(poly)
+    out = []
+    while len(idx) >= 3:
+        best, area_best = None, 0.0
+        for k in range(len(idx)):
+            a, c, d = idx[k - 1], idx[k], idx[(k + 1) % len(idx)]
+            area = _cross(xy[a], xy[c], xy[d])
+            if area <= area_best:
+                continue
+            eps = 1e-9 * area
+            inside = any(_cross(xy[a], xy[c], xy[q]) >= -eps and _cross(xy[c], xy[d], xy[q]) >= -eps
+                         and _cross(xy[d], xy[a], xy[q]) >= -eps for q in idx if q not in (a, c, d))
+            if not inside:
+                best, area_best = k, area
+        if best is None:
+            break
+        k = best
+        out.append((idx[k - 1], idx[k], idx[(k + 1) % len(idx)]))
+        idx.pop(k)
+    return out
+
+
+def _split_faces(topo, slots: _Slots, uv_slot: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Faces with every split vertex in place (faces whose edges were split are re-triangulated).
+    Order kept: cell faces (re-triangulated ones after them), then band faces; returns the count
+    of the first kind."""
+    F = topo.faces
+    touched = set()
+    for lo, hi in slots.split:
+        touched.update(int(f) for f in np.nonzero((F == lo).any(axis=1) & (F == hi).any(axis=1))[0])
+    keep = np.ones(len(F), dtype=bool)
+    new = {True: ([], []), False: ([], [])}  # from a cell face?
+    for f in sorted(touched):
+        keep[f] = False
+        poly = []
+        for k in range(3):
+            u, w = int(F[f, k]), int(F[f, (k + 1) % 3])
+            poly.append(u)
+            lst = slots.split.get((min(u, w), max(u, w)), [])
+            poly += [sl for _, sl in sorted((lam if u < w else 1 - lam, sl) for lam, sl in lst)]
+        tris = _ear_clip(poly, {v: uv_slot[v] for v in poly})
+        tgt = new[f < topo.n_cell_faces]
+        tgt[0].extend(tris)
+        tgt[1].extend([int(topo.face_piece[f])] * len(tris))
+    cell = np.arange(len(F)) < topo.n_cell_faces
+    as_f = lambda x: np.asarray(x, dtype=np.int64).reshape(-1, 3)  # noqa: E731
+    as_p = lambda x: np.asarray(x, dtype=np.int64)  # noqa: E731
+    faces = np.concatenate([F[keep & cell], as_f(new[True][0]), F[keep & ~cell], as_f(new[False][0])])
+    fp = np.concatenate([topo.face_piece[keep & cell], as_p(new[True][1]), topo.face_piece[keep & ~cell],
+                         as_p(new[False][1])])
+    return faces, fp, int((keep & cell).sum()) + len(new[True][0])
+
+
+def weld(model, topo, seams: Sequence[int]):
+    """A new MeshTopology from the pieces topology `topo` with the listed seams zipped."""
+    from .export import MeshTopology
+    N = model.H * model.W
+    warnings: list[str] = list(topo.warnings)
+    uv = _rest_uv(model, topo)
+    slots = _Slots(topo.n_vertices)
+    pids = np.unique(topo.face_piece)
+    bsets = {}
+    for p in pids:
+        fp = topo.faces[topo.face_piece == p]
+        bsets[int(p)] = _boundary(fp)
+    for s in seams:
+        pa, pb = model.seam_pieces[s]
+        chains = []
+        for side, p in ((0, pa), (1, pb)):
+            bset = bsets.get(int(p), {})
+            bverts = np.unique(np.array(list(bset.keys()), dtype=np.int64).reshape(-1)) if bset else np.zeros(0, np.int64)
+            b = model.pieces[p].grid.cell
+            c = _chain(model, topo, p, s, side, uv, bverts, bset, MATCH_TOL * b / max(float(model.pts.seam_ls[s]), 1e-12))
+            if c is None:
+                break
+            chains.append(c)
+        if len(chains) < 2:
+            warnings.append(f"seam {model.seam_names[s]!r}: its mesh boundary is not one chain on both sides; "
+                            f"left unwelded")
+            continue
+        _zip_seam(model, topo, s, chains, slots, warnings)
+    # rest positions of all slots (new ones on their edge), then the faces with splits in place
+    n_slot = slots.n0 + len(slots.mix)
+    uv_slot = np.zeros((n_slot, 2))
+    uv_slot[:slots.n0] = uv
+    hi_of = {sl: hi for (lo, hi), lst in slots.split.items() for _, sl in lst}
+    for sl, lo, lam in slots.mix:
+        uv_slot[sl] = (1 - lam) * uv[lo] + lam * uv[hi_of[sl]]
+    faces, face_piece, n_cell = _split_faces(topo, slots, uv_slot)
+    # union-find over slots
+    par = np.arange(n_slot)
+
+    def find(i: int) -> int:
+        while par[i] != i:
+            par[i] = par[par[i]]
+            i = par[i]
+        return i
+
+    for a, b in slots.pairs:
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            par[max(ra, rb)] = min(ra, rb)
+    root = np.array([find(i) for i in range(n_slot)], dtype=np.int64)
+    # each slot as (point id, weight) terms; point ids: particle g, or N + embedded e
+    vpt = np.where(topo.vertex_particle >= 0, topo.vertex_particle, N + topo.vertex_embedded)
+    terms_slot, terms_pt, terms_w = [np.arange(slots.n0)], [vpt], [np.ones(slots.n0)]
+    for sl, lo, lam in slots.mix:
+        terms_slot.append(np.array([sl, sl]))
+        terms_pt.append(np.array([vpt[lo], vpt[hi_of[sl]]]))
+        terms_w.append(np.array([1 - lam, lam]))
+    ts_, tp_, tw_ = np.concatenate(terms_slot), np.concatenate(terms_pt), np.concatenate(terms_w)
+    # drop slots no face uses (a split vertex on an edge no face kept), group the rest
+    used = np.zeros(n_slot, dtype=bool)
+    used[faces.reshape(-1)] = True
+    groups = np.unique(root[used])
+    members = np.bincount(root[used], minlength=n_slot)
+    gw = tw_ / members[root[ts_]]
+    ok = used[ts_]
+    g_of, pt, w = root[ts_][ok], tp_[ok], gw[ok]
+    # merge terms of the same (group, point)
+    key = np.unique(np.stack([g_of, pt], axis=1), axis=0, return_inverse=True)
+    gp, inv = key[0], key[1].reshape(-1)
+    wsum = np.bincount(inv, weights=w, minlength=len(gp))
+    primary = np.full(n_slot, np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(primary, gp[:, 0], gp[:, 1])
+    order = np.lexsort((groups, primary[groups]))
+    groups = groups[order]
+    vid = np.full(n_slot, -1, dtype=np.int64)
+    vid[groups] = np.arange(len(groups))
+    F = vid[root[faces]]
+    good = (F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])
+    _, first = np.unique(np.sort(F, axis=1), axis=0, return_index=True)
+    uniq = np.zeros(len(F), dtype=bool)
+    uniq[first] = True
+    keepf = good & uniq
+    n_cell = int(keepf[:n_cell].sum())
+    F, face_piece = F[keepf], face_piece[keepf]
+    prim = primary[groups]
+    vp = np.where(prim < N, prim, -1)
+    ve = np.where(prim >= N, prim - N, -1)
+    single = np.bincount(vid[gp[:, 0]], minlength=len(groups)) == 1
+    mixed = ~single[vid[gp[:, 0]]]
+    mix_vertex, mix_point, mix_weight = vid[gp[:, 0]][mixed], gp[:, 1][mixed], wsum[mixed]
+    # where every point is drawn: its vertex (or, for an unused point, -1)
+    pv = np.full(N, -1, dtype=np.int64)
+    k = len(model.pts.uv)
+    ev = np.full(k, -1, dtype=np.int64)
+    old_p = topo.particle_vertex
+    okp = old_p >= 0
+    pv[okp] = vid[root[old_p[okp]]]
+    old_e = topo.embedded_vertex
+    oke = old_e >= 0
+    ev[oke] = vid[root[old_e[oke]]]
+    return MeshTopology(faces=F, face_piece=face_piece, vertex_particle=vp, vertex_embedded=ve,
+                        particle_vertex=pv, embedded_vertex=ev, n_cell_faces=n_cell,
+                        n_band_faces=len(F) - n_cell, warnings=warnings,
+                        mix_vertex=mix_vertex, mix_point=mix_point, mix_weight=mix_weight,
+                        welded_seams=tuple(int(s) for s in seams), welded_slots=int(slots.n0 + len(slots.mix) - len(groups)))
