@@ -42,9 +42,14 @@ def mesh_edges(faces: np.ndarray) -> np.ndarray:
     """Unique undirected edges (E, 2) of a triangle list, each as (low, high) vertex id."""
     F = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e = np.sort(e, axis=1)
-    e = e[e[:, 0] != e[:, 1]]
-    return np.unique(e, axis=0) if len(e) else np.zeros((0, 2), np.int64)
+    lo, hi = e.min(axis=1), e.max(axis=1)
+    keep = lo != hi
+    lo, hi = lo[keep], hi[keep]
+    if not len(lo):
+        return np.zeros((0, 2), np.int64)
+    n = int(hi.max()) + 1
+    key = np.unique(lo * n + hi)  # sorted by (low, high)
+    return np.stack([key // n, key % n], axis=1)
 
 
 @njit(cache=True, nogil=True, inline="always")

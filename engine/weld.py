@@ -88,55 +88,71 @@ def _rest_uv(model, topo) -> np.ndarray:
     return uv
 
 
+def _edge_keys(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(low, high, face) of every face edge, three per face."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    return e.min(axis=1), e.max(axis=1), np.tile(np.arange(len(faces)), 3)
+
+
 def _boundary(faces: np.ndarray) -> dict[tuple[int, int], int]:
     """Edges (low, high) used by exactly one face, with that face's index."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    fid = np.tile(np.arange(len(faces)), 3)
-    u, inv, cnt = np.unique(e, axis=0, return_inverse=True, return_counts=True)
-    one = cnt[inv.reshape(-1)] == 1
-    return {(int(a), int(b)): int(f) for (a, b), f in zip(e[one], fid[one])}
+    lo, hi, fid = _edge_keys(faces)
+    key = lo * (int(faces.max()) + 1) + hi
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    one = cnt[inv] == 1
+    return {(int(a), int(b)): int(f) for a, b, f in zip(lo[one], hi[one], fid[one])}
 
 
-def _side_t(model, p: int, ring_xy: np.ndarray, bond_xy: np.ndarray, vert_xy: np.ndarray) -> np.ndarray:
-    """Seam parameter of points vert_xy on piece p's outline ring, given the side's bonding
-    particles (in seam order) on the same ring; linear in chord length, extrapolated past the ends."""
-    ring = shapely.LineString(np.vstack([ring_xy, ring_xy[:1]]))
-    P = ring.length
-    cb = shapely.line_locate_point(ring, shapely.points(bond_xy))
-    cv = shapely.line_locate_point(ring, shapely.points(vert_xy))
-    n = len(bond_xy)
-    d = 1.0 if ((cb[1] - cb[0]) % P) < P / 2 else -1.0
-    ub = np.mod(d * (cb - cb[0]), P)
-    if n > 2 and ub[-1] < ub[-2]:  # a seam all around the outline: its end is its start
-        ub[-1] += P
-    ub = np.maximum.accumulate(ub)
-    mid = ub[-1] / 2
-    uv_ = np.mod(d * (cv - cb[0]) - mid + P / 2, P) - P / 2 + mid
-    tb = np.arange(n) / (n - 1)
-    t = np.interp(uv_, ub, tb)
-    lo, hi = uv_ < ub[0], uv_ > ub[-1]
-    s0 = (tb[1] - tb[0]) / max(ub[1] - ub[0], 1e-12)
-    s1 = (tb[-1] - tb[-2]) / max(ub[-1] - ub[-2], 1e-12)
-    t[lo] = (uv_[lo] - ub[0]) * s0
-    t[hi] = 1.0 + (uv_[hi] - ub[-1]) * s1
-    return t
+class _Ring:
+    """A piece's outline loop (rest chords between its embedded points) and where its mesh
+    boundary vertices lie along it (chord length from the loop's start)."""
+
+    def __init__(self, model, p: int, uv: np.ndarray, bverts: np.ndarray):
+        from .export import _rest_uv_embedded
+        self.emb_uv = _rest_uv_embedded(model)
+        loop = np.asarray(model.pieces[p].loop, dtype=np.int64)
+        self.ok = len(loop) >= 3 and len(bverts) > 0
+        if not self.ok:
+            return
+        ring_xy = self.emb_uv[loop]
+        self.ring = shapely.LineString(np.vstack([ring_xy, ring_xy[:1]]))
+        self.P = self.ring.length
+        self.bverts = bverts
+        self.cv = shapely.line_locate_point(self.ring, shapely.points(uv[bverts]))
+
+    def t_of(self, bond: np.ndarray) -> np.ndarray:
+        """Seam parameter of every boundary vertex for the side whose bonding particles (in seam
+        order) are `bond`: linear in chord length between them, extrapolated past the ends."""
+        P = self.P
+        cb = shapely.line_locate_point(self.ring, shapely.points(self.emb_uv[bond]))
+        n = len(bond)
+        d = 1.0 if ((cb[1] - cb[0]) % P) < P / 2 else -1.0
+        ub = np.mod(d * (cb - cb[0]), P)
+        if n > 2 and ub[-1] < ub[-2]:  # a seam all around the outline: its end is its start
+            ub[-1] += P
+        ub = np.maximum.accumulate(ub)
+        mid = ub[-1] / 2
+        u = np.mod(d * (self.cv - cb[0]) - mid + P / 2, P) - P / 2 + mid
+        tb = np.arange(n) / (n - 1)
+        t = np.interp(u, ub, tb)
+        lo, hi = u < ub[0], u > ub[-1]
+        t[lo] = (u[lo] - ub[0]) * (tb[1] - tb[0]) / max(ub[1] - ub[0], 1e-12)
+        t[hi] = 1.0 + (u[hi] - ub[-1]) * (tb[-1] - tb[-2]) / max(ub[-1] - ub[-2], 1e-12)
+        return t
 
 
-def _chain(model, topo, p: int, s: int, side: int, uv: np.ndarray, bverts: np.ndarray,
-           bset: dict, tol_t: float) -> Optional[tuple[np.ndarray, np.ndarray]]:
-    """(vertices, t) of piece p's mesh boundary along one side of seam s, from the last vertex at or
-    before t = 0 to the first at or after t = 1; None if the boundary there is not one chain."""
-    from .export import _rest_uv_embedded
+def _chain(model, s: int, side: int, ring: _Ring, bset: dict, tol_t: float
+           ) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """(vertices, t) of a piece's mesh boundary along one side of seam s, from the last vertex at
+    or before t = 0 to the first at or after t = 1; None if the boundary there is not one chain."""
     pts = model.pts
     sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
     sel = sel[np.argsort(pts.order[sel])]
-    loop = np.asarray(model.pieces[p].loop, dtype=np.int64)
-    if len(sel) < 2 or len(loop) < 3 or not len(bverts):
+    if len(sel) < 2 or not ring.ok:
         return None
-    emb_uv = _rest_uv_embedded(model)
-    t = _side_t(model, p, emb_uv[loop], emb_uv[sel], uv[bverts])
+    t = ring.t_of(sel)
     o = np.argsort(t, kind="stable")
-    vs, ts = bverts[o], t[o]
+    vs, ts = ring.bverts[o], t[o]
     i0 = np.nonzero(ts <= tol_t)[0]
     i1 = np.nonzero(ts >= 1 - tol_t)[0]
     if not len(i0) or not len(i1):
@@ -257,14 +273,12 @@ def _ear_clip(poly: list[int], xy: dict[int, np.ndarray]) -> list[tuple[int, int
     return out
 
 
-def _split_faces(topo, slots: _Slots, uv_slot: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+def _split_faces(topo, slots: _Slots, uv_slot: np.ndarray, bound: dict) -> tuple[np.ndarray, np.ndarray, int]:
     """Faces with every split vertex in place (faces whose edges were split are re-triangulated).
     Order kept: cell faces (re-triangulated ones after them), then band faces; returns the count
     of the first kind."""
     F = topo.faces
-    touched = set()
-    for lo, hi in slots.split:
-        touched.update(int(f) for f in np.nonzero((F == lo).any(axis=1) & (F == hi).any(axis=1))[0])
+    touched = {bound[e] for e in slots.split}  # split edges are boundary edges: one face each
     keep = np.ones(len(F), dtype=bool)
     new = {True: ([], []), False: ([], [])}  # from a cell face?
     for f in sorted(touched):
@@ -295,19 +309,22 @@ def weld(model, topo, seams: Sequence[int]):
     warnings: list[str] = list(topo.warnings)
     uv = _rest_uv(model, topo)
     slots = _Slots(topo.n_vertices)
-    pids = np.unique(topo.face_piece)
-    bsets = {}
-    for p in pids:
-        fp = topo.faces[topo.face_piece == p]
-        bsets[int(p)] = _boundary(fp)
+    # boundary edges -> their face (a piece's vertices are its own: no edge is shared by two pieces)
+    bound = _boundary(topo.faces)
+    bsets: dict[int, dict] = {}
+    for e, f in bound.items():
+        bsets.setdefault(int(topo.face_piece[f]), {})[e] = f
+    rings: dict[int, _Ring] = {}
     for s in seams:
         pa, pb = model.seam_pieces[s]
         chains = []
         for side, p in ((0, pa), (1, pb)):
             bset = bsets.get(int(p), {})
-            bverts = np.unique(np.array(list(bset.keys()), dtype=np.int64).reshape(-1)) if bset else np.zeros(0, np.int64)
-            b = model.pieces[p].grid.cell
-            c = _chain(model, topo, p, s, side, uv, bverts, bset, MATCH_TOL * b / max(float(model.pts.seam_ls[s]), 1e-12))
+            if p not in rings:
+                bverts = np.unique(np.array(list(bset.keys()), dtype=np.int64).reshape(-1))
+                rings[p] = _Ring(model, p, uv, bverts)
+            tol_t = MATCH_TOL * model.pieces[p].grid.cell / max(float(model.pts.seam_ls[s]), 1e-12)
+            c = _chain(model, s, side, rings[p], bset, tol_t)
             if c is None:
                 break
             chains.append(c)
@@ -323,7 +340,7 @@ def weld(model, topo, seams: Sequence[int]):
     hi_of = {sl: hi for (lo, hi), lst in slots.split.items() for _, sl in lst}
     for sl, lo, lam in slots.mix:
         uv_slot[sl] = (1 - lam) * uv[lo] + lam * uv[hi_of[sl]]
-    faces, face_piece, n_cell = _split_faces(topo, slots, uv_slot)
+    faces, face_piece, n_cell = _split_faces(topo, slots, uv_slot, bound)
     # union-find over slots
     par = np.arange(n_slot)
 
@@ -355,8 +372,10 @@ def weld(model, topo, seams: Sequence[int]):
     ok = used[ts_]
     g_of, pt, w = root[ts_][ok], tp_[ok], gw[ok]
     # merge terms of the same (group, point)
-    key = np.unique(np.stack([g_of, pt], axis=1), axis=0, return_inverse=True)
-    gp, inv = key[0], key[1].reshape(-1)
+    npt = int(tp_.max()) + 1 if len(tp_) else 1
+    uk, inv = np.unique(g_of * npt + pt, return_inverse=True)
+    gp = np.stack([uk // npt, uk % npt], axis=1)
+    inv = inv.reshape(-1)
     wsum = np.bincount(inv, weights=w, minlength=len(gp))
     primary = np.full(n_slot, np.iinfo(np.int64).max, dtype=np.int64)
     np.minimum.at(primary, gp[:, 0], gp[:, 1])
@@ -366,7 +385,9 @@ def weld(model, topo, seams: Sequence[int]):
     vid[groups] = np.arange(len(groups))
     F = vid[root[faces]]
     good = (F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])
-    _, first = np.unique(np.sort(F, axis=1), axis=0, return_index=True)
+    Fs = np.sort(F, axis=1)
+    nv = len(groups) + 1
+    _, first = np.unique((Fs[:, 0] * nv + Fs[:, 1]) * nv + Fs[:, 2], return_index=True)
     uniq = np.zeros(len(F), dtype=bool)
     uniq[first] = True
     keepf = good & uniq
