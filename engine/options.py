@@ -47,6 +47,8 @@ class Assembly:
                     choices=("bonding", "naive"))
     seed: int = opt(0, "seeded jitter of the start positions; 0: none", lo=0, hi=2**31 - 1)
     max_particles: int = opt(DEFAULT_MAX_PARTICLES, "refuse patterns that would need more particles", lo=1)
+    export: str = opt("welded", "exported mesh: welded (one connected garment mesh, closed seams share their "
+                                "vertices) or pieces (one mesh per piece)", choices=("welded", "pieces"))
     fit_body: bool = opt(False, "a GarmentCode specification: move its panels from GarmentCode's body onto "
                                 "the body first (see patterns/FORMAT.md)")
 

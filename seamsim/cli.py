@@ -125,6 +125,8 @@ def cmd_assemble(args: argparse.Namespace) -> int:
           f"{m['seam_length_error_max'] * 100:.2f} %; outline deviation max {m['outline_deviation_max_mm']:.2f} mm")
     print(f"  penetration max {m['penetration_max_mm']:.2f} mm ({m['penetrating_particles']} particles); strain p50 "
           f"{m['strain_p50'] * 100:.2f} %, p95 {m['strain_p95'] * 100:.2f} %, max {m['strain_max'] * 100:.2f} %")
+    print(f"  self-crossings {m['self_crossings']} (cloth edges through cloth; {m['welded_seams']} of {m['seams']} "
+          f"seams welded)")
     print(f"  passes: {', '.join(m['passes'])}")
     for w in m.get("warnings") or []:
         print(f"  warning: {w}")
