@@ -10,7 +10,7 @@ import trimesh
 
 from engine import export as X
 from engine import weld as W
-from engine.cli import build_parser
+from seamsim.cli import build_parser
 from engine.model import build_model
 from engine.pattern import load_pattern
 
