@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from . import geometry
 from .fabrics import DEFAULT_FABRIC, Fabric, get_fabric, presets
+from .problems import PatternError, Problem
 
 UNIT_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 MAX_PIECE_SIZE_M = 5.0
@@ -134,24 +135,6 @@ class Pattern(_Strict):
         return self
 
 
-@dataclass(frozen=True)
-class Problem:
-    level: Literal["error", "warning"]
-    where: str
-    message: str
-
-    def __str__(self) -> str:
-        return f"{self.level}: {self.where}: {self.message}"
-
-
-class PatternError(ValueError):
-    """Raised with every problem of a pattern that cannot be built."""
-
-    def __init__(self, problems: list[Problem]):
-        self.problems = problems
-        super().__init__("\n".join(str(p) for p in problems))
-
-
 @dataclass
 class PieceGeom:
     """A validated piece in metres: exact outline, polygon, grain, fabric, cell, placement."""
@@ -214,7 +197,20 @@ class PatternGeom:
 # loading
 
 def read_pattern_json(source: Union[str, bytes, Path, dict]) -> dict:
-    """Parse JSON text/bytes/file/dict into a dict; PatternError (not a traceback) when broken."""
+    """Parse JSON text/bytes/file/dict into a dict; PatternError (not a traceback) when broken.
+
+    A GarmentCode specification is recognised and converted to our format here (engine.garmentcode),
+    so every reader (CLI, REST API, upload page) accepts one as it is.
+    """
+    data = _read_json(source)
+    from .garmentcode import convert, is_garmentcode
+    if is_garmentcode(data):
+        stem = source.stem.removesuffix("_specification") if isinstance(source, Path) else None
+        data = convert(data, name=stem)
+    return data
+
+
+def _read_json(source: Union[str, bytes, Path, dict]) -> dict:
     if isinstance(source, dict):
         return source
     if not isinstance(source, (str, bytes, Path)):

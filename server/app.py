@@ -28,13 +28,14 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, Field, ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from engine.cli import bundled_patterns
+from engine.catalogue import bundled_patterns
 from engine.pattern import MAX_JSON_DEPTH, Pattern, PatternError, check_json_depth
 
 from . import sandbox
 from .guard import BodyTooLarge, Guard
 from .options import NONE, UPLOAD, JobOptions, bundled_bodies
 from .queue import EmbeddedQueue, JobConflict, JobNotFound, JobQueue, QueueFull
+from .resources import STATIC_DIR
 from .runner import RESULT_FORMATS
 from .settings import Settings
 from .store import STATES, JobRecord, StoreUnavailable
@@ -43,7 +44,6 @@ from .viewer import PROXY_HEADER, PROXY_KEY, ViewerManager
 
 log = logging.getLogger("seamsim.server")
 
-STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
 MEDIA = {"glb": "model/gltf-binary", "obj": "model/obj", "ply": "application/octet-stream"}
 VERSION = "0.1.0"

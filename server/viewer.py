@@ -294,6 +294,9 @@ class JobViewer:
         lines.append(f"simulated time: **{t:.3f} s**")
         lines.append(f"speed: **{sps:,.0f} steps/s**")
         lines.append(f"seam gap (max): **{gap:.2f} mm**" if gap is not None else "seam gap (max): –")
+        crossings = (getattr(rec, "metrics", None) or {}).get("self_crossings")
+        if crossings is not None:
+            lines.append(f"self-crossings: **{crossings}**")
         if rec.state == "queued":
             pos = self.queue.queue_position(self.job_id)
             lines.append(f"waiting in the queue (position {pos + 1 if pos is not None else '?'})")
@@ -501,6 +504,9 @@ class JobViewer:
 
     def _step(self, rec, redraw: bool) -> None:
         lv = self.live
+        # the frame is read before the body check: on_prepared (model, body) precedes every frame, so a
+        # frame read here never reaches the scene before the mannequin
+        frame = lv.frame if lv is not None else None
         spec = lv.body_spec if lv is not None and lv.body_spec else None
         if not self._body_shown:
             if spec is None:
@@ -510,7 +516,6 @@ class JobViewer:
                     spec = "none"
             if lv is None or lv.model is not None or rec.state != "running" or spec == "none":
                 self._show_body(spec)
-        frame = lv.frame if lv is not None else None
         if frame is None and rec.state == "done":
             if not self._result_shown:
                 self._show_result()

@@ -1,0 +1,248 @@
+"""`seamsim` command line (the top layer): patterns, validate, fabrics, discretize, assemble, serve, bench."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from engine.catalogue import bundled_patterns, patterns_dir, resolve_pattern_path
+from engine.pattern import DEFAULT_MAX_PARTICLES, PatternError, check_pattern, load_pattern
+
+
+
+def cmd_patterns(args: argparse.Namespace) -> int:
+    rows = []
+    for name, path in bundled_patterns().items():
+        geom, probs = check_pattern(path)
+        if geom is None:
+            rows.append(f"{name:12s} INVALID ({sum(p.level == 'error' for p in probs)} errors)  {path}")
+        else:
+            area = sum(p.polygon.area for p in geom.pieces)
+            rows.append(f"{name:12s} {len(geom.pieces):2d} pieces {len(geom.seams):3d} seams  "
+                        f"{area * 1e4:8.0f} cm^2  {path}")
+    print("\n".join(rows) if rows else f"no patterns in {patterns_dir()}")
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    geom, probs = check_pattern(resolve_pattern_path(args.file), max_particles=args.max_particles)
+    for p in probs:
+        print(p, file=sys.stdout if geom is not None else sys.stderr)
+    if geom is None:
+        n = sum(p.level == "error" for p in probs)
+        print(f"{args.file}: {n} error(s)", file=sys.stderr)
+        return 2
+    print(geom.summary())
+    print(f"{args.file}: valid")
+    return 0
+
+
+def cmd_fabrics(args: argparse.Namespace) -> int:
+    from engine.fabrics import presets
+    print(f"{'name':20s} {'g/m2':>6s} {'warp N/m':>9s} {'weft N/m':>9s} {'shear':>7s} {'B warp uNm':>10s} {'B weft':>7s}  description")
+    for f in presets().values():
+        print(f"{f.name:20s} {f.areal_density * 1e3:6.0f} {f.stretch_warp:9.1f} {f.stretch_weft:9.1f} {f.shear:7.1f} "
+              f"{f.bending_warp * 1e6:10.2f} {f.bending_weft * 1e6:7.2f}  {f.description}")
+    print("\nsource: " + next(iter(presets().values())).source)
+    return 0
+
+
+def cmd_discretize(args: argparse.Namespace) -> int:
+    from engine.model import build_model
+    from engine.seams import SeamError
+    try:
+        geom = load_pattern(resolve_pattern_path(args.file),
+                            cell_override_m=args.cell_cm / 100 if args.cell_cm else None)
+        model = build_model(geom, join=args.join)
+    except (PatternError, SeamError) as e:
+        print(e, file=sys.stderr)
+        return 2
+    print(model.summary())
+    return 0
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    """GarmentCode specification (or our format) -> our format, written as editable JSON."""
+    from engine.garmentcode import dumps
+    from engine.garmentcode_fit import fit_source
+    from engine.pattern import read_pattern_json
+    src = Path(args.input)
+    try:
+        data = fit_source(src, args.fit_body) if args.fit_body else read_pattern_json(src)
+    except (PatternError, ValueError) as e:
+        print(e, file=sys.stderr)
+        return 2
+    geom, probs = check_pattern(data)
+    for p in probs:
+        print(p, file=sys.stderr)
+    Path(args.output).write_text(dumps(data))
+    print(f"wrote {args.output}: {len(data['pieces'])} pieces, {len(data.get('seams', []))} seams"
+          + ("" if geom is not None else " (it does not validate: see the errors above)"))
+    return 0 if geom is not None else 2
+
+
+def _progress_bar():
+    """A one-line progress bar on stderr: stage, simulated time, steps/s, seam gap."""
+    def show(p) -> None:
+        n = int(p.fraction * 30)
+        sys.stderr.write(f"\r[{'#' * n}{'.' * (30 - n)}] {p.stage:5s} t={p.t:6.3f} s  {p.steps:7d} steps "
+                         f"{p.steps_per_s:7.0f}/s  gap {p.seam_gap_max_mm:7.2f} mm ")
+        sys.stderr.flush()
+    return show
+
+
+def cmd_assemble(args: argparse.Namespace) -> int:
+    import json
+
+    from engine.assemble import assemble
+    from engine.options import options_from_args
+    from engine.seams import SeamError
+    from engine.simulate import Cancelled, SimulationError
+    opt = options_from_args(args)
+    try:
+        res = assemble(resolve_pattern_path(args.pattern), opt, progress=None if args.quiet else _progress_bar(),
+                       progress_every_s=0.5)
+    except (PatternError, SeamError, ValueError) as e:
+        print(f"\n{e}", file=sys.stderr)
+        return 2
+    except (SimulationError, Cancelled) as e:
+        print(f"\nsimulation failed: {e}", file=sys.stderr)
+        return 3
+    if not args.quiet:
+        sys.stderr.write("\n")
+    m = res.metrics
+    if args.out:
+        res.export(args.out)
+    if args.metrics:
+        Path(args.metrics).write_text(json.dumps(m, indent=2))
+    print(f"{res.model.name}: {m['particles']:,} particles, {m['seams']} seams, {m['bonding_particles']:,} bonding particles")
+    print(f"  {m['stop_reason']} (converged: {m['converged']}) after {m['steps']:,} steps of {m['dt'] * 1e6:.1f} us = "
+          f"{m['sim_time_s']:.2f} s simulated in {m['wall_s']:.1f} s wall (+{m['compile_s']:.1f} s compile), "
+          f"{m['backoffs']} back-offs")
+    print(f"  sewing ended {m['sew_end'] or '-'} after {m['sew_time_s']:.2f} s")
+    print(f"  seam gap max {m['seam_gap_max_mm']:.3f} mm, mean {m['seam_gap_mean_mm']:.3f} mm; seam length error max "
+          f"{m['seam_length_error_max'] * 100:.2f} %; outline deviation max {m['outline_deviation_max_mm']:.2f} mm")
+    print(f"  penetration max {m['penetration_max_mm']:.2f} mm ({m['penetrating_particles']} particles); strain p50 "
+          f"{m['strain_p50'] * 100:.2f} %, p95 {m['strain_p95'] * 100:.2f} %, max {m['strain_max'] * 100:.2f} %")
+    print(f"  self-crossings {m['self_crossings']} (cloth edges through cloth; {m['welded_seams']} of {m['seams']} "
+          f"seams welded)")
+    print(f"  passes: {', '.join(m['passes'])}")
+    for w in m.get("warnings") or []:
+        print(f"  warning: {w}")
+    if args.out:
+        print(f"  wrote {args.out}")
+    if args.metrics:
+        print(f"  wrote {args.metrics}")
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from server import Settings, serve
+    kw = dict(data_dir=Path(args.data_dir), host=args.host, port=args.port, demo=args.demo,
+              max_queued=args.max_queued, wall_cap_s=args.wall_cap, max_particles=args.max_particles,
+              sew_time_max=args.sew_time_max, drape_time_max=args.drape_time_max,
+              allowed_hosts=tuple(args.allowed_host or ()))
+    if args.token:
+        kw["token"] = args.token
+    if args.workers:
+        kw["concurrency"] = args.workers
+    try:
+        settings = Settings(**kw)
+    except ValueError as e:
+        print(f"seamsim serve: {e}", file=sys.stderr)
+        return 2
+    return serve(settings)
+
+
+BENCH_MISSING = ("seamsim bench runs from a source checkout: the benchmarks (bench/) and their committed results are "
+                 "not part of the installed package. Clone the repository, `pip install -e '.[bench]'` in it and run "
+                 "`seamsim bench` (or `python -m bench`) there.")
+
+
+def _bench_run():
+    """bench.run from the source checkout this engine was installed from (editable), or from the cwd."""
+    import importlib
+    for root in (Path(__file__).resolve().parent.parent, Path.cwd()):
+        if (root / "bench" / "run.py").exists():
+            if str(root) not in sys.path:
+                sys.path.insert(0, str(root))
+            return importlib.import_module("bench.run")
+    return None
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    run = _bench_run()
+    if run is None:
+        print(BENCH_MISSING, file=sys.stderr)
+        return 2
+    return run.from_args(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="seamsim", description=__doc__)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("patterns", help="list the bundled patterns")
+    s.set_defaults(fn=cmd_patterns)
+    s = sub.add_parser("validate", help="validate a pattern file (exit 2 and every problem if invalid)")
+    s.add_argument("file")
+    s.add_argument("--max-particles", type=int, default=DEFAULT_MAX_PARTICLES)
+    s.set_defaults(fn=cmd_validate)
+    s = sub.add_parser("fabrics", help="list the fabric presets (SI units) and their source")
+    s.set_defaults(fn=cmd_fabrics)
+    s = sub.add_parser("discretize", help="print the square-grid discretisation of a pattern")
+    s.add_argument("file")
+    s.add_argument("--cell-cm", type=float)
+    s.add_argument("--join", choices=["bonding", "naive"], default="bonding")
+    s.set_defaults(fn=cmd_discretize)
+    s = sub.add_parser("convert", help="convert a GarmentCode *_specification.json to our pattern format")
+    s.add_argument("input")
+    s.add_argument("output")
+    s.add_argument("--fit-body", metavar="BODY", help="move the panels from GarmentCode's body to this one "
+                   "(default = the bundled mannequin, or a mesh file); see FORMAT.md")
+    s.set_defaults(fn=cmd_convert)
+    s = sub.add_parser("assemble", help="sew a pattern onto the mannequin (or in free space) and drape it",
+                       description="Every option of engine.options, by group (bounds with their units in "
+                                   "parentheses).")
+    s.add_argument("pattern", help="a pattern file or the name of a bundled pattern")
+    s.add_argument("--out", help="result mesh: .glb, .obj or .ply")
+    s.add_argument("--metrics", help="write the metrics JSON here")
+    s.add_argument("--quiet", action="store_true")
+    from engine.options import add_cli_flags
+    add_cli_flags(s)
+    s.set_defaults(fn=cmd_assemble)
+    s = sub.add_parser("serve", help="run the web service: REST API, job queue, live view, browser page")
+    s.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
+    s.add_argument("--port", type=int, default=8000)
+    s.add_argument("--data-dir", default="seamsim-data", help="jobs database and results (default ./seamsim-data)")
+    s.add_argument("--workers", type=int, help="jobs run at once (default: one per two cores)")
+    s.add_argument("--max-queued", type=int, default=32, help="waiting jobs before POST /api/jobs answers 429")
+    s.add_argument("--wall-cap", type=float, default=3600.0, help="wall-time cap of one job, s")
+    s.add_argument("--max-particles", type=int, default=DEFAULT_MAX_PARTICLES, help="particle cap of one job")
+    s.add_argument("--sew-time-max", type=float, help="default cap on simulated sewing time, s")
+    s.add_argument("--drape-time-max", type=float, help="default cap on simulated draping time, s")
+    s.add_argument("--demo", metavar="PATTERN", help="queue this bundled pattern at start-up (once per data dir)")
+    s.add_argument("--token", help="require this secret on every API call and the live view (or set SEAMSIM_TOKEN); "
+                                   "needed to bind to anything but loopback")
+    s.add_argument("--allowed-host", action="append", metavar="NAME",
+                   help="accept this Host header too (a reverse proxy's name); repeatable")
+    s.set_defaults(fn=cmd_serve)
+    s = sub.add_parser("bench", help="benchmarks: run time against error, bonding vs naive, stability, throughput")
+    run = _bench_run()
+    if run is not None:
+        run.add_arguments(s)
+    s.set_defaults(bench_absent=run is None)  # an installed wheel: any arguments, then where the bench is
+    s.set_defaults(fn=cmd_bench)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args, extra = ap.parse_known_args(argv)
+    if extra and not getattr(args, "bench_absent", False):
+        ap.error(f"unrecognized arguments: {' '.join(extra)}")
+    return int(args.fn(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
