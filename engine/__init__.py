@@ -63,7 +63,7 @@ _API: dict[str, str] = {
     **dict.fromkeys(["bundled_patterns", "patterns_dir", "resolve_pattern_path"], "catalogue"),
     **dict.fromkeys(["Pattern", "PatternGeom", "PatternError", "Problem", "check_pattern", "load_pattern",
                      "read_pattern_json", "estimate_particles", "DEFAULT_MAX_PARTICLES", "MIN_CELL_M",
-                     "MAX_CELL_M"], "pattern"),
+                     "MAX_CELL_M", "MAX_JSON_DEPTH", "check_json_depth"], "pattern"),
     **dict.fromkeys(["Model", "build_model"], "model"),
     **dict.fromkeys(["SeamError"], "seams"),
     **dict.fromkeys(["simulate", "SimOptions", "SimResult", "Progress", "SimulationError", "Cancelled",

@@ -2,7 +2,7 @@
 memory budget, killed when the budget is spent or the client has gone.
 
 Validation of an upload (pattern checks, body-mesh loading) runs here. The limits in
-engine/pattern.py already keep it near-linear and under a second (server/worstcase.py); the
+engine/pattern.py already keep it near-linear and under a second (bench/worstcase.py); the
 child process is what makes the bound hold for anything the limits missed: the kernel stops it
 (RLIMIT_CPU, RLIMIT_AS) and the service kills it the moment the client disconnects, so no work
 goes on for a request nobody waits for. Children come from a fork server that has imported the
