@@ -148,6 +148,7 @@ class EmbeddedQueue(JobQueue):
         self._stopping = threading.Event()
         self._slots = Slots(settings.concurrency)
         self._dispatcher: Optional[threading.Thread] = None
+        self._retire = threading.Event()  # ends the dispatcher as if it had died (the supervisor's test)
         self._supervisor: Optional[threading.Thread] = None
         self._job_threads: set[threading.Thread] = set()
         self._started = False
@@ -238,6 +239,7 @@ class EmbeddedQueue(JobQueue):
         self._supervisor.start()
 
     def _start_dispatcher(self) -> None:
+        self._retire.clear()
         self._dispatcher = threading.Thread(target=self._dispatch, name="seamsim-worker", daemon=True)
         self._dispatcher.start()
 
@@ -313,7 +315,7 @@ class EmbeddedQueue(JobQueue):
         """Take a free slot, claim the next queued job, run it in its own thread; never dies of a job
         or of the database (errors are logged and retried)."""
         delay = 0.1
-        while not self._stopping.is_set():
+        while not self._stopping.is_set() and not self._retire.is_set():
             if not self._slots.acquire(self._stopping):
                 break
             try:
@@ -330,7 +332,7 @@ class EmbeddedQueue(JobQueue):
             if rec is None:
                 self._slots.release()
                 with self._wake:
-                    self._wake.wait(1.0)
+                    self._wake.wait(0.5)
                 continue
             t = threading.Thread(target=self._job_thread, args=(rec,), name=f"seamsim-job-{rec.id}", daemon=True)
             self._job_threads.add(t)
@@ -367,7 +369,8 @@ class EmbeddedQueue(JobQueue):
         """About once a second: restart a dead dispatcher, copy running jobs' numbers to the table."""
         while not self._stopping.wait(1.0):
             try:
-                if self._dispatcher is not None and not self._dispatcher.is_alive() and not self._stopping.is_set():
+                if self._dispatcher is not None and not self._dispatcher.is_alive() and not self._stopping.is_set() \
+                        and not self._retire.is_set():
                     log.error("the job dispatcher thread died: restarting it")
                     self._start_dispatcher()
                 self._flush()

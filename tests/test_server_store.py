@@ -147,3 +147,17 @@ def test_paused_job_gives_its_worker_to_the_queue(tmp_path):
         assert c.delete(f"/api/jobs/{long}").json()["state"] == "cancelled"
         meta = json.loads((tmp_path / "jobs" / long / "job.json").read_text())
         assert meta["id"] == long and meta["pattern"]["name"] == "paused-one"
+
+
+def test_a_dead_worker_is_reported_and_restarted(tmp_path):
+    app = create_app(Settings(data_dir=tmp_path, concurrency=1, max_particles=20_000))
+    with TestClient(app, base_url=BASE) as c:
+        q = app.state.queue
+        q._retire.set()  # the dispatcher ends as a crashed one would
+        q._dispatcher.join(10)
+        h = c.get("/healthz")
+        assert h.status_code == 503 and "no worker is running" in h.json()["problems"][0]
+        job = _submit(c, "after-restart")
+        q._retire.clear()  # the supervisor now sees a dead dispatcher and starts another
+        j = wait_job(_get(c), job, final, 120, "finished")
+        assert j["state"] == "done" and c.get("/healthz").status_code == 200
