@@ -123,6 +123,8 @@ class Slots:
                     if stop.is_set():
                         return False
                     self._cond.wait(0.25)
+                if stop.is_set():
+                    return False
                 self.free -= 1
                 return True
             finally:
@@ -318,6 +320,9 @@ class EmbeddedQueue(JobQueue):
         while not self._stopping.is_set() and not self._retire.is_set():
             if not self._slots.acquire(self._stopping):
                 break
+            if self._stopping.is_set() or self._retire.is_set():
+                self._slots.release()
+                break
             try:
                 rec = self.store.claim_next()
                 self._store_error = None
@@ -329,6 +334,13 @@ class EmbeddedQueue(JobQueue):
                 self._stopping.wait(delay)
                 delay = min(5.0, delay * 2)
                 continue
+            if rec is not None and self._stopping.is_set():
+                self._slots.release()
+                try:
+                    self.store.unclaim(rec.id)
+                except Exception:  # the row stays running: the next start re-queues it
+                    pass
+                break
             if rec is None:
                 self._slots.release()
                 with self._wake:

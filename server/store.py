@@ -237,6 +237,13 @@ class JobStore:
                              "WHERE id = ? AND state = 'running'", (time.time(), job_id))
 
     @retrying
+    def unclaim(self, job_id: str) -> None:
+        """A job claimed as the service began to stop goes back as it was (the claim is not an attempt)."""
+        with self._lock:
+            self._db.execute("UPDATE jobs SET state = 'queued', progress = 0, stage = NULL, attempts = attempts - 1, "
+                             "updated_at = ? WHERE id = ? AND state = 'running'", (time.time(), job_id))
+
+    @retrying
     def cancel_queued(self, job_id: str) -> bool:
         """queued -> cancelled; False if the job was not queued (any more)."""
         now = time.time()
