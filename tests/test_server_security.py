@@ -95,7 +95,7 @@ def test_non_loopback_bind_needs_a_token(tmp_path):
     with pytest.raises(ValueError, match="needs a token"):
         Settings(data_dir=tmp_path, host="0.0.0.0", token=None)
     Settings(data_dir=tmp_path, host="0.0.0.0", token=TOKEN)  # fine with one
-    r = subprocess.run([sys.executable, "-m", "engine.cli", "serve", "--host", "0.0.0.0", "--port", "0",
+    r = subprocess.run([sys.executable, "-m", "seamsim.cli", "serve", "--host", "0.0.0.0", "--port", "0",
                         "--data-dir", str(tmp_path / "d")], capture_output=True, text=True, timeout=60,
                        env={"PATH": "/usr/bin:/bin"})
     assert r.returncode == 2 and "needs a token" in r.stderr and "Traceback" not in r.stderr
