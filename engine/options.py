@@ -123,11 +123,10 @@ class Contact:
 
 @dataclass
 class Equilibrium:
-    eq_speed: float = opt(0.01, "the eq_quantile of the particles' drift speeds must stay below this", "m/s",
-                          0.0, 100.0, lo_open=True)
+    eq_speed: float = opt(0.01, "the eq_quantile of the particles' drift speeds must stay below this (0: the "
+                                "run never settles)", "m/s", 0.0, 100.0)
     eq_quantile: float = opt(0.99, "quantile of the drift speeds held to eq_speed", lo=0.0, hi=1.0, lo_open=True)
-    eq_speed_max: float = opt(0.1, "the fastest particle's drift speed must stay below this", "m/s", 0.0, 100.0,
-                              lo_open=True)
+    eq_speed_max: float = opt(0.1, "the fastest particle's drift speed must stay below this", "m/s", 0.0, 100.0)
     eq_window: float = opt(0.02, "simulated time over which drift speeds are measured", "s", 0.0, 60.0,
                            lo_open=True)
     eq_time: float = opt(0.2, "simulated time the drift must stay below the bounds", "s", 0.0)
@@ -335,17 +334,18 @@ def options_from_args(args: argparse.Namespace) -> AssembleOptions:
 # REST
 
 
-def rest_model(name: str = "AssembleRequest", include: Optional[set[str]] = None, base: Any = None,
-               **extra: Any) -> Any:
+def rest_model(model_name: str = "AssembleRequest", /, include: Optional[set[str]] = None,
+               exclude: frozenset = frozenset(), base: Any = None, **extra: Any) -> Any:
     """A pydantic model with one field per option (all optional: a field left out keeps the engine's
     default, shown in the schema), bounded as declared: a value outside answers 422 with pydantic's
-    message ("Input should be greater than 0"). include: only these options; base: a pydantic base
-    class (its fields come first); extra: more fields as pydantic.create_model takes them.
+    message ("Input should be greater than 0"). include: only these options; exclude: not these;
+    base: a pydantic base class (its fields come first); extra: more fields, as
+    pydantic.create_model takes them ((type, Field(...)) per name), e.g. a service's own.
     `options_from_flat(m.model_dump(exclude_unset=True))` turns a request into AssembleOptions."""
     from pydantic import ConfigDict, Field, create_model
     fields: dict[str, Any] = {}
     for opt_name, (g, f, tp) in SPECS.items():
-        if include is not None and opt_name not in include:
+        if (include is not None and opt_name not in include) or opt_name in exclude:
             continue
         md = f.metadata
         scalar, optional = _base(tp)
@@ -363,5 +363,5 @@ def rest_model(name: str = "AssembleRequest", include: Optional[set[str]] = None
         fields[opt_name] = (ann, Field(f.default, **kw))
     fields.update(extra)
     if base is not None:
-        return create_model(name, __base__=base, **fields)
-    return create_model(name, __config__=ConfigDict(extra="forbid"), **fields)
+        return create_model(model_name, __base__=base, **fields)
+    return create_model(model_name, __config__=ConfigDict(extra="forbid"), **fields)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from typing import Optional
 
 import pytest
 from pydantic import ValidationError
@@ -97,6 +98,20 @@ def test_rest_model_validates_with_the_same_bounds_and_defaults():
     assert schema["group"] == "staging" and "1/s" in schema["description"]
     only = O.rest_model("Small", include={"seed", "drape_time_max"})
     assert set(only.model_fields) == {"seed", "drape_time_max"}
+
+
+def test_rest_model_as_a_service_uses_it():
+    """A service keeps some options to itself (the body path, the particle cap) and adds its own fields."""
+    from pydantic import Field
+    Job = O.rest_model("Job", exclude={"body", "max_particles"},
+                       name=(Optional[str], Field(None, max_length=120, description="display name")))
+    assert "body" not in Job.model_fields and "name" in Job.model_fields and "sew_damping" in Job.model_fields
+    job = Job(name="x", seed=2, sew_time_max=0.5)
+    values = job.model_dump(exclude_unset=True, exclude={"name"})
+    opt = O.options_from_flat({**values, "body": "none"})
+    assert (opt.body, opt.seed, opt.sim.sew_time_max) == ("none", 2, 0.5)
+    with pytest.raises(ValidationError, match="Extra inputs"):
+        Job(body="/etc/passwd")
 
 
 def test_unknown_option_is_refused():
