@@ -25,7 +25,8 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from .pattern import Problem, PatternError
+from .geometry import flatten_bezier
+from .problems import PatternError, Problem
 
 # an arc is split into cubic pieces whose radial error is at most this (metres): well inside the
 # 0.1 mm the flattened outline is allowed (engine.geometry.FLATTEN_TOL_M)
@@ -115,11 +116,6 @@ def arc_cubics(p0: np.ndarray, p1: np.ndarray, radius: float, large_arc: bool, s
     out[0][0] = p0
     out[-1][3] = p1
     return out
-
-
-def _sample(ctrl: np.ndarray, n: int = 16) -> np.ndarray:
-    from .geometry import bezier_point
-    return bezier_point(ctrl, np.linspace(0.0, 1.0, n + 1)[:-1])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -213,6 +209,34 @@ def _loop_order(where: str, edges: list, nv: int, probs: list[Problem]) -> Optio
     return ends
 
 
+def _edge_kind(edge: dict) -> str:
+    cv = edge.get("curvature")
+    return "straight" if cv is None else "quadratic" if isinstance(cv, list) else str(cv.get("type"))
+
+
+def _no_crossings(where: str, edges: list, flat: list[np.ndarray], tol: float, probs: list[Problem]) -> bool:
+    """The exact outline (curves within tol) must not cross itself; a crossing is named by its
+    GarmentCode edges and where it is. (GarmentCode's own check splits arcs into 11 chords and can
+    miss crossings near an arc's ends.)"""
+    import shapely
+    lines = [shapely.LineString(f) for f in flat]
+    ne = len(lines)
+    for i in range(ne):
+        for j in range(i + 1, ne):
+            if not lines[i].intersects(lines[j]):
+                continue
+            x = lines[i].intersection(lines[j])
+            shared = ([flat[j][0]] if j == i + 1 else []) + ([flat[0][0]] if (i, j) == (0, ne - 1) else [])
+            pts = [g for g in shapely.get_parts(x) if not g.is_empty and
+                   (g.geom_type != "Point" or all(g.distance(shapely.Point(q)) > tol for q in shared))]
+            if pts:
+                at = ", ".join(f"({c.x:.2f}, {c.y:.2f})" for c in (g.representative_point() for g in pts[:2]))
+                probs.append(Problem("error", f"{where} edge {i}", f"the {_edge_kind(edges[i])} edge {i} crosses the "
+                                     f"{_edge_kind(edges[j])} edge {j} at {at}: the outline intersects itself"))
+                return False
+    return True
+
+
 def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translation: bool, tol: float,
            probs: list[Problem]) -> Optional[_Panel]:
     where = f"GarmentCode panel {name!r}"
@@ -251,25 +275,28 @@ def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translati
     edge_vertex: list[tuple[int, int]] = []
     edge_len: list[float] = []
     dense: list[np.ndarray] = []
+    flat: list[np.ndarray] = []  # per GarmentCode edge, its polyline as the engine will flatten it (0.1 mm)
     for k, (a, b) in enumerate(ends):
         segs = _edge_segments(f"{where} edge {k}", edges[k], V[a], V[b], absolute, scale, tol, probs)
         if segs is None:
             return None
         first = len(outline)
+        poly: list[np.ndarray] = []
         p = V[a]
-        length = 0.0
         for kind, ctrl, q in segs:
             i = len(outline)
             outline.append(p)
             if kind != "line":
                 curves.append({"edge": i, "kind": kind, "control": [c.tolist() for c in ctrl]})
             cp = np.vstack([p, *ctrl, q])
-            pts = np.vstack([_sample(cp, 64), q])
-            length += float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
-            dense.append(pts[:-1])
+            poly.append(flatten_bezier(cp, 10 * tol) if kind != "line" else cp[:1])
             p = q
+        flat.append(np.vstack(poly + [p]))
+        dense.append(flat[-1][:-1])
+        edge_len.append(float(np.linalg.norm(np.diff(flat[-1], axis=0), axis=1).sum()))
         edge_vertex.append((first, None))  # end filled below: the next edge's first vertex
-        edge_len.append(length)
+    if not _no_crossings(where, edges, flat, 10 * tol, probs):
+        return None
     n = len(outline)
     edge_vertex = [(s0, edge_vertex[(k + 1) % len(edge_vertex)][0] % n) for k, (s0, _) in enumerate(edge_vertex)]
     P = np.vstack(dense)
@@ -416,11 +443,10 @@ def dumps(pattern: dict) -> str:
                   lambda m: "[" + ", ".join(g for g in m.groups() if g is not None) + "]", text) + "\n"
 
 
-def convert(data: dict, *, name: Optional[str] = None, body: Any = None) -> dict:
+def convert(data: dict, *, name: Optional[str] = None) -> dict:
     """A GarmentCode specification as a pattern dict in our format ("seamsim-pattern/1").
 
-    body: fit the placement to this body (a path, "default", or an engine.body.Body) instead of
-    GarmentCode's mean body (see fit_placement); None keeps GarmentCode's placement as written.
+    GarmentCode's placement is kept as written (engine.garmentcode_fit.fit_source fits it to a body).
     Raises GarmentCodeError (a PatternError) listing every problem, each naming panel and edge.
     """
     parts = _convert_parts(data)
@@ -430,7 +456,4 @@ def convert(data: dict, *, name: Optional[str] = None, body: Any = None) -> dict
     out["units"] = parts["unit"]
     out["pieces"] = [p.piece for p in parts["panels"].values()]
     out["seams"] = parts["seams"]
-    if body is not None:
-        from .garmentcode_fit import fit_placement
-        out = fit_placement(out, body)
     return out

@@ -125,6 +125,8 @@ def cmd_assemble(args: argparse.Namespace) -> int:
           f"{m['seam_length_error_max'] * 100:.2f} %; outline deviation max {m['outline_deviation_max_mm']:.2f} mm")
     print(f"  penetration max {m['penetration_max_mm']:.2f} mm ({m['penetrating_particles']} particles); strain p50 "
           f"{m['strain_p50'] * 100:.2f} %, p95 {m['strain_p95'] * 100:.2f} %, max {m['strain_max'] * 100:.2f} %")
+    print(f"  self-crossings {m['self_crossings']} (cloth edges through cloth; {m['welded_seams']} of {m['seams']} "
+          f"seams welded)")
     print(f"  passes: {', '.join(m['passes'])}")
     for w in m.get("warnings") or []:
         print(f"  warning: {w}")
@@ -139,11 +141,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from server import Settings, serve
     kw = dict(data_dir=Path(args.data_dir), host=args.host, port=args.port, demo=args.demo,
               max_queued=args.max_queued, wall_cap_s=args.wall_cap, max_particles=args.max_particles,
-              sew_time_max=args.sew_time_max, drape_time_max=args.drape_time_max)
+              sew_time_max=args.sew_time_max, drape_time_max=args.drape_time_max,
+              allowed_hosts=tuple(args.allowed_host or ()))
+    if args.token:
+        kw["token"] = args.token
     if args.workers:
         kw["concurrency"] = args.workers
-    serve(Settings(**kw))
-    return 0
+    try:
+        settings = Settings(**kw)
+    except ValueError as e:
+        print(f"seamsim serve: {e}", file=sys.stderr)
+        return 2
+    return serve(settings)
 
 
 BENCH_MISSING = ("seamsim bench runs from a source checkout: the benchmarks (bench/) and their committed results are "
@@ -213,17 +222,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sew-time-max", type=float, help="default cap on simulated sewing time, s")
     s.add_argument("--drape-time-max", type=float, help="default cap on simulated draping time, s")
     s.add_argument("--demo", metavar="PATTERN", help="queue this bundled pattern at start-up (once per data dir)")
+    s.add_argument("--token", help="require this secret on every API call and the live view (or set SEAMSIM_TOKEN); "
+                                   "needed to bind to anything but loopback")
+    s.add_argument("--allowed-host", action="append", metavar="NAME",
+                   help="accept this Host header too (a reverse proxy's name); repeatable")
     s.set_defaults(fn=cmd_serve)
     s = sub.add_parser("bench", help="benchmarks: run time against error, bonding vs naive, stability, throughput")
     run = _bench_run()
     if run is not None:
         run.add_arguments(s)
+    s.set_defaults(bench_absent=run is None)  # an installed wheel: any arguments, then where the bench is
     s.set_defaults(fn=cmd_bench)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    ap = build_parser()
+    args, extra = ap.parse_known_args(argv)
+    if extra and not getattr(args, "bench_absent", False):
+        ap.error(f"unrecognized arguments: {' '.join(extra)}")
     return int(args.fn(args) or 0)
 
 
