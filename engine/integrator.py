@@ -17,19 +17,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Optional
+from typing import Optional
 
 import numba
 import numpy as np
 
 from . import kernels
 from .model import Model
+from .options import SimOptions
 from .selfcontact import SelfContact
 from .state import State
 from .step import buffers, control, grid_group, run_steps
-
-if TYPE_CHECKING:
-    from .simulate import SimOptions
 
 PARALLEL_MIN_PARTICLES = 30_000
 
@@ -50,7 +48,7 @@ class SeamArrays:
     chain_sel: Optional[np.ndarray] = None  # the chains' indices in Model.seam_chains if not all of them
 
 
-def seam_arrays(model: Model, opt: "SimOptions") -> SeamArrays:
+def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
     """The seam springs of a run: stiffness, pull caps and the chains' rest lengths per pair and per
     chain link (Model.seam_chains, less the equal seams' threads without opt.seam_thread)."""
     pts = model.pts
@@ -150,7 +148,7 @@ def stiffness_bound(model: Model, sa: SeamArrays) -> np.ndarray:
     return lam
 
 
-def inertia(model: Model, sa: SeamArrays, opt: "SimOptions",
+def inertia(model: Model, sa: SeamArrays, opt: SimOptions,
             pinned: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray, float]:
     """Inertial inverse masses, the weight/damping factor m / M and the step h.
 
@@ -219,7 +217,7 @@ class Integrator:
     least PARALLEL_MIN_PARTICLES, where a parallel region pays for its fork/join).
     """
 
-    def __init__(self, model: Model, body, opt: "SimOptions", pinned: Optional[np.ndarray] = None):
+    def __init__(self, model: Model, body, opt: SimOptions, pinned: Optional[np.ndarray] = None):
         self.model, self.body, self.opt = model, body, opt
         N = model.H * model.W
         self.seams = sa = seam_arrays(model, opt)
