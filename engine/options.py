@@ -337,10 +337,12 @@ def options_from_args(args: argparse.Namespace) -> AssembleOptions:
 
 
 def rest_model(model_name: str = "AssembleRequest", /, include: Optional[set[str]] = None,
-               exclude: frozenset = frozenset(), base: Any = None, **extra: Any) -> Any:
+               exclude: frozenset = frozenset(), caps: Optional[dict[str, float]] = None, base: Any = None,
+               **extra: Any) -> Any:
     """A pydantic model with one field per option (all optional: a field left out keeps the engine's
     default, shown in the schema), bounded as declared: a value outside answers 422 with pydantic's
     message ("Input should be greater than 0"). include: only these options; exclude: not these;
+    caps: tighter upper bounds a service imposes (option -> max, inclusive; never looser than declared);
     base: a pydantic base class (its fields come first); extra: more fields, as
     pydantic.create_model takes them ((type, Field(...)) per name), e.g. a service's own.
     `options_from_flat(m.model_dump(exclude_unset=True))` turns a request into AssembleOptions."""
@@ -354,7 +356,11 @@ def rest_model(model_name: str = "AssembleRequest", /, include: Optional[set[str
         kw: dict[str, Any] = {"description": help_text(opt_name),
                               "json_schema_extra": {"group": g.__name__.lower(), "unit": md["unit"]}}
         if scalar in (int, float):
-            for key, val, open_ in (("g", md["lo"], md["lo_open"]), ("l", md["hi"], md["hi_open"])):
+            hi, hi_open = md["hi"], md["hi_open"]
+            if caps and opt_name in caps and (hi is None or caps[opt_name] < hi):
+                hi, hi_open = caps[opt_name], False
+                kw["description"] += f" (at most {_num(hi)} here)"
+            for key, val, open_ in (("g", md["lo"], md["lo_open"]), ("l", hi, hi_open)):
                 if val is not None:
                     kw[key + ("t" if open_ else "e")] = val
         ann: Any = scalar

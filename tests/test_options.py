@@ -103,7 +103,7 @@ def test_rest_model_validates_with_the_same_bounds_and_defaults():
 def test_rest_model_as_a_service_uses_it():
     """A service keeps some options to itself (the body path, the particle cap) and adds its own fields."""
     from pydantic import Field
-    Job = O.rest_model("Job", exclude={"body", "max_particles"},
+    Job = O.rest_model("Job", exclude={"body", "max_particles"}, caps={"sew_time_max": 60.0},
                        name=(Optional[str], Field(None, max_length=120, description="display name")))
     assert "body" not in Job.model_fields and "name" in Job.model_fields and "sew_damping" in Job.model_fields
     job = Job(name="x", seed=2, sew_time_max=0.5)
@@ -112,6 +112,9 @@ def test_rest_model_as_a_service_uses_it():
     assert (opt.body, opt.seed, opt.sim.sew_time_max) == ("none", 2, 0.5)
     with pytest.raises(ValidationError, match="Extra inputs"):
         Job(body="/etc/passwd")
+    with pytest.raises(ValidationError, match="less than or equal to 60"):
+        Job(sew_time_max=61.0)  # the service's cap (the engine allows up to 3600 s)
+    assert "at most 60 here" in Job.model_fields["sew_time_max"].description
 
 
 def test_unknown_option_is_refused():
