@@ -418,3 +418,24 @@ def test_fit_to_the_default_mannequin_moves_panels_off_the_skin():
     y0 = next(p for p in plain["pieces"] if p["name"] == "skirt_back")["placement"]["translation"][1]
     y1 = next(p for p in fitted["pieces"] if p["name"] == "skirt_back")["placement"]["translation"][1]
     assert y1 < y0 and y1 == pytest.approx(y0 * 1.666 / 1.72, abs=3.0)
+
+
+# ------------------------------------------------------------------------------------- REST API
+
+def test_rest_api_accepts_a_specification_as_it_is(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from server import Settings, create_app
+    path = GC_DIR / "gc_skirt_2panel_gathered_wb.json"
+    app = create_app(Settings(data_dir=tmp_path, concurrency=1, wall_cap_s=60))
+    with TestClient(app) as c:
+        r = c.post("/api/validate", json={"pattern": json.loads(path.read_text()), "options": {"body": "none"}})
+        assert r.status_code == 200, r.text
+        assert r.json()["valid"] and "piece 'wb_front'" in r.json()["summary"]
+        # the upload page sends the file as multipart
+        r = c.post("/api/validate", files={"pattern": (path.name, path.read_bytes(), "application/json")})
+        assert r.status_code == 200 and r.json()["valid"], r.text
+        bad = json.loads(path.read_text())
+        bad["pattern"]["panels"]["wb_front"]["edges"][1]["curvature"] = {"type": "spline", "params": []}
+        r = c.post("/api/validate", json={"pattern": bad})
+        assert r.status_code == 422 and "GarmentCode panel 'wb_front' edge 1" in r.json()["problems"][0]["text"]
