@@ -143,6 +143,9 @@ def _num_list(x: Any, n: int) -> Optional[list[float]]:
 def _edge_segments(where: str, edge: dict, s: np.ndarray, e: np.ndarray, absolute: bool, scale: float,
                    tol: float, probs: list[Problem]) -> Optional[list[tuple[str, list[np.ndarray], np.ndarray]]]:
     """The edge as our pieces: [(kind, controls, end point)], kind "line" | "quadratic" | "cubic"."""
+    if not np.linalg.norm(e - s) > 0:
+        probs.append(Problem("error", where, "zero-length edge (its two vertices are at the same place)"))
+        return None
     cv = edge.get("curvature")
     if cv is None:
         return [("line", [], e)]
@@ -249,8 +252,8 @@ def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translati
         return None
     verts = pn.get("vertices")
     V = [_num_list(v, 2) for v in verts] if isinstance(verts, list) else None
-    if not V or len(V) < 3 or any(v is None for v in V):
-        probs.append(Problem("error", f"{where} vertices", "need >= 3 finite [x, y] vertices"))
+    if not V or len(V) < 2 or any(v is None for v in V):
+        probs.append(Problem("error", f"{where} vertices", "need >= 2 finite [x, y] vertices"))
         return None
     V = np.asarray(V, dtype=np.float64) * scale
     tr = _num_list(pn.get("translation", [0, 0, 0]), 3)
@@ -295,9 +298,12 @@ def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translati
         dense.append(flat[-1][:-1])
         edge_len.append(float(np.linalg.norm(np.diff(flat[-1], axis=0), axis=1).sum()))
         edge_vertex.append((first, None))  # end filled below: the next edge's first vertex
+    n = len(outline)
+    if n < 3:
+        probs.append(Problem("error", where, "two straight edges enclose no area"))
+        return None
     if not _no_crossings(where, edges, flat, 10 * tol, probs):
         return None
-    n = len(outline)
     edge_vertex = [(s0, edge_vertex[(k + 1) % len(edge_vertex)][0] % n) for k, (s0, _) in enumerate(edge_vertex)]
     P = np.vstack(dense)
     area2 = float(np.sum(P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1]))

@@ -439,3 +439,28 @@ def test_rest_api_accepts_a_specification_as_it_is(tmp_path):
         bad["pattern"]["panels"]["wb_front"]["edges"][1]["curvature"] = {"type": "spline", "params": []}
         r = c.post("/api/validate", json={"pattern": bad})
         assert r.status_code == 422 and "GarmentCode panel 'wb_front' edge 1" in r.json()["problems"][0]["text"]
+
+
+def test_two_arc_panel_and_degenerate_edges():
+    lens = {"translation": [0, 0, 0], "rotation": [0, 0, 0], "vertices": [[0, 0], [20, 0]],
+            "edges": [{"endpoints": [0, 1], "curvature": {"type": "circle", "params": [15, 0, 1]}},
+                      {"endpoints": [1, 0], "curvature": {"type": "circle", "params": [15, 0, 1]}}]}
+    g = load_pattern(convert(spec({"lens": lens})))
+    half = 15 * 2 * math.asin(10 / 15)
+    assert g.pieces[0].outline.length == pytest.approx(2 * half / 100, rel=5e-4)
+    flat = dict(lens, edges=[{"endpoints": [0, 1]}, {"endpoints": [1, 0]}])
+    with pytest.raises(GarmentCodeError, match="no area"):
+        convert(spec({"flat": flat}))
+    pn = square_panel()
+    pn["vertices"][2] = pn["vertices"][1]
+    with pytest.raises(GarmentCodeError, match="zero-length edge") as e:
+        convert(spec({"p": pn}))
+    assert e.value.problems[0].where == "GarmentCode panel 'p' edge 1"
+
+
+def test_normalize_panel_translation_centres_the_vertices():
+    pn = square_panel(10.0, translation=[1.0, 2.0, 3.0])
+    d = convert(spec({"p": pn}, normalize_panel_translation=True))
+    piece = d["pieces"][0]
+    assert np.allclose(np.mean(piece["outline"], axis=0), 0.0)
+    assert piece["placement"]["translation"] == [6.0, 7.0, 3.0]
