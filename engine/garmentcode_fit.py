@@ -12,7 +12,8 @@ panel's shape or rotation, only its translation:
    y' = y0' + (y - y0) H'/H, x' = xc' + (x - xc) W'/W, z' = zc' + (z - zc) D'/D; the panel is
    translated by the difference.
 3. Kept off the skin: a panel whose outline or interior comes closer than CLEARANCE_M to the target
-   body (signed distance field) is pushed along its outside normal until it clears it.
+   body (signed distance field) is moved by the shortest push (2.5 mm steps, up to 30 cm) along its
+   outside normal, away from the body's axis, or up, that clears it.
 
 GarmentCode's own body is not bundled (its body model is GPL-3.0); its frame is stored below as
 numbers measured from it (tests/test_garmentcode.py measures the mesh again and compares).
@@ -30,7 +31,7 @@ from . import geometry
 
 SLICE_FRACTIONS = (0.52, 0.58, 0.64, 0.70)  # of the height: hips, waist, under bust, chest
 CLEARANCE_M = 0.015  # panels start at least this far off the skin
-PUSH_ITER = 12
+PUSH_STEPS_M = np.arange(0.0025, 0.3001, 0.0025)  # trial pushes, shortest first
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,27 @@ def _piece_points(piece: dict, unit: float) -> tuple[np.ndarray, np.ndarray, np.
     return P, R[:, 2], geometry.place(ring, t, R).mean(axis=0), R
 
 
+def _push_off(b, P: np.ndarray, n: np.ndarray, c: np.ndarray, frame: BodyFrame, clearance: float) -> np.ndarray:
+    """The shortest move, along the panel's outside normal, away from the body's axis (horizontally)
+    or up, that takes every point P at least `clearance` off the skin (zero if they already are).
+    Several directions: a hood side pushed along its normal alone would have to clear the whole
+    shoulder below it; lifted a little it clears it at once."""
+    phi, _ = b.sample(P)
+    if phi.min() >= clearance:
+        return np.zeros(3)
+    radial = np.array([c[0] - frame.xc, 0.0, c[2] - frame.zc])
+    dirs = [n] + ([radial / np.linalg.norm(radial)] if np.linalg.norm(radial) > 1e-6 else []) + [np.array([0.0, 1.0, 0.0])]
+    best, best_phi = None, -np.inf
+    for t in PUSH_STEPS_M:
+        for u in dirs:
+            m = float(b.sample(P + t * u)[0].min())
+            if m >= clearance:
+                return t * u
+            if m > best_phi:
+                best, best_phi = t * u, m
+    return best
+
+
 def fit_placement(pattern: dict, body: Any, src: BodyFrame = GARMENTCODE_MEAN_ALL,
                   clearance: float = CLEARANCE_M) -> dict:
     """A converted GarmentCode pattern (our format) with its panels moved onto `body`.
@@ -124,12 +146,7 @@ def fit_placement(pattern: dict, body: Any, src: BodyFrame = GARMENTCODE_MEAN_AL
     for pc in out["pieces"]:
         P, n, c, _ = _piece_points(pc, unit)
         shift = map_point(c, src, dst) - c
-        phi, _ = b.sample(P + shift)
-        k = 0
-        while phi.min() < clearance and k < PUSH_ITER:
-            shift = shift + n * (clearance - phi.min() + 1e-3)
-            phi, _ = b.sample(P + shift)
-            k += 1
+        shift = shift + _push_off(b, P + shift, n, c + shift, dst, clearance)
         pc["placement"]["translation"] = (np.asarray(pc["placement"]["translation"]) + shift / unit).tolist()
     return out
 
