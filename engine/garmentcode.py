@@ -308,7 +308,7 @@ def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translati
     P = np.vstack(dense)
     area2 = float(np.sum(P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1]))
     out = np.vstack(outline)
-    rot = list(rot)
+    rot = [a + 0.0 for a in rot]  # (+ 0.0: no -0.0 in the file)
     if area2 < 0:
         # clockwise: GarmentCode's outside is -z of the panel plane, ours is +z. Mirror the plane
         # (v -> -v) and turn it half a turn about its x axis (rx + 180): R Rx(180) (u, -v, 0) = R (u, v, 0),
