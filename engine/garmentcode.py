@@ -240,12 +240,9 @@ def _no_crossings(where: str, edges: list, flat: list[np.ndarray], tol: float, p
     return True
 
 
-def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translation: bool, tol: float,
-           probs: list[Problem]) -> Optional[_Panel]:
-    where = f"GarmentCode panel {name!r}"
-    if not isinstance(pn, dict):
-        probs.append(Problem("error", where, "a panel must be an object"))
-        return None
+def _placement(where: str, pn: dict, scale: float, normalize_translation: bool, probs: list[Problem]
+               ) -> Optional[tuple[np.ndarray, np.ndarray, list[float]]]:
+    """(vertices, translation, rotation degrees) of a panel, in our unit, checked."""
     unknown = set(pn) - PANEL_KEYS
     if unknown:
         probs.append(Problem("error", where, f"unknown panel field(s) {', '.join(sorted(unknown))}"))
@@ -266,49 +263,65 @@ def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translati
         off = V.mean(axis=0)
         V = V - off
         tr[:2] += off
+    return V, tr, [a + 0.0 for a in rot]  # (+ 0.0: no -0.0 in the file)
+
+
+def _outline(where: str, edges: list, ends: list[tuple[int, int]], V: np.ndarray, absolute: bool, scale: float,
+             tol: float, probs: list[Problem]) -> Optional[tuple[list, list, list[int], list[np.ndarray]]]:
+    """Our outline vertices and curves; per GarmentCode edge its first vertex of ours and its
+    polyline as the engine will flatten it (0.1 mm)."""
+    outline: list[np.ndarray] = []
+    curves: list[dict] = []
+    first: list[int] = []
+    flat: list[np.ndarray] = []
+    for k, (a, b) in enumerate(ends):
+        segs = _edge_segments(f"{where} edge {k}", edges[k], V[a], V[b], absolute, scale, tol, probs)
+        if segs is None:
+            return None
+        first.append(len(outline))
+        poly: list[np.ndarray] = []
+        p = V[a]
+        for kind, ctrl, q in segs:
+            if kind != "line":
+                curves.append({"edge": len(outline), "kind": kind, "control": [c.tolist() for c in ctrl]})
+            outline.append(p)
+            cp = np.vstack([p, *ctrl, q])
+            poly.append(flatten_bezier(cp, 10 * tol) if kind != "line" else cp[:1])
+            p = q
+        flat.append(np.vstack(poly + [p]))
+    return outline, curves, first, flat
+
+
+def _panel(name: str, pn: Any, scale: float, absolute: bool, normalize_translation: bool, tol: float,
+           probs: list[Problem]) -> Optional[_Panel]:
+    where = f"GarmentCode panel {name!r}"
+    if not isinstance(pn, dict):
+        probs.append(Problem("error", where, "a panel must be an object"))
+        return None
+    placed = _placement(where, pn, scale, normalize_translation, probs)
+    if placed is None:
+        return None
+    V, tr, rot = placed
     edges = pn.get("edges")
     if not isinstance(edges, list) or len(edges) < 2:
         probs.append(Problem("error", f"{where} edges", "need a loop of >= 2 edges"))
         return None
     ends = _loop_order(where, edges, len(V), probs)
-    if ends is None:
+    res = _outline(where, edges, ends, V, absolute, scale, tol, probs) if ends is not None else None
+    if res is None:
         return None
-    outline: list[np.ndarray] = []
-    curves: list[dict] = []
-    edge_vertex: list[tuple[int, int]] = []
-    edge_len: list[float] = []
-    dense: list[np.ndarray] = []
-    flat: list[np.ndarray] = []  # per GarmentCode edge, its polyline as the engine will flatten it (0.1 mm)
-    for k, (a, b) in enumerate(ends):
-        segs = _edge_segments(f"{where} edge {k}", edges[k], V[a], V[b], absolute, scale, tol, probs)
-        if segs is None:
-            return None
-        first = len(outline)
-        poly: list[np.ndarray] = []
-        p = V[a]
-        for kind, ctrl, q in segs:
-            i = len(outline)
-            outline.append(p)
-            if kind != "line":
-                curves.append({"edge": i, "kind": kind, "control": [c.tolist() for c in ctrl]})
-            cp = np.vstack([p, *ctrl, q])
-            poly.append(flatten_bezier(cp, 10 * tol) if kind != "line" else cp[:1])
-            p = q
-        flat.append(np.vstack(poly + [p]))
-        dense.append(flat[-1][:-1])
-        edge_len.append(float(np.linalg.norm(np.diff(flat[-1], axis=0), axis=1).sum()))
-        edge_vertex.append((first, None))  # end filled below: the next edge's first vertex
+    outline, curves, first, flat = res
     n = len(outline)
     if n < 3:
         probs.append(Problem("error", where, "two straight edges enclose no area"))
         return None
     if not _no_crossings(where, edges, flat, 10 * tol, probs):
         return None
-    edge_vertex = [(s0, edge_vertex[(k + 1) % len(edge_vertex)][0] % n) for k, (s0, _) in enumerate(edge_vertex)]
-    P = np.vstack(dense)
+    edge_vertex = [(first[k], first[(k + 1) % len(first)]) for k in range(len(first))]
+    edge_len = [float(np.linalg.norm(np.diff(f, axis=0), axis=1).sum()) for f in flat]
+    P = np.vstack([f[:-1] for f in flat])
     area2 = float(np.sum(P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1]))
     out = np.vstack(outline)
-    rot = [a + 0.0 for a in rot]  # (+ 0.0: no -0.0 in the file)
     if area2 < 0:
         # clockwise: GarmentCode's outside is -z of the panel plane, ours is +z. Mirror the plane
         # (v -> -v) and turn it half a turn about its x axis (rx + 180): R Rx(180) (u, -v, 0) = R (u, v, 0),
