@@ -402,10 +402,11 @@ def test_map_point_per_axis():
 
 def test_fit_to_the_default_mannequin_moves_panels_off_the_skin():
     from engine.body import load_body
-    from engine.garmentcode_fit import CLEARANCE_M, _piece_points
+    from engine.garmentcode_fit import CLEARANCE_M, _piece_points, fit_placement
     body = load_body("default")
     data = json.loads((GC_DIR / "sampled" / "s022_dress_levels_specification.json").read_text())
-    plain, fitted = convert(data), convert(data, body=body)
+    plain = convert(data)
+    fitted = fit_placement(plain, body)
     assert [p["outline"] for p in plain["pieces"]] == [p["outline"] for p in fitted["pieces"]]
     assert plain["seams"] == fitted["seams"]
     for a, b in zip(plain["pieces"], fitted["pieces"]):
@@ -426,9 +427,10 @@ def test_rest_api_accepts_a_specification_as_it_is(tmp_path):
     from fastapi.testclient import TestClient
 
     from server import Settings, create_app
+    from server_util import BASE
     path = GC_DIR / "gc_skirt_2panel_gathered_wb.json"
-    app = create_app(Settings(data_dir=tmp_path, concurrency=1, wall_cap_s=60))
-    with TestClient(app) as c:
+    app = create_app(Settings(data_dir=tmp_path, start_worker=False))
+    with TestClient(app, base_url=BASE) as c:
         r = c.post("/api/validate", json={"pattern": json.loads(path.read_text()), "options": {"body": "none"}})
         assert r.status_code == 200, r.text
         assert r.json()["valid"] and "piece 'wb_front'" in r.json()["summary"]
