@@ -45,7 +45,8 @@ def _stage_error(e: BaseException) -> tuple[str, str]:
     from engine.seams import SeamError
     from engine.simulate import SimulationError
     msg = " | ".join(str(e).splitlines())[:500]
-    if isinstance(e, GarmentCodeError):
+    if isinstance(e, GarmentCodeError) or (isinstance(e, PatternError) and
+                                           all(p.where.startswith("GarmentCode") for p in e.problems)):
         return "convert", msg
     if isinstance(e, PatternError):
         return "pattern", msg
