@@ -133,7 +133,7 @@ def fit_placement(pattern: dict, body: Any, src: BodyFrame = GARMENTCODE_MEAN_AL
     """A converted GarmentCode pattern (our format) with its panels moved onto `body`.
 
     body: "default", a mesh path, or an engine.body.Body. Returns a new dict; shapes, rotations
-    and seams are unchanged. Each piece gets "fit" notes in the returned dict's "fit" report.
+    and seams are unchanged.
     """
     from .body import Body, load_body
     from .pattern import UNIT_M
