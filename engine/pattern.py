@@ -422,7 +422,12 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
     try:
         fabric = _resolve_fabric(fabric_override if fabric_override else pc.fabric, pat.fabric)
     except KeyError as e:
-        probs.append(Problem("error", f"{where} fabric", str(e.args[0])))
+        # an unknown override is reported once by check_pattern ("options fabric"), an unknown pattern
+        # default once for the pattern: never again for every piece
+        if not fabric_override:
+            p = Problem("error", f"{where} fabric" if pc.fabric is not None else "pattern fabric", str(e.args[0]))
+            if p not in probs:
+                probs.append(p)
         return None
     pl = pc.placement
     wrap = pl.wrap

@@ -82,14 +82,62 @@ def cmd_convert(args: argparse.Namespace) -> int:
     return 0 if geom is not None else 2
 
 
-def _progress_bar():
-    """A one-line progress bar on stderr: stage, simulated time, steps/s, seam gap."""
-    def show(p) -> None:
-        n = int(p.fraction * 30)
-        sys.stderr.write(f"\r[{'#' * n}{'.' * (30 - n)}] {p.stage:5s} t={p.t:6.3f} s  {p.steps:7d} steps "
-                         f"{p.steps_per_s:7.0f}/s  gap {p.seam_gap_max_mm:7.2f} mm ")
-        sys.stderr.flush()
-    return show
+class ProgressBar:
+    """One line on stderr: the stage, what it waits for, simulated time, steps/s, seam gap; ends at 100 %.
+
+    The engine's fraction is the share of the stage's time cap; a run that settles early jumps to
+    100 % when it ends (the line then says why it stopped).
+    """
+
+    WIDTH = 30
+
+    def __init__(self, sim, stream=None):
+        self.sim = sim
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
+        self.stage = None
+        self.last_line = 0.0
+
+    def waits_for(self, stage: str) -> str:
+        if stage == "sew":
+            return f"sewing until every seam pair welds (at most {self.sim.sew_time_max:g} s)"
+        if stage == "drape":
+            return f"draping until the garment is at rest (at most {self.sim.drape_time_max:g} s)"
+        return stage
+
+    def prepared(self, model, body) -> None:
+        where = f"on the body {body.name!r}" if body is not None else "in free space"
+        self.stream.write(f"{model.name}: built, {int((model.mass > 0).sum()):,} particles {where}; loading the "
+                          "numba kernels (compiled on the first run after an install or a change: a few minutes)\n")
+        self.stream.flush()
+
+    def _draw(self, fraction: float, stage: str, t: float, steps: int, rate: float, gap: float, note: str) -> None:
+        n = int(max(0.0, min(1.0, fraction)) * self.WIDTH)
+        line = (f"[{'#' * n}{'.' * (self.WIDTH - n)}] {fraction * 100:3.0f} % {stage:5s} t={t:6.3f} s "
+                f"{steps:8,d} steps {rate:7,.0f}/s gap {gap:6.2f} mm  {note}")
+        if self.tty:
+            self.stream.write("\r" + line + "\x1b[K")
+        else:  # a log file: a line when the stage changes and every 10 s
+            import time
+            if stage == self.stage and time.monotonic() - self.last_line < 10 and fraction < 1:
+                return
+            self.last_line = time.monotonic()
+            self.stream.write(line + "\n")
+        self.stage = stage
+        self.stream.flush()
+
+    def __call__(self, p) -> None:
+        self._draw(p.fraction, p.stage, p.t, p.steps, p.steps_per_s, p.seam_gap_max_mm, self.waits_for(p.stage))
+
+    def done(self, m: dict) -> None:
+        self._draw(1.0, "done", m["sim_time_s"], m["steps"], m["steps"] / max(m["wall_s"], 1e-9),
+                   m["seam_gap_max_mm"], f"stopped: {m['stop_reason']}")
+        if self.tty:
+            self.stream.write("\n")
+
+    def failed(self) -> None:
+        if self.tty and self.stage is not None:
+            self.stream.write("\n")
 
 
 def cmd_assemble(args: argparse.Namespace) -> int:
@@ -98,21 +146,32 @@ def cmd_assemble(args: argparse.Namespace) -> int:
     from engine.assemble import AssembleOptions, assemble
     from engine.seams import SeamError
     from engine.simulate import Cancelled, SimOptions, SimulationError
-    sim = SimOptions(dt=args.dt, self_collision=not args.no_self_collision)
+
+    from .checks import assemble_arg_problems
+    probs = assemble_arg_problems(args)
+    if probs:
+        print("\n".join(f"error: {p}" for p in probs), file=sys.stderr)
+        return 2
+    sim = SimOptions(dt=args.dt, self_collision=not args.no_self_collision, wall_cap_s=args.wall_cap)
     opt = AssembleOptions(body=args.body, fabric=args.fabric, cell_cm=args.cell_cm, join=args.join,
                           seed=args.seed, sim=sim, fit_body=args.fit_body)
+    bar = None if args.quiet else ProgressBar(sim)
     try:
-        res = assemble(resolve_pattern_path(args.pattern), opt, progress=None if args.quiet else _progress_bar(),
-                       progress_every_s=0.5)
+        res = assemble(resolve_pattern_path(args.pattern), opt, progress=bar, progress_every_s=0.5,
+                       on_prepared=bar.prepared if bar else None)
     except (PatternError, SeamError, ValueError) as e:
-        print(f"\n{e}", file=sys.stderr)
+        if bar:
+            bar.failed()
+        print(e, file=sys.stderr)
         return 2
     except (SimulationError, Cancelled) as e:
-        print(f"\nsimulation failed: {e}", file=sys.stderr)
+        if bar:
+            bar.failed()
+        print(f"simulation failed: {e}", file=sys.stderr)
         return 3
-    if not args.quiet:
-        sys.stderr.write("\n")
     m = res.metrics
+    if bar:
+        bar.done(m)
     if args.out:
         res.export(args.out)
     if args.metrics:
@@ -203,6 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--metrics", help="write the metrics JSON here")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--dt", type=float, help="override the automatic time step (s)")
+    s.add_argument("--wall-cap", type=float, metavar="S", help="give up (exit 3) after S seconds of wall time")
     s.add_argument("--no-self-collision", action="store_true")
     s.add_argument("--fit-body", action="store_true", help="a GarmentCode specification: move its panels from "
                    "GarmentCode's body onto --body (see FORMAT.md)")
@@ -234,7 +294,14 @@ def main(argv: list[str] | None = None) -> int:
     args, extra = ap.parse_known_args(argv)
     if extra and not getattr(args, "bench_absent", False):
         ap.error(f"unrecognized arguments: {' '.join(extra)}")
-    return int(args.fn(args) or 0)
+    try:
+        rc = int(args.fn(args) or 0)
+        sys.stdout.flush()  # inside the guard: a pipe's reader may be gone already
+        return rc
+    except BrokenPipeError:  # `seamsim fabrics | head`: the reader left; stop quietly, as Unix tools do
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error when Python flushes
+        return 1
 
 
 if __name__ == "__main__":

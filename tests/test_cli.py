@@ -1,9 +1,10 @@
-"""seamsim.cli: `seamsim validate`, `patterns`, `fabrics`, `discretize` through main([...])."""
+"""seamsim.cli: every subcommand through main([...]); assemble's argument checks, progress bar, broken pipes."""
 
 from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from conftest import PATTERNS_DIR, pattern, rect, seam, side, two_rects
@@ -113,3 +114,71 @@ def test_discretize_broken_returns_2(tmp_path, capsys):
 def test_bad_subcommand_exits():
     with pytest.raises(SystemExit):
         cli.main(["frobnicate"])
+
+
+@pytest.mark.parametrize("flags, words", [
+    (["--cell-cm", "0"], "--cell-cm 0: must be"),
+    (["--cell-cm", "-1"], "--cell-cm -1: must be"),
+    (["--dt", "0"], "--dt 0: must be"),
+    (["--dt=-1e-5"], "--dt -1e-05: must be"),
+    (["--dt", "1"], "at most 0.005 s"),
+    (["--dt", "nan"], "--dt nan"),
+    (["--wall-cap", "0"], "--wall-cap 0: must be above 0"),
+    (["--seed", "-3"], "--seed -3"),
+    (["--out", "x.stl"], "unsupported format '.stl'; use one of .glb, .obj, .ply"),
+    (["--out", "result"], "unsupported format '(no suffix)'"),
+    (["--out", "missing-folder/x.glb"], "the folder missing-folder does not exist"),
+    (["--metrics", "missing-folder/m.json"], "the folder missing-folder does not exist"),
+    (["--body", "no-such-body.obj"], "--body no-such-body.obj: no such mesh file"),
+])
+def test_assemble_refuses_bad_arguments_before_building(tmp_path, monkeypatch, capsys, flags, words):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["assemble", "tube", *flags]) == 2
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err and "built" not in err  # refused before the build
+
+
+def test_assemble_reports_every_bad_argument_at_once(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["assemble", "tube", "--cell-cm", "0", "--dt", "0", "--out", "x.stl"]) == 2
+    assert capsys.readouterr().err.count("error: ") == 3
+
+
+def test_assemble_writes_results_and_the_bar_ends_at_100(tmp_path, capsys):
+    f = _write(tmp_path, two_rects(10, 10, 2.0))
+    out, metrics = tmp_path / "r.glb", tmp_path / "m.json"
+    assert cli.main(["assemble", f, "--body", "none", "--out", str(out), "--metrics", str(metrics),
+                     "--wall-cap", "300"]) == 0
+    cap = capsys.readouterr()
+    assert out.read_bytes()[:4] == b"glTF" and json.loads(metrics.read_text())["steps"] > 0
+    lines = cap.err.strip().splitlines()
+    assert "built" in lines[0] and "in free space" in lines[0]
+    assert lines[-1].startswith("[" + "#" * cli.ProgressBar.WIDTH + "] 100 % done") and "stopped: " in lines[-1]
+    assert f"wrote {out}" in cap.out
+
+
+def test_progress_bar_says_what_each_stage_waits_for():
+    import io
+
+    from engine.simulate import Progress, SimOptions
+    stream = io.StringIO()
+    bar = cli.ProgressBar(SimOptions(sew_time_max=1.0, drape_time_max=6.0), stream)
+    x = np.zeros((1, 3))
+    bar(Progress(stage="sew", t=0.1, steps=100, steps_per_s=1e3, seam_gap_max_mm=5.0, max_speed=0.1, fraction=0.03, x=x))
+    bar(Progress(stage="drape", t=2.0, steps=900, steps_per_s=1e3, seam_gap_max_mm=0.1, max_speed=0.1, fraction=0.43,
+                 x=x))
+    bar.done({"sim_time_s": 2.5, "steps": 1000, "wall_s": 1.0, "seam_gap_max_mm": 0.1, "stop_reason": "equilibrium"})
+    sew, drape, done = stream.getvalue().splitlines()
+    assert "sewing until every seam pair welds (at most 1 s)" in sew and "  3 % sew" in sew
+    assert "draping until the garment is at rest (at most 6 s)" in drape and " 43 % drape" in drape
+    assert " 100 % done" in done and "stopped: equilibrium" in done
+
+
+def test_broken_pipe_ends_quietly():
+    import subprocess
+    import sys
+    proc = subprocess.Popen([sys.executable, "-m", "seamsim", "fabrics"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before the first line is written (`| head -0`): EPIPE for sure
+    err = proc.stderr.read().decode()
+    proc.wait(timeout=60)
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err

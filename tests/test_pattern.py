@@ -340,9 +340,14 @@ def test_unknown_fabric():
     assert "piece 'b' fabric" in e and "'silkk'" in e and "cotton" in e
 
 
-def test_unknown_fabric_override():
-    errs = errors_of(two_rects(), fabric_override="silkk")
-    assert any("'silkk'" in e for e in errs)
+def test_unknown_fabric_override_is_reported_once():
+    e = _one(errors_of(two_rects(), fabric_override="silkk"))  # not again for each piece
+    assert e.startswith("error: options fabric") and "'silkk'" in e and "cotton" in e
+
+
+def test_unknown_pattern_default_fabric_is_reported_once():
+    e = _one(errors_of(two_rects(fabric="silkk")))
+    assert e.startswith("error: pattern fabric") and "'silkk'" in e
 
 
 def test_schema_violation_names_the_piece():
