@@ -1,4 +1,4 @@
-"""Square-grid discretisation of one piece (METHOD.md section 2).
+"""Square-grid discretisation of one piece (docs/METHOD.md section 2).
 
 A uniform grid of SQUARE cells of edge b, aligned with the grain (rows follow the warp, columns
 the weft), is laid over the piece's exact outline; particles sit at the grid nodes inside it.

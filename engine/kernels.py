@@ -5,7 +5,7 @@ stencil. No allocation per step: callers pass the force buffer. All kernels are 
 nogil=True` so a server thread keeps running while they do; fastmath is off so results are
 bit-identical between runs.
 
-Leapfrog as the paper writes it (METHOD.md section 1):
+Leapfrog as the paper writes it (docs/METHOD.md section 1):
     V_{n+1} = V_n + h M^-1 F(r_n, V_n),   r_{n+1} = r_n + h V_{n+1}
 """
 

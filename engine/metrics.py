@@ -5,7 +5,7 @@ Definitions
   end of the run (the embedded points xe of the result).
 - seam_length_error_max: per seam, the polyline through the midpoints of its paired bonding
   particles (in seam order) has length L; the error is |L - l_s| / l_s with l_s = min(l^I, l^II)
-  (METHOD.md section 3); the max over seams.
+  (docs/METHOD.md section 3); the max over seams.
 - outline_deviation_max_mm / _mean_mm: how far the simulated boundary is from the designed
   outline, measured in each piece's own fabric. For every embedded outline point e (bonding and
   hem) and every edge particle t of its piece within 1.5 b of the point's DESIGNED position
@@ -43,7 +43,7 @@ import shapely
 
 from . import tension
 
-TIE_RADIUS = 1.5  # cells: the reference edge particles of an outline point (as the ties, METHOD.md 3)
+TIE_RADIUS = 1.5  # cells: the reference edge particles of an outline point (as the ties, docs/METHOD.md 3)
 PENETRATION_TOL_M = 1e-4
 
 _PAIRS: dict[int, tuple["weakref.ref", tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}

@@ -1,5 +1,5 @@
 """Bonding particles on the exact outline, their ties to the grid, and the naive baseline
-(METHOD.md section 3).
+(docs/METHOD.md section 3).
 
 For a seam joining stretch l^I of piece I with stretch l^II of piece II, with cells b^I, b^II:
     R^p = min(b^I, b^II) * l^p / max(l^I, l^II)
@@ -42,7 +42,7 @@ import numpy as np
 from .discretize import PieceGrid
 from .pattern import PatternGeom, SideGeom
 
-TIE_RADIUS = 1.5  # in cells (METHOD.md section 3)
+TIE_RADIUS = 1.5  # in cells (docs/METHOD.md section 3)
 FRAME_RADIUS = 2.5  # in cells, only to complete a collinear tie set
 FALLBACK_RADIUS = 4.0  # in cells beyond the nearest particle: frame search at acute corners
 MAX_WEIGHTS = 16

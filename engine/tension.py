@@ -1,4 +1,4 @@
-"""Tension after assembly (METHOD.md section 4): link strains, stresses and a strain colour map.
+"""Tension after assembly (docs/METHOD.md section 4): link strains, stresses and a strain colour map.
 
 Definitions (all vectorised over the (H, W) atlas of engine.model, no loops over particles):
 

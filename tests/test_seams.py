@@ -1,4 +1,4 @@
-"""engine.seams: bonding particles (METHOD.md section 3), their ties to the grid, hem points, and the
+"""engine.seams: bonding particles (docs/METHOD.md section 3), their ties to the grid, hem points, and the
 naive join, for random polygons and seam stretches.
 
 The formulas: R^p = min(b^I, b^II) l^p / max(l^I, l^II); bonding particle n of side p at arc length

@@ -113,7 +113,7 @@ def test_browser_upload_watch_download(service, tmp_path):
             row = page.locator("#job-rows tr[data-job]").first
             job_id = row.get_attribute("data-job")
             assert api(f"/api/jobs/{job_id}")["options"]["fabric"] == "royal-target"
-            # hold the simulation while the software renderer draws (NOTES.md); the view's button resumes it
+            # hold the simulation while the software renderer draws (it is slow on 2 shared cores); the view's button resumes it
             wait_job(api, job_id, running, 60, "running")
             assert httpx.post(f"{base}/api/jobs/{job_id}/pause").json()["paused"]
             expect(row.locator(".state")).to_have_text("paused", timeout=10_000)
