@@ -2,7 +2,9 @@
 
 Pipeline (one module per stage of docs/METHOD.md, see README):
 pattern (schema, validation) -> discretize (square grid, masses, links) -> seams (bonding
-particles, ties) -> model (flat arrays, built once) -> kernels (state -> state) -> tension/export.
+particles, ties) -> model (flat arrays, built once, read-only) -> state (what a run changes) ->
+integrator + step (state -> state, over the kernels), staged by simulate -> tension/export.
+Options: engine.options (declared once).
 
 The public API is `__all__` below: `from engine import assemble, AssembleOptions` (or from the module
 that defines a name, `from engine.assemble import assemble`). The service (server/) and the command
@@ -23,9 +25,9 @@ __version__ = "0.1.0"
 def _guard_numba_cache() -> None:
     """Drop numba's on-disk cache when any kernel source changed.
 
-    numba keys a cached function on its own file only: run_chunk (simulate.py) inlines kernels from
-    kernels.py and body.py, and a stale cached copy of it crashes after those change. One hash over
-    the kernel files, stored beside the cache, decides.
+    numba keys a cached function on its own file only: run_steps (step.py) inlines kernels from
+    kernels.py, body.py and selfcontact.py, and a stale cached copy of it crashes after those
+    change. One hash over the kernel files, stored beside the cache, decides.
     """
     import hashlib
     from pathlib import Path
@@ -33,7 +35,7 @@ def _guard_numba_cache() -> None:
     here = Path(__file__).parent
     cache = here / "__pycache__"
     h = hashlib.sha256()
-    for name in ("kernels.py", "body.py", "simulate.py", "selfcontact.py"):
+    for name in ("kernels.py", "body.py", "step.py", "selfcontact.py"):
         p = here / name
         if p.exists():
             h.update(p.read_bytes())
@@ -61,7 +63,7 @@ _API: dict[str, str] = {
     **dict.fromkeys(["bundled_patterns", "patterns_dir", "resolve_pattern_path"], "catalogue"),
     **dict.fromkeys(["Pattern", "PatternGeom", "PatternError", "Problem", "check_pattern", "load_pattern",
                      "read_pattern_json", "estimate_particles", "DEFAULT_MAX_PARTICLES", "MIN_CELL_M",
-                     "MAX_CELL_M"], "pattern"),
+                     "MAX_CELL_M", "MAX_JSON_DEPTH", "check_json_depth"], "pattern"),
     **dict.fromkeys(["Model", "build_model"], "model"),
     **dict.fromkeys(["SeamError"], "seams"),
     **dict.fromkeys(["simulate", "SimOptions", "SimResult", "Progress", "SimulationError", "Cancelled",

@@ -7,7 +7,7 @@ from here. Stages: validate -> build_model -> load_body -> simulate -> tension -
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Optional, Union
 
@@ -15,22 +15,9 @@ import numpy as np
 
 from .body import Body, load_body
 from .model import Model, build_model
-from .pattern import DEFAULT_MAX_PARTICLES, load_pattern
-from .simulate import Progress, SimOptions, SimResult, simulate
-
-SEED_JITTER_M = 1e-5  # seeded perturbation of the start positions: breaks exact symmetry only
-
-
-@dataclass
-class AssembleOptions:
-    body: str = "default"  # "default", "none" or a mesh path
-    fabric: Optional[str] = None  # override every piece's fabric with this preset
-    cell_cm: Optional[float] = None  # override every piece's cell size
-    join: str = "bonding"
-    seed: int = 0
-    max_particles: int = DEFAULT_MAX_PARTICLES
-    fit_body: bool = False  # a GarmentCode specification: move its panels onto `body` (engine.garmentcode_fit)
-    sim: SimOptions = field(default_factory=SimOptions)
+from .options import AssembleOptions
+from .pattern import load_pattern
+from .simulate import Progress, SimResult, simulate
 
 
 @dataclass
@@ -41,10 +28,11 @@ class Assembly:
     metrics: dict[str, Any]
     strain: np.ndarray  # per grid particle, scalar tension strain (largest principal)
     colors: tuple[np.ndarray, np.ndarray]  # sRGB uint8: per grid particle, per embedded point
+    export_mode: str = "welded"  # "welded" or "pieces" (engine.export.garment_mesh)
 
     def mesh(self):
         from .export import garment_mesh
-        return garment_mesh(self.model, self.result.x, self.result.xe, self.colors)
+        return garment_mesh(self.model, self.result.x, self.result.xe, self.colors, export=self.export_mode)
 
     def export(self, path: Union[str, Path]) -> Path:
         from .export import export_mesh
@@ -64,10 +52,6 @@ def prepare(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions) -> tup
                         cell_override_m=opt.cell_cm / 100 if opt.cell_cm else None,
                         fabric_override=opt.fabric)
     model = build_model(geom, join=opt.join)
-    if opt.seed:
-        rng = np.random.default_rng(opt.seed)
-        live = model.mass > 0
-        model.x0[live] += rng.normal(0.0, SEED_JITTER_M, size=(int(live.sum()), 3))
     if body is None:
         body = load_body(opt.body)
     return model, body
@@ -85,6 +69,9 @@ def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptio
     from .metrics import compute_metrics
     from .tension import particle_tension, tension_colors
     opt = opt or AssembleOptions()
+    from .export import EXPORT_MODES
+    if opt.export not in EXPORT_MODES:
+        raise ValueError(f"export must be one of {', '.join(EXPORT_MODES)}, not {opt.export!r}")
     t0 = time.perf_counter()
     model, body = prepare(pattern, opt)
     t_prep = time.perf_counter() - t0
@@ -93,9 +80,10 @@ def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptio
     from .simulate import warm_up
     compile_s = warm_up()
     result = simulate(model, body, opt.sim, progress=progress, should_stop=should_stop,
-                      progress_every_s=progress_every_s)
+                      progress_every_s=progress_every_s, state=model.state(opt.seed))
     strain = particle_tension(model, result.x).tension
     colors = tension_colors(model, result.x, result.xe)
     metrics = compute_metrics(model, result, body, compile_s=compile_s)
     metrics["prepare_s"] = t_prep
-    return Assembly(model=model, body=body, result=result, metrics=metrics, strain=strain, colors=colors)
+    return Assembly(model=model, body=body, result=result, metrics=metrics, strain=strain, colors=colors,
+                    export_mode=opt.export)

@@ -30,69 +30,29 @@ Definitions
   suspicious distance field, pieces pushed out of the body before sewing), one sentence each.
 - body_field: the body's distance-field check (engine.body.Body.field_report: slope bound, sign
   disagreements with the winding number on a fixed sample, buried faces, repair); None without a body.
+- self_crossings: cloth edges of the exported (welded) garment mesh that cross a cloth triangle
+  sharing no vertex with them (engine.crossings; GarmentCode's quality gate). Counted on the
+  welded mesh (engine.weld: every closed seam one surface), so the two sides of a seam are
+  adjacent and a crossing at a seam is counted once; welded_seams says how many seams were closed
+  enough to weld (the others count as separate pieces).
 """
 
 from __future__ import annotations
 
 import math
-import weakref
 from typing import Any, Optional
 
 import numpy as np
-import shapely
 
 from . import tension
 
-TIE_RADIUS = 1.5  # cells: the reference edge particles of an outline point (as the ties, docs/METHOD.md 3)
 PENETRATION_TOL_M = 1e-4
-
-_PAIRS: dict[int, tuple["weakref.ref", tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
-
-
-def outline_reference_pairs(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(point e, grid particle t, designed distance |uv_e - uv_t|) for the outline deviation.
-
-    t runs over the edge particles of e's piece within 1.5 b of e's designed position, and always
-    includes the nearest one. Static per model (cached).
-    """
-    key = id(model)
-    hit = _PAIRS.get(key)
-    if hit is not None and hit[0]() is model:
-        return hit[1]
-    pts = model.pts
-    uv = model.uv.reshape(-1, 2)
-    edge = (model.is_edge & (model.mass > 0)).reshape(-1)
-    pid = model.piece_id.reshape(-1)
-    E, T = [], []
-    for p, info in enumerate(model.pieces):
-        sel = np.nonzero(pts.piece == p)[0]
-        cand = np.nonzero(edge & (pid == p))[0]
-        if not len(sel) or not len(cand):
-            continue
-        tree = shapely.STRtree(shapely.points(uv[cand]))
-        q = shapely.points(pts.uv[sel])
-        a, c = tree.query(q, predicate="dwithin", distance=TIE_RADIUS * info.grid.cell * (1 + 1e-9))
-        (na, nc) = tree.query_nearest(q, all_matches=False)
-        e = np.concatenate([sel[a], sel[na]])
-        t = np.concatenate([cand[c], cand[nc]])
-        pair = np.unique(np.stack([e, t], axis=1), axis=0)
-        E.append(pair[:, 0])
-        T.append(pair[:, 1])
-    e = np.concatenate(E) if E else np.zeros(0, np.int64)
-    t = np.concatenate(T) if T else np.zeros(0, np.int64)
-    d0 = np.linalg.norm(pts.uv[e] - uv[t], axis=1) if len(e) else np.zeros(0)
-    out = (e.astype(np.int64), t.astype(np.int64), d0)
-    try:
-        _PAIRS[key] = (weakref.ref(model, lambda _r, k=key: _PAIRS.pop(k, None)), out)
-    except TypeError:
-        pass
-    return out
 
 
 def outline_deviation(model, x: np.ndarray, xe: np.ndarray) -> np.ndarray:
     """dev_e (metres) of every embedded outline point (see module docstring); (k,)."""
     k = len(model.pts.uv)
-    e, t, d0 = outline_reference_pairs(model)
+    e, t, d0 = model.outline_pairs
     dev = np.zeros(k)
     if len(e):
         x = np.asarray(x).reshape(-1, 3)
@@ -168,6 +128,14 @@ def _mean(a: np.ndarray) -> float:
     return float(a.mean()) if len(a) else 0.0
 
 
+def self_crossing_count(model, x: np.ndarray, xe: np.ndarray) -> tuple[int, int]:
+    """(self_crossings, welded seams) of the welded garment mesh at x, xe (module docstring)."""
+    from .crossings import self_crossings
+    from .export import export_topology
+    topo = export_topology(model, xe, "welded")
+    return self_crossings(topo.positions(x, xe), topo.faces), len(topo.welded_seams)
+
+
 def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
                     compile_s: Optional[float] = None, penetration_tol: float = PENETRATION_TOL_M) -> dict:
     """Metrics of a finished run (engine.simulate.SimResult or anything with x, xe and the same
@@ -193,6 +161,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         if len(xl):
             pen_max, pen_n = penetration(xl, body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing,
                                          float(penetration_tol))
+    n_cross, n_welded = self_crossing_count(model, x, xe)
     e_el = float(getattr(result, "energy_elastic", 0.0) or 0.0)
     e_k = float(getattr(result, "energy_kinetic", 0.0) or 0.0)
     m = {
@@ -225,6 +194,8 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "strain_p95": float(np.percentile(pos, 95)) if len(pos) else 0.0,
         "strain_max": _max(pos),
         "compression_max": float(max(0.0, -eps.min())) if len(eps) else 0.0,
+        "self_crossings": int(n_cross),
+        "welded_seams": int(n_welded),
         "energy_final_j": e_el + e_k,
         "energy_elastic_j": e_el,
         "energy_kinetic_j": e_k,

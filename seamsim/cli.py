@@ -143,19 +143,18 @@ class ProgressBar:
 def cmd_assemble(args: argparse.Namespace) -> int:
     import json
 
-    from engine.assemble import AssembleOptions, assemble
+    from engine.assemble import assemble
+    from engine.options import options_from_args
     from engine.seams import SeamError
-    from engine.simulate import Cancelled, SimOptions, SimulationError
+    from engine.simulate import Cancelled, SimulationError
 
     from .checks import assemble_arg_problems
-    probs = assemble_arg_problems(args)
+    probs = assemble_arg_problems(args)  # numbers are checked by engine.options' argparse types already
     if probs:
         print("\n".join(f"error: {p}" for p in probs), file=sys.stderr)
         return 2
-    sim = SimOptions(dt=args.dt, self_collision=not args.no_self_collision, wall_cap_s=args.wall_cap)
-    opt = AssembleOptions(body=args.body, fabric=args.fabric, cell_cm=args.cell_cm, join=args.join,
-                          seed=args.seed, sim=sim, fit_body=args.fit_body)
-    bar = None if args.quiet else ProgressBar(sim)
+    opt = options_from_args(args)
+    bar = None if args.quiet else ProgressBar(opt.sim)
     try:
         res = assemble(resolve_pattern_path(args.pattern), opt, progress=bar, progress_every_s=0.5,
                        on_prepared=bar.prepared if bar else None)
@@ -185,6 +184,8 @@ def cmd_assemble(args: argparse.Namespace) -> int:
           f"{m['seam_length_error_max'] * 100:.2f} %; outline deviation max {m['outline_deviation_max_mm']:.2f} mm")
     print(f"  penetration max {m['penetration_max_mm']:.2f} mm ({m['penetrating_particles']} particles); strain p50 "
           f"{m['strain_p50'] * 100:.2f} %, p95 {m['strain_p95'] * 100:.2f} %, max {m['strain_max'] * 100:.2f} %")
+    print(f"  self-crossings {m['self_crossings']} (cloth edges through cloth; {m['welded_seams']} of {m['seams']} "
+          f"seams welded)")
     print(f"  passes: {', '.join(m['passes'])}")
     for w in m.get("warnings") or []:
         print(f"  warning: {w}")
@@ -199,11 +200,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from server import Settings, serve
     kw = dict(data_dir=Path(args.data_dir), host=args.host, port=args.port, demo=args.demo,
               max_queued=args.max_queued, wall_cap_s=args.wall_cap, max_particles=args.max_particles,
-              sew_time_max=args.sew_time_max, drape_time_max=args.drape_time_max)
+              sew_time_max=args.sew_time_max, drape_time_max=args.drape_time_max,
+              allowed_hosts=tuple(args.allowed_host or ()))
+    if args.token:
+        kw["token"] = args.token
     if args.workers:
         kw["concurrency"] = args.workers
-    serve(Settings(**kw))
-    return 0
+    try:
+        settings = Settings(**kw)
+    except ValueError as e:
+        print(f"seamsim serve: {e}", file=sys.stderr)
+        return 2
+    return serve(settings)
 
 
 BENCH_MISSING = ("seamsim bench runs from a source checkout: the benchmarks (bench/) and their committed results are "
@@ -252,21 +260,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--fit-body", metavar="BODY", help="move the panels from GarmentCode's body to this one "
                    "(default = the bundled mannequin, or a mesh file); see FORMAT.md")
     s.set_defaults(fn=cmd_convert)
-    s = sub.add_parser("assemble", help="sew a pattern onto the mannequin (or in free space) and drape it")
+    s = sub.add_parser("assemble", help="sew a pattern onto the mannequin (or in free space) and drape it",
+                       description="Every option of engine.options, by group (bounds with their units in "
+                                   "parentheses).")
     s.add_argument("pattern", help="a pattern file or the name of a bundled pattern")
-    s.add_argument("--body", default="default", help="default (bundled mannequin), none, or a mesh file")
-    s.add_argument("--fabric", help="override every piece's fabric with this preset")
-    s.add_argument("--cell-cm", type=float, help="override every piece's cell size (cm)")
-    s.add_argument("--join", choices=["bonding", "naive"], default="bonding")
     s.add_argument("--out", help="result mesh: .glb, .obj or .ply")
     s.add_argument("--metrics", help="write the metrics JSON here")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--dt", type=float, help="override the automatic time step (s)")
-    s.add_argument("--wall-cap", type=float, metavar="S", help="give up (exit 3) after S seconds of wall time")
-    s.add_argument("--no-self-collision", action="store_true")
-    s.add_argument("--fit-body", action="store_true", help="a GarmentCode specification: move its panels from "
-                   "GarmentCode's body onto --body (see FORMAT.md)")
     s.add_argument("--quiet", action="store_true")
+    from engine.options import add_cli_flags
+    add_cli_flags(s)
     s.set_defaults(fn=cmd_assemble)
     s = sub.add_parser("serve", help="run the web service: REST API, job queue, live view, browser page")
     s.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
@@ -279,6 +281,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sew-time-max", type=float, help="default cap on simulated sewing time, s")
     s.add_argument("--drape-time-max", type=float, help="default cap on simulated draping time, s")
     s.add_argument("--demo", metavar="PATTERN", help="queue this bundled pattern at start-up (once per data dir)")
+    s.add_argument("--token", help="require this secret on every API call and the live view (or set SEAMSIM_TOKEN); "
+                                   "needed to bind to anything but loopback")
+    s.add_argument("--allowed-host", action="append", metavar="NAME",
+                   help="accept this Host header too (a reverse proxy's name); repeatable")
     s.set_defaults(fn=cmd_serve)
     s = sub.add_parser("bench", help="benchmarks: run time against error, bonding vs naive, stability, throughput")
     run = _bench_run()

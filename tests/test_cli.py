@@ -117,30 +117,40 @@ def test_bad_subcommand_exits():
 
 
 @pytest.mark.parametrize("flags, words", [
-    (["--cell-cm", "0"], "--cell-cm 0: must be"),
-    (["--cell-cm", "-1"], "--cell-cm -1: must be"),
-    (["--dt", "0"], "--dt 0: must be"),
-    (["--dt=-1e-5"], "--dt -1e-05: must be"),
-    (["--dt", "1"], "at most 0.005 s"),
-    (["--dt", "nan"], "--dt nan"),
-    (["--wall-cap", "0"], "--wall-cap 0: must be above 0"),
-    (["--seed", "-3"], "--seed -3"),
     (["--out", "x.stl"], "unsupported format '.stl'; use one of .glb, .obj, .ply"),
     (["--out", "result"], "unsupported format '(no suffix)'"),
     (["--out", "missing-folder/x.glb"], "the folder missing-folder does not exist"),
+    (["--out", "."], "is a folder"),
     (["--metrics", "missing-folder/m.json"], "the folder missing-folder does not exist"),
     (["--body", "no-such-body.obj"], "--body no-such-body.obj: no such mesh file"),
 ])
-def test_assemble_refuses_bad_arguments_before_building(tmp_path, monkeypatch, capsys, flags, words):
+def test_assemble_refuses_bad_outputs_before_building(tmp_path, monkeypatch, capsys, flags, words):
     monkeypatch.chdir(tmp_path)
     assert cli.main(["assemble", "tube", *flags]) == 2
     err = capsys.readouterr().err
     assert words in err and "Traceback" not in err and "built" not in err  # refused before the build
 
 
-def test_assemble_reports_every_bad_argument_at_once(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("flags, words", [
+    (["--cell-cm", "0"], "argument --cell-cm: 0 is outside"),
+    (["--cell-cm", "-1"], "argument --cell-cm: -1 is outside"),
+    (["--dt", "0"], "argument --dt: 0 is outside (0, 0.01] s"),
+    (["--dt=-1e-5"], "argument --dt: -1e-05 is outside"),
+    (["--dt", "1"], "argument --dt: 1 is outside (0, 0.01] s"),
+    (["--dt", "nan"], "argument --dt"),
+    (["--wall-cap", "0"], "argument --wall-cap-s: 0 is outside"),  # --wall-cap: argparse's unique prefix
+    (["--seed", "-3"], "argument --seed: -3 is outside"),
+])
+def test_assemble_refuses_bad_numbers_before_building(capsys, flags, words):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["assemble", "tube", *flags])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and words in err and "Traceback" not in err and "built" not in err
+
+
+def test_assemble_reports_every_bad_output_at_once(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    assert cli.main(["assemble", "tube", "--cell-cm", "0", "--dt", "0", "--out", "x.stl"]) == 2
+    assert cli.main(["assemble", "tube", "--out", "x.stl", "--metrics", "nope/m.json", "--body", "x.obj"]) == 2
     assert capsys.readouterr().err.count("error: ") == 3
 
 
@@ -182,3 +192,20 @@ def test_broken_pipe_ends_quietly():
     err = proc.stderr.read().decode()
     proc.wait(timeout=60)
     assert "Traceback" not in err and "BrokenPipeError" not in err, err
+
+
+def test_assemble_takes_every_declared_option(tmp_path, capsys):
+    """`seamsim assemble` reads its flags from engine.options: a flag changes the run, a bad value
+    is refused before anything runs, naming the option's bounds."""
+    from engine.simulate import WARM_PATTERN
+    f = tmp_path / "p.json"
+    f.write_text(json.dumps(WARM_PATTERN))
+    out = tmp_path / "m.json"
+    assert cli.main(["assemble", str(f), "--body", "none", "--quiet", "--metrics", str(out), "--sew-time-max", "0.02",
+                     "--drape-time-max", "0.01", "--drape-time-min", "0", "--no-self-collision", "--chunk", "16"]) == 0
+    m = json.loads(out.read_text())
+    assert m["steps"] % 16 == 0 and "self_collision" not in m["passes"]
+    assert m["sim_time_s"] == pytest.approx(0.03, abs=m["dt"] * 16)
+    with pytest.raises(SystemExit):
+        cli.main(["assemble", str(f), "--body", "none", "--weld-tol", "-1"])
+    assert "argument --weld-tol: -1 is outside (0, 0.1] m" in capsys.readouterr().err
