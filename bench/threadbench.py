@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     model, body = prepare(PAT, AssembleOptions(body=args.body))
     sim_stop = threading.Event()
     sim = threading.Thread(target=lambda: simulate(model, body, SimOptions(sew_time_max=1e3, drape_time_max=1e3,
-                                                                           eq_speed=0.0),
+                                                                           drape_time_min=1e3),  # no early end
                                                    progress=_progress, should_stop=sim_stop.is_set), daemon=True)
     sim.start()
     time.sleep(3)

@@ -100,7 +100,7 @@ def _fixed_steps(model, body, steps: int, **kw) -> dict:
     sim = sim_options(**kw)
     h = sim.safety * bound_dt(model, sim)
     run = simulate_model(model, body, sim_options(drape_time_max=steps * h, drape_time_min=0.0, eq_time=1e9,
-                                                  eq_speed=0.0, **kw))
+                                                  **kw))  # eq_time 1e9 s: equilibrium never ends it
     return run.row
 
 
