@@ -407,7 +407,7 @@ def test_running_job_view_shows_the_mannequin_before_the_garment(client):
     job = submit(client, pat, **{**LONG_OPTIONS, "body": "default"})
     wait_job(get(client), job["id"], running, 120, "running")
     assert client.get(job["urls"]["view"]).status_code == 200
-    with client.websocket_connect(f"/view/{job['id']}", subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+    with client.websocket_connect(f"ws://127.0.0.1/view/{job['id']}", subprotocols=[f"viser-v{viser.__version__}"]) as ws:
         ws.send_bytes(camera_message())
         for _ in range(12):
             ws.receive_bytes()
