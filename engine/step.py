@@ -18,7 +18,7 @@ arrays and numbers, unpacked inside: no cost per step), each built once per run:
 None switches a part off at compile time (numba prunes the branch), so a bare grid compiles
 without the seam, contact and self-contact code.
 
-One step (METHOD.md section 1, the paper's order): grid forces (links, bending); every
+One step (docs/METHOD.md section 1, the paper's order): grid forces (links, bending); every
 NORMAL_EVERY steps the node normals for air drag; seam forces and multipliers on the embedded
 bonding particles; leapfrog V += h M^-1 F, r += h V; seam projection (optional); self-contact;
 body contact last (the body has the last word).
