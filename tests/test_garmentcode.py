@@ -402,10 +402,11 @@ def test_map_point_per_axis():
 
 def test_fit_to_the_default_mannequin_moves_panels_off_the_skin():
     from engine.body import load_body
-    from engine.garmentcode_fit import CLEARANCE_M, _piece_points
+    from engine.garmentcode_fit import CLEARANCE_M, _piece_points, fit_placement
     body = load_body("default")
     data = json.loads((GC_DIR / "sampled" / "s022_dress_levels_specification.json").read_text())
-    plain, fitted = convert(data), convert(data, body=body)
+    plain = convert(data)
+    fitted = fit_placement(plain, body)
     assert [p["outline"] for p in plain["pieces"]] == [p["outline"] for p in fitted["pieces"]]
     assert plain["seams"] == fitted["seams"]
     for a, b in zip(plain["pieces"], fitted["pieces"]):
@@ -418,3 +419,50 @@ def test_fit_to_the_default_mannequin_moves_panels_off_the_skin():
     y0 = next(p for p in plain["pieces"] if p["name"] == "skirt_back")["placement"]["translation"][1]
     y1 = next(p for p in fitted["pieces"] if p["name"] == "skirt_back")["placement"]["translation"][1]
     assert y1 < y0 and y1 == pytest.approx(y0 * 1.666 / 1.72, abs=3.0)
+
+
+# ------------------------------------------------------------------------------------- REST API
+
+def test_rest_api_accepts_a_specification_as_it_is(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from server import Settings, create_app
+    from server_util import BASE
+    path = GC_DIR / "gc_skirt_2panel_gathered_wb.json"
+    app = create_app(Settings(data_dir=tmp_path, start_worker=False))
+    with TestClient(app, base_url=BASE) as c:
+        r = c.post("/api/validate", json={"pattern": json.loads(path.read_text()), "options": {"body": "none"}})
+        assert r.status_code == 200, r.text
+        assert r.json()["valid"] and "piece 'wb_front'" in r.json()["summary"]
+        # the upload page sends the file as multipart
+        r = c.post("/api/validate", files={"pattern": (path.name, path.read_bytes(), "application/json")})
+        assert r.status_code == 200 and r.json()["valid"], r.text
+        bad = json.loads(path.read_text())
+        bad["pattern"]["panels"]["wb_front"]["edges"][1]["curvature"] = {"type": "spline", "params": []}
+        r = c.post("/api/validate", json={"pattern": bad})
+        assert r.status_code == 422 and "GarmentCode panel 'wb_front' edge 1" in r.json()["problems"][0]["text"]
+
+
+def test_two_arc_panel_and_degenerate_edges():
+    lens = {"translation": [0, 0, 0], "rotation": [0, 0, 0], "vertices": [[0, 0], [20, 0]],
+            "edges": [{"endpoints": [0, 1], "curvature": {"type": "circle", "params": [15, 0, 1]}},
+                      {"endpoints": [1, 0], "curvature": {"type": "circle", "params": [15, 0, 1]}}]}
+    g = load_pattern(convert(spec({"lens": lens})))
+    half = 15 * 2 * math.asin(10 / 15)
+    assert g.pieces[0].outline.length == pytest.approx(2 * half / 100, rel=5e-4)
+    flat = dict(lens, edges=[{"endpoints": [0, 1]}, {"endpoints": [1, 0]}])
+    with pytest.raises(GarmentCodeError, match="no area"):
+        convert(spec({"flat": flat}))
+    pn = square_panel()
+    pn["vertices"][2] = pn["vertices"][1]
+    with pytest.raises(GarmentCodeError, match="zero-length edge") as e:
+        convert(spec({"p": pn}))
+    assert e.value.problems[0].where == "GarmentCode panel 'p' edge 1"
+
+
+def test_normalize_panel_translation_centres_the_vertices():
+    pn = square_panel(10.0, translation=[1.0, 2.0, 3.0])
+    d = convert(spec({"p": pn}, normalize_panel_translation=True))
+    piece = d["pieces"][0]
+    assert np.allclose(np.mean(piece["outline"], axis=0), 0.0)
+    assert piece["placement"]["translation"] == [6.0, 7.0, 3.0]

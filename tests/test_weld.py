@@ -131,6 +131,7 @@ def test_colours_average_across_the_seam():
 def test_cli_export_option():
     args = build_parser().parse_args(["assemble", "tube", "--export", "pieces"])
     assert args.export == "pieces"
-    assert build_parser().parse_args(["assemble", "tube"]).export == "welded"
+    from engine.options import options_from_args  # flags not given stay out of the namespace
+    assert options_from_args(build_parser().parse_args(["assemble", "tube"])).export == "welded"
     with pytest.raises(SystemExit):
         build_parser().parse_args(["assemble", "tube", "--export", "glued"])
