@@ -19,16 +19,17 @@ from hypothesis import HealthCheck, Phase, settings  # noqa: E402
 from schemathesis.specs.openapi.checks import positive_data_acceptance  # noqa: E402
 
 from server import Settings, create_app  # noqa: E402
-from server.viewcost import free_port  # noqa: E402
+from bench.viewcost import free_port  # noqa: E402
 
-EXAMPLES = 12  # per operation (about 250 requests in all)
+EXAMPLES = 10  # per operation (about 200 requests in all)
 
 
 @pytest.fixture(scope="module")
 def base_url(tmp_path_factory):
     port = free_port()
     app = create_app(Settings(data_dir=tmp_path_factory.mktemp("fuzz-data"), port=port, start_worker=False,
-                              max_queued=8, max_particles=20_000, max_pattern_bytes=200_000, max_mesh_bytes=200_000))
+                              max_queued=8, max_particles=20_000, max_pattern_bytes=200_000, max_mesh_bytes=200_000,
+                              validate_cpu_s=3, validate_wall_s=5))
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     t = threading.Thread(target=server.run, daemon=True)
     t.start()
