@@ -24,7 +24,7 @@ from typing import Any, Awaitable, Callable, Optional
 
 log = logging.getLogger("seamsim.server")
 
-PRELOAD = ["server.sandbox", "server.validation", "trimesh", "server._forkserver_ready"]
+PRELOAD = ["server.sandbox", "server.validation", "engine.garmentcode", "trimesh", "server._forkserver_ready"]
 _ctx_lock = threading.Lock()
 _ctx = None
 
