@@ -29,6 +29,7 @@ class AssembleOptions:
     join: str = "bonding"
     seed: int = 0
     max_particles: int = DEFAULT_MAX_PARTICLES
+    fit_body: bool = False  # a GarmentCode specification: move its panels onto `body` (engine.garmentcode_fit)
     sim: SimOptions = field(default_factory=SimOptions)
     export: str = "welded"  # exported mesh: "welded" (one garment mesh) or "pieces" (engine.export)
 
@@ -56,6 +57,11 @@ class Assembly:
 
 def prepare(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions) -> tuple[Model, Optional[Body]]:
     """Validate and compile (raises PatternError / SeamError / ValueError with clear messages)."""
+    body = None
+    if opt.fit_body:
+        from .garmentcode_fit import fit_source
+        body = load_body(opt.body)
+        pattern = fit_source(pattern, body)
     geom = load_pattern(pattern, max_particles=opt.max_particles,
                         cell_override_m=opt.cell_cm / 100 if opt.cell_cm else None,
                         fabric_override=opt.fabric)
@@ -64,14 +70,20 @@ def prepare(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions) -> tup
         rng = np.random.default_rng(opt.seed)
         live = model.mass > 0
         model.x0[live] += rng.normal(0.0, SEED_JITTER_M, size=(int(live.sum()), 3))
-    body = load_body(opt.body)
+    if body is None:
+        body = load_body(opt.body)
     return model, body
 
 
 def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptions] = None,
              progress: Optional[Callable[[Progress], None]] = None,
-             should_stop: Optional[Callable[[], bool]] = None, progress_every_s: float = 1 / 30) -> Assembly:
-    """Sew and drape a pattern; returns the model, the final state, tension and metrics."""
+             should_stop: Optional[Callable[[], bool]] = None, progress_every_s: float = 1 / 30,
+             on_prepared: Optional[Callable[[Model, Optional[Body]], None]] = None) -> Assembly:
+    """Sew and drape a pattern; returns the model, the final state, tension and metrics.
+
+    on_prepared(model, body) is called once, after the build and before the run: a live view shows
+    the mannequin and draws the garment from the very Model the run uses (nothing built twice).
+    """
     from .metrics import compute_metrics
     from .tension import particle_tension, tension_colors
     opt = opt or AssembleOptions()
@@ -81,6 +93,8 @@ def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptio
     t0 = time.perf_counter()
     model, body = prepare(pattern, opt)
     t_prep = time.perf_counter() - t0
+    if on_prepared is not None:
+        on_prepared(model, body)
     from .simulate import warm_up
     compile_s = warm_up()
     result = simulate(model, body, opt.sim, progress=progress, should_stop=should_stop,
