@@ -254,7 +254,9 @@ class Run:
 
     def mesh(self):
         from engine.export import garment_mesh
-        return garment_mesh(self.model, self.result.x, self.result.xe)
+        # the pieces mesh, as the committed distance columns were measured (welding moves the seam
+        # vertices to their pairs' midpoints: a few tenths of a mm)
+        return garment_mesh(self.model, self.result.x, self.result.xe, export="pieces")
 
 
 def simulate_model(model, body, sim) -> Run:

@@ -22,6 +22,9 @@ import pytest
 PATTERNS = {p.stem: p for p in sorted((Path(__file__).resolve().parent.parent / "patterns").glob("*.json"))}
 # one-core seconds, measured; only used to start the longest first
 COST = {"trousers": 80, "skirt": 85, "dress": 45, "tshirt": 7, "tube": 6}
+# cloth edges through cloth in the welded mesh: 0, but for the skirt's 54 at the waist ends of its
+# four darts (3 cells wide there: the flanks lie within the contact exclusions; issue 10)
+CROSSINGS_MAX = {"skirt": 60}
 
 
 def assemble_and_measure(path: str) -> dict:
@@ -55,5 +58,7 @@ def test_bundled_garment_assembles(name, assembled):
     assert m["seam_length_error_max"] <= 0.01
     assert m["penetrating_particles"] == 0
     assert m["backoffs"] == 0
+    assert m["self_crossings"] <= CROSSINGS_MAX.get(name, 0)
+    assert m["welded_seams"] == m["seams"]  # every seam closed: one garment mesh
     assert out["finite"]
     assert out["glb_bytes"] > 1000
