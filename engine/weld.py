@@ -77,10 +77,8 @@ def welded_topology(model, seams: Optional[Sequence[int]] = None):
 # seam chains
 
 
-def _rest_uv(model, topo) -> np.ndarray:
+def _rest_uv(model, topo, emb_uv: np.ndarray) -> np.ndarray:
     """Rest position in its piece plane of every vertex of a (pieces) topology."""
-    from .export import _rest_uv_embedded
-    emb_uv = _rest_uv_embedded(model)
     uv = np.empty((topo.n_vertices, 2))
     vp, ve = topo.vertex_particle, topo.vertex_embedded
     uv[vp >= 0] = model.uv.reshape(-1, 2)[vp[vp >= 0]]
@@ -107,9 +105,8 @@ class _Ring:
     """A piece's outline loop (rest chords between its embedded points) and where its mesh
     boundary vertices lie along it (chord length from the loop's start)."""
 
-    def __init__(self, model, p: int, uv: np.ndarray, bverts: np.ndarray):
-        from .export import _rest_uv_embedded
-        self.emb_uv = _rest_uv_embedded(model)
+    def __init__(self, model, p: int, uv: np.ndarray, emb_uv: np.ndarray, bverts: np.ndarray):
+        self.emb_uv = emb_uv
         loop = np.asarray(model.pieces[p].loop, dtype=np.int64)
         self.ok = len(loop) >= 3 and len(bverts) > 0
         if not self.ok:
@@ -204,20 +201,21 @@ class _Slots:
         lst.append([lam, slot])
         return slot
 
-    def at(self, vs: np.ndarray, ts: np.ndarray, t: float, tol_lam: float) -> int:
-        """The slot of chain (vs, ts) at parameter t: a vertex if one is at t, else a split."""
+    def at(self, vs: np.ndarray, ts: np.ndarray, t: float, tol_t: float) -> int:
+        """The slot of chain (vs, ts) at parameter t: its vertex within tol_t of t, else a split."""
         k = int(np.clip(np.searchsorted(ts, t), 1, len(ts) - 1))
         t0, t1 = ts[k - 1], ts[k]
-        lam = float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0)) if t1 > t0 else 0.0
-        if lam <= tol_lam:
+        if abs(t - t0) <= tol_t and abs(t - t0) <= abs(t1 - t):
             return int(vs[k - 1])
-        if lam >= 1 - tol_lam:
+        if abs(t1 - t) <= tol_t:
             return int(vs[k])
-        return self.on_edge(int(vs[k - 1]), int(vs[k]), lam, tol_lam)
+        lam = float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0)) if t1 > t0 else 0.0
+        return self.on_edge(int(vs[k - 1]), int(vs[k]), lam, 1e-9)
 
 
-def _zip_seam(model, topo, s: int, chains: dict, slots: _Slots, warnings: list[str]) -> None:
-    """Pairs of slots (one per side) along seam s."""
+def _zip_seam(model, s: int, chains: list, slots: _Slots) -> None:
+    """Pairs of slots (one per side) along seam s: mutual-nearest vertices, every other vertex with
+    the other side's vertex within tolerance or a split there, and both ends."""
     (va, ta), (vb, tb) = chains
     pa, pb = model.seam_pieces[s]
     b = min(model.pieces[pa].grid.cell, model.pieces[pb].grid.cell)
@@ -235,11 +233,11 @@ def _zip_seam(model, topo, s: int, chains: dict, slots: _Slots, warnings: list[s
     for i in range(len(ia)):
         if i not in done_a:
             t = float(np.clip(ta[ia[i]], 0, 1))
-            slots.pairs.append((int(va[ia[i]]), slots.at(vb, tb, t, 1e-9)))
+            slots.pairs.append((int(va[ia[i]]), slots.at(vb, tb, t, tol)))
     for j in range(len(ib)):
         if j not in done_b:
             t = float(np.clip(tb[ib[j]], 0, 1))
-            slots.pairs.append((slots.at(va, ta, t, 1e-9), int(vb[ib[j]])))
+            slots.pairs.append((slots.at(va, ta, t, tol), int(vb[ib[j]])))
     for t in (0.0, 1.0):  # the seam's ends on both sides
         slots.pairs.append((slots.at(va, ta, t, tol), slots.at(vb, tb, t, tol)))
 
@@ -307,7 +305,9 @@ def weld(model, topo, seams: Sequence[int]):
     from .export import MeshTopology
     N = model.H * model.W
     warnings: list[str] = list(topo.warnings)
-    uv = _rest_uv(model, topo)
+    from .export import _rest_uv_embedded
+    emb_uv = _rest_uv_embedded(model)
+    uv = _rest_uv(model, topo, emb_uv)
     slots = _Slots(topo.n_vertices)
     # boundary edges -> their face (a piece's vertices are its own: no edge is shared by two pieces)
     bound = _boundary(topo.faces)
@@ -322,7 +322,7 @@ def weld(model, topo, seams: Sequence[int]):
             bset = bsets.get(int(p), {})
             if p not in rings:
                 bverts = np.unique(np.array(list(bset.keys()), dtype=np.int64).reshape(-1))
-                rings[p] = _Ring(model, p, uv, bverts)
+                rings[p] = _Ring(model, p, uv, emb_uv, bverts)
             tol_t = MATCH_TOL * model.pieces[p].grid.cell / max(float(model.pts.seam_ls[s]), 1e-12)
             c = _chain(model, s, side, rings[p], bset, tol_t)
             if c is None:
@@ -332,7 +332,7 @@ def weld(model, topo, seams: Sequence[int]):
             warnings.append(f"seam {model.seam_names[s]!r}: its mesh boundary is not one chain on both sides; "
                             f"left unwelded")
             continue
-        _zip_seam(model, topo, s, chains, slots, warnings)
+        _zip_seam(model, s, chains, slots)
     # rest positions of all slots (new ones on their edge), then the faces with splits in place
     n_slot = slots.n0 + len(slots.mix)
     uv_slot = np.zeros((n_slot, 2))
