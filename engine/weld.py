@@ -15,7 +15,9 @@ length between bonding particles, so the parameter is the one the bonding pairs 
 A welded vertex is the average of its members (each a grid particle, an embedded point, or the
 interpolation of two on a split edge), so a sewn pair is drawn at its midpoint; colours and
 strain average the same way. Faces that collapse (two corners in one vertex: a dart's tip) are
-dropped, and so are duplicates.
+dropped, and so are duplicates. A pattern whose pieces' outsides disagree across a seam gives a
+manifold mesh whose face orientation flips there (it is the pattern's: the GLB material is
+double-sided).
 
 UVs: the meshes carry positions, normals and colours, no texture coordinates. Welded is one
 primitive with shared seam vertices. A per-piece UV (the pattern plane) would give a seam vertex

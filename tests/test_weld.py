@@ -134,3 +134,15 @@ def test_cli_export_option():
     assert build_parser().parse_args(["assemble", "tube"]).export == "welded"
     with pytest.raises(SystemExit):
         build_parser().parse_args(["assemble", "tube", "--export", "glued"])
+
+
+@pytest.mark.parametrize("spec", ["gc_skirt_2panel_gathered_wb.json", "gc_shirt_mean.json"])
+def test_garmentcode_garments_weld_into_one_manifold_mesh(spec):
+    # GarmentCode's own panels (gathers, a waistband, sleeves, cuffs, collar): every seam zipped
+    path = Path(__file__).resolve().parent / "data" / "garmentcode" / spec
+    m = build_model(load_pattern(path))
+    w = W.welded_topology(m)
+    s = _stats(w.faces, w.n_vertices)
+    assert s["components"] == 1 and s["max_uses"] == 2 and s["unused"] == 0
+    assert not w.warnings
+    assert len(w.welded_seams) == len(m.seam_names)
