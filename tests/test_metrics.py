@@ -18,8 +18,8 @@ from engine.pattern import load_pattern
 REQUIRED = ["particles", "links", "seams", "bonding_particles", "steps", "dt", "sim_time_s", "wall_s", "compile_s",
             "converged", "stop_reason", "seam_gap_max_mm", "seam_gap_mean_mm", "seam_length_error_max",
             "outline_deviation_max_mm", "penetration_max_mm", "penetrating_particles", "strain_p50", "strain_p95",
-            "strain_max", "energy_final_j", "passes", "backoffs", "warnings", "body_field", "self_crossings",
-            "welded_seams"]
+            "strain_max", "energy_final_j", "passes", "backoffs", "warnings", "body_field",
+            "self_crossings", "welded_seams"]
 CELL_CM = 1.0
 
 

@@ -129,9 +129,10 @@ def test_colours_average_across_the_seam():
 
 
 def test_cli_export_option():
+    from engine.options import options_from_args
     args = build_parser().parse_args(["assemble", "tube", "--export", "pieces"])
-    assert args.export == "pieces"
-    assert build_parser().parse_args(["assemble", "tube"]).export == "welded"
+    assert options_from_args(args).export == "pieces"
+    assert options_from_args(build_parser().parse_args(["assemble", "tube"])).export == "welded"
     with pytest.raises(SystemExit):
         build_parser().parse_args(["assemble", "tube", "--export", "glued"])
 
