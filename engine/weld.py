@@ -302,25 +302,18 @@ def _split_faces(topo, slots: _Slots, uv_slot: np.ndarray, bound: dict) -> tuple
     return faces, fp, int((keep & cell).sum()) + len(new[True][0])
 
 
-def weld(model, topo, seams: Sequence[int]):
-    """A new MeshTopology from the pieces topology `topo` with the listed seams zipped."""
-    from .export import MeshTopology
-    N = model.H * model.W
-    warnings: list[str] = list(topo.warnings)
-    from .export import _rest_uv_embedded
-    emb_uv = _rest_uv_embedded(model)
-    uv = _rest_uv(model, topo, emb_uv)
+def _zip_all(model, topo, seams: Sequence[int], uv: np.ndarray, emb_uv: np.ndarray, bound: dict,
+             warnings: list[str]) -> tuple[_Slots, list[int]]:
+    """Slot pairs of every seam that has one boundary chain on both sides; the seams zipped."""
     slots = _Slots(topo.n_vertices)
-    # boundary edges -> their face (a piece's vertices are its own: no edge is shared by two pieces)
-    bound = _boundary(topo.faces)
     bsets: dict[int, dict] = {}
     for e, f in bound.items():
         bsets.setdefault(int(topo.face_piece[f]), {})[e] = f
     rings: dict[int, _Ring] = {}
+    zipped = []
     for s in seams:
-        pa, pb = model.seam_pieces[s]
         chains = []
-        for side, p in ((0, pa), (1, pb)):
+        for side, p in enumerate(model.seam_pieces[s]):
             bset = bsets.get(int(p), {})
             if p not in rings:
                 bverts = np.unique(np.array(list(bset.keys()), dtype=np.int64).reshape(-1))
@@ -335,6 +328,65 @@ def weld(model, topo, seams: Sequence[int]):
                             f"left unwelded")
             continue
         _zip_seam(model, s, chains, slots)
+        zipped.append(int(s))
+    return slots, zipped
+
+
+def _roots(n: int, pairs: list[tuple[int, int]]) -> np.ndarray:
+    """Union-find: the smallest member of every slot's group."""
+    par = np.arange(n)
+
+    def find(i: int) -> int:
+        while par[i] != i:
+            par[i] = par[par[i]]
+            i = par[i]
+        return i
+
+    for a, b in pairs:
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            par[max(ra, rb)] = min(ra, rb)
+    return np.array([find(i) for i in range(n)], dtype=np.int64)
+
+
+def _group_terms(topo, slots: _Slots, hi_of: dict, root: np.ndarray, used: np.ndarray, N: int):
+    """Per (group, point): the weight of the point in the group's vertex (the mean of its used
+    members, each a point or the interpolation of two); (gp (T, 2), weights (T,))."""
+    vpt = np.where(topo.vertex_particle >= 0, topo.vertex_particle, N + topo.vertex_embedded)
+    ts_, tp_, tw_ = [np.arange(slots.n0)], [vpt], [np.ones(slots.n0)]
+    for sl, lo, lam in slots.mix:
+        ts_.append(np.array([sl, sl]))
+        tp_.append(np.array([vpt[lo], vpt[hi_of[sl]]]))
+        tw_.append(np.array([1 - lam, lam]))
+    ts, tp, tw = np.concatenate(ts_), np.concatenate(tp_), np.concatenate(tw_)
+    members = np.bincount(root[used], minlength=len(root))
+    ok = used[ts]
+    g_of, pt, w = root[ts][ok], tp[ok], (tw / np.maximum(members[root[ts]], 1))[ok]
+    npt = int(tp.max()) + 1 if len(tp) else 1
+    uk, inv = np.unique(g_of * npt + pt, return_inverse=True)
+    return np.stack([uk // npt, uk % npt], axis=1), np.bincount(inv.reshape(-1), weights=w, minlength=len(uk))
+
+
+def _clean_faces(F: np.ndarray) -> np.ndarray:
+    """Faces that did not collapse (three distinct vertices) and are not repeats."""
+    good = (F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])
+    Fs = np.sort(F, axis=1)
+    nv = int(F.max()) + 2 if len(F) else 1
+    _, first = np.unique((Fs[:, 0] * nv + Fs[:, 1]) * nv + Fs[:, 2], return_index=True)
+    uniq = np.zeros(len(F), dtype=bool)
+    uniq[first] = True
+    return good & uniq
+
+
+def weld(model, topo, seams: Sequence[int]):
+    """A new MeshTopology from the pieces topology `topo` with the listed seams zipped."""
+    from .export import MeshTopology, _rest_uv_embedded
+    N = model.H * model.W
+    warnings: list[str] = list(topo.warnings)
+    emb_uv = _rest_uv_embedded(model)
+    uv = _rest_uv(model, topo, emb_uv)
+    bound = _boundary(topo.faces)  # a piece's vertices are its own: no edge is shared by two pieces
+    slots, zipped = _zip_all(model, topo, seams, uv, emb_uv, bound, warnings)
     # rest positions of all slots (new ones on their edge), then the faces with splits in place
     n_slot = slots.n0 + len(slots.mix)
     uv_slot = np.zeros((n_slot, 2))
@@ -343,76 +395,31 @@ def weld(model, topo, seams: Sequence[int]):
     for sl, lo, lam in slots.mix:
         uv_slot[sl] = (1 - lam) * uv[lo] + lam * uv[hi_of[sl]]
     faces, face_piece, n_cell = _split_faces(topo, slots, uv_slot, bound)
-    # union-find over slots
-    par = np.arange(n_slot)
-
-    def find(i: int) -> int:
-        while par[i] != i:
-            par[i] = par[par[i]]
-            i = par[i]
-        return i
-
-    for a, b in slots.pairs:
-        ra, rb = find(a), find(b)
-        if ra != rb:
-            par[max(ra, rb)] = min(ra, rb)
-    root = np.array([find(i) for i in range(n_slot)], dtype=np.int64)
-    # each slot as (point id, weight) terms; point ids: particle g, or N + embedded e
-    vpt = np.where(topo.vertex_particle >= 0, topo.vertex_particle, N + topo.vertex_embedded)
-    terms_slot, terms_pt, terms_w = [np.arange(slots.n0)], [vpt], [np.ones(slots.n0)]
-    for sl, lo, lam in slots.mix:
-        terms_slot.append(np.array([sl, sl]))
-        terms_pt.append(np.array([vpt[lo], vpt[hi_of[sl]]]))
-        terms_w.append(np.array([1 - lam, lam]))
-    ts_, tp_, tw_ = np.concatenate(terms_slot), np.concatenate(terms_pt), np.concatenate(terms_w)
-    # drop slots no face uses (a split vertex on an edge no face kept), group the rest
-    used = np.zeros(n_slot, dtype=bool)
+    root = _roots(n_slot, slots.pairs)
+    used = np.zeros(n_slot, dtype=bool)  # a split vertex on an edge no face kept is left out
     used[faces.reshape(-1)] = True
+    gp, wsum = _group_terms(topo, slots, hi_of, root, used, N)
+    # vertices: one per used group, ordered by their first point (particles first, as in `pieces`)
     groups = np.unique(root[used])
-    members = np.bincount(root[used], minlength=n_slot)
-    gw = tw_ / members[root[ts_]]
-    ok = used[ts_]
-    g_of, pt, w = root[ts_][ok], tp_[ok], gw[ok]
-    # merge terms of the same (group, point)
-    npt = int(tp_.max()) + 1 if len(tp_) else 1
-    uk, inv = np.unique(g_of * npt + pt, return_inverse=True)
-    gp = np.stack([uk // npt, uk % npt], axis=1)
-    inv = inv.reshape(-1)
-    wsum = np.bincount(inv, weights=w, minlength=len(gp))
     primary = np.full(n_slot, np.iinfo(np.int64).max, dtype=np.int64)
     np.minimum.at(primary, gp[:, 0], gp[:, 1])
-    order = np.lexsort((groups, primary[groups]))
-    groups = groups[order]
+    groups = groups[np.lexsort((groups, primary[groups]))]
     vid = np.full(n_slot, -1, dtype=np.int64)
     vid[groups] = np.arange(len(groups))
     F = vid[root[faces]]
-    good = (F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])
-    Fs = np.sort(F, axis=1)
-    nv = len(groups) + 1
-    _, first = np.unique((Fs[:, 0] * nv + Fs[:, 1]) * nv + Fs[:, 2], return_index=True)
-    uniq = np.zeros(len(F), dtype=bool)
-    uniq[first] = True
-    keepf = good & uniq
+    keepf = _clean_faces(F)
     n_cell = int(keepf[:n_cell].sum())
     F, face_piece = F[keepf], face_piece[keepf]
     prim = primary[groups]
-    vp = np.where(prim < N, prim, -1)
-    ve = np.where(prim >= N, prim - N, -1)
-    single = np.bincount(vid[gp[:, 0]], minlength=len(groups)) == 1
-    mixed = ~single[vid[gp[:, 0]]]
-    mix_vertex, mix_point, mix_weight = vid[gp[:, 0]][mixed], gp[:, 1][mixed], wsum[mixed]
-    # where every point is drawn: its vertex (or, for an unused point, -1)
-    pv = np.full(N, -1, dtype=np.int64)
-    k = len(model.pts.uv)
-    ev = np.full(k, -1, dtype=np.int64)
-    old_p = topo.particle_vertex
-    okp = old_p >= 0
-    pv[okp] = vid[root[old_p[okp]]]
-    old_e = topo.embedded_vertex
-    oke = old_e >= 0
-    ev[oke] = vid[root[old_e[oke]]]
-    return MeshTopology(faces=F, face_piece=face_piece, vertex_particle=vp, vertex_embedded=ve,
-                        particle_vertex=pv, embedded_vertex=ev, n_cell_faces=n_cell,
-                        n_band_faces=len(F) - n_cell, warnings=warnings,
-                        mix_vertex=mix_vertex, mix_point=mix_point, mix_weight=mix_weight,
-                        welded_seams=tuple(int(s) for s in seams), welded_slots=int(slots.n0 + len(slots.mix) - len(groups)))
+    gv = vid[gp[:, 0]]
+    mixed = np.bincount(gv, minlength=len(groups))[gv] > 1
+    pv = np.full(N, -1, dtype=np.int64)  # where every point is drawn (-1: nowhere)
+    ev = np.full(len(model.pts.uv), -1, dtype=np.int64)
+    okp, oke = topo.particle_vertex >= 0, topo.embedded_vertex >= 0
+    pv[okp] = vid[root[topo.particle_vertex[okp]]]
+    ev[oke] = vid[root[topo.embedded_vertex[oke]]]
+    return MeshTopology(faces=F, face_piece=face_piece, vertex_particle=np.where(prim < N, prim, -1),
+                        vertex_embedded=np.where(prim >= N, prim - N, -1), particle_vertex=pv,
+                        embedded_vertex=ev, n_cell_faces=n_cell, n_band_faces=len(F) - n_cell, warnings=warnings,
+                        mix_vertex=gv[mixed], mix_point=gp[:, 1][mixed], mix_weight=wsum[mixed],
+                        welded_seams=tuple(zipped), welded_slots=int(n_slot - len(groups)))
