@@ -5,6 +5,15 @@ the weft), is laid over the piece's exact outline; particles sit at the grid nod
 Masses: each particle carries the part of the piece's area in its dual square (node +- b/2),
 clipped to the outline; area of dual squares whose node lies outside goes to the nearest particle,
 so the piece's mass is exactly areal density x polygon area.
+
+Links follow the fabric, not the grid: a link (structural, shear, and so the bending stencil made
+of two structural links) between two particles is made only if its segment stays inside the piece.
+Two particles on either side of a cut (a dart's narrow wedge, a slit, a concave notch) are not
+linked even though the grid joins them; they are edge particles (they border the outline). The
+test is exact (shapely `covers` of each segment by the outline polygon, widened by the same 1 nm
+that counts a node on the outline as inside), done once, and only for links near the outline: a
+segment that crosses the outline has both ends within 3 nodes of an outline sample (see
+`_near_outline`), so the interior costs nothing.
 """
 
 from __future__ import annotations
@@ -18,6 +27,9 @@ import shapely
 from .pattern import PieceGeom
 
 ON_OUTLINE_TOL_M = 1e-9
+# (di, dj) of the links owned by node (i, j): weft (right), warp (up), shear up-right, shear up-left
+LINK_STEPS = ((0, 1), (1, 0), (1, 1), (1, -1))
+NEAR_NODES = 3  # index radius, around outline samples, of the nodes whose links are tested
 
 
 @dataclass
@@ -31,16 +43,51 @@ class PieceGrid:
     mask: np.ndarray  # bool, node is a particle
     area: np.ndarray  # m^2 carried by each particle (0 where not a particle)
     uv: np.ndarray  # (ny, nx, 2) node positions in the piece plane
+    links: np.ndarray  # (4, ny, nx) bool: link from (i, j) to (i + di, j + dj), LINK_STEPS order, is made
+    inside: shapely.Polygon  # the piece in (u, v), widened by ON_OUTLINE_TOL_M, prepared: segment tests
 
     @property
     def shape(self) -> tuple[int, int]:
         return self.mask.shape
 
+    def cut(self) -> np.ndarray:
+        """Particles beside a cut: one of their 8 grid links joins two particles but leaves the piece."""
+        out = np.zeros(self.shape, dtype=bool)
+        for k, (di, dj) in enumerate(LINK_STEPS):
+            broken = _pair_mask(self.mask, di, dj) & ~self.links[k]
+            out |= broken
+            out |= _shift(broken, di, dj)  # the link's other end
+        return out
+
     def edge(self) -> np.ndarray:
-        """Edge particles: particles with at least one missing structural (4-)neighbour."""
-        m = np.pad(self.mask, 1)
-        full = m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
-        return self.mask & ~full
+        """Edge particles: a structural (4-)neighbour missing or not linked, or a link cut."""
+        lx, ly = self.links[0], self.links[1]
+        full = lx & _shift(lx, 0, 1) & ly & _shift(ly, 1, 0)
+        return self.mask & (~full | self.cut())
+
+    def visible(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Whether each segment p[k] -> q[k] (uv) stays inside the piece (crosses no cut)."""
+        n = len(q)
+        if n == 0:
+            return np.zeros(0, dtype=bool)
+        coords = np.empty((2 * n, 2))
+        coords[0::2] = np.broadcast_to(p, (n, 2))
+        coords[1::2] = q
+        return shapely.covers(self.inside, shapely.linestrings(coords, indices=np.repeat(np.arange(n), 2)))
+
+
+def _shift(a: np.ndarray, di: int, dj: int) -> np.ndarray:
+    """out[i + di, j + dj] = a[i, j] (zero-filled): moves a link flag from its start to its end."""
+    out = np.zeros_like(a)
+    ny, nx = a.shape
+    out[max(di, 0):ny + min(di, 0), max(dj, 0):nx + min(dj, 0)] = \
+        a[max(-di, 0):ny + min(-di, 0), max(-dj, 0):nx + min(-dj, 0)]
+    return out
+
+
+def _pair_mask(mask: np.ndarray, di: int, dj: int) -> np.ndarray:
+    """At (i, j): both (i, j) and (i + di, j + dj) are particles (the grid would link them)."""
+    return mask & _shift(mask, -di, -dj)
 
 
 def grain_frame(grain: float) -> np.ndarray:
@@ -50,8 +97,95 @@ def grain_frame(grain: float) -> np.ndarray:
     return np.column_stack([weft, warp])
 
 
-def discretize_piece(pg: PieceGeom) -> PieceGrid:
-    """Lay the grain-aligned square grid over the outline and spread the mass (vectorised)."""
+def _near_outline(q: np.ndarray, origin: np.ndarray, b: float, shape: tuple[int, int]) -> np.ndarray:
+    """Nodes within NEAR_NODES (index distance) of an outline sample; samples at most b/2 apart.
+
+    Why 3 suffices: a link (length <= sqrt(2) b) crossing the outline at x has both ends within
+    sqrt(2) b of x; x is within b/4 of a sample, whose nearest node is within b/sqrt(2) of it, so
+    both ends are within 2.4 b, hence at most 2 index steps in i and in j from that node."""
+    ring = np.vstack([q, q[:1]])
+    seg = np.diff(ring, axis=0)
+    n = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / (b / 2))).astype(int)
+    t = np.concatenate([np.arange(k) / k for k in n])
+    start = np.repeat(np.arange(len(seg)), n)
+    pts = ring[start] + seg[start] * t[:, None]
+    ij = np.rint((pts - origin) / b).astype(np.int64)[:, ::-1]  # (i, j) = (warp row, weft column)
+    ny, nx = shape
+    near = np.zeros(shape, dtype=bool)
+    r = NEAR_NODES
+    for di in range(-r, r + 1):
+        for dj in range(-r, r + 1):
+            i, j = ij[:, 0] + di, ij[:, 1] + dj
+            ok = (i >= 0) & (i < ny) & (j >= 0) & (j < nx)
+            near[i[ok], j[ok]] = True
+    return near
+
+
+def _links_inside(poly: shapely.Polygon, X: np.ndarray, Y: np.ndarray, mask: np.ndarray,
+                  near: np.ndarray) -> np.ndarray:
+    """(4, ny, nx): the grid's links between particles whose segment the (widened) polygon covers."""
+    links = np.zeros((4,) + mask.shape, dtype=bool)
+    ny, nx = mask.shape
+    for k, (di, dj) in enumerate(LINK_STEPS):
+        both = _pair_mask(mask, di, dj)
+        test = both & near
+        i, j = np.nonzero(test)
+        if len(i):
+            coords = np.empty((2 * len(i), 2))
+            coords[0::2, 0], coords[0::2, 1] = X[i, j], Y[i, j]
+            coords[1::2, 0], coords[1::2, 1] = X[i + di, j + dj], Y[i + di, j + dj]
+            segs = shapely.linestrings(coords, indices=np.repeat(np.arange(len(i)), 2))
+            both[i, j] = shapely.covers(poly, segs)
+        links[k] = both
+    return links
+
+
+def linked_layers(links: np.ndarray, start: np.ndarray):
+    """Breadth-first layers (flat indices) of the particles reachable from `start` along made links:
+    the particles reachable inside the piece, on the start's own side of every cut."""
+    _, ny, nx = links.shape
+    # (di, dj, link kind, row and column offset of the link's owner relative to the node)
+    steps = ((0, 1, 0, 0, 0), (0, -1, 0, 0, -1), (1, 0, 1, 0, 0), (-1, 0, 1, -1, 0),
+             (1, 1, 2, 0, 0), (-1, -1, 2, -1, -1), (1, -1, 3, 0, 0), (-1, 1, 3, -1, 1))
+    seen = np.zeros(ny * nx, dtype=bool)
+    seen[start] = True
+    front = np.asarray(start, dtype=np.int64)
+    while len(front):
+        i, j = np.divmod(front, nx)
+        nxt = []
+        for di, dj, k, oi, oj in steps:
+            a, c = i + oi, j + oj
+            ok = (a >= 0) & (a < ny) & (c >= 0) & (c < nx)
+            ok[ok] = links[k][a[ok], c[ok]]
+            nxt.append((i[ok] + di) * nx + j[ok] + dj)
+        front = np.unique(np.concatenate(nxt))
+        front = front[~seen[front]]
+        seen[front] = True
+        if len(front):
+            yield front
+
+
+def _crumbs(mask: np.ndarray, links: np.ndarray) -> np.ndarray:
+    """Particles of linked parts smaller than 3: a node in the tip of a corner whose
+    every grid link leaves the piece, or two such nodes linked only to each other. Linked to no
+    fabric they would fall on their own; they are no particles (their area goes to the nearest
+    particle, see _dual_areas). Vectorised: such a part is a node of degree 0, or a node of degree 1
+    whose one neighbour has degree 1."""
+    deg = np.zeros(mask.shape, dtype=np.int64)
+    for k, (di, dj) in enumerate(LINK_STEPS):
+        deg += links[k]
+        deg += _shift(links[k], di, dj)
+    out = mask & (deg == 0)
+    for k, (di, dj) in enumerate(LINK_STEPS):
+        # start and end of link k both of degree 1: an isolated pair
+        pair = links[k] & (deg == 1) & _shift(deg == 1, -di, -dj)
+        out |= pair | _shift(pair, di, dj)
+    return out
+
+
+def discretize_piece(pg: PieceGeom, with_area: bool = True) -> PieceGrid:
+    """Lay the grain-aligned square grid over the outline, make the links that stay inside it, and
+    spread the mass (vectorised). with_area=False skips the mass (validation needs only the links)."""
     b = pg.cell
     frame = grain_frame(pg.grain)
     q = pg.outline.points @ frame  # outline in grain coordinates (x = weft, y = warp)
@@ -63,10 +197,31 @@ def discretize_piece(pg: PieceGeom) -> PieceGrid:
     ys = origin[1] + b * np.arange(n[1])
     X, Y = np.meshgrid(xs, ys)  # (ny, nx)
     # nodes on the outline count as inside (to 1 nm), so grid-aligned edges are represented exactly
-    mask = shapely.intersects_xy(poly.buffer(ON_OUTLINE_TOL_M, join_style="mitre"), X, Y)
+    widened = poly.buffer(ON_OUTLINE_TOL_M, join_style="mitre")
+    shapely.prepare(widened)
+    mask = shapely.intersects_xy(widened, X, Y)
     if not mask.any():
         raise ValueError(f"piece {pg.name!r} is smaller than one cell ({b * 100:g} cm): no grid node inside")
-    # dual squares, clipped by the outline (one vectorised shapely call)
+    links = _links_inside(widened, X, Y, mask, _near_outline(q, origin, b, mask.shape))
+    crumbs = _crumbs(mask, links)
+    if crumbs.any():
+        mask = mask & ~crumbs
+        for k, (di, dj) in enumerate(LINK_STEPS):
+            links[k] &= ~crumbs & ~_shift(crumbs, -di, -dj)
+        if not mask.any():
+            raise ValueError(f"piece {pg.name!r} is too small for its cell ({b * 100:g} cm): no two grid "
+                             f"nodes inside it are linked")
+    area = _dual_areas(poly, X, Y, mask, b) if with_area else np.zeros(mask.shape)
+    uv = np.stack([X, Y], axis=-1) @ frame.T
+    inside = pg.polygon.buffer(ON_OUTLINE_TOL_M, join_style="mitre")
+    shapely.prepare(inside)
+    return PieceGrid(piece=pg.index, cell=b, origin=origin, frame=frame, mask=mask, area=area, uv=uv,
+                     links=links, inside=inside)
+
+
+def _dual_areas(poly: shapely.Polygon, X: np.ndarray, Y: np.ndarray, mask: np.ndarray, b: float) -> np.ndarray:
+    """Area of each particle's dual square clipped by the outline (one vectorised shapely call);
+    area of squares whose node is outside goes to the nearest particle; sums to the polygon area."""
     h = b / 2.0
     boxes = shapely.box(X - h, Y - h, X + h, Y + h)
     area = shapely.area(shapely.intersection(boxes, poly))
@@ -80,6 +235,4 @@ def discretize_piece(pg: PieceGeom) -> PieceGrid:
             area[pi[k], pj[k]] += area[oi, oj]
         area[orphan] = 0.0
     # rescale the tiny round-off so that sum(area) is the polygon area to machine precision
-    area = np.where(mask, area, 0.0) * (poly.area / area[mask].sum())
-    uv = np.stack([X, Y], axis=-1) @ frame.T
-    return PieceGrid(piece=pg.index, cell=b, origin=origin, frame=frame, mask=mask, area=area, uv=uv)
+    return np.where(mask, area, 0.0) * (poly.area / area[mask].sum())

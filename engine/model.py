@@ -18,7 +18,7 @@ from . import kernels
 from .discretize import PieceGrid, discretize_piece
 from .material import LatticeStiffness, lattice_for
 from .pattern import PatternGeom
-from .seams import Embedding, SeamPoints, embed_points, place_bonding
+from .seams import Embedding, SeamPoints, embed_pattern
 
 
 @dataclass
@@ -109,23 +109,35 @@ class Model:
         return "\n".join(lines)
 
 
-def _structural_weights(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-link share of stiffness: (#complete adjacent cells) / 2, at least 1/2; and cell mask."""
-    ny, nx = mask.shape
-    cell = mask[:-1, :-1] & mask[:-1, 1:] & mask[1:, :-1] & mask[1:, 1:]  # (ny-1, nx-1)
+def _structural_weights(links: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-link share of stiffness: (#complete adjacent cells) / 2, at least 1/2; and cell mask.
+
+    links: PieceGrid.links (made links only, none across a cut). A cell is complete when its four
+    sides and both diagonals are made: a cell that spans a cut is no fabric and carries no shear."""
+    lx, ly, l1, l2 = links
+    ny, nx = lx.shape
+    cell = lx[:-1, :-1] & lx[1:, :-1] & ly[:-1, :-1] & ly[:-1, 1:] & l1[:-1, :-1] & l2[:-1, 1:]  # (ny-1, nx-1)
     cp = np.pad(cell, 1).astype(np.float64)  # cp[i+1, j+1] = cell(i, j)
     # x link (i,j)-(i,j+1): cells (i-1, j) and (i, j)
     hx = np.zeros((ny, nx))
     hx[:, :-1] = (cp[0:ny, 1:nx] + cp[1:ny + 1, 1:nx]) / 2
-    linkx = np.zeros((ny, nx), dtype=bool)
-    linkx[:, :-1] = mask[:, :-1] & mask[:, 1:]
-    hx = np.where(linkx, np.maximum(hx, 0.5), 0.0)
+    hx = np.where(lx, np.maximum(hx, 0.5), 0.0)
     hy = np.zeros((ny, nx))
     hy[:-1, :] = (cp[1:ny, 0:nx] + cp[1:ny, 1:nx + 1]) / 2
-    linky = np.zeros((ny, nx), dtype=bool)
-    linky[:-1, :] = mask[:-1, :] & mask[1:, :]
-    hy = np.where(linky, np.maximum(hy, 0.5), 0.0)
+    hy = np.where(ly, np.maximum(hy, 0.5), 0.0)
     return hx, hy, cell
+
+
+def _bending_stencils(links: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Second-difference stencils centred on (i, j): along a row where both x links beside the node
+    are made, along a column where both y links are (so no stencil spans a cut)."""
+    lx, ly = links[0], links[1]
+    ny, nx = lx.shape
+    bx = np.zeros((ny, nx))
+    bx[:, 1:-1] = lx[:, :-2] & lx[:, 1:-1]
+    by = np.zeros((ny, nx))
+    by[1:-1, :] = ly[:-2, :] & ly[1:-1, :]
+    return bx, by
 
 
 def build_model(pat: PatternGeom, join: str = "bonding") -> Model:
@@ -150,7 +162,7 @@ def build_model(pat: PatternGeom, join: str = "bonding") -> Model:
         sl = (slice(0, ny), slice(col, col + nx))
         lat = lattice_for(pg.fabric, g.cell)
         m = g.mask
-        hx, hy, cell = _structural_weights(m)
+        hx, hy, cell = _structural_weights(g.links)
         rest[sl] = np.where(m, g.cell, 0.0)
         area[sl] = g.area
         mass[sl] = g.area * pg.fabric.areal_density
@@ -162,10 +174,7 @@ def build_model(pat: PatternGeom, join: str = "bonding") -> Model:
         d2 = np.zeros((ny, nx))
         d2[:-1, 1:] = cell * lat.kd  # (i,j)-(i+1,j-1) lies in cell (i,j-1)
         kd2[sl] = d2
-        bx = np.zeros((ny, nx))
-        bx[:, 1:-1] = m[:, :-2] & m[:, 1:-1] & m[:, 2:]
-        by = np.zeros((ny, nx))
-        by[1:-1, :] = m[:-2, :] & m[1:-1, :] & m[2:, :]
+        bx, by = _bending_stencils(g.links)
         kbx[sl] = bx * lat.kb_weft
         kby[sl] = by * lat.kb_warp
         stiff[sl] = np.where(m[..., None], [[[pg.fabric.stiffening_weft, pg.fabric.stiffening_warp]]], 0.0)
@@ -177,31 +186,13 @@ def build_model(pat: PatternGeom, join: str = "bonding") -> Model:
         infos.append(PieceInfo(name=pg.name, col0=col, shape=(ny, nx), grid=g, lattice=lat,
                                area=pg.polygon.area, mass=float(mass[sl].sum()), loop=np.zeros(0, np.int64)))
         col += nx + 1
-    pts = place_bonding(pat)
-    k = len(pts.uv)
-    from .seams import MAX_WEIGHTS
-    emb = Embedding(idx=np.full((k, MAX_WEIGHTS), -1, np.int64), w=np.zeros((k, MAX_WEIGHTS)),
-                    n_ties=np.zeros(k, np.int64))
-    emb_x0 = np.zeros((k, 3))
     naive = join == "naive"
+    pts, emb = embed_pattern(pat, grids, [gidx[:i.shape[0], i.col0:i.col0 + i.shape[1]] for i in infos], naive)
+    emb_x0 = np.zeros((len(pts.uv), 3))
     for pi, (pg, info) in enumerate(zip(pat.pieces, infos)):
         sel = np.nonzero(pts.piece == pi)[0]
-        if len(sel) == 0:
-            continue
-        ny, nx = info.shape
-        g_local = gidx[:ny, info.col0:info.col0 + nx]
-        where = [f"seam {pat.seams[pts.seam[q]].name!r} bonding particle {pts.order[q] + 1} on piece {pg.name!r}"
-                 if pts.seam[q] >= 0 else f"hem point on piece {pg.name!r}" for q in sel]
-        # hem points are always embedded properly (they only draw the outline), seams follow `join`
-        e_seam = embed_points(info.grid, g_local, pts.uv[sel], naive, where, require_tie=pts.seam[sel] >= 0)
-        if naive:
-            hem = pts.seam[sel] < 0  # only the hem points: a naive seam point needs no proper embedding
-            if hem.any():
-                e_hem = embed_points(info.grid, g_local, pts.uv[sel][hem], False,
-                                     [w for w, h in zip(where, hem) if h])
-                e_seam.idx[hem], e_seam.w[hem], e_seam.n_ties[hem] = e_hem.idx, e_hem.w, e_hem.n_ties
-        emb.idx[sel], emb.w[sel], emb.n_ties[sel] = e_seam.idx, e_seam.w, e_seam.n_ties
-        emb_x0[sel] = pg.to_world(pts.uv[sel])
+        if len(sel):
+            emb_x0[sel] = pg.to_world(pts.uv[sel])
         info.loop = sel[np.lexsort((pts.seam[sel], pts.s[sel]))]
     # naive join sews grid particles: their "rest" position is the grid particle's
     if naive:

@@ -30,6 +30,7 @@ SEAM_RATIO_WARN, SEAM_RATIO_ERROR = 1.5, 3.0
 # across the seam; this far off, the sewn corners must fold into a cone (too much) or tear a notch
 SEAM_END_ANGLE_WARN_DEG = 60.0
 SEAM_END_PROBE_M = 3e-3  # arc length over which a corner's tangents are taken
+VENT_TOL_DEG = 30.0  # a seam end where both sides run on within this of straight opens a vent (no corner)
 DEFAULT_MAX_PARTICLES = 200_000
 DUP_VERTEX_TOL_M = 1e-6
 OVERLAP_TOL_M = 1e-4
@@ -480,7 +481,11 @@ def _covered(s: float, intervals: list[tuple[float, float]], L: float) -> bool:
 
 def seam_end_corners(pieces: list[PieceGeom], seams: list[SeamGeom]) -> list[tuple[SeamGeom, str, float, float]]:
     """(seam, "start"|"end", angle on side a, angle on side b) for every seam end where both sides
-    continue into a free (unsewn) edge: the corners that must meet on one smooth edge."""
+    continue into a free (unsewn) edge: the corners that must meet on one smooth edge.
+
+    Not a vent or slit: where the seam stops part way along both edges (each side runs on straight,
+    180 +- VENT_TOL_DEG), the free edges beyond it are the two lips of an opening (a side vent, a
+    placket), which need not meet on one edge: nothing there folds or tears."""
     by_piece: dict[int, list[tuple[float, float]]] = {}
     for sm in seams:
         for side in (sm.a, sm.b):
@@ -498,7 +503,8 @@ def seam_end_corners(pieces: list[PieceGeom], seams: list[SeamGeom]) -> list[tup
                     break
                 angles.append(interior_angle_at(pg, s))
             else:
-                out.append((sm, which, angles[0], angles[1]))
+                if not all(abs(a - 180.0) <= VENT_TOL_DEG for a in angles):
+                    out.append((sm, which, angles[0], angles[1]))
     return out
 
 
@@ -575,8 +581,13 @@ def check_pattern(source: Union[str, bytes, Path, dict], *, max_particles: int =
     if any(p.level == "error" for p in probs):
         return None, probs
     name = pat.name or (source.stem if isinstance(source, Path) else "pattern")
-    return PatternGeom(name=name, pieces=pieces, seams=seams,
-                       warnings=[p for p in probs if p.level == "warning"]), probs
+    geom = PatternGeom(name=name, pieces=pieces, seams=seams, warnings=[p for p in probs if p.level == "warning"])
+    # build the grids and the ties (no masses, no simulation): a pattern that validates also builds
+    from .seams import build_problems
+    probs += [Problem("error", where, msg) for where, msg in build_problems(geom)]
+    if any(p.level == "error" for p in probs):
+        return None, probs
+    return geom, probs
 
 
 def load_pattern(source: Union[str, bytes, Path, dict], **kw: Any) -> PatternGeom:

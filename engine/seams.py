@@ -11,19 +11,22 @@ M = ceil(l_max / b_min), N_s = M + 1, and space by R^p = l^p / M. This is the pa
 l_max / b_min is whole and otherwise the nearest smaller spacing that puts bonding particles
 exactly on both ends of the seam (no end is left unrepresented, no spacing exceeds the paper's).
 
-Ties: each bonding particle is tied rigidly to the edge particles of its piece within 1.5 b^p.
+Ties: each bonding particle is tied rigidly to the edge particles of its piece within 1.5 b^p
+that it sees: the segment from the bonding particle to a tie stays inside the piece, so the two
+legs of a dart, or the two sides of a slit, are tied only to the fabric on their own side (a tie
+across the cut would weld the legs into one rigid body and the dart could not close).
 "Rigid" is implemented as an embedding: the bonding particle is an affine combination
 x_bond = sum_t w_t x_t of its tied particles, with weights that reproduce its rest position
 exactly (sum w_t = 1, sum w_t X_t = X_bond, distance-weighted least norm). It has no degrees of
 freedom of its own; forces on it are passed to its ties by the same weights (virtual work), so the
 piece keeps its size and the bonding particle stays where the outline is. When the ties are
 collinear (a straight, grid-aligned edge) the affine frame is completed with the nearest other
-particles (within 2.5 b) -- they are "frame" particles, not ties. At an acute corner there may be
-no edge particle within 1.5 b at all, or the ties and the particles within 2.5 b may all be
-collinear; then the frame is searched up to 4 b beyond the nearest particle (weighted on that
-scale). A BONDING particle must still have at least one tie (the paper's rule): if it has none the
-build fails loudly, naming the seam and point (use a smaller cell); hem points, which carry no
-force, may use the wider frame alone.
+visible particles (within 2.5 b) -- they are "frame" particles, not ties; at an acute corner, ever
+wider frames (up to 4 b beyond the nearest particle), and last the nearest particle off the ties'
+line whatever its distance (see _frame). Where no visible edge particle lies within 1.5 b (a
+corner, a strip or a dart tip finer than the cell) the ties are the nearest visible edge particle
+and those up to half a cell farther (see _ties), so a pattern never fails for its cell size; the
+one refusal left is a point that sees a single line of particles (the piece one node row wide).
 
 Naive joining (the paper's baseline): each bonding particle is replaced by its nearest grid edge
 particle (weight 1): the seam then follows the grid's staircase, not the outline.
@@ -39,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .discretize import PieceGrid
+from .discretize import PieceGrid, discretize_piece, linked_layers
 from .pattern import PatternGeom, SideGeom
 
 TIE_RADIUS = 1.5  # in cells (METHOD.md section 3)
@@ -49,7 +52,11 @@ MAX_WEIGHTS = 16
 
 
 class SeamError(ValueError):
-    pass
+    """A point that cannot be tied to its grid; str() is "where: message"."""
+
+    def __init__(self, where: str, message: str):
+        super().__init__(f"{where}: {message}")
+        self.where, self.message = where, message
 
 
 def bonding_count(l1: float, l2: float, b1: float, b2: float) -> int:
@@ -94,60 +101,187 @@ def _affine_weights(X: np.ndarray, target: np.ndarray, scale: float) -> np.ndarr
     return w
 
 
-def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool, where: list[str],
-                 require_tie: np.ndarray | None = None) -> Embedding:
-    """Tie points (uv, in the piece plane) to the grid of one piece; gidx maps (i, j) -> global index."""
+class _Near:
+    """The live nodes of one grid within `radius` of one point p, nearest first (equal distances in
+    row-major order, as a stable sort over the whole grid gives), and which of them p sees (the
+    segment p -> node stays inside the piece; tested lazily, only for the nodes asked about)."""
+
+    def __init__(self, grid: PieceGrid, p: np.ndarray, radius: float):
+        b = grid.cell
+        ny, nx = grid.shape
+        f = (p @ grid.frame - grid.origin) / b  # fractional (column, row)
+        r = int(math.ceil(radius / b)) + 1
+        i0, i1 = max(int(math.floor(f[1])) - r, 0), min(int(math.ceil(f[1])) + r + 1, ny)
+        j0, j1 = max(int(math.floor(f[0])) - r, 0), min(int(math.ceil(f[0])) + r + 1, nx)
+        live = grid.mask[i0:i1, j0:j1]
+        li, lj = np.nonzero(live)
+        ii, jj = li + i0, lj + j0
+        d = np.linalg.norm(grid.uv[ii, jj] - p, axis=1)
+        keep = d <= radius
+        flat = ii[keep] * nx + jj[keep]
+        order = np.lexsort((flat, d[keep]))
+        self.i, self.j, self.d, self.flat = ii[keep][order], jj[keep][order], d[keep][order], flat[order]
+        self.grid, self.p, self.radius = grid, p, radius
+        self._seen = np.full(len(self.d), -1, dtype=np.int8)
+
+    def sees(self, ranks: np.ndarray | None = None) -> np.ndarray:
+        ranks = np.arange(len(self.d)) if ranks is None else ranks
+        todo = ranks[self._seen[ranks] < 0]
+        if len(todo):
+            self._seen[todo] = self.grid.visible(self.p, self.grid.uv[self.i[todo], self.j[todo]])
+        return self._seen[ranks] == 1
+
+    def uv(self, ranks: np.ndarray) -> np.ndarray:
+        return self.grid.uv[self.i[ranks], self.j[ranks]]
+
+
+def _first_seen(near: _Near) -> int | None:
+    """Rank of the nearest node that near.p sees (testing the nearest few first), or None."""
+    n = len(near.d)
+    for lo, hi in ((0, min(4, n)), (min(4, n), n)):
+        r = np.arange(lo, hi)
+        s = np.nonzero(near.sees(r))[0]
+        if len(s):
+            return int(r[s[0]])
+    return None
+
+
+def _near_with(grid: PieceGrid, p: np.ndarray, radius: float, want) -> _Near:
+    """The first _Near, radius doubling from `radius`, for which want(near) holds; at worst the
+    whole grid (so it never loops)."""
+    top = float(np.hypot(*grid.shape)) * grid.cell + float(np.linalg.norm(p - grid.uv[0, 0]))
+    while True:
+        near = _Near(grid, p, radius)
+        if radius >= top or want(near):
+            return near
+        radius *= 2.0
+
+
+def _ties(grid: PieceGrid, edge: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Flat grid indices of the ties of a point p on the outline, nearest first.
+
+    The ties are the edge particles within 1.5 b that p SEES (the segment to them stays inside the
+    piece), at most MAX_WEIGHTS. Why visibility: beside a cut (a dart narrower than a cell, a slit)
+    edge particles of the other side lie within 1.5 b too; tied to them, the two legs would move as
+    one rigid body and the dart could not close. Where no visible edge particle lies within 1.5 b (a
+    corner or a strip thinner than the cell, the tip of a narrow dart) the ties are the nearest
+    visible edge particle and those up to half a cell farther: they are the grid's representation of
+    that stretch of outline, as the paper's ties are where the grid is fine enough. A point that
+    sees no edge particle at all (not seen on any reasonable piece) takes the nearest ones."""
     b = grid.cell
+    near = _Near(grid, p, TIE_RADIUS * b * (1 + 1e-9))
+    cand = np.nonzero(edge[near.i, near.j])[0]
+    ties = cand[near.sees(cand)]
+    if len(ties) == 0:
+        near = _near_with(grid, p, 2 * FRAME_RADIUS * b,
+                          lambda nr: bool(nr.sees(np.nonzero(edge[nr.i, nr.j])[0]).any()))
+        e = np.nonzero(edge[near.i, near.j])[0]
+        seen = e[near.sees(e)]
+        e = seen if len(seen) else e
+        ties = e[near.d[e] <= near.d[e[0]] + 0.5 * b]
+    return near.flat[ties[:MAX_WEIGHTS]]
+
+
+def _frame(grid: PieceGrid, p: np.ndarray, ties: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Complete a collinear (or too small) tie set to an affine frame with the nearest other visible
+    particles: (flat indices, ties first; weights), or None if all particles p sees are collinear.
+
+    2.5 b first (weighted on scale b: every ordinary case); at an acute corner, where the particles
+    that close are too few or collinear, ever wider frames weighted on their own scale (with scale b,
+    particles 4 b away weigh e^-16 and the system is singular); last, whatever its distance, the
+    nearest visible particle off the line of the others (the part of the piece p sees is one row of
+    nodes wide nearby: a narrow strip, a straight edge running into a corner)."""
+    b = grid.cell
+    pts = grid.uv.reshape(-1, 2)[ties]
+    near = _Near(grid, p, (FALLBACK_RADIUS + 1) * b)
+    first = _first_seen(near)
+    if first is None:  # nothing visible that close: look farther
+        near = _near_with(grid, p, 2 * (FALLBACK_RADIUS + 1) * b, lambda nr: _first_seen(nr) is not None)
+        first = _first_seen(near)
+    blind = first is None  # p sees no particle at all (no reasonable piece): take them as they come
+    d0 = float(near.d[0] if blind else near.d[first])
+    last = d0 + FALLBACK_RADIUS * b
+    if last > near.radius:
+        near = _Near(grid, p, last)
+    others = np.nonzero(~np.isin(near.flat, ties))[0]
+    for radius, scale in ((FRAME_RADIUS * b, b), (d0 + FRAME_RADIUS * b, (d0 + FRAME_RADIUS * b) / 2),
+                          (last, last / 2)):
+        extra = others[near.d[others] <= radius]
+        extra = (extra if blind else extra[near.sees(extra)])[: MAX_WEIGHTS - len(ties)]
+        wt = _affine_weights(np.vstack([pts, near.uv(extra)]), p, scale)
+        if wt is not None:
+            return np.concatenate([ties, near.flat[extra]]), wt
+    return _frame_off_line(grid, p, ties, pts)
+
+
+def _frame_off_line(grid: PieceGrid, p: np.ndarray, ties: np.ndarray,
+                    pts: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The last frame: the ties plus the particles reachable from them along made links (inside the
+    piece, own side), nearest layers first, up to the first one off the line of the others (found
+    where the part of the piece p sees is a single row of nodes, e.g. a strip one cell wide or a
+    concave edge hiding the next row); weighted on the frame's own extent. None: every particle
+    reachable is on one line (the piece is one row of nodes wide)."""
+    b = grid.cell
+    flat_uv = grid.uv.reshape(-1, 2)
+    chosen = list(ties)
+    base = pts[0]
+    normal = None
+    for u in pts[1:]:
+        if np.linalg.norm(u - base) > 1e-3 * b:
+            ax = (u - base) / np.linalg.norm(u - base)
+            normal = np.array([-ax[1], ax[0]])
+            break
+    off = None
+    for layer in linked_layers(grid.links, ties):
+        layer = layer[np.argsort(np.linalg.norm(flat_uv[layer] - p, axis=1), kind="stable")]
+        for q in layer:
+            v = flat_uv[q] - base
+            if normal is None:  # a single tie so far: the first other particle sets the line
+                normal = np.array([-v[1], v[0]]) / np.linalg.norm(v)
+                chosen.append(q)
+            elif abs(v @ normal) > 1e-3 * b:
+                off = q
+                break
+            elif len(chosen) < MAX_WEIGHTS - 1:  # keep a slot for the particle off the line
+                chosen.append(q)
+        if off is not None:
+            break
+    if off is None:
+        return None
+    chosen = np.array(chosen + [off], dtype=np.int64)
+    X = flat_uv[chosen]
+    wt = _affine_weights(X, p, float(np.linalg.norm(X - p, axis=1).max()))
+    return None if wt is None else (chosen, wt)
+
+
+def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool, where: list[str]) -> Embedding:
+    """Tie points (uv, in the piece plane) to the grid of one piece; gidx maps (i, j) -> global index.
+
+    Every point gets at least one tie (see _ties) and an exact affine frame (see _frame); the only
+    refusal is a point whose visible neighbourhood is a single line of particles (the piece, where
+    the point sees it, one row of nodes wide): a cell too coarse for the piece."""
     edge = grid.edge()
-    ei, ej = np.nonzero(edge)
-    euv = grid.uv[ei, ej]
-    ii, ij = np.nonzero(grid.mask)
-    iuv = grid.uv[ii, ij]
     k = len(uv)
     idx = np.full((k, MAX_WEIGHTS), -1, dtype=np.int64)
     w = np.zeros((k, MAX_WEIGHTS))
     nt = np.zeros(k, dtype=np.int64)
+    g_flat = gidx.reshape(-1)
+    flat_uv = grid.uv.reshape(-1, 2)
     for n in range(k):
-        d = np.linalg.norm(euv - uv[n], axis=1)
+        ties = _ties(grid, edge, uv[n])
         if naive:
-            t = int(np.argmin(d))
-            idx[n, 0], w[n, 0], nt[n] = gidx[ei[t], ej[t]], 1.0, 1
+            idx[n, 0], w[n, 0], nt[n] = g_flat[ties[0]], 1.0, 1
             continue
-        ties = np.nonzero(d <= TIE_RADIUS * b * (1 + 1e-9))[0]
-        if len(ties) == 0 and require_tie is not None and require_tie[n]:
-            raise SeamError(f"{where[n]}: no edge particle within 1.5 cells ({TIE_RADIUS * b * 100:.2f} cm) of the "
-                            f"bonding particle at ({uv[n][0] * 100:.2f}, {uv[n][1] * 100:.2f}) cm (an acute corner "
-                            f"or a part thinner than the cell): use a smaller cell size or blunt the corner")
-        ties = ties[np.argsort(d[ties], kind="stable")][:MAX_WEIGHTS]
-        pts = euv[ties]
-        gi = list(gidx[ei[ties], ej[ties]])
-        wt = _affine_weights(pts, uv[n], b)
-        if wt is None:  # collinear (or too few) ties: complete the frame with the nearest other particles
-            di = np.linalg.norm(iuv - uv[n], axis=1)
-            # 2.5 b first (scale b: the weighting of every ordinary case); at an acute corner, where
-            # the particles that close are too few or collinear, ever wider frames weighted on their
-            # own scale (with scale b, particles 4 b away weigh e^-16 and the system is singular)
-            d0 = float(di.min())
-            for radius, scale in ((FRAME_RADIUS * b, b), (d0 + FRAME_RADIUS * b, (d0 + FRAME_RADIUS * b) / 2),
-                                  (d0 + FALLBACK_RADIUS * b, (d0 + FALLBACK_RADIUS * b) / 2)):
-                near = np.nonzero(di <= radius)[0]  # only these few, not every particle, in Python
-                extra = [q for q in near[np.argsort(di[near], kind="stable")]
-                         if gidx[ii[q], ij[q]] not in gi][: MAX_WEIGHTS - len(gi)]
-                wt = _affine_weights(np.vstack([pts, iuv[extra]]), uv[n], scale)
-                if wt is not None:
-                    break
-            if wt is None:
-                if len(ties) == 0:
-                    raise SeamError(f"{where[n]}: no edge particle within 1.5 cells ({TIE_RADIUS * b * 100:.2f} cm) "
-                                    f"of the bonding particle at ({uv[n][0] * 100:.2f}, {uv[n][1] * 100:.2f}) cm "
-                                    f"and the particles near it are collinear: the piece is too thin for its "
-                                    f"cell size")
-                raise SeamError(f"{where[n]}: its ties are collinear and no particle within {FALLBACK_RADIUS:g} "
-                                f"cells of the nearest completes the frame: the piece is too thin for its cell size")
-            pts = np.vstack([pts, iuv[extra]])
-            gi += list(gidx[ii[extra], ij[extra]])
-        idx[n, : len(gi)] = gi
-        w[n, : len(gi)] = wt
+        flat, wt = ties, _affine_weights(flat_uv[ties], uv[n], grid.cell)
+        if wt is None:  # collinear (or too few) ties: complete the frame
+            fr = _frame(grid, uv[n], ties)
+            if fr is None:
+                raise SeamError(where[n], f"the particles it sees around ({uv[n][0] * 100:.2f}, {uv[n][1] * 100:.2f}) "
+                                          f"cm are all on one line (the piece is one row of nodes wide there): it "
+                                          f"is too thin for its cell size ({grid.cell * 100:g} cm), use a smaller cell")
+            flat, wt = fr
+        idx[n, : len(flat)] = g_flat[flat]
+        w[n, : len(flat)] = wt
         nt[n] = len(ties)
     return Embedding(idx=idx, w=w, n_ties=nt)
 
@@ -236,3 +370,52 @@ def place_bonding(pat: PatternGeom) -> SeamPoints:
         pair_a=cat(pa, np.int64), pair_b=cat(pb, np.int64), pair_seam=cat(ps, np.int64),
         seam_ls=np.asarray(ls, dtype=np.float64), seam_Rs=np.asarray(Rs, dtype=np.float64),
         seam_R=np.asarray(Rr, dtype=np.float64).reshape(-1, 2), seam_n=np.asarray(Ns, dtype=np.int64))
+
+
+def point_names(pat: PatternGeom, pts: SeamPoints, sel: np.ndarray) -> list[str]:
+    """What each embedded point is, for messages: its seam and number, or a hem point, and its piece."""
+    return [f"seam {pat.seams[pts.seam[q]].name!r} bonding particle {pts.order[q] + 1} on piece "
+            f"{pat.pieces[pts.piece[q]].name!r}" if pts.seam[q] >= 0 else
+            f"hem point on piece {pat.pieces[pts.piece[q]].name!r}" for q in sel]
+
+
+def embed_pattern(pat: PatternGeom, grids: list[PieceGrid], gidx: list[np.ndarray], naive: bool = False
+                  ) -> tuple[SeamPoints, Embedding]:
+    """Bonding particles and hem points of a whole pattern, tied to the pieces' grids (gidx[p]: grid
+    (i, j) of piece p -> the index the embedding stores). Hem points are always embedded properly
+    (they only draw the outline); bonding particles follow `naive`."""
+    pts = place_bonding(pat)
+    k = len(pts.uv)
+    emb = Embedding(idx=np.full((k, MAX_WEIGHTS), -1, np.int64), w=np.zeros((k, MAX_WEIGHTS)),
+                    n_ties=np.zeros(k, np.int64))
+    for p, grid in enumerate(grids):
+        sel = np.nonzero(pts.piece == p)[0]
+        if len(sel) == 0:
+            continue
+        where = point_names(pat, pts, sel)
+        e = embed_points(grid, gidx[p], pts.uv[sel], naive, where)
+        hem = pts.seam[sel] < 0
+        if naive and hem.any():  # a naive seam point needs no proper embedding, a hem point does
+            e_hem = embed_points(grid, gidx[p], pts.uv[sel][hem], False, [w for w, h in zip(where, hem) if h])
+            e.idx[hem], e.w[hem], e.n_ties[hem] = e_hem.idx, e_hem.w, e_hem.n_ties
+        emb.idx[sel], emb.w[sel], emb.n_ties[sel] = e.idx, e.w, e.n_ties
+    return pts, emb
+
+
+def build_problems(pat: PatternGeom) -> list[tuple[str, str]]:
+    """(where, message) of everything that stops `pat` from building: each piece's grid and links,
+    every bonding particle and hem point tied (no masses, no simulation), as build_model does them.
+    check_pattern reports these, so a pattern that validates also builds."""
+    grids, out = [], []
+    for pg in pat.pieces:
+        try:
+            grids.append(discretize_piece(pg, with_area=False))
+        except ValueError as e:
+            out.append((f"piece {pg.name!r}", str(e)))
+    if out:
+        return out
+    try:
+        embed_pattern(pat, grids, [np.arange(g.mask.size).reshape(g.shape) for g in grids])
+    except SeamError as e:
+        out.append((e.where, e.message))
+    return out

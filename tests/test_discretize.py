@@ -3,6 +3,7 @@ mass conservation, for random polygons and grains."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -11,8 +12,8 @@ import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import geom_of, pattern, rect, star_pieces
-from engine.discretize import discretize_piece, grain_frame
+from conftest import errors_of, geom_of, pattern, rect, seam, side, star_pieces
+from engine.discretize import LINK_STEPS, discretize_piece, grain_frame, linked_layers
 
 CELLS = st.sampled_from([0.7, 1.0, 1.5, 2.0])  # cm
 
@@ -65,7 +66,16 @@ def test_particles_are_the_nodes_inside(pc, cell_cm):
     inside = shapely.contains_xy(poly, uv[:, 0], uv[:, 1])
     d = shapely.distance(poly.exterior, pts)
     m = grid.mask.reshape(-1)
-    assert m[inside & (d > 1e-8)].all()
+    # every node inside is a particle, but a node linked to fewer than 2 others (a corner tip whose
+    # grid links all leave the piece) is none
+    linked = _inside_links(pg, dataclasses.replace(grid, mask=np.where(
+        shapely.intersects_xy(pg.polygon.buffer(1e-9), grid.uv[..., 0], grid.uv[..., 1]), True, False)))
+    deg = linked.sum(axis=0)
+    for k, (di, dj) in enumerate(LINK_STEPS):
+        deg[max(di, 0):, max(dj, 0):deg.shape[1] + min(dj, 0)] += linked[k][:deg.shape[0] - max(di, 0),
+                                                                             max(-dj, 0):deg.shape[1] - max(dj, 0)]
+    crumb = (deg.reshape(-1) <= 1) & ~m
+    assert m[inside & (d > 1e-8) & ~crumb].all()
     assert not m[~inside & (d > 1e-8)].any()
     # the grid spans the piece: every outline vertex (even an acute corner) has a particle nearby
     far = shapely.distance(shapely.MultiPoint(uv[m]), shapely.points(poly.exterior.coords))
@@ -102,18 +112,32 @@ def test_mass_conservation(pc, cell_cm, density):
 @settings(max_examples=12)
 @given(star_pieces(), CELLS)
 def test_edge_particles_have_a_missing_4_neighbour(pc, cell_cm):
-    _, grid = _grid_of(pc, cell_cm)
+    """Edge particle: a structural neighbour missing or not linked to it, or one of its 8 grid links
+    to another particle cut by the outline (a node beside a cut)."""
+    pg, grid = _grid_of(pc, cell_cm)
     m = grid.mask
     ny, nx = m.shape
     edge = grid.edge()
+    ok = _inside_links(pg, grid)
+
+    def linked(i, j, a, c):
+        for k, (di, dj) in enumerate(LINK_STEPS):
+            if (a - i, c - j) == (di, dj):
+                return ok[k, i, j]
+            if (i - a, j - c) == (di, dj):
+                return ok[k, a, c]
+        raise AssertionError
+
     for i in range(ny):
         for j in range(nx):
             if not m[i, j]:
                 assert not edge[i, j]
                 continue
             nb = [(i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)]
-            missing = any(not (0 <= a < ny and 0 <= c < nx and m[a, c]) for a, c in nb)
-            assert edge[i, j] == missing, (i, j)
+            missing = any(not (0 <= a < ny and 0 <= c < nx and m[a, c] and linked(i, j, a, c)) for a, c in nb)
+            diag = [(i + a, j + c) for a in (-1, 1) for c in (-1, 1)]
+            cut = any(0 <= a < ny and 0 <= c < nx and m[a, c] and not linked(i, j, a, c) for a, c in diag)
+            assert edge[i, j] == (missing or cut), (i, j)
 
 
 def test_rectangle_grid_aligned_nodes_on_outline():
@@ -145,8 +169,97 @@ def test_grid_is_centred_when_size_is_not_a_multiple_of_b():
 
 
 def test_piece_smaller_than_a_cell():
-    # a thin inverted V, 1 cm wide: the grid's only nodes, (0, 0.475) and (1, 0.475), are outside
+    # a thin inverted V, 1 cm wide: the grid's only nodes, (0, 0.475) and (1, 0.475), are outside;
+    # validation builds the grids, so check_pattern reports it, naming the piece
     pc = {"name": "crumb", "outline": [[0, 0], [0.1, 0], [0.5, 0.8], [0.9, 0], [1.0, 0], [0.5, 0.95]]}
-    g = geom_of(pattern([pc], cell_size=1.0))
+    errs = errors_of(pattern([pc], cell_size=1.0))
+    assert len(errs) == 1 and "piece 'crumb'" in errs[0] and "smaller than one cell" in errs[0]
+    g = geom_of(pattern([pc], cell_size=0.1))
     with pytest.raises(ValueError, match="crumb"):
-        discretize_piece(g.pieces[0])
+        discretize_piece(dataclasses.replace(g.pieces[0], cell=0.01))
+
+
+# ------------------------------------------------------------------------------------------------
+# links follow the fabric: none across a cut
+
+def _inside_links(pg, grid) -> np.ndarray:
+    """Independent: for every grid link between two particles, whether its segment lies in the
+    piece (polygon widened by 1 nm, round), testing every link (no near-outline shortcut)."""
+    poly = pg.polygon.buffer(1e-9)
+    out = np.zeros((4,) + grid.shape, dtype=bool)
+    ny, nx = grid.shape
+    for k, (di, dj) in enumerate(LINK_STEPS):
+        for i in range(ny):
+            for j in range(nx):
+                a, c = i + di, j + dj
+                if 0 <= a < ny and 0 <= c < nx and grid.mask[i, j] and grid.mask[a, c]:
+                    out[k, i, j] = True
+        i, j = np.nonzero(out[k])
+        segs = shapely.linestrings(np.stack([grid.uv[i, j], grid.uv[i + di, j + dj]], axis=1))
+        out[k, i, j] = shapely.covers(poly, segs)
+    return out
+
+
+def _dart(width: float, cell: float, grain: float = 90.0) -> dict:
+    pc = {"name": "d", "grain_deg": grain,
+          "outline": [[0, 0], [10.37 - width / 2, 0], [10.37, 10], [10.37 + width / 2, 0], [20, 0], [20, 16], [0, 16]]}
+    return pattern([pc], [seam("dart", side("d", 1, 2), side("d", 3, 2, "-"))], cell_size=cell)
+
+
+@settings(max_examples=12)
+@given(star_pieces(), CELLS)
+def test_links_are_exactly_the_segments_inside_random_polygons(pc, cell_cm):
+    pg, grid = _grid_of(pc, cell_cm)
+    assert np.array_equal(grid.links, _inside_links(pg, grid))
+
+
+@pytest.mark.parametrize("width,cell,grain", [(0.1, 1.0, 90.0), (0.3, 1.0, 90.0), (1.0, 0.3, 90.0),
+                                              (0.2, 2.0, 90.0), (0.5, 1.0, 33.0), (3.0, 0.7, 90.0)])
+def test_dart_cuts_the_links_across_it(width, cell, grain):
+    """A V dart of mouth `width` cm: no link across it (the exact test, every link), so nodes either
+    side of it are edge particles; links beyond its tip stay."""
+    g = geom_of(_dart(width, cell, grain))
+    pg = g.pieces[0]
+    grid = discretize_piece(pg)
+    assert np.array_equal(grid.links, _inside_links(pg, grid))
+    across = _pair_masks(grid) & ~grid.links
+    assert across.any()  # the grid would have linked across the dart
+    cut = grid.cut()
+    edge = grid.edge()
+    for k, (di, dj) in enumerate(LINK_STEPS):
+        i, j = np.nonzero(across[k])
+        assert edge[i, j].all() and edge[i + di, j + dj].all() and cut[i, j].all()
+    # every particle is linked to the rest: the wedge cuts the grid, never splits it
+    assert _linked_count(grid) == int(grid.mask.sum())
+
+
+def _pair_masks(grid) -> np.ndarray:
+    out = np.zeros((4,) + grid.shape, dtype=bool)
+    ny, nx = grid.shape
+    for k, (di, dj) in enumerate(LINK_STEPS):
+        for i in range(ny):
+            for j in range(nx):
+                a, c = i + di, j + dj
+                out[k, i, j] = 0 <= a < ny and 0 <= c < nx and grid.mask[i, j] and grid.mask[a, c]
+    return out
+
+
+def _linked_count(grid) -> int:
+    start = np.flatnonzero(grid.mask)[:1]
+    return 1 + sum(len(layer) for layer in linked_layers(grid.links, start))
+
+
+def test_corner_tip_node_linked_to_nothing_is_no_particle():
+    """A node inside a narrow corner whose every grid link leaves the piece would have no fabric
+    around it: it is dropped, its area goes to its neighbours, and the mass stays exact."""
+    # a thin spike from the top of a 10 x 10 cm base out to (13, 14), slope 1/2: the nodes inside it,
+    # (7, 11), (9, 12), (11, 13), (13, 14), are no grid neighbours of each other, and every link to
+    # the base leaves the piece
+    pc = {"name": "spike", "outline": [[0, 0], [10, 0], [10, 10], [5.3, 10], [13, 14], [4.9, 10], [0, 10]]}
+    pg, grid = _grid_of(pc, 1.0)
+    uv = grid.uv.reshape(-1, 2)
+    inside = shapely.contains_xy(pg.polygon, uv[:, 0], uv[:, 1])
+    lone = (inside | (shapely.distance(pg.polygon.exterior, shapely.points(uv)) < 1e-9)) & (uv[:, 1] > 0.105)
+    assert lone.sum() == 4 and not grid.mask.reshape(-1)[lone].any()
+    assert (grid.area * 0.2).sum() == pytest.approx(0.2 * pg.polygon.area, rel=1e-9)
+    assert _linked_count(grid) == int(grid.mask.sum())

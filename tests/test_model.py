@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -189,3 +190,59 @@ def test_grid_runs_cover_exactly_the_live_nodes_and_every_link_owner():
     m.kbx[i, j] = 1e-6
     ptr, runs = m.grid_runs()
     assert any(j0 <= j < j1 for j0, j1 in runs[ptr[i]:ptr[i + 1]])
+
+
+# ------------------------------------------------------------------------------------------------
+# cuts: no link, shear or bending stencil across the outline
+
+def _link_segments(m) -> tuple[np.ndarray, np.ndarray]:
+    """(start, end) uv of every live link and bending stencil of the model, and its piece: kx, ky,
+    kd1, kd2 > 0, and the whole 2 b span (j - 1 -> j + 1, i - 1 -> i + 1) of every kbx, kby > 0."""
+    uv = m.uv
+    segs, piece = [], []
+    for k, (di, dj), back in ((m.kx, (0, 1), 0), (m.ky, (1, 0), 0), (m.kd1, (1, 1), 0), (m.kd2, (1, -1), 0),
+                              (m.kbx, (0, 1), 1), (m.kby, (1, 0), 1)):
+        i, j = np.nonzero(k > 0)
+        segs.append(np.stack([uv[i - back * di, j - back * dj], uv[i + di, j + dj]], axis=1))
+        piece.append(m.piece_id[i, j])
+    return np.concatenate(segs), np.concatenate(piece)
+
+
+@pytest.mark.parametrize("width,cell", [(0.09, 0.3), (1.0, 0.3), (0.3, 1.0), (1.0, 1.0), (3.0, 1.0), (0.6, 2.0),
+                                        (6.0, 2.0)])
+def test_no_link_crosses_the_outline(width, cell):
+    """A panel with a V dart of mouth `width` cm (0.3 b .. 3 b) at cells 0.3 .. 2 cm: every live link
+    segment, shear diagonal and bending stencil lies in the piece; the dart cut some; every particle
+    keeps at least one link; the mass is still exact."""
+    pc = {"name": "p", "outline": [[0, 0], [10.37 - width / 2, 0], [10.37, 10], [10.37 + width / 2, 0],
+                                   [20, 0], [20, 16], [0, 16]]}
+    g = geom_of(pattern([pc], [seam("dart", side("p", 1, 2), side("p", 3, 2, "-"))], cell_size=cell))
+    m = build_model(g)
+    segs, _ = _link_segments(m)
+    inside = shapely.covers(g.pieces[0].polygon.buffer(1e-9), shapely.linestrings(segs))
+    assert inside.all(), segs[~inside][:3]
+    full = build_model(geom_of(pattern([rect("p", 20, 16)], cell_size=cell)))
+    assert m.link_count()["structural"] < full.link_count()["structural"]
+    assert m.mass.sum() == pytest.approx(g.pieces[0].polygon.area * g.pieces[0].fabric.areal_density, rel=1e-9)
+    live = m.mass > 0
+    linked = (m.kx > 0) | (m.ky > 0) | (m.kd1 > 0) | (m.kd2 > 0)
+    linked[:, 1:] |= m.kx[:, :-1] > 0
+    linked[1:, :] |= m.ky[:-1, :] > 0
+    linked[1:, 1:] |= m.kd1[:-1, :-1] > 0
+    linked[1:, :-1] |= m.kd2[:-1, 1:] > 0
+    assert linked[live].all()
+
+
+def test_bundled_garments_have_no_link_across_the_outline():
+    """The bundled patterns (the skirt has darts; armholes and necklines are concave): no live link
+    or bending stencil leaves its piece."""
+    from pathlib import Path
+
+    from engine.pattern import load_pattern
+    for path in sorted((Path(__file__).resolve().parent.parent / "patterns").glob("*.json")):
+        g = load_pattern(path)
+        m = build_model(g)
+        segs, piece = _link_segments(m)
+        for p, pg in enumerate(g.pieces):
+            ok = shapely.covers(pg.polygon.buffer(1e-9), shapely.linestrings(segs[piece == p]))
+            assert (piece == p).any() and ok.all(), (path.stem, pg.name)

@@ -138,19 +138,35 @@ def test_interior_angle_of_the_outline(ccw):
 
 
 def test_blunt_corners_at_a_seam_end_warn():
-    """A seam that ends where both pieces' free edges run on almost in line with it (169 + 169 deg)
-    leaves the edge across the seam 158 deg too long: the corners can only meet as a cone."""
-    a = {"name": "a", "outline": [[0, 0], [20, 0], [20, 20], [16, 40], [0, 40]]}
-    b = {"name": "b", "outline": [[0, 0], [20, 0], [20, 40], [4, 40], [0, 20]]}
+    """A seam that ends where both pieces' free edges turn 45 deg off it (135 + 135 deg) leaves the
+    edge across the seam 90 deg too long: the corners can only meet as a cone."""
+    a = {"name": "a", "outline": [[0, 0], [20, 0], [20, 20], [4, 36], [0, 36]]}
+    b = {"name": "b", "outline": [[0, 0], [20, 0], [20, 36], [16, 36], [0, 20]]}
     g, probs = check_pattern(pattern([a, b], [seam("side", side("a", 1, 2, "+"), side("b", 0, 4, "-"))]))
     assert g is not None
     ends = {w: (x, y) for _, w, x, y in seam_end_corners(g.pieces, g.seams)}
     assert ends["start"] == (pytest.approx(90.0), pytest.approx(90.0))
-    assert ends["end"][0] == pytest.approx(180 - math.degrees(math.atan2(4, 20)))
-    assert ends["end"][1] == pytest.approx(ends["end"][0])
+    assert ends["end"] == (pytest.approx(135.0), pytest.approx(135.0))
     warn = [p for p in probs if p.level == "warning"]
-    assert len(warn) == 1 and warn[0].where == "seam 'side' end" and "337 deg" in warn[0].message
+    assert len(warn) == 1 and warn[0].where == "seam 'side' end" and "270 deg" in warn[0].message
     assert "cone" in warn[0].message
+
+
+@pytest.mark.parametrize("lean", [0.0, 4.0])
+def test_vent_at_a_seam_end_is_no_corner(lean):
+    """A side seam that stops part way up (a 17 cm vent): both free edges run on in line with the seam
+    (180 + 180 deg), or open slightly (lean 4 in 20: 169 + 169 deg). They are the two lips of the
+    vent, not one edge: no corner is reported and no warning fires (the other end, 90 + 90, is one)."""
+    a = {"name": "a", "outline": [[0, -17], [20 - lean, -17], [20, 0], [20, 40], [0, 40]]}
+    b = {"name": "b", "outline": [[lean, -17], [20, -17], [20, 40], [0, 40], [0, 0]]}
+    d = pattern([a, b], [seam("side", side("a", 3, 2, "-"), side("b", 3, 4, "+"))])
+    g, probs = check_pattern(d)
+    assert g is not None, [str(p) for p in probs]
+    corners = seam_end_corners(g.pieces, g.seams)
+    assert [w for _, w, _, _ in corners] == ["start"]  # the top: 90 + 90
+    assert not [p for p in probs if p.level == "warning"]
+    assert interior_angle_at(g.pieces[0], g.pieces[0].outline.vertex_s[2]) == pytest.approx(
+        180 - math.degrees(math.atan2(lean, 17)))
 
 
 def test_seam_end_inside_another_seam_is_not_a_corner():

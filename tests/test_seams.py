@@ -129,10 +129,18 @@ def _check_seam_side(g, pts, q: int, t: int):
     return sel
 
 
-def _check_embedding(model, pts, frame_radius: float = FRAME_RADIUS):
+def _sees(pg, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Independent visibility: the segment p -> q[k] lies in the piece (widened by 1 nm, round)."""
+    segs = shapely.linestrings(np.stack([np.broadcast_to(p, q.shape), q], axis=1))
+    return shapely.covers(pg.polygon.buffer(1e-9), segs)
+
+
+def _check_embedding(model, pts, g, frame_radius: float = FRAME_RADIUS):
     """Every embedded point: its ties are exactly the edge particles of its own piece within 1.5 b
-    (at most MAX_WEIGHTS, nearest first); the frame particles are within `frame_radius` b; the
-    affine weights sum to 1 and reproduce the rest position."""
+    that it sees (at most MAX_WEIGHTS) -- or, where it sees none that close, the nearest ones it sees
+    and those up to b/2 farther; frame particles are seen and within `frame_radius` b, unless the
+    particles it sees there are all collinear; the affine weights sum to 1 and reproduce the rest
+    position."""
     uv_all = model.uv.reshape(-1, 2)
     edge_all = model.is_edge.reshape(-1)
     pid_all = model.piece_id.reshape(-1)
@@ -141,19 +149,33 @@ def _check_embedding(model, pts, frame_radius: float = FRAME_RADIUS):
         used = idx >= 0
         assert used[:used.sum()].all()  # -1 padding only at the end
         ii, ww = idx[used], w[used]
-        b = model.pieces[pts.piece[k]].grid.cell
+        pg = g.pieces[pts.piece[k]]
+        b = pg.cell
         assert len(set(ii.tolist())) == len(ii)
         assert (pid_all[ii] == pts.piece[k]).all()
         own_edge = np.nonzero(edge_all & (pid_all == pts.piece[k]))[0]
         d_edge = np.linalg.norm(uv_all[own_edge] - pts.uv[k], axis=1)
-        assert nt == min(MAX_WEIGHTS, int((d_edge <= TIE_RADIUS * b * (1 + 1e-9)).sum()))
+        seen = _sees(pg, pts.uv[k], uv_all[own_edge])
+        close = seen & (d_edge <= TIE_RADIUS * b * (1 + 1e-9))
         ties = idx[:nt]
-        assert edge_all[ties].all()
-        if nt:
-            assert np.linalg.norm(uv_all[ties] - pts.uv[k], axis=1).max() <= TIE_RADIUS * b * (1 + 1e-9)
-        if len(ii) > nt:
-            df = np.linalg.norm(uv_all[ii[nt:]] - pts.uv[k], axis=1)
-            assert df.max() <= frame_radius * b * (1 + 1e-9)
+        assert nt >= 1 and edge_all[ties].all()
+        if close.any():  # the paper's ties, on the point's own side of every cut
+            assert nt == min(MAX_WEIGHTS, int(close.sum()))
+            assert set(ties.tolist()) <= set(own_edge[close].tolist())
+        elif seen.any():  # the nearest visible edge particles
+            d0 = d_edge[seen].min()
+            want = own_edge[seen & (d_edge <= d0 + 0.5 * b + 1e-12)]
+            assert set(ties.tolist()) == set(want[:MAX_WEIGHTS].tolist())
+        frame = ii[nt:]
+        if len(frame):
+            ok = _sees(pg, pts.uv[k], uv_all[frame]) & (
+                np.linalg.norm(uv_all[frame] - pts.uv[k], axis=1) <= frame_radius * b * (1 + 1e-9))
+            if not ok.all():  # only where what it sees that close (and its ties) is one line
+                own = np.nonzero((pid_all == pts.piece[k]) & (model.mass.reshape(-1) > 0))[0]
+                near = own[(np.linalg.norm(uv_all[own] - pts.uv[k], axis=1) <= frame_radius * b)]
+                near = near[_sees(pg, pts.uv[k], uv_all[near])]
+                X = np.vstack([uv_all[ties], uv_all[near]])
+                assert np.linalg.matrix_rank(X[1:] - X[0], tol=1e-3 * b) < 2, k
         assert ww.sum() == pytest.approx(1.0, abs=1e-9)
         assert np.linalg.norm(ww @ uv_all[ii] - pts.uv[k]) < 1e-9
 
@@ -191,13 +213,9 @@ def test_bonding_particles_random_polygons(case):
 @given(seamed_pair())
 def test_ties_and_embedding_weights_random_polygons(case):
     data, g = case
-    try:
-        model = build_model(g, join="bonding")
-    except SeamError as exc:  # the documented refusal (an acute corner thinner than the tie radius)
-        assert "no edge particle within 1.5 cells" in str(exc) and "smaller cell" in str(exc)
-        assume(False)
+    model = build_model(g, join="bonding")  # any pattern that validates builds
     # ill-conditioned frames (near-collinear ties) fall back to the documented wider frame
-    _check_embedding(model, model.pts, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
+    _check_embedding(model, model.pts, g, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
 
 
 @settings(max_examples=15)
@@ -253,18 +271,18 @@ def test_grid_aligned_edge_ties_need_the_frame():
     assert len(sel) == 2 * 57
     assert (m.emb.n_ties[sel] == 3).all()  # the edge particle on it and its two neighbours along the edge
     assert ((m.emb.idx[sel] >= 0).sum(axis=1) > m.emb.n_ties[sel]).all()
-    _check_embedding(m, m.pts)
+    _check_embedding(m, m.pts, g)
 
 
 @pytest.mark.parametrize("grain", [60.0, 75.0, 30.0])
 def test_acute_corner_builds(grain):
     """A 27 degree gore tip: no edge particle within 1.5 b of some outline points there, or only
-    collinear ones. Hem points are embedded in a wider frame; a BONDING particle with no tie fails
-    the build loudly, naming the seam (the paper's rule), and builds with a finer cell."""
+    collinear ones. Such points tie to the nearest edge particles they see and take a wider frame;
+    every bonding particle keeps at least one tie, at a coarse and a fine cell."""
     gore = {"name": "gore", "outline": [[0, 0], [40, 0], [0, 20]], "grain_deg": grain}
     unsewn = geom_of(pattern([gore]))
     m = build_model(unsewn, "bonding")
-    _check_embedding(m, m.pts, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
+    _check_embedding(m, m.pts, unsewn, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
     far = [np.linalg.norm(m.uv.reshape(-1, 2)[m.emb.idx[k][m.emb.idx[k] >= 0]] - m.pts.uv[k], axis=1).max()
            for k in range(len(m.pts.uv))]
     assert max(far) > FRAME_RADIUS * 0.01  # the wider frame was needed
@@ -272,21 +290,38 @@ def test_acute_corner_builds(grain):
         g = geom_of(pattern([gore, rect("b", 40, 40)], [seam("s", side("gore", 1, 2), side("b", 0, 1))],
                             cell_size=cell))
         build_model(g, "naive")
-        try:
-            m = build_model(g, "bonding")
-        except SeamError as e:
-            assert "seam 's' bonding particle" in str(e) and "blunt the corner" in str(e)
-            continue
+        m = build_model(g, "bonding")
         bond = m.pts.seam >= 0
         assert (m.emb.n_ties[bond] >= 1).all()
-        _check_embedding(m, m.pts, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
+        _check_embedding(m, m.pts, g, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
 
 
-def test_too_thin_piece_is_refused_with_its_name():
-    sliver = {"name": "sliver", "outline": [[0, 0], [40, 0], [0, 5]]}  # 7 degree tip, 1 cm cells
+def test_sliver_builds_with_the_nearest_ties():
+    """A 7 degree sliver at 1 cm cells (refused before as "too thin"): near its tip the particles a
+    point sees are one row for cells around; the frame takes the nearest particle off that row
+    reachable along the links, and every point is embedded exactly."""
+    sliver = {"name": "sliver", "outline": [[0, 0], [40, 0], [0, 5]]}
     g = geom_of(pattern([sliver]))
-    with pytest.raises(SeamError, match="piece 'sliver'.*too thin"):
-        build_model(g)
+    m = build_model(g)
+    _check_embedding(m, m.pts, g, frame_radius=40)
+    uv = m.uv.reshape(-1, 2)
+    far = [np.linalg.norm(uv[m.emb.idx[k][m.emb.idx[k] >= 0]] - m.pts.uv[k], axis=1).max() for k in range(len(m.pts.uv))]
+    # near the tip the particles within 4 b of the nearest are one row: the frame reaches the next row
+    assert max(far) > (FRAME_RADIUS + FALLBACK_RADIUS) * 0.01
+
+
+def test_one_row_strip_is_refused_with_its_name():
+    """A strip 0.5 cm wide at 1 cm cells is one row of nodes: no affine frame exists for a point off
+    that row. The build and check_pattern refuse it, naming the point and the piece."""
+    strip = rect("strip", 30, 0.5)
+    d = pattern([strip, rect("b", 30, 10)], [seam("s", side("strip", 0, 1), side("b", 2, 3, "-"))])
+    g, probs = check_pattern(d)
+    errs = [p for p in probs if p.level == "error"]
+    assert g is None and len(errs) == 1
+    assert "piece 'strip'" in errs[0].where and "one row of nodes" in errs[0].message
+    g = geom_of(d, cell_override_m=0.002)  # a fine cell builds
+    m = build_model(g)
+    _check_embedding(m, m.pts, g, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
 
 
 def test_hem_points_of_an_unsewn_piece():
@@ -307,7 +342,7 @@ def test_several_seams_at_one_vertex():
         for t in (0, 1):
             _check_seam_side(g, pts, q, t)
     _check_loop_coverage(g, pts)
-    _check_embedding(build_model(g), pts)
+    _check_embedding(build_model(g), pts, g)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -363,3 +398,79 @@ def test_naive_join_sews_nearest_edge_particles():
     # hem points stay properly embedded in the naive model
     hem = np.nonzero(m.pts.seam < 0)[0]
     assert np.allclose(m.emb.w[hem], mb.emb.w[hem]) and (m.emb.idx[hem] == mb.emb.idx[hem]).all()
+
+
+# ------------------------------------------------------------------------------------------------
+# darts and slits narrower than a cell
+
+def dart_piece(width_cm: float, cell_cm: float, length_cm: float = 10.0, w: float = 20.0, h: float = 16.0,
+               grain_deg: float = 90.0) -> dict:
+    """A w x h panel with a V dart cut in from the middle of its bottom edge (mouth width_cm, tip
+    length_cm up), closed by a seam: leg 1 -> 2 sewn to leg 3 -> 2."""
+    x0 = w / 2
+    pc = {"name": "panel", "grain_deg": grain_deg,
+          "outline": [[0, 0], [x0 - width_cm / 2, 0], [x0, length_cm], [x0 + width_cm / 2, 0], [w, 0], [w, h], [0, h]]}
+    return pattern([pc], [seam("dart", side("panel", 1, 2), side("panel", 3, 2, "-"))], cell_size=cell_cm)
+
+
+DART_CASES = [(f, c) for c in (0.3, 0.7, 1.0, 2.0) for f in (0.3, 1.0, 3.0)]
+
+
+@pytest.mark.parametrize("frac,cell", DART_CASES)
+def test_dart_legs_tie_on_their_own_side(frac, cell):
+    """Darts of mouth 0.3 b .. 3 b at cells 0.3 .. 2 cm: the build succeeds; every tie and frame
+    particle of a leg's bonding particle lies on that leg's side of the dart (the segment to it stays
+    inside the piece: left leg x < dart axis below the tip); the paper's formulas hold (R^p, ties
+    within 1.5 b where the point sees one)."""
+    d = dart_piece(frac * cell, cell)
+    g = geom_of(d)
+    m = build_model(g)
+    uv = m.uv.reshape(-1, 2)
+    pts = m.pts
+    for t in (0, 1):
+        _check_seam_side(g, pts, 0, t)
+    _check_embedding(m, pts, g, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
+    x_axis, tip = 0.10, 0.10
+    for t, sign in ((0, -1), (1, 1)):  # side a is the left leg
+        sel = np.nonzero((pts.seam == 0) & (pts.side == t) & (pts.order < pts.seam_n[0] - 1))[0]
+        for k in sel:  # all but the tip itself, which is both legs' end
+            used = m.emb.idx[k][m.emb.idx[k] >= 0]
+            low = uv[used][:, 1] < tip - 1e-9  # below the tip the dart separates the two sides
+            assert (sign * (uv[used][low, 0] - x_axis) > 0).all(), (t, pts.order[k])
+    assert (m.emb.n_ties[pts.seam >= 0] >= 1).all()
+
+
+@pytest.mark.parametrize("cell", [0.3, 0.5, 1.0, 1.5, 2.0])
+def test_slit_sides_tie_on_their_own_side(cell):
+    """A slit 0.2 mm wide and 8 cm long cut up from the hem of a panel, both lips sewn to a facing
+    strip: each lip's bonding particles tie only to the fabric on its own side of the slit."""
+    w, s = 20.0, 0.02
+    panel = {"name": "panel", "outline": [[0, 0], [w / 2 - s / 2, 0], [w / 2 - s / 2, 8], [w / 2 + s / 2, 8],
+                                          [w / 2 + s / 2, 0], [w, 0], [w, 16], [0, 16]]}
+    d = pattern([panel, rect("left", 4, 8, x0=-10), rect("right", 4, 8, x0=30)],
+                [seam("left lip", side("panel", 1, 2), side("left", 1, 2)),
+                 seam("right lip", side("panel", 4, 3, "-"), side("right", 0, 3))], cell_size=cell)
+    g = geom_of(d)
+    m = build_model(g)
+    uv = m.uv.reshape(-1, 2)
+    _check_embedding(m, m.pts, g, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
+    for q, sign in ((0, -1), (1, 1)):
+        sel = np.nonzero((m.pts.seam == q) & (m.pts.piece == 0))[0]
+        for k in sel:
+            used = m.emb.idx[k][m.emb.idx[k] >= 0]
+            low = uv[used][:, 1] < 0.08 - 1e-9
+            assert (sign * (uv[used][low, 0] - w / 200) > 0).all()
+
+
+def test_narrow_dart_closes_in_free_space():
+    """A dart 0.5 cells wide at its mouth (1 cm cells, 5 mm mouth, 8 cm long) sews shut with no body:
+    every bonding pair within 1 mm (a dart tied across its own cut could not close at all)."""
+    from engine.simulate import SimOptions, simulate
+
+    d = dart_piece(0.5, 1.0, length_cm=8.0, w=16.0, h=12.0)
+    d["fabric"] = "gray-interlock"
+    m = build_model(geom_of(d))
+    res = simulate(m, None, SimOptions(drape_time_max=0.3, self_collision=False))
+    gap = np.linalg.norm(res.xe[m.pts.pair_a] - res.xe[m.pts.pair_b], axis=1)
+    assert np.isfinite(res.x).all()
+    assert gap.max() <= 1e-3
