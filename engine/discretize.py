@@ -71,7 +71,7 @@ class PieceGrid:
         if n == 0:
             return np.zeros(0, dtype=bool)
         coords = np.empty((2 * n, 2))
-        coords[0::2] = np.broadcast_to(p, (n, 2))
+        coords[0::2] = p
         coords[1::2] = q
         return shapely.covers(self.inside, shapely.linestrings(coords, indices=np.repeat(np.arange(n), 2)))
 

@@ -92,7 +92,10 @@ def _affine_weights(X: np.ndarray, target: np.ndarray, scale: float) -> np.ndarr
     A = np.vstack([X.T - target[:, None], np.ones(len(X))])  # 3 x k; rows: x, y offsets, 1
     c = np.array([0.0, 0.0, 1.0])
     G = (A * phi) @ A.T
-    if len(X) < 3 or np.linalg.cond(G) > 1e10:
+    if len(X) < 3:
+        return None
+    ev = np.linalg.eigvalsh(G)  # G is symmetric positive semi-definite: cond = ev_max / ev_min
+    if not ev[0] > ev[-1] * 1e-10:
         return None
     w = phi * (A.T @ np.linalg.solve(G, c))
     # an ill-conditioned frame can solve with visible error: such a frame counts as degenerate
@@ -203,7 +206,7 @@ def _frame(grid: PieceGrid, p: np.ndarray, ties: np.ndarray) -> tuple[np.ndarray
     last = d0 + FALLBACK_RADIUS * b
     if last > near.radius:
         near = _Near(grid, p, last)
-    others = np.nonzero(~np.isin(near.flat, ties))[0]
+    others = np.nonzero((near.flat[:, None] != ties[None, :]).all(axis=1))[0]
     for radius, scale in ((FRAME_RADIUS * b, b), (d0 + FRAME_RADIUS * b, (d0 + FRAME_RADIUS * b) / 2),
                           (last, last / 2)):
         extra = others[near.d[others] <= radius]
