@@ -66,7 +66,7 @@ class PieceGrid:
         return self.mask & (~full | self.cut())
 
     def visible(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Whether each segment p[k] -> q[k] (uv) stays inside the piece (crosses no cut)."""
+        """Whether each segment p -> q[k] (or p[k] -> q[k]; uv) stays inside the piece (crosses no cut)."""
         n = len(q)
         if n == 0:
             return np.zeros(0, dtype=bool)
