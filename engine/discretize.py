@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from .pattern import PieceGeom
+from .geom import PieceGeom
 
 ON_OUTLINE_TOL_M = 1e-9
 # (di, dj) of the links owned by node (i, j): weft (right), warp (up), shear up-right, shear up-left

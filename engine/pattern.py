@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional, Union
 
@@ -21,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from . import geometry
 from .fabrics import DEFAULT_FABRIC, Fabric, get_fabric, presets
+from .geom import PatternGeom, PieceGeom, SeamGeom, SideGeom  # noqa: F401 (engine.pattern's API)
 from .problems import PatternError, Problem
 
 UNIT_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
@@ -134,64 +134,6 @@ class Pattern(_Strict):
         if n > MAX_VERTICES:
             raise ValueError(f"{n:,} outline vertices and control points in all, over the limit of {MAX_VERTICES:,}")
         return self
-
-
-@dataclass
-class PieceGeom:
-    """A validated piece in metres: exact outline, polygon, grain, fabric, cell, placement."""
-
-    index: int
-    name: str
-    outline: geometry.Outline
-    polygon: shapely.Polygon
-    ccw: bool
-    grain: float  # radians, warp direction from +u
-    fabric: Fabric
-    cell: float
-    translation: np.ndarray
-    rotation: np.ndarray
-    wrap_radius: Optional[float]
-    wrap_axis: str
-    wrap_at: float
-
-    def to_world(self, uv: np.ndarray) -> np.ndarray:
-        return geometry.place(uv, self.translation, self.rotation, self.wrap_radius, self.wrap_axis, self.wrap_at)
-
-
-@dataclass
-class SideGeom:
-    piece: int
-    s0: float  # arc length of the side's start, file vertex order, metres
-    direction: int  # +1 increasing vertex order, -1 decreasing
-    length: float  # metres
-
-
-@dataclass
-class SeamGeom:
-    index: int
-    name: str
-    a: SideGeom
-    b: SideGeom
-
-
-@dataclass
-class PatternGeom:
-    """The pattern after validation: everything downstream needs, in SI units."""
-
-    name: str
-    pieces: list[PieceGeom]
-    seams: list[SeamGeom]
-    warnings: list[Problem] = field(default_factory=list)
-
-    def summary(self) -> str:
-        lines = [f"pattern {self.name!r}: {len(self.pieces)} pieces, {len(self.seams)} seams"]
-        for p in self.pieces:
-            lines.append(f"  piece {p.name!r}: area {p.polygon.area * 1e4:.1f} cm^2, perimeter "
-                         f"{p.outline.length * 100:.1f} cm, cell {p.cell * 100:.2f} cm, fabric {p.fabric.name}")
-        for s in self.seams:
-            lines.append(f"  seam {s.name!r}: {self.pieces[s.a.piece].name} {s.a.length * 100:.2f} cm <-> "
-                         f"{self.pieces[s.b.piece].name} {s.b.length * 100:.2f} cm")
-        return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .discretize import PieceGrid, discretize_piece, linked_layers
-from .pattern import PatternGeom, SideGeom
+from .geom import PatternGeom, SideGeom
 
 TIE_RADIUS = 1.5  # in cells (METHOD.md section 3)
 FRAME_RADIUS = 2.5  # in cells, only to complete a collinear tie set
