@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional, Union
 
@@ -21,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from . import geometry
 from .fabrics import DEFAULT_FABRIC, Fabric, get_fabric, presets
+from .geom import PatternGeom, PieceGeom, SeamGeom, SideGeom  # noqa: F401 (engine.pattern's API)
 from .problems import PatternError, Problem
 
 UNIT_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
@@ -32,6 +32,7 @@ SEAM_RATIO_WARN, SEAM_RATIO_ERROR = 1.5, 3.0
 # across the seam; this far off, the sewn corners must fold into a cone (too much) or tear a notch
 SEAM_END_ANGLE_WARN_DEG = 60.0
 SEAM_END_PROBE_M = 3e-3  # arc length over which a corner's tangents are taken
+VENT_TOL_DEG = 30.0  # a seam end where both sides run on within this of straight opens a vent (no corner)
 DEFAULT_MAX_PARTICLES = 200_000
 DUP_VERTEX_TOL_M = 1e-6
 OVERLAP_TOL_M = 1e-4
@@ -133,64 +134,6 @@ class Pattern(_Strict):
         if n > MAX_VERTICES:
             raise ValueError(f"{n:,} outline vertices and control points in all, over the limit of {MAX_VERTICES:,}")
         return self
-
-
-@dataclass
-class PieceGeom:
-    """A validated piece in metres: exact outline, polygon, grain, fabric, cell, placement."""
-
-    index: int
-    name: str
-    outline: geometry.Outline
-    polygon: shapely.Polygon
-    ccw: bool
-    grain: float  # radians, warp direction from +u
-    fabric: Fabric
-    cell: float
-    translation: np.ndarray
-    rotation: np.ndarray
-    wrap_radius: Optional[float]
-    wrap_axis: str
-    wrap_at: float
-
-    def to_world(self, uv: np.ndarray) -> np.ndarray:
-        return geometry.place(uv, self.translation, self.rotation, self.wrap_radius, self.wrap_axis, self.wrap_at)
-
-
-@dataclass
-class SideGeom:
-    piece: int
-    s0: float  # arc length of the side's start, file vertex order, metres
-    direction: int  # +1 increasing vertex order, -1 decreasing
-    length: float  # metres
-
-
-@dataclass
-class SeamGeom:
-    index: int
-    name: str
-    a: SideGeom
-    b: SideGeom
-
-
-@dataclass
-class PatternGeom:
-    """The pattern after validation: everything downstream needs, in SI units."""
-
-    name: str
-    pieces: list[PieceGeom]
-    seams: list[SeamGeom]
-    warnings: list[Problem] = field(default_factory=list)
-
-    def summary(self) -> str:
-        lines = [f"pattern {self.name!r}: {len(self.pieces)} pieces, {len(self.seams)} seams"]
-        for p in self.pieces:
-            lines.append(f"  piece {p.name!r}: area {p.polygon.area * 1e4:.1f} cm^2, perimeter "
-                         f"{p.outline.length * 100:.1f} cm, cell {p.cell * 100:.2f} cm, fabric {p.fabric.name}")
-        for s in self.seams:
-            lines.append(f"  seam {s.name!r}: {self.pieces[s.a.piece].name} {s.a.length * 100:.2f} cm <-> "
-                         f"{self.pieces[s.b.piece].name} {s.b.length * 100:.2f} cm")
-        return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -545,7 +488,11 @@ def _covered(s: float, intervals: list[tuple[float, float]], L: float) -> bool:
 
 def seam_end_corners(pieces: list[PieceGeom], seams: list[SeamGeom]) -> list[tuple[SeamGeom, str, float, float]]:
     """(seam, "start"|"end", angle on side a, angle on side b) for every seam end where both sides
-    continue into a free (unsewn) edge: the corners that must meet on one smooth edge."""
+    continue into a free (unsewn) edge: the corners that must meet on one smooth edge.
+
+    Not a vent or slit: where the seam stops part way along both edges (each side runs on straight,
+    180 +- VENT_TOL_DEG), the free edges beyond it are the two lips of an opening (a side vent, a
+    placket), which need not meet on one edge: nothing there folds or tears."""
     by_piece: dict[int, list[tuple[float, float]]] = {}
     for sm in seams:
         for side in (sm.a, sm.b):
@@ -563,7 +510,8 @@ def seam_end_corners(pieces: list[PieceGeom], seams: list[SeamGeom]) -> list[tup
                     break
                 angles.append(interior_angle_at(pg, s))
             else:
-                out.append((sm, which, angles[0], angles[1]))
+                if not all(abs(a - 180.0) <= VENT_TOL_DEG for a in angles):
+                    out.append((sm, which, angles[0], angles[1]))
     return out
 
 
@@ -641,8 +589,13 @@ def check_pattern(source: Union[str, bytes, Path, dict], *, max_particles: int =
     if any(p.level == "error" for p in probs):
         return None, probs
     name = pat.name or (source.stem if isinstance(source, Path) else "pattern")
-    return PatternGeom(name=name, pieces=pieces, seams=seams,
-                       warnings=[p for p in probs if p.level == "warning"]), probs
+    geom = PatternGeom(name=name, pieces=pieces, seams=seams, warnings=[p for p in probs if p.level == "warning"])
+    # build the grids and the ties (no masses, no simulation): a pattern that validates also builds
+    from .seams import build_problems
+    probs += [Problem("error", where, msg) for where, msg in build_problems(geom)]
+    if any(p.level == "error" for p in probs):
+        return None, probs
+    return geom, probs
 
 
 def load_pattern(source: Union[str, bytes, Path, dict], **kw: Any) -> PatternGeom:
