@@ -40,6 +40,7 @@ from numba import njit
 
 from . import kernels
 from .model import Model
+from .pushout import push_out_start
 
 G = 9.81
 PARALLEL_MIN_PARTICLES = 30_000
@@ -151,6 +152,7 @@ class SimResult:
     sleep_potential: float = 0.0  # share of particle-steps in settled tiles (see SleepMeter)
     sew_end: str = ""  # how sewing ended: "all welded", "stalled" (SewProgress), "time cap", "no seams"
     sew_time: float = 0.0  # s of simulated time spent sewing
+    warnings: list[str] = field(default_factory=list)  # e.g. pieces pushed out of the body (engine.pushout)
     history: dict[str, list[float]] = field(default_factory=dict)
 
 
@@ -249,22 +251,6 @@ def _fit_seam_stiffness(model: Model, sa: SeamArrays, budget: float) -> None:
                            np.inf)
             allowed = np.minimum(allowed, lim.min(axis=1))
         np.minimum(k, allowed, out=k)
-
-
-def _check_start_outside(model: Model, body, x: np.ndarray, free: np.ndarray) -> None:
-    """Refuse a start with fabric inside the body (why: contact pushes a particle out only to the
-    nearest surface, so a piece placed through the body is torn across it and the run explodes;
-    the cause must be named, not reported as an instability)."""
-    idx = np.nonzero(free)[0]
-    phi, _ = body.sample(x[idx])
-    bad = phi < 0.0
-    if not bad.any():
-        return
-    pid = model.piece_id.reshape(-1)[idx[bad]]
-    names = ", ".join(f"'{model.pieces[p].name}' ({int((pid == p).sum())} particles)" for p in np.unique(pid))
-    raise SimulationError(f"pieces start inside the body ({body.name}): {names}, up to "
-                          f"{-phi[bad].min() * 100:.1f} cm deep; move them outside (the pieces' placement) "
-                          f"or assemble with --body none")
 
 
 def drift_speed(x: np.ndarray, x_prev: np.ndarray, dt: float) -> np.ndarray:
@@ -481,8 +467,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     else:
         sdf, origin, inv_h, lipschitz = np.ones((2, 2, 2), np.float32), np.zeros(3), 1.0, 2.0
     free = inv_mass > 0
-    if body is not None:
-        _check_start_outside(model, body, x, free)
+    start_warnings = push_out_start(model, body, x, free, opt.skin) if body is not None else []
     x_ref = np.zeros((N, 3))  # collision clearance cache (engine.body.collide_body_serial)
     clear = np.full(N, -1.0)
     fabric_mu = float(np.median(model.friction[model.mass > 0])) if opt.friction is None else opt.friction
@@ -615,7 +600,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      energy_elastic=grid_energy_of(model, x),
                      energy_kinetic=ke, passes=passes, lam_pair=lam_pair,
                      mass_scaled=int((gscale < 1.0).sum()), sleep_potential=sleep.potential(steps),
-                     sew_end=sew_end, sew_time=sew_time,
+                     sew_end=sew_end, sew_time=sew_time, warnings=start_warnings,
                      history=hist)
 
 

@@ -151,7 +151,7 @@ def test_piece_starting_inside_the_body_is_a_clear_error(tmp_path, monkeypatch):
            "pieces": [{"name": "through", "outline": [[-15, -15], [15, -15], [15, 15], [-15, 15]],
                        "placement": {"rotation_deg": [-90, 0, 0]}}]}  # a sheet through the sphere's centre
     model = build_model(load_pattern(pat))
-    with pytest.raises(SimulationError, match=r"pieces start inside the body \(sphere\): 'through' \(\d+ particles\)"):
+    with pytest.raises(SimulationError, match=r"pieces start inside the body \(sphere\): .through. \(\d+ particles, \d+\.\d cm deep\)"):
         simulate(model, body, SimOptions(drape_time_max=0.1))
 
 
