@@ -424,7 +424,10 @@ class _SolidDistance:
         if len(P) == 0:
             return np.zeros(0)
         P = np.ascontiguousarray(P, dtype=np.float64)
-        d = igl.signed_distance(P, self.V, self.F_skin, igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_UNSIGNED)[0]
+        # |pseudonormal distance|, not the UNSIGNED type: the same magnitude, but bit-identical to the
+        # fields built before the sign came from the winding number (results of bodies without
+        # buried faces do not move)
+        d = igl.signed_distance(P, self.V, self.F_skin, igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)[0]
         w = igl.fast_winding_number(self.V, self.F, P)
         return np.where(w > 0.5, -np.abs(d), np.abs(d))
 
@@ -789,6 +792,7 @@ def collide_particle(x: np.ndarray, v: np.ndarray, i: int, sdf: np.ndarray, orig
         return False
     phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, px, py, pz)
     depth = skin - phi
+    x0x, x0y, x0z = px, py, pz
     # Newton steps along the interpolant's gradient: near creases its length is well below 1 and
     # unit-length steps would converge only linearly.
     for _ in range(PROJECTION_ITERS):
@@ -816,22 +820,45 @@ def collide_particle(x: np.ndarray, v: np.ndarray, i: int, sdf: np.ndarray, orig
     vx = v[i, 0]
     vy = v[i, 1]
     vz = v[i, 2]
-    vn = vx * nx_ + vy * ny_ + vz * nz_
+    vn0 = vx * nx_ + vy * ny_ + vz * nz_
     dvn = depth * inv_dt  # the projection counts as a normal impulse
-    if vn < 0.0:  # cancel the inward normal velocity, keep an outward one
-        dvn -= vn
-        vn = 0.0
-    tx = vx - (vx * nx_ + vy * ny_ + vz * nz_) * nx_
-    ty = vy - (vx * nx_ + vy * ny_ + vz * nz_) * ny_
-    tz = vz - (vx * nx_ + vy * ny_ + vz * nz_) * nz_
+    if vn0 < 0.0:
+        dvn -= vn0
+    # The velocity the step really had: v + (projection) / dt (position-based). On a smooth surface
+    # the projection is along n and this only cancels the inward normal velocity; in a crease (the
+    # back of an armpit) it also cancels the tangential velocity that carried the particle into the
+    # other wall. Keeping that tangential velocity (as a plain normal cancel does) let a particle
+    # pressed into a crease gain speed every step while it stayed put (24 -> 61 m/s), until the
+    # stability guard aborted the run.
+    vx += (px - x0x) * inv_dt
+    vy += (py - x0y) * inv_dt
+    vz += (pz - x0z) * inv_dt
+    vn = vx * nx_ + vy * ny_ + vz * nz_
+    # the contact stops inward motion and adds no speed: the normal part is at most the outward
+    # speed it came with, the tangential part at most the tangential speed it came with (a deep
+    # start projected sideways in a crease must not become a kick)
+    vn_new = min(max(vn, 0.0), max(vn0, 0.0))
+    tx = vx - vn * nx_
+    ty = vy - vn * ny_
+    tz = vz - vn * nz_
     vt = math.sqrt(tx * tx + ty * ty + tz * tz)
+    t0x = v[i, 0] - vn0 * nx_
+    t0y = v[i, 1] - vn0 * ny_
+    t0z = v[i, 2] - vn0 * nz_
+    vt0 = math.sqrt(t0x * t0x + t0y * t0y + t0z * t0z)
+    if vt > vt0:
+        c = vt0 / vt
+        tx *= c
+        ty *= c
+        tz *= c
+        vt = vt0
     if vt <= mu_static * dvn:
         scale = 0.0  # static friction: stick
     else:
         scale = max(0.0, 1.0 - mu_kinetic * dvn / vt)  # kinetic: Coulomb-bounded slow-down
-    v[i, 0] = vn * nx_ + tx * scale
-    v[i, 1] = vn * ny_ + ty * scale
-    v[i, 2] = vn * nz_ + tz * scale
+    v[i, 0] = vn_new * nx_ + tx * scale
+    v[i, 1] = vn_new * ny_ + ty * scale
+    v[i, 2] = vn_new * nz_ + tz * scale
     return True
 
 
@@ -842,9 +869,12 @@ def collide_body(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf: np.nda
                  active_out: np.ndarray) -> int:  # pragma: no cover - numba
     """Push particles out to phi = skin, cancel inward velocity, apply Coulomb friction.
 
-    x, v: (N, 3) float64, modified in place for particles with inv_mass > 0. The normal velocity
-    change dvn = max(0, -v.n) + depth / dt (the projection counted as an impulse) bounds the
-    tangential change: |vt| <= mu_static * dvn sticks (vt = 0), otherwise
+    x, v: (N, 3) float64, modified in place for particles with inv_mass > 0. The velocity becomes
+    the one the step really had, v + (projection) / dt (see collide_particle: in a crease this
+    also removes the tangential velocity that ran into the other wall); its normal part is
+    clamped to [0, max(0, v.n)] (the contact stops inward motion and adds no outward speed). The
+    normal velocity change dvn = max(0, -v.n) + depth / dt (the projection counted as an impulse)
+    bounds the tangential change: |vt| <= mu_static * dvn sticks (vt = 0), otherwise
     vt *= max(0, 1 - mu_kinetic * dvn / |vt|). active_out[i] = 1 for particles in contact.
     Returns the number of contacts. Particles are independent: parallel yet deterministic.
     """
