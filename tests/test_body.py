@@ -501,3 +501,39 @@ def test_every_body_field_sign_matches_winding_number(cache_dir, default_body, n
         # inside the left shoulder, where the old field read ~30 mm outside
         phi, _ = body.sample(np.array([[0.136, 1.3285, -0.0005], [0.150, 1.321, 0.0008]]))
         assert np.all(phi < -0.02), phi
+
+
+def _trough():
+    """A 20 cm prism whose top is a 90-degree V valley along z (crease at x = y = 0)."""
+    P2 = np.array([(-0.1, -0.1), (0.1, -0.1), (0.1, 0.1), (0.0, 0.0), (-0.1, 0.1)])
+    V = np.concatenate([np.c_[P2, np.zeros(5)], np.c_[P2, np.full(5, 0.2)]])
+    cap = [(0, 1, 3), (1, 2, 3), (0, 3, 4)]
+    F = [(a, c, b) for a, b, c in cap] + [(a + 5, b + 5, c + 5) for a, b, c in cap]
+    for i in range(5):
+        j = (i + 1) % 5
+        F += [(i, j, j + 5), (i, j + 5, i + 5)]
+    m = trimesh.Trimesh(V, np.array(F), process=True)
+    trimesh.repair.fix_normals(m)
+    return B.body_from_arrays(m.vertices, m.faces, name="trough")
+
+
+def test_particle_pressed_into_a_crease_comes_to_rest(cache_dir):
+    """A particle driven into a concave crease (the back of an armpit) by a steady force, without
+    friction, stops there and keeps no velocity: its velocity is what it really moves. The old
+    response (cancel the inward normal velocity only) left it ~0.9 m/s while it stood still,
+    growing with the force (a seam pull doubling: 24 -> 61 m/s on a GarmentCode shirt)."""
+    body = _trough()
+    x = np.array([[0.003, 0.02, 0.1]])
+    v = np.zeros((1, 3))
+    act = np.zeros(1, np.uint8)
+    h, acc = 2e-5, np.array([30.0, -300.0, 0.0])
+    for k in range(10_000):
+        v += h * acc
+        x += h * v
+        B.collide_body(x, v, np.ones(1), body.sdf, body.origin, body.inv_h, 0.004, 0.0, 0.0, h, act)
+        if k == 7_999:
+            x_mid = x.copy()
+    assert act[0] == 1
+    assert abs(x[0, 0]) < 1e-3 and x[0, 1] == pytest.approx(0.004 * np.sqrt(2), abs=1e-3)  # in the crease, skin off both walls
+    assert np.linalg.norm(x - x_mid) < 1e-6
+    assert np.linalg.norm(v) < 1e-6
