@@ -28,6 +28,9 @@ Definitions
 - energy_final_j: elastic (grid + seams, as the step kernels count it) + kinetic energy at the end.
 - warnings: what the user should know about the run's inputs (a body mesh repaired or with a
   suspicious distance field, pieces pushed out of the body before sewing), one sentence each.
+- guard_events: the stability guard's verdicts (engine.guard), one line each: "numerical blow-up"
+  (the chunk was redone with a halved step: a back-off) or "held contact" (velocities of particles
+  pressed on the body that did not move set to their displacement rate).
 - body_field: the body's distance-field check (engine.body.Body.field_report: slope bound, sign
   disagreements with the winding number on a fixed sample, buried faces, repair); None without a body.
 """
@@ -236,6 +239,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "sew_time_s": float(getattr(result, "sew_time", 0.0) or 0.0),
         "warnings": (list(body.warnings) if body is not None else []) + list(getattr(result, "warnings", []) or []),
         "body_field": body.field_report() if body is not None else None,
+        "guard_events": list(getattr(result, "guard_events", []) or []),
     }
     return _clean(m)
 

@@ -22,9 +22,13 @@ Step size: Gershgorin bound on the stiffness of every particle (grid links, bend
 seam springs through the embedding weights), h = safety * 2 / sqrt(max_i lambda_i / m_i);
 Gershgorin over-estimates the largest eigenvalue, so safety = 0.9 keeps a real margin.
 
-Guard: every chunk of steps checks for non-finite values and runaway speed (> max_speed); a bad
-chunk is thrown away, the run resumes from the last good state with h halved (a back-off), at most
-`max_backoffs` times; then it fails with SimulationError. Nothing non-finite is ever returned.
+Guard: every chunk of steps checks for non-finite values and runaway speed (> max_speed), and
+engine.guard judges such a chunk: a numerical blow-up (energy doubling, positions really moving
+that fast, non-finite values) is thrown away and the run resumes from the last good state with h
+halved (a back-off), at most `max_backoffs` times, then fails with SimulationError saying which;
+a contact that resists (fast particles pressed on the body that do not move) keeps the chunk, its
+velocities set to what the particles moved. Every verdict is in SimResult.guard_events (metrics
+`guard_events`). Nothing non-finite is ever returned.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from numba import njit
 
 from . import kernels
 from .model import Model
+from .guard import judge_chunk
 from .pushout import push_out_start
 
 G = 9.81
@@ -48,6 +53,7 @@ PROJECTION_RELAX = 1.0  # fraction of a seam constraint's violation removed per 
 WELD_CLOSE_SPEED = 5.0  # m/s: a seam constraint never closes faster (guards against a kick)
 SEAM_DEADBAND = 5e-5  # m: seam multipliers stop learning below this violation (kernels.seam_forces)
 NORMAL_EVERY = 8  # steps between updates of the node normals used by air drag (they turn slowly)
+GUARD_EVENTS_KEPT = 50  # the first this many guard verdicts are kept in SimResult.guard_events
 SLEEP_TILE = 8  # grid nodes per side of a tile that could sleep (sleep_potential)
 SLEEP_SPEED = 2e-3  # m/s: drift below which a tile counts as settled
 
@@ -153,6 +159,7 @@ class SimResult:
     sew_end: str = ""  # how sewing ended: "all welded", "stalled" (SewProgress), "time cap", "no seams"
     sew_time: float = 0.0  # s of simulated time spent sewing
     warnings: list[str] = field(default_factory=list)  # e.g. pieces pushed out of the body (engine.pushout)
+    guard_events: list[str] = field(default_factory=list)  # stability guard verdicts: blow-ups, held contacts
     history: dict[str, list[float]] = field(default_factory=dict)
 
 
@@ -467,6 +474,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     else:
         sdf, origin, inv_h, lipschitz = np.ones((2, 2, 2), np.float32), np.zeros(3), 1.0, 2.0
     free = inv_mass > 0
+    cloth_mass = float(model.mass.sum())
+    guard_events: list[str] = []  # the stability guard's verdicts (engine.guard), one line each
     start_warnings = push_out_start(model, body, x, free, opt.skin) if body is not None else []
     x_ref = np.zeros((N, 3))  # collision clearance cache (engine.body.collide_body_serial)
     clear = np.full(N, -1.0)
@@ -537,11 +546,18 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             sa.pair_b, sa.k_pair, cap, opt.weld_tol, welded, sa.chain_a, sa.chain_b, chain_rest, sa.k_chain,
             lam_pair, lam_chain, lam_cap, chain_cap, chain_floor, min(0.01, opt.seam_integral_rate * h), gy, damping, h, XS, FB, spans, has_bending, ramp >= 1.0, opt.projection_iters, self_on, sc_args,
             body is not None, sdf, origin, inv_h, opt.skin, 1.2 * mu, mu, contact, x_ref, clear, lipschitz, speed2)
+        verdict = None
         if not finite or vmax > opt.max_speed:
+            verdict = judge_chunk(good[0], x, v, contact, free, n * h, finite, opt.max_speed,
+                                  grid_energy_of(model, good[0]), grid_energy_of(model, x) if finite else math.inf,
+                                  cloth_mass)
+            if len(guard_events) < GUARD_EVENTS_KEPT:
+                guard_events.append(f"t = {t:.4f} s: {verdict.detail}")
+        if verdict is not None and verdict.blowup:
             backoffs += 1
             if backoffs > opt.max_backoffs:
-                raise SimulationError(f"unstable: {'non-finite values' if not finite else f'speed {vmax:.3g} m/s'} "
-                                      f"at t = {t:.4f} s after {opt.max_backoffs} back-offs (h = {h:.3g} s)")
+                raise SimulationError(f"unstable ({verdict.detail}) at t = {t:.4f} s after {opt.max_backoffs} "
+                                      f"back-offs (h = {h:.3g} s)")
             x[:], v[:], welded[:] = good[0], good[1], good[2]
             t, t_stage, stage, steps = good[3], good[4], good[5], good[6]
             lam_pair[:], lam_chain[:] = good[7], good[8]
@@ -600,7 +616,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      energy_elastic=grid_energy_of(model, x),
                      energy_kinetic=ke, passes=passes, lam_pair=lam_pair,
                      mass_scaled=int((gscale < 1.0).sum()), sleep_potential=sleep.potential(steps),
-                     sew_end=sew_end, sew_time=sew_time, warnings=start_warnings,
+                     sew_end=sew_end, sew_time=sew_time, warnings=start_warnings, guard_events=guard_events,
                      history=hist)
 
 
