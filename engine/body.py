@@ -187,12 +187,12 @@ def load_body(spec: "str | os.PathLike[str] | None", *, spacing: float | None = 
     else:
         path = Path(spec).expanduser()
         name = path.stem
-    vertices, faces = _read_mesh(path)
+    vertices, faces = read_mesh(path)
     return body_from_arrays(vertices, faces, name=name, spacing=spacing, use_cache=use_cache,
                             source=str(path))
 
 
-def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Read and validate a triangle mesh file; every failure is a ValueError naming the file."""
     import trimesh
 
@@ -215,7 +215,7 @@ def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
 
 
-def _is_watertight(faces: np.ndarray) -> bool:
+def is_watertight(faces: np.ndarray) -> bool:
     """Every undirected edge shared by exactly two faces, each direction used once (oriented)."""
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
     n = int(e.max()) + 1
@@ -256,7 +256,7 @@ def body_from_arrays(vertices: np.ndarray, faces: np.ndarray, *, name: str = "me
     if float(extent.max()) <= 0.0:
         raise ValueError(f"body mesh {label} is degenerate (zero size)")
     repaired = ""
-    if not _is_watertight(F):
+    if not is_watertight(F):
         V, F, repaired = repair_mesh(V, F, label)
     vol = _signed_volume(V, F)
     if abs(vol) <= 1e-6 * float(extent.max()) ** 3:
@@ -328,7 +328,7 @@ def repair_mesh(V: np.ndarray, F: np.ndarray, label: str) -> tuple[np.ndarray, n
         done.append(f"{nv - len(mesh.vertices)} duplicate vertices merged")
     trimesh.repair.fix_winding(mesh)
     V2, F2 = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
-    if not _is_watertight(F2):
+    if not is_watertight(F2):
         loops = _boundary_loops(F2)
         if loops is None:
             raise ValueError(f"body mesh {label} is not watertight and cannot be repaired: its open edges do "
@@ -336,7 +336,7 @@ def repair_mesh(V: np.ndarray, F: np.ndarray, label: str) -> tuple[np.ndarray, n
         V2, F2 = _fill_loops(V2, F2, loops)
         done.append(f"{len(loops)} hole{'s' if len(loops) != 1 else ''} filled "
                     f"({sum(len(lp) for lp in loops)} boundary edges)")
-    if len(F2) == 0 or not _is_watertight(F2):
+    if len(F2) == 0 or not is_watertight(F2):
         raise ValueError(f"body mesh {label} is not watertight and cannot be repaired (every edge must be "
                          f"shared by exactly two triangles); close it in a mesh editor")
     return V2, F2, ", ".join(done) or "faces re-oriented"

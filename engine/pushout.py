@@ -28,25 +28,24 @@ PUSH_OUT_CLEARANCE = 0.002  # m beyond the collision skin
 RIGID_ROUNDS = 6
 
 
-def push_out_start(model, body, x: np.ndarray, free: np.ndarray, skin: float) -> list[str]:
+def push_out_start(model, body, x: np.ndarray, free: np.ndarray, skin: float) -> tuple[list[str], str]:
     """Push pieces that start up to PUSH_OUT_MAX inside the body out to skin + clearance, in place
-    on x (N, 3); returns one warning per piece moved. Raises SimulationError for deeper starts."""
-    from .simulate import SimulationError
-
+    on x (N, 3). Returns (one warning per piece moved, ""), or ([], why) for deeper starts (x
+    untouched; the caller refuses the run with that message)."""
     idx = np.nonzero(free)[0]
     phi, _ = body.sample(x[idx])
     inside = phi < 0.0
     if not inside.any():
-        return []
+        return [], ""
     pid = model.piece_id.reshape(-1)
     depth = {int(p): float(-phi[inside & (pid[idx] == p)].min()) for p in np.unique(pid[idx[inside]])}
     deep = {p: d for p, d in depth.items() if d > PUSH_OUT_MAX}
     if deep:
         names = ", ".join(f"'{model.pieces[p].name}' ({int((pid[idx[inside]] == p).sum())} particles, "
                           f"{d * 100:.1f} cm deep)" for p, d in deep.items())
-        raise SimulationError(f"pieces start inside the body ({body.name}): {names}; up to "
-                              f"{PUSH_OUT_MAX * 100:g} cm is pushed out, deeper is a placement error: move them "
-                              f"outside (the pieces' placement) or assemble with --body none")
+        return [], (f"pieces start inside the body ({body.name}): {names}; up to {PUSH_OUT_MAX * 100:g} cm is "
+                    f"pushed out, deeper is a placement error: move them outside (the pieces' placement) or "
+                    f"assemble with --body none")
     target = skin + PUSH_OUT_CLEARANCE
     out = []
     for p, d in depth.items():
@@ -54,7 +53,7 @@ def push_out_start(model, body, x: np.ndarray, free: np.ndarray, skin: float) ->
         how = _rigid_push(body, x, sel, target) or _project_push(body, x, sel, target)
         out.append(f"piece '{model.pieces[p].name}' started up to {d * 100:.1f} cm inside the body "
                    f"({body.name}): {how} to {target * 1000:.0f} mm off the skin before sewing")
-    return out
+    return out, ""
 
 
 def _rigid_push(body, x: np.ndarray, sel: np.ndarray, target: float) -> str:

@@ -370,7 +370,7 @@ def test_open_mesh_is_repaired(cache_dir, tmp_path):
     with pytest.warns(UserWarning, match="not watertight and was repaired .*1 hole filled"):
         body = B.load_body(path)
     assert body.repaired and body.field_report()["repaired"] == body.repaired
-    assert B._is_watertight(body.faces.astype(np.int64))
+    assert B.is_watertight(body.faces.astype(np.int64))
     phi, _ = body.sample(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.08]]))
     assert phi[0] < -0.04 and phi[1] == pytest.approx(0.03, abs=2e-3)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import trimesh
@@ -41,8 +43,8 @@ def _start(pat):
 def test_shallow_start_is_moved_out_as_a_whole(sphere):
     model, x, free = _start(_sheet(8.0))  # the sheet's centre is 2 cm inside the ball
     x_before = x.copy()
-    msgs = push_out_start(model, sphere, x, free, SKIN)
-    assert len(msgs) == 1 and "'lid'" in msgs[0] and "2.0 cm inside" in msgs[0] and "as a whole" in msgs[0]
+    msgs, refused = push_out_start(model, sphere, x, free, SKIN)
+    assert not refused and len(msgs) == 1 and "'lid'" in msgs[0] and "2.0 cm inside" in msgs[0] and "as a whole" in msgs[0]
     phi, _ = sphere.sample(x[free])
     target = SKIN + PUSH_OUT_CLEARANCE
     assert phi.min() >= target - 1e-6 and phi.min() < target + 2e-3  # out to the skin, not far beyond
@@ -54,15 +56,19 @@ def test_shallow_start_is_moved_out_as_a_whole(sphere):
 def test_outside_start_is_left_alone(sphere):
     model, x, free = _start(_sheet(11.0))
     x_before = x.copy()
-    assert push_out_start(model, sphere, x, free, SKIN) == []
+    assert push_out_start(model, sphere, x, free, SKIN) == ([], "")
     assert np.array_equal(x, x_before)
 
 
 def test_deeper_start_is_refused_naming_piece_and_depth(sphere):
     model, x, free = _start(_sheet(10.0 - 100 * PUSH_OUT_MAX - 1.0, name="deep"))  # 4 cm inside
     # (the facets lie up to 2 mm below the sphere at the top)
-    with pytest.raises(SimulationError, match=r"'deep' \(\d+ particles, 3\.[89] cm deep\); up to 3 cm is pushed out"):
-        push_out_start(model, sphere, x, free, SKIN)
+    x_before = x.copy()
+    msgs, refused = push_out_start(model, sphere, x, free, SKIN)
+    assert msgs == [] and np.array_equal(x, x_before)
+    assert re.search(r"'deep' \(\d+ particles, 3\.[89] cm deep\); up to 3 cm is pushed out", refused), refused
+    with pytest.raises(SimulationError, match="pieces start inside the body"):
+        simulate(build_model(load_pattern(_sheet(6.0, name="deep"))), sphere, SimOptions(drape_time_max=0.05))
 
 
 def test_wrapped_piece_is_projected_out(sphere):
@@ -77,7 +83,7 @@ def test_wrapped_piece_is_projected_out(sphere):
     model, x, free = _start(pat)
     phi0, _ = sphere.sample(x[free])
     assert -0.006 < phi0.min() < -0.004
-    msgs = push_out_start(model, sphere, x, free, SKIN)
+    msgs, _ = push_out_start(model, sphere, x, free, SKIN)
     assert len(msgs) == 1 and "'band'" in msgs[0] and "particles projected out" in msgs[0]
     phi, _ = sphere.sample(x[free])
     assert phi.min() >= SKIN + PUSH_OUT_CLEARANCE - 1e-5

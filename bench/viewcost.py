@@ -1,4 +1,4 @@
-"""Measure what the live view costs the simulation: `python -m server.viewcost`.
+"""Measure what the live view costs the simulation: `python -m bench.viewcost`.
 
 Starts `seamsim serve` on a free loopback port with a fresh data directory, runs one long job
 and alternates windows without and with a connected viewer (the protocol-level client of
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import httpx
 
-from .viewclient import watch_sync
+from server.viewclient import watch_sync
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -35,16 +35,18 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_service(data_dir: Path, port: int, *extra: str, log: Path | None = None) -> subprocess.Popen:
+def start_service(data_dir: Path, port: int, *extra: str, log: Path | None = None,
+                  env: dict | None = None) -> subprocess.Popen:
     """`seamsim serve` in a subprocess (its log appended to `log`, default data_dir/../service.log)."""
     exe = Path(sys.executable).with_name("seamsim")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "engine.cli"]
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "seamsim"]
     data_dir = Path(data_dir)
     log = Path(log) if log else data_dir.parent / "service.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     with log.open("a") as fh:  # a file, not a pipe: a full pipe would block the service
         proc = subprocess.Popen([*cmd, "serve", "--port", str(port), "--data-dir", str(data_dir), *extra],
-                                cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True)
+                                cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True,
+                                env={**os.environ, **(env or {})})
     proc.log_path = log
     base = f"http://127.0.0.1:{port}"
     for _ in range(600):
@@ -101,7 +103,7 @@ def main(argv=None) -> int:
     data_dir = Path(tempfile.mkdtemp(prefix="seamsim-viewcost-"))
     port = free_port()
     base = f"http://127.0.0.1:{port}"
-    proc = start_service(data_dir, port)
+    proc = start_service(data_dir, port, env={"SEAMSIM_HEALTH_THREADS": "1"})
     browser = None
     opts = {"body": args.body, "sew_time_max": 30, "drape_time_max": 120, "name": "viewcost"}
     if args.cell_cm:

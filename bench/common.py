@@ -20,10 +20,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Optional, Union
 
 import numpy as np
-from numba import njit
-
-from .. import kernels
-from ..metrics import _clean
+from engine.metrics import _clean
 
 PatternSpec = Union[str, Path, dict]
 
@@ -61,6 +58,23 @@ def write_json(out: Path, name: str, obj: Any) -> Path:
     p = out / f"{name}.json"
     p.write_text(json.dumps(_clean(obj), indent=1))
     return p
+
+
+PLOTS_EXTRA = "pip install -e '.[bench]'"  # the extra that brings matplotlib
+
+
+def has_matplotlib() -> bool:
+    """Whether the plots can be drawn; the tables never need matplotlib."""
+    import importlib.util
+    try:
+        return importlib.util.find_spec("matplotlib") is not None
+    except (ImportError, ValueError):  # a None entry in sys.modules (blocked) raises ValueError
+        return False
+
+
+def plot_files(plot: Callable[..., Path], *args: Any) -> list[Path]:
+    """[plot(*args)] (a PNG), or [] without matplotlib: a plain install still gets every table."""
+    return [plot(*args)] if has_matplotlib() else []
 
 
 def pyplot():
@@ -197,7 +211,7 @@ def pattern_source(spec: PatternSpec) -> Union[Path, dict]:
     """A bundled pattern name, a file path or a pattern dict, as engine.assemble.prepare takes it."""
     if isinstance(spec, dict):
         return spec
-    from ..cli import resolve_pattern_path
+    from engine.catalogue import resolve_pattern_path
     return resolve_pattern_path(str(spec))
 
 
@@ -212,7 +226,7 @@ _BODIES: dict[str, Any] = {}
 
 def get_body(spec: Optional[str]):
     """engine.body.load_body, loaded once per process (the mannequin's SDF takes ~1 s from cache)."""
-    from ..body import load_body
+    from engine.body import load_body
     key = str(spec)
     if key not in _BODIES:
         _BODIES[key] = load_body(spec)
@@ -221,7 +235,7 @@ def get_body(spec: Optional[str]):
 
 def build(pattern: PatternSpec, cell_cm: Optional[float] = None, join: str = "bonding"):
     """The compiled Model of a pattern (engine.assemble.prepare without loading a body)."""
-    from ..assemble import AssembleOptions, prepare
+    from engine.assemble import AssembleOptions, prepare
     model, _ = prepare(pattern_source(pattern), AssembleOptions(body="none", cell_cm=cell_cm, join=join))
     return model
 
@@ -236,20 +250,21 @@ class Run:
     body: Any
 
     def mesh(self):
-        from ..export import garment_mesh
+        from engine.export import garment_mesh
         return garment_mesh(self.model, self.result.x, self.result.xe)
 
 
 def simulate_model(model, body, sim) -> Run:
     """simulate + compute_metrics, plus a few checks of our own (finite state, energy growth)."""
-    from ..metrics import compute_metrics
-    from ..simulate import simulate, warm_up
+    from engine.metrics import compute_metrics
+    from engine.simulate import simulate, warm_up
     compile_s = warm_up()
     res = simulate(model, body, sim)
     m = compute_metrics(model, res, body, compile_s=compile_s)
     keep = ("particles", "links", "steps", "dt", "sim_time_s", "wall_s", "compile_s", "converged", "stop_reason",
             "backoffs", "seam_gap_max_mm", "seam_gap_mean_mm", "seam_length_error_max", "outline_deviation_max_mm",
-            "outline_deviation_mean_mm", "penetration_max_mm", "penetrating_particles", "strain_p95", "strain_max", "sleep_potential")
+            "outline_deviation_mean_mm", "penetration_max_mm", "penetrating_particles", "strain_p95", "strain_max", "sleep_potential",
+            "self_crossings")
     row = {k: m.get(k) for k in keep}
     row["dt_us"] = res.dt * 1e6
     row["us_per_step"] = res.wall_s / max(res.steps, 1) * 1e6
@@ -271,7 +286,7 @@ def energy_growth(energy: Iterable[float]) -> Optional[float]:
 def near_seam_strain(model, x: np.ndarray, radius_cells: int = 2) -> dict:
     """Positive strain of the structural links with both ends within radius_cells (Chebyshev, same
     piece) of a seam tie particle: where a join distorts the fabric. Mean, p95, count."""
-    from ..tension import link_strains
+    from engine.tension import link_strains
     H, W = model.H, model.W
     bond = model.pts.seam >= 0
     idx = model.emb.idx[bond]
@@ -321,7 +336,7 @@ def surface_distance_mm(points: np.ndarray, ref_vertices: np.ndarray, ref_faces:
 
 def sim_options(**overrides: Any):
     """engine.simulate.SimOptions with overrides; unknown names are an error (no silent typo)."""
-    from ..simulate import SimOptions
+    from engine.simulate import SimOptions
     return SimOptions(**overrides)
 
 
@@ -337,14 +352,3 @@ def fmt(v: Any, spec: str = ".3g") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
     return format(v, spec) if isinstance(v, (int, float)) else str(v)
-
-
-@njit(cache=True)
-def kernel_steps(x3, x, v, f3, f, rest, kx, ky, kd1, kd2, kbx, kby, inv_mass, h, XS, FB, spans, s2, normals,
-                 no_drag, n):  # pragma: no cover - numba
-    """n undamped, gravity-free steps with the engine's own kernels (grid_forces_soa + leapfrog), the
-    core of the engine's step without seams, contact or drag (energy drift, Warp comparison)."""
-    gscale = np.ones(inv_mass.shape[0])  # true inertia everywhere (no mass scaling)
-    for _ in range(n):
-        kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB, spans[0], spans[1], True)
-        kernels.leapfrog(x, v, f, inv_mass, 0.0, 0.0, 0.0, 0.0, h, s2, normals, no_drag, gscale)
