@@ -1,8 +1,13 @@
 """Sew and drape: the staged leapfrog run from a Model to a settled garment.
 
 Stages (as real garment simulators do): SEW with gravity off and heavy damping while the seams
-close under a ramped, capped pull; once every bonding pair has closed to `weld_tol` it is welded;
-then DRAPE under full gravity until static equilibrium or the time cap. The result says which
+close under a ramped, capped pull; once every bonding pair has closed to `weld_tol` it is welded.
+Sewing ends when every pair is welded; past `sew_patience` (1 s) also once the seams stop closing
+(the largest gap not 10 % smaller for `sew_progress_window`), at the latest at `sew_time_max` (5 s).
+Why not a fixed 1 s: GarmentCode places panels 45-55 cm apart around its body, and the last seam
+to close (a centre back: the garment pulled tight around the torso under the 10 % strain cap)
+was still closing, 14 -> 4 -> 0.7 mm per 0.1 s, when a 1 s cap cut it off. Pairs still open when
+sewing ends keep pulling, and weld, while draping. Then DRAPE under full gravity until static equilibrium or the time cap. The result says which
 stop happened. Equilibrium: for eq_time of simulated time, over every window of eq_window (20 ms, whatever the
 step), the particles' drift speed |x_end - x_start| / window has its eq_quantile (99 %) below eq_speed (1 cm/s) and its
 max below eq_speed_max (10 cm/s). Why drift, not the instantaneous speed, and not the max alone: a
@@ -54,6 +59,7 @@ from .options import SimOptions
 from .state import State
 
 GUARD_EVENTS_KEPT = 50  # the first this many guard verdicts are kept in SimResult.guard_events
+SEW_PROGRESS_ABS = 0.01  # m: a gap this much smaller counts as closing (SewClosing), whatever its size
 SLEEP_TILE = 8  # grid nodes per side of a tile that could sleep (sleep_potential)
 SLEEP_SPEED = 2e-3  # m/s: drift below which a tile counts as settled
 
@@ -99,7 +105,8 @@ class SimResult:
     lam_pair: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # welded pairs' learnt load, N
     mass_scaled: int = 0  # particles whose inertial mass was raised (see inertia)
     sleep_potential: float = 0.0  # share of particle-steps in settled tiles (see SleepMeter)
-    sew_end: str = ""  # how sewing ended: "all welded", "stalled" (SewProgress), "time cap", "no seams"
+    sew_end: str = ""  # how sewing ended: "all welded", "not closing" (past sew_patience), "stalled"
+    # (opt-in SewProgress), "time cap" (sew_time_max), "no seams"
     sew_time: float = 0.0  # s of simulated time spent sewing
     warnings: list[str] = field(default_factory=list)  # e.g. pieces pushed out of the body (engine.pushout)
     guard_events: list[str] = field(default_factory=list)  # stability guard verdicts: blow-ups, held contacts
@@ -137,6 +144,21 @@ class SewProgress:
             self.best, self.t_best = gap_max, t
         return (t >= self.min_time and t - self.t_best >= self.stall_time and 0 < n_open
                 and n_open <= self.open_frac * n_pairs)
+
+
+class SewClosing:
+    """Far seams: past `patience` (s of sewing) the stage goes on only while the largest gap keeps
+    closing, by 10 % of its best so far or SEW_PROGRESS_ABS (whichever is less: a 50 cm gap
+    closing at 7 cm/s is progress) within `window`."""
+
+    def __init__(self, patience: float, window: float):
+        self.patience, self.window = patience, window
+        self.best, self.t_best = math.inf, 0.0
+
+    def closing(self, t: float, gap_max: float) -> bool:
+        if gap_max < self.best - min(0.1 * self.best, SEW_PROGRESS_ABS):
+            self.best, self.t_best = gap_max, t
+        return t < self.patience or t - self.t_best < self.window
 
 
 class SleepMeter:
@@ -188,6 +210,7 @@ class Stages:
         self.fabric_mu = float(np.median(model.friction[model.mass > 0])) if opt.friction is None else opt.friction
         self.sew_watch = SewProgress(opt.sew_stall_time, opt.sew_stall_open, opt.ramp_time) if opt.sew_stall_time \
             else None
+        self.closing = SewClosing(opt.sew_patience, opt.sew_progress_window)
         self.sleep = SleepMeter(model.H, model.W, free)
         self.window: Optional[tuple[np.ndarray, float, int]] = None  # (x, t, steps) at the window's start
         self.calm = 0.0  # s of simulated time the drift has stayed below the bounds
@@ -225,8 +248,10 @@ class Stages:
         stalled = self.sew_watch is not None and self.sew_watch.stalled(s.t_stage, gap_max, int((s.welded == 0).sum()),
                                                                        len(s.welded))
         done = s.welded.all() and s.t_stage >= opt.ramp_time
-        if done or stalled or s.t_stage >= opt.sew_time_max:
-            s.sew_end = "all welded" if done else ("stalled" if stalled else "time cap")
+        not_closing = not self.closing.closing(s.t_stage, gap_max)
+        if done or stalled or not_closing or s.t_stage >= opt.sew_time_max:
+            s.sew_end = ("all welded" if done else "stalled" if stalled else "not closing" if not_closing
+                         else "time cap")
             s.sew_time = s.t_stage
             # a stalled sew drapes with the caps it would have reached at sew_time_max
             s.stage, s.t_sew, s.t_stage = "drape", (opt.sew_time_max if stalled else s.t_stage), 0.0
@@ -284,7 +309,7 @@ class _Watch:
                 self.hist[k].append(val)
         if self.progress is not None and wall - self.last_report >= self.every_s:
             self.last_report = wall
-            frac = (min(s.t_stage / opt.sew_time_max, 1.0) * 0.3 if sewing else
+            frac = (min(s.t_stage / min(opt.sew_time_max, max(opt.sew_patience, 1e-9)), 1.0) * 0.3 if sewing else
                     0.3 + 0.7 * min(s.t_stage / opt.drape_time_max, 1.0))
             self.progress(Progress(stage=s.stage, t=s.t, steps=s.steps, steps_per_s=s.steps / max(wall, 1e-9),
                                    seam_gap_max_mm=st.gap_max * 1e3, max_speed=st.max_speed, fraction=frac, x=s.x))

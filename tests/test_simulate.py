@@ -8,7 +8,7 @@ import pytest
 from engine.body import body_from_arrays, penetration
 from engine.model import build_model
 from engine.pattern import load_pattern
-from engine.simulate import (SLEEP_SPEED, SLEEP_TILE, SewProgress, SimulationError, SimOptions, SleepMeter,
+from engine.simulate import (SEW_PROGRESS_ABS, SLEEP_SPEED, SLEEP_TILE, SewClosing, SewProgress, SimulationError, SimOptions, SleepMeter,
                              drift_speed, simulate)
 
 SOFT = {"name": "soft", "areal_density": 0.2, "stretch_warp": 20.0, "stretch_weft": 20.0, "shear": 5.0,
@@ -202,3 +202,64 @@ def test_sewing_stalls_only_with_few_pairs_open_and_no_progress():
     assert w.stalled(0.49, 0.0017, n_open=1, n_pairs=100)
     early = SewProgress(stall_time=0.0, open_frac=1.0, min_time=0.15)
     assert not early.stalled(0.1, 0.05, n_open=1, n_pairs=1)  # inside the ramp
+
+
+# ---------------------------------------------------------------------------------------------
+# Far seams: sewing ends because the seams are closed (or stopped closing), not at a fixed 1 s
+
+
+def test_sew_closing_rule():
+    """Before `patience` sewing always goes on; after it only while the largest gap got 10 % (or
+    SEW_PROGRESS_ABS) smaller within `window`."""
+    c = SewClosing(patience=1.0, window=0.15)
+    t = np.arange(0.0, 3.0, 0.01)
+    # a gap closing steadily from 60 cm at 15 cm/s: 1 cm per 0.067 s, always closing until closed
+    assert all(c.closing(ti, max(0.6 - 0.15 * ti, 0.001)) for ti in t[t < 3.9])
+    c = SewClosing(patience=1.0, window=0.15)
+    # stuck at 2 cm from 0.4 s on: sewing ends at the first check past 1 s
+    verdict = [c.closing(ti, max(0.6 - 1.45 * ti, 0.02)) for ti in t]
+    assert all(verdict[:100]) and not any(verdict[100:])
+    c = SewClosing(patience=1.0, window=0.15)
+    # slow but steady in the tail: 10 % every 0.1 s
+    assert all(c.closing(ti, 0.05 * 0.9 ** (ti / 0.1)) for ti in t)
+    assert SEW_PROGRESS_ABS == pytest.approx(0.01)
+
+
+def test_sewing_that_cannot_close_ends_after_patience():
+    model = build_model(load_pattern(_two_panels(10.0, 10.0, gap_cm=20.0)))
+    pinned = model.mass > 0  # nothing can move: the seam never closes
+    res = simulate(model, None, SimOptions(sew_patience=0.3, drape_time_max=0.01, drape_time_min=0.0),
+                   pinned=pinned)
+    assert res.sew_end == "not closing" and 0.3 <= res.sew_time < 0.32
+    res = simulate(model, None, SimOptions(sew_patience=0.3, sew_time_max=0.2, drape_time_max=0.01,
+                                           drape_time_min=0.0), pinned=pinned)
+    assert res.sew_end == "time cap" and 0.2 <= res.sew_time < 0.22
+
+
+@pytest.mark.parametrize("gap_cm", [45.0, 60.0])
+def test_far_seams_around_a_body_close(tmp_path, monkeypatch, gap_cm):
+    """GarmentCode's placement: a front and a back panel gap_cm apart across a body (a 30 cm
+    cylinder), sewn at both sides: the panels wrap around it and every pair welds while sewing."""
+    import trimesh
+
+    monkeypatch.setenv("SEAMSIM_CACHE_DIR", str(tmp_path))
+    c = trimesh.creation.cylinder(radius=0.15, height=0.6, sections=48)
+    c.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))  # axis along y
+    body = body_from_arrays(c.vertices, c.faces, name="cylinder")
+    w, h, z = 50.0, 30.0, gap_cm / 2
+    rect = [[0, 0], [w, 0], [w, h], [0, h]]
+    pat = {"units": "cm", "cell_size": 2.0, "fabric": "gray-interlock",
+           "pieces": [{"name": "front", "outline": rect, "placement": {"translation": [-w / 2, -h / 2, z]}},
+                      {"name": "back", "outline": rect,
+                       "placement": {"translation": [w / 2, -h / 2, -z], "rotation_deg": [0, 180, 0]}}],
+           "seams": [{"name": "left", "a": {"piece": "front", "from": 0, "to": 3, "dir": "-"},
+                      "b": {"piece": "back", "from": 1, "to": 2, "dir": "+"}},
+                     {"name": "right", "a": {"piece": "front", "from": 1, "to": 2, "dir": "+"},
+                      "b": {"piece": "back", "from": 0, "to": 3, "dir": "-"}}]}
+    model = build_model(load_pattern(pat))
+    gap0 = np.linalg.norm(model.emb_x0[model.pts.pair_a] - model.emb_x0[model.pts.pair_b], axis=1)
+    assert gap0.max() == pytest.approx(gap_cm / 100, abs=1e-3)
+    res = simulate(model, body, SimOptions(drape_time_max=0.05, drape_time_min=0.0))
+    assert res.sew_end == "all welded" and res.welded.all() and res.sew_time < 1.0
+    gap = np.linalg.norm(res.xe[model.pts.pair_a] - res.xe[model.pts.pair_b], axis=1)
+    assert gap.max() < 2e-3  # welded pairs still carry the wrap's load (the multipliers take it over while draping)
