@@ -14,7 +14,9 @@ max below eq_speed_max (10 cm/s). Why drift, not the instantaneous speed, and no
 particle ticking against the body or another layer (a contact resolved each step) or ringing in a
 stiff, nearly undamped mode keeps its instantaneous speed at cm/s to dm/s long after the garment
 has stopped moving, while its position stays put; the bound on the max still rules out any real
-sliding or swinging.
+sliding or swinging. In free space with nothing pinned the drift is measured relative to the
+garment's best-fit rigid motion over the window (engine.drift): nothing holds it, so its slow
+drift and spin are not a lack of equilibrium.
 
 Sleeping (freezing settled regions) is measured, not built: every drape window the run counts the
 8 x 8 grid tiles whose particles all drifted below SLEEP_SPEED over this window and the one before,
@@ -51,6 +53,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import kernels
+from .drift import garment_groups, shape_drift_speed
 from .guard import judge_chunk
 from .integrator import Control, Integrator, StepStats
 from .model import Model
@@ -211,6 +214,10 @@ class Stages:
         self.sew_watch = SewProgress(opt.sew_stall_time, opt.sew_stall_open, opt.ramp_time) if opt.sew_stall_time \
             else None
         self.closing = SewClosing(opt.sew_patience, opt.sew_progress_window)
+        # free space with nothing pinned: the garment's rigid drift and spin are not motion (engine.drift)
+        live = model.mass.reshape(-1) > 0
+        self.groups = garment_groups(model) if body is None and bool(free[live].all()) else None
+        self.mass = model.mass.reshape(-1)
         self.sleep = SleepMeter(model.H, model.W, free)
         self.window: Optional[tuple[np.ndarray, float, int]] = None  # (x, t, steps) at the window's start
         self.calm = 0.0  # s of simulated time the drift has stayed below the bounds
@@ -264,7 +271,8 @@ class Stages:
             self.window = (s.x.copy(), s.t, s.steps)
         x0, t0, steps0 = self.window
         if s.t - t0 >= opt.eq_window * (1 - 1e-9):
-            speed = drift_speed(s.x, x0, s.t - t0)
+            speed = (drift_speed(s.x, x0, s.t - t0) if self.groups is None
+                     else shape_drift_speed(s.x, x0, s.t - t0, self.groups, self.mass))
             sq, smax = _drift_speeds(speed, self.free, opt.eq_quantile)
             still = sq < opt.eq_speed and smax < opt.eq_speed_max
             self.calm = self.calm + (s.t - t0) if still else 0.0
