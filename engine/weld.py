@@ -55,7 +55,7 @@ def closed_seams(model, xe: np.ndarray, frac: float = CLOSED_GAP) -> tuple[int, 
 
 def welded_topology(model, seams: Optional[Sequence[int]] = None):
     """The MeshTopology with the given seams (default: all) welded; cached per model and seam set."""
-    from .export import mesh_topology
+    from .topology import mesh_topology
     key = tuple(sorted(range(len(model.seam_names)) if seams is None else {int(s) for s in seams}))
     hit = _WELD_CACHE.get(id(model))
     if hit is not None and hit[0]() is model and key in hit[1]:
@@ -79,7 +79,7 @@ def welded_topology(model, seams: Optional[Sequence[int]] = None):
 
 def _rest_uv(model, topo) -> np.ndarray:
     """Rest position in its piece plane of every vertex of a (pieces) topology."""
-    from .export import _rest_uv_embedded
+    from .topology import _rest_uv_embedded
     emb_uv = _rest_uv_embedded(model)
     uv = np.empty((topo.n_vertices, 2))
     vp, ve = topo.vertex_particle, topo.vertex_embedded
@@ -108,7 +108,7 @@ class _Ring:
     boundary vertices lie along it (chord length from the loop's start)."""
 
     def __init__(self, model, p: int, uv: np.ndarray, bverts: np.ndarray):
-        from .export import _rest_uv_embedded
+        from .topology import _rest_uv_embedded
         self.emb_uv = _rest_uv_embedded(model)
         loop = np.asarray(model.pieces[p].loop, dtype=np.int64)
         self.ok = len(loop) >= 3 and len(bverts) > 0
@@ -304,7 +304,7 @@ def _split_faces(topo, slots: _Slots, uv_slot: np.ndarray, bound: dict) -> tuple
 
 def weld(model, topo, seams: Sequence[int]):
     """A new MeshTopology from the pieces topology `topo` with the listed seams zipped."""
-    from .export import MeshTopology
+    from .topology import MeshTopology
     N = model.H * model.W
     warnings: list[str] = list(topo.warnings)
     uv = _rest_uv(model, topo)
