@@ -38,10 +38,6 @@ Definitions
   welded mesh (engine.weld: every closed seam one surface), so the two sides of a seam are
   adjacent and a crossing at a seam is counted once; welded_seams says how many seams were closed
   enough to weld (the others count as separate pieces).
-- warnings: what the user should know about the run's inputs (a body mesh repaired or with a
-  suspicious distance field, pieces pushed out of the body before sewing), one sentence each.
-- body_field: the body's distance-field check (engine.body.Body.field_report: slope bound, sign
-  disagreements with the winding number on a fixed sample, buried faces, repair); None without a body.
 """
 
 from __future__ import annotations
