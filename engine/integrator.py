@@ -281,6 +281,13 @@ class Integrator:
         state.t_stage += n * h
         return StepStats(vmax, gmax, gmean, finite)
 
+    @property
+    def contact(self) -> np.ndarray:
+        """(N,) uint8: 1 for the particles in contact with the body at the last step (none without one)."""
+        if self.body is None:
+            return np.zeros(self.model.H * self.model.W, np.uint8)
+        return self._body[5]
+
     def halve_step(self) -> None:
         """A back-off: the step h is halved for the rest of the run."""
         self.h *= 0.5
