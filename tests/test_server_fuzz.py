@@ -21,7 +21,7 @@ from schemathesis.specs.openapi.checks import positive_data_acceptance  # noqa: 
 from server import Settings, create_app  # noqa: E402
 from bench.viewcost import free_port  # noqa: E402
 
-EXAMPLES = 10  # per operation (about 200 requests in all)
+EXAMPLES = 25  # per operation (about 250 requests in all)
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +47,9 @@ def base_url(tmp_path_factory):
 
 # the document as the service serves it (building an app opens nothing: the data dir is never made)
 schema = schemathesis.openapi.from_dict(create_app(Settings(data_dir="unused-fuzz-dir", start_worker=False)).openapi())
+# the coverage phase walks every schema keyword's boundary: ~700 requests for the pattern body alone,
+# too many for the suite's minute; the generated examples (valid and invalid) stay
+schema.config.phases.coverage.enabled = False
 
 
 @schema.parametrize()
