@@ -47,7 +47,7 @@ def test_lock_held_by_another_process_then_the_queue_recovers(tmp_path):
         first = _submit(c, "before-lock", {"body": "none", "sew_time_max": 0.3, "drape_time_max": 0.6}, w=16, cell=1.0)
         second = _submit(c, "waiting")
         wait_job(_get(c), first, running, 90, "running")
-        locker = subprocess.Popen([sys.executable, "-c", LOCKER, str(tmp_path / "seamsim.db"), "5"],
+        locker = subprocess.Popen([sys.executable, "-c", LOCKER, str(tmp_path / "seamsim.db"), "6"],
                                   stdout=subprocess.PIPE, text=True)
         try:
             assert locker.stdout.readline().strip() == "locked"
