@@ -46,7 +46,7 @@ class Settings:
     validate_mem_mb: float = 2048.0
     db_timeout_s: float = 5.0  # one SQLite call waits this long for a lock, then retries with backoff
     max_paused: int = 4  # paused jobs held in memory at once (each gives its worker slot back)
-    # /healthz lists thread names and ids only when asked (server/viewcost.py reads them): never by default
+    # /healthz lists thread names and ids only when asked (bench/viewcost.py reads them): never by default
     health_threads: bool = field(default_factory=lambda: os.environ.get("SEAMSIM_HEALTH_THREADS") == "1")
     max_pause_s: float = 3600.0  # a job paused longer than this is cancelled (its memory is given back)
 

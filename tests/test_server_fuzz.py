@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, Phase, settings  # noqa: E402
 from schemathesis.specs.openapi.checks import positive_data_acceptance  # noqa: E402
 
 from server import Settings, create_app  # noqa: E402
-from server.viewcost import free_port  # noqa: E402
+from bench.viewcost import free_port  # noqa: E402
 
 EXAMPLES = 12  # per operation (about 250 requests in all)
 
