@@ -30,6 +30,7 @@ ON_OUTLINE_TOL_M = 1e-9
 # (di, dj) of the links owned by node (i, j): weft (right), warp (up), shear up-right, shear up-left
 LINK_STEPS = ((0, 1), (1, 0), (1, 1), (1, -1))
 NEAR_NODES = 3  # index radius, around outline samples, of the nodes whose links are tested
+DIP_RATIO = 2.0  # outline arc / chord above which an outside stretch of a segment is a cut (PieceGrid.visible)
 
 
 @dataclass
@@ -45,6 +46,7 @@ class PieceGrid:
     uv: np.ndarray  # (ny, nx, 2) node positions in the piece plane
     links: np.ndarray  # (4, ny, nx) bool: link from (i, j) to (i + di, j + dj), LINK_STEPS order, is made
     inside: shapely.Polygon  # the piece in (u, v), widened by ON_OUTLINE_TOL_M, prepared: segment tests
+    outline: shapely.LinearRing  # the exact outline in (u, v)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -66,14 +68,39 @@ class PieceGrid:
         return self.mask & (~full | self.cut())
 
     def visible(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Whether each segment p -> q[k] (or p[k] -> q[k]; uv) stays inside the piece (crosses no cut)."""
+        """Whether each segment p -> q[k] (or p[k] -> q[k]; uv) crosses no cut: it stays inside the
+        piece, or leaves it only across shallow dips of the outline (see _dips_only). Ties and frames
+        use this; links are stricter (no part outside at all, see _links_inside)."""
         n = len(q)
         if n == 0:
             return np.zeros(0, dtype=bool)
         coords = np.empty((2 * n, 2))
         coords[0::2] = p
         coords[1::2] = q
-        return shapely.covers(self.inside, shapely.linestrings(coords, indices=np.repeat(np.arange(n), 2)))
+        segs = shapely.linestrings(coords, indices=np.repeat(np.arange(n), 2))
+        ok = shapely.covers(self.inside, segs)
+        for k in np.flatnonzero(~ok):  # few: only near a concave stretch of the outline
+            ok[k] = self._dips_only(segs[k])
+        return ok
+
+    def _dips_only(self, seg: shapely.LineString) -> bool:
+        """Whether every part of seg outside the piece crosses a shallow dip of the outline, not a cut.
+
+        A cut (a dart's wedge, a slit, a notch narrower than 60 deg) separates the fabric on its two
+        sides: the outline around the outside part is much longer than the part (for a wedge of
+        angle a, 1 / sin(a / 2) times). Across a shallow concave dip (a neckline, an armhole, a crotch
+        curve) the outline runs nearly along the part, and the fabric either side is one: a tie there
+        is a tie of the paper's, as it always was. DIP_RATIO = 2: wedges under 60 deg are cuts."""
+        ring = self.outline
+        L = ring.length
+        for part in shapely.get_parts(shapely.difference(seg, self.inside)):
+            xy = shapely.get_coordinates(part)
+            a, c = xy[0], xy[-1]
+            s1, s2 = ring.project(shapely.Point(a)), ring.project(shapely.Point(c))
+            arc = min(abs(s1 - s2), L - abs(s1 - s2))
+            if arc > DIP_RATIO * float(np.linalg.norm(c - a)):
+                return False
+        return True
 
 
 def _shift(a: np.ndarray, di: int, dj: int) -> np.ndarray:
@@ -216,7 +243,7 @@ def discretize_piece(pg: PieceGeom, with_area: bool = True) -> PieceGrid:
     inside = pg.polygon.buffer(ON_OUTLINE_TOL_M, join_style="mitre")
     shapely.prepare(inside)
     return PieceGrid(piece=pg.index, cell=b, origin=origin, frame=frame, mask=mask, area=area, uv=uv,
-                     links=links, inside=inside)
+                     links=links, inside=inside, outline=shapely.LinearRing(pg.outline.points))
 
 
 def _dual_areas(poly: shapely.Polygon, X: np.ndarray, Y: np.ndarray, mask: np.ndarray, b: float) -> np.ndarray:

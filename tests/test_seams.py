@@ -130,9 +130,22 @@ def _check_seam_side(g, pts, q: int, t: int):
 
 
 def _sees(pg, p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Independent visibility: the segment p -> q[k] lies in the piece (widened by 1 nm, round)."""
+    """Independent visibility: the segment p -> q[k] lies in the piece (widened by 1 nm, round), or
+    each part of it outside crosses a dip whose outline is at most twice that part (no cut: a wedge
+    under 60 deg, a dart, a slit, is one)."""
+    poly = pg.polygon.buffer(1e-9)
+    ring = pg.polygon.exterior
     segs = shapely.linestrings(np.stack([np.broadcast_to(p, q.shape), q], axis=1))
-    return shapely.covers(pg.polygon.buffer(1e-9), segs)
+    ok = shapely.covers(poly, segs)
+    for k in np.flatnonzero(~ok):
+        dips = True
+        for part in shapely.get_parts(shapely.difference(segs[k], poly)):
+            xy = shapely.get_coordinates(part)
+            s1, s2 = ring.project(shapely.Point(xy[0])), ring.project(shapely.Point(xy[-1]))
+            arc = min(abs(s1 - s2), ring.length - abs(s1 - s2))
+            dips &= arc <= 2.0 * float(np.linalg.norm(xy[-1] - xy[0]))
+        ok[k] = dips
+    return ok
 
 
 def _check_embedding(model, pts, g, frame_radius: float = FRAME_RADIUS):
@@ -455,8 +468,8 @@ def test_slit_sides_tie_on_their_own_side(cell):
     uv = m.uv.reshape(-1, 2)
     _check_embedding(m, m.pts, g, frame_radius=FRAME_RADIUS + FALLBACK_RADIUS + 2)
     for q, sign in ((0, -1), (1, 1)):
-        sel = np.nonzero((m.pts.seam == q) & (m.pts.piece == 0))[0]
-        for k in sel:
+        sel = np.nonzero((m.pts.seam == q) & (m.pts.piece == 0) & (m.pts.uv[:, 1] < 0.08 - 1e-9))[0]
+        for k in sel:  # all but the slit's end, where the lips meet
             used = m.emb.idx[k][m.emb.idx[k] >= 0]
             low = uv[used][:, 1] < 0.08 - 1e-9
             assert (sign * (uv[used][low, 0] - w / 200) > 0).all()
