@@ -1,15 +1,22 @@
 """Sew and drape: the staged leapfrog run from a Model to a settled garment.
 
 Stages (as real garment simulators do): SEW with gravity off and heavy damping while the seams
-close under a ramped, capped pull; once every bonding pair has closed to `weld_tol` it is welded;
-then DRAPE under full gravity until static equilibrium or the time cap. The result says which
+close under a ramped, capped pull; once every bonding pair has closed to `weld_tol` it is welded.
+Sewing ends when every pair is welded; past `sew_patience` (1 s) also once the seams stop closing
+(the largest gap not 10 % smaller for `sew_progress_window`), at the latest at `sew_time_max` (5 s).
+Why not a fixed 1 s: GarmentCode places panels 45-55 cm apart around its body, and the last seam
+to close (a centre back: the garment pulled tight around the torso under the 10 % strain cap)
+was still closing, 14 -> 4 -> 0.7 mm per 0.1 s, when a 1 s cap cut it off. Pairs still open when
+sewing ends keep pulling, and weld, while draping. Then DRAPE under full gravity until static equilibrium or the time cap. The result says which
 stop happened. Equilibrium: for eq_time of simulated time, over every window of eq_window (20 ms, whatever the
 step), the particles' drift speed |x_end - x_start| / window has its eq_quantile (99 %) below eq_speed (1 cm/s) and its
 max below eq_speed_max (10 cm/s). Why drift, not the instantaneous speed, and not the max alone: a
 particle ticking against the body or another layer (a contact resolved each step) or ringing in a
 stiff, nearly undamped mode keeps its instantaneous speed at cm/s to dm/s long after the garment
 has stopped moving, while its position stays put; the bound on the max still rules out any real
-sliding or swinging.
+sliding or swinging. In free space with nothing pinned the drift is measured relative to the
+garment's best-fit rigid motion over the window (engine.drift): nothing holds it, so its slow
+drift and spin are not a lack of equilibrium.
 
 Sleeping (freezing settled regions) is measured, not built: every drape window the run counts the
 8 x 8 grid tiles whose particles all drifted below SLEEP_SPEED over this window and the one before,
@@ -24,10 +31,16 @@ holds what changes. This module is the staging loop: each chunk of steps gets it
 Stages (seam ramp and cap growth, gravity, damping, friction), then Stages decides whether the
 stage, or the run, is over.
 
-Guard: every chunk of steps checks for non-finite values and runaway speed (> max_speed); a bad
-chunk is thrown away, the run resumes from the last good state (state.restore) with h halved (a
-back-off), at most `max_backoffs` times; then it fails with SimulationError. Nothing non-finite is
-ever returned.
+Guard: every chunk of steps checks for non-finite values and runaway speed (> max_speed), and
+engine.guard judges such a chunk: a numerical blow-up (energy doubling, positions really moving
+that fast, non-finite values) is thrown away and the run resumes from the last good state
+(state.restore) with h halved (a back-off), at most `max_backoffs` times, then fails with
+SimulationError saying which; a contact that resists (fast particles pressed on the body that do
+not move) keeps the chunk, its velocities set to what the particles moved. Every verdict is in
+SimResult.guard_events (metrics `guard_events`). Nothing non-finite is ever returned.
+
+Start: pieces placed up to 3 cm inside the body are pushed out first (engine.pushout, a warning
+in SimResult.warnings); deeper starts are refused.
 """
 
 from __future__ import annotations
@@ -40,11 +53,16 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import kernels
+from .drift import garment_groups, shape_drift_speed
+from .guard import judge_chunk
 from .integrator import Control, Integrator, StepStats
 from .model import Model
+from .pushout import push_out_start
 from .options import SimOptions
 from .state import State
 
+GUARD_EVENTS_KEPT = 50  # the first this many guard verdicts are kept in SimResult.guard_events
+SEW_PROGRESS_ABS = 0.01  # m: a gap this much smaller counts as closing (SewClosing), whatever its size
 SLEEP_TILE = 8  # grid nodes per side of a tile that could sleep (sleep_potential)
 SLEEP_SPEED = 2e-3  # m/s: drift below which a tile counts as settled
 
@@ -90,25 +108,12 @@ class SimResult:
     lam_pair: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # welded pairs' learnt load, N
     mass_scaled: int = 0  # particles whose inertial mass was raised (see inertia)
     sleep_potential: float = 0.0  # share of particle-steps in settled tiles (see SleepMeter)
-    sew_end: str = ""  # how sewing ended: "all welded", "stalled" (SewProgress), "time cap", "no seams"
+    sew_end: str = ""  # how sewing ended: "all welded", "not closing" (past sew_patience), "stalled"
+    # (opt-in SewProgress), "time cap" (sew_time_max), "no seams"
     sew_time: float = 0.0  # s of simulated time spent sewing
+    warnings: list[str] = field(default_factory=list)  # e.g. pieces pushed out of the body (engine.pushout)
+    guard_events: list[str] = field(default_factory=list)  # stability guard verdicts: blow-ups, held contacts
     history: dict[str, list[float]] = field(default_factory=dict)
-
-
-def _check_start_outside(model: Model, body, x: np.ndarray, free: np.ndarray) -> None:
-    """Refuse a start with fabric inside the body (why: contact pushes a particle out only to the
-    nearest surface, so a piece placed through the body is torn across it and the run explodes;
-    the cause must be named, not reported as an instability)."""
-    idx = np.nonzero(free)[0]
-    phi, _ = body.sample(x[idx])
-    bad = phi < 0.0
-    if not bad.any():
-        return
-    pid = model.piece_id.reshape(-1)[idx[bad]]
-    names = ", ".join(f"'{model.pieces[p].name}' ({int((pid == p).sum())} particles)" for p in np.unique(pid))
-    raise SimulationError(f"pieces start inside the body ({body.name}): {names}, up to "
-                          f"{-phi[bad].min() * 100:.1f} cm deep; move them outside (the pieces' placement) "
-                          f"or assemble with --body none")
 
 
 def drift_speed(x: np.ndarray, x_prev: np.ndarray, dt: float) -> np.ndarray:
@@ -142,6 +147,21 @@ class SewProgress:
             self.best, self.t_best = gap_max, t
         return (t >= self.min_time and t - self.t_best >= self.stall_time and 0 < n_open
                 and n_open <= self.open_frac * n_pairs)
+
+
+class SewClosing:
+    """Far seams: past `patience` (s of sewing) the stage goes on only while the largest gap keeps
+    closing, by 10 % of its best so far or SEW_PROGRESS_ABS (whichever is less: a 50 cm gap
+    closing at 7 cm/s is progress) within `window`."""
+
+    def __init__(self, patience: float, window: float):
+        self.patience, self.window = patience, window
+        self.best, self.t_best = math.inf, 0.0
+
+    def closing(self, t: float, gap_max: float) -> bool:
+        if gap_max < self.best - min(0.1 * self.best, SEW_PROGRESS_ABS):
+            self.best, self.t_best = gap_max, t
+        return t < self.patience or t - self.t_best < self.window
 
 
 class SleepMeter:
@@ -193,6 +213,11 @@ class Stages:
         self.fabric_mu = float(np.median(model.friction[model.mass > 0])) if opt.friction is None else opt.friction
         self.sew_watch = SewProgress(opt.sew_stall_time, opt.sew_stall_open, opt.ramp_time) if opt.sew_stall_time \
             else None
+        self.closing = SewClosing(opt.sew_patience, opt.sew_progress_window)
+        # free space with nothing pinned: the garment's rigid drift and spin are not motion (engine.drift)
+        live = model.mass.reshape(-1) > 0
+        self.groups = garment_groups(model) if body is None and bool(free[live].all()) else None
+        self.mass = model.mass.reshape(-1)
         self.sleep = SleepMeter(model.H, model.W, free)
         self.window: Optional[tuple[np.ndarray, float, int]] = None  # (x, t, steps) at the window's start
         self.calm = 0.0  # s of simulated time the drift has stayed below the bounds
@@ -230,8 +255,10 @@ class Stages:
         stalled = self.sew_watch is not None and self.sew_watch.stalled(s.t_stage, gap_max, int((s.welded == 0).sum()),
                                                                        len(s.welded))
         done = s.welded.all() and s.t_stage >= opt.ramp_time
-        if done or stalled or s.t_stage >= opt.sew_time_max:
-            s.sew_end = "all welded" if done else ("stalled" if stalled else "time cap")
+        not_closing = not self.closing.closing(s.t_stage, gap_max)
+        if done or stalled or not_closing or s.t_stage >= opt.sew_time_max:
+            s.sew_end = ("all welded" if done else "stalled" if stalled else "not closing" if not_closing
+                         else "time cap")
             s.sew_time = s.t_stage
             # a stalled sew drapes with the caps it would have reached at sew_time_max
             s.stage, s.t_sew, s.t_stage = "drape", (opt.sew_time_max if stalled else s.t_stage), 0.0
@@ -244,7 +271,8 @@ class Stages:
             self.window = (s.x.copy(), s.t, s.steps)
         x0, t0, steps0 = self.window
         if s.t - t0 >= opt.eq_window * (1 - 1e-9):
-            speed = drift_speed(s.x, x0, s.t - t0)
+            speed = (drift_speed(s.x, x0, s.t - t0) if self.groups is None
+                     else shape_drift_speed(s.x, x0, s.t - t0, self.groups, self.mass))
             sq, smax = _drift_speeds(speed, self.free, opt.eq_quantile)
             still = sq < opt.eq_speed and smax < opt.eq_speed_max
             self.calm = self.calm + (s.t - t0) if still else 0.0
@@ -289,7 +317,7 @@ class _Watch:
                 self.hist[k].append(val)
         if self.progress is not None and wall - self.last_report >= self.every_s:
             self.last_report = wall
-            frac = (min(s.t_stage / opt.sew_time_max, 1.0) * 0.3 if sewing else
+            frac = (min(s.t_stage / min(opt.sew_time_max, max(opt.sew_patience, 1e-9)), 1.0) * 0.3 if sewing else
                     0.3 + 0.7 * min(s.t_stage / opt.drape_time_max, 1.0))
             self.progress(Progress(stage=s.stage, t=s.t, steps=s.steps, steps_per_s=s.steps / max(wall, 1e-9),
                                    seam_gap_max_mm=st.gap_max * 1e3, max_speed=st.max_speed, fraction=frac, x=s.x))
@@ -306,23 +334,33 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     opt = opt or SimOptions()
     integ = Integrator(model, body, opt, pinned)
     state = model.state() if state is None else state
-    if body is not None:
-        _check_start_outside(model, body, state.x, integ.free)
+    start_warnings, refused = push_out_start(model, body, state.x, integ.free, opt.skin) if body is not None \
+        else ([], "")
+    if refused:
+        raise SimulationError(refused)
     stages = Stages(model, body, opt, integ.free)
     watch = _Watch(opt, progress, should_stop, progress_every_s)
     good = state.copy()
     backoffs = 0
+    guard_events: list[str] = []  # the stability guard's verdicts (engine.guard), one line each
+    cloth_mass = float(model.mass.sum())
     st = StepStats(0.0, 0.0, 0.0, True)
     while True:
         watch.check(state, st.gap_max)
         sewing = state.stage == "sew"
         st = integ.step(state, opt.chunk, stages.control(state))
+        verdict = None
         if not st.finite or st.max_speed > opt.max_speed:
+            verdict = judge_chunk(good.x, state.x, state.v, integ.contact, integ.free, state.t - good.t, st.finite,
+                                  opt.max_speed, grid_energy_of(model, good.x),
+                                  grid_energy_of(model, state.x) if st.finite else math.inf, cloth_mass)
+            if len(guard_events) < GUARD_EVENTS_KEPT:
+                guard_events.append(f"t = {good.t:.4f} s: {verdict.detail}")
+        if verdict is not None and verdict.blowup:
             backoffs += 1
             if backoffs > opt.max_backoffs:
-                why = "non-finite values" if not st.finite else f"speed {st.max_speed:.3g} m/s"
-                raise SimulationError(f"unstable: {why} at t = {good.t:.4f} s after {opt.max_backoffs} back-offs "
-                                      f"(h = {integ.h:.3g} s)")
+                raise SimulationError(f"unstable ({verdict.detail}) at t = {good.t:.4f} s after {opt.max_backoffs} "
+                                      f"back-offs (h = {integ.h:.3g} s)")
             state.restore(good)
             stages.backed_off()
             integ.halve_step()
@@ -339,7 +377,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      energy_kinetic=float(0.5 * (m[:, None] * state.v * state.v).sum()), passes=integ.passes,
                      lam_pair=state.lam_pair, mass_scaled=int((integ.gscale < 1.0).sum()),
                      sleep_potential=stages.sleep.potential(state.steps), sew_end=state.sew_end,
-                     sew_time=state.sew_time, history=watch.hist)
+                     sew_time=state.sew_time, warnings=start_warnings, guard_events=guard_events,
+                     history=watch.hist)
 
 
 _WARM = {"done": False}

@@ -15,7 +15,9 @@ length between bonding particles, so the parameter is the one the bonding pairs 
 A welded vertex is the average of its members (each a grid particle, an embedded point, or the
 interpolation of two on a split edge), so a sewn pair is drawn at its midpoint; colours and
 strain average the same way. Faces that collapse (two corners in one vertex: a dart's tip) are
-dropped, and so are duplicates.
+dropped, and so are duplicates. A pattern whose pieces' outsides disagree across a seam gives a
+manifold mesh whose face orientation flips there (it is the pattern's: the GLB material is
+double-sided).
 
 UVs: the meshes carry positions, normals and colours, no texture coordinates. Welded is one
 primitive with shared seam vertices. A per-piece UV (the pattern plane) would give a seam vertex
@@ -55,7 +57,7 @@ def closed_seams(model, xe: np.ndarray, frac: float = CLOSED_GAP) -> tuple[int, 
 
 def welded_topology(model, seams: Optional[Sequence[int]] = None):
     """The MeshTopology with the given seams (default: all) welded; cached per model and seam set."""
-    from .export import mesh_topology
+    from .topology import mesh_topology
     key = tuple(sorted(range(len(model.seam_names)) if seams is None else {int(s) for s in seams}))
     hit = _WELD_CACHE.get(id(model))
     if hit is not None and hit[0]() is model and key in hit[1]:
@@ -77,10 +79,8 @@ def welded_topology(model, seams: Optional[Sequence[int]] = None):
 # seam chains
 
 
-def _rest_uv(model, topo) -> np.ndarray:
+def _rest_uv(model, topo, emb_uv: np.ndarray) -> np.ndarray:
     """Rest position in its piece plane of every vertex of a (pieces) topology."""
-    from .export import _rest_uv_embedded
-    emb_uv = _rest_uv_embedded(model)
     uv = np.empty((topo.n_vertices, 2))
     vp, ve = topo.vertex_particle, topo.vertex_embedded
     uv[vp >= 0] = model.uv.reshape(-1, 2)[vp[vp >= 0]]
@@ -107,9 +107,8 @@ class _Ring:
     """A piece's outline loop (rest chords between its embedded points) and where its mesh
     boundary vertices lie along it (chord length from the loop's start)."""
 
-    def __init__(self, model, p: int, uv: np.ndarray, bverts: np.ndarray):
-        from .export import _rest_uv_embedded
-        self.emb_uv = _rest_uv_embedded(model)
+    def __init__(self, model, p: int, uv: np.ndarray, emb_uv: np.ndarray, bverts: np.ndarray):
+        self.emb_uv = emb_uv
         loop = np.asarray(model.pieces[p].loop, dtype=np.int64)
         self.ok = len(loop) >= 3 and len(bverts) > 0
         if not self.ok:
@@ -204,20 +203,21 @@ class _Slots:
         lst.append([lam, slot])
         return slot
 
-    def at(self, vs: np.ndarray, ts: np.ndarray, t: float, tol_lam: float) -> int:
-        """The slot of chain (vs, ts) at parameter t: a vertex if one is at t, else a split."""
+    def at(self, vs: np.ndarray, ts: np.ndarray, t: float, tol_t: float) -> int:
+        """The slot of chain (vs, ts) at parameter t: its vertex within tol_t of t, else a split."""
         k = int(np.clip(np.searchsorted(ts, t), 1, len(ts) - 1))
         t0, t1 = ts[k - 1], ts[k]
-        lam = float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0)) if t1 > t0 else 0.0
-        if lam <= tol_lam:
+        if abs(t - t0) <= tol_t and abs(t - t0) <= abs(t1 - t):
             return int(vs[k - 1])
-        if lam >= 1 - tol_lam:
+        if abs(t1 - t) <= tol_t:
             return int(vs[k])
-        return self.on_edge(int(vs[k - 1]), int(vs[k]), lam, tol_lam)
+        lam = float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0)) if t1 > t0 else 0.0
+        return self.on_edge(int(vs[k - 1]), int(vs[k]), lam, 1e-9)
 
 
-def _zip_seam(model, topo, s: int, chains: dict, slots: _Slots, warnings: list[str]) -> None:
-    """Pairs of slots (one per side) along seam s."""
+def _zip_seam(model, s: int, chains: list, slots: _Slots) -> None:
+    """Pairs of slots (one per side) along seam s: mutual-nearest vertices, every other vertex with
+    the other side's vertex within tolerance or a split there, and both ends."""
     (va, ta), (vb, tb) = chains
     pa, pb = model.seam_pieces[s]
     b = min(model.pieces[pa].grid.cell, model.pieces[pb].grid.cell)
@@ -235,11 +235,11 @@ def _zip_seam(model, topo, s: int, chains: dict, slots: _Slots, warnings: list[s
     for i in range(len(ia)):
         if i not in done_a:
             t = float(np.clip(ta[ia[i]], 0, 1))
-            slots.pairs.append((int(va[ia[i]]), slots.at(vb, tb, t, 1e-9)))
+            slots.pairs.append((int(va[ia[i]]), slots.at(vb, tb, t, tol)))
     for j in range(len(ib)):
         if j not in done_b:
             t = float(np.clip(tb[ib[j]], 0, 1))
-            slots.pairs.append((slots.at(va, ta, t, 1e-9), int(vb[ib[j]])))
+            slots.pairs.append((slots.at(va, ta, t, tol), int(vb[ib[j]])))
     for t in (0.0, 1.0):  # the seam's ends on both sides
         slots.pairs.append((slots.at(va, ta, t, tol), slots.at(vb, tb, t, tol)))
 
@@ -302,27 +302,22 @@ def _split_faces(topo, slots: _Slots, uv_slot: np.ndarray, bound: dict) -> tuple
     return faces, fp, int((keep & cell).sum()) + len(new[True][0])
 
 
-def weld(model, topo, seams: Sequence[int]):
-    """A new MeshTopology from the pieces topology `topo` with the listed seams zipped."""
-    from .export import MeshTopology
-    N = model.H * model.W
-    warnings: list[str] = list(topo.warnings)
-    uv = _rest_uv(model, topo)
+def _zip_all(model, topo, seams: Sequence[int], uv: np.ndarray, emb_uv: np.ndarray, bound: dict,
+             warnings: list[str]) -> tuple[_Slots, list[int]]:
+    """Slot pairs of every seam that has one boundary chain on both sides; the seams zipped."""
     slots = _Slots(topo.n_vertices)
-    # boundary edges -> their face (a piece's vertices are its own: no edge is shared by two pieces)
-    bound = _boundary(topo.faces)
     bsets: dict[int, dict] = {}
     for e, f in bound.items():
         bsets.setdefault(int(topo.face_piece[f]), {})[e] = f
     rings: dict[int, _Ring] = {}
+    zipped = []
     for s in seams:
-        pa, pb = model.seam_pieces[s]
         chains = []
-        for side, p in ((0, pa), (1, pb)):
+        for side, p in enumerate(model.seam_pieces[s]):
             bset = bsets.get(int(p), {})
             if p not in rings:
                 bverts = np.unique(np.array(list(bset.keys()), dtype=np.int64).reshape(-1))
-                rings[p] = _Ring(model, p, uv, bverts)
+                rings[p] = _Ring(model, p, uv, emb_uv, bverts)
             tol_t = MATCH_TOL * model.pieces[p].grid.cell / max(float(model.pts.seam_ls[s]), 1e-12)
             c = _chain(model, s, side, rings[p], bset, tol_t)
             if c is None:
@@ -332,7 +327,66 @@ def weld(model, topo, seams: Sequence[int]):
             warnings.append(f"seam {model.seam_names[s]!r}: its mesh boundary is not one chain on both sides; "
                             f"left unwelded")
             continue
-        _zip_seam(model, topo, s, chains, slots, warnings)
+        _zip_seam(model, s, chains, slots)
+        zipped.append(int(s))
+    return slots, zipped
+
+
+def _roots(n: int, pairs: list[tuple[int, int]]) -> np.ndarray:
+    """Union-find: the smallest member of every slot's group."""
+    par = np.arange(n)
+
+    def find(i: int) -> int:
+        while par[i] != i:
+            par[i] = par[par[i]]
+            i = par[i]
+        return i
+
+    for a, b in pairs:
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            par[max(ra, rb)] = min(ra, rb)
+    return np.array([find(i) for i in range(n)], dtype=np.int64)
+
+
+def _group_terms(topo, slots: _Slots, hi_of: dict, root: np.ndarray, used: np.ndarray, N: int):
+    """Per (group, point): the weight of the point in the group's vertex (the mean of its used
+    members, each a point or the interpolation of two); (gp (T, 2), weights (T,))."""
+    vpt = np.where(topo.vertex_particle >= 0, topo.vertex_particle, N + topo.vertex_embedded)
+    ts_, tp_, tw_ = [np.arange(slots.n0)], [vpt], [np.ones(slots.n0)]
+    for sl, lo, lam in slots.mix:
+        ts_.append(np.array([sl, sl]))
+        tp_.append(np.array([vpt[lo], vpt[hi_of[sl]]]))
+        tw_.append(np.array([1 - lam, lam]))
+    ts, tp, tw = np.concatenate(ts_), np.concatenate(tp_), np.concatenate(tw_)
+    members = np.bincount(root[used], minlength=len(root))
+    ok = used[ts]
+    g_of, pt, w = root[ts][ok], tp[ok], (tw / np.maximum(members[root[ts]], 1))[ok]
+    npt = int(tp.max()) + 1 if len(tp) else 1
+    uk, inv = np.unique(g_of * npt + pt, return_inverse=True)
+    return np.stack([uk // npt, uk % npt], axis=1), np.bincount(inv.reshape(-1), weights=w, minlength=len(uk))
+
+
+def _clean_faces(F: np.ndarray) -> np.ndarray:
+    """Faces that did not collapse (three distinct vertices) and are not repeats."""
+    good = (F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])
+    Fs = np.sort(F, axis=1)
+    nv = int(F.max()) + 2 if len(F) else 1
+    _, first = np.unique((Fs[:, 0] * nv + Fs[:, 1]) * nv + Fs[:, 2], return_index=True)
+    uniq = np.zeros(len(F), dtype=bool)
+    uniq[first] = True
+    return good & uniq
+
+
+def weld(model, topo, seams: Sequence[int]):
+    """A new MeshTopology from the pieces topology `topo` with the listed seams zipped."""
+    from .topology import MeshTopology, _rest_uv_embedded
+    N = model.H * model.W
+    warnings: list[str] = list(topo.warnings)
+    emb_uv = _rest_uv_embedded(model)
+    uv = _rest_uv(model, topo, emb_uv)
+    bound = _boundary(topo.faces)  # a piece's vertices are its own: no edge is shared by two pieces
+    slots, zipped = _zip_all(model, topo, seams, uv, emb_uv, bound, warnings)
     # rest positions of all slots (new ones on their edge), then the faces with splits in place
     n_slot = slots.n0 + len(slots.mix)
     uv_slot = np.zeros((n_slot, 2))
@@ -341,76 +395,31 @@ def weld(model, topo, seams: Sequence[int]):
     for sl, lo, lam in slots.mix:
         uv_slot[sl] = (1 - lam) * uv[lo] + lam * uv[hi_of[sl]]
     faces, face_piece, n_cell = _split_faces(topo, slots, uv_slot, bound)
-    # union-find over slots
-    par = np.arange(n_slot)
-
-    def find(i: int) -> int:
-        while par[i] != i:
-            par[i] = par[par[i]]
-            i = par[i]
-        return i
-
-    for a, b in slots.pairs:
-        ra, rb = find(a), find(b)
-        if ra != rb:
-            par[max(ra, rb)] = min(ra, rb)
-    root = np.array([find(i) for i in range(n_slot)], dtype=np.int64)
-    # each slot as (point id, weight) terms; point ids: particle g, or N + embedded e
-    vpt = np.where(topo.vertex_particle >= 0, topo.vertex_particle, N + topo.vertex_embedded)
-    terms_slot, terms_pt, terms_w = [np.arange(slots.n0)], [vpt], [np.ones(slots.n0)]
-    for sl, lo, lam in slots.mix:
-        terms_slot.append(np.array([sl, sl]))
-        terms_pt.append(np.array([vpt[lo], vpt[hi_of[sl]]]))
-        terms_w.append(np.array([1 - lam, lam]))
-    ts_, tp_, tw_ = np.concatenate(terms_slot), np.concatenate(terms_pt), np.concatenate(terms_w)
-    # drop slots no face uses (a split vertex on an edge no face kept), group the rest
-    used = np.zeros(n_slot, dtype=bool)
+    root = _roots(n_slot, slots.pairs)
+    used = np.zeros(n_slot, dtype=bool)  # a split vertex on an edge no face kept is left out
     used[faces.reshape(-1)] = True
+    gp, wsum = _group_terms(topo, slots, hi_of, root, used, N)
+    # vertices: one per used group, ordered by their first point (particles first, as in `pieces`)
     groups = np.unique(root[used])
-    members = np.bincount(root[used], minlength=n_slot)
-    gw = tw_ / members[root[ts_]]
-    ok = used[ts_]
-    g_of, pt, w = root[ts_][ok], tp_[ok], gw[ok]
-    # merge terms of the same (group, point)
-    npt = int(tp_.max()) + 1 if len(tp_) else 1
-    uk, inv = np.unique(g_of * npt + pt, return_inverse=True)
-    gp = np.stack([uk // npt, uk % npt], axis=1)
-    inv = inv.reshape(-1)
-    wsum = np.bincount(inv, weights=w, minlength=len(gp))
     primary = np.full(n_slot, np.iinfo(np.int64).max, dtype=np.int64)
     np.minimum.at(primary, gp[:, 0], gp[:, 1])
-    order = np.lexsort((groups, primary[groups]))
-    groups = groups[order]
+    groups = groups[np.lexsort((groups, primary[groups]))]
     vid = np.full(n_slot, -1, dtype=np.int64)
     vid[groups] = np.arange(len(groups))
     F = vid[root[faces]]
-    good = (F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])
-    Fs = np.sort(F, axis=1)
-    nv = len(groups) + 1
-    _, first = np.unique((Fs[:, 0] * nv + Fs[:, 1]) * nv + Fs[:, 2], return_index=True)
-    uniq = np.zeros(len(F), dtype=bool)
-    uniq[first] = True
-    keepf = good & uniq
+    keepf = _clean_faces(F)
     n_cell = int(keepf[:n_cell].sum())
     F, face_piece = F[keepf], face_piece[keepf]
     prim = primary[groups]
-    vp = np.where(prim < N, prim, -1)
-    ve = np.where(prim >= N, prim - N, -1)
-    single = np.bincount(vid[gp[:, 0]], minlength=len(groups)) == 1
-    mixed = ~single[vid[gp[:, 0]]]
-    mix_vertex, mix_point, mix_weight = vid[gp[:, 0]][mixed], gp[:, 1][mixed], wsum[mixed]
-    # where every point is drawn: its vertex (or, for an unused point, -1)
-    pv = np.full(N, -1, dtype=np.int64)
-    k = len(model.pts.uv)
-    ev = np.full(k, -1, dtype=np.int64)
-    old_p = topo.particle_vertex
-    okp = old_p >= 0
-    pv[okp] = vid[root[old_p[okp]]]
-    old_e = topo.embedded_vertex
-    oke = old_e >= 0
-    ev[oke] = vid[root[old_e[oke]]]
-    return MeshTopology(faces=F, face_piece=face_piece, vertex_particle=vp, vertex_embedded=ve,
-                        particle_vertex=pv, embedded_vertex=ev, n_cell_faces=n_cell,
-                        n_band_faces=len(F) - n_cell, warnings=warnings,
-                        mix_vertex=mix_vertex, mix_point=mix_point, mix_weight=mix_weight,
-                        welded_seams=tuple(int(s) for s in seams), welded_slots=int(slots.n0 + len(slots.mix) - len(groups)))
+    gv = vid[gp[:, 0]]
+    mixed = np.bincount(gv, minlength=len(groups))[gv] > 1
+    pv = np.full(N, -1, dtype=np.int64)  # where every point is drawn (-1: nowhere)
+    ev = np.full(len(model.pts.uv), -1, dtype=np.int64)
+    okp, oke = topo.particle_vertex >= 0, topo.embedded_vertex >= 0
+    pv[okp] = vid[root[topo.particle_vertex[okp]]]
+    ev[oke] = vid[root[topo.embedded_vertex[oke]]]
+    return MeshTopology(faces=F, face_piece=face_piece, vertex_particle=np.where(prim < N, prim, -1),
+                        vertex_embedded=np.where(prim >= N, prim - N, -1), particle_vertex=pv,
+                        embedded_vertex=ev, n_cell_faces=n_cell, n_band_faces=len(F) - n_cell, warnings=warnings,
+                        mix_vertex=gv[mixed], mix_point=gp[:, 1][mixed], mix_weight=wsum[mixed],
+                        welded_seams=tuple(zipped), welded_slots=int(n_slot - len(groups)))
