@@ -159,8 +159,7 @@ def _pass_case(tc: ThroughputConfig, which: str, base: Optional[tuple]) -> tuple
     elif which == "no self collision":
         kw = {"self_collision": False}
     elif which == "no bending":
-        model.kbx[:] = 0.0
-        model.kby[:] = 0.0
+        model = model.replaced(kbx=np.zeros_like(model.kbx), kby=np.zeros_like(model.kby))  # Model is read-only
     elif which == "no air drag":
         kw = {"air_drag": False}
     elif which == "sleeping":

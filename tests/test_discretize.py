@@ -186,14 +186,8 @@ def _inside_links(pg, grid) -> np.ndarray:
     """Independent: for every grid link between two particles, whether its segment lies in the
     piece (polygon widened by 1 nm, round), testing every link (no near-outline shortcut)."""
     poly = pg.polygon.buffer(1e-9)
-    out = np.zeros((4,) + grid.shape, dtype=bool)
-    ny, nx = grid.shape
+    out = _pair_masks(grid)
     for k, (di, dj) in enumerate(LINK_STEPS):
-        for i in range(ny):
-            for j in range(nx):
-                a, c = i + di, j + dj
-                if 0 <= a < ny and 0 <= c < nx and grid.mask[i, j] and grid.mask[a, c]:
-                    out[k, i, j] = True
         i, j = np.nonzero(out[k])
         segs = shapely.linestrings(np.stack([grid.uv[i, j], grid.uv[i + di, j + dj]], axis=1))
         out[k, i, j] = shapely.covers(poly, segs)
