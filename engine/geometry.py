@@ -27,16 +27,9 @@ def flatten_bezier(ctrl: np.ndarray, tol: float = FLATTEN_TOL_M) -> np.ndarray:
 
     Uniform refinement: doubles the segment count until the midpoints of all chords are within
     tol of the curve (for quadratic/cubic Beziers the chord error is maximal near the midpoint).
+    One curve of flatten_beziers, so both follow the same refinement.
     """
-    n = MIN_CURVE_SEGMENTS
-    while True:
-        t = np.linspace(0.0, 1.0, n + 1)
-        p = bezier_point(ctrl, t)
-        mid = bezier_point(ctrl, (t[:-1] + t[1:]) / 2)
-        err = np.linalg.norm(mid - (p[:-1] + p[1:]) / 2, axis=1).max()
-        if err <= tol or n >= 4096:
-            return p[:-1]
-        n *= 2
+    return flatten_beziers(np.asarray(ctrl, dtype=np.float64)[None], tol)[0]
 
 
 def flatten_beziers(ctrls: np.ndarray, tol: float = FLATTEN_TOL_M) -> list[np.ndarray]:
