@@ -10,6 +10,8 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'
+	@echo "compiling the numba kernels (once: numba's cache keeps them)"
+	$(PY) -c "import engine; print(f'compiled in {engine.warm_up():.1f} s')"
 	touch $(STAMP)
 
 run: $(STAMP)

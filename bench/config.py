@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Optional
 
-SECTIONS = ("pareto", "join", "stability", "throughput", "warp")
+SECTIONS = ("pareto", "join", "stability", "throughput", "warp", "garments")
 
 
 @dataclass(frozen=True)
@@ -108,6 +108,7 @@ QUICK = BenchConfig(
                                 pass_cell_cm=3.0, warp_grids=(64,), warp_steps=100),
     default_cell=1.0,
     case_wall_cap_s=60.0,
+    sections=("pareto", "join", "stability", "throughput", "warp"),  # not "garments": minutes on its own
 )
 
 TINY = replace(

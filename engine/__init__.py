@@ -70,7 +70,7 @@ _API: dict[str, str] = {
     **dict.fromkeys(["rest_model", "options_from_flat", "options_from_args", "add_cli_flags", "describe"], "options"),
     **dict.fromkeys(["SeamError"], "seams"),
     **dict.fromkeys(["simulate", "SimOptions", "SimResult", "Progress", "SimulationError", "Cancelled",
-                     "warm_up"], "simulate"),
+                     "warm_up", "warm_up_in_background"], "simulate"),
     **dict.fromkeys(["Body", "load_body", "body_from_arrays", "read_mesh", "is_watertight", "DEFAULT_BODY",
                      "MAX_EXTENT"], "body"),
     **dict.fromkeys(["Fabric", "presets", "get_fabric", "DEFAULT_FABRIC"], "fabrics"),

@@ -199,6 +199,7 @@ class Control:
     gravity: float  # m/s^2, the y component (negative: down)
     damping: float  # 1/s, mass-proportional (C = c m)
     friction: float  # Coulomb coefficient against the body (kinetic; static 1.2 x)
+    kinetic: bool = False  # kinetic damping: velocities zeroed at each peak of the kinetic energy
 
 
 @dataclass
@@ -263,7 +264,7 @@ class Integrator:
         self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, sa.cap_max)
         self.chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ctrl.ramp
         ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, opt.seam_integral_rate * h), opt.weld_tol,
-                      ctrl.ramp >= 1.0, opt.projection_iters)
+                      ctrl.ramp >= 1.0, opt.projection_iters, ctrl.kinetic)
         body = None
         if self.body is not None:
             sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = self._body

@@ -316,8 +316,13 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2, normals, drag_area, gscale):
-    """V += h (F/M + (m g - C V)/M + F_air/M); r += h V  for every live particle (inv_mass > 0).
+def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2, normals, drag_area, gscale, hv):
+    """V += hv (F/M + (m g - C V)/M + F_air/M); r += h V  for every live particle (inv_mass > 0).
+
+    hv is h, or h / 2 for the first step from rest (V = 0 at the step's start, as after a reset of
+    kinetic damping): the leapfrog's half-step velocity is then V_{1/2} = h/2 a(r_0), so that a
+    stiff mode started from rest keeps its amplitude (with hv = h it could grow by up to
+    1 / cos(theta / 2), theta the mode's phase per step: resets in a row made the step unstable).
 
     The paper's damping C v is a mass-proportional rate: C = c m. Air drag is quadratic in the
     normal velocity: F_air = -drag_area |v.n| (v.n) n with drag_area = 1/2 rho_air C_d A per
@@ -335,7 +340,7 @@ def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2, normals, drag_ar
         a_air = -drag_area[p] * abs(vn) * vn * im
         for c in range(3):
             g = gx if c == 0 else (gy if c == 1 else gz)
-            vc = v[p, c] + h * (f[p, c] * im + (g - damping * v[p, c]) * gscale[p] + a_air * normals[p, c])
+            vc = v[p, c] + hv * (f[p, c] * im + (g - damping * v[p, c]) * gscale[p] + a_air * normals[p, c])
             v[p, c] = vc
             x[p, c] += h * vc
         speed2[p] = v[p, 0] ** 2 + v[p, 1] ** 2 + v[p, 2] ** 2

@@ -82,7 +82,12 @@ class Staging:
     sew_stall_time: Optional[float] = opt(None, "end sewing once it stalls this long: a few pairs open, the "
                                                 "largest gap not 10 % smaller (0.15 is the measured setting; "
                                                 "it moves the drape)", "s", 0.0, 3600.0, none="off")
+    sew_close_tol: Optional[float] = opt(None, "sewing also ends once the largest seam gap is below this (the "
+                                               "pairs still open keep pulling, and weld, while draping)", "m",
+                                         0.0, 0.1, none="off: only once every pair is welded")
     sew_stall_open: float = opt(0.02, "a stalled sew has at most this fraction of the pairs open", lo=0.0, hi=1.0)
+    kinetic_damping: bool = opt(False, "drape with kinetic damping (dynamic relaxation): every velocity is set to "
+                                       "zero each time the kinetic energy has passed a peak")
     drape_time_max: float = opt(6.0, "cap on simulated draping time", "s", 0.0, 3600.0, lo_open=True)
     drape_time_min: float = opt(0.3, "simulated draping time before equilibrium may end the run", "s", 0.0, 3600.0)
     ramp_time: float = opt(0.15, "the seam pull and the chains' rest length ramp in over this time", "s", 0.0,

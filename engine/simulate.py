@@ -46,6 +46,7 @@ in SimResult.warnings); deeper starts are refused.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
@@ -235,7 +236,8 @@ class Stages:
         # otherwise be held open by the friction of the fabric pressed around it (the trousers' waist)
         mu = opt.sew_friction if (sewing or not s.welded.all()) else self.fabric_mu
         return Control(ramp=ramp, grow=grow, gravity=-opt.gravity * (opt.sew_gravity if sewing else self.g_drape),
-                       damping=opt.sew_damping if sewing else opt.drape_damping, friction=mu)
+                       damping=opt.sew_damping if sewing else opt.drape_damping, friction=mu,
+                       kinetic=opt.kinetic_damping and not sewing)
 
     def backed_off(self) -> None:
         """The state went back to a snapshot: the drift windows start afresh."""
@@ -255,13 +257,15 @@ class Stages:
         stalled = self.sew_watch is not None and self.sew_watch.stalled(s.t_stage, gap_max, int((s.welded == 0).sum()),
                                                                        len(s.welded))
         done = s.welded.all() and s.t_stage >= opt.ramp_time
+        closed = (not done and opt.sew_close_tol is not None and gap_max <= opt.sew_close_tol
+                  and s.t_stage >= opt.ramp_time)
         not_closing = not self.closing.closing(s.t_stage, gap_max)
-        if done or stalled or not_closing or s.t_stage >= opt.sew_time_max:
-            s.sew_end = ("all welded" if done else "stalled" if stalled else "not closing" if not_closing
-                         else "time cap")
+        if done or closed or stalled or not_closing or s.t_stage >= opt.sew_time_max:
+            s.sew_end = ("all welded" if done else "closed" if closed else "stalled" if stalled
+                         else "not closing" if not_closing else "time cap")
             s.sew_time = s.t_stage
-            # a stalled sew drapes with the caps it would have reached at sew_time_max
-            s.stage, s.t_sew, s.t_stage = "drape", (opt.sew_time_max if stalled else s.t_stage), 0.0
+            # a stalled or closed sew drapes with the caps it would have reached at sew_time_max
+            s.stage, s.t_sew, s.t_stage = "drape", (opt.sew_time_max if (stalled or closed) else s.t_stage), 0.0
             self.calm = 0.0
             self.window = (s.x.copy(), s.t, s.steps)
 
@@ -382,6 +386,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
 
 
 _WARM = {"done": False}
+_WARM_LOCK = threading.Lock()
 
 WARM_PATTERN = {
     "units": "cm", "cell_size": 2.0,
@@ -394,20 +399,46 @@ WARM_PATTERN = {
 
 
 def warm_up() -> float:
-    """Compile (or load from numba's cache) every step kernel on a tiny scene; returns seconds.
+    """Compile (or load from numba's cache) every kernel a job runs, on a tiny scene; returns the
+    seconds this call spent or waited (0 once done).
 
-    Called once per process before the first run so the run's wall time excludes compilation
-    and the metrics can report it separately (compile_s).
+    Called before the first run so the run's wall time excludes compilation and the metrics can
+    report it separately (compile_s). Thread-safe: a service starts it in the background when it
+    starts (warm_up_in_background) and its first job waits only for what is left. Covered: the
+    step loop with a body and in free space (each its own compiled specialisation of run_steps),
+    and the metrics' kernels (penetration, self-crossings).
     """
     if _WARM["done"]:
         return 0.0
-    from .body import Body
+    t0 = time.perf_counter()
+    with _WARM_LOCK:
+        if not _WARM["done"]:
+            _compile_kernels()
+            _WARM["done"] = True
+    return time.perf_counter() - t0
+
+
+def warm_up_in_background() -> threading.Thread:
+    """warm_up() in a daemon thread (started); numba's on-disk cache keeps the result for later
+    processes."""
+    t = threading.Thread(target=warm_up, name="seamsim-warm-up", daemon=True)
+    t.start()
+    return t
+
+
+def _compile_kernels() -> None:
+    from .body import Body, penetration
+    from .crossings import self_crossings
+    from .export import export_topology
     from .model import build_model
     from .pattern import load_pattern
-    t0 = time.perf_counter()
     model = build_model(load_pattern(WARM_PATTERN))
     tiny = Body(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), np.int32), content_hash="", name="warm-up",
                 sdf=np.ones((4, 4, 4), np.float32), origin=np.full(3, -10.0), spacing=1.0)
-    simulate(model, tiny, SimOptions(sew_time_max=1e-4, drape_time_max=1e-4, drape_time_min=0.0, chunk=2))
-    _WARM["done"] = True
-    return time.perf_counter() - t0
+    opt = SimOptions(sew_time_max=1e-4, drape_time_max=1e-4, drape_time_min=0.0, chunk=2)
+    for body in (tiny, None):
+        res = simulate(model, body, opt)
+    # the metrics' kernels (engine.metrics.compute_metrics)
+    penetration(np.ascontiguousarray(res.x[:4]), tiny.sdf, np.asarray(tiny.origin, np.float64), 1.0, 1e-4)
+    topo = export_topology(model, res.xe, "welded")
+    self_crossings(topo.positions(res.x, res.xe), topo.faces)

@@ -7,8 +7,8 @@ arrays and numbers, unpacked inside: no cost per step), each built once per run:
     state   (x, v, welded, lam_pair, lam_chain)         what the State holds (engine.state)
     grid    (rest, kx, ky, kd1, kd2, kbx, kby, run_ptr, runs, bending)   the Model's grid (grid_group)
     parts   (inv_mass, gscale, drag_area)               per particle, for this run (mass scaling, pins)
-    bufs    (f, XS, FB, normals, speed2, xe)            scratch (buffers)
-    ctl     (h, gy, damping, beta, weld_tol, chains_on, proj_iters)      this chunk's settings (control)
+    bufs    (f, XS, FB, normals, speed2, xe, ke)        scratch (buffers); ke: kinetic damping's memory
+    ctl     (h, gy, damping, beta, weld_tol, chains_on, proj_iters, kinetic)  this chunk's settings (control)
     seams   (emb_idx, emb_w, pair_a, pair_b, k_pair, cap, lam_cap,
              chain_a, chain_b, chain_rest, k_chain, chain_cap, chain_floor)  or None
     body    (sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear)  or None
@@ -64,14 +64,37 @@ def _collide(x, v, inv_mass, h, body):
 
 
 @njit(cache=True, nogil=True)
+def _kinetic_damping(v, inv_mass, ke):
+    """Kinetic damping (dynamic relaxation): once the kinetic energy 1/2 sum M v^2 (inertial mass)
+    has passed a peak, every velocity is set to zero. ke = (kinetic energy after the last step,
+    resets so far, 1 if the next step starts from rest: kernels.leapfrog's hv)."""
+    e = 0.0
+    for p in range(v.shape[0]):
+        im = inv_mass[p]
+        if im > 0.0:
+            e += (v[p, 0] * v[p, 0] + v[p, 1] * v[p, 1] + v[p, 2] * v[p, 2]) / im
+    e *= 0.5
+    if e < ke[0]:
+        for p in range(v.shape[0]):
+            if inv_mass[p] > 0.0:
+                v[p, 0] = 0.0
+                v[p, 1] = 0.0
+                v[p, 2] = 0.0
+        ke[1] += 1.0
+        ke[2] = 1.0
+        e = 0.0
+    ke[0] = e
+
+
+@njit(cache=True, nogil=True)
 def run_steps(n, state, grid, parts, bufs, ctl, seams, body, selfc, trace):
     """n steps; returns (max speed, max seam gap, mean seam gap, finite). Stops early, finite False,
     when a speed is no longer finite."""
     x, v, welded, lam_pair, lam_chain = state
     rest, kx, ky, kd1, kd2, kbx, kby, run_ptr, runs, bending = grid
     inv_mass, gscale, drag_area = parts
-    f, XS, FB, normals, speed2, xe = bufs
-    h, gy, damping, beta, weld_tol, chains_on, proj_iters = ctl
+    f, XS, FB, normals, speed2, xe, ke = bufs
+    h, gy, damping, beta, weld_tol, chains_on, proj_iters, kinetic = ctl
     H, W = rest.shape
     x3, f3, normals3 = x.reshape(H, W, 3), f.reshape(H, W, 3), normals.reshape(H, W, 3)
     vmax = 0.0
@@ -85,13 +108,17 @@ def run_steps(n, state, grid, parts, bufs, ctl, seams, body, selfc, trace):
         if seams is not None:
             if welded.shape[0] > 0:
                 gmax, gmean = _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, chains_on)
-        vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area, gscale)
+        vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area, gscale,
+                                0.5 * h if ke[2] > 0.0 else h)
+        ke[2] = 0.0
         if seams is not None:
             _project(x, v, inv_mass, welded, seams, chains_on, h, proj_iters)
         if selfc is not None:
             self_contact(x, v, h, *selfc)
         if body is not None:
             _collide(x, v, inv_mass, h, body)
+        if kinetic:
+            _kinetic_damping(v, inv_mass, ke)
         if trace is not None:
             probe, out = trace
             for c in range(3):
@@ -114,20 +141,22 @@ def buffers(H: int, W: int, n_embedded: int) -> tuple:
     """Zeroed scratch of run_steps (grid_forces_soa needs XS, FB and f zeroed once: dead nodes stay 0)."""
     N = H * W
     return (np.zeros((N, 3)), np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2)), np.zeros((N, 3)),
-            np.zeros(N), np.zeros((n_embedded, 3)))
+            np.zeros(N), np.zeros((n_embedded, 3)), np.zeros(3))
 
 
 def control(h: float, gy: float = 0.0, damping: float = 0.0, beta: float = 0.0, weld_tol: float = 0.0,
-            chains_on: bool = False, proj_iters: int = 0) -> tuple:
+            chains_on: bool = False, proj_iters: int = 0, kinetic: bool = False) -> tuple:
     """The ctl group of run_steps (types fixed: one compiled loop whatever the values)."""
-    return (float(h), float(gy), float(damping), float(beta), float(weld_tol), bool(chains_on), int(proj_iters))
+    return (float(h), float(gy), float(damping), float(beta), float(weld_tol), bool(chains_on), int(proj_iters),
+            bool(kinetic))
 
 
 def grid_only(x: np.ndarray, v: np.ndarray, grid: tuple, inv_mass: np.ndarray, h: float,
-              damping: float = 0.0) -> tuple:
+              damping: float = 0.0, kinetic: bool = False) -> tuple:
     """run_steps' (state, grid, parts, bufs, ctl) for a bare grid: no seams, drag or gravity, true
     inertia (call run_steps(n, *grid_only(...), None, None, None, trace))."""
     N = x.shape[0]
     H, W = grid[0].shape
     return ((x, v, np.zeros(0, np.uint8), np.zeros((0, 3)), np.zeros(0)), grid,
-            (inv_mass, np.ones(N), np.zeros(N)), buffers(H, W, 0), control(h, damping=damping))
+            (inv_mass, np.ones(N), np.zeros(N)), buffers(H, W, 0),
+            control(h, damping=damping, kinetic=kinetic))

@@ -398,6 +398,9 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
     async def lifespan(app: FastAPI):
         queue.start()
         asyncio.get_running_loop().run_in_executor(None, sandbox.warm)
+        # compile (or load from numba's cache) the engine's kernels now, not in the first job
+        from engine.simulate import warm_up_in_background
+        warm_up_in_background()
         if settings.demo:
             _queue_demo(queue, settings)
         log.info("seamsim service ready on http://%s:%s (data in %s)", settings.host, settings.port,

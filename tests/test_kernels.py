@@ -12,7 +12,7 @@ from engine.step import grid_group, grid_only, run_steps
 
 
 def _oscillator(h: float, n: int, damping: float = 0.0, k: float = 10.0, m: float = 1e-3, a: float = 1e-3,
-                half_step_start: bool = False):
+                half_step_start: bool = False, kinetic: bool = False, rest_start: bool = False):
     """One x-link between a pinned node and a free one: a harmonic oscillator, via the real kernels."""
     H, W = 1, 2
     b = 0.01
@@ -26,13 +26,15 @@ def _oscillator(h: float, n: int, damping: float = 0.0, k: float = 10.0, m: floa
     w = math.sqrt(k / m)
     if half_step_start:  # leapfrog's V_0 is the velocity at t = -h/2
         v[0, 1, 0] = a * w * math.sin(w * h / 2)
+    if rest_start:  # at rest at t = 0, leapfrog's way: V_{1/2} = h/2 a(r_0)
+        v[0, 1, 0] = h / 2 * w * w * a
     inv_mass = np.array([0.0, 1.0 / m])
     # the engine's step loop on a bare grid, tracing the free node: (x, v) after every step
     trace = np.empty((n, 6))
     grid = grid_group(rest, kx, z, z, z, z, z, kernels.full_spans(H, W))
     xf, vf = x.reshape(-1, 3), v.reshape(-1, 3)
     x_start, v_start = xf[1].copy(), vf[1].copy()
-    run_steps(n, *grid_only(xf, vf, grid, inv_mass, h, damping), None, None, None, (1, trace))
+    run_steps(n, *grid_only(xf, vf, grid, inv_mass, h, damping, kinetic), None, None, None, (1, trace))
     xs, vs = trace[:, 0] - b, trace[:, 3]
     # energy of (r_n, V_n), the state before step n: the link's 1/2 k (l - b)^2 plus 1/2 m V^2
     xn = np.vstack([x_start, trace[:-1, :3]])
@@ -58,6 +60,26 @@ def test_damped_energy_decays():
     # decays monotonically when sampled once per period
     per = int(round(2 * math.pi / w / h))
     assert np.all(np.diff(es[::per][:30]) < 0)
+
+
+@pytest.mark.parametrize("h_omega, rests", [(0.1, True), (1.0, False), (1.8, True)])
+def test_kinetic_damping_restarts_from_rest_without_growth(h_omega, rests):
+    """Kinetic damping zeroes the velocity once the kinetic energy has passed a peak and the next
+    step starts from rest with half a velocity step: the amplitude never grows, even at h omega =
+    1.8, where the peak comes every other step (with a full first step, x_{n+1} = (1 - (h omega)^2) x_n
+    = -2.24 x_n: the blow-up this guards against). A slow mode comes to rest within a period; at
+    h omega = 1 (60 degrees a step) the peak is seen one step late, at the turning point, and the
+    undamped oscillator keeps its amplitude (no growth: damping or the other modes end it)."""
+    w = 100.0
+    h = h_omega / w
+    n = int(3 * 2 * math.pi / w / h) + 20
+    xs, vs, es, _ = _oscillator(h, n, kinetic=True, rest_start=True)
+    assert np.abs(xs).max() <= 1e-3 * (1 + 1e-12)
+    if rests:
+        assert abs(xs[-1]) < 1e-6 and es[-1] < 1e-6 * es[0]
+    # undamped, it would still swing at full amplitude
+    xs0, _, _, _ = _oscillator(h, n, rest_start=True)
+    assert np.abs(xs0[-20:]).max() > 0.5e-3
 
 
 def test_half_step_velocity_is_second_order():
