@@ -268,7 +268,8 @@ class Integrator:
         body = None
         if self.body is not None:
             sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = self._body
-            body = (sdf, origin, inv_h, skin, 1.2 * ctrl.friction, ctrl.friction, lipschitz, contact, x_ref, clear)
+            body = (sdf, origin, inv_h, skin, opt.static_friction * ctrl.friction, ctrl.friction, lipschitz, contact, x_ref,
+                    clear)
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]

@@ -129,6 +129,9 @@ class Contact:
     skin: float = opt(0.004, "collision offset from the body surface", "m", 0.0, 0.1)
     friction: Optional[float] = opt(None, "Coulomb friction against the body (static: 1.2 x)", lo=0.0, hi=10.0,
                                     none="the fabric's")
+    static_friction: float = opt(1.2, "static / kinetic friction coefficient against the body (a contact sticks "
+                                      "while its tangential speed change is within static x the normal one)",
+                                 lo=1.0, hi=10.0)
     sew_friction: float = opt(0.0, "friction while sewing and while any pair is open (pieces slide over the "
                                    "body)", lo=0.0, hi=10.0)
 

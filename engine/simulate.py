@@ -222,6 +222,10 @@ class Stages:
         self.sleep = SleepMeter(model.H, model.W, free)
         self.window: Optional[tuple[np.ndarray, float, int]] = None  # (x, t, steps) at the window's start
         self.calm = 0.0  # s of simulated time the drift has stayed below the bounds
+        # kinetic damping until the drift first passes the equilibrium test: the calm that ends the
+        # run is then measured with the real dynamics (a relaxation that only froze the garment,
+        # resets every step while it slid, starts moving again and resets the calm)
+        self.kinetic = opt.kinetic_damping
         self.converged = False
         self.stop_reason = ""
 
@@ -237,7 +241,7 @@ class Stages:
         mu = opt.sew_friction if (sewing or not s.welded.all()) else self.fabric_mu
         return Control(ramp=ramp, grow=grow, gravity=-opt.gravity * (opt.sew_gravity if sewing else self.g_drape),
                        damping=opt.sew_damping if sewing else opt.drape_damping, friction=mu,
-                       kinetic=opt.kinetic_damping and not sewing)
+                       kinetic=self.kinetic and not sewing)
 
     def backed_off(self) -> None:
         """The state went back to a snapshot: the drift windows start afresh."""
@@ -280,6 +284,8 @@ class Stages:
             sq, smax = _drift_speeds(speed, self.free, opt.eq_quantile)
             still = sq < opt.eq_speed and smax < opt.eq_speed_max
             self.calm = self.calm + (s.t - t0) if still else 0.0
+            if still and self.kinetic:
+                self.kinetic, self.calm = False, 0.0
             self.sleep.window(speed, s.steps - steps0)
             self.window = (s.x.copy(), s.t, s.steps)
         if self.calm >= opt.eq_time and s.t_stage >= opt.drape_time_min:
