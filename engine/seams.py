@@ -418,7 +418,7 @@ def build_problems(pat: PatternGeom) -> list[tuple[str, str]]:
     if out:
         return out
     try:
-        embed_pattern(pat, grids, [np.arange(g.mask.size).reshape(g.shape) for g in grids])
+        pat.tied = (pat.tie_key(),) + embed_pattern(pat, grids, [np.arange(g.mask.size).reshape(g.shape) for g in grids])
     except SeamError as e:
         out.append((e.where, e.message))
     return out
