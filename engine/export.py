@@ -1,6 +1,6 @@
 """The garment as a triangle mesh: grid cells plus the band up to the exact outline; GLB/OBJ/PLY.
 
-Topology (static per model, computed once and cached): engine.topology (MeshTopology, mesh_topology);
+Topology (static per model, built once, kept on the Model): engine.topology (MeshTopology, mesh_topology);
 the welded variant: engine.weld.
 
 Colours: sRGB uint8 per vertex in the Trimesh (trimesh's convention; OBJ and PLY store them as

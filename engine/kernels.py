@@ -65,6 +65,98 @@ def _normal(x, rest, i, j):
     return nx / nn, ny / nn, nz / nn, nn
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _node_links(x, rest, kx, ky, kd1, kd2, i, j):
+    """Sum of the weft, warp and shear springs on node (i, j), and the energy of the links it
+    starts (each link counted once): ax, ay, az, e."""
+    H, W = rest.shape
+    ax = 0.0
+    ay = 0.0
+    az = 0.0
+    b = rest[i, j]
+    bd = b * SQRT2
+    e = 0.0
+    if j + 1 < W and kx[i, j] > 0.0:
+        sx, sy, sz, se = _spring(x, i, j, i, j + 1, kx[i, j], b)
+        ax += sx
+        ay += sy
+        az += sz
+        e += se
+    if j > 0 and kx[i, j - 1] > 0.0:
+        sx, sy, sz, se = _spring(x, i, j, i, j - 1, kx[i, j - 1], b)
+        ax += sx
+        ay += sy
+        az += sz
+    if i + 1 < H and ky[i, j] > 0.0:
+        sx, sy, sz, se = _spring(x, i, j, i + 1, j, ky[i, j], b)
+        ax += sx
+        ay += sy
+        az += sz
+        e += se
+    if i > 0 and ky[i - 1, j] > 0.0:
+        sx, sy, sz, se = _spring(x, i, j, i - 1, j, ky[i - 1, j], b)
+        ax += sx
+        ay += sy
+        az += sz
+    if kd1[i, j] > 0.0:
+        sx, sy, sz, se = _spring(x, i, j, i + 1, j + 1, kd1[i, j], bd)
+        ax += sx
+        ay += sy
+        az += sz
+        e += se
+    if i > 0 and j > 0 and kd1[i - 1, j - 1] > 0.0:
+        sx, sy, sz, se = _spring(x, i, j, i - 1, j - 1, kd1[i - 1, j - 1], bd)
+        ax += sx
+        ay += sy
+        az += sz
+    if kd2[i, j] > 0.0:
+        sx, sy, sz, se = _spring(x, i, j, i + 1, j - 1, kd2[i, j], bd)
+        ax += sx
+        ay += sy
+        az += sz
+        e += se
+    if i > 0 and j + 1 < W and kd2[i - 1, j + 1] > 0.0:
+        sx, sy, sz, se = _spring(x, i, j, i - 1, j + 1, kd2[i - 1, j + 1], bd)
+        ax += sx
+        ay += sy
+        az += sz
+    return ax, ay, az, e
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _node_bending(x, kbx, kby, i, j, ax, ay, az, e):
+    """(ax, ay, az, e) plus the bending force on node (i, j) and the energy of its own stencils:
+    f_j = -kb[j-1] L[j-1] + 2 kb[j] L[j] - kb[j+1] L[j+1] (L: second differences)."""
+    H, W = kbx.shape
+    for c in range(3):
+        fb = 0.0
+        if kbx[i, j] > 0.0:
+            fb += 2.0 * kbx[i, j] * _lap(x, i, j, 0, 1, c)
+        if j > 0 and kbx[i, j - 1] > 0.0:
+            fb -= kbx[i, j - 1] * _lap(x, i, j - 1, 0, 1, c)
+        if j + 1 < W and kbx[i, j + 1] > 0.0:
+            fb -= kbx[i, j + 1] * _lap(x, i, j + 1, 0, 1, c)
+        if kby[i, j] > 0.0:
+            fb += 2.0 * kby[i, j] * _lap(x, i, j, 1, 0, c)
+        if i > 0 and kby[i - 1, j] > 0.0:
+            fb -= kby[i - 1, j] * _lap(x, i - 1, j, 1, 0, c)
+        if i + 1 < H and kby[i + 1, j] > 0.0:
+            fb -= kby[i + 1, j] * _lap(x, i + 1, j, 1, 0, c)
+        if c == 0:
+            ax += fb
+        elif c == 1:
+            ay += fb
+        else:
+            az += fb
+    for kb, di, dj in ((kbx, 0, 1), (kby, 1, 0)):
+        if kb[i, j] > 0.0:
+            l0 = _lap(x, i, j, di, dj, 0)
+            l1 = _lap(x, i, j, di, dj, 1)
+            l2 = _lap(x, i, j, di, dj, 2)
+            e += 0.5 * kb[i, j] * (l0 * l0 + l1 * l1 + l2 * l2)
+    return ax, ay, az, e
+
+
 @njit(parallel=True, cache=True, nogil=True)
 def grid_forces(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, drag, f, energy):
     """REFERENCE kernel (tests): the same forces as grid_forces_soa, in the plainest gather form
@@ -79,87 +171,8 @@ def grid_forces(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, drag, f, energy):
         for j in range(W):
             if rest[i, j] == 0.0:
                 continue
-            ax = 0.0
-            ay = 0.0
-            az = 0.0
-            b = rest[i, j]
-            bd = b * SQRT2
-            e = 0.0
-            if j + 1 < W and kx[i, j] > 0.0:
-                sx, sy, sz, se = _spring(x, i, j, i, j + 1, kx[i, j], b)
-                ax += sx
-                ay += sy
-                az += sz
-                e += se
-            if j > 0 and kx[i, j - 1] > 0.0:
-                sx, sy, sz, se = _spring(x, i, j, i, j - 1, kx[i, j - 1], b)
-                ax += sx
-                ay += sy
-                az += sz
-            if i + 1 < H and ky[i, j] > 0.0:
-                sx, sy, sz, se = _spring(x, i, j, i + 1, j, ky[i, j], b)
-                ax += sx
-                ay += sy
-                az += sz
-                e += se
-            if i > 0 and ky[i - 1, j] > 0.0:
-                sx, sy, sz, se = _spring(x, i, j, i - 1, j, ky[i - 1, j], b)
-                ax += sx
-                ay += sy
-                az += sz
-            if kd1[i, j] > 0.0:
-                sx, sy, sz, se = _spring(x, i, j, i + 1, j + 1, kd1[i, j], bd)
-                ax += sx
-                ay += sy
-                az += sz
-                e += se
-            if i > 0 and j > 0 and kd1[i - 1, j - 1] > 0.0:
-                sx, sy, sz, se = _spring(x, i, j, i - 1, j - 1, kd1[i - 1, j - 1], bd)
-                ax += sx
-                ay += sy
-                az += sz
-            if kd2[i, j] > 0.0:
-                sx, sy, sz, se = _spring(x, i, j, i + 1, j - 1, kd2[i, j], bd)
-                ax += sx
-                ay += sy
-                az += sz
-                e += se
-            if i > 0 and j + 1 < W and kd2[i - 1, j + 1] > 0.0:
-                sx, sy, sz, se = _spring(x, i, j, i - 1, j + 1, kd2[i - 1, j + 1], bd)
-                ax += sx
-                ay += sy
-                az += sz
-            # bending: f_j = -kb[j-1] L[j-1] + 2 kb[j] L[j] - kb[j+1] L[j+1] (second differences)
-            for c in range(3):
-                fb = 0.0
-                if kbx[i, j] > 0.0:
-                    fb += 2.0 * kbx[i, j] * _lap(x, i, j, 0, 1, c)
-                if j > 0 and kbx[i, j - 1] > 0.0:
-                    fb -= kbx[i, j - 1] * _lap(x, i, j - 1, 0, 1, c)
-                if j + 1 < W and kbx[i, j + 1] > 0.0:
-                    fb -= kbx[i, j + 1] * _lap(x, i, j + 1, 0, 1, c)
-                if kby[i, j] > 0.0:
-                    fb += 2.0 * kby[i, j] * _lap(x, i, j, 1, 0, c)
-                if i > 0 and kby[i - 1, j] > 0.0:
-                    fb -= kby[i - 1, j] * _lap(x, i - 1, j, 1, 0, c)
-                if i + 1 < H and kby[i + 1, j] > 0.0:
-                    fb -= kby[i + 1, j] * _lap(x, i + 1, j, 1, 0, c)
-                if c == 0:
-                    ax += fb
-                elif c == 1:
-                    ay += fb
-                else:
-                    az += fb
-            if kbx[i, j] > 0.0:
-                l0 = _lap(x, i, j, 0, 1, 0)
-                l1 = _lap(x, i, j, 0, 1, 1)
-                l2 = _lap(x, i, j, 0, 1, 2)
-                e += 0.5 * kbx[i, j] * (l0 * l0 + l1 * l1 + l2 * l2)
-            if kby[i, j] > 0.0:
-                l0 = _lap(x, i, j, 1, 0, 0)
-                l1 = _lap(x, i, j, 1, 0, 1)
-                l2 = _lap(x, i, j, 1, 0, 2)
-                e += 0.5 * kby[i, j] * (l0 * l0 + l1 * l1 + l2 * l2)
+            ax, ay, az, e = _node_links(x, rest, kx, ky, kd1, kd2, i, j)
+            ax, ay, az, e = _node_bending(x, kbx, kby, i, j, ax, ay, az, e)
             if drag > 0.0:
                 nx, ny, nz, nn = _normal(x, rest, i, j)
                 if nn > 0.0:
@@ -225,6 +238,73 @@ def _learn_pair(lam_pair, p, dx, dy, dz, d, k, linear, lam_cap, beta, deadband):
     lam_pair[p, 2] = gz * sc
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _pair_forces(xe, idx, w, pair_a, pair_b, k_pair, cap, weld_tol, welded, f, lam_pair, lam_cap, beta,
+                 deadband):
+    """The pairs' part of seam_forces: capped pull plus multiplier, welding, learning.
+    Returns (max gap, sum of gaps, seam energy of the pairs)."""
+    gmax = 0.0
+    gsum = 0.0
+    energy = 0.0
+    for p in range(pair_a.shape[0]):
+        a = pair_a[p]
+        b = pair_b[p]
+        dx = xe[b, 0] - xe[a, 0]
+        dy = xe[b, 1] - xe[a, 1]
+        dz = xe[b, 2] - xe[a, 2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        gsum += d
+        if d > gmax:
+            gmax = d
+        k = k_pair[p]
+        # the pull is k d, capped; once it is below the cap (the pair has closed into the linear
+        # range, so welding adds no jolt) and within weld_tol, the pair is welded
+        if welded[p] == 0 and d <= weld_tol and k * d <= cap[p]:
+            welded[p] = 1
+        s = k
+        if welded[p] == 0 and k * d > cap[p]:
+            s = cap[p] / d
+        energy += 0.5 * k * d * d
+        fx = s * dx + lam_pair[p, 0]
+        fy = s * dy + lam_pair[p, 1]
+        fz = s * dz + lam_pair[p, 2]
+        _scatter(f, idx, w, a, fx, fy, fz)
+        _scatter(f, idx, w, b, -fx, -fy, -fz)
+        if beta > 0.0:
+            _learn_pair(lam_pair, p, dx, dy, dz, d, k, welded[p] != 0 or k * d <= cap[p], lam_cap[p], beta,
+                        deadband)
+    return gmax, gsum, energy
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _chain_forces(xe, idx, w, chain_a, chain_b, chain_rest, k_chain, f, lam_chain, chain_floor, chain_cap, beta,
+                  chains_on, deadband, energy):
+    """The chains' part of seam_forces (threads and seam lines, their multipliers); returns energy
+    plus the chains' seam energy (added in order, so the sum is the one-loop sum bit for bit)."""
+    for c in range(chain_a.shape[0]):
+        a = chain_a[c]
+        b = chain_b[c]
+        dx = xe[b, 0] - xe[a, 0]
+        dy = xe[b, 1] - xe[a, 1]
+        dz = xe[b, 2] - xe[a, 2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if d >= 1e-12:
+            fc = k_chain[c] * (d - chain_rest[c]) + lam_chain[c]
+            if chain_floor[c] > 0.0:  # a thread: tension only
+                fc = max(0.0, fc)
+                energy += 0.5 * k_chain[c] * max(0.0, d - chain_rest[c]) ** 2
+            else:  # a seam line: its spring resists compression too (its multiplier never pushes
+                # harder than -chain_floor)
+                energy += 0.5 * k_chain[c] * (d - chain_rest[c]) ** 2
+            s = fc / d
+            _scatter(f, idx, w, a, s * dx, s * dy, s * dz)
+            _scatter(f, idx, w, b, -s * dx, -s * dy, -s * dz)
+        if beta > 0.0 and chains_on and abs(d - chain_rest[c]) >= deadband:
+            lc = lam_chain[c] + beta * k_chain[c] * (d - chain_rest[c])
+            lam_chain[c] = max(min(0.0, chain_floor[c]), min(chain_cap[c], lc))
+    return energy
+
+
 @njit(cache=True, nogil=True)
 def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
                 chain_a, chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor,
@@ -260,57 +340,10 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
     Returns (max gap, mean gap, seam energy).
     """
     embedded_positions(x, idx, w, xe)
-    gmax = 0.0
-    gsum = 0.0
-    energy = 0.0
-    for p in range(pair_a.shape[0]):
-        a = pair_a[p]
-        b = pair_b[p]
-        dx = xe[b, 0] - xe[a, 0]
-        dy = xe[b, 1] - xe[a, 1]
-        dz = xe[b, 2] - xe[a, 2]
-        d = math.sqrt(dx * dx + dy * dy + dz * dz)
-        gsum += d
-        if d > gmax:
-            gmax = d
-        k = k_pair[p]
-        # the pull is k d, capped; once it is below the cap (the pair has closed into the linear
-        # range, so welding adds no jolt) and within weld_tol, the pair is welded
-        if welded[p] == 0 and d <= weld_tol and k * d <= cap[p]:
-            welded[p] = 1
-        s = k
-        if welded[p] == 0 and k * d > cap[p]:
-            s = cap[p] / d
-        energy += 0.5 * k * d * d
-        fx = s * dx + lam_pair[p, 0]
-        fy = s * dy + lam_pair[p, 1]
-        fz = s * dz + lam_pair[p, 2]
-        _scatter(f, idx, w, a, fx, fy, fz)
-        _scatter(f, idx, w, b, -fx, -fy, -fz)
-        if beta > 0.0:
-            _learn_pair(lam_pair, p, dx, dy, dz, d, k, welded[p] != 0 or k * d <= cap[p], lam_cap[p], beta,
-                        deadband)
-    for c in range(chain_a.shape[0]):
-        a = chain_a[c]
-        b = chain_b[c]
-        dx = xe[b, 0] - xe[a, 0]
-        dy = xe[b, 1] - xe[a, 1]
-        dz = xe[b, 2] - xe[a, 2]
-        d = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if d >= 1e-12:
-            fc = k_chain[c] * (d - chain_rest[c]) + lam_chain[c]
-            if chain_floor[c] > 0.0:  # a thread: tension only
-                fc = max(0.0, fc)
-                energy += 0.5 * k_chain[c] * max(0.0, d - chain_rest[c]) ** 2
-            else:  # a seam line: its spring resists compression too (its multiplier never pushes
-                # harder than -chain_floor)
-                energy += 0.5 * k_chain[c] * (d - chain_rest[c]) ** 2
-            s = fc / d
-            _scatter(f, idx, w, a, s * dx, s * dy, s * dz)
-            _scatter(f, idx, w, b, -s * dx, -s * dy, -s * dz)
-        if beta > 0.0 and chains_on and abs(d - chain_rest[c]) >= deadband:
-            lc = lam_chain[c] + beta * k_chain[c] * (d - chain_rest[c])
-            lam_chain[c] = max(min(0.0, chain_floor[c]), min(chain_cap[c], lc))
+    gmax, gsum, energy = _pair_forces(xe, idx, w, pair_a, pair_b, k_pair, cap, weld_tol, welded, f, lam_pair,
+                                      lam_cap, beta, deadband)
+    energy = _chain_forces(xe, idx, w, chain_a, chain_b, chain_rest, k_chain, f, lam_chain, chain_floor,
+                           chain_cap, beta, chains_on, deadband, energy)
     n = pair_a.shape[0]
     return gmax, (gsum / n if n > 0 else 0.0), energy
 

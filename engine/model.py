@@ -168,6 +168,25 @@ class Model:
         d0 = np.linalg.norm(pts.uv[e] - uv[t], axis=1) if len(e) else np.zeros(0)
         return _read_only(e.astype(np.int64), t.astype(np.int64), d0)
 
+    @cached_property
+    def topology(self):
+        """The static mesh of the pieces (engine.topology.MeshTopology): each piece's own vertices."""
+        from .topology import build_topology
+        return build_topology(self)
+
+    @cached_property
+    def _welded(self) -> dict:
+        """The welded topologies built so far, by seam set (Model.welded_topology)."""
+        return {}
+
+    def welded_topology(self, seams: tuple[int, ...]):
+        """The mesh topology with these seams welded (engine.weld), built once per seam set."""
+        key = tuple(sorted({int(s) for s in seams}))
+        if key not in self._welded:
+            from .weld import weld
+            self._welded[key] = weld(self, self.topology, key) if key else self.topology
+        return self._welded[key]
+
     @property
     def n_particles(self) -> int:
         return int((self.inv_mass > 0).sum())

@@ -203,9 +203,12 @@ def _num(v: float) -> str:
     return str(v) if isinstance(v, int) else f"{v:g}"
 
 
-def bounds_text(name: str) -> str:
-    """The bounds of an option with its unit: '(0, 0.01] s', '>= 0 s', 'one of bonding, naive'."""
-    md = SPECS[name][1].metadata
+def bounds_text(name: str, cap: Optional[float] = None) -> str:
+    """The bounds of an option with its unit: '(0, 0.01] s', '>= 0 s', 'one of bonding, naive'.
+    cap: a tighter upper bound (inclusive) a service imposes (see rest_model)."""
+    md = dict(SPECS[name][1].metadata)
+    if cap is not None and (md["hi"] is None or cap < md["hi"]):
+        md.update(hi=cap, hi_open=False)
     lo, hi = md["lo"], md["hi"]
     if md["choices"]:
         return "one of " + ", ".join(md["choices"])
@@ -263,17 +266,22 @@ def help_text(name: str) -> str:
     return md["help"] + (f" ({'; '.join(bits)})" if bits else "")
 
 
-def describe() -> list[dict]:
-    """One dict per option: name, group, type, default, unit, lo, hi, open ends, choices, help, none."""
+def describe(caps: Optional[dict[str, float]] = None) -> list[dict]:
+    """One dict per option: name, group, type, default, unit, lo, hi, open ends, choices, help, none,
+    bounds (text). caps: tighter upper bounds (as rest_model takes them), applied to hi and bounds."""
     out = []
     for name, (g, f, tp) in SPECS.items():
         scalar, optional = _base(tp)
         md = f.metadata
+        hi, hi_open = md["hi"], md["hi_open"]
+        cap = (caps or {}).get(name)
+        if cap is not None and (hi is None or cap < hi):
+            hi, hi_open = cap, False
         out.append({"name": name, "group": g.__name__.lower(), "type": scalar.__name__, "optional": optional,
                     "default": f.default if f.default is not dataclasses.MISSING else None, "unit": md["unit"],
-                    "lo": md["lo"], "hi": md["hi"], "lo_open": md["lo_open"], "hi_open": md["hi_open"],
+                    "lo": md["lo"], "hi": hi, "lo_open": md["lo_open"], "hi_open": hi_open,
                     "choices": list(md["choices"]), "none": md["none"], "help": md["help"],
-                    "bounds": bounds_text(name)})
+                    "bounds": bounds_text(name, cap)})
     return out
 
 
@@ -341,15 +349,19 @@ def options_from_args(args: argparse.Namespace) -> AssembleOptions:
 # REST
 
 
+MAX_TEXT = 200  # characters of a free-text option (a fabric name, a body) in a REST request
+
+
 def rest_model(model_name: str = "AssembleRequest", /, include: Optional[set[str]] = None,
                exclude: frozenset = frozenset(), caps: Optional[dict[str, float]] = None, base: Any = None,
-               **extra: Any) -> Any:
+               module: Optional[str] = None, **extra: Any) -> Any:
     """A pydantic model with one field per option (all optional: a field left out keeps the engine's
     default, shown in the schema), bounded as declared: a value outside answers 422 with pydantic's
     message ("Input should be greater than 0"). include: only these options; exclude: not these;
     caps: tighter upper bounds a service imposes (option -> max, inclusive; never looser than declared);
-    base: a pydantic base class (its fields come first); extra: more fields, as
-    pydantic.create_model takes them ((type, Field(...)) per name), e.g. a service's own.
+    base: a pydantic base class (its fields come first); module: the module the model is said to live
+    in (where pickle finds it: the caller's); extra: more fields, as pydantic.create_model takes them
+    ((type, Field(...)) per name), e.g. a service's own. Free text is at most MAX_TEXT characters.
     `options_from_flat(m.model_dump(exclude_unset=True))` turns a request into AssembleOptions."""
     from pydantic import ConfigDict, Field, create_model
     fields: dict[str, Any] = {}
@@ -360,6 +372,8 @@ def rest_model(model_name: str = "AssembleRequest", /, include: Optional[set[str
         scalar, optional = _base(tp)
         kw: dict[str, Any] = {"description": help_text(opt_name),
                               "json_schema_extra": {"group": g.__name__.lower(), "unit": md["unit"]}}
+        if scalar is str and not md["choices"]:
+            kw["max_length"] = MAX_TEXT
         if scalar in (int, float):
             hi, hi_open = md["hi"], md["hi_open"]
             if caps and opt_name in caps and (hi is None or caps[opt_name] < hi):
@@ -376,5 +390,5 @@ def rest_model(model_name: str = "AssembleRequest", /, include: Optional[set[str
         fields[opt_name] = (ann, Field(f.default, **kw))
     fields.update(extra)
     if base is not None:
-        return create_model(model_name, __base__=base, **fields)
-    return create_model(model_name, __config__=ConfigDict(extra="forbid"), **fields)
+        return create_model(model_name, __base__=base, __module__=module, **fields)
+    return create_model(model_name, __config__=ConfigDict(extra="forbid"), __module__=module, **fields)

@@ -282,11 +282,10 @@ def _resolve_fabric(spec: Union[str, FabricSpec, None], default: Union[str, Fabr
                   bending_weft=spec.bending_weft, friction=spec.friction, source="inline")
 
 
-def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Problem],
-                cell_override: Optional[float], fabric_override: Optional[str],
-                points_left: int = MAX_OUTLINE_POINTS) -> Optional[PieceGeom]:
-    where = f"piece {pc.name!r}"
-    v = np.asarray(pc.outline, dtype=np.float64) * unit
+def _outline_curves(where: str, v: np.ndarray, pc: Piece, pat: Pattern, unit: float,
+                    probs: list[Problem]) -> Optional[dict[int, np.ndarray]]:
+    """The piece's curves by edge (control points in m) if its outline and curves are well formed;
+    else None, with every problem found added to probs."""
     n = len(v)
     ok = True
     ext = v.max(axis=0) - v.min(axis=0)
@@ -300,7 +299,7 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
                              f"duplicates vertex {k} (consecutive vertices must differ)"))
     if len(dup) > MAX_PROBLEMS:
         probs.append(Problem("error", f"{where} outline", f"{len(dup) - MAX_PROBLEMS:,} more duplicate vertices"))
-    ok = len(dup) == 0
+    ok = ok and len(dup) == 0
     curves: dict[int, np.ndarray] = {}
     for c in pc.curves:
         cw = f"{where} curve on edge {c.edge}"
@@ -316,8 +315,14 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
             ok = False
         else:
             curves[c.edge] = np.asarray(c.control, dtype=np.float64) * unit
-    if not ok:
-        return None
+    return curves if ok else None
+
+
+def _flattened(where: str, v: np.ndarray, curves: dict[int, np.ndarray], points_left: int,
+               probs: list[Problem]) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """(points, first point of each edge) of the outline with its curves flattened, or None (with a
+    problem) once the point budget is spent."""
+    n = len(v)
     pts: list[np.ndarray] = [v[k:k + 1] for k in range(n)]
     count = n
     for deg in (1, 2):  # flattened in batches; stops once the point budget is spent
@@ -334,8 +339,11 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
                                      f"the outlines' limit is {MAX_OUTLINE_POINTS:,} points in all"))
                 return None
     vidx = np.concatenate([[0], np.cumsum([len(p) for p in pts])[:-1]])  # first point of each edge
-    flat = np.vstack(pts)
-    outline = geometry.Outline(flat, vidx)
+    return np.vstack(pts), vidx
+
+
+def _outline_polygon(where: str, flat: np.ndarray, vidx: np.ndarray, probs: list[Problem]):
+    """The outline's shapely polygon if it is a valid one with an area; else None, with the problem."""
     poly = shapely.Polygon(flat)
     valid = poly.is_valid
     if (not valid or poly.area <= 1e-8) and shapely.MultiPoint(flat).convex_hull.area <= 1e-8:
@@ -354,6 +362,23 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
         return None
     if poly.area <= 1e-8:
         probs.append(Problem("error", f"{where} outline", f"zero-area outline (area {poly.area:.2e} m^2)"))
+        return None
+    return poly
+
+
+def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Problem],
+                cell_override: Optional[float], fabric_override: Optional[str],
+                points_left: int = MAX_OUTLINE_POINTS) -> Optional[PieceGeom]:
+    where = f"piece {pc.name!r}"
+    v = np.asarray(pc.outline, dtype=np.float64) * unit
+    curves = _outline_curves(where, v, pc, pat, unit, probs)
+    flat_vidx = _flattened(where, v, curves, points_left, probs) if curves is not None else None
+    if flat_vidx is None:
+        return None
+    flat, vidx = flat_vidx
+    outline = geometry.Outline(flat, vidx)
+    poly = _outline_polygon(where, flat, vidx, probs)
+    if poly is None:
         return None
     cell = cell_override if cell_override is not None else (
         pc.cell_size * unit if pc.cell_size is not None else

@@ -194,6 +194,50 @@ def _terms(dx, dy, dz, d2, r, inv_h, dvx, dvy, dvz):
     return nx, ny, nz, c, dv
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _excluded(ia, ib, ma, mb):
+    """Whether the slots with packed (piece, i, j) ia, ib and seam masks ma, mb never collide: the
+    same piece within EXCLUDE_STEPS, or the two sides of one seam (or junction). Branch-free."""
+    di = ((ia >> 21) & _M21) - ((ib >> 21) & _M21)
+    dj = (ia & _M21) - (ib & _M21)
+    near = (((ia >> 42) == (ib >> 42)) & (di >= -EXCLUDE_STEPS) & (di <= EXCLUDE_STEPS)
+            & (dj >= -EXCLUDE_STEPS) & (dj <= EXCLUDE_STEPS))
+    sewn = ((((ma & _EVEN) << 1) & mb) | (((mb & _EVEN) << 1) & ma)) != 0
+    return near | sewn
+
+
+@njit(cache=True, nogil=True)
+def _gather(s, n, forward, start, s_key, mask, buf):
+    """The cell whose run of slots starts at s (of n): its slots s..e-1, then those of its forward
+    neighbour cells, into buf; returns (e, how many). Slot s + i pairs with buf[i + 1:]."""
+    key = s_key[s]
+    e = s + 1
+    while e < n and s_key[e] == key:
+        e += 1
+    cx = _unkey(key, 42)
+    cy = _unkey(key, 21)
+    cz = _unkey(key, 0)
+    m = 0
+    for t in range(s, e):  # own cell first
+        buf[m] = t
+        m += 1
+    for o in range(forward.shape[0]):
+        ox = cx + forward[o, 0]
+        oy = cy + forward[o, 1]
+        oz = cz + forward[o, 2]
+        nkey = _key(ox, oy, oz)
+        b = _bucket(ox, oy, oz, mask)
+        t = start[b]
+        t1 = start[b + 1]
+        while t < t1 and s_key[t] != nkey:
+            t += 1
+        while t < t1 and s_key[t] == nkey:
+            buf[m] = t
+            m += 1
+            t += 1
+    return e, m
+
+
 @njit(cache=True, nogil=True)
 def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, s_info, s_mask, forward, buf,
           pairs, collect):
@@ -212,34 +256,9 @@ def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, s_in
     cap = pairs.shape[0]
     n = start[mask + 1]  # live particles hashed
     count = 0
-    nf = forward.shape[0]
     s = 0
     while s < n:
-        key = s_key[s]
-        e = s + 1
-        while e < n and s_key[e] == key:
-            e += 1
-        cx = _unkey(key, 42)
-        cy = _unkey(key, 21)
-        cz = _unkey(key, 0)
-        m = 0
-        for t in range(s, e):  # own cell first: particle s + i pairs with buf[i + 1:]
-            buf[m] = t
-            m += 1
-        for o in range(nf):
-            ox = cx + forward[o, 0]
-            oy = cy + forward[o, 1]
-            oz = cz + forward[o, 2]
-            nkey = _key(ox, oy, oz)
-            b = _bucket(ox, oy, oz, mask)
-            t = start[b]
-            t1 = start[b + 1]
-            while t < t1 and s_key[t] != nkey:
-                t += 1
-            while t < t1 and s_key[t] == nkey:
-                buf[m] = t
-                m += 1
-                t += 1
+        e, m = _gather(s, n, forward, start, s_key, mask, buf)
         for u in range(s, e):
             px = s_x[u, 0]
             py = s_x[u, 1]
@@ -252,14 +271,7 @@ def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, s_in
                 dx = px - s_x[t, 0]
                 dy = py - s_x[t, 1]
                 dz = pz - s_x[t, 2]
-                ib = s_info[t]
-                mb = s_mask[t]
-                di = ((ia >> 21) & _M21) - ((ib >> 21) & _M21)
-                dj = (ia & _M21) - (ib & _M21)
-                near = (((ia >> 42) == (ib >> 42)) & (di >= -EXCLUDE_STEPS) & (di <= EXCLUDE_STEPS)
-                        & (dj >= -EXCLUDE_STEPS) & (dj <= EXCLUDE_STEPS))
-                sewn = ((((ma & _EVEN) << 1) & mb) | (((mb & _EVEN) << 1) & ma)) != 0
-                ok = (dx * dx + dy * dy + dz * dz < search2) & (not (near | sewn))
+                ok = (dx * dx + dy * dy + dz * dz < search2) & (not _excluded(ia, s_info[t], ma, s_mask[t]))
                 if not ok:  # (NaN-safe: NaN distances fail the range test)
                     continue
                 if collect:
@@ -353,6 +365,33 @@ def _moved(x, xb, skin):
 
 
 @njit(cache=True, nogil=True)
+def _snapshot(x, xb):
+    """xb = x: the positions a Verlet list was built at."""
+    for p in range(x.shape[0]):
+        xb[p, 0] = x[p, 0]
+        xb[p, 1] = x[p, 1]
+        xb[p, 2] = x[p, 2]
+
+
+@njit(cache=True, nogil=True)
+def _inner_list(x, pairs, npairs, search2, ipairs):
+    """The inner Verlet list: the first npairs of the outer list closer than sqrt(search2) now (NaN
+    kept), in their order, into ipairs; returns how many."""
+    m = 0
+    for k in range(npairs):
+        p = pairs[k, 0]
+        q = pairs[k, 1]
+        dx = x[p, 0] - x[q, 0]
+        dy = x[p, 1] - x[q, 1]
+        dz = x[p, 2] - x[q, 2]
+        if not (dx * dx + dy * dy + dz * dz >= search2):  # (NaN kept)
+            ipairs[m, 0] = p
+            ipairs[m, 1] = q
+            m += 1
+    return m
+
+
+@njit(cache=True, nogil=True)
 def self_contact(x, v, h, inv_mass, info, smask, r, margin, skin, skin2, live, start, s_id, s_key, s_x,
                  s_info, s_mask, s_bucket, forward, xb, pairs, xb2, ipairs, state):
     """One self-contact sweep over all live particles; x, v (N, 3) C-contiguous, corrected in place.
@@ -376,10 +415,7 @@ def self_contact(x, v, h, inv_mass, info, smask, r, margin, skin, skin2, live, s
     full = state[0] < 0 or (far > 0 and _moved(x, xb, skin))
     if full:
         state[1] += 1
-        for p in range(x.shape[0]):
-            xb[p, 0] = x[p, 0]
-            xb[p, 1] = x[p, 1]
-            xb[p, 2] = x[p, 2]
+        _snapshot(x, xb)
         search = reach + skin
         build_hash(x, live, info, smask, 1.0 / search, start, s_id, s_key, s_x, s_info, s_mask, s_bucket)
         npairs = _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, s_info, s_mask,
@@ -392,23 +428,8 @@ def self_contact(x, v, h, inv_mass, info, smask, r, margin, skin, skin2, live, s
                          forward, s_bucket, pairs, False)
     if full or state[4] < 0 or (far2 > 0 and _moved(x, xb2, skin2)):
         state[5] += 1
-        for p in range(x.shape[0]):
-            xb2[p, 0] = x[p, 0]
-            xb2[p, 1] = x[p, 1]
-            xb2[p, 2] = x[p, 2]
-        search2 = (reach + skin2) * (reach + skin2)
-        m = 0
-        for k in range(state[0]):
-            p = pairs[k, 0]
-            q = pairs[k, 1]
-            dx = x[p, 0] - x[q, 0]
-            dy = x[p, 1] - x[q, 1]
-            dz = x[p, 2] - x[q, 2]
-            if not (dx * dx + dy * dy + dz * dz >= search2):  # (NaN kept)
-                ipairs[m, 0] = p
-                ipairs[m, 1] = q
-                m += 1
-        state[4] = m
+        _snapshot(x, xb2)
+        state[4] = _inner_list(x, pairs, state[0], (reach + skin2) * (reach + skin2), ipairs)
     r2 = r * r
     reach2 = reach * reach
     hits = 0

@@ -1,6 +1,6 @@
 """The garment's static mesh topology per model: grid cells plus the band up to the exact outline.
 
-Topology (static per model, `mesh_topology`, computed once and cached):
+Topology (static per model, `mesh_topology`, built once and kept on the Model as `model.topology`):
 - Vertices are the live grid particles and the embedded points (bonding particles + hem points).
   An embedded point whose rest position coincides (within SNAP_TOL_M in the piece plane) with a
   grid particle of its piece or with another embedded point is drawn by that one vertex (the naive
@@ -35,8 +35,8 @@ without importing each other.
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 import shapely
@@ -117,22 +117,9 @@ class MeshTopology:
         return out
 
 
-_CACHE: dict[int, tuple["weakref.ref", MeshTopology]] = {}
-
-
 def mesh_topology(model) -> MeshTopology:
-    """The model's static mesh topology (computed on first use, cached while the model lives)."""
-    key = id(model)
-    hit = _CACHE.get(key)
-    if hit is not None and hit[0]() is model:
-        return hit[1]
-    topo = build_topology(model)
-    try:
-        ref = weakref.ref(model, lambda _r, k=key: _CACHE.pop(k, None))
-    except TypeError:  # not weak-referenceable: do not cache
-        return topo
-    _CACHE[key] = (ref, topo)
-    return topo
+    """The model's static mesh topology (built on first use, kept on the Model: Model.topology)."""
+    return model.topology
 
 
 def _rest_uv_embedded(model) -> np.ndarray:
@@ -185,6 +172,60 @@ def _cells_union(ci: np.ndarray, cj: np.ndarray):
     return shapely.union_all(shapely.box(cj[s], ci[s], cj[e] + 1, ci[s] + 1))
 
 
+def _loop_polygon(name: str, ids: np.ndarray, coords: np.ndarray, warnings: list[str]):
+    """The outline loop's polygon in grid-index space (repaired if it touches itself), or None."""
+    if len(ids) < 3:
+        return None
+    poly = shapely.Polygon(coords)
+    if not poly.is_valid:
+        poly = shapely.union_all(_polygon_parts(shapely.make_valid(poly)))
+        warnings.append(f"piece {name!r}: outline loop polygon was invalid (self-touching); repaired")
+    if poly.is_empty or poly.area <= 0:
+        return None
+    return poly
+
+
+def _band_part_faces(name: str, g, tree: shapely.STRtree, cand: np.ndarray, cxy: np.ndarray, snap: float,
+                     min_area: float, warnings: list[str]) -> Optional[np.ndarray]:
+    """The triangles (point ids from cand) of one polygon g of the band, or None."""
+    shell = _ring_with_points(np.asarray(g.exterior.coords), tree, cxy, snap)
+    holes = [_ring_with_points(np.asarray(r.coords), tree, cxy, snap) for r in g.interiors]
+    g2 = shapely.Polygon(shell, holes)
+    # the outline may pass exactly through a grid particle that is also a corner of the cells:
+    # with that particle inserted the ring touches itself there; split it into valid parts
+    subs = [g2] if g2.is_valid else [h for h in _polygon_parts(shapely.make_valid(g2)) if h.area > min_area]
+    tg = []
+    for h in subs:
+        try:
+            tg += _polygon_parts(shapely.constrained_delaunay_triangles(h))
+        except shapely.errors.GEOSException as exc:  # pragma: no cover - defensive
+            warnings.append(f"piece {name!r}: band triangulation failed ({exc}); "
+                            f"used an unconstrained Delaunay triangulation of its points")
+            tg += _polygon_parts(shapely.delaunay_triangles(shapely.multipoints(shapely.get_coordinates(h))))
+    if not tg:
+        return None
+    xy = shapely.get_coordinates(tg).reshape(len(tg), 4, 2)[:, :3]
+    # keep triangles inside the band (centroid test) and not degenerate
+    cen = xy.mean(axis=1)
+    ok = shapely.contains_xy(g2.buffer(snap), cen[:, 0], cen[:, 1])
+    e1, e2 = xy[:, 1] - xy[:, 0], xy[:, 2] - xy[:, 0]
+    ok &= 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) > min_area
+    xy = xy[ok]
+    if not len(xy):
+        return None
+    (qi, ti), dist = tree.query_nearest(shapely.points(xy.reshape(-1, 2)), return_distance=True,
+                                        all_matches=False)
+    hit = np.full(len(xy) * 3, -1, dtype=np.int64)
+    dd = np.full(len(xy) * 3, np.inf)
+    hit[qi] = ti
+    dd[qi] = dist
+    bad = (dd > snap).reshape(-1, 3).any(axis=1)
+    if bad.any():
+        warnings.append(f"piece {name!r}: {int(bad.sum())} band triangle(s) with a corner on no point "
+                        f"(> {SNAP_TOL_M:g} m) dropped")
+    return cand[np.where(hit >= 0, hit, 0)].reshape(-1, 3)[~bad]
+
+
 def _piece_faces(model, p: int, emb_uv: np.ndarray, rep: np.ndarray, warnings: list[str]
                  ) -> tuple[np.ndarray, np.ndarray]:
     """(cell faces, band faces) of piece p as (n, 3) arrays of point ids (particle g or N + e).
@@ -221,14 +262,7 @@ def _piece_faces(model, p: int, emb_uv: np.ndarray, rep: np.ndarray, warnings: l
         if not keep.any():
             keep[0] = True
         ids = ids[keep]
-    poly = None
-    if len(ids) >= 3:
-        poly = shapely.Polygon(coords_of(ids))
-        if not poly.is_valid:
-            poly = shapely.union_all(_polygon_parts(shapely.make_valid(poly)))
-            warnings.append(f"piece {info.name!r}: outline loop polygon was invalid (self-touching); repaired")
-        if poly.is_empty or poly.area <= 0:
-            poly = None
+    poly = _loop_polygon(info.name, ids, coords_of(ids), warnings)
     # ---- complete cells inside the loop polygon
     cm = live[:-1, :-1] & live[:-1, 1:] & live[1:, :-1] & live[1:, 1:]
     ci, cj = np.nonzero(cm)
@@ -252,44 +286,8 @@ def _piece_faces(model, p: int, emb_uv: np.ndarray, rep: np.ndarray, warnings: l
     cand = np.unique(np.concatenate([gidx[live], np.unique(rep[N + loop])]))
     cxy = coords_of(cand)
     tree = shapely.STRtree(shapely.points(cxy))
-    tris = []
-    for g in parts:
-        shell = _ring_with_points(np.asarray(g.exterior.coords), tree, cxy, snap)
-        holes = [_ring_with_points(np.asarray(r.coords), tree, cxy, snap) for r in g.interiors]
-        g2 = shapely.Polygon(shell, holes)
-        # the outline may pass exactly through a grid particle that is also a corner of the cells:
-        # with that particle inserted the ring touches itself there; split it into valid parts
-        subs = [g2] if g2.is_valid else [h for h in _polygon_parts(shapely.make_valid(g2)) if h.area > min_area]
-        tg = []
-        for h in subs:
-            try:
-                tg += _polygon_parts(shapely.constrained_delaunay_triangles(h))
-            except shapely.errors.GEOSException as exc:  # pragma: no cover - defensive
-                warnings.append(f"piece {info.name!r}: band triangulation failed ({exc}); "
-                                f"used an unconstrained Delaunay triangulation of its points")
-                tg += _polygon_parts(shapely.delaunay_triangles(shapely.multipoints(shapely.get_coordinates(h))))
-        if not tg:
-            continue
-        xy = shapely.get_coordinates(tg).reshape(len(tg), 4, 2)[:, :3]
-        # keep triangles inside the band (centroid test) and not degenerate
-        cen = xy.mean(axis=1)
-        ok = shapely.contains_xy(g2.buffer(snap), cen[:, 0], cen[:, 1])
-        e1, e2 = xy[:, 1] - xy[:, 0], xy[:, 2] - xy[:, 0]
-        ok &= 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) > min_area
-        xy = xy[ok]
-        if not len(xy):
-            continue
-        (qi, ti), dist = tree.query_nearest(shapely.points(xy.reshape(-1, 2)), return_distance=True,
-                                            all_matches=False)
-        hit = np.full(len(xy) * 3, -1, dtype=np.int64)
-        dd = np.full(len(xy) * 3, np.inf)
-        hit[qi] = ti
-        dd[qi] = dist
-        bad = (dd > snap).reshape(-1, 3).any(axis=1)
-        if bad.any():
-            warnings.append(f"piece {info.name!r}: {int(bad.sum())} band triangle(s) with a corner on no point "
-                            f"(> {SNAP_TOL_M:g} m) dropped")
-        tris.append(cand[np.where(hit >= 0, hit, 0)].reshape(-1, 3)[~bad])
+    tris = [t for t in (_band_part_faces(info.name, g, tree, cand, cxy, snap, min_area, warnings) for g in parts)
+            if t is not None]
     band_faces = np.concatenate(tris) if tris else np.zeros((0, 3), np.int64)
     if len(band_faces):
         distinct = ((band_faces[:, 0] != band_faces[:, 1]) & (band_faces[:, 1] != band_faces[:, 2])

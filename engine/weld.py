@@ -27,7 +27,6 @@ seam vertices are separate.
 
 from __future__ import annotations
 
-import weakref
 from typing import Optional, Sequence
 
 import numpy as np
@@ -35,9 +34,6 @@ import shapely
 
 MATCH_TOL = 0.05  # of the smaller cell: chain vertices this close along the seam are one vertex
 CLOSED_GAP = 0.25  # of the smaller cell: a seam is welded when its widest pair gap is within this
-
-_WELD_CACHE: dict[int, tuple["weakref.ref", dict]] = {}
-
 
 def closed_seams(model, xe: np.ndarray, frac: float = CLOSED_GAP) -> tuple[int, ...]:
     """Seams whose every bonding pair is within frac x (smaller cell) at embedded positions xe."""
@@ -56,23 +52,9 @@ def closed_seams(model, xe: np.ndarray, frac: float = CLOSED_GAP) -> tuple[int, 
 
 
 def welded_topology(model, seams: Optional[Sequence[int]] = None):
-    """The MeshTopology with the given seams (default: all) welded; cached per model and seam set."""
-    from .topology import mesh_topology
-    key = tuple(sorted(range(len(model.seam_names)) if seams is None else {int(s) for s in seams}))
-    hit = _WELD_CACHE.get(id(model))
-    if hit is not None and hit[0]() is model and key in hit[1]:
-        return hit[1][key]
-    topo = mesh_topology(model)
-    out = weld(model, topo, key) if key else topo
-    try:
-        if hit is None or hit[0]() is not model:
-            ref = weakref.ref(model, lambda _r, k=id(model): _WELD_CACHE.pop(k, None))
-            hit = (ref, {})
-            _WELD_CACHE[id(model)] = hit
-        hit[1][key] = out
-    except TypeError:
-        pass
-    return out
+    """The MeshTopology with the given seams (default: all) welded; built once per model and seam set
+    (kept on the Model: Model.welded_topology)."""
+    return model.welded_topology(range(len(model.seam_names)) if seams is None else seams)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -33,7 +33,7 @@ from engine.pattern import MAX_JSON_DEPTH, Pattern, PatternError, check_json_dep
 
 from . import sandbox
 from .guard import BodyTooLarge, Guard
-from .options import NONE, UPLOAD, JobOptions, bundled_bodies
+from .options import NONE, UPLOAD, JobOptions, bounds_of, bundled_bodies, option_records, stored_options
 from .queue import EmbeddedQueue, JobConflict, JobNotFound, JobQueue, QueueFull
 from .resources import STATIC_DIR
 from .runner import RESULT_FORMATS
@@ -71,6 +71,26 @@ class ProblemsOut(BaseModel):
     detail: str
     valid: bool = False
     problems: list[ProblemOut]
+
+
+class OptionOut(BaseModel):
+    """One job option (a field of JobOptions): what the page builds its form from."""
+
+    name: str = Field(description="the field's name in JobOptions (and in the multipart form)")
+    group: str = Field(description="job (the service's own), assembly, integration, staging, seams, contact, "
+                                   "equilibrium or run")
+    type: str = Field(description="bool, int, float or str")
+    optional: bool = Field(description="null is a value (it means `none`)")
+    default: Any = Field(description="the value a job gets when the field is left out")
+    unit: str
+    lo: Optional[float] = None
+    hi: Optional[float] = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: list[str] = Field(description="the allowed values (empty: any of its type within the bounds)")
+    none: str = Field(description="what null means")
+    help: str
+    bounds: str = Field(description="the bounds with their unit, as the 422 messages give them")
 
 
 class ErrorOut(BaseModel):
@@ -185,11 +205,15 @@ def problems_response(checked_problems: list[dict], detail: str, status: int = 4
 
 
 def _options_problems(e: ValidationError) -> list[dict]:
+    """One problem per invalid option, naming the option and, for a value out of range, its bounds and
+    unit: 'options sew_time_max: Input should be less than or equal to 60 (sew_time_max: (0, 60] s)'."""
     out = []
     for err in e.errors():
         loc = [str(x) for x in err["loc"]]
         name = loc[0] if loc else "options"
-        out.append(problem("error", "options " + " ".join(loc), err["msg"], name))
+        bounds = bounds_of(name)
+        msg = err["msg"] + (f" ({name}: {bounds})" if bounds and err.get("type") != "extra_forbidden" else "")
+        out.append(problem("error", "options " + " ".join(loc), msg, name))
     return out
 
 
@@ -532,6 +556,11 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
                     f"({', '.join(MESH_SUFFIXES)})", "kind": "upload"})
         return out
 
+    @app.get("/api/options", tags=["catalogue"], response_model=list[OptionOut],
+             summary="every job option with its type, default, bounds, unit and help (the page's form)")
+    def list_options() -> list[dict]:
+        return option_records()
+
     @app.get("/api/fabrics", tags=["catalogue"], summary="the fabric presets, SI units")
     def list_fabrics() -> list[dict]:
         from engine.fabrics import presets
@@ -569,7 +598,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
             c = await check(sub, settings, request)
             if not c.ok:
                 return problems_response(c.problems, "invalid")
-            opts = sub.options.model_dump(exclude_none=True)
+            opts = stored_options(sub.options)
             name = sub.options.name or pattern_name(c.pattern, sub.fallback_name)
             rec = await run_in_threadpool(queue.submit, name, c.pattern, opts, sub.body_mesh)
             sub.body_mesh = None  # the queue owns it now
@@ -772,7 +801,7 @@ def _queue_demo(queue: JobQueue, settings: Settings) -> None:
         log.info("demo job %r already in the data directory", title)
         return
     try:
-        rec = queue.submit(title, pattern, JobOptions().model_dump(exclude_none=True))
+        rec = queue.submit(title, pattern, stored_options(JobOptions()))
         log.info("demo job %s queued: %s (view at /view/%s/)", rec.id, title, rec.id)
     except QueueFull:
         log.warning("demo job not queued: the queue is full")

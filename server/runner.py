@@ -20,10 +20,10 @@ import numpy as np
 from engine.assemble import AssembleOptions, assemble
 from engine.pattern import PatternError
 from engine.seams import SeamError
-from engine.simulate import Cancelled, SimOptions, SimulationError
+from engine.simulate import Cancelled, SimulationError
 
 from .live import LiveJob
-from .options import NONE, UPLOAD, JobOptions, bundled_bodies
+from .options import NONE, UPLOAD, JobOptions, bundled_bodies, engine_options
 from .settings import Settings
 from .store import JobRecord
 
@@ -56,17 +56,9 @@ def body_spec(rec: JobRecord, settings: Settings) -> str:
 
 
 def assemble_options(rec: JobRecord, settings: Settings) -> AssembleOptions:
-    opts = JobOptions(**rec.options)
-    sim = SimOptions()
-    sew = opts.sew_time_max if opts.sew_time_max is not None else settings.sew_time_max
-    drape = opts.drape_time_max if opts.drape_time_max is not None else settings.drape_time_max
-    if sew is not None:
-        sim.sew_time_max = sew
-    if drape is not None:
-        sim.drape_time_max = drape
-        sim.drape_time_min = min(sim.drape_time_min, drape)
-    return AssembleOptions(body=body_spec(rec, settings), fabric=opts.fabric, cell_cm=opts.cell_cm,
-                           join=opts.join, seed=opts.seed, max_particles=settings.max_particles, sim=sim)
+    """The job's AssembleOptions: its options as the REST schema took them (server/options.py)."""
+    return engine_options(rec.options, body=body_spec(rec, settings), max_particles=settings.max_particles,
+                          sew_time_max=settings.sew_time_max, drape_time_max=settings.drape_time_max)
 
 
 def wall_cap(rec: JobRecord, settings: Settings) -> float:

@@ -3,8 +3,9 @@
 
 const $ = (sel) => document.querySelector(sel);
 const PAGE = 10;
-const FIELDS = ["pattern", "body", "body_mesh", "fabric", "cell_cm", "join", "seed", "name",
-  "sew_time_max", "drape_time_max", "wall_time_cap_s"];
+// fields with their own controls (catalogue selects, files); every other job option is built from
+// GET /api/options into "More options"
+const OWN = ["body", "fabric"];
 let offset = 0;
 let pollTimer = null;
 let viewing = null;
@@ -63,12 +64,102 @@ function onFabricChange() {
   $("#fabric-hint").textContent = opt && opt.value ? opt.dataset.description : "";
 }
 
+// ------------------------------------------------------------------ options form
+function optionId(name) {
+  return name.replace(/_/g, "-");
+}
+
+function optionLabel(o) {
+  const label = document.createElement("label");
+  label.htmlFor = optionId(o.name);
+  label.textContent = o.name.replace(/_/g, " ");
+  if (o.unit) {
+    const u = document.createElement("span");
+    u.className = "unit";
+    u.textContent = ` (${o.unit})`;
+    label.appendChild(u);
+  }
+  return label;
+}
+
+function defaultText(o) {
+  if (o.default === null || o.default === undefined) return o.none || "default";
+  if (o.type === "bool") return o.default ? "on" : "off";
+  return String(o.default);
+}
+
+function optionControl(o) {
+  let el;
+  if (o.type === "bool" || o.choices.length) {
+    el = document.createElement("select");
+    const values = o.type === "bool" ? [["true", "on"], ["false", "off"]] : o.choices.map((c) => [c, c]);
+    for (const [value, text] of [["", `default (${defaultText(o)})`]].concat(values)) {
+      const opt = document.createElement("option");
+      opt.value = value;
+      opt.textContent = text;
+      el.appendChild(opt);
+    }
+  } else {
+    el = document.createElement("input");
+    el.placeholder = defaultText(o);
+    if (o.type === "int" || o.type === "float") {
+      el.type = "number";
+      el.step = o.type === "int" ? "1" : "any";
+      if (o.lo !== null) el.min = String(o.lo);
+      if (o.hi !== null) el.max = String(o.hi);
+    } else {
+      el.type = "text";
+      el.maxLength = o.name === "name" ? 120 : 200;
+    }
+  }
+  el.id = optionId(o.name);
+  el.name = o.name;
+  el.dataset.option = o.name;
+  el.title = o.help;
+  return el;
+}
+
+function optionField(o) {
+  const div = document.createElement("div");
+  div.className = "field";
+  div.dataset.field = o.name;
+  div.appendChild(optionLabel(o));
+  div.appendChild(optionControl(o));
+  const hint = document.createElement("div");
+  hint.className = "hint";
+  hint.textContent = o.help + (o.bounds && !o.choices.length ? ` — ${o.bounds}` : "");
+  div.appendChild(hint);
+  const ul = document.createElement("ul");
+  ul.className = "errors";
+  ul.id = `err-${o.name}`;
+  div.appendChild(ul);
+  return div;
+}
+
+async function loadOptions() {
+  const options = await getJSON("/api/options");
+  const box = $("#more-options");
+  box.innerHTML = "";
+  const groups = new Map();
+  for (const o of options) {
+    if (OWN.includes(o.name)) continue;
+    if (!groups.has(o.group)) {
+      const fs = document.createElement("fieldset");
+      fs.className = "group";
+      fs.dataset.group = o.group;
+      const legend = document.createElement("legend");
+      legend.textContent = o.group;
+      fs.appendChild(legend);
+      box.appendChild(fs);
+      groups.set(o.group, fs);
+    }
+    groups.get(o.group).appendChild(optionField(o));
+  }
+}
+
 // ------------------------------------------------------------------ form
 function clearProblems() {
-  for (const f of FIELDS.concat(["general"])) {
-    const ul = $(`#err-${f}`);
-    if (ul) ul.innerHTML = "";
-  }
+  document.querySelectorAll("ul.errors").forEach((ul) => { ul.innerHTML = ""; });
   $("#pattern-summary").textContent = "";
   document.querySelectorAll(".field.has-error").forEach((el) => el.classList.remove("has-error"));
   $("#form-message").textContent = "";
@@ -108,13 +199,13 @@ function formData() {
     const m = $("#body-mesh").files[0];
     fd.append("body_mesh", m, m.name);
   }
-  const pairs = [["fabric", "#fabric"], ["cell_cm", "#cell-cm"], ["join", "#join"], ["seed", "#seed"],
-    ["name", "#job-name"], ["sew_time_max", "#sew-time"], ["drape_time_max", "#drape-time"],
-    ["wall_time_cap_s", "#wall-cap"]];
-  for (const [k, sel] of pairs) {
-    const v = $(sel).value.trim();
-    if (v !== "") fd.append(k, v);
-  }
+  const fabric = $("#fabric").value;
+  if (fabric !== "") fd.append("fabric", fabric);
+  // every option the user set, under its JobOptions name (left empty: the default)
+  document.querySelectorAll("[data-option]").forEach((el) => {
+    const v = el.value.trim();
+    if (v !== "") fd.append(el.dataset.option, v);
+  });
   return fd;
 }
 
@@ -281,5 +372,6 @@ window.addEventListener("DOMContentLoaded", () => {
   $("#next").addEventListener("click", () => { offset += PAGE; refreshJobs(); });
   $("#viewer-close").addEventListener("click", closeViewer);
   loadCatalogue().catch((e) => message(`cannot load the catalogue: ${e}`, "error"));
+  loadOptions().catch((e) => message(`cannot load the options: ${e}`, "error"));
   refreshJobs();
 });

@@ -96,23 +96,28 @@ def test_browser_upload_watch_download(service, tmp_path):
             expect(page.locator("#err-pattern li").first).to_contain_text("self-intersecting", timeout=15_000)
             assert page.locator("[data-field=pattern].has-error").count() == 1
             page.set_input_files("#pattern-file", str(good_file))
+            # "More options" is built from GET /api/options: one field per job option, by group
+            page.wait_for_selector("#more-options fieldset[data-group=staging] #sew-damping", state="attached")
+            page.click("details summary")
             page.fill("#cell-cm", "0.01")
             page.click("#validate")
             expect(page.locator("#err-cell_cm li").first).to_contain_text("greater than or equal to 0.1")
+            expect(page.locator("#err-cell_cm li").first).to_contain_text("[0.1, 20] cm")  # bounds and unit
             assert page.locator("#err-pattern li").count() == 0
             page.fill("#cell-cm", "")
 
             # a valid upload: pick body and fabric, submit
             page.select_option("#body", "none")
             page.select_option("#fabric", "royal-target")
-            page.click("details summary")
-            page.fill("#sew-time", "1.5")
-            page.fill("#drape-time", "1")
+            page.fill("#sew-time-max", "1.5")
+            page.fill("#drape-time-max", "1")
+            page.select_option("#self-collision", "false")  # a boolean option: default / on / off
             page.click("#submit")
             expect(page.locator("#form-message")).to_contain_text("queued", timeout=15_000)
             row = page.locator("#job-rows tr[data-job]").first
             job_id = row.get_attribute("data-job")
-            assert api(f"/api/jobs/{job_id}")["options"]["fabric"] == "royal-target"
+            opts = api(f"/api/jobs/{job_id}")["options"]
+            assert opts["fabric"] == "royal-target" and opts["self_collision"] is False and opts["sew_time_max"] == 1.5
             # hold the simulation while the software renderer draws (it is slow on 2 shared cores); the view's button resumes it
             wait_job(api, job_id, running, 60, "running")
             assert httpx.post(f"{base}/api/jobs/{job_id}/pause").json()["paused"]
