@@ -6,6 +6,7 @@ const PAGE = 10;
 // fields with their own controls (catalogue selects, files); every other job option is built from
 // GET /api/options into "More options"
 const OWN = ["body", "fabric"];
+const OPEN_GROUPS = ["job", "assembly"];
 let offset = 0;
 let pollTimer = null;
 let viewing = null;
@@ -143,15 +144,16 @@ async function loadOptions() {
   const groups = new Map();
   for (const o of options) {
     if (OWN.includes(o.name)) continue;
-    if (!groups.has(o.group)) {
-      const fs = document.createElement("fieldset");
-      fs.className = "group";
-      fs.dataset.group = o.group;
-      const legend = document.createElement("legend");
-      legend.textContent = o.group;
-      fs.appendChild(legend);
-      box.appendChild(fs);
-      groups.set(o.group, fs);
+    if (!groups.has(o.group)) {  // one fold per group; the job's and the assembly's open
+      const fold = document.createElement("details");
+      fold.className = "group";
+      fold.dataset.group = o.group;
+      fold.open = OPEN_GROUPS.includes(o.group);
+      const summary = document.createElement("summary");
+      summary.textContent = `${o.group} options`;
+      fold.appendChild(summary);
+      box.appendChild(fold);
+      groups.set(o.group, fold);
     }
     groups.get(o.group).appendChild(optionField(o));
   }
@@ -176,8 +178,7 @@ function showProblems(problems) {
     if (p.level === "error") {
       const field = ul.closest(".field");
       if (field) field.classList.add("has-error");
-      const det = ul.closest("details");
-      if (det) det.open = true;
+      for (let det = ul.closest("details"); det; det = det.parentElement.closest("details")) det.open = true;
     }
   }
 }

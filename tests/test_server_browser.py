@@ -97,8 +97,8 @@ def test_browser_upload_watch_download(service, tmp_path):
             assert page.locator("[data-field=pattern].has-error").count() == 1
             page.set_input_files("#pattern-file", str(good_file))
             # "More options" is built from GET /api/options: one field per job option, by group
-            page.wait_for_selector("#more-options fieldset[data-group=staging] #sew-damping", state="attached")
-            page.click("details summary")
+            page.wait_for_selector("#more-options details[data-group=staging] #sew-damping", state="attached")
+            page.click("details summary")  # "More options": its job and assembly groups are open
             page.fill("#cell-cm", "0.01")
             page.click("#validate")
             expect(page.locator("#err-cell_cm li").first).to_contain_text("greater than or equal to 0.1")
@@ -109,8 +109,10 @@ def test_browser_upload_watch_download(service, tmp_path):
             # a valid upload: pick body and fabric, submit
             page.select_option("#body", "none")
             page.select_option("#fabric", "royal-target")
+            page.click("details[data-group=staging] > summary")
             page.fill("#sew-time-max", "1.5")
             page.fill("#drape-time-max", "1")
+            page.click("details[data-group=contact] > summary")
             page.select_option("#self-collision", "false")  # a boolean option: default / on / off
             page.click("#submit")
             expect(page.locator("#form-message")).to_contain_text("queued", timeout=15_000)
