@@ -51,9 +51,9 @@ class ServiceFields(BaseModel):
                       json_schema_extra={"group": "job", "unit": ""})
     wall_time_cap_s: Optional[float] = Field(None, gt=0, le=MAX_WALL_S,
                                              description="wall-time cap of this job (at most the server's cap)",
-                                             json_schema_extra={"group": "job", "unit": "s"})
-    name: Optional[str] = Field(None, max_length=120, description="display name (default: the pattern's name)",
-                                json_schema_extra={"group": "job", "unit": ""})
+                                             json_schema_extra={"group": "job", "unit": "s", "none": "the server's cap"})
+    name: Optional[str] = Field(None, max_length=120, description="display name",
+                                json_schema_extra={"group": "job", "unit": "", "none": "the pattern's name"})
 
 
 JobOptions = rest_model("JobOptions", exclude=SERVER_SET, caps=CAPS, base=ServiceFields, module=__name__)
@@ -87,7 +87,8 @@ def _service_record(name: str) -> dict:
             f" {extra['unit']}" if extra.get("unit") else "")
     return {"name": name, "group": extra.get("group", "job"), "type": typ, "optional": f.default is None,
             "default": f.default, "unit": extra.get("unit", ""), "lo": lo, "hi": hi, "lo_open": lo_open,
-            "hi_open": hi_open, "choices": [], "none": "", "help": f.description or "", "bounds": bounds}
+            "hi_open": hi_open, "choices": [], "none": extra.get("none", ""), "help": f.description or "",
+            "bounds": bounds}
 
 
 def option_records() -> list[dict]:

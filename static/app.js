@@ -73,7 +73,7 @@ function optionId(name) {
 function optionLabel(o) {
   const label = document.createElement("label");
   label.htmlFor = optionId(o.name);
-  label.textContent = o.name.replace(/_/g, " ");
+  label.textContent = (o.unit === "s" ? o.name.replace(/_s$/, "") : o.name).replace(/_/g, " ");
   if (o.unit) {
     const u = document.createElement("span");
     u.className = "unit";
