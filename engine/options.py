@@ -318,14 +318,15 @@ def flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def add_cli_flags(parser: argparse.ArgumentParser, groups: tuple[type, ...] = GROUPS) -> None:
+def add_cli_flags(parser: argparse.ArgumentParser, groups: tuple[type, ...] = GROUPS,
+                  only: Optional[set[str]] = None) -> None:
     """One argparse flag per option (--sew-damping; booleans --air-drag / --no-air-drag), in one
-    argument group per option group. Flags not given stay out of the namespace (options_from_args
-    then keeps the defaults)."""
+    argument group per option group (only: just these options). Flags not given stay out of the
+    namespace (options_from_args then keeps the defaults)."""
     for g in groups:
         ag = parser.add_argument_group(f"{g.__name__.lower()} options")
         for name, (owner, f, tp) in SPECS.items():
-            if owner is not g:
+            if owner is not g or (only is not None and name not in only):
                 continue
             scalar, _ = _base(tp)
             kw: dict[str, Any] = {"default": argparse.SUPPRESS, "dest": name,

@@ -26,7 +26,9 @@ def cmd_patterns(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    geom, probs = check_pattern(resolve_pattern_path(args.file), max_particles=args.max_particles)
+    from engine.options import options_from_args
+    opt = options_from_args(args)
+    geom, probs = check_pattern(resolve_pattern_path(args.file), max_particles=opt.max_particles)
     for p in probs:
         print(p, file=sys.stdout if geom is not None else sys.stderr)
     if geom is None:
@@ -50,11 +52,13 @@ def cmd_fabrics(args: argparse.Namespace) -> int:
 
 def cmd_discretize(args: argparse.Namespace) -> int:
     from engine.model import build_model
+    from engine.options import options_from_args
     from engine.seams import SeamError
+    opt = options_from_args(args)
     try:
         geom = load_pattern(resolve_pattern_path(args.file),
-                            cell_override_m=args.cell_cm / 100 if args.cell_cm else None)
-        model = build_model(geom, join=args.join)
+                            cell_override_m=opt.cell_cm / 100 if opt.cell_cm else None)
+        model = build_model(geom, join=opt.join)
     except (PatternError, SeamError) as e:
         print(e, file=sys.stderr)
         return 2
@@ -243,16 +247,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", required=True)
     s = sub.add_parser("patterns", help="list the bundled patterns")
     s.set_defaults(fn=cmd_patterns)
+    from engine.options import Assembly, add_cli_flags
     s = sub.add_parser("validate", help="validate a pattern file (exit 2 and every problem if invalid)")
     s.add_argument("file")
-    s.add_argument("--max-particles", type=int, default=DEFAULT_MAX_PARTICLES)
+    add_cli_flags(s, (Assembly,), only={"max_particles"})
     s.set_defaults(fn=cmd_validate)
     s = sub.add_parser("fabrics", help="list the fabric presets (SI units) and their source")
     s.set_defaults(fn=cmd_fabrics)
     s = sub.add_parser("discretize", help="print the square-grid discretisation of a pattern")
     s.add_argument("file")
-    s.add_argument("--cell-cm", type=float)
-    s.add_argument("--join", choices=["bonding", "naive"], default="bonding")
+    add_cli_flags(s, (Assembly,), only={"cell_cm", "join"})
     s.set_defaults(fn=cmd_discretize)
     s = sub.add_parser("convert", help="convert a GarmentCode *_specification.json to our pattern format")
     s.add_argument("input")
@@ -267,7 +271,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="result mesh: .glb, .obj or .ply")
     s.add_argument("--metrics", help="write the metrics JSON here")
     s.add_argument("--quiet", action="store_true")
-    from engine.options import add_cli_flags
     add_cli_flags(s)
     s.set_defaults(fn=cmd_assemble)
     s = sub.add_parser("serve", help="run the web service: REST API, job queue, live view, browser page")
