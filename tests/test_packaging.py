@@ -142,6 +142,8 @@ def test_installed_service_serves_the_page(installed):
             assert httpx.get(f"{base}/static/{f.name}", timeout=10).content == f.read_bytes()
         names = [p["name"] for p in httpx.get(base + "/api/patterns", timeout=10).json()]
         assert sorted(names) == sorted(p.stem for p in PATTERNS_DIR.glob("*.json"))
+        options = {o["name"] for o in httpx.get(base + "/api/options", timeout=10).json()}  # the page's form
+        assert {"sew_damping", "cell_cm", "wall_time_cap_s"} <= options
     finally:
         proc.terminate()
         try:
