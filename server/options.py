@@ -26,8 +26,9 @@ NONE = "none"
 # particle cap and the wall-time cap (Settings; a job may ask for a lower cap: wall_time_cap_s), the
 # numba threads (one per job slot)
 SERVER_SET = frozenset({"body", "max_particles", "threads", "wall_cap_s"})
-# simulated-time caps of one job on this service (the engine allows up to an hour)
-CAPS = {"sew_time_max": 60.0, "drape_time_max": 120.0}
+# tighter bounds of one job on this service: simulated time (the engine allows up to an hour), and the
+# steps between checks (a cancel, a pause or the wall-time cap waits for the chunk's end)
+CAPS = {"sew_time_max": 60.0, "drape_time_max": 120.0, "chunk": 1024}
 MAX_WALL_S = 7 * 24 * 3600.0
 
 
