@@ -10,7 +10,8 @@ option). From the same declarations:
                                unit, bounds and default; options_from_args(args) reads them back
     rest_model(name)           a pydantic model of every option (the REST schema: its bounds give
                                the 422 messages); options_from_flat(values) makes AssembleOptions
-    describe()                 one plain dict per option (a form can be built from it)
+    describe(caps)             one plain dict per option (the service's GET /api/options serves them;
+                               the page builds its "More options" form from them)
 Adding an option is one field here (and the code that reads it).
 """
 
