@@ -60,8 +60,12 @@ def prepare(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions) -> tup
 def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptions] = None,
              progress: Optional[Callable[[Progress], None]] = None,
              should_stop: Optional[Callable[[], bool]] = None, progress_every_s: float = 1 / 30,
-             on_prepared: Optional[Callable[[Model, Optional[Body]], None]] = None) -> Assembly:
+             on_prepared: Optional[Callable[[Model, Optional[Body]], None]] = None,
+             out_of_time: Optional[Callable[[], bool]] = None) -> Assembly:
     """Sew and drape a pattern; returns the model, the final state, tension and metrics.
+
+    A wall-time cap (opt.sim.wall_cap_s, or out_of_time() turning true) ends the run with the
+    metrics of where it stopped (converged false, stop_reason "wall-time cap ...").
 
     on_prepared(model, body) is called once, after the build and before the run: a live view shows
     the mannequin and draws the garment from the very Model the run uses (nothing built twice).
@@ -80,7 +84,7 @@ def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptio
     from .simulate import warm_up
     compile_s = warm_up()
     result = simulate(model, body, opt.sim, progress=progress, should_stop=should_stop,
-                      progress_every_s=progress_every_s, state=model.state(opt.seed))
+                      progress_every_s=progress_every_s, state=model.state(opt.seed), out_of_time=out_of_time)
     strain = particle_tension(model, result.x).tension
     colors = tension_colors(model, result.x, result.xe)
     metrics = compute_metrics(model, result, body, compile_s=compile_s)

@@ -250,6 +250,12 @@ class Stages:
             return False
         return self._drape_over(s)
 
+    def wall_capped(self, s: State, reason: str) -> None:
+        """The run ends here, out of wall time: not converged, `reason` says where it stopped."""
+        if s.stage == "sew":
+            s.sew_end, s.sew_time = "wall-time cap", s.t_stage
+        self.converged, self.stop_reason = False, reason
+
     def _end_sewing(self, s: State, gap_max: float) -> None:
         opt = self.opt
         stalled = self.sew_watch is not None and self.sew_watch.stalled(s.t_stage, gap_max, int((s.welded == 0).sum()),
@@ -292,8 +298,10 @@ class _Watch:
     """What a run reports on the way: cancellation, the wall-time cap, history samples, progress."""
 
     def __init__(self, opt: SimOptions, progress: Optional[Callable[[Progress], None]],
-                 should_stop: Optional[Callable[[], bool]], every_s: float):
+                 should_stop: Optional[Callable[[], bool]], every_s: float,
+                 out_of_time: Optional[Callable[[], bool]] = None):
         self.opt, self.progress, self.should_stop, self.every_s = opt, progress, should_stop, every_s
+        self.out_of_time = out_of_time
         self.t0 = time.perf_counter()
         self.last_report = -1.0
         self.hist: dict[str, list[float]] = {"t": [], "gap_max": [], "vmax": [], "energy": []}
@@ -301,13 +309,21 @@ class _Watch:
     def wall(self) -> float:
         return time.perf_counter() - self.t0
 
-    def check(self, s: State, gap_max: float) -> None:
+    def check(self, s: State, gap_max: float) -> str:
+        """Raises Cancelled if the caller cancels; returns why the run must end now ("" : it goes on).
+
+        A wall-time cap (SimOptions.wall_cap_s, or a caller's out_of_time) ends the run like the
+        time cap does: a result of where it stopped (converged false, its gaps and metrics), not
+        an error with nothing."""
         if self.should_stop is not None and self.should_stop():
             raise Cancelled("cancelled")
         cap = self.opt.wall_cap_s
-        if cap is not None and self.wall() > cap:
-            raise SimulationError(f"wall-time cap of {cap:g} s reached at t = {s.t:.3f} s "
-                                  f"({s.stage} stage, seam gap {gap_max * 1e3:.2f} mm)")
+        over = cap is not None and self.wall() > cap
+        if over or (self.out_of_time is not None and self.out_of_time()):
+            what = f"wall-time cap of {cap:g} s" if over else "wall-time cap"
+            return (f"{what} reached at t = {s.t:.3f} s ({s.stage} stage, seam gap "
+                    f"{gap_max * 1e3:.2f} mm)")
+        return ""
 
     def record(self, model: Model, s: State, st: StepStats, sewing: bool) -> None:
         opt, wall = self.opt, self.wall()
@@ -327,10 +343,13 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
              progress: Optional[Callable[[Progress], None]] = None,
              should_stop: Optional[Callable[[], bool]] = None,
              progress_every_s: float = 1 / 30, state: Optional[State] = None,
-             pinned: Optional[np.ndarray] = None) -> SimResult:
+             pinned: Optional[np.ndarray] = None,
+             out_of_time: Optional[Callable[[], bool]] = None) -> SimResult:
     """Run SEW then DRAPE on the model (free space when body is None) from `state` (default
     model.state(): at rest, no jitter), advancing it in place; `pinned` (H, W) bool particles stay
-    where they are (see Integrator)."""
+    where they are (see Integrator). The wall-time cap (opt.wall_cap_s, or out_of_time() turning
+    true: a server's own clock, pauses excluded) ends the run with the result of where it stopped,
+    stop_reason "wall-time cap ...", converged false."""
     opt = opt or SimOptions()
     integ = Integrator(model, body, opt, pinned)
     state = model.state() if state is None else state
@@ -339,14 +358,17 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     if refused:
         raise SimulationError(refused)
     stages = Stages(model, body, opt, integ.free)
-    watch = _Watch(opt, progress, should_stop, progress_every_s)
+    watch = _Watch(opt, progress, should_stop, progress_every_s, out_of_time)
     good = state.copy()
     backoffs = 0
     guard_events: list[str] = []  # the stability guard's verdicts (engine.guard), one line each
     cloth_mass = float(model.mass.sum())
     st = StepStats(0.0, 0.0, 0.0, True)
     while True:
-        watch.check(state, st.gap_max)
+        capped = watch.check(state, st.gap_max)
+        if capped:
+            stages.wall_capped(state, capped)
+            break
         sewing = state.stage == "sew"
         st = integ.step(state, opt.chunk, stages.control(state))
         verdict = None

@@ -60,7 +60,7 @@ class LiveJob:
         self._resume = threading.Event()
         self._resume.set()
         self._stop = threading.Event()
-        self.stop_reason: Optional[str] = None  # "cancel", "shutdown", "wall_cap"
+        self.stop_reason: Optional[str] = None  # "cancel", "shutdown", "pause_timeout"
         self.changed = threading.Event()  # set on every new frame / state change (viewers may wait on it)
         self.watched_until = 0.0  # a viewer with a browser connected keeps pushing this forward
         self._copied_at = -1e9
@@ -96,13 +96,12 @@ class LiveJob:
         if self.t_sim0 is None:
             self.t_sim0 = time.perf_counter()
             self.stage = "sew"
-        if self._stop.is_set():
-            return True
-        if self.wall_cap_s and self.elapsed_s() > self.wall_cap_s:
-            self.stop_reason = self.stop_reason or "wall_cap"
-            self._stop.set()
-            return True
-        return False
+        return self._stop.is_set()
+
+    def out_of_time(self) -> bool:
+        """The job's wall-time cap has passed (pauses excluded): the engine then ends the run with
+        the result and metrics of where it stopped (converged false), a finished job, not a failure."""
+        return bool(self.wall_cap_s) and self.t_sim0 is not None and self.elapsed_s() > self.wall_cap_s
 
     # ---------------------------------------------------------------- control
     def pause(self) -> None:

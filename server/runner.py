@@ -110,7 +110,7 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             asm = assemble(rec.pattern, opt, progress=live.on_progress, should_stop=live.should_stop,
-                           on_prepared=live.on_prepared)
+                           on_prepared=live.on_prepared, out_of_time=live.out_of_time)
     except Cancelled:
         reason = live.stop_reason or "cancel"
         if reason == "shutdown":
@@ -119,10 +119,6 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
         if reason == "pause_timeout":
             return Outcome("cancelled", error=f"paused for more than {live.max_pause_s:g} s: cancelled at t = "
                                               f"{live.t:.3f} s simulated ({live.stage} stage)")
-        if reason == "wall_cap":
-            return Outcome("failed", error=f"wall-time cap of {live.wall_cap_s:g} s reached at t = {live.t:.3f} s "
-                                           f"simulated ({live.stage} stage, seam gap "
-                                           f"{(live.seam_gap_mm or 0.0):.2f} mm, {live.steps:,} steps)")
         return Outcome("cancelled", error=f"cancelled at t = {live.t:.3f} s simulated ({live.stage} stage)")
     except (PatternError, SeamError, ValueError) as e:
         return Outcome("failed", error=f"invalid input: {e}")

@@ -338,11 +338,13 @@ def test_pause_and_resume(client):
     assert client.post(f"/api/jobs/{job['id']}/resume").status_code == 409
 
 
-def test_wall_time_cap_fails_the_job_with_a_clear_error(client):
+def test_wall_time_cap_ends_the_job_with_the_metrics_of_where_it_stopped(client):
     job = submit(client, tiny_pattern("capped", w=20, cell=1.0), **{**LONG_OPTIONS, "wall_time_cap_s": 1.0})
     j = finished(client, job["id"], 60)
-    assert j["state"] == "failed" and "wall-time cap of 1 s reached" in j["error"], j
-    assert client.get(job["urls"]["metrics"]).status_code == 409
+    assert j["state"] == "done", j
+    m = client.get(job["urls"]["metrics"]).json()
+    assert m["converged"] is False and m["stop_reason"].startswith("wall-time cap reached at t = "), m
+    assert m["seam_gap_max_mm"] > 0 and m["steps"] >= 0  # the cap counts the whole job: the build too
 
 
 def test_full_queue_is_429_with_retry_after(tmp_path):

@@ -236,6 +236,19 @@ def test_sewing_that_cannot_close_ends_after_patience():
     assert res.sew_end == "time cap" and 0.2 <= res.sew_time < 0.22
 
 
+def test_wall_time_cap_ends_with_the_result_of_where_it_stopped():
+    model = build_model(load_pattern(_two_panels(10.0, 10.0, gap_cm=20.0)))
+    pinned = model.mass > 0  # nothing moves: without the cap it would sew for sew_patience
+    calls = []
+    res = simulate(model, None, SimOptions(sew_patience=30.0, sew_time_max=60.0),
+                   pinned=pinned, out_of_time=lambda: calls.append(1) or len(calls) > 3)
+    assert not res.converged and res.stop_reason.startswith("wall-time cap reached at t = ")
+    assert "(sew stage, seam gap 200." in res.stop_reason and res.sew_end == "wall-time cap"
+    assert res.steps == 3 * SimOptions().chunk and res.seam_gap_max == pytest.approx(0.2, abs=1e-3)
+    res = simulate(model, None, SimOptions(wall_cap_s=1e-9), pinned=pinned)
+    assert res.stop_reason.startswith("wall-time cap of 1e-09 s reached at t = 0.000 s") and res.steps == 0
+
+
 @pytest.mark.parametrize("gap_cm", [45.0, 60.0])
 def test_far_seams_around_a_body_close(tmp_path, monkeypatch, gap_cm):
     """GarmentCode's placement: a front and a back panel gap_cm apart across a body (a 30 cm

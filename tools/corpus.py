@@ -10,7 +10,8 @@ NUMBA_NUM_THREADS=1, each run stopped at --cap seconds of wall time. Writes OUT/
 OUT/corpus.md: design, outcome, error, wall_s, converged, seam_gap_max_mm, seam_length_error_max,
 penetrating_particles, self_crossings, backoffs. Outcomes: pass (converged, gap <= 1 mm, length
 error <= 1 %, no penetration, self_crossings <= 5, no back-offs), finished (ran to the end, not a
-pass), convert / pattern / build (refused at that stage), unstable, wall_cap, error (anything else).
+pass), convert / pattern / build (refused at that stage), unstable, wall_cap (stopped by --cap: its row
+holds the metrics of where it stopped), error (anything else).
 
 Not part of the installed package: a tool for the developers (the bench's "real patterns" table).
 """
@@ -86,7 +87,9 @@ def assemble_one(args: tuple[str, str, float, bool]) -> dict:
         m = assemble(path, opt, progress=lambda p: last.update(gap=p.seam_gap_max_mm), progress_every_s=1.0).metrics
         row.update({k: m.get(k) for k in COLUMNS[4:]})
         ok = m["converged"] and all(m.get(k) is None or m[k] <= v for k, v in PASS.items())
-        row["outcome"], row["error"] = ("pass" if ok else "finished"), ("" if ok else m.get("stop_reason", ""))
+        capped = str(m.get("stop_reason", "")).startswith("wall-time cap")  # the metrics of where it stopped
+        row["outcome"] = "pass" if ok else "wall_cap" if capped else "finished"
+        row["error"] = "" if ok else m.get("stop_reason", "")
     except Exception as e:
         row["outcome"], row["error"] = _stage_error(e)
         if "gap" in last:
