@@ -25,6 +25,7 @@ import numpy as np
 from . import kernels
 from .model import Model
 from .options import SimOptions
+from .route import update_routes
 from .selfcontact import SelfContact
 from .state import State
 from .step import buffers, control, grid_group, run_steps
@@ -232,13 +233,16 @@ class Integrator:
         self.bufs = buffers(model.H, model.W, len(model.pts.uv))
         self.cap = np.zeros_like(sa.cap)
         self.chain_rest = sa.chain_r0.copy()
+        # waypoints of the pulls routed around the body (engine.route), set before every chunk
+        self.route = np.zeros((len(sa.pair_a), 3))
+        self.routed = np.zeros(len(sa.pair_a), np.uint8)
         chain_cap = opt.weld_load_factor * sa.chain_cap
         # > 0: tension only (a thread); <= 0: the chain spring also resists compression, its multiplier
         # pushing with at most -chain_floor (0: the spring alone)
         chain_floor = np.full_like(chain_cap, 1.0) if not opt.seam_line_compression else -opt.seam_line_push * chain_cap
         self.seam_group = (model.emb.idx, model.emb.w, sa.pair_a, sa.pair_b, sa.k_pair, self.cap,
                            opt.weld_load_factor * sa.cap_max, sa.chain_a, sa.chain_b, self.chain_rest, sa.k_chain,
-                           chain_cap, chain_floor) if len(sa.pair_a) else None
+                           chain_cap, chain_floor, self.route, self.routed) if len(sa.pair_a) else None
         self._lam_chain = np.zeros(len(sa.chain_a))  # the used chains' multipliers (sa.chain_sel)
         if body is not None:  # + the collision clearance cache (engine.body.collide_body_serial)
             self._body = (body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing, float(opt.skin),
@@ -268,6 +272,10 @@ class Integrator:
         if self.body is not None:
             sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = self._body
             body = (sdf, origin, inv_h, skin, 1.2 * ctrl.friction, ctrl.friction, lipschitz, contact, x_ref, clear)
+        if self.body is not None and self.seam_group is not None and not state.welded.all():
+            xe = self.embedded(state)
+            update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),
+                          state.welded, float(opt.skin), self.route, self.routed)
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]

@@ -211,6 +211,17 @@ def _scatter(f, idx, w, e, fx, fy, fz):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _pull_towards(f, idx, w, e, xe, route, p, mag, lx, ly, lz):
+    """A pull of `mag` on embedded point e towards the waypoint route[p] (plus the multiplier)."""
+    dx = route[p, 0] - xe[e, 0]
+    dy = route[p, 1] - xe[e, 1]
+    dz = route[p, 2] - xe[e, 2]
+    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+    s = mag / d if d > 1e-9 else 0.0
+    _scatter(f, idx, w, e, s * dx + lx, s * dy + ly, s * dz + lz)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _learn_pair(lam_pair, p, dx, dy, dz, d, k, linear, lam_cap, beta, deadband):
     """lam += beta * k * (separation) for pair p, capped at |lam| <= lam_cap (see seam_forces)."""
     if d < deadband or not linear:
@@ -228,7 +239,7 @@ def _learn_pair(lam_pair, p, dx, dy, dz, d, k, linear, lam_cap, beta, deadband):
 @njit(cache=True, nogil=True)
 def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
                 chain_a, chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor,
-                lam_cap, chain_cap, beta, chains_on, deadband):
+                lam_cap, chain_cap, beta, chains_on, deadband, route, routed):
     """Seam forces on embedded bonding particles, passed to their ties by the embedding weights,
     and the augmented-Lagrangian update of the seam multipliers (lam += beta * k * violation).
 
@@ -257,6 +268,9 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
     (chains_on). Violations below `deadband` (m) are left alone: a multiplier that kept learning a
     0.01 mm gap held by friction wound up until the seam slipped, and the garment never settled
     (stick-slip).
+    Routed pairs (routed[p] = 1, engine.route: their straight line runs through the body) are
+    pulled, while capped, towards the waypoint route[p] beside the body instead of straight at
+    each other: both sides around the body, as a thread over it (the body takes the reaction).
     Returns (max gap, mean gap, seam energy).
     """
     embedded_positions(x, idx, w, xe)
@@ -279,14 +293,19 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
         if welded[p] == 0 and d <= weld_tol and k * d <= cap[p]:
             welded[p] = 1
         s = k
-        if welded[p] == 0 and k * d > cap[p]:
+        capped = welded[p] == 0 and k * d > cap[p]
+        if capped:
             s = cap[p] / d
         energy += 0.5 * k * d * d
         fx = s * dx + lam_pair[p, 0]
         fy = s * dy + lam_pair[p, 1]
         fz = s * dz + lam_pair[p, 2]
-        _scatter(f, idx, w, a, fx, fy, fz)
-        _scatter(f, idx, w, b, -fx, -fy, -fz)
+        if capped and routed[p] != 0:
+            _pull_towards(f, idx, w, a, xe, route, p, cap[p], lam_pair[p, 0], lam_pair[p, 1], lam_pair[p, 2])
+            _pull_towards(f, idx, w, b, xe, route, p, cap[p], -lam_pair[p, 0], -lam_pair[p, 1], -lam_pair[p, 2])
+        else:
+            _scatter(f, idx, w, a, fx, fy, fz)
+            _scatter(f, idx, w, b, -fx, -fy, -fz)
         if beta > 0.0:
             _learn_pair(lam_pair, p, dx, dy, dz, d, k, welded[p] != 0 or k * d <= cap[p], lam_cap[p], beta,
                         deadband)

@@ -8,6 +8,14 @@ within the speculative margin (r + margin) gets its approaching normal velocity 
 gap / h, so it closes to exactly r in the next step instead of sinking in and being pushed back:
 a layer stops AT r. No friction between layers (tangential velocities are kept).
 
+The push is at most PUSH_SPEED x h per step. A layer that arrives stops at r by the velocity
+limit, so its push is small and does not meet that bound (the bundled T-shirt is bit-identical
+with it; at 0.5 m/s it was not: 8,960 -> 10,368 steps); the bound is for pieces placed
+overlapping (GarmentCode's left and right cuffs, 151 pairs within 6 mm at t = 0): pushed apart
+to r in one step, their fabric took ~11 J in one chunk at any step h (the push does not shrink
+with h) and the run blew up 4 back-offs deep. Bounded, they part within ~50 steps, the lattice
+following, with no back-off.
+
 Contact radius r (default RADIUS_FACTOR * min b = 0.85 b, b the cell size). Its bounds:
   * r < b: grid neighbours at rest (b apart) are never in contact; the exclusion below only
     matters for fabric compressed in-plane;
@@ -17,7 +25,8 @@ Contact radius r (default RADIUS_FACTOR * min b = 0.85 b, b the cell size). Its 
   The price: two layers rest r apart (8.5 mm at b = 1 cm), a thick-looking fold.
 
 Exclusions (pairs that never collide):
-  * the same piece within EXCLUDE_STEPS = 2 grid steps (|di| <= 2 and |dj| <= 2): links and
+  * the same piece within PUSH_SPEED = 0.5  # m/s: a pair closer than r is pushed apart by at most this x h per step (see module doc)
+EXCLUDE_STEPS = 2 grid steps (|di| <= 2 and |dj| <= 2): links and
     bending act between those, and a compressed or buckled patch must not be blown apart;
   * across a seam: the grid particles each seam's bonding particles are embedded on (ties and
     frame particles), dilated by `seam_dilate` grid steps inside their piece, get one bit per
@@ -71,6 +80,7 @@ RADIUS_FACTOR = 0.85  # r / min b
 MARGIN_FACTOR = 0.25  # speculative margin / r
 SKIN_FACTOR = 1.0  # outer Verlet skin / r (hash rebuilds; 1.0: half as many as 0.5, lists ~2x longer)
 INNER_SKIN_FACTOR = 0.25  # inner list skin / r (the list walked every step, refilled from the outer)
+PUSH_SPEED = 5.0  # m/s: a pair closer than r is pushed apart by at most this x h per step (see module doc)
 EXCLUDE_STEPS = 2  # same-piece pairs within this many grid steps (both axes) never collide
 PAIRS_PER_PARTICLE = 16  # default list capacity per live particle (two layers at r: ~4)
 _M21 = (1 << 21) - 1
@@ -186,7 +196,7 @@ def _terms(dx, dy, dz, d2, r, inv_h, dvx, dvy, dvz):
     gap = d - r
     c = 0.0
     if gap < 0.0:
-        c = -gap
+        c = min(-gap, PUSH_SPEED / inv_h)  # deep overlaps (placed so) part gradually
         gap = 0.0
     vn = dvx * nx + dvy * ny + dvz * nz
     vmin = -gap * inv_h  # the gap may close within the next step, no faster

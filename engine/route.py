@@ -1,0 +1,88 @@
+"""Seam pulls routed around the body: far pairs whose straight line runs through it.
+
+Why: GarmentCode places a garment's panels around its body, front and back 20-50 cm apart, and
+some seams must close on the far side of a limb or under the crotch (a trouser leg's cuff, the
+crotch of a jumpsuit). A pair pulled straight at its partner presses both sides into the body;
+the contact removes that push and leaves only the pull's tangential part, which is ~0 when the
+line runs through the limb's middle: the sides stop on the skin, 10-16 cm apart (s006's cuffs,
+the line 41 mm deep in the calf), and the seam never closes.
+
+What: once per chunk of steps, for every open pair farther apart than ROUTE_MIN_GAP, the body's
+distance field is sampled along the straight line; if it comes within the collision skin, the
+pair gets a waypoint beside the body: from the line's deepest point, out along the field's
+gradient taken square to the line (the way round that is shortest there), to ROUTE_CLEAR beyond
+the skin. Both sides are then pulled (with the same capped force) towards the waypoint instead of at
+each other (engine.kernels.seam_forces), as a thread laid over the body. A pair whose line is
+clear again, or that has closed into the linear range, is pulled straight as before.
+Coherence: each pair's choice is weighted towards its seam's common way round (the mean of its
+pairs' ways out, each weighted by how soon it leads out), so a seam whose line runs through the
+middle of a limb goes round one side, not half of it round each.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+ROUTE_MIN_GAP = 0.02  # m: nearer pairs are pulled straight (the linear range and contact handle them)
+ROUTE_SAMPLES = 9  # points along each line sampled for its deepest point
+ROUTE_DIRS = 8  # directions square to the line tried from its deepest point
+ROUTE_STEPS = np.array([0.01, 0.02, 0.03, 0.04, 0.06, 0.08, 0.12, 0.16, 0.24, 0.32])  # m along each
+ROUTE_COHERENCE = 0.3  # preference for the seam's common way round (0: each pair its shortest)
+ROUTE_CLEAR = 0.01  # m: waypoints lie this far beyond the collision skin
+
+
+def _square_dirs(u: np.ndarray) -> np.ndarray:
+    """(n, ROUTE_DIRS, 3): unit directions square to each line direction u (n, 3), evenly round it."""
+    ref = np.where(np.abs(u[:, 1:2]) < 0.9, np.array([[0.0, 1.0, 0.0]]), np.array([[1.0, 0.0, 0.0]]))
+    e1 = np.cross(u, ref)
+    e1 /= np.linalg.norm(e1, axis=1)[:, None]
+    e2 = np.cross(u, e1)
+    ang = 2 * np.pi * np.arange(ROUTE_DIRS) / ROUTE_DIRS
+    return np.cos(ang)[None, :, None] * e1[:, None, :] + np.sin(ang)[None, :, None] * e2[:, None, :]
+
+
+def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, pair_seam: np.ndarray,
+                  n_seams: int, welded: np.ndarray, skin: float, route: np.ndarray,
+                  routed: np.ndarray) -> int:
+    """Set route (P, 3) and routed (P,) uint8 in place from the embedded positions xe (k, 3): a
+    pair whose line comes within `skin` of the body gets a waypoint ROUTE_CLEAR beyond the skin;
+    returns the number of pairs routed."""
+    clear = skin + ROUTE_CLEAR
+    routed[:] = 0
+    a, b = xe[pair_a], xe[pair_b]
+    d = b - a
+    dist = np.linalg.norm(d, axis=1)
+    cand = np.nonzero((welded == 0) & (dist > ROUTE_MIN_GAP))[0]
+    if len(cand) == 0:
+        return 0
+    t = (np.arange(ROUTE_SAMPLES) + 0.5) / ROUTE_SAMPLES
+    pts = a[cand, None, :] + t[None, :, None] * d[cand, None, :]
+    phi, _ = body.sample(pts.reshape(-1, 3))
+    phi = phi.reshape(len(cand), ROUTE_SAMPLES)
+    k = np.argmin(phi, axis=1)
+    hit = phi[np.arange(len(cand)), k] < skin
+    if not hit.any():
+        return 0
+    cand, k = cand[hit], k[hit]
+    n = len(cand)
+    u = d[cand] / dist[cand, None]
+    deep = a[cand] + t[k][:, None] * d[cand]
+    dirs = _square_dirs(u)  # (n, D, 3)
+    probe = deep[:, None, None, :] + ROUTE_STEPS[None, None, :, None] * dirs[:, :, None, :]  # (n, D, S, 3)
+    ph, _ = body.sample(probe.reshape(-1, 3))
+    out = ph.reshape(n, ROUTE_DIRS, len(ROUTE_STEPS)) >= clear
+    first = np.where(out.any(axis=2), out.argmax(axis=2), len(ROUTE_STEPS))  # (n, D) first step out
+    exit_d = np.append(ROUTE_STEPS, np.inf)[first]
+    # the seam's common way round: its pairs' directions weighted by how soon they lead out
+    wgt = np.where(np.isfinite(exit_d), 1.0 / np.maximum(exit_d, 1e-3), 0.0)
+    mean = np.zeros((n_seams, 3))
+    np.add.at(mean, pair_seam[cand], (wgt[:, :, None] * dirs).sum(axis=1))
+    m = mean[pair_seam[cand]]
+    mn = np.linalg.norm(m, axis=1)
+    cos = np.einsum("ndk,nk->nd", dirs, m / np.maximum(mn, 1e-12)[:, None])
+    best = np.argmin(exit_d * (1.0 - ROUTE_COHERENCE * cos), axis=1)
+    ok = np.isfinite(exit_d[np.arange(n), best])
+    rows = np.nonzero(ok)[0]
+    route[cand[rows]] = probe[rows, best[rows], first[rows, best[rows]]]
+    routed[cand[rows]] = 1
+    return len(rows)
