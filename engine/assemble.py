@@ -61,11 +61,12 @@ def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptio
              progress: Optional[Callable[[Progress], None]] = None,
              should_stop: Optional[Callable[[], bool]] = None, progress_every_s: float = 1 / 30,
              on_prepared: Optional[Callable[[Model, Optional[Body]], None]] = None,
-             out_of_time: Optional[Callable[[], bool]] = None) -> Assembly:
+             out_of_time: Optional[Callable[[], str]] = None) -> Assembly:
     """Sew and drape a pattern; returns the model, the final state, tension and metrics.
 
-    A wall-time cap (opt.sim.wall_cap_s, or out_of_time() turning true) ends the run with the
-    metrics of where it stopped (converged false, stop_reason "wall-time cap ...").
+    A wall-time cap (opt.sim.wall_cap_s, or the caller's limit: out_of_time() returns its name once
+    reached, "" before) ends the run with the metrics of where it stopped (converged false,
+    stop_reason "<the limit> reached at t = ...").
 
     on_prepared(model, body) is called once, after the build and before the run: a live view shows
     the mannequin and draws the garment from the very Model the run uses (nothing built twice).

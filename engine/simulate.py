@@ -299,7 +299,7 @@ class _Watch:
 
     def __init__(self, opt: SimOptions, progress: Optional[Callable[[Progress], None]],
                  should_stop: Optional[Callable[[], bool]], every_s: float,
-                 out_of_time: Optional[Callable[[], bool]] = None):
+                 out_of_time: Optional[Callable[[], str]] = None):
         self.opt, self.progress, self.should_stop, self.every_s = opt, progress, should_stop, every_s
         self.out_of_time = out_of_time
         self.t0 = time.perf_counter()
@@ -312,17 +312,17 @@ class _Watch:
     def check(self, s: State, gap_max: float) -> str:
         """Raises Cancelled if the caller cancels; returns why the run must end now ("" : it goes on).
 
-        A wall-time cap (SimOptions.wall_cap_s, or a caller's out_of_time) ends the run like the
+        A wall-time cap (SimOptions.wall_cap_s, or a caller's out_of_time limit) ends the run like the
         time cap does: a result of where it stopped (converged false, its gaps and metrics), not
         an error with nothing."""
         if self.should_stop is not None and self.should_stop():
             raise Cancelled("cancelled")
         cap = self.opt.wall_cap_s
-        over = cap is not None and self.wall() > cap
-        if over or (self.out_of_time is not None and self.out_of_time()):
-            what = f"wall-time cap of {cap:g} s" if over else "wall-time cap"
-            return (f"{what} reached at t = {s.t:.3f} s ({s.stage} stage, seam gap "
-                    f"{gap_max * 1e3:.2f} mm)")
+        what = f"wall-time cap of {cap:g} s" if cap is not None and self.wall() > cap else ""
+        if not what and self.out_of_time is not None:
+            what = self.out_of_time()
+        if what:
+            return f"{what} reached at t = {s.t:.3f} s ({s.stage} stage, seam gap {gap_max * 1e3:.2f} mm)"
         return ""
 
     def record(self, model: Model, s: State, st: StepStats, sewing: bool) -> None:
@@ -344,12 +344,13 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
              should_stop: Optional[Callable[[], bool]] = None,
              progress_every_s: float = 1 / 30, state: Optional[State] = None,
              pinned: Optional[np.ndarray] = None,
-             out_of_time: Optional[Callable[[], bool]] = None) -> SimResult:
+             out_of_time: Optional[Callable[[], str]] = None) -> SimResult:
     """Run SEW then DRAPE on the model (free space when body is None) from `state` (default
     model.state(): at rest, no jitter), advancing it in place; `pinned` (H, W) bool particles stay
-    where they are (see Integrator). The wall-time cap (opt.wall_cap_s, or out_of_time() turning
-    true: a server's own clock, pauses excluded) ends the run with the result of where it stopped,
-    stop_reason "wall-time cap ...", converged false."""
+    where they are (see Integrator). The wall-time cap (opt.wall_cap_s), or the caller's own limit
+    (out_of_time() returning its name, e.g. "wall-time cap of 60 s": a server's clock with pauses
+    left out; "" while there is time), ends the run with the result of where it stopped: converged
+    false, stop_reason "<the limit> reached at t = ...", converged false."""
     opt = opt or SimOptions()
     integ = Integrator(model, body, opt, pinned)
     state = model.state() if state is None else state

@@ -98,10 +98,11 @@ class LiveJob:
             self.stage = "sew"
         return self._stop.is_set()
 
-    def out_of_time(self) -> bool:
-        """The job's wall-time cap has passed (pauses excluded): the engine then ends the run with
-        the result and metrics of where it stopped (converged false), a finished job, not a failure."""
-        return bool(self.wall_cap_s) and self.t_sim0 is not None and self.elapsed_s() > self.wall_cap_s
+    def out_of_time(self) -> str:
+        """The job's wall-time cap, once passed (pauses excluded; "" before): the engine then ends
+        the run with the result and metrics of where it stopped (converged false), a finished job."""
+        over = bool(self.wall_cap_s) and self.t_sim0 is not None and self.elapsed_s() > self.wall_cap_s
+        return f"wall-time cap of {self.wall_cap_s:g} s" if over else ""
 
     # ---------------------------------------------------------------- control
     def pause(self) -> None:

@@ -343,7 +343,7 @@ def test_wall_time_cap_ends_the_job_with_the_metrics_of_where_it_stopped(client)
     j = finished(client, job["id"], 60)
     assert j["state"] == "done", j
     m = client.get(job["urls"]["metrics"]).json()
-    assert m["converged"] is False and m["stop_reason"].startswith("wall-time cap reached at t = "), m
+    assert m["converged"] is False and m["stop_reason"].startswith("wall-time cap of 1 s reached at t = "), m
     assert m["seam_gap_max_mm"] > 0 and m["steps"] >= 0  # the cap counts the whole job: the build too
 
 

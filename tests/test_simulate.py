@@ -241,8 +241,8 @@ def test_wall_time_cap_ends_with_the_result_of_where_it_stopped():
     pinned = model.mass > 0  # nothing moves: without the cap it would sew for sew_patience
     calls = []
     res = simulate(model, None, SimOptions(sew_patience=30.0, sew_time_max=60.0),
-                   pinned=pinned, out_of_time=lambda: calls.append(1) or len(calls) > 3)
-    assert not res.converged and res.stop_reason.startswith("wall-time cap reached at t = ")
+                   pinned=pinned, out_of_time=lambda: "CPU-time cap" if calls.append(1) or len(calls) > 3 else "")
+    assert not res.converged and res.stop_reason.startswith("CPU-time cap reached at t = ")
     assert "(sew stage, seam gap 200." in res.stop_reason and res.sew_end == "wall-time cap"
     assert res.steps == 3 * SimOptions().chunk and res.seam_gap_max == pytest.approx(0.2, abs=1e-3)
     res = simulate(model, None, SimOptions(wall_cap_s=1e-9), pinned=pinned)

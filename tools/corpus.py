@@ -6,7 +6,8 @@
 --build-only converts every file and builds its Model (validation, grids, seams, ties): seconds in
 all, one process. Otherwise each file is assembled on --body (default GarmentCode's mean body,
 tests/data/bodies/garmentcode_mean_all.obj) in a process pool, one process per core with
-NUMBA_NUM_THREADS=1, each run stopped at --cap seconds of wall time. Writes OUT/corpus.csv and
+NUMBA_NUM_THREADS=1, each run stopped at --cap seconds of wall time (with --cpu: of CPU time, which
+a loaded machine does not shrink). Writes OUT/corpus.csv and
 OUT/corpus.md: design, outcome, error, wall_s, converged, seam_gap_max_mm, seam_length_error_max,
 penetrating_particles, self_crossings, backoffs. Outcomes: pass (converged, gap <= 1 mm, length
 error <= 1 %, no penetration, self_crossings <= 5, no back-offs), finished (ran to the end, not a
@@ -74,20 +75,35 @@ def build_one(path: Path) -> dict:
     return row
 
 
-def assemble_one(args: tuple[str, str, float, bool]) -> dict:
+class CpuCap:
+    """The simulation's limit in CPU seconds of this process (from the first check on): on a shared,
+    loaded machine a wall-time cap measures the load, a CPU-time cap the work (engine out_of_time)."""
+
+    def __init__(self, cap: float):
+        self.cap, self.t0 = cap, None
+
+    def __call__(self) -> str:
+        now = time.process_time()
+        if self.t0 is None:
+            self.t0 = now
+        return f"CPU-time cap of {self.cap:g} s" if now - self.t0 > self.cap else ""
+
+
+def assemble_one(args: tuple[str, str, float, bool, bool]) -> dict:
     """One assembly in a worker process (NUMBA_NUM_THREADS=1 set by the parent)."""
-    path, body, cap, fit = Path(args[0]), args[1], args[2], args[3]
+    path, body, cap, fit, cpu = Path(args[0]), args[1], args[2], args[3], args[4]
     from engine.assemble import AssembleOptions, assemble
     from engine.simulate import SimOptions
     row = {"design": design_name(path)}
     last = {}
     t0 = time.perf_counter()
     try:
-        opt = AssembleOptions(body=body, fit_body=fit, sim=SimOptions(wall_cap_s=cap))
-        m = assemble(path, opt, progress=lambda p: last.update(gap=p.seam_gap_max_mm), progress_every_s=1.0).metrics
+        opt = AssembleOptions(body=body, fit_body=fit, sim=SimOptions(wall_cap_s=None if cpu else cap))
+        m = assemble(path, opt, progress=lambda p: last.update(gap=p.seam_gap_max_mm), progress_every_s=1.0,
+                     out_of_time=CpuCap(cap) if cpu else None).metrics
         row.update({k: m.get(k) for k in COLUMNS[4:]})
         ok = m["converged"] and all(m.get(k) is None or m[k] <= v for k, v in PASS.items())
-        capped = str(m.get("stop_reason", "")).startswith("wall-time cap")  # the metrics of where it stopped
+        capped = " cap of " in str(m.get("stop_reason", ""))  # wall or CPU cap: the metrics of where it stopped
         row["outcome"] = "pass" if ok else "wall_cap" if capped else "finished"
         row["error"] = "" if ok else m.get("stop_reason", "")
     except Exception as e:
@@ -138,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--body", default=str(DEFAULT_BODY), help="body to assemble on (default: GarmentCode's mean body)")
     ap.add_argument("--fit-body", action="store_true", help="move the panels onto --body first (engine.garmentcode_fit)")
     ap.add_argument("--cap", type=float, default=150.0, help="wall-time cap per design, s")
+    ap.add_argument("--cpu", action="store_true", help="--cap counts CPU seconds of the simulation, not wall "
+                                                       "time (a shared, loaded machine)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--only", nargs="*", help="design names (or prefixes) to run")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "corpus")
@@ -160,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
-        jobs = [(str(p), a.body, a.cap, a.fit_body) for p in files]
+        jobs = [(str(p), a.body, a.cap, a.fit_body, a.cpu) for p in files]
         with ProcessPoolExecutor(max_workers=a.workers, mp_context=mp.get_context("spawn")) as ex:
             rows = []
             for r in ex.map(assemble_one, jobs):
