@@ -16,7 +16,10 @@ stiff, nearly undamped mode keeps its instantaneous speed at cm/s to dm/s long a
 has stopped moving, while its position stays put; the bound on the max still rules out any real
 sliding or swinging. In free space with nothing pinned the drift is measured relative to the
 garment's best-fit rigid motion over the window (engine.drift): nothing holds it, so its slow
-drift and spin are not a lack of equilibrium.
+drift and spin are not a lack of equilibrium. There (no gravity either) the seam multipliers also
+stop learning once the drape has closed the gaps below FREE_LEARN_GAP x weld_tol: no outside load
+is left for them to take up, and learning on they kept the floppy garment changing shape at
+~40 mm/s (the T-shirt never settled; now: equilibrium at 4.0 s, gap 0.42 mm).
 
 Sleeping (freezing settled regions) is measured, not built: every drape window the run counts the
 8 x 8 grid tiles whose particles all drifted below SLEEP_SPEED over this window and the one before,
@@ -65,6 +68,7 @@ GUARD_EVENTS_KEPT = 50  # the first this many guard verdicts are kept in SimResu
 SEW_PROGRESS_ABS = 0.01  # m: a gap this much smaller counts as closing (SewClosing), whatever its size
 SLEEP_TILE = 8  # grid nodes per side of a tile that could sleep (sleep_potential)
 SLEEP_SPEED = 2e-3  # m/s: drift below which a tile counts as settled
+FREE_LEARN_GAP = 0.25  # free space: the seam multipliers stop learning once the gaps are below this x weld_tol
 
 
 class SimulationError(RuntimeError):
@@ -223,6 +227,7 @@ class Stages:
         self.calm = 0.0  # s of simulated time the drift has stayed below the bounds
         self.converged = False
         self.stop_reason = ""
+        self.learnt = False  # free space: the multipliers have learnt what they need (see control)
 
     def control(self, s: State) -> Control:
         opt = self.opt
@@ -234,8 +239,13 @@ class Stages:
         # friction only once the garment is closed: an open seam whose sides lie on the body would
         # otherwise be held open by the friction of the fabric pressed around it (the trousers' waist)
         mu = opt.sew_friction if (sewing or not s.welded.all()) else self.fabric_mu
+        # free space without gravity: a sewn garment has no outside load for the multipliers to
+        # take up, so they stop learning once the drape has closed the seams to FREE_LEARN_GAP x
+        # weld_tol; learning on, they fed back on the floppy, unheld garment (a few hundredths of a
+        # newton move it at dm/s) and kept the T-shirt changing shape at ~40 mm/s as long as it ran
+        learn = not self.learnt
         return Control(ramp=ramp, grow=grow, gravity=-opt.gravity * (opt.sew_gravity if sewing else self.g_drape),
-                       damping=opt.sew_damping if sewing else opt.drape_damping, friction=mu)
+                       damping=opt.sew_damping if sewing else opt.drape_damping, friction=mu, learn=learn)
 
     def backed_off(self) -> None:
         """The state went back to a snapshot: the drift windows start afresh."""
@@ -248,7 +258,7 @@ class Stages:
         if s.stage == "sew":
             self._end_sewing(s, gap_max)
             return False
-        return self._drape_over(s)
+        return self._drape_over(s, gap_max)
 
     def wall_capped(self, s: State, reason: str) -> None:
         """The run ends here, out of wall time: not converged, `reason` says where it stopped."""
@@ -271,8 +281,10 @@ class Stages:
             self.calm = 0.0
             self.window = (s.x.copy(), s.t, s.steps)
 
-    def _drape_over(self, s: State) -> bool:
+    def _drape_over(self, s: State, gap_max: float) -> bool:
         opt = self.opt
+        if self.g_drape == 0.0 and gap_max < FREE_LEARN_GAP * opt.weld_tol:
+            self.learnt = True  # (free space: see control)
         if self.window is None:
             self.window = (s.x.copy(), s.t, s.steps)
         x0, t0, steps0 = self.window

@@ -236,6 +236,25 @@ def test_sewing_that_cannot_close_ends_after_patience():
     assert res.sew_end == "time cap" and 0.2 <= res.sew_time < 0.22
 
 
+def test_free_space_multipliers_stop_learning_once_the_drape_has_closed_the_seams():
+    from engine.simulate import FREE_LEARN_GAP, Stages
+
+    model = build_model(load_pattern(_two_panels(10.0, 10.0)))
+    free = (model.mass > 0).reshape(-1)
+    opt = SimOptions()
+    for body, gravity, learns_after in ((None, False, False), (None, True, True)):
+        st = Stages(model, body, SimOptions(free_space_gravity=gravity), free)
+        s = model.state()
+        assert st.control(s).learn  # sewing: always
+        s.stage = "drape"
+        st.after_chunk(s, 2 * FREE_LEARN_GAP * opt.weld_tol)
+        assert st.control(s).learn  # gaps still closing
+        st.after_chunk(s, 0.5 * FREE_LEARN_GAP * opt.weld_tol)
+        assert st.control(s).learn is learns_after  # free space without gravity: nothing left to take up
+        st.after_chunk(s, 2 * FREE_LEARN_GAP * opt.weld_tol)
+        assert st.control(s).learn is learns_after  # and stays so
+
+
 def test_wall_time_cap_ends_with_the_result_of_where_it_stopped():
     model = build_model(load_pattern(_two_panels(10.0, 10.0, gap_cm=20.0)))
     pinned = model.mass > 0  # nothing moves: without the cap it would sew for sew_patience
