@@ -157,14 +157,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu", action="store_true", help="--cap counts CPU seconds of the simulation, not wall "
                                                        "time (a shared, loaded machine)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--only", nargs="*", help="design names (or prefixes) to run")
+    ap.add_argument("--only", nargs="*", help="design names (or prefixes) to run, in this order")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "corpus")
     a = ap.parse_args(argv)
     os.environ["NUMBA_NUM_THREADS"] = "1"
     sys.path.insert(0, str(ROOT))
     files = sorted(p for p in a.folder.glob("*.json"))
-    if a.only:
-        files = [p for p in files if any(design_name(p).startswith(o) for o in a.only)]
+    if a.only:  # in the order given
+        files = [p for o in a.only for p in files if design_name(p).startswith(o)]
     if not files:
         print(f"no *.json in {a.folder}", file=sys.stderr)
         return 2
@@ -183,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
             rows = []
             for r in ex.map(assemble_one, jobs):
                 rows.append(r)
+                write_tables(rows, a.out)  # so far: a long run can be read (or stopped) on the way
                 print(f"{r['design']:36s} {r['outcome']:8s} {r['wall_s']:7.1f} s  gap {_cell(r.get('seam_gap_max_mm'))} "
                       f"mm  {r['error'][:120]}", flush=True)
     write_tables(rows, a.out)
