@@ -96,6 +96,24 @@ def test_two_sheets_driven_together_never_cross_and_rest_at_r():
     assert sc.overflows == 0
 
 
+def test_sheets_placed_overlapping_part_at_most_push_speed_h_per_step():
+    """Two sheets placed 1 mm apart (r = 4.25 mm): parted to r gradually, never by more than
+    PUSH_SPEED x h a step (pushed at once, GarmentCode's overlapping cuffs blew up)."""
+    from engine.selfcontact import PUSH_SPEED
+
+    model = _model([_square("a"), _square("b", z_cm=0.1)])
+    sc = SelfContact(model)
+    x, v = _state(model)
+    live = _live(model)
+    pid = model.piece_id.reshape(-1)
+    a, b = np.nonzero(pid == 0)[0], np.nonzero(pid == 1)[0]
+    seps = []
+    _run(sc, x, v, live, 300, each=lambda k: seps.append((x[b, 2] - x[a, 2]).min()))
+    steps = np.diff(np.r_[0.001, seps])
+    assert steps.max() <= PUSH_SPEED * H_STEP * (1 + 1e-9)  # each sheet moves half of it
+    assert seps[0] < 0.002 and seps[-1] == pytest.approx(sc.r, rel=1e-6)  # gradually, then at r
+
+
 def test_offset_sheets_through_the_square_centres_never_cross():
     # b's particles sit over the middle of a's grid squares (b / sqrt(2) from four corners): the
     # case that needs r > b / sqrt(2). Free particles would be squeezed sideways out of the way
