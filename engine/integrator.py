@@ -201,6 +201,7 @@ class Control:
     damping: float  # 1/s, mass-proportional (C = c m)
     friction: float  # Coulomb coefficient against the body (kinetic; static 1.2 x)
     learn: bool = True  # the seam multipliers learn (off: they keep what they have learnt)
+    kinetic: bool = False  # kinetic damping: velocities zeroed at each peak of the kinetic energy
 
 
 @dataclass
@@ -268,11 +269,13 @@ class Integrator:
         self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, sa.cap_max)
         self.chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ctrl.ramp
         beta = min(0.01, opt.seam_integral_rate * h) if ctrl.learn else 0.0
-        ctl = control(h, ctrl.gravity, ctrl.damping, beta, opt.weld_tol, ctrl.ramp >= 1.0, opt.projection_iters)
+        ctl = control(h, ctrl.gravity, ctrl.damping, beta, opt.weld_tol, ctrl.ramp >= 1.0, opt.projection_iters,
+                      ctrl.kinetic)
         body = None
         if self.body is not None:
             sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = self._body
-            body = (sdf, origin, inv_h, skin, 1.2 * ctrl.friction, ctrl.friction, lipschitz, contact, x_ref, clear)
+            body = (sdf, origin, inv_h, skin, opt.static_friction * ctrl.friction, ctrl.friction, lipschitz, contact,
+                    x_ref, clear)
         if self.body is not None and self.seam_group is not None and not state.welded.all():
             xe = self.embedded(state)
             update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),
