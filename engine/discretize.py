@@ -19,12 +19,14 @@ segment that crosses the outline has both ends within 3 nodes of an outline samp
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 import shapely
 
 from .geom import PieceGeom
+from .visibility import OutlineIndex
 
 ON_OUTLINE_TOL_M = 1e-9
 # (di, dj) of the links owned by node (i, j): weft (right), warp (up), shear up-right, shear up-left
@@ -47,6 +49,7 @@ class PieceGrid:
     links: np.ndarray  # (4, ny, nx) bool: link from (i, j) to (i + di, j + dj), LINK_STEPS order, is made
     inside: shapely.Polygon  # the piece in (u, v), widened by ON_OUTLINE_TOL_M, prepared: segment tests
     outline: shapely.LinearRing  # the exact outline in (u, v)
+    _index: Optional[OutlineIndex] = field(default=None, repr=False, compare=False)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -74,13 +77,20 @@ class PieceGrid:
         n = len(q)
         if n == 0:
             return np.zeros(0, dtype=bool)
-        coords = np.empty((2 * n, 2))
-        coords[0::2] = p
-        coords[1::2] = q
-        segs = shapely.linestrings(coords, indices=np.repeat(np.arange(n), 2))
-        ok = shapely.covers(self.inside, segs)
-        for k in np.flatnonzero(~ok):  # few: only near a concave stretch of the outline
-            ok[k] = self._dips_only(segs[k])
+        if self._index is None:  # built on first use: most segments are decided without shapely
+            self._index = OutlineIndex(shapely.get_coordinates(self.outline)[:-1], shapely.is_ccw(self.outline), self.cell)
+        ok = self._index.certain(p, q)
+        todo = np.flatnonzero(~ok)
+        if len(todo) == 0:
+            return ok
+        coords = np.empty((2 * len(todo), 2))
+        coords[0::2] = p if np.ndim(p) == 1 else p[todo]
+        coords[1::2] = q[todo]
+        segs = shapely.linestrings(coords, indices=np.repeat(np.arange(len(todo)), 2))
+        cov = shapely.covers(self.inside, segs)
+        for k in np.flatnonzero(~cov):  # few: only near a concave stretch of the outline
+            cov[k] = self._dips_only(segs[k])
+        ok[todo] = cov
         return ok
 
     def _dips_only(self, seg: shapely.LineString) -> bool:

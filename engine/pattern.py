@@ -516,8 +516,10 @@ def seam_end_corners(pieces: list[PieceGeom], seams: list[SeamGeom]) -> list[tup
 
 
 def estimate_particles(pieces: list[PieceGeom]) -> int:
-    """Grid particles the pieces will have (area / b^2 plus a boundary row)."""
-    return int(sum(p.polygon.area / p.cell ** 2 + p.outline.length / p.cell for p in pieces))
+    """Grid particles the pieces will have (area / b^2 plus a boundary row); capped at 1e18, so a
+    piece refused for its size (area overflowing to inf) still gives a number."""
+    est = sum(p.polygon.area / p.cell ** 2 + p.outline.length / p.cell for p in pieces)
+    return int(est) if est < 1e18 else 10**18
 
 
 def check_pattern(source: Union[str, bytes, Path, dict], *, max_particles: int = DEFAULT_MAX_PARTICLES,

@@ -44,6 +44,7 @@ import numpy as np
 
 from .discretize import PieceGrid, discretize_piece, linked_layers
 from .geom import PatternGeom, SideGeom
+from .tiebatch import embed_many
 
 TIE_RADIUS = 1.5  # in cells (docs/METHOD.md section 3)
 FRAME_RADIUS = 2.5  # in cells, only to complete a collinear tie set
@@ -270,7 +271,11 @@ def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool,
     nt = np.zeros(k, dtype=np.int64)
     g_flat = gidx.reshape(-1)
     flat_uv = grid.uv.reshape(-1, 2)
-    for n in range(k):
+    # the common case for all points at once (engine/tiebatch.py, bit-identical); the rest one by one
+    done, nodes, wts, nts = embed_many(grid, edge, uv, naive)
+    idx[done] = np.where(nodes[done] >= 0, g_flat[nodes[done]], -1)
+    w[done], nt[done] = wts[done], nts[done]
+    for n in np.flatnonzero(~done):
         ties = _ties(grid, edge, uv[n])
         if naive:
             idx[n, 0], w[n, 0], nt[n] = g_flat[ties[0]], 1.0, 1

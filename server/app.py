@@ -25,7 +25,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from engine.catalogue import bundled_patterns
@@ -50,12 +50,52 @@ VERSION = "0.1.0"
 
 
 # ---------------------------------------------------------------------------------------- schemas
+# what the document says about a request's pattern: one of the two fields, nothing else
+PATTERN_REQUIRED = [{"required": ["pattern"], "properties": {"pattern": {"type": "object"}}},
+                    {"required": ["pattern_name"], "properties": {"pattern_name": {"type": "string"}}}]
+GEOMETRY_422 = ("invalid pattern or options: every problem found. A pattern can match this document's schema and "
+                "still be refused here: the geometry checks (outlines that cross themselves, seams that overlap "
+                "or run off their piece, sides of very different lengths, pieces too thin for their cell, too "
+                "many particles, limits on vertices and points) need the whole pattern, which no JSON schema "
+                "expresses. Nor can it say what a body mesh file must hold (a mesh in metres, named with a "
+                "mesh suffix). The problems say what and where, as `seamsim validate` prints them")
+
+
+def _options_schema() -> dict:
+    """JobOptions' JSON schema with what the service accepts spelled out: the body and fabric
+    names it knows (the model takes any string and the checks name the choices)."""
+    from engine.fabrics import presets
+    sch = JobOptions.model_json_schema(ref_template="#/components/schemas/{model}")
+    props = sch.get("properties", {})
+    if "body" in props:
+        props["body"]["enum"] = [*bundled_bodies(), NONE, UPLOAD]
+    if "fabric" in props:
+        props["fabric"]["enum"] = [*presets(), None]
+    return sch
+
+
+def _form_field(prop: dict) -> dict:
+    """An option as a multipart field: its schema without null (an absent or empty field is the default)."""
+    out = {k: v for k, v in prop.items() if k not in ("anyOf", "default", "title")}
+    alts = [a for a in prop.get("anyOf", []) if a.get("type") != "null"]
+    if len(alts) == 1:
+        out.update(alts[0])
+    elif alts:
+        out["anyOf"] = alts
+    if "enum" in out:
+        out["enum"] = [e for e in out["enum"] if e is not None]
+    return out
+
+
 class JobRequest(BaseModel):
     """JSON form of POST /api/jobs and POST /api/validate: a pattern (or a bundled pattern's
     name) and the options. A body mesh can only be sent with the multipart form."""
 
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"anyOf": PATTERN_REQUIRED})
+
     pattern: Optional[Pattern] = Field(None, description="the pattern (patterns/FORMAT.md)")
-    pattern_name: Optional[str] = Field(None, description="or the name of a bundled pattern (GET /api/patterns)")
+    pattern_name: Optional[str] = Field(None, description="or the name of a bundled pattern (GET /api/patterns)",
+                                        json_schema_extra={"enum": [*bundled_patterns(), None]})
     options: JobOptions = JobOptions()
 
 
@@ -484,16 +524,23 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
                 "multipart/form-data": {"schema": {
                     "type": "object",
                     "properties": {
-                        "pattern": {"type": "string", "format": "binary", "description": "the pattern file (JSON)"},
-                        "pattern_name": {"type": "string", "description": "or a bundled pattern's name"},
+                        "pattern": {"$ref": "#/components/schemas/Pattern", "description": "the pattern file (JSON)"},
+                        "pattern_name": {"type": "string", "description": "or a bundled pattern's name",
+                                         "enum": list(bundled_patterns())},
                         "body_mesh": {"type": "string", "format": "binary",
                                       "description": f"a body mesh in metres ({', '.join(MESH_SUFFIXES)}); "
                                                      'implies body="upload"'},
-                        **{k: {"type": "string", "description": (f.description or "")}
-                           for k, f in JobOptions.model_fields.items()},
-                        "options": {"type": "string", "description": "the options as one JSON object (alternative "
-                                                                     "to the separate fields)"},
-                    }}},
+                        **{k: _form_field(v) for k, v in _options_schema()["properties"].items()},
+                        "options": {"allOf": [{"$ref": "#/components/schemas/JobOptions"},
+                                              {"properties": {"body": {"not": {"const": UPLOAD}}}}],
+                                    "description": "the options as one JSON object (alternative to the separate "
+                                                   "fields; an uploaded mesh is named by the field body_mesh)"},
+                    },
+                    "additionalProperties": False,
+                    "allOf": [{"anyOf": [{"required": ["pattern"]}, {"required": ["pattern_name"]}]},
+                              {"anyOf": [{"required": ["body_mesh"], "properties": {"body": {"const": UPLOAD}}},
+                                         {"not": {"required": ["body_mesh"]},
+                                          "properties": {"body": {"not": {"const": UPLOAD}}}}]}]}},
             }}}
 
     # ------------------------------------------------------------------ meta
@@ -543,8 +590,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
     # ------------------------------------------------------------------ validation and jobs
     @app.post("/api/validate", tags=["jobs"], summary="validate a pattern and options without queueing",
               openapi_extra=body_doc, response_model=ValidateOut,
-              responses={422: {"model": ProblemsOut, "description": "invalid: every problem, as `seamsim "
-                                                                     "validate` prints it"},
+              responses={422: {"model": ProblemsOut, "description": GEOMETRY_422},
                          413: {"model": ErrorOut, "description": "too large"},
                          415: {"model": ErrorOut, "description": "unsupported content type"}})
     async def validate(request: Request):
@@ -559,7 +605,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
 
     @app.post("/api/jobs", tags=["jobs"], status_code=202, summary="submit a job (validated first)",
               openapi_extra=body_doc, response_model=JobOut,
-              responses={422: {"model": ProblemsOut, "description": "invalid pattern or options"},
+              responses={422: {"model": ProblemsOut, "description": GEOMETRY_422},
                          429: {"model": ErrorOut, "description": "the queue is full (see Retry-After)"},
                          413: {"model": ErrorOut, "description": "too large"},
                          415: {"model": ErrorOut, "description": "unsupported content type"}})
@@ -686,6 +732,11 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
         for k, v in js.pop("$defs", {}).items():
             comps.setdefault(k, v)
         comps["JobRequest"] = js
+        comps["JobOptions"] = _options_schema()
+        # the JSON form carries no mesh: body "upload" needs the multipart form
+        js["properties"]["options"] = {"allOf": [{"$ref": "#/components/schemas/JobOptions"},
+                                                 {"properties": {"body": {"not": {"const": UPLOAD}}}}],
+                                       "default": js["properties"]["options"].get("default")}
         app.openapi_schema = schema
         return schema
 

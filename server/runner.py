@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import time
 import traceback
 import warnings
 from dataclasses import dataclass
@@ -30,6 +31,10 @@ from .store import JobRecord
 log = logging.getLogger("seamsim.server")
 
 RESULT_FORMATS = ("glb", "obj", "ply")
+# tests only (tests/test_server_restart.py): "NAME:FILE": the job named NAME creates FILE, then waits,
+# with one result file written and the others not; the test kills the service there. Unset, as it
+# always is outside that test: no effect.
+HOLD_ENV = "SEAMSIM_TEST_HOLD_IN_RESULT_WRITE"
 
 
 @dataclass
@@ -143,6 +148,7 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
             asm.export(tmp)
             os.replace(tmp, path)
             results[fmt] = str(path.relative_to(settings.data_dir))
+            _hold_for_test(rec.name)
         metrics = clean_json(json.loads(json.dumps(asm.metrics, default=_jsonable)))
         _write_atomic(d / "metrics.json", lambda p: p.write_text(json.dumps(metrics, indent=2)))
         results["metrics"] = str((d / "metrics.json").relative_to(settings.data_dir))
@@ -152,6 +158,15 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
         return Outcome("failed", error=f"export failed: {type(e).__name__}: {e}")
     live.finish("done", metrics=metrics, x=asm.result.x, xe=asm.result.xe)
     return Outcome("done", metrics=metrics, results=results)
+
+
+def _hold_for_test(name: str) -> None:
+    """Where a crash would leave half the result files (see HOLD_ENV): the job's row still says
+    running, so nothing is served, and the next start runs the job again from a clean folder."""
+    who, _, flag = os.environ.get(HOLD_ENV, "").partition(":")
+    if flag and who == name and not Path(flag).exists():
+        Path(flag).write_text(str(os.getpid()))
+        time.sleep(120)
 
 
 def _save_last_frame(live: LiveJob, d: Path) -> None:

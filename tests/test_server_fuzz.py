@@ -1,6 +1,7 @@
 """The API fuzzed from its own OpenAPI document (schemathesis): every operation gets generated
-requests, valid and invalid; no answer may be a server error, and every answer must be one the
-document lists (status, content type, headers, body schema). Runs against a real uvicorn on a
+requests, valid and invalid; no answer may be a server error, every answer must be one the
+document lists (status, content type, headers, body schema), invalid requests must be refused and
+valid ones accepted (but for the geometry refusals the document states). Runs against a real uvicorn on a
 loopback port (real HTTP: a reset connection fails too), with a queue that stores jobs but does
 not run them, about 40 s on 2 cores."""
 
@@ -16,6 +17,7 @@ import httpx  # noqa: E402
 import uvicorn  # noqa: E402
 from hypothesis import HealthCheck, Phase, settings  # noqa: E402
 
+from schemathesis.core.failures import Failure  # noqa: E402
 from schemathesis.specs.openapi.checks import positive_data_acceptance  # noqa: E402
 
 from server import Settings, create_app  # noqa: E402
@@ -52,10 +54,32 @@ schema = schemathesis.openapi.from_dict(create_app(Settings(data_dir="unused-fuz
 schema.config.phases.coverage.enabled = False
 
 
+GEOMETRY_CHECKED = {"POST /api/jobs", "POST /api/validate"}  # their 422 says: schema-valid, geometry refused
+
+
+@schemathesis.check
+def schema_valid_data_is_accepted(ctx, response, case):
+    """positive_data_acceptance, with the one exception the document states (GEOMETRY_422 in
+    server/app.py): a pattern that matches the schema may fail the geometry checks, a body mesh file
+    may hold no mesh. Such a 422 must list problems of the pattern or the mesh only, never of the
+    request's form or its options (those the schema describes, so a schema-valid request has none)."""
+    meta = case.meta
+    if (response.status_code == 422 and case.operation.label in GEOMETRY_CHECKED and meta is not None
+            and meta.generation.mode.is_positive):
+        probs = response.json().get("problems") or []
+        odd = [p for p in probs if p.get("where", "").startswith(("request", "pattern_name", "options"))]
+        if probs and not odd:
+            return True
+        raise Failure(operation=case.operation.label, title="Schema-valid request refused",
+                      message=f"a schema-valid request got 422 for something the schema describes: {odd or probs}")
+    return positive_data_acceptance(ctx, response, case)
+
+
 @schema.parametrize()
 @settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
           phases=(Phase.explicit, Phase.generate), suppress_health_check=list(HealthCheck))
 def test_api_conforms_to_its_openapi_document(case, base_url):
-    # every check but "a schema-valid request is accepted": a pattern can match the schema and still
-    # be refused with its problems (422) by the geometry checks, which is the API working
-    case.call_and_validate(base_url=base_url, timeout=30, excluded_checks=[positive_data_acceptance])
+    # every check; schema-valid data must be accepted, except for the geometry refusals the
+    # document states (schema_valid_data_is_accepted)
+    case.call_and_validate(base_url=base_url, timeout=30, excluded_checks=[positive_data_acceptance],
+                           additional_checks=[schema_valid_data_is_accepted])

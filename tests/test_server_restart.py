@@ -1,12 +1,14 @@
 """A restart loses nothing: the real service (`seamsim serve` in a subprocess) is killed mid-run
-(SIGKILL, then a graceful SIGTERM), started again on the same data directory, and every job
-reaches done with a downloadable result; results finished before the restart stay as they were."""
+(SIGKILL, then a graceful SIGTERM, then SIGKILL halfway through writing a job's result files),
+started again on the same data directory, and every job reaches done with complete, downloadable
+results; results finished before the restart stay as they were."""
 
 from __future__ import annotations
 
 import io
 import signal
 import subprocess
+import time
 
 import httpx
 import pytest
@@ -21,14 +23,15 @@ MEDIUM = {"body": "none", "sew_time_max": 0.5, "drape_time_max": 1.0}  # about 2
 
 
 class Service:
-    def __init__(self, data_dir):
+    def __init__(self, data_dir, env=None):
         self.data_dir = data_dir
+        self.env = env
         self.proc = None
         self.base = None
 
     def start(self):
         port = free_port()
-        self.proc = start_service(self.data_dir, port)
+        self.proc = start_service(self.data_dir, port, env=self.env)
         self.base = f"http://127.0.0.1:{port}"
         return self
 
@@ -53,7 +56,8 @@ class Service:
 
 @pytest.fixture
 def service(tmp_path):
-    s = Service(tmp_path / "data")
+    from server.runner import HOLD_ENV
+    s = Service(tmp_path / "data", env={HOLD_ENV: f"halfway:{tmp_path / 'holding'}"})
     yield s
     if s.proc is not None and s.proc.poll() is None:
         s.proc.kill()
@@ -68,7 +72,7 @@ def _glb(svc: Service, job_id: str) -> bytes:
     return r.content
 
 
-def test_restart_after_kill_and_after_graceful_stop(service):
+def test_restart_after_kill_graceful_stop_and_kill_in_result_write(service):
     svc = service.start()
     early = svc.submit(tiny_pattern("early"), TINY_OPTIONS)
     wait_job(svc.get, early, final, 90, "finished")
@@ -104,3 +108,29 @@ def test_restart_after_kill_and_after_graceful_stop(service):
     assert svc.get(f"/api/jobs/{second}")["attempts"] == 2
     listing = svc.get("/api/jobs?limit=100")
     assert listing["total"] == 6 and all(j["state"] == "done" for j in listing["items"])
+
+    # SIGKILL during the result write: result.glb written, result.obj, result.ply and metrics.json not
+    # yet (the runner waits there for the job named "halfway", see HOLD_ENV): nothing is served as
+    # done; the next start runs the job again, and every file it serves is complete
+    jid = svc.submit(tiny_pattern("halfway"), TINY_OPTIONS)
+    flag, t0 = svc.data_dir.parent / "holding", time.monotonic()
+    while not flag.exists():
+        assert time.monotonic() - t0 < 90, svc.get(f"/api/jobs/{jid}")
+        time.sleep(0.05)
+    folder = svc.data_dir / "jobs" / jid
+    assert (folder / "result.glb").is_file() and not (folder / "result.ply").exists()
+    assert not (folder / "metrics.json").exists()
+    assert svc.get(f"/api/jobs/{jid}")["state"] == "running"
+    assert httpx.get(f"{svc.base}/api/jobs/{jid}/result.glb", timeout=30).status_code == 409
+    svc.stop(signal.SIGKILL)
+    svc.start()
+    j = wait_job(svc.get, jid, final, 90, "finished")
+    assert j["state"] == "done" and j["attempts"] == 2, j
+    _glb(svc, jid)
+    for fmt in ("obj", "ply"):
+        r = httpx.get(f"{svc.base}/api/jobs/{jid}/result.{fmt}", timeout=30)
+        assert r.status_code == 200, r.text
+        assert len(trimesh.load(io.BytesIO(r.content), file_type=fmt, force="mesh").faces) > 0
+    assert svc.get(f"/api/jobs/{jid}/metrics.json")["particles"] > 0
+    assert not list(folder.glob("*.part*"))  # no temporary file left behind
+
