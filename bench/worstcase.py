@@ -8,7 +8,8 @@ the particle cap) and prints the same figures. Each case pushes one limit to the
 * big-pieces: pieces of MAX_VERTICES_PER_PIECE vertices (MAX_VERTICES in all);
 * curvy: every edge a quadratic curve (half the vertex budget goes to control points), so the
   flattened outlines reach MAX_OUTLINE_POINTS;
-* seams-on-two: MAX_SEAMS seams between two pieces (the seam checks compare seams per piece).
+* seams-on-two: MAX_SEAMS seams between two pieces (the seam checks compare seams per piece);
+* strips: the most outline points to tie to the grids within the particle cap (thin pieces).
 """
 
 from __future__ import annotations
@@ -85,25 +86,41 @@ def seams_on_two() -> dict:
     return {"name": "seams-on-two", "units": "cm", "cell_size": 5.0, "pieces": pieces, "seams": seams}
 
 
-CASES = {"many-pieces": many_pieces, "big-pieces": big_pieces, "curvy": curvy, "seams-on-two": seams_on_two}
+def strips() -> dict:
+    """The most outline points to tie: 4.9 m strips 3 cells wide, as many as the default particle
+    cap and MAX_TIE_POINTS allow (points ~ outline / cell, particles ~ area / cell^2: thin pieces
+    have the most points per particle); grid-aligned, so every point's ties are collinear and
+    need a completed frame."""
+    length, width, cell = 490.0, 3.0, 1.0  # cm
+    per = (length * width) / cell ** 2 + 2 * (length + width) / cell
+    points = 2 * (length + width) / cell  # hem points of one strip
+    n = min(P.MAX_PIECES, int(P.DEFAULT_MAX_PARTICLES // per), int(P.MAX_TIE_POINTS // points))
+    pieces = [{"name": f"strip{i}", "outline": [[0, 10 * i], [length, 10 * i], [length, 10 * i + width], [0, 10 * i + width]]}
+              for i in range(n)]
+    return {"name": "strips", "units": "cm", "cell_size": cell, "pieces": pieces, "seams": []}
+
+
+CASES = {"many-pieces": many_pieces, "big-pieces": big_pieces, "curvy": curvy, "seams-on-two": seams_on_two,
+         "strips": strips}
 
 
 def measure(repeat: int = 1) -> list[dict]:
-    """[{case, pieces, vertices, seams, points, seconds, problems}] (best of `repeat`)."""
+    """[{case, pieces, vertices, seams, points, seconds, cpu_seconds, errors}] (best of `repeat`)."""
     import json
     out = []
     for name, make in CASES.items():
         pat = make()
-        best, geom, probs = math.inf, None, []
+        best, cpu, geom, probs = math.inf, math.inf, None, []
         for _ in range(repeat):
             text = json.dumps(pat)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             geom, probs = P.check_pattern(text, max_particles=10**9)
             best = min(best, time.perf_counter() - t0)
+            cpu = min(cpu, time.process_time() - c0)
         out.append({"case": name, "pieces": len(pat["pieces"]), "seams": len(pat["seams"]),
                     "vertices": sum(len(p["outline"]) for p in pat["pieces"]),
                     "points": sum(len(p.outline.points) for p in geom.pieces) if geom else None,
-                    "bytes": len(json.dumps(pat)), "seconds": best,
+                    "bytes": len(json.dumps(pat)), "seconds": best, "cpu_seconds": cpu,
                     "errors": [str(p) for p in probs if p.level == "error"]})
     return out
 
@@ -113,8 +130,10 @@ def main() -> None:
     for r in rows:
         print(f"{r['case']:>13}: {r['pieces']:4d} pieces, {r['vertices']:6,} vertices, {r['seams']:4d} seams, "
               f"{r['points'] or 0:7,} outline points, {r['bytes'] / 1e6:5.2f} MB JSON: validated in "
-              f"{r['seconds'] * 1e3:6.0f} ms{'  ERRORS: ' + '; '.join(r['errors'][:3]) if r['errors'] else ''}")
-    print(f"worst accepted upload validated in {max(r['seconds'] for r in rows):.2f} s (check_pattern, one core)")
+              f"{r['seconds'] * 1e3:6.0f} ms ({r['cpu_seconds'] * 1e3:4.0f} ms CPU)"
+              f"{'  ERRORS: ' + '; '.join(r['errors'][:3]) if r['errors'] else ''}")
+    print(f"worst accepted upload validated in {max(r['seconds'] for r in rows):.2f} s "
+          f"({max(r['cpu_seconds'] for r in rows):.2f} s CPU; check_pattern, one core)")
 
 
 if __name__ == "__main__":

@@ -69,6 +69,7 @@ _API: dict[str, str] = {
     **dict.fromkeys(["Integrator", "Control"], "integrator"),
     **dict.fromkeys(["rest_model", "options_from_flat", "options_from_args", "add_cli_flags", "describe"], "options"),
     **dict.fromkeys(["SeamError"], "seams"),
+    **dict.fromkeys(["warm_visibility"], "visibility"),
     **dict.fromkeys(["simulate", "SimOptions", "SimResult", "Progress", "SimulationError", "Cancelled",
                      "warm_up"], "simulate"),
     **dict.fromkeys(["Body", "load_body", "body_from_arrays", "read_mesh", "is_watertight", "DEFAULT_BODY",

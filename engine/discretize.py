@@ -106,9 +106,19 @@ class PieceGrid:
         for part in shapely.get_parts(shapely.difference(seg, self.inside)):
             xy = shapely.get_coordinates(part)
             a, c = xy[0], xy[-1]
+            chord = DIP_RATIO * float(np.linalg.norm(c - a))
+            # the arc from the index (to ~1e-11 m; LinearRing.project walks all of a long outline),
+            # and from project itself wherever that could change the answer
+            s1, s2 = self._index.arc_at(a), self._index.arc_at(c)
+            if s1 is not None and s2 is not None:
+                arc = min(abs(s1 - s2), L - abs(s1 - s2))
+                if abs(arc - chord) > 1e-8:
+                    if arc > chord:
+                        return False
+                    continue
             s1, s2 = ring.project(shapely.Point(a)), ring.project(shapely.Point(c))
             arc = min(abs(s1 - s2), L - abs(s1 - s2))
-            if arc > DIP_RATIO * float(np.linalg.norm(c - a)):
+            if arc > chord:
                 return False
         return True
 
@@ -143,8 +153,8 @@ def _near_outline(q: np.ndarray, origin: np.ndarray, b: float, shape: tuple[int,
     ring = np.vstack([q, q[:1]])
     seg = np.diff(ring, axis=0)
     n = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / (b / 2))).astype(int)
-    t = np.concatenate([np.arange(k) / k for k in n])
     start = np.repeat(np.arange(len(seg)), n)
+    t = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / n[start]  # k / n within each segment
     pts = ring[start] + seg[start] * t[:, None]
     ij = np.rint((pts - origin) / b).astype(np.int64)[:, ::-1]  # (i, j) = (warp row, weft column)
     ny, nx = shape
@@ -159,8 +169,9 @@ def _near_outline(q: np.ndarray, origin: np.ndarray, b: float, shape: tuple[int,
 
 
 def _links_inside(poly: shapely.Polygon, X: np.ndarray, Y: np.ndarray, mask: np.ndarray,
-                  near: np.ndarray) -> np.ndarray:
-    """(4, ny, nx): the grid's links between particles whose segment the (widened) polygon covers."""
+                  near: np.ndarray, index: OutlineIndex) -> np.ndarray:
+    """(4, ny, nx): the grid's links between particles whose segment the (widened) polygon covers;
+    those the outline index finds certainly inside (either end as its start) skip shapely."""
     links = np.zeros((4,) + mask.shape, dtype=bool)
     ny, nx = mask.shape
     for k, (di, dj) in enumerate(LINK_STEPS):
@@ -168,11 +179,17 @@ def _links_inside(poly: shapely.Polygon, X: np.ndarray, Y: np.ndarray, mask: np.
         test = both & near
         i, j = np.nonzero(test)
         if len(i):
-            coords = np.empty((2 * len(i), 2))
-            coords[0::2, 0], coords[0::2, 1] = X[i, j], Y[i, j]
-            coords[1::2, 0], coords[1::2, 1] = X[i + di, j + dj], Y[i + di, j + dj]
-            segs = shapely.linestrings(coords, indices=np.repeat(np.arange(len(i)), 2))
-            both[i, j] = shapely.covers(poly, segs)
+            a = np.column_stack([X[i, j], Y[i, j]])
+            c = np.column_stack([X[i + di, j + dj], Y[i + di, j + dj]])
+            ok = index.certain(a, c)
+            ok[~ok] = index.certain(c[~ok], a[~ok])
+            todo = np.flatnonzero(~ok)
+            if len(todo):
+                coords = np.empty((2 * len(todo), 2))
+                coords[0::2], coords[1::2] = a[todo], c[todo]
+                segs = shapely.linestrings(coords, indices=np.repeat(np.arange(len(todo)), 2))
+                ok[todo] = shapely.covers(poly, segs)
+            both[i, j] = ok
         links[k] = both
     return links
 
@@ -239,7 +256,8 @@ def discretize_piece(pg: PieceGeom, with_area: bool = True) -> PieceGrid:
     mask = shapely.intersects_xy(widened, X, Y)
     if not mask.any():
         raise ValueError(f"piece {pg.name!r} is smaller than one cell ({b * 100:g} cm): no grid node inside")
-    links = _links_inside(widened, X, Y, mask, _near_outline(q, origin, b, mask.shape))
+    index = OutlineIndex(q, shapely.is_ccw(shapely.LinearRing(q)), b)
+    links = _links_inside(widened, X, Y, mask, _near_outline(q, origin, b, mask.shape), index)
     crumbs = _crumbs(mask, links)
     if crumbs.any():
         mask = mask & ~crumbs

@@ -43,6 +43,7 @@ MAX_SEAMS = 200
 MAX_VERTICES_PER_PIECE = 5_000  # outline vertices of one piece
 MAX_VERTICES = 20_000  # outline vertices and curve control points, all pieces together
 MAX_OUTLINE_POINTS = 100_000  # points of all outlines once curves are flattened (at most 4,096 a curve)
+MAX_TIE_POINTS = 20_000  # bonding particles and hem points validation ties (garments within the particle cap: < 9,000)
 MAX_NAME_LENGTH = 200  # piece, seam, pattern and fabric names
 MAX_JSON_DEPTH = 64  # nesting of arrays and objects in a pattern file
 MAX_PROBLEMS = 50  # problems reported per check (the rest are counted)
@@ -594,7 +595,7 @@ def check_pattern(source: Union[str, bytes, Path, dict], *, max_particles: int =
     geom = PatternGeom(name=name, pieces=pieces, seams=seams, warnings=[p for p in probs if p.level == "warning"])
     # build the grids and the ties (no masses, no simulation): a pattern that validates also builds
     from .seams import build_problems
-    probs += [Problem("error", where, msg) for where, msg in build_problems(geom)]
+    probs += [Problem("error", where, msg) for where, msg in build_problems(geom, max_points=MAX_TIE_POINTS)]
     if any(p.level == "error" for p in probs):
         return None, probs
     return geom, probs

@@ -44,7 +44,7 @@ import numpy as np
 
 from .discretize import PieceGrid, discretize_piece, linked_layers
 from .geom import PatternGeom, SideGeom
-from .tiebatch import embed_many
+from .tiebatch import Rules, embed_many
 
 TIE_RADIUS = 1.5  # in cells (docs/METHOD.md section 3)
 FRAME_RADIUS = 2.5  # in cells, only to complete a collinear tie set
@@ -258,8 +258,9 @@ def _frame_off_line(grid: PieceGrid, p: np.ndarray, ties: np.ndarray,
     return None if wt is None else (chosen, wt)
 
 
-def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool, where: list[str]) -> Embedding:
-    """Tie points (uv, in the piece plane) to the grid of one piece; gidx maps (i, j) -> global index.
+def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool, where) -> Embedding:
+    """Tie points (uv, in the piece plane) to the grid of one piece; gidx maps (i, j) -> global index;
+    where[n] names point n in a message.
 
     Every point gets at least one tie (see _ties) and an exact affine frame (see _frame); the only
     refusal is a point whose visible neighbourhood is a single line of particles (the piece, where
@@ -272,7 +273,7 @@ def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool,
     g_flat = gidx.reshape(-1)
     flat_uv = grid.uv.reshape(-1, 2)
     # the common case for all points at once (engine/tiebatch.py, bit-identical); the rest one by one
-    done, nodes, wts, nts = embed_many(grid, edge, uv, naive)
+    done, nodes, wts, nts = embed_many(grid, edge, uv, naive, Rules(TIE_RADIUS, FRAME_RADIUS, MAX_WEIGHTS, _affine_weights))
     idx[done] = np.where(nodes[done] >= 0, g_flat[nodes[done]], -1)
     w[done], nt[done] = wts[done], nts[done]
     for n in np.flatnonzero(~done):
@@ -387,12 +388,22 @@ def point_names(pat: PatternGeom, pts: SeamPoints, sel: np.ndarray) -> list[str]
             f"hem point on piece {pat.pieces[pts.piece[q]].name!r}" for q in sel]
 
 
-def embed_pattern(pat: PatternGeom, grids: list[PieceGrid], gidx: list[np.ndarray], naive: bool = False
-                  ) -> tuple[SeamPoints, Embedding]:
-    """Bonding particles and hem points of a whole pattern, tied to the pieces' grids (gidx[p]: grid
-    (i, j) of piece p -> the index the embedding stores). Hem points are always embedded properly
-    (they only draw the outline); bonding particles follow `naive`."""
-    pts = place_bonding(pat)
+class _Names:
+    """point_names, one at a time when a message needs it (not a string for every point)."""
+
+    def __init__(self, pat: PatternGeom, pts: SeamPoints, sel: np.ndarray):
+        self.pat, self.pts, self.sel = pat, pts, sel
+
+    def __getitem__(self, n: int) -> str:
+        return point_names(self.pat, self.pts, self.sel[n:n + 1])[0]
+
+
+def embed_pattern(pat: PatternGeom, grids: list[PieceGrid], gidx: list[np.ndarray], naive: bool = False,
+                  pts: SeamPoints | None = None) -> tuple[SeamPoints, Embedding]:
+    """Bonding particles and hem points of a whole pattern (pts, or place_bonding's), tied to the
+    pieces' grids (gidx[p]: grid (i, j) of piece p -> the index the embedding stores). Hem points
+    are always embedded properly (they only draw the outline); bonding particles follow `naive`."""
+    pts = place_bonding(pat) if pts is None else pts
     k = len(pts.uv)
     emb = Embedding(idx=np.full((k, MAX_WEIGHTS), -1, np.int64), w=np.zeros((k, MAX_WEIGHTS)),
                     n_ties=np.zeros(k, np.int64))
@@ -400,20 +411,25 @@ def embed_pattern(pat: PatternGeom, grids: list[PieceGrid], gidx: list[np.ndarra
         sel = np.nonzero(pts.piece == p)[0]
         if len(sel) == 0:
             continue
-        where = point_names(pat, pts, sel)
-        e = embed_points(grid, gidx[p], pts.uv[sel], naive, where)
+        e = embed_points(grid, gidx[p], pts.uv[sel], naive, _Names(pat, pts, sel))
         hem = pts.seam[sel] < 0
         if naive and hem.any():  # a naive seam point needs no proper embedding, a hem point does
-            e_hem = embed_points(grid, gidx[p], pts.uv[sel][hem], False, [w for w, h in zip(where, hem) if h])
+            e_hem = embed_points(grid, gidx[p], pts.uv[sel][hem], False, _Names(pat, pts, sel[hem]))
             e.idx[hem], e.w[hem], e.n_ties[hem] = e_hem.idx, e_hem.w, e_hem.n_ties
         emb.idx[sel], emb.w[sel], emb.n_ties[sel] = e.idx, e.w, e.n_ties
     return pts, emb
 
 
-def build_problems(pat: PatternGeom) -> list[tuple[str, str]]:
+def build_problems(pat: PatternGeom, max_points: int | None = None) -> list[tuple[str, str]]:
     """(where, message) of everything that stops `pat` from building: each piece's grid and links,
     every bonding particle and hem point tied (no masses, no simulation), as build_model does them.
-    check_pattern reports these, so a pattern that validates also builds."""
+    check_pattern reports these, so a pattern that validates also builds. max_points: the most
+    bonding and hem points validation ties (bounded work; garments have far fewer, see
+    engine/pattern.py MAX_TIE_POINTS)."""
+    pts = place_bonding(pat)
+    if max_points is not None and len(pts.uv) > max_points:
+        return [("pattern", f"{len(pts.uv):,} bonding particles and hem points, over the limit of {max_points:,}: "
+                            "the outlines are too long for their cells (use a larger cell size)")]
     grids, out = [], []
     for pg in pat.pieces:
         try:
@@ -423,7 +439,7 @@ def build_problems(pat: PatternGeom) -> list[tuple[str, str]]:
     if out:
         return out
     try:
-        embed_pattern(pat, grids, [np.arange(g.mask.size).reshape(g.shape) for g in grids])
+        embed_pattern(pat, grids, [np.arange(g.mask.size).reshape(g.shape) for g in grids], pts=pts)
     except SeamError as e:
         out.append((e.where, e.message))
     return out

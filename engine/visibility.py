@@ -11,9 +11,12 @@ The kernel only ever answers "certainly covered" or "not sure"; a "not sure" seg
 shapely, so every answer of PieceGrid.visible is exactly the one shapely gives. A segment S = [p, q]
 is certainly covered when
 * p and q both lie within EPS_ON of one outline edge (S runs along it), or
-* p lies within EPS_ON of an edge or inside its line; every edge within NEAR_P of p has p at most
-  EPS_ON outside its line and q strictly on its inner side (angle above SIN_MIN); and every other
-  edge is farther than EPS_FAR from S.
+* p lies within EPS_ON of an edge; every edge within NEAR_P of p has p at most EPS_ON outside its
+  line and q strictly on its inner side (angle above SIN_MIN); and every other edge is farther
+  than EPS_FAR from S, or
+* every edge is farther than EPS_CLEAR (10 nm) from S: q, a grid node, is inside the widened piece,
+  and points outside the piece but inside the widening are within a few nm of the outline, so q
+  is inside the piece, and S, which touches no edge, with it (grid links, engine/discretize.py).
 Then S leaves p into the piece and touches the outline nowhere else; within 0.1 nm of p it is inside
 the 1 nm widening (see tests/test_visibility.py for the argument and a property test against
 shapely). All distances are in metres; float error on coordinates below 5 m is ~1e-15 m.
@@ -30,6 +33,7 @@ EPS_ON = 1e-13  # a point this close to an edge is on it
 NEAR_P = 2e-7  # edges this close to p are judged by their side (p's neighbourhood is theirs)
 EPS_FAR = 1e-11  # any other edge must stay this far from the segment
 SIN_MIN = 1e-3  # q at least this far (sine of the angle) on the inner side of p's edges
+EPS_CLEAR = 1e-8  # a segment this far from every edge, ending at a grid node, is inside
 MAX_CELLS = 64  # a segment whose box spans more index cells is left to shapely
 
 
@@ -116,7 +120,7 @@ def _certain(ring, sgn, keys, eids, origin, h, ncy, P, Q, out):
         j1 = int(math.floor((max(py, qy) + pad - origin[1]) / h))
         if (i1 - i0 + 1) * (j1 - j0 + 1) > MAX_CELLS:
             continue
-        along, bad, near = False, False, False
+        along, bad, near, clear, incident = False, False, False, True, False
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
                 key = i * ncy + j
@@ -128,6 +132,7 @@ def _certain(ring, sgn, keys, eids, origin, h, ncy, P, Q, out):
                     cx, cy = ring[(e + 1) % n, 0], ring[(e + 1) % n, 1]
                     dp = _pt_seg(px, py, ax, ay, cx, cy)
                     if dp <= NEAR_P:
+                        incident = True
                         if dp <= EPS_ON and _pt_seg(qx, qy, ax, ay, cx, cy) <= EPS_ON:
                             along = True
                             break
@@ -141,13 +146,41 @@ def _certain(ring, sgn, keys, eids, origin, h, ncy, P, Q, out):
                             bad = True  # p outside this edge's line: a corner shapely must judge
                         elif sgn * (dx * (qy - py) - dy * (qx - px)) / (le * lq) < SIN_MIN:
                             bad = True  # q not clearly on the inner side
-                    elif not _seg_seg_far(px, py, qx, qy, ax, ay, cx, cy, EPS_FAR):
-                        bad = True
+                    else:
+                        if not _seg_seg_far(px, py, qx, qy, ax, ay, cx, cy, EPS_FAR):
+                            bad = True
+                        if clear and not _seg_seg_far(px, py, qx, qy, ax, ay, cx, cy, EPS_CLEAR):
+                            clear = False
                 if along:
                     break
             if along:
                 break
-        out[k] = along or (near and not bad)
+        out[k] = along or (near and not bad) or (clear and not incident)
+
+
+@njit(cache=True, nogil=True)
+def _arc_at(ring, cum, keys, eids, origin, h, ncy, x: float, y: float) -> tuple:
+    """(arc length of the outline point nearest (x, y), its distance, the next nearest edge's
+    distance) over the edges indexed near (x, y); distance inf when none is."""
+    n = len(ring)
+    i, j = int(math.floor((x - origin[0]) / h)), int(math.floor((y - origin[1]) / h))
+    best, second, arc = np.inf, np.inf, 0.0
+    lo = np.searchsorted(keys, i * ncy + j)
+    hi = np.searchsorted(keys, i * ncy + j, side="right")
+    for r in range(lo, hi):
+        e = eids[r]
+        ax, ay = ring[e, 0], ring[e, 1]
+        dx, dy = ring[(e + 1) % n, 0] - ax, ring[(e + 1) % n, 1] - ay
+        L2 = dx * dx + dy * dy
+        t = 0.0 if L2 == 0.0 else min(max(((x - ax) * dx + (y - ay) * dy) / L2, 0.0), 1.0)
+        d = math.sqrt((ax + t * dx - x) ** 2 + (ay + t * dy - y) ** 2)
+        a = cum[e] + t * math.sqrt(L2)
+        if d < best or (d == best and a < arc):
+            second = best
+            best, arc = d, a
+        elif d < second:
+            second = d
+    return arc, best, second
 
 
 class OutlineIndex:
@@ -163,6 +196,18 @@ class OutlineIndex:
         keys, eids = _index_keys(self.ring, self.origin, self.h, self.ncy, NEAR_P + 2 * EPS_FAR)
         order = np.argsort(keys, kind="stable")
         self.keys, self.eids = keys[order], eids[order]
+        self._cum = None
+
+    def arc_at(self, xy: np.ndarray) -> float | None:
+        """Arc length (from the first vertex) of the outline point nearest xy, a point within
+        NEAR_P of the outline, to ~1e-11 m; None when that is not sure (no edge that close, or a
+        second edge as close: LinearRing.project must decide)."""
+        if self._cum is None:
+            seg = np.linalg.norm(np.roll(self.ring, -1, axis=0) - self.ring, axis=1)
+            self._cum = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+        arc, d, d2 = _arc_at(self.ring, self._cum, self.keys, self.eids, self.origin, self.h, self.ncy,
+                             float(xy[0]), float(xy[1]))
+        return arc if d <= NEAR_P and d2 > d + 1e-9 else None
 
     def certain(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Bool per segment p[k] -> q[k] (p may be one point): True = certainly covered."""
@@ -172,3 +217,12 @@ class OutlineIndex:
         if len(Q):
             _certain(self.ring, self.sgn, self.keys, self.eids, self.origin, self.h, self.ncy, P, Q, out)
         return out
+
+
+def warm_visibility() -> None:
+    """Compile (or load from numba's cache) the kernels on a unit square: the validation fork
+    server calls it once, so no request pays for it (server/_forkserver_warm.py)."""
+    ring = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    index = OutlineIndex(ring, True, 0.25)
+    index.certain(np.array([0.5, 0.0]), np.array([[0.5, 0.5]]))
+    index.arc_at(np.array([0.5, 0.0]))

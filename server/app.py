@@ -87,6 +87,14 @@ def _form_field(prop: dict) -> dict:
     return out
 
 
+PAUSE_DOC = ("The job keeps its simulation state in memory and gives its worker to the next queued job; resume "
+             "continues where it stopped (it waits for a free worker first). Pauses do not count toward the "
+             "wall-time cap; a pause longer than the service's max_pause_s (1 h by default) cancels the job, and "
+             "at most max_paused (4) jobs are paused at once (409 beyond). The paused state lives in memory only: "
+             "if the service restarts (a stop or a crash), the job's progress is lost, never the job: it goes back "
+             "to the queue and runs again from the start, not paused.")
+
+
 class JobRequest(BaseModel):
     """JSON form of POST /api/jobs and POST /api/validate: a pattern (or a bundled pattern's
     name) and the options. A body mesh can only be sent with the multipart form."""
@@ -655,7 +663,9 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
         return job_out(rec, queue)
 
     @app.post("/api/jobs/{job_id}/pause", tags=["jobs"], response_model=JobOut, summary="pause a running job",
-              responses={404: {"model": ErrorOut, "description": "no such job"}, 409: {"model": ErrorOut, "description": "not running"}})
+              description=PAUSE_DOC,
+              responses={404: {"model": ErrorOut, "description": "no such job"},
+                         409: {"model": ErrorOut, "description": "not running, or the most paused jobs already"}})
     def pause(job_id: str):
         return _set_paused(job_id, True)
 

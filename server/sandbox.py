@@ -24,7 +24,8 @@ from typing import Any, Awaitable, Callable, Optional
 
 log = logging.getLogger("seamsim.server")
 
-PRELOAD = ["server.sandbox", "server.validation", "engine.garmentcode", "trimesh", "server._forkserver_ready"]
+PRELOAD = ["server.sandbox", "server.validation", "engine.garmentcode", "trimesh", "server._forkserver_warm",
+           "server._forkserver_ready"]
 _ctx_lock = threading.Lock()
 _ctx = None
 

@@ -27,17 +27,14 @@ from server import Settings, create_app, sandbox  # noqa: E402
 BOUND_S = 10.0  # generous: a property of the algorithm (near-linear), not a timing
 
 
-def test_worst_accepted_uploads_validate_quickly(capsys):
-    rows = measure()
-    for r in rows:
+def test_worst_accepted_uploads_are_accepted_within_the_bound():
+    # the figures (under 1 s each) are printed by `python -m bench.worstcase`; here only a guard,
+    # which compiling the numba kernels (seconds on a fresh install) is no part of
+    from engine import warm_visibility
+    warm_visibility()
+    for r in measure():
         assert not r["errors"], (r["case"], r["errors"][:3])  # accepted: they sit exactly at the limits
         assert r["seconds"] < BOUND_S, r
-    worst = max(r["seconds"] for r in rows)
-    with capsys.disabled():
-        for r in rows:
-            print(f"\n  worst case {r['case']}: {r['pieces']} pieces, {r['vertices']:,} vertices, {r['seams']} seams, "
-                  f"{r['bytes'] / 1e6:.2f} MB: validated in {r['seconds'] * 1e3:.0f} ms", end="")
-        print(f"\n  worst accepted upload validated in {worst:.2f} s")
 
 
 def _one_over(name: str) -> dict:
@@ -46,12 +43,15 @@ def _one_over(name: str) -> dict:
         pat["pieces"].append(dict(pat["pieces"][0], name="one-too-many"))
     elif name == "big-pieces":
         pat["pieces"][0]["outline"].append([0.0, 0.0])
+    elif name == "strips":
+        pat["pieces"].append({"name": "one-too-many", "outline": [[0, -20], [490, -20], [490, -17], [0, -17]]})
     return pat
 
 
 @pytest.mark.parametrize("make, words", [
     (lambda: _one_over("many-pieces"), f"at most {P.MAX_PIECES} items"),
     (lambda: _one_over("big-pieces"), f"at most {P.MAX_VERTICES_PER_PIECE} items"),
+    (lambda: _one_over("strips"), f"bonding particles and hem points, over the limit of {P.MAX_TIE_POINTS:,}"),
     (lambda: {**tiny_pattern(), "name": "x" * (P.MAX_NAME_LENGTH + 1)}, f"at most {P.MAX_NAME_LENGTH} characters"),
     (lambda: {**tiny_pattern(), "seams": tiny_pattern()["seams"] * (P.MAX_SEAMS + 1)}, f"at most {P.MAX_SEAMS} items"),
     (lambda: {"units": "cm", "pieces": [{"name": f"p{k}", "outline": [[0, 0], [1, 0], [1, 1]] * 1000}
@@ -75,6 +75,15 @@ def test_quadratic_cases_of_old_are_linear_now():
     assert time.perf_counter() - t0 < BOUND_S
     [p] = [p for p in probs if p.level == "error"]
     assert "self-intersecting" in p.message and f"edge {n // 2 - 1} " in p.message, p
+
+
+def test_a_piece_of_astronomic_size_is_refused_not_a_crash():
+    """Found by the fuzzer: two pieces, one vast (area overflowing to inf), made the particle
+    estimate raise OverflowError (a 500); it is a clear error about the size."""
+    pieces = [{"name": "vast", "outline": [[0, 0], [1.7e308, 0], [1.7e308, 1.7e308], [0, 1.7e308]]},
+              {"name": "fine", "outline": [[0, 0], [10, 0], [10, 10]]}]
+    geom, probs = P.check_pattern({"units": "mm", "pieces": pieces})
+    assert geom is None and any("over the 5 m limit" in str(p) for p in probs), [str(p) for p in probs]
 
 
 JSON_VALUES = st.recursive(st.none() | st.booleans() | st.floats(allow_nan=True) | st.integers() | st.text(max_size=5),

@@ -1,5 +1,6 @@
 """A restart loses nothing: the real service (`seamsim serve` in a subprocess) is killed mid-run
-(SIGKILL, then a graceful SIGTERM, then SIGKILL halfway through writing a job's result files),
+(SIGKILL, then a graceful SIGTERM with a job paused, then SIGKILL halfway through writing a job's
+result files),
 started again on the same data directory, and every job reaches done with complete, downloadable
 results; results finished before the restart stay as they were."""
 
@@ -97,6 +98,8 @@ def test_restart_after_kill_graceful_stop_and_kill_in_result_write(service):
     second = svc.submit(tiny_pattern("second", w=16, cell=1.0), MEDIUM)
     after = svc.submit(tiny_pattern("after"), TINY_OPTIONS)
     wait_job(svc.get, second, running, 60, "running")
+    # paused first: the paused state is in memory only, so the restart loses its progress, never the job
+    assert httpx.post(f"{svc.base}/api/jobs/{second}/pause", timeout=30).json()["paused"] is True
     assert svc.stop(signal.SIGTERM) in (0, -signal.SIGTERM)  # uvicorn re-raises the signal after its shutdown
     log = svc.proc.log_path.read_text()
     assert "stopped by shutdown: back in the queue" in log, log[-3000:]

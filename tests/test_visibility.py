@@ -7,7 +7,9 @@ point y of S(t) is within 2 r of p, on one of those edges (or their shared verte
 segment S(t) -> y meets no outline: S(t) is inside. Beyond r the segment touches no edge (those near
 p: it is strictly inside their lines; the others: farther than EPS_FAR), so it stays inside. The
 first 0.1 nm are within the 1 nm widening. A segment along one edge (both ends within EPS_ON of it)
-lies within EPS_ON of the piece. So "certain" -> covered; the tests check it against shapely on
+lies within EPS_ON of the piece. A segment farther than EPS_CLEAR from every edge that ends at a
+grid node (inside the widened piece, so inside the piece: the widening is a few nm) is inside.
+So "certain" -> covered; the tests check it against shapely on
 random, concave, grid-aligned and slit outlines, and that the shortcut decides most segments.
 """
 
@@ -62,6 +64,16 @@ def _check(ring: np.ndarray, cell: float, rng: np.random.Generator, n: int = 400
     covered = shapely.covers(inside, shapely.linestrings(coords, indices=np.repeat(np.arange(len(P)), 2)))
     wrong = np.flatnonzero(sure & ~covered)
     assert len(wrong) == 0, (P[wrong[:3]], Q[wrong[:3]])
+    # grid links: both ends nodes (inside the widened piece), neither necessarily on the outline
+    A = Q[:-1]
+    B = np.where(rng.random((len(A), 1)) < 0.5, Q[1:], A + rng.normal(0, cell, A.shape))
+    live = shapely.intersects_xy(inside, B[:, 0], B[:, 1])
+    A, B = A[live], B[live]
+    coords = np.empty((2 * len(A), 2))
+    coords[0::2], coords[1::2] = A, B
+    cov2 = shapely.covers(inside, shapely.linestrings(coords, indices=np.repeat(np.arange(len(A)), 2)))
+    sure2 = idx.certain(A, B)
+    assert not (sure2 & ~cov2).any()
     return sure.sum() / max(1, covered.sum())
 
 
