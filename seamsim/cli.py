@@ -1,4 +1,4 @@
-"""`seamsim` command line (the top layer): patterns, validate, fabrics, discretize, assemble, serve, bench."""
+"""`seamsim` command line (the top layer): patterns, validate, fabrics, discretize, assemble, batch, serve, bench."""
 
 from __future__ import annotations
 
@@ -196,6 +196,43 @@ def cmd_assemble(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_batch(args: argparse.Namespace) -> int:
+    from .batch import BatchError, collect_jobs, run_batch
+    from engine.options import SPECS
+    base = {k: v for k, v in vars(args).items() if k in SPECS}
+    body = base.get("body", "default")
+    if body not in ("default", "none") and not Path(body).is_file():
+        print(f"error: --body {body}: no such mesh file (or use default / none)", file=sys.stderr)
+        return 2
+    if args.workers is not None and args.workers < 1:
+        print("error: --workers must be at least 1", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        print(f"error: --out {out}: is a file; give a folder", file=sys.stderr)
+        return 2
+    try:
+        jobs = collect_jobs(args.inputs, base)
+        if not jobs:
+            raise BatchError("no jobs: the inputs hold no patterns")
+        res = run_batch(jobs, out, workers=args.workers, ray_address=args.ray, retry_failed=args.retry_failed,
+                        quiet=args.quiet)
+    except BatchError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    done = sum(r["outcome"] == "done" for r in res.rows)
+    print(f"{len(res.rows)} jobs: {done} done ({res.reused} from an earlier run), {res.failed} failed"
+          + (f", {len(res.rows) - done - res.failed} not run" if res.interrupted else "")
+          + f" in {res.wall_s:.1f} s; summary: {', '.join(str(p) for p in res.summary)}")
+    for r in res.rows:
+        if r["outcome"] == "failed":
+            print(f"  failed {r['source']}: {r['error']}", file=sys.stderr)
+    if res.interrupted:
+        print("interrupted: run the same command again to resume (finished jobs are kept)", file=sys.stderr)
+        return 130
+    return 1 if res.failed else 0
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     from server import Settings, serve
     kw = dict(data_dir=Path(args.data_dir), host=args.host, port=args.port, demo=args.demo,
@@ -270,6 +307,25 @@ def build_parser() -> argparse.ArgumentParser:
     from engine.options import add_cli_flags
     add_cli_flags(s)
     s.set_defaults(fn=cmd_assemble)
+    s = sub.add_parser("batch", help="assemble many patterns (files, folders, globs, manifest CSVs) on all cores or "
+                                     "a Ray cluster; results named by content, a re-run resumes",
+                       description="Every pattern of the inputs is one job: <id>.glb and <id>.json in --out, named by "
+                                   "a hash of the pattern, body, options and engine build, so a re-run skips what is "
+                                   "done; summary.csv (and summary.parquet with pyarrow) lists every job. A manifest "
+                                   "CSV has a 'pattern' column and any option columns (body, fabric, cell_cm, seed, "
+                                   "...); the flags below are every job's defaults.")
+    s.add_argument("inputs", nargs="+", metavar="INPUT", help="pattern files (ours or GarmentCode "
+                   "*_specification.json), bundled pattern names, folders, globs (quote them), manifest .csv files")
+    s.add_argument("--out", required=True, metavar="DIR", help="results folder (made if missing)")
+    s.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    s.add_argument("--ray", metavar="ADDRESS", help="run the jobs as Ray tasks: a cluster address (host:port, "
+                   "ray://...), auto (the cluster `ray start` made here) or local (a private one on this machine); "
+                   "needs `pip install seamsim[cluster]`")
+    s.add_argument("--retry-failed", action="store_true", help="run failed jobs again (default: a re-run keeps "
+                   "their record; a wall-cap failure runs again by itself when the cap is raised)")
+    s.add_argument("--quiet", action="store_true", help="no progress line")
+    add_cli_flags(s)
+    s.set_defaults(fn=cmd_batch)
     s = sub.add_parser("serve", help="run the web service: REST API, job queue, live view, browser page")
     s.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
     s.add_argument("--port", type=int, default=8000)
