@@ -248,7 +248,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"seamsim serve: {e}", file=sys.stderr)
         return 2
-    return serve(settings)
+    queue = None
+    if args.queue == "ray":
+        from server.rayqueue import RayQueue
+        queue = RayQueue(settings, args.ray_address or "auto", concurrency=args.workers)
+    return serve(settings, queue)
 
 
 BENCH_MISSING = ("seamsim bench runs from a source checkout: the benchmarks (bench/) and their committed results are "
@@ -330,7 +334,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
     s.add_argument("--port", type=int, default=8000)
     s.add_argument("--data-dir", default="seamsim-data", help="jobs database and results (default ./seamsim-data)")
-    s.add_argument("--workers", type=int, help="jobs run at once (default: one per two cores)")
+    s.add_argument("--workers", type=int, help="jobs run at once (default: one per two cores; with --queue ray, "
+                                               "the cluster's CPUs)")
+    s.add_argument("--queue", choices=["embedded", "ray"], default="embedded",
+                   help="where jobs run: embedded (worker threads of this process) or ray (Ray tasks on a cluster; "
+                        "needs `pip install seamsim[cluster]`)")
+    s.add_argument("--ray-address", metavar="ADDRESS", help="with --queue ray: the cluster (host:port, ray://..., "
+                   "auto = the one `ray start` made here, local = a private one; default auto)")
     s.add_argument("--max-queued", type=int, default=32, help="waiting jobs before POST /api/jobs answers 429")
     s.add_argument("--wall-cap", type=float, default=3600.0, help="wall-time cap of one job, s")
     s.add_argument("--max-particles", type=int, default=DEFAULT_MAX_PARTICLES, help="particle cap of one job")

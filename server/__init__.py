@@ -11,9 +11,10 @@ def create_app(settings=None, queue=None):
 __all__ = ["Settings", "create_app", "serve"]
 
 
-def serve(settings: Settings) -> int:
+def serve(settings: Settings, queue=None) -> int:
     """Run the service with uvicorn until interrupted (Ctrl-C / SIGTERM: running jobs are re-queued).
-    Returns 2 (with the reason on stderr, no traceback) when the data directory cannot be used."""
+    Returns 2 (with the reason on stderr, no traceback) when the data directory cannot be used.
+    queue: another JobQueue than the embedded one (server.rayqueue.RayQueue for --queue ray)."""
     import logging
     import sys
 
@@ -23,7 +24,7 @@ def serve(settings: Settings) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         stream=sys.stderr)
-    app = create_app(settings)
+    app = create_app(settings, queue)
     try:
         app.state.queue.open()  # database checks and recovery, before anything listens
     except (StoreCorrupt, RuntimeError, OSError) as e:

@@ -402,7 +402,7 @@ class EmbeddedQueue(JobQueue):
             live.request_stop("shutdown")
         log.info("job %s (%s) started, attempt %d", rec.id, rec.name, rec.attempts)
         try:
-            out = run_job(rec, live, self.settings)
+            out = self._execute(rec, live)
         finally:
             with self._live_lock:
                 self._live.pop(rec.id, None)
@@ -429,6 +429,10 @@ class EmbeddedQueue(JobQueue):
         if out.state != "done":
             live.finish(out.state, error=out.error)
         log.info("job %s %s%s", rec.id, out.state, f": {out.error}" if out.error else "")
+
+    def _execute(self, rec: JobRecord, live: LiveJob):
+        """Run one claimed job to its Outcome (here, in this thread; server.rayqueue: as a Ray task)."""
+        return run_job(rec, live, self.settings)
 
     def _flush(self) -> None:
         """Copies the live numbers of running jobs to the table (skipped while the database is locked)."""

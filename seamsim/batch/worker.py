@@ -91,11 +91,18 @@ def execute(spec: dict[str, Any], out: Optional[Path], pattern_path: Optional[Pa
         rec["error"], rec["failure"] = _failure(e)
     rec["wall_s"] = time.perf_counter() - t0
     rec["finished_at"] = time.time()
+    rec["numba_threads"] = _numba_threads()
     if out is not None:
         write_result(out, rec, glb)
         return rec
     rec["glb"] = glb
     return rec
+
+
+def _numba_threads() -> Optional[int]:
+    import sys
+    numba = sys.modules.get("numba")
+    return numba.config.NUMBA_NUM_THREADS if numba is not None else None
 
 
 def _assemble(jid: str, pattern: Path, options: dict[str, Any]) -> tuple[bytes, dict[str, Any]]:
