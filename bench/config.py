@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Optional
 
-SECTIONS = ("pareto", "join", "stability", "throughput", "warp")
+SECTIONS = ("pareto", "join", "stability", "throughput", "warp", "batch")
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,19 @@ class ThroughputConfig:
 
 
 @dataclass(frozen=True)
+class BatchConfig:
+    """Section 5 (bench/batchbench.py): `seamsim batch` of every pattern in every fabric, local pool and Ray."""
+
+    patterns: tuple[str, ...] = ("tube", "tshirt")
+    fabrics: tuple[str, ...] = ("cotton", "11oz-black-denim", "gray-interlock", "white-swim-solid")
+    cell_cm: Optional[float] = None  # None: each pattern's own
+    wall_cap_s: float = 300.0
+    workers: Optional[int] = None  # None: one per core
+    ray: bool = True  # also with --ray local (when ray is installed)
+    capped_s: Optional[float] = 80.0  # a sizing row for jobs that run to this wall cap (the GarmentCode corpus)
+
+
+@dataclass(frozen=True)
 class BenchConfig:
     name: str
     garments: tuple[GarmentSweep, ...]
@@ -77,6 +90,7 @@ class BenchConfig:
     default_safety: float = 0.9
     case_wall_cap_s: float = 300.0  # SimOptions.wall_cap_s of every garment run
     garment_time_caps: Optional[tuple[float, float]] = None  # (sew, drape) s simulated; None: the engine's
+    batch: BatchConfig = field(default_factory=BatchConfig)
     sections: tuple[str, ...] = SECTIONS
 
 
@@ -106,6 +120,7 @@ QUICK = BenchConfig(
     throughput=ThroughputConfig(grids=(64, 128), min_time_s=0.15, step_grids=(32, 64), step_count=256,
                                 sphere_subdivisions=(2, 4), default_body=False, body_sheet=24,
                                 pass_cell_cm=3.0, warp_grids=(64,), warp_steps=100),
+    batch=BatchConfig(patterns=("tube",), fabrics=("cotton", "11oz-black-denim"), cell_cm=2.0, wall_cap_s=60.0),
     default_cell=1.0,
     case_wall_cap_s=60.0,
 )

@@ -19,11 +19,12 @@ RESULTS_DIR = Path(__file__).resolve().parent / "results"  # the full run's defa
 QUICK_DIR = Path("out") / "bench-quick"  # --quick's default (out/ is git-ignored)
 
 TITLES = {"pareto": "1. run time against error", "join": "2. bonding against naive join",
-          "stability": "3. stability", "throughput": "4. throughput", "warp": "4b. NVIDIA Warp side by side"}
+          "stability": "3. stability", "throughput": "4. throughput", "warp": "4b. NVIDIA Warp side by side",
+          "batch": "5. batch: local pool and Ray"}
 
 
 def _section(name: str, cfg: BenchConfig, out: Path, runs, log) -> dict:
-    from . import join, pareto, stability, throughput, warp_compare
+    from . import batchbench, join, pareto, stability, throughput, warp_compare
     if name == "pareto":
         return pareto.run(cfg, out, runs, log)
     if name == "join":
@@ -34,6 +35,8 @@ def _section(name: str, cfg: BenchConfig, out: Path, runs, log) -> dict:
         return throughput.run(cfg, out, log)
     if name == "warp":
         return warp_compare.run(cfg, out, log)
+    if name == "batch":
+        return batchbench.run(cfg, out, log)
     raise ValueError(f"unknown section {name!r} (choose from {', '.join(SECTIONS)})")
 
 

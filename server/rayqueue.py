@@ -185,10 +185,10 @@ class RayQueue(EmbeddedQueue):
         self._connected_here = False
 
     def open(self) -> None:
+        ray = import_ray()  # before the data folder is locked: a missing extra leaves nothing behind
         super().open()
         if self._ray is not None:
             return
-        ray = import_ray()
         if not ray.is_initialized():
             kw: dict[str, Any] = {"runtime_env": {"env_vars": {"NUMBA_NUM_THREADS": "1"}}, "log_to_driver": False}
             if self.address in (None, "local"):

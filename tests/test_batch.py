@@ -224,3 +224,15 @@ def test_cli_batch_refuses_bad_arguments_before_running(tmp_path, capsys):
     with pytest.raises(SystemExit):
         cli.main(["batch", str(f), "--out", str(tmp_path / "o"), "--cell-cm", "0"])
     assert "--cell-cm: 0 is outside" in capsys.readouterr().err
+
+
+def test_ray_missing_says_how_to_install_it(tmp_path, monkeypatch, capsys):
+    import sys
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError, as without the extra
+    f = _pattern(tmp_path, "a")
+    assert cli.main(["batch", str(f), "--out", str(tmp_path / "o"), "--ray", "auto", "--body", "none"]) == 2
+    assert "pip install 'seamsim[cluster]'" in capsys.readouterr().err
+    from server import Settings
+    from server.rayqueue import RayQueue
+    with pytest.raises(RuntimeError, match=r"pip install 'seamsim\[cluster\]'"):
+        RayQueue(Settings(data_dir=tmp_path / "data")).open()

@@ -120,9 +120,10 @@ def _absolute_body(body: Any, base: Path) -> Any:
 
 
 def read_manifest(path: Path, base: dict[str, Any]) -> list[Job]:
-    """One job per row: a `pattern` column (paths relative to the CSV's folder) and any option
+    """One job per row: a `pattern` column (paths relative to the CSV's folder, or bundled names) and any option
     columns (body, fabric, cell_cm, seed, ... as engine.options names them); an empty cell keeps the
     command line's value. A bad value makes that row a failed job, naming the row and the option."""
+    from engine.catalogue import resolve_pattern_path
     from engine.options import describe, options_from_flat
     types = {d["name"]: d["type"] for d in describe()}
     try:
@@ -141,8 +142,10 @@ def read_manifest(path: Path, base: dict[str, Any]) -> list[Job]:
     for i, raw in enumerate(reader, start=2):  # row 1 is the header
         row = {(k or "").strip(): (v or "") for k, v in raw.items()}
         pat = row.get("pattern", "").strip()
-        job = Job(source=f"{path}:{i}", pattern=(path.parent / pat).resolve() if pat else path, row=i,
-                  options=dict(base))
+        where = (path.parent / pat) if pat else path
+        if pat and not where.exists() and resolve_pattern_path(pat).exists():
+            where = resolve_pattern_path(pat)  # a bundled pattern's name
+        job = Job(source=f"{path}:{i}", pattern=where.resolve(), row=i, options=dict(base))
         try:
             if not pat:
                 raise ValueError("the pattern cell is empty")
