@@ -20,11 +20,11 @@ QUICK_DIR = Path("out") / "bench-quick"  # --quick's default (out/ is git-ignore
 
 TITLES = {"pareto": "1. run time against error", "join": "2. bonding against naive join",
           "stability": "3. stability", "throughput": "4. throughput", "warp": "4b. NVIDIA Warp side by side",
-          "garments": "5. bundled garments as jobs (speed)"}
+          "garments": "5. bundled garments as jobs (speed)", "batch": "6. batch: local pool and Ray"}
 
 
 def _section(name: str, cfg: BenchConfig, out: Path, runs, log) -> dict:
-    from . import garment_speed, join, pareto, stability, throughput, warp_compare
+    from . import batchbench, garment_speed, join, pareto, stability, throughput, warp_compare
     if name == "pareto":
         return pareto.run(cfg, out, runs, log)
     if name == "join":
@@ -37,6 +37,8 @@ def _section(name: str, cfg: BenchConfig, out: Path, runs, log) -> dict:
         return warp_compare.run(cfg, out, log)
     if name == "garments":
         return garment_speed.run(cfg, out, log)
+    if name == "batch":
+        return batchbench.run(cfg, out, log)
     raise ValueError(f"unknown section {name!r} (choose from {', '.join(SECTIONS)})")
 
 
