@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import time
 import traceback
 import warnings
 from dataclasses import dataclass
@@ -20,16 +21,20 @@ import numpy as np
 from engine.assemble import AssembleOptions, assemble
 from engine.pattern import PatternError
 from engine.seams import SeamError
-from engine.simulate import Cancelled, SimOptions, SimulationError
+from engine.simulate import Cancelled, SimulationError
 
 from .live import LiveJob
-from .options import NONE, UPLOAD, JobOptions, bundled_bodies
+from .options import NONE, UPLOAD, JobOptions, bundled_bodies, engine_options
 from .settings import Settings
 from .store import JobRecord
 
 log = logging.getLogger("seamsim.server")
 
 RESULT_FORMATS = ("glb", "obj", "ply")
+# tests only (tests/test_server_restart.py): "NAME:FILE": the job named NAME creates FILE, then waits,
+# with one result file written and the others not; the test kills the service there. Unset, as it
+# always is outside that test: no effect.
+HOLD_ENV = "SEAMSIM_TEST_HOLD_IN_RESULT_WRITE"
 
 
 @dataclass
@@ -56,17 +61,9 @@ def body_spec(rec: JobRecord, settings: Settings) -> str:
 
 
 def assemble_options(rec: JobRecord, settings: Settings) -> AssembleOptions:
-    opts = JobOptions(**rec.options)
-    sim = SimOptions()
-    sew = opts.sew_time_max if opts.sew_time_max is not None else settings.sew_time_max
-    drape = opts.drape_time_max if opts.drape_time_max is not None else settings.drape_time_max
-    if sew is not None:
-        sim.sew_time_max = sew
-    if drape is not None:
-        sim.drape_time_max = drape
-        sim.drape_time_min = min(sim.drape_time_min, drape)
-    return AssembleOptions(body=body_spec(rec, settings), fabric=opts.fabric, cell_cm=opts.cell_cm,
-                           join=opts.join, seed=opts.seed, max_particles=settings.max_particles, sim=sim)
+    """The job's AssembleOptions: its options as the REST schema took them (server/options.py)."""
+    return engine_options(rec.options, body=body_spec(rec, settings), max_particles=settings.max_particles,
+                          sew_time_max=settings.sew_time_max, drape_time_max=settings.drape_time_max)
 
 
 def wall_cap(rec: JobRecord, settings: Settings) -> float:
@@ -110,7 +107,7 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             asm = assemble(rec.pattern, opt, progress=live.on_progress, should_stop=live.should_stop,
-                           on_prepared=live.on_prepared)
+                           on_prepared=live.on_prepared, out_of_time=live.out_of_time)
     except Cancelled:
         reason = live.stop_reason or "cancel"
         if reason == "shutdown":
@@ -119,10 +116,6 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
         if reason == "pause_timeout":
             return Outcome("cancelled", error=f"paused for more than {live.max_pause_s:g} s: cancelled at t = "
                                               f"{live.t:.3f} s simulated ({live.stage} stage)")
-        if reason == "wall_cap":
-            return Outcome("failed", error=f"wall-time cap of {live.wall_cap_s:g} s reached at t = {live.t:.3f} s "
-                                           f"simulated ({live.stage} stage, seam gap "
-                                           f"{(live.seam_gap_mm or 0.0):.2f} mm, {live.steps:,} steps)")
         return Outcome("cancelled", error=f"cancelled at t = {live.t:.3f} s simulated ({live.stage} stage)")
     except (PatternError, SeamError, ValueError) as e:
         return Outcome("failed", error=f"invalid input: {e}")
@@ -143,6 +136,7 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
             asm.export(tmp)
             os.replace(tmp, path)
             results[fmt] = str(path.relative_to(settings.data_dir))
+            _hold_for_test(rec.name)
         metrics = clean_json(json.loads(json.dumps(asm.metrics, default=_jsonable)))
         _write_atomic(d / "metrics.json", lambda p: p.write_text(json.dumps(metrics, indent=2)))
         results["metrics"] = str((d / "metrics.json").relative_to(settings.data_dir))
@@ -152,6 +146,15 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
         return Outcome("failed", error=f"export failed: {type(e).__name__}: {e}")
     live.finish("done", metrics=metrics, x=asm.result.x, xe=asm.result.xe)
     return Outcome("done", metrics=metrics, results=results)
+
+
+def _hold_for_test(name: str) -> None:
+    """Where a crash would leave half the result files (see HOLD_ENV): the job's row still says
+    running, so nothing is served, and the next start runs the job again from a clean folder."""
+    who, _, flag = os.environ.get(HOLD_ENV, "").partition(":")
+    if flag and who == name and not Path(flag).exists():
+        Path(flag).write_text(str(os.getpid()))
+        time.sleep(120)
 
 
 def _save_last_frame(live: LiveJob, d: Path) -> None:
