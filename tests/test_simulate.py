@@ -295,3 +295,13 @@ def test_far_seams_around_a_body_close(tmp_path, monkeypatch, gap_cm):
     assert res.sew_end == "all welded" and res.welded.all() and res.sew_time < 1.0
     gap = np.linalg.norm(res.xe[model.pts.pair_a] - res.xe[model.pts.pair_b], axis=1)
     assert gap.max() < 2e-3  # welded pairs still carry the wrap's load (the multipliers take it over while draping)
+
+
+def test_warm_up_in_background_leaves_nothing_for_the_first_job():
+    """A service starts the warm-up when it starts (engine.simulate.warm_up_in_background); a job's
+    own warm_up() then waits for nothing (its compile_s is 0)."""
+    from engine.simulate import warm_up, warm_up_in_background
+    t = warm_up_in_background()
+    t.join(600)
+    assert not t.is_alive()
+    assert warm_up() == 0.0
