@@ -16,7 +16,10 @@ stiff, nearly undamped mode keeps its instantaneous speed at cm/s to dm/s long a
 has stopped moving, while its position stays put; the bound on the max still rules out any real
 sliding or swinging. In free space with nothing pinned the drift is measured relative to the
 garment's best-fit rigid motion over the window (engine.drift): nothing holds it, so its slow
-drift and spin are not a lack of equilibrium.
+drift and spin are not a lack of equilibrium. There (no gravity either) the seam multipliers also
+stop learning once the drape has closed the gaps below FREE_LEARN_GAP x weld_tol: no outside load
+is left for them to take up, and learning on they kept the floppy garment changing shape at
+~40 mm/s (the T-shirt never settled; now: equilibrium at 4.0 s, gap 0.42 mm).
 
 Sleeping (freezing settled regions) is measured, not built: every drape window the run counts the
 8 x 8 grid tiles whose particles all drifted below SLEEP_SPEED over this window and the one before,
@@ -46,6 +49,7 @@ in SimResult.warnings); deeper starts are refused.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
@@ -65,6 +69,7 @@ GUARD_EVENTS_KEPT = 50  # the first this many guard verdicts are kept in SimResu
 SEW_PROGRESS_ABS = 0.01  # m: a gap this much smaller counts as closing (SewClosing), whatever its size
 SLEEP_TILE = 8  # grid nodes per side of a tile that could sleep (sleep_potential)
 SLEEP_SPEED = 2e-3  # m/s: drift below which a tile counts as settled
+FREE_LEARN_GAP = 0.25  # free space: the seam multipliers stop learning once the gaps are below this x weld_tol
 
 
 class SimulationError(RuntimeError):
@@ -221,8 +226,13 @@ class Stages:
         self.sleep = SleepMeter(model.H, model.W, free)
         self.window: Optional[tuple[np.ndarray, float, int]] = None  # (x, t, steps) at the window's start
         self.calm = 0.0  # s of simulated time the drift has stayed below the bounds
+        # kinetic damping until the drift first passes the equilibrium test: the calm that ends the
+        # run is then measured with the real dynamics (a relaxation that only froze the garment,
+        # resets every step while it slid, starts moving again and resets the calm)
+        self.kinetic = opt.kinetic_damping
         self.converged = False
         self.stop_reason = ""
+        self.learnt = False  # free space: the multipliers have learnt what they need (see control)
 
     def control(self, s: State) -> Control:
         opt = self.opt
@@ -234,8 +244,14 @@ class Stages:
         # friction only once the garment is closed: an open seam whose sides lie on the body would
         # otherwise be held open by the friction of the fabric pressed around it (the trousers' waist)
         mu = opt.sew_friction if (sewing or not s.welded.all()) else self.fabric_mu
+        # free space without gravity: a sewn garment has no outside load for the multipliers to
+        # take up, so they stop learning once the drape has closed the seams to FREE_LEARN_GAP x
+        # weld_tol; learning on, they fed back on the floppy, unheld garment (a few hundredths of a
+        # newton move it at dm/s) and kept the T-shirt changing shape at ~40 mm/s as long as it ran
+        learn = not self.learnt
         return Control(ramp=ramp, grow=grow, gravity=-opt.gravity * (opt.sew_gravity if sewing else self.g_drape),
-                       damping=opt.sew_damping if sewing else opt.drape_damping, friction=mu)
+                       damping=opt.sew_damping if sewing else opt.drape_damping, friction=mu, learn=learn,
+                       kinetic=self.kinetic and not sewing)
 
     def backed_off(self) -> None:
         """The state went back to a snapshot: the drift windows start afresh."""
@@ -248,25 +264,35 @@ class Stages:
         if s.stage == "sew":
             self._end_sewing(s, gap_max)
             return False
-        return self._drape_over(s)
+        return self._drape_over(s, gap_max)
+
+    def wall_capped(self, s: State, reason: str) -> None:
+        """The run ends here, out of wall time: not converged, `reason` says where it stopped."""
+        if s.stage == "sew":
+            s.sew_end, s.sew_time = "wall-time cap", s.t_stage
+        self.converged, self.stop_reason = False, reason
 
     def _end_sewing(self, s: State, gap_max: float) -> None:
         opt = self.opt
         stalled = self.sew_watch is not None and self.sew_watch.stalled(s.t_stage, gap_max, int((s.welded == 0).sum()),
                                                                        len(s.welded))
         done = s.welded.all() and s.t_stage >= opt.ramp_time
+        closed = (not done and opt.sew_close_tol is not None and gap_max <= opt.sew_close_tol
+                  and s.t_stage >= opt.ramp_time)
         not_closing = not self.closing.closing(s.t_stage, gap_max)
-        if done or stalled or not_closing or s.t_stage >= opt.sew_time_max:
-            s.sew_end = ("all welded" if done else "stalled" if stalled else "not closing" if not_closing
-                         else "time cap")
+        if done or closed or stalled or not_closing or s.t_stage >= opt.sew_time_max:
+            s.sew_end = ("all welded" if done else "closed" if closed else "stalled" if stalled
+                         else "not closing" if not_closing else "time cap")
             s.sew_time = s.t_stage
-            # a stalled sew drapes with the caps it would have reached at sew_time_max
-            s.stage, s.t_sew, s.t_stage = "drape", (opt.sew_time_max if stalled else s.t_stage), 0.0
+            # a stalled or closed sew drapes with the caps it would have reached at sew_time_max
+            s.stage, s.t_sew, s.t_stage = "drape", (opt.sew_time_max if (stalled or closed) else s.t_stage), 0.0
             self.calm = 0.0
             self.window = (s.x.copy(), s.t, s.steps)
 
-    def _drape_over(self, s: State) -> bool:
+    def _drape_over(self, s: State, gap_max: float) -> bool:
         opt = self.opt
+        if self.g_drape == 0.0 and gap_max < FREE_LEARN_GAP * opt.weld_tol:
+            self.learnt = True  # (free space: see control)
         if self.window is None:
             self.window = (s.x.copy(), s.t, s.steps)
         x0, t0, steps0 = self.window
@@ -276,6 +302,8 @@ class Stages:
             sq, smax = _drift_speeds(speed, self.free, opt.eq_quantile)
             still = sq < opt.eq_speed and smax < opt.eq_speed_max
             self.calm = self.calm + (s.t - t0) if still else 0.0
+            if still and self.kinetic:
+                self.kinetic, self.calm = False, 0.0
             self.sleep.window(speed, s.steps - steps0)
             self.window = (s.x.copy(), s.t, s.steps)
         if self.calm >= opt.eq_time and s.t_stage >= opt.drape_time_min:
@@ -292,8 +320,10 @@ class _Watch:
     """What a run reports on the way: cancellation, the wall-time cap, history samples, progress."""
 
     def __init__(self, opt: SimOptions, progress: Optional[Callable[[Progress], None]],
-                 should_stop: Optional[Callable[[], bool]], every_s: float):
+                 should_stop: Optional[Callable[[], bool]], every_s: float,
+                 out_of_time: Optional[Callable[[], str]] = None):
         self.opt, self.progress, self.should_stop, self.every_s = opt, progress, should_stop, every_s
+        self.out_of_time = out_of_time
         self.t0 = time.perf_counter()
         self.last_report = -1.0
         self.hist: dict[str, list[float]] = {"t": [], "gap_max": [], "vmax": [], "energy": []}
@@ -301,13 +331,21 @@ class _Watch:
     def wall(self) -> float:
         return time.perf_counter() - self.t0
 
-    def check(self, s: State, gap_max: float) -> None:
+    def check(self, s: State, gap_max: float) -> str:
+        """Raises Cancelled if the caller cancels; returns why the run must end now ("" : it goes on).
+
+        A wall-time cap (SimOptions.wall_cap_s, or a caller's out_of_time limit) ends the run like the
+        time cap does: a result of where it stopped (converged false, its gaps and metrics), not
+        an error with nothing."""
         if self.should_stop is not None and self.should_stop():
             raise Cancelled("cancelled")
         cap = self.opt.wall_cap_s
-        if cap is not None and self.wall() > cap:
-            raise SimulationError(f"wall-time cap of {cap:g} s reached at t = {s.t:.3f} s "
-                                  f"({s.stage} stage, seam gap {gap_max * 1e3:.2f} mm)")
+        what = f"wall-time cap of {cap:g} s" if cap is not None and self.wall() > cap else ""
+        if not what and self.out_of_time is not None:
+            what = self.out_of_time()
+        if what:
+            return f"{what} reached at t = {s.t:.3f} s ({s.stage} stage, seam gap {gap_max * 1e3:.2f} mm)"
+        return ""
 
     def record(self, model: Model, s: State, st: StepStats, sewing: bool) -> None:
         opt, wall = self.opt, self.wall()
@@ -327,10 +365,14 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
              progress: Optional[Callable[[Progress], None]] = None,
              should_stop: Optional[Callable[[], bool]] = None,
              progress_every_s: float = 1 / 30, state: Optional[State] = None,
-             pinned: Optional[np.ndarray] = None) -> SimResult:
+             pinned: Optional[np.ndarray] = None,
+             out_of_time: Optional[Callable[[], str]] = None) -> SimResult:
     """Run SEW then DRAPE on the model (free space when body is None) from `state` (default
     model.state(): at rest, no jitter), advancing it in place; `pinned` (H, W) bool particles stay
-    where they are (see Integrator)."""
+    where they are (see Integrator). The wall-time cap (opt.wall_cap_s), or the caller's own limit
+    (out_of_time() returning its name, e.g. "wall-time cap of 60 s": a server's clock with pauses
+    left out; "" while there is time), ends the run with the result of where it stopped: converged
+    false, stop_reason "<the limit> reached at t = ...", converged false."""
     opt = opt or SimOptions()
     integ = Integrator(model, body, opt, pinned)
     state = model.state() if state is None else state
@@ -339,14 +381,17 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     if refused:
         raise SimulationError(refused)
     stages = Stages(model, body, opt, integ.free)
-    watch = _Watch(opt, progress, should_stop, progress_every_s)
+    watch = _Watch(opt, progress, should_stop, progress_every_s, out_of_time)
     good = state.copy()
     backoffs = 0
     guard_events: list[str] = []  # the stability guard's verdicts (engine.guard), one line each
     cloth_mass = float(model.mass.sum())
     st = StepStats(0.0, 0.0, 0.0, True)
     while True:
-        watch.check(state, st.gap_max)
+        capped = watch.check(state, st.gap_max)
+        if capped:
+            stages.wall_capped(state, capped)
+            break
         sewing = state.stage == "sew"
         st = integ.step(state, opt.chunk, stages.control(state))
         verdict = None
@@ -382,6 +427,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
 
 
 _WARM = {"done": False}
+_WARM_LOCK = threading.Lock()
 
 WARM_PATTERN = {
     "units": "cm", "cell_size": 2.0,
@@ -394,20 +440,46 @@ WARM_PATTERN = {
 
 
 def warm_up() -> float:
-    """Compile (or load from numba's cache) every step kernel on a tiny scene; returns seconds.
+    """Compile (or load from numba's cache) every kernel a job runs, on a tiny scene; returns the
+    seconds this call spent or waited (0 once done).
 
-    Called once per process before the first run so the run's wall time excludes compilation
-    and the metrics can report it separately (compile_s).
+    Called before the first run so the run's wall time excludes compilation and the metrics can
+    report it separately (compile_s). Thread-safe: a service starts it in the background when it
+    starts (warm_up_in_background) and its first job waits only for what is left. Covered: the
+    step loop with a body and in free space (each its own compiled specialisation of run_steps),
+    and the metrics' kernels (penetration, self-crossings).
     """
     if _WARM["done"]:
         return 0.0
-    from .body import Body
+    t0 = time.perf_counter()
+    with _WARM_LOCK:
+        if not _WARM["done"]:
+            _compile_kernels()
+            _WARM["done"] = True
+    return time.perf_counter() - t0
+
+
+def warm_up_in_background() -> threading.Thread:
+    """warm_up() in a daemon thread (started); numba's on-disk cache keeps the result for later
+    processes."""
+    t = threading.Thread(target=warm_up, name="seamsim-warm-up", daemon=True)
+    t.start()
+    return t
+
+
+def _compile_kernels() -> None:
+    from .body import Body, penetration
+    from .crossings import self_crossings
+    from .export import export_topology
     from .model import build_model
     from .pattern import load_pattern
-    t0 = time.perf_counter()
     model = build_model(load_pattern(WARM_PATTERN))
     tiny = Body(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), np.int32), content_hash="", name="warm-up",
                 sdf=np.ones((4, 4, 4), np.float32), origin=np.full(3, -10.0), spacing=1.0)
-    simulate(model, tiny, SimOptions(sew_time_max=1e-4, drape_time_max=1e-4, drape_time_min=0.0, chunk=2))
-    _WARM["done"] = True
-    return time.perf_counter() - t0
+    opt = SimOptions(sew_time_max=1e-4, drape_time_max=1e-4, drape_time_min=0.0, chunk=2)
+    for body in (tiny, None):
+        res = simulate(model, body, opt)
+    # the metrics' kernels (engine.metrics.compute_metrics)
+    penetration(np.ascontiguousarray(res.x[:4]), tiny.sdf, np.asarray(tiny.origin, np.float64), 1.0, 1e-4)
+    topo = export_topology(model, res.xe, "welded")
+    self_crossings(topo.positions(res.x, res.xe), topo.faces)

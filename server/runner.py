@@ -21,10 +21,10 @@ import numpy as np
 from engine.assemble import AssembleOptions, assemble
 from engine.pattern import PatternError
 from engine.seams import SeamError
-from engine.simulate import Cancelled, SimOptions, SimulationError
+from engine.simulate import Cancelled, SimulationError
 
 from .live import LiveJob
-from .options import NONE, UPLOAD, JobOptions, bundled_bodies
+from .options import NONE, UPLOAD, JobOptions, bundled_bodies, engine_options
 from .settings import Settings
 from .store import JobRecord
 
@@ -61,17 +61,9 @@ def body_spec(rec: JobRecord, settings: Settings) -> str:
 
 
 def assemble_options(rec: JobRecord, settings: Settings) -> AssembleOptions:
-    opts = JobOptions(**rec.options)
-    sim = SimOptions()
-    sew = opts.sew_time_max if opts.sew_time_max is not None else settings.sew_time_max
-    drape = opts.drape_time_max if opts.drape_time_max is not None else settings.drape_time_max
-    if sew is not None:
-        sim.sew_time_max = sew
-    if drape is not None:
-        sim.drape_time_max = drape
-        sim.drape_time_min = min(sim.drape_time_min, drape)
-    return AssembleOptions(body=body_spec(rec, settings), fabric=opts.fabric, cell_cm=opts.cell_cm,
-                           join=opts.join, seed=opts.seed, max_particles=settings.max_particles, sim=sim)
+    """The job's AssembleOptions: its options as the REST schema took them (server/options.py)."""
+    return engine_options(rec.options, body=body_spec(rec, settings), max_particles=settings.max_particles,
+                          sew_time_max=settings.sew_time_max, drape_time_max=settings.drape_time_max)
 
 
 def wall_cap(rec: JobRecord, settings: Settings) -> float:
@@ -115,7 +107,7 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             asm = assemble(rec.pattern, opt, progress=live.on_progress, should_stop=live.should_stop,
-                           on_prepared=live.on_prepared)
+                           on_prepared=live.on_prepared, out_of_time=live.out_of_time)
     except Cancelled:
         reason = live.stop_reason or "cancel"
         if reason == "shutdown":
@@ -124,10 +116,6 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
         if reason == "pause_timeout":
             return Outcome("cancelled", error=f"paused for more than {live.max_pause_s:g} s: cancelled at t = "
                                               f"{live.t:.3f} s simulated ({live.stage} stage)")
-        if reason == "wall_cap":
-            return Outcome("failed", error=f"wall-time cap of {live.wall_cap_s:g} s reached at t = {live.t:.3f} s "
-                                           f"simulated ({live.stage} stage, seam gap "
-                                           f"{(live.seam_gap_mm or 0.0):.2f} mm, {live.steps:,} steps)")
         return Outcome("cancelled", error=f"cancelled at t = {live.t:.3f} s simulated ({live.stage} stage)")
     except (PatternError, SeamError, ValueError) as e:
         return Outcome("failed", error=f"invalid input: {e}")
