@@ -28,6 +28,8 @@ EXAMPLES = 25  # per operation (about 250 requests in all)
 
 @pytest.fixture(scope="module")
 def base_url(tmp_path_factory):
+    from engine import warm_visibility
+    warm_visibility()  # compiling the validation kernels (seconds on a fresh checkout) is no request's time
     port = free_port()
     app = create_app(Settings(data_dir=tmp_path_factory.mktemp("fuzz-data"), port=port, start_worker=False,
                               max_queued=8, max_particles=20_000, max_pattern_bytes=200_000, max_mesh_bytes=200_000,
@@ -67,7 +69,8 @@ def schema_valid_data_is_accepted(ctx, response, case):
     if (response.status_code == 422 and case.operation.label in GEOMETRY_CHECKED and meta is not None
             and meta.generation.mode.is_positive):
         probs = response.json().get("problems") or []
-        odd = [p for p in probs if p.get("where", "").startswith(("request", "pattern_name", "options"))]
+        odd = [p for p in probs if p.get("where", "").startswith(("request", "pattern_name", "options"))
+               and p.get("field") != "body_mesh"]  # "upload" with no usable mesh file: the file's matter
         if probs and not odd:
             return True
         raise Failure(operation=case.operation.label, title="Schema-valid request refused",
