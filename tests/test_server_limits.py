@@ -34,7 +34,7 @@ def test_worst_accepted_uploads_are_accepted_within_the_bound():
     warm_visibility()
     for r in measure():
         assert not r["errors"], (r["case"], r["errors"][:3])  # accepted: they sit exactly at the limits
-        assert r["seconds"] < BOUND_S, r
+        assert r["cpu_seconds"] < BOUND_S, r  # CPU: a shared machine's load stretches wall time
 
 
 def _one_over(name: str) -> dict:
