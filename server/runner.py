@@ -137,15 +137,21 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
             os.replace(tmp, path)
             results[fmt] = str(path.relative_to(settings.data_dir))
             _hold_for_test(rec.name)
+        _write_atomic(d / "final_x.npy", lambda p: _save_npy(p, asm.result.x))
+        # metrics.json last: it marks the folder complete (a rebuilt database trusts it, server/queue.py)
         metrics = clean_json(json.loads(json.dumps(asm.metrics, default=_jsonable)))
         _write_atomic(d / "metrics.json", lambda p: p.write_text(json.dumps(metrics, indent=2)))
         results["metrics"] = str((d / "metrics.json").relative_to(settings.data_dir))
-        np.save(d / "final_x.npy", asm.result.x)
     except Exception as e:
         log.error("job %s: export failed:\n%s", rec.id, traceback.format_exc())
         return Outcome("failed", error=f"export failed: {type(e).__name__}: {e}")
     live.finish("done", metrics=metrics, x=asm.result.x, xe=asm.result.xe)
     return Outcome("done", metrics=metrics, results=results)
+
+
+def _save_npy(path: Path, a: np.ndarray) -> None:
+    with path.open("wb") as fh:  # a file, not a name: np.save would append .npy to "x.npy.part"
+        np.save(fh, a)
 
 
 def _hold_for_test(name: str) -> None:
