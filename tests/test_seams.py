@@ -148,6 +148,20 @@ def _sees(pg, p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return ok
 
 
+def _seen_nearest_first(pg, p: np.ndarray, q: np.ndarray, d: np.ndarray, b: float) -> np.ndarray:
+    """`_sees(pg, p, q)` where the checks need it: exact for every q within `reach` b of p, and for
+    all q when none of those is seen (the nearest seen one and those up to b/2 beyond it then lie
+    farther). The checks use only q within 1.5 b, or the nearest seen ones, so nothing changes;
+    the visibility test of the far edge particles was most of the seam tests' time."""
+    reach = (FRAME_RADIUS + FALLBACK_RADIUS + 2) * b
+    near = d <= reach
+    seen = np.zeros(len(q), dtype=bool)
+    seen[near] = _sees(pg, p, q[near])
+    if not seen.any() or d[seen].min() + 0.5 * b > reach:
+        seen = _sees(pg, p, q)
+    return seen
+
+
 def _check_embedding(model, pts, g, frame_radius: float = FRAME_RADIUS):
     """Every embedded point: its ties are exactly the edge particles of its own piece within 1.5 b
     that it sees (at most MAX_WEIGHTS) -- or, where it sees none that close, the nearest ones it sees
@@ -168,7 +182,7 @@ def _check_embedding(model, pts, g, frame_radius: float = FRAME_RADIUS):
         assert (pid_all[ii] == pts.piece[k]).all()
         own_edge = np.nonzero(edge_all & (pid_all == pts.piece[k]))[0]
         d_edge = np.linalg.norm(uv_all[own_edge] - pts.uv[k], axis=1)
-        seen = _sees(pg, pts.uv[k], uv_all[own_edge])
+        seen = _seen_nearest_first(pg, pts.uv[k], uv_all[own_edge], d_edge, b)
         close = seen & (d_edge <= TIE_RADIUS * b * (1 + 1e-9))
         ties = idx[:nt]
         assert nt >= 1 and edge_all[ties].all()
