@@ -8,8 +8,9 @@ From each run's records (every job's start, end and wall time):
   start to last job end);
 - cost per garment: mean job wall time on one core (core-seconds);
 - overhead per job: (cores x steady span - sum of job wall times) / jobs: what a job costs beyond
-  its own simulation (dispatch, idle cores at the tail, result transfer). Ray's overhead per job is
-  its figure less the local pool's;
+  its own simulation (dispatch, idle cores at the tail, result transfer), measured on a second
+  manifest of the smallest jobs there are (so that dispatch, not simulation, is what is timed).
+  Ray's overhead per job is its figure less the local pool's;
 - whether both runs produced the same files (GLB hashes and job names).
 A sizing table follows from the measured cost per garment: garments per node-hour for nodes of
 16 to 96 cores, and what 100,000 garments need.
@@ -40,23 +41,29 @@ def _run(manifest: Path, out: Path, extra: list[str], log) -> dict:
     elapsed = time.perf_counter() - t0
     if proc.returncode not in (0, 1):
         raise RuntimeError(f"{' '.join(cmd[2:])} exited {proc.returncode}: {proc.stderr.strip()[-400:]}")
+    (out / "elapsed.json").write_text(json.dumps({"elapsed_s": elapsed, "command": cmd[2:]}))
+    log(f"  {' '.join(extra) or 'local pool'}: {len(load(out)['records'])} jobs in {elapsed:.1f} s")
+    return load(out)
+
+
+def load(out: Path) -> dict:
+    """A finished batch folder: its command's wall time and its job records."""
     rows = list(csv.DictReader(open(out / "summary.csv")))
     recs = [json.loads((out / r["record"]).read_text()) for r in rows if r["record"]]
-    log(f"  {' '.join(extra) or 'local pool'}: {len(recs)} jobs in {elapsed:.1f} s")
-    return {"elapsed_s": elapsed, "rows": rows, "records": recs}
+    return {"elapsed_s": json.loads((out / "elapsed.json").read_text())["elapsed_s"], "rows": rows, "records": recs}
 
 
 def _figures(name: str, res: dict, cores: int) -> dict:
-    recs = [r for r in res["records"] if r["outcome"] == "done"]
-    n = len(recs)
-    walls = [r["wall_s"] for r in recs]
-    span = max(r["finished_at"] for r in recs) - min(r["finished_at"] - r["wall_s"] for r in recs) if recs else None
+    done = [r for r in res["records"] if r["outcome"] == "done"]
+    busy = done + [r for r in res["records"] if r.get("failure") == "wall_cap"]  # they held a core too
+    n = len(done)
+    span = (max(r["finished_at"] for r in busy) - min(r["finished_at"] - r["wall_s"] for r in busy)) if busy else None
     return {"backend": name, "cores": cores, "jobs": len(res["records"]), "done": n,
             "elapsed_s": res["elapsed_s"], "steady_span_s": span,
             "garments_per_hour": n / res["elapsed_s"] * 3600 if n else None,
             "garments_per_hour_steady": n / span * 3600 if n and span else None,
-            "cost_per_garment_core_s": sum(walls) / n if n else None,
-            "overhead_per_job_s": (cores * span - sum(walls)) / n if n and span else None}
+            "cost_per_garment_core_s": sum(r["wall_s"] for r in done) / n if n else None,
+            "overhead_per_job_s": (cores * span - sum(r["wall_s"] for r in busy)) / len(busy) if busy and span else None}
 
 
 def _sizing(cost_s: float, overhead_s: float, label: str) -> list[dict]:
@@ -70,6 +77,22 @@ def _sizing(cost_s: float, overhead_s: float, label: str) -> list[dict]:
     return rows
 
 
+def _manifest(path: Path, rows: list[list]) -> Path:
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["pattern", "fabric", "cell_cm", "body", "sew_time_max", "drape_time_max", "drape_time_min",
+                    "wall_cap_s"])
+        w.writerows(rows)
+    return path
+
+
+def _backends(manifest: Path, work: Path, cores: int, with_ray: bool, log) -> dict:
+    runs = {"local pool": _run(manifest, work / "local", ["--workers", str(cores)], log)}
+    if with_ray:
+        runs["ray (local cluster)"] = _run(manifest, work / "ray", ["--ray", "local"], log)
+    return runs
+
+
 def run(cfg: BenchConfig, out: Path, log) -> dict:
     bc = cfg.batch
     work = out / "batch_work"
@@ -77,53 +100,70 @@ def run(cfg: BenchConfig, out: Path, log) -> dict:
         import shutil
         shutil.rmtree(work)
     work.mkdir(parents=True)
-    manifest = work / "manifest.csv"
-    with open(manifest, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["pattern", "fabric", "cell_cm", "wall_cap_s"])
-        for name in bc.patterns:  # every garment in every fabric of the range (bundled names)
-            for fabric in bc.fabrics:
-                w.writerow([name, fabric, bc.cell_cm or "", bc.wall_cap_s])
+    from engine.fabrics import presets
+    from engine.simulate import WARM_PATTERN
+    # every garment in every fabric of the range (bundled names)
+    garments = _manifest(work / "garments.csv", [[name, fabric, bc.cell_cm or "", "", "", "", "", bc.wall_cap_s]
+                                                 for name in bc.patterns for fabric in bc.fabrics])
+    # dispatch cost: the smallest job there is (two 6 cm squares, free space, 1 ms simulated), once per fabric
+    (work / "tiny.json").write_text(json.dumps(WARM_PATTERN))
+    tiny = _manifest(work / "tiny.csv", [["tiny.json", f, "", "none", 0.001, 0.001, 0.0, 60.0]
+                                         for f in list(presets())[:bc.dispatch_jobs]])
     cores = bc.workers or os.cpu_count() or 1
-    runs = {"local pool": _run(manifest, work / "local", ["--workers", str(cores)], log)}
-    if bc.ray:
+    with_ray = bc.ray
+    if with_ray:
         try:
             import ray  # noqa: F401
         except ImportError:
             log("  ray is not installed (pip install 'seamsim[cluster]'): no Ray run")
-        else:
-            runs["ray (local cluster)"] = _run(manifest, work / "ray", ["--ray", "local"], log)
+            with_ray = False
+    log("  garments:")
+    runs = _backends(garments, work / "garments", cores, with_ray, log)
+    log("  dispatch (tiny jobs):")
+    dispatch = _backends(tiny, work / "tiny", cores, with_ray, log)
+    return analyse(out, runs, dispatch, cores, bc)
+
+
+def analyse(out: Path, runs: dict, dispatch: dict, cores: int, bc) -> dict:
+    """The tables and summary lines of finished runs ({backend: load(folder)})."""
     rows = [_figures(k, v, cores) for k, v in runs.items()]
-    same = None
+    for r, (k, v) in zip(rows, dispatch.items()):
+        d = _figures(k, v, cores)
+        r["dispatch_jobs"], r["dispatch_overhead_per_job_s"] = d["done"], d["overhead_per_job_s"]
+        r["load_average_1min"] = os.getloadavg()[0]
+    same = compared = None
     if len(runs) == 2:
-        a, b = ({r["id"]: r.get("glb_sha256") for r in v["records"]} for v in runs.values())
-        same = a == b
+        a, b = ({r["id"]: r.get("glb_sha256") for r in v["records"] if r["outcome"] == "done"} for v in runs.values())
+        both = sorted(set(a) & set(b))
+        compared, same = len(both), all(a[k] == b[k] for k in both)
     per_pattern = {}
-    for name in bc.patterns:
-        walls = [r["wall_s"] for r in runs["local pool"]["records"]
+    for name in bc.patterns:  # one core-second figure per garment, from every finished job of both runs
+        walls = [r["wall_s"] for v in runs.values() for r in v["records"]
                  if r["outcome"] == "done" and Path(r["pattern"]).stem == name]
         if walls:
             per_pattern[name] = sum(walls) / len(walls)
-    base_over = rows[0]["overhead_per_job_s"] or 0.0
+    base_over = rows[0]["dispatch_overhead_per_job_s"] or 0.0
     ray_row = rows[1] if len(rows) > 1 else None
-    ray_over = (ray_row["overhead_per_job_s"] - base_over) if ray_row and ray_row["overhead_per_job_s"] is not None \
-        else None
+    ray_over = (ray_row["dispatch_overhead_per_job_s"] - base_over) \
+        if ray_row and ray_row["dispatch_overhead_per_job_s"] is not None else None
     for r in rows:
         r["ray_overhead_per_job_s"] = ray_over if r is ray_row else None
-        r["identical_results"] = same
+        r["identical_results"], r["compared_jobs"] = same, compared
     sizing = []
+    per_job = max(r["dispatch_overhead_per_job_s"] or 0.0 for r in rows)  # the dearer backend's dispatch
     for name, cost in per_pattern.items():
-        sizing += _sizing(cost, max(base_over, ray_over or 0.0), name)
+        sizing += _sizing(cost, per_job, name)
     if bc.capped_s:
-        sizing += _sizing(bc.capped_s, max(base_over, ray_over or 0.0), f"a job at a {bc.capped_s:g} s wall cap")
+        sizing += _sizing(bc.capped_s, per_job, f"a job at a {bc.capped_s:g} s wall cap")
     files = write_table(out, "batch", rows) + write_table(out, "batch_sizing", sizing)
     summary = []
     for r in rows:
         summary.append(f"{r['backend']}: {r['done']}/{r['jobs']} garments, {r['garments_per_hour']:,.0f}/h end to end, "
                        f"{r['garments_per_hour_steady']:,.0f}/h steady on {cores} cores; cost {r['cost_per_garment_core_s']:.2f}"
-                       f" core-s/garment, overhead {r['overhead_per_job_s']:.2f} s/job")
+                       f" core-s/garment; dispatch overhead {r['dispatch_overhead_per_job_s']:.2f} s/job (tiny jobs)")
     if ray_over is not None:
-        summary.append(f"Ray overhead per job: {ray_over:+.2f} s over the local pool; results identical: {same}")
+        summary.append(f"Ray overhead per job: {ray_over:+.2f} s over the local pool; results identical: {same} "
+                       f"({compared} jobs finished by both)")
     for name, cost in per_pattern.items():
         s32 = next(x for x in sizing if x["garment"] == name and x["node_cores"] == 32)
         summary.append(f"{name}: {cost:.1f} core-s each -> {s32['garments_per_node_hour']:,.0f} per 32-core node-hour, "

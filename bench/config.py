@@ -71,7 +71,8 @@ class BatchConfig:
     """Section 5 (bench/batchbench.py): `seamsim batch` of every pattern in every fabric, local pool and Ray."""
 
     patterns: tuple[str, ...] = ("tube", "tshirt")
-    fabrics: tuple[str, ...] = ("cotton", "11oz-black-denim", "gray-interlock", "white-swim-solid")
+    fabrics: tuple[str, ...] = ("cotton", "11oz-black-denim")
+    dispatch_jobs: int = 10  # tiny jobs (one per fabric preset) that time the dispatch overhead
     cell_cm: Optional[float] = None  # None: each pattern's own
     wall_cap_s: float = 300.0
     workers: Optional[int] = None  # None: one per core
