@@ -1,4 +1,4 @@
-"""Section 5: batch throughput, `seamsim batch` on the local pool and on Ray.
+"""Section 6: batch throughput, `seamsim batch` on the local pool and on Ray.
 
 The same manifest (bundled garments x fabrics) runs twice through the real command line, as a user
 runs it: `seamsim batch manifest.csv --out DIR` (one worker process per core) and the same with

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Optional
 
-SECTIONS = ("pareto", "join", "stability", "throughput", "warp", "batch")
+SECTIONS = ("pareto", "join", "stability", "throughput", "warp", "garments", "batch")
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ class ThroughputConfig:
 
 @dataclass(frozen=True)
 class BatchConfig:
-    """Section 5 (bench/batchbench.py): `seamsim batch` of every pattern in every fabric, local pool and Ray."""
+    """Section 6 (bench/batchbench.py): `seamsim batch` of every pattern in every fabric, local pool and Ray."""
 
     patterns: tuple[str, ...] = ("tube", "tshirt")
     fabrics: tuple[str, ...] = ("cotton", "11oz-black-denim")
@@ -124,6 +124,7 @@ QUICK = BenchConfig(
     batch=BatchConfig(patterns=("tube",), fabrics=("cotton", "11oz-black-denim"), cell_cm=2.0, wall_cap_s=60.0),
     default_cell=1.0,
     case_wall_cap_s=60.0,
+    sections=("pareto", "join", "stability", "throughput", "warp", "batch"),  # not "garments": minutes on its own
 )
 
 TINY = replace(
