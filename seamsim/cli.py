@@ -225,12 +225,12 @@ def cmd_batch(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     done = sum(r["outcome"] == "done" for r in res.rows)
-    print(f"{len(res.rows)} jobs: {done} done ({res.reused} from an earlier run), {res.failed} failed"
+    print(f"{len(res.rows)} jobs: {done} done ({res.reused} from an earlier run), {res.failed} failed or capped"
           + (f", {len(res.rows) - done - res.failed} not run" if res.interrupted else "")
           + f" in {res.wall_s:.1f} s; summary: {', '.join(str(p) for p in res.summary)}")
     for r in res.rows:
-        if r["outcome"] == "failed":
-            print(f"  failed {r['source']}: {r['error']}", file=sys.stderr)
+        if r["outcome"] in ("failed", "capped"):
+            print(f"  {r['outcome']} {r['source']}: {r['error']}", file=sys.stderr)
     if res.interrupted:
         print("interrupted: run the same command again to resume (finished jobs are kept)", file=sys.stderr)
         return 130

@@ -158,29 +158,33 @@ def test_summary_writes_csv_and_parquet_when_pyarrow_is_there(tmp_path):
 
 
 def test_pool_runs_every_job_and_a_killed_worker_fails_only_its_job(tmp_path):
-    """Two worker processes: finished garments, an invalid file, an unstable run and a job whose
-    worker is killed (SIGKILL) are each a row; a re-run finds every recorded job and runs nothing."""
+    """Two worker processes: finished garments, an invalid file, an unstable run, one stopped by the
+    wall-time cap and a job whose worker is killed (SIGKILL) are each a row; a re-run runs only the
+    killed one (and the capped one once its cap is raised)."""
     a, b = _pattern(tmp_path, "a"), _pattern(tmp_path, "b", 12.0)
     broken = tmp_path / "broken.json"
     broken.write_text('{"pieces": [}')
     slow = _pattern(tmp_path, "slow")
-    jobs = _jobs((slow, SLOW), (a, FAST), (b, FAST), (broken, FAST), (a, dict(FAST, seed=1)))
+    blowup = dict(FAST, dt=0.005, max_backoffs=0)  # a step far over the stability bound: a real blow-up
+    jobs = _jobs((slow, SLOW), (a, FAST), (b, FAST), (broken, FAST), (a, blowup), (b, dict(SLOW, wall_cap_s=0.3)))
     out = tmp_path / "out"
     seen = []
 
     def on_record(rec):
         seen.append(rec["id"])
-        if len(seen) == 4:  # all but the slow one: kill the worker still running (and the idle one)
+        if len(seen) == 5:  # all but the slow one: kill the worker still running (and the idle one)
             for child in mp.active_children():
                 os.kill(child.pid, signal.SIGKILL)
 
     res = run_batch(jobs, out, workers=2, quiet=True, on_record=on_record)
-    rows = {Path(r["pattern"]).stem + ("/1" if r["seed"] == 1 else ""): r for r in res.rows}
+    rows = dict(zip(["slow", "a", "b", "broken", "blowup", "capped"], res.rows))
     assert rows["a"]["outcome"] == rows["b"]["outcome"] == "done"
     assert rows["broken"]["error"].startswith("invalid input: error: JSON")
-    assert rows["a/1"]["outcome"] == "failed" and rows["a/1"]["error"].startswith("simulation failed: unstable")
+    assert rows["blowup"]["outcome"] == "failed" and rows["blowup"]["error"].startswith("simulation failed: unstable")
     assert rows["slow"]["outcome"] == "failed" and "SIGKILL" in rows["slow"]["error"]
-    assert res.failed == 3 and not res.interrupted and not mp.active_children()
+    capped = rows["capped"]  # the engine stops at the wall cap with a result of where it got to
+    assert capped["error"].startswith("stopped by the wall-time cap of 0.3 s") and (out / capped["glb"]).is_file()
+    assert res.failed == 4 and not res.interrupted and not mp.active_children()
     for key in ("a", "b"):
         r = rows[key]
         assert (out / r["glb"]).read_bytes()[:4] == b"glTF" and r["particles"] > 0 and r["steps"] > 0
@@ -188,11 +192,14 @@ def test_pool_runs_every_job_and_a_killed_worker_fails_only_its_job(tmp_path):
         assert rec["outcome"] == "done" and rec["id"] == r["id"] and rec["metrics"]["steps"] == r["steps"]
     assert not list(out.glob(".*.part"))
     summary = list(csv.DictReader(open(out / "summary.csv")))
-    assert [s["outcome"] for s in summary] == ["failed", "done", "done", "failed", "failed"]
-    # a re-run: the recorded jobs are kept; the killed one (not recorded) is the only one to run
+    assert [s["outcome"] for s in summary] == ["failed", "done", "done", "failed", "failed", "capped"]
+    # a re-run: the recorded jobs are kept; the killed one (not recorded) is the only one to run, and
+    # the capped one too once its cap is raised
     todo, records = plan(jobs, out)
-    assert [j.pattern for j in todo] == [slow] and len(records) == 4
-    again = run_batch(jobs[1:], out, workers=2, quiet=True)
+    assert [j.pattern for j in todo] == [slow] and len(records) == 5
+    jobs[-1].options["wall_cap_s"] = 5.0
+    assert [j.pattern for j in plan(jobs, out)[0]] == [slow, b]
+    again = run_batch(jobs[1:5], out, workers=2, quiet=True)
     assert again.ran == 0 and again.reused == 2 and again.failed == 2
     assert [r["outcome"] for r in again.rows] == ["done", "done", "failed", "failed"]
 

@@ -28,8 +28,8 @@ __all__ = ["BatchError", "BatchProgress", "BatchResult", "Job", "NOT_IN_HASH", "
 
 
 def needs_run(rec: Optional[dict[str, Any]], job: Job, retry_failed: bool) -> bool:
-    """A job runs unless it is done, or failed and not to be retried (a wall-cap failure is retried
-    when the cap is now larger: the cap is not part of the name)."""
+    """A job runs unless it is done, or failed / capped and not to be retried (a job stopped by the
+    wall-time cap runs again when the cap is now larger: the cap is not part of the name)."""
     if rec is None:
         return True
     if rec["outcome"] == "done":
@@ -66,7 +66,7 @@ class BatchResult:
     rows: list[dict[str, Any]]
     ran: int  # jobs run now
     reused: int  # finished jobs whose result an earlier run left
-    failed: int
+    failed: int  # failed or stopped by the wall-time cap
     interrupted: bool
     wall_s: float
     summary: list[Path]
@@ -132,7 +132,7 @@ def run_batch(jobs: list[Job], out: Path, workers: Optional[int] = None, ray_add
         summary = write_summary(out, rows)
     finally:
         lock.close()
-    failed = sum(r["outcome"] == "failed" for r in rows)
+    failed = sum(r["outcome"] in ("failed", "capped") for r in rows)
     reused = sum(r["outcome"] == "done" and r["reused"] for r in rows)
     return BatchResult(rows=rows, ran=len(todo), reused=reused, failed=failed, interrupted=interrupted,
                        wall_s=time.monotonic() - t0, summary=summary)

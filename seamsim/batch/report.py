@@ -93,7 +93,7 @@ def summary_row(job: Job, rec: Optional[dict[str, Any]], reused: bool) -> dict[s
         row[k] = m.get(k)
     row["passes"] = " ".join(m.get("passes") or []) if m else None
     row["warnings"] = len(m.get("warnings") or []) if m else None
-    row["glb"] = f"{job.id}.glb" if outcome == "done" else None
+    row["glb"] = f"{job.id}.glb" if outcome in ("done", "capped") else None
     row["record"] = f"{job.id}.json" if rec and not job.error else None
     return row
 

@@ -1,6 +1,8 @@
 """One job in a worker process (local pool or Ray task) and its result files.
 
-execute() never raises: a failure is the job's record, with its error and kind. The files are
+execute() never raises: a failure is the job's record, with its error and kind. Outcomes: done,
+capped (stopped by the wall-time cap: the files show where it stopped; it runs again when the cap
+is raised), failed. The files are
 `<id>.glb` and `<id>.json` in the output folder, each written under a unique temporary name,
 flushed and renamed, the record last (its presence says the job finished), so a killed or
 retried worker leaves no half-written result and two writers of one job write the same bytes.
@@ -87,6 +89,9 @@ def execute(spec: dict[str, Any], out: Optional[Path], pattern_path: Optional[Pa
         options = dict(spec["options"], **({"body": body_path} if body_path else {}))
         glb, metrics = _assemble(spec["id"], pattern_path or Path(spec["pattern"]), options)
         rec.update(outcome="done", metrics=metrics)
+        stop = str(metrics.get("stop_reason") or "")
+        if stop.startswith("wall-time cap"):  # a result of where it stopped: kept, but not a finished garment
+            rec.update(outcome="capped", error=f"stopped by the {stop}", failure="wall_cap")
     except Exception as e:  # every failure is the job's record, never the worker's end
         rec["error"], rec["failure"] = _failure(e)
     rec["wall_s"] = time.perf_counter() - t0
@@ -173,8 +178,8 @@ def read_record(out: Path, jid: str) -> Optional[dict[str, Any]]:
         rec = json.loads((out / f"{jid}.json").read_text())
     except (OSError, ValueError):
         return None
-    if not isinstance(rec, dict) or rec.get("id") != jid or rec.get("outcome") not in ("done", "failed"):
+    if not isinstance(rec, dict) or rec.get("id") != jid or rec.get("outcome") not in ("done", "capped", "failed"):
         return None
-    if rec["outcome"] == "done" and not (out / f"{jid}.glb").is_file():
+    if rec["outcome"] != "failed" and not (out / f"{jid}.glb").is_file():
         return None
     return rec
