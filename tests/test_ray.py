@@ -4,8 +4,9 @@ node, one CPU each), shared by the tests of this module (seamsim.batch.cluster, 
   but the timings) on Ray and on the local pool, with the workers writing the files or returning
   them; a worker node killed mid-batch still ends with every job done exactly once (last: it
   takes the node away);
-- `seamsim serve --queue ray`: a job's progress and frames come back from its Ray task, a cancel
-  stops the running task, and a job completes with its files in the service's folder.
+- `seamsim serve --queue ray`: a job's progress and frames come back from its Ray task, a pause
+  holds it and a resume moves it on, a cancel stops it, and a job completes with its files in the
+  service's folder.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -100,6 +102,13 @@ def test_the_service_on_ray_completes_a_job_and_cancels_one(cluster, tmp_path):
         lv = queue.live(long["id"])
         wait_job(get, long["id"], lambda j: lv.frame is not None, 30, "sending frames")
         assert lv.model is not None and lv.frame.x.shape[-1] == 3  # the view built the job's model here
+        assert client.post(f"/api/jobs/{long['id']}/pause").json()["paused"] is True  # reaches the task too
+        time.sleep(1.0)
+        s0 = get(f"/api/jobs/{long['id']}")["steps"]
+        time.sleep(0.6)
+        assert get(f"/api/jobs/{long['id']}")["steps"] == s0
+        assert client.post(f"/api/jobs/{long['id']}/resume").json()["paused"] is False
+        wait_job(get, long["id"], lambda j: j["steps"] > s0, 30, "moving again")
         assert client.delete(f"/api/jobs/{long['id']}").json()["state"] == "cancelled"
         gone = wait_job(get, long["id"], final, 30, "cancelled")
         assert gone["state"] == "cancelled" and gone["error"].startswith("cancelled at t =")
