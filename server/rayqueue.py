@@ -25,7 +25,6 @@ import logging
 import os
 import shutil
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any, Optional
@@ -226,7 +225,7 @@ class RayQueue(EmbeddedQueue):
     # ---------------------------------------------------------------- one job
     def _execute(self, rec: JobRecord, live: LiveJob) -> Outcome:
         """Run the job as a Ray task and relay it into `live` until it ends."""
-        ray, s = self._ray, self.settings
+        s = self.settings
         caps = {"wall_cap_s": s.wall_cap_s, "max_particles": s.max_particles, "sew_time_max": s.sew_time_max,
                 "drape_time_max": s.drape_time_max, "max_pause_s": s.max_pause_s}
         mesh = (s.data_dir / rec.body_mesh).read_bytes() if rec.body_mesh else None

@@ -20,7 +20,6 @@ import hashlib
 import os
 import secrets
 import tempfile
-import time
 from pathlib import Path
 from typing import Any, Callable, Optional
 
