@@ -62,13 +62,6 @@ class PatternGeom:
     pieces: list[PieceGeom]
     seams: list[SeamGeom]
     warnings: list[Problem] = field(default_factory=list)
-    # what validation tied (engine.seams.build_problems): (key, SeamPoints, Embedding with each piece's
-    # own flat grid indices); engine.model.build_model reuses it instead of tying every point again
-    tied: Optional[tuple] = field(default=None, repr=False, compare=False)
-
-    def tie_key(self) -> tuple:
-        """Identity of the pieces and seams the ties were made for (a copy with other pieces: no reuse)."""
-        return tuple(id(p) for p in self.pieces) + tuple(id(s) for s in self.seams)
 
     def summary(self) -> str:
         lines = [f"pattern {self.name!r}: {len(self.pieces)} pieces, {len(self.seams)} seams"]

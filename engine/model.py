@@ -261,16 +261,6 @@ def _bending_stencils(links: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return bx, by
 
 
-def _atlas_ties(pts: SeamPoints, emb: Embedding, piece_gidx: list[np.ndarray]) -> tuple[SeamPoints, Embedding]:
-    """Validation's ties (each piece's own flat grid indices) moved to the atlas' indices."""
-    idx = emb.idx.copy()
-    for p, g in enumerate(piece_gidx):
-        rows = pts.piece == p
-        local = idx[rows]
-        idx[rows] = np.where(local >= 0, g.reshape(-1)[np.maximum(local, 0)], -1)
-    return pts, Embedding(idx=idx, w=emb.w.copy(), n_ties=emb.n_ties.copy())
-
-
 def build_model(pat: PatternGeom, join: str = "bonding") -> Model:
     """Discretise every piece, place the bonding particles, tie them, and pack the arrays."""
     if join not in ("bonding", "naive"):
@@ -318,11 +308,7 @@ def build_model(pat: PatternGeom, join: str = "bonding") -> Model:
                                area=pg.polygon.area, mass=float(mass[sl].sum()), loop=np.zeros(0, np.int64)))
         col += nx + 1
     naive = join == "naive"
-    piece_gidx = [gidx[:i.shape[0], i.col0:i.col0 + i.shape[1]] for i in infos]
-    if not naive and pat.tied is not None and pat.tied[0] == pat.tie_key():
-        pts, emb = _atlas_ties(pat.tied[1], pat.tied[2], piece_gidx)
-    else:
-        pts, emb = embed_pattern(pat, grids, piece_gidx, naive)
+    pts, emb = embed_pattern(pat, grids, [gidx[:i.shape[0], i.col0:i.col0 + i.shape[1]] for i in infos], naive)
     emb_x0 = np.zeros((len(pts.uv), 3))
     for pi, (pg, info) in enumerate(zip(pat.pieces, infos)):
         sel = np.nonzero(pts.piece == pi)[0]

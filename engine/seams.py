@@ -439,8 +439,7 @@ def build_problems(pat: PatternGeom, max_points: int | None = None) -> list[tupl
     if out:
         return out
     try:
-        pat.tied = (pat.tie_key(),) + embed_pattern(pat, grids, [np.arange(g.mask.size).reshape(g.shape) for g in grids],
-                                                    pts=pts)
+        embed_pattern(pat, grids, [np.arange(g.mask.size).reshape(g.shape) for g in grids], pts=pts)
     except SeamError as e:
         out.append((e.where, e.message))
     return out

@@ -274,26 +274,3 @@ def test_model_is_read_only_and_state_holds_the_run():
     s1.restore(snap)
     assert s1.x is x_arr and np.array_equal(s1.x, snap.x) and not s1.welded.any()
     assert (s1.t, s1.stage, s1.steps) == (0.0, "sew", 0)
-
-
-def test_ties_made_by_validation_are_reused_exactly():
-    """load_pattern's validation ties every bonding particle and hem point (engine.seams.build_problems);
-    build_model reuses them, moved to the atlas' indices, and they equal a fresh tie; a geom with other
-    pieces (a copy) ties afresh."""
-    import dataclasses
-    from pathlib import Path
-
-    from engine.pattern import load_pattern
-    g = load_pattern(Path(__file__).resolve().parent.parent / "patterns" / "tshirt.json")
-    assert g.tied is not None and g.tied[0] == g.tie_key()
-    reused = build_model(g)
-    g.tied = None
-    fresh = build_model(g)
-    for a, b in ((reused.emb.idx, fresh.emb.idx), (reused.emb.w, fresh.emb.w), (reused.emb.n_ties, fresh.emb.n_ties),
-                 (reused.pts.uv, fresh.pts.uv), (reused.emb_x0, fresh.emb_x0)):
-        assert np.array_equal(a, b)
-    # a copy with other (here: equal) piece objects carries the ties along but must not use them
-    g.tied = (g.tie_key(), reused.pts, fresh.emb)  # atlas indices: wrong if read as per-piece indices
-    copy = dataclasses.replace(g, pieces=[dataclasses.replace(p) for p in g.pieces])
-    assert copy.tied[0] != copy.tie_key()
-    assert np.array_equal(build_model(copy).emb.idx, fresh.emb.idx)
