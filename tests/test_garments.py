@@ -25,7 +25,8 @@ COST = {"trousers": 80, "skirt": 85, "dress": 45, "tshirt": 7, "tube": 6}
 # cloth edges through cloth in the welded mesh (target 0, issue 10). Known, measured: the skirt's
 # 54 at the waist ends of its four darts (3 cells wide there: the flanks lie within the contact
 # exclusions); the trousers' 26 since the contact and cut changes merged at 07a639c (0 before:
-# a buckle of the front right panel folding through itself within the 2-step same-piece exclusion)
+# a buckle of the front right panel folding through itself within the 2-step same-piece exclusion).
+# Measured with the routed seam pulls (engine/route.py): skirt 0, trousers 15
 CROSSINGS_MAX = {"skirt": 60, "trousers": 30}
 
 
