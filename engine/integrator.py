@@ -200,7 +200,8 @@ class Control:
     gravity: float  # m/s^2, the y component (negative: down)
     damping: float  # 1/s, mass-proportional (C = c m)
     friction: float  # Coulomb coefficient against the body (kinetic; static 1.2 x)
-    learn: bool = True  # the seam multipliers learn (off: they keep what they have learnt)
+    learn: bool = True  # the welded pairs' multipliers learn (off: they keep what they have learnt; chains
+    # always learn)
 
 
 @dataclass
@@ -267,8 +268,8 @@ class Integrator:
         opt, sa, h = self.opt, self.seams, self.h
         self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, sa.cap_max)
         self.chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ctrl.ramp
-        beta = min(0.01, opt.seam_integral_rate * h) if ctrl.learn else 0.0
-        ctl = control(h, ctrl.gravity, ctrl.damping, beta, opt.weld_tol, ctrl.ramp >= 1.0, opt.projection_iters)
+        ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, opt.seam_integral_rate * h), opt.weld_tol,
+                      ctrl.ramp >= 1.0, opt.projection_iters, ctrl.learn)
         body = None
         if self.body is not None:
             sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = self._body

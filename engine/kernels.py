@@ -239,7 +239,7 @@ def _learn_pair(lam_pair, p, dx, dy, dz, d, k, linear, lam_cap, beta, deadband):
 @njit(cache=True, nogil=True)
 def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
                 chain_a, chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor,
-                lam_cap, chain_cap, beta, chains_on, deadband, route, routed):
+                lam_cap, chain_cap, beta, chains_on, deadband, route, routed, pairs_learn=True):
     """Seam forces on embedded bonding particles, passed to their ties by the embedding weights,
     and the augmented-Lagrangian update of the seam multipliers (lam += beta * k * violation).
 
@@ -268,6 +268,7 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
     (chains_on). Violations below `deadband` (m) are left alone: a multiplier that kept learning a
     0.01 mm gap held by friction wound up until the seam slipped, and the garment never settled
     (stick-slip).
+    pairs_learn False: only the chains' multipliers learn (free space, engine.simulate.Stages).
     Routed pairs (routed[p] = 1, engine.route: their straight line runs through the body) are
     pulled, while capped, towards the waypoint route[p] beside the body instead of straight at
     each other: both sides around the body, as a thread over it (the body takes the reaction).
@@ -306,7 +307,7 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
         else:
             _scatter(f, idx, w, a, fx, fy, fz)
             _scatter(f, idx, w, b, -fx, -fy, -fz)
-        if beta > 0.0:
+        if beta > 0.0 and pairs_learn:
             _learn_pair(lam_pair, p, dx, dy, dz, d, k, welded[p] != 0 or k * d <= cap[p], lam_cap[p], beta,
                         deadband)
     for c in range(chain_a.shape[0]):

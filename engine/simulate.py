@@ -19,7 +19,8 @@ garment's best-fit rigid motion over the window (engine.drift): nothing holds it
 drift and spin are not a lack of equilibrium. There (no gravity either) the seam multipliers also
 stop learning once the drape has closed the gaps below FREE_LEARN_GAP x weld_tol: no outside load
 is left for them to take up, and learning on they kept the floppy garment changing shape at
-~40 mm/s (the T-shirt never settled; now: equilibrium at 4.0 s, gap 0.42 mm).
+~40 mm/s (the T-shirt never settled; now: equilibrium at 4.0 s, gap 0.50 mm). The chains' multipliers go
+on learning: an eased seam needs them for its length.
 
 Sleeping (freezing settled regions) is measured, not built: every drape window the run counts the
 8 x 8 grid tiles whose particles all drifted below SLEEP_SPEED over this window and the one before,
@@ -239,10 +240,11 @@ class Stages:
         # friction only once the garment is closed: an open seam whose sides lie on the body would
         # otherwise be held open by the friction of the fabric pressed around it (the trousers' waist)
         mu = opt.sew_friction if (sewing or not s.welded.all()) else self.fabric_mu
-        # free space without gravity: a sewn garment has no outside load for the multipliers to
-        # take up, so they stop learning once the drape has closed the seams to FREE_LEARN_GAP x
+        # free space without gravity: a sewn garment has no outside load for the pairs' multipliers
+        # to take up, so they stop learning once the drape has closed the seams to FREE_LEARN_GAP x
         # weld_tol; learning on, they fed back on the floppy, unheld garment (a few hundredths of a
-        # newton move it at dm/s) and kept the T-shirt changing shape at ~40 mm/s as long as it ran
+        # newton move it at dm/s) and kept the T-shirt changing shape at ~40 mm/s as long as it ran.
+        # The chains' multipliers go on learning (the seam length of an eased seam needs them)
         learn = not self.learnt
         return Control(ramp=ramp, grow=grow, gravity=-opt.gravity * (opt.sew_gravity if sewing else self.g_drape),
                        damping=opt.sew_damping if sewing else opt.drape_damping, friction=mu, learn=learn)

@@ -8,7 +8,7 @@ arrays and numbers, unpacked inside: no cost per step), each built once per run:
     grid    (rest, kx, ky, kd1, kd2, kbx, kby, run_ptr, runs, bending)   the Model's grid (grid_group)
     parts   (inv_mass, gscale, drag_area)               per particle, for this run (mass scaling, pins)
     bufs    (f, XS, FB, normals, speed2, xe)            scratch (buffers)
-    ctl     (h, gy, damping, beta, weld_tol, chains_on, proj_iters)      this chunk's settings (control)
+    ctl     (h, gy, damping, beta, weld_tol, chains_on, proj_iters, pairs_learn)   this chunk's settings (control)
     seams   (emb_idx, emb_w, pair_a, pair_b, k_pair, cap, lam_cap,
              chain_a, chain_b, chain_rest, k_chain, chain_cap, chain_floor,
              route, routed)  or None (route: engine.route's waypoints)
@@ -41,12 +41,13 @@ NORMAL_EVERY = 8  # steps between updates of the node normals used by air drag (
 
 
 @njit(cache=True, nogil=True)
-def _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, chains_on):
+def _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, chains_on, pairs_learn):
     (idx, w, pair_a, pair_b, k_pair, cap, lam_cap, chain_a, chain_b, chain_rest, k_chain, chain_cap, chain_floor,
      route, routed) = seams
     gmax, gmean, _ = kernels.seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded, chain_a,
                                          chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor,
-                                         lam_cap, chain_cap, beta, chains_on, SEAM_DEADBAND, route, routed)
+                                         lam_cap, chain_cap, beta, chains_on, SEAM_DEADBAND, route, routed,
+                                         pairs_learn)
     return gmax, gmean
 
 
@@ -73,7 +74,7 @@ def run_steps(n, state, grid, parts, bufs, ctl, seams, body, selfc, trace):
     rest, kx, ky, kd1, kd2, kbx, kby, run_ptr, runs, bending = grid
     inv_mass, gscale, drag_area = parts
     f, XS, FB, normals, speed2, xe = bufs
-    h, gy, damping, beta, weld_tol, chains_on, proj_iters = ctl
+    h, gy, damping, beta, weld_tol, chains_on, proj_iters, pairs_learn = ctl
     H, W = rest.shape
     x3, f3, normals3 = x.reshape(H, W, 3), f.reshape(H, W, 3), normals.reshape(H, W, 3)
     vmax = 0.0
@@ -86,7 +87,8 @@ def run_steps(n, state, grid, parts, bufs, ctl, seams, body, selfc, trace):
             kernels.grid_normals(XS, normals3)
         if seams is not None:
             if welded.shape[0] > 0:
-                gmax, gmean = _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, chains_on)
+                gmax, gmean = _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, chains_on,
+                                         pairs_learn)
         vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area, gscale)
         if seams is not None:
             _project(x, v, inv_mass, welded, seams, chains_on, h, proj_iters)
@@ -120,9 +122,10 @@ def buffers(H: int, W: int, n_embedded: int) -> tuple:
 
 
 def control(h: float, gy: float = 0.0, damping: float = 0.0, beta: float = 0.0, weld_tol: float = 0.0,
-            chains_on: bool = False, proj_iters: int = 0) -> tuple:
+            chains_on: bool = False, proj_iters: int = 0, pairs_learn: bool = True) -> tuple:
     """The ctl group of run_steps (types fixed: one compiled loop whatever the values)."""
-    return (float(h), float(gy), float(damping), float(beta), float(weld_tol), bool(chains_on), int(proj_iters))
+    return (float(h), float(gy), float(damping), float(beta), float(weld_tol), bool(chains_on), int(proj_iters),
+            bool(pairs_learn))
 
 
 def grid_only(x: np.ndarray, v: np.ndarray, grid: tuple, inv_mass: np.ndarray, h: float,
