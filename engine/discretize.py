@@ -19,12 +19,14 @@ segment that crosses the outline has both ends within 3 nodes of an outline samp
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 import shapely
 
 from .geom import PieceGeom
+from .visibility import OutlineIndex
 
 ON_OUTLINE_TOL_M = 1e-9
 # (di, dj) of the links owned by node (i, j): weft (right), warp (up), shear up-right, shear up-left
@@ -47,6 +49,7 @@ class PieceGrid:
     links: np.ndarray  # (4, ny, nx) bool: link from (i, j) to (i + di, j + dj), LINK_STEPS order, is made
     inside: shapely.Polygon  # the piece in (u, v), widened by ON_OUTLINE_TOL_M, prepared: segment tests
     outline: shapely.LinearRing  # the exact outline in (u, v)
+    _index: Optional[OutlineIndex] = field(default=None, repr=False, compare=False)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -74,13 +77,20 @@ class PieceGrid:
         n = len(q)
         if n == 0:
             return np.zeros(0, dtype=bool)
-        coords = np.empty((2 * n, 2))
-        coords[0::2] = p
-        coords[1::2] = q
-        segs = shapely.linestrings(coords, indices=np.repeat(np.arange(n), 2))
-        ok = shapely.covers(self.inside, segs)
-        for k in np.flatnonzero(~ok):  # few: only near a concave stretch of the outline
-            ok[k] = self._dips_only(segs[k])
+        if self._index is None:  # built on first use: most segments are decided without shapely
+            self._index = OutlineIndex(shapely.get_coordinates(self.outline)[:-1], shapely.is_ccw(self.outline), self.cell)
+        ok = self._index.certain(p, q)
+        todo = np.flatnonzero(~ok)
+        if len(todo) == 0:
+            return ok
+        coords = np.empty((2 * len(todo), 2))
+        coords[0::2] = p if np.ndim(p) == 1 else p[todo]
+        coords[1::2] = q[todo]
+        segs = shapely.linestrings(coords, indices=np.repeat(np.arange(len(todo)), 2))
+        cov = shapely.covers(self.inside, segs)
+        for k in np.flatnonzero(~cov):  # few: only near a concave stretch of the outline
+            cov[k] = self._dips_only(segs[k])
+        ok[todo] = cov
         return ok
 
     def _dips_only(self, seg: shapely.LineString) -> bool:
@@ -96,9 +106,19 @@ class PieceGrid:
         for part in shapely.get_parts(shapely.difference(seg, self.inside)):
             xy = shapely.get_coordinates(part)
             a, c = xy[0], xy[-1]
+            chord = DIP_RATIO * float(np.linalg.norm(c - a))
+            # the arc from the index (to ~1e-11 m; LinearRing.project walks all of a long outline),
+            # and from project itself wherever that could change the answer
+            s1, s2 = self._index.arc_at(a), self._index.arc_at(c)
+            if s1 is not None and s2 is not None:
+                arc = min(abs(s1 - s2), L - abs(s1 - s2))
+                if abs(arc - chord) > 1e-8:
+                    if arc > chord:
+                        return False
+                    continue
             s1, s2 = ring.project(shapely.Point(a)), ring.project(shapely.Point(c))
             arc = min(abs(s1 - s2), L - abs(s1 - s2))
-            if arc > DIP_RATIO * float(np.linalg.norm(c - a)):
+            if arc > chord:
                 return False
         return True
 
@@ -133,8 +153,8 @@ def _near_outline(q: np.ndarray, origin: np.ndarray, b: float, shape: tuple[int,
     ring = np.vstack([q, q[:1]])
     seg = np.diff(ring, axis=0)
     n = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / (b / 2))).astype(int)
-    t = np.concatenate([np.arange(k) / k for k in n])
     start = np.repeat(np.arange(len(seg)), n)
+    t = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / n[start]  # k / n within each segment
     pts = ring[start] + seg[start] * t[:, None]
     ij = np.rint((pts - origin) / b).astype(np.int64)[:, ::-1]  # (i, j) = (warp row, weft column)
     ny, nx = shape
@@ -149,8 +169,9 @@ def _near_outline(q: np.ndarray, origin: np.ndarray, b: float, shape: tuple[int,
 
 
 def _links_inside(poly: shapely.Polygon, X: np.ndarray, Y: np.ndarray, mask: np.ndarray,
-                  near: np.ndarray) -> np.ndarray:
-    """(4, ny, nx): the grid's links between particles whose segment the (widened) polygon covers."""
+                  near: np.ndarray, index: OutlineIndex) -> np.ndarray:
+    """(4, ny, nx): the grid's links between particles whose segment the (widened) polygon covers;
+    those the outline index finds certainly inside (either end as its start) skip shapely."""
     links = np.zeros((4,) + mask.shape, dtype=bool)
     ny, nx = mask.shape
     for k, (di, dj) in enumerate(LINK_STEPS):
@@ -158,11 +179,17 @@ def _links_inside(poly: shapely.Polygon, X: np.ndarray, Y: np.ndarray, mask: np.
         test = both & near
         i, j = np.nonzero(test)
         if len(i):
-            coords = np.empty((2 * len(i), 2))
-            coords[0::2, 0], coords[0::2, 1] = X[i, j], Y[i, j]
-            coords[1::2, 0], coords[1::2, 1] = X[i + di, j + dj], Y[i + di, j + dj]
-            segs = shapely.linestrings(coords, indices=np.repeat(np.arange(len(i)), 2))
-            both[i, j] = shapely.covers(poly, segs)
+            a = np.column_stack([X[i, j], Y[i, j]])
+            c = np.column_stack([X[i + di, j + dj], Y[i + di, j + dj]])
+            ok = index.certain(a, c)
+            ok[~ok] = index.certain(c[~ok], a[~ok])
+            todo = np.flatnonzero(~ok)
+            if len(todo):
+                coords = np.empty((2 * len(todo), 2))
+                coords[0::2], coords[1::2] = a[todo], c[todo]
+                segs = shapely.linestrings(coords, indices=np.repeat(np.arange(len(todo)), 2))
+                ok[todo] = shapely.covers(poly, segs)
+            both[i, j] = ok
         links[k] = both
     return links
 
@@ -229,7 +256,8 @@ def discretize_piece(pg: PieceGeom, with_area: bool = True) -> PieceGrid:
     mask = shapely.intersects_xy(widened, X, Y)
     if not mask.any():
         raise ValueError(f"piece {pg.name!r} is smaller than one cell ({b * 100:g} cm): no grid node inside")
-    links = _links_inside(widened, X, Y, mask, _near_outline(q, origin, b, mask.shape))
+    index = OutlineIndex(q, shapely.is_ccw(shapely.LinearRing(q)), b)
+    links = _links_inside(widened, X, Y, mask, _near_outline(q, origin, b, mask.shape), index)
     crumbs = _crumbs(mask, links)
     if crumbs.any():
         mask = mask & ~crumbs

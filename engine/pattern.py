@@ -43,6 +43,7 @@ MAX_SEAMS = 200
 MAX_VERTICES_PER_PIECE = 5_000  # outline vertices of one piece
 MAX_VERTICES = 20_000  # outline vertices and curve control points, all pieces together
 MAX_OUTLINE_POINTS = 100_000  # points of all outlines once curves are flattened (at most 4,096 a curve)
+MAX_TIE_POINTS = 20_000  # bonding particles and hem points validation ties (garments within the particle cap: < 9,000)
 MAX_NAME_LENGTH = 200  # piece, seam, pattern and fabric names
 MAX_JSON_DEPTH = 64  # nesting of arrays and objects in a pattern file
 MAX_PROBLEMS = 50  # problems reported per check (the rest are counted)
@@ -282,11 +283,10 @@ def _resolve_fabric(spec: Union[str, FabricSpec, None], default: Union[str, Fabr
                   bending_weft=spec.bending_weft, friction=spec.friction, source="inline")
 
 
-def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Problem],
-                cell_override: Optional[float], fabric_override: Optional[str],
-                points_left: int = MAX_OUTLINE_POINTS) -> Optional[PieceGeom]:
-    where = f"piece {pc.name!r}"
-    v = np.asarray(pc.outline, dtype=np.float64) * unit
+def _outline_curves(where: str, v: np.ndarray, pc: Piece, pat: Pattern, unit: float,
+                    probs: list[Problem]) -> Optional[dict[int, np.ndarray]]:
+    """The piece's curves by edge (control points in m) if its outline and curves are well formed;
+    else None, with every problem found added to probs."""
     n = len(v)
     ok = True
     ext = v.max(axis=0) - v.min(axis=0)
@@ -300,7 +300,7 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
                              f"duplicates vertex {k} (consecutive vertices must differ)"))
     if len(dup) > MAX_PROBLEMS:
         probs.append(Problem("error", f"{where} outline", f"{len(dup) - MAX_PROBLEMS:,} more duplicate vertices"))
-    ok = len(dup) == 0
+    ok = ok and len(dup) == 0
     curves: dict[int, np.ndarray] = {}
     for c in pc.curves:
         cw = f"{where} curve on edge {c.edge}"
@@ -316,8 +316,14 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
             ok = False
         else:
             curves[c.edge] = np.asarray(c.control, dtype=np.float64) * unit
-    if not ok:
-        return None
+    return curves if ok else None
+
+
+def _flattened(where: str, v: np.ndarray, curves: dict[int, np.ndarray], points_left: int,
+               probs: list[Problem]) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """(points, first point of each edge) of the outline with its curves flattened, or None (with a
+    problem) once the point budget is spent."""
+    n = len(v)
     pts: list[np.ndarray] = [v[k:k + 1] for k in range(n)]
     count = n
     for deg in (1, 2):  # flattened in batches; stops once the point budget is spent
@@ -334,8 +340,11 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
                                      f"the outlines' limit is {MAX_OUTLINE_POINTS:,} points in all"))
                 return None
     vidx = np.concatenate([[0], np.cumsum([len(p) for p in pts])[:-1]])  # first point of each edge
-    flat = np.vstack(pts)
-    outline = geometry.Outline(flat, vidx)
+    return np.vstack(pts), vidx
+
+
+def _outline_polygon(where: str, flat: np.ndarray, vidx: np.ndarray, probs: list[Problem]):
+    """The outline's shapely polygon if it is a valid one with an area; else None, with the problem."""
     poly = shapely.Polygon(flat)
     valid = poly.is_valid
     if (not valid or poly.area <= 1e-8) and shapely.MultiPoint(flat).convex_hull.area <= 1e-8:
@@ -354,6 +363,23 @@ def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Proble
         return None
     if poly.area <= 1e-8:
         probs.append(Problem("error", f"{where} outline", f"zero-area outline (area {poly.area:.2e} m^2)"))
+        return None
+    return poly
+
+
+def _piece_geom(i: int, pc: Piece, pat: Pattern, unit: float, probs: list[Problem],
+                cell_override: Optional[float], fabric_override: Optional[str],
+                points_left: int = MAX_OUTLINE_POINTS) -> Optional[PieceGeom]:
+    where = f"piece {pc.name!r}"
+    v = np.asarray(pc.outline, dtype=np.float64) * unit
+    curves = _outline_curves(where, v, pc, pat, unit, probs)
+    flat_vidx = _flattened(where, v, curves, points_left, probs) if curves is not None else None
+    if flat_vidx is None:
+        return None
+    flat, vidx = flat_vidx
+    outline = geometry.Outline(flat, vidx)
+    poly = _outline_polygon(where, flat, vidx, probs)
+    if poly is None:
         return None
     cell = cell_override if cell_override is not None else (
         pc.cell_size * unit if pc.cell_size is not None else
@@ -516,8 +542,10 @@ def seam_end_corners(pieces: list[PieceGeom], seams: list[SeamGeom]) -> list[tup
 
 
 def estimate_particles(pieces: list[PieceGeom]) -> int:
-    """Grid particles the pieces will have (area / b^2 plus a boundary row)."""
-    return int(sum(p.polygon.area / p.cell ** 2 + p.outline.length / p.cell for p in pieces))
+    """Grid particles the pieces will have (area / b^2 plus a boundary row); capped at 1e18, so a
+    piece refused for its size (area overflowing to inf) still gives a number."""
+    est = sum(p.polygon.area / p.cell ** 2 + p.outline.length / p.cell for p in pieces)
+    return int(est) if est < 1e18 else 10**18
 
 
 def check_pattern(source: Union[str, bytes, Path, dict], *, max_particles: int = DEFAULT_MAX_PARTICLES,
@@ -592,7 +620,7 @@ def check_pattern(source: Union[str, bytes, Path, dict], *, max_particles: int =
     geom = PatternGeom(name=name, pieces=pieces, seams=seams, warnings=[p for p in probs if p.level == "warning"])
     # build the grids and the ties (no masses, no simulation): a pattern that validates also builds
     from .seams import build_problems
-    probs += [Problem("error", where, msg) for where, msg in build_problems(geom)]
+    probs += [Problem("error", where, msg) for where, msg in build_problems(geom, max_points=MAX_TIE_POINTS)]
     if any(p.level == "error" for p in probs):
         return None, probs
     return geom, probs

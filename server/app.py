@@ -25,7 +25,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from engine.catalogue import bundled_patterns
@@ -33,7 +33,7 @@ from engine.pattern import MAX_JSON_DEPTH, Pattern, PatternError, check_json_dep
 
 from . import sandbox
 from .guard import BodyTooLarge, Guard
-from .options import NONE, UPLOAD, JobOptions, bundled_bodies
+from .options import NONE, UPLOAD, JobOptions, bounds_of, bundled_bodies, option_records, stored_options
 from .queue import EmbeddedQueue, JobConflict, JobNotFound, JobQueue, QueueFull
 from .resources import STATIC_DIR
 from .runner import RESULT_FORMATS
@@ -50,12 +50,60 @@ VERSION = "0.1.0"
 
 
 # ---------------------------------------------------------------------------------------- schemas
+# what the document says about a request's pattern: one of the two fields, nothing else
+PATTERN_REQUIRED = [{"required": ["pattern"], "properties": {"pattern": {"type": "object"}}},
+                    {"required": ["pattern_name"], "properties": {"pattern_name": {"type": "string"}}}]
+GEOMETRY_422 = ("invalid pattern or options: every problem found. A pattern can match this document's schema and "
+                "still be refused here: the geometry checks (outlines that cross themselves, seams that overlap "
+                "or run off their piece, sides of very different lengths, pieces too thin for their cell, too "
+                "many particles, limits on vertices and points) need the whole pattern, which no JSON schema "
+                "expresses. Nor can it say what a body mesh file must hold (a mesh in metres, named with a "
+                "mesh suffix). The problems say what and where, as `seamsim validate` prints them")
+
+
+def _options_schema() -> dict:
+    """JobOptions' JSON schema with what the service accepts spelled out: the body and fabric
+    names it knows (the model takes any string and the checks name the choices)."""
+    from engine.fabrics import presets
+    sch = JobOptions.model_json_schema(ref_template="#/components/schemas/{model}")
+    props = sch.get("properties", {})
+    if "body" in props:
+        props["body"]["enum"] = [*bundled_bodies(), NONE, UPLOAD]
+    if "fabric" in props:
+        props["fabric"]["enum"] = [*presets(), None]
+    return sch
+
+
+def _form_field(prop: dict) -> dict:
+    """An option as a multipart field: its schema without null (an absent or empty field is the default)."""
+    out = {k: v for k, v in prop.items() if k not in ("anyOf", "default", "title")}
+    alts = [a for a in prop.get("anyOf", []) if a.get("type") != "null"]
+    if len(alts) == 1:
+        out.update(alts[0])
+    elif alts:
+        out["anyOf"] = alts
+    if "enum" in out:
+        out["enum"] = [e for e in out["enum"] if e is not None]
+    return out
+
+
+PAUSE_DOC = ("The job keeps its simulation state in memory and gives its worker to the next queued job; resume "
+             "continues where it stopped (it waits for a free worker first). Pauses do not count toward the "
+             "wall-time cap; a pause longer than the service's max_pause_s (1 h by default) cancels the job, and "
+             "at most max_paused (4) jobs are paused at once (409 beyond). The paused state lives in memory only: "
+             "if the service restarts (a stop or a crash), the job's progress is lost, never the job: it goes back "
+             "to the queue and runs again from the start, not paused.")
+
+
 class JobRequest(BaseModel):
     """JSON form of POST /api/jobs and POST /api/validate: a pattern (or a bundled pattern's
     name) and the options. A body mesh can only be sent with the multipart form."""
 
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"anyOf": PATTERN_REQUIRED})
+
     pattern: Optional[Pattern] = Field(None, description="the pattern (patterns/FORMAT.md)")
-    pattern_name: Optional[str] = Field(None, description="or the name of a bundled pattern (GET /api/patterns)")
+    pattern_name: Optional[str] = Field(None, description="or the name of a bundled pattern (GET /api/patterns)",
+                                        json_schema_extra={"enum": [*bundled_patterns(), None]})
     options: JobOptions = JobOptions()
 
 
@@ -71,6 +119,26 @@ class ProblemsOut(BaseModel):
     detail: str
     valid: bool = False
     problems: list[ProblemOut]
+
+
+class OptionOut(BaseModel):
+    """One job option (a field of JobOptions): what the page builds its form from."""
+
+    name: str = Field(description="the field's name in JobOptions (and in the multipart form)")
+    group: str = Field(description="job (the service's own), assembly, integration, staging, seams, contact, "
+                                   "equilibrium or run")
+    type: str = Field(description="bool, int, float or str")
+    optional: bool = Field(description="null is a value (it means `none`)")
+    default: Any = Field(description="the value a job gets when the field is left out")
+    unit: str
+    lo: Optional[float] = None
+    hi: Optional[float] = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: list[str] = Field(description="the allowed values (empty: any of its type within the bounds)")
+    none: str = Field(description="what null means")
+    help: str
+    bounds: str = Field(description="the bounds with their unit, as the 422 messages give them")
 
 
 class ErrorOut(BaseModel):
@@ -185,11 +253,15 @@ def problems_response(checked_problems: list[dict], detail: str, status: int = 4
 
 
 def _options_problems(e: ValidationError) -> list[dict]:
+    """One problem per invalid option, naming the option and, for a value out of range, its bounds and
+    unit: 'options sew_time_max: Input should be less than or equal to 60 (sew_time_max: (0, 60] s)'."""
     out = []
     for err in e.errors():
         loc = [str(x) for x in err["loc"]]
         name = loc[0] if loc else "options"
-        out.append(problem("error", "options " + " ".join(loc), err["msg"], name))
+        bounds = bounds_of(name)
+        msg = err["msg"] + (f" ({name}: {bounds})" if bounds and err.get("type") != "extra_forbidden" else "")
+        out.append(problem("error", "options " + " ".join(loc), msg, name))
     return out
 
 
@@ -398,6 +470,9 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
     async def lifespan(app: FastAPI):
         queue.start()
         asyncio.get_running_loop().run_in_executor(None, sandbox.warm)
+        # compile (or load from numba's cache) the engine's kernels now, not in the first job
+        from engine.simulate import warm_up_in_background
+        warm_up_in_background()
         if settings.demo:
             _queue_demo(queue, settings)
         log.info("seamsim service ready on http://%s:%s (data in %s)", settings.host, settings.port,
@@ -484,16 +559,23 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
                 "multipart/form-data": {"schema": {
                     "type": "object",
                     "properties": {
-                        "pattern": {"type": "string", "format": "binary", "description": "the pattern file (JSON)"},
-                        "pattern_name": {"type": "string", "description": "or a bundled pattern's name"},
+                        "pattern": {"$ref": "#/components/schemas/Pattern", "description": "the pattern file (JSON)"},
+                        "pattern_name": {"type": "string", "description": "or a bundled pattern's name",
+                                         "enum": list(bundled_patterns())},
                         "body_mesh": {"type": "string", "format": "binary",
                                       "description": f"a body mesh in metres ({', '.join(MESH_SUFFIXES)}); "
                                                      'implies body="upload"'},
-                        **{k: {"type": "string", "description": (f.description or "")}
-                           for k, f in JobOptions.model_fields.items()},
-                        "options": {"type": "string", "description": "the options as one JSON object (alternative "
-                                                                     "to the separate fields)"},
-                    }}},
+                        **{k: _form_field(v) for k, v in _options_schema()["properties"].items()},
+                        "options": {"allOf": [{"$ref": "#/components/schemas/JobOptions"},
+                                              {"properties": {"body": {"not": {"const": UPLOAD}}}}],
+                                    "description": "the options as one JSON object (alternative to the separate "
+                                                   "fields; an uploaded mesh is named by the field body_mesh)"},
+                    },
+                    "additionalProperties": False,
+                    "allOf": [{"anyOf": [{"required": ["pattern"]}, {"required": ["pattern_name"]}]},
+                              {"anyOf": [{"required": ["body_mesh"], "properties": {"body": {"const": UPLOAD}}},
+                                         {"not": {"required": ["body_mesh"]},
+                                          "properties": {"body": {"not": {"const": UPLOAD}}}}]}]}},
             }}}
 
     # ------------------------------------------------------------------ meta
@@ -532,6 +614,11 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
                     f"({', '.join(MESH_SUFFIXES)})", "kind": "upload"})
         return out
 
+    @app.get("/api/options", tags=["catalogue"], response_model=list[OptionOut],
+             summary="every job option with its type, default, bounds, unit and help (the page's form)")
+    def list_options() -> list[dict]:
+        return option_records()
+
     @app.get("/api/fabrics", tags=["catalogue"], summary="the fabric presets, SI units")
     def list_fabrics() -> list[dict]:
         from engine.fabrics import presets
@@ -543,8 +630,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
     # ------------------------------------------------------------------ validation and jobs
     @app.post("/api/validate", tags=["jobs"], summary="validate a pattern and options without queueing",
               openapi_extra=body_doc, response_model=ValidateOut,
-              responses={422: {"model": ProblemsOut, "description": "invalid: every problem, as `seamsim "
-                                                                     "validate` prints it"},
+              responses={422: {"model": ProblemsOut, "description": GEOMETRY_422},
                          413: {"model": ErrorOut, "description": "too large"},
                          415: {"model": ErrorOut, "description": "unsupported content type"}})
     async def validate(request: Request):
@@ -559,7 +645,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
 
     @app.post("/api/jobs", tags=["jobs"], status_code=202, summary="submit a job (validated first)",
               openapi_extra=body_doc, response_model=JobOut,
-              responses={422: {"model": ProblemsOut, "description": "invalid pattern or options"},
+              responses={422: {"model": ProblemsOut, "description": GEOMETRY_422},
                          429: {"model": ErrorOut, "description": "the queue is full (see Retry-After)"},
                          413: {"model": ErrorOut, "description": "too large"},
                          415: {"model": ErrorOut, "description": "unsupported content type"}})
@@ -569,7 +655,7 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
             c = await check(sub, settings, request)
             if not c.ok:
                 return problems_response(c.problems, "invalid")
-            opts = sub.options.model_dump(exclude_none=True)
+            opts = stored_options(sub.options)
             name = sub.options.name or pattern_name(c.pattern, sub.fallback_name)
             rec = await run_in_threadpool(queue.submit, name, c.pattern, opts, sub.body_mesh)
             sub.body_mesh = None  # the queue owns it now
@@ -609,7 +695,9 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
         return job_out(rec, queue)
 
     @app.post("/api/jobs/{job_id}/pause", tags=["jobs"], response_model=JobOut, summary="pause a running job",
-              responses={404: {"model": ErrorOut, "description": "no such job"}, 409: {"model": ErrorOut, "description": "not running"}})
+              description=PAUSE_DOC,
+              responses={404: {"model": ErrorOut, "description": "no such job"},
+                         409: {"model": ErrorOut, "description": "not running, or the most paused jobs already"}})
     def pause(job_id: str):
         return _set_paused(job_id, True)
 
@@ -686,6 +774,11 @@ def create_app(settings: Optional[Settings] = None, queue: Optional[JobQueue] = 
         for k, v in js.pop("$defs", {}).items():
             comps.setdefault(k, v)
         comps["JobRequest"] = js
+        comps["JobOptions"] = _options_schema()
+        # the JSON form carries no mesh: body "upload" needs the multipart form
+        js["properties"]["options"] = {"allOf": [{"$ref": "#/components/schemas/JobOptions"},
+                                                 {"properties": {"body": {"not": {"const": UPLOAD}}}}],
+                                       "default": js["properties"]["options"].get("default")}
         app.openapi_schema = schema
         return schema
 
@@ -772,7 +865,7 @@ def _queue_demo(queue: JobQueue, settings: Settings) -> None:
         log.info("demo job %r already in the data directory", title)
         return
     try:
-        rec = queue.submit(title, pattern, JobOptions().model_dump(exclude_none=True))
+        rec = queue.submit(title, pattern, stored_options(JobOptions()))
         log.info("demo job %s queued: %s (view at /view/%s/)", rec.id, title, rec.id)
     except QueueFull:
         log.warning("demo job not queued: the queue is full")

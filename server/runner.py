@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import time
 import traceback
 import warnings
 from dataclasses import dataclass
@@ -20,16 +21,20 @@ import numpy as np
 from engine.assemble import AssembleOptions, assemble
 from engine.pattern import PatternError
 from engine.seams import SeamError
-from engine.simulate import Cancelled, SimOptions, SimulationError
+from engine.simulate import Cancelled, SimulationError
 
 from .live import LiveJob
-from .options import NONE, UPLOAD, JobOptions, bundled_bodies
+from .options import NONE, UPLOAD, JobOptions, bundled_bodies, engine_options
 from .settings import Settings
 from .store import JobRecord
 
 log = logging.getLogger("seamsim.server")
 
 RESULT_FORMATS = ("glb", "obj", "ply")
+# tests only (tests/test_server_restart.py): "NAME:FILE": the job named NAME creates FILE, then waits,
+# with one result file written and the others not; the test kills the service there. Unset, as it
+# always is outside that test: no effect.
+HOLD_ENV = "SEAMSIM_TEST_HOLD_IN_RESULT_WRITE"
 
 
 @dataclass
@@ -56,17 +61,9 @@ def body_spec(rec: JobRecord, settings: Settings) -> str:
 
 
 def assemble_options(rec: JobRecord, settings: Settings) -> AssembleOptions:
-    opts = JobOptions(**rec.options)
-    sim = SimOptions()
-    sew = opts.sew_time_max if opts.sew_time_max is not None else settings.sew_time_max
-    drape = opts.drape_time_max if opts.drape_time_max is not None else settings.drape_time_max
-    if sew is not None:
-        sim.sew_time_max = sew
-    if drape is not None:
-        sim.drape_time_max = drape
-        sim.drape_time_min = min(sim.drape_time_min, drape)
-    return AssembleOptions(body=body_spec(rec, settings), fabric=opts.fabric, cell_cm=opts.cell_cm,
-                           join=opts.join, seed=opts.seed, max_particles=settings.max_particles, sim=sim)
+    """The job's AssembleOptions: its options as the REST schema took them (server/options.py)."""
+    return engine_options(rec.options, body=body_spec(rec, settings), max_particles=settings.max_particles,
+                          sew_time_max=settings.sew_time_max, drape_time_max=settings.drape_time_max)
 
 
 def wall_cap(rec: JobRecord, settings: Settings) -> float:
@@ -139,15 +136,31 @@ def run_job(rec: JobRecord, live: LiveJob, settings: Settings) -> Outcome:
             asm.export(tmp)
             os.replace(tmp, path)
             results[fmt] = str(path.relative_to(settings.data_dir))
+            _hold_for_test(rec.name)
+        _write_atomic(d / "final_x.npy", lambda p: _save_npy(p, asm.result.x))
+        # metrics.json last: it marks the folder complete (a rebuilt database trusts it, server/queue.py)
         metrics = clean_json(json.loads(json.dumps(asm.metrics, default=_jsonable)))
         _write_atomic(d / "metrics.json", lambda p: p.write_text(json.dumps(metrics, indent=2)))
         results["metrics"] = str((d / "metrics.json").relative_to(settings.data_dir))
-        np.save(d / "final_x.npy", asm.result.x)
     except Exception as e:
         log.error("job %s: export failed:\n%s", rec.id, traceback.format_exc())
         return Outcome("failed", error=f"export failed: {type(e).__name__}: {e}")
     live.finish("done", metrics=metrics, x=asm.result.x, xe=asm.result.xe)
     return Outcome("done", metrics=metrics, results=results)
+
+
+def _save_npy(path: Path, a: np.ndarray) -> None:
+    with path.open("wb") as fh:  # a file, not a name: np.save would append .npy to "x.npy.part"
+        np.save(fh, a)
+
+
+def _hold_for_test(name: str) -> None:
+    """Where a crash would leave half the result files (see HOLD_ENV): the job's row still says
+    running, so nothing is served, and the next start runs the job again from a clean folder."""
+    who, _, flag = os.environ.get(HOLD_ENV, "").partition(":")
+    if flag and who == name and not Path(flag).exists():
+        Path(flag).write_text(str(os.getpid()))
+        time.sleep(120)
 
 
 def _save_last_frame(live: LiveJob, d: Path) -> None:
