@@ -153,10 +153,10 @@ def machine_info() -> dict:
     return info
 
 
-def write_machine(out: Path, extra: Optional[dict] = None) -> dict:
+def write_machine(out: Path, extra: Optional[dict] = None, name: str = "machine") -> dict:
     info = dict(machine_info(), **(extra or {}))
-    write_json(out, "machine", info)
-    (out / "machine.txt").write_text("".join(f"{k}: {v}\n" for k, v in info.items()))
+    write_json(out, name, info)
+    (out / f"{name}.txt").write_text("".join(f"{k}: {v}\n" for k, v in info.items()))
     return info
 
 

@@ -47,7 +47,8 @@ def run_bench(cfg: BenchConfig, out: Path, sections: Optional[Sequence[str]] = N
     """Run the preset's sections (or the given ones) into `out`; returns {section: result}.
 
     Writes machine.json/.txt first, then per section its CSV/JSON tables and PNG plots, and at the
-    end summary.txt / summary.json. Never raises for a failing case or section.
+    end summary.txt / summary.json (machine_<sections>.* and summary_<sections>.* when only some
+    of the preset's sections run). Never raises for a failing case or section.
     """
     from engine.simulate import warm_up
     from .common import PLOTS_EXTRA, error_fields, has_matplotlib, write_json, write_machine
@@ -55,10 +56,13 @@ def run_bench(cfg: BenchConfig, out: Path, sections: Optional[Sequence[str]] = N
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     sections = list(sections or cfg.sections)
+    # a run of some sections only writes machine_<sections> / summary_<sections>: the preset's whole
+    # run (its committed machine.* and summary.*) stays as it was
+    tag = "" if set(sections) >= set(cfg.sections) else "_" + "_".join(sections)
     t0 = time.perf_counter()
     compile_s = warm_up()
     write_machine(out, {"preset": cfg.name, "sections": sections, "numba_compile_s": compile_s,
-                        "config": dataclasses.asdict(cfg)})
+                        "config": dataclasses.asdict(cfg)}, name="machine" + tag)
     log(f"seamsim bench ({cfg.name}) -> {out}   numba compile/load {compile_s:.1f} s")
     plots = has_matplotlib()
     if not plots:
@@ -78,8 +82,8 @@ def run_bench(cfg: BenchConfig, out: Path, sections: Optional[Sequence[str]] = N
     lines = summary_lines(results, total, compile_s)
     if not plots:
         lines.append(f"plots: none (matplotlib is not installed; {PLOTS_EXTRA} brings them)")
-    (out / "summary.txt").write_text("\n".join(lines) + "\n")
-    write_json(out, "summary", {"total_s": total, "numba_compile_s": compile_s, "plots": plots,
+    (out / f"summary{tag}.txt").write_text("\n".join(lines) + "\n")
+    write_json(out, "summary" + tag, {"total_s": total, "numba_compile_s": compile_s, "plots": plots,
                                 "sections": {k: {"summary": v.get("summary", []), "section_s": v["section_s"],
                                                  "files": [Path(f).name for f in v.get("files", [])]}
                                              for k, v in results.items()}})

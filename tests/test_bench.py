@@ -144,3 +144,17 @@ def test_bench_without_matplotlib_writes_every_table(tmp_path, monkeypatch):
     summary = (tmp_path / "summary.txt").read_text()
     assert "section failed" not in summary and "[bench]" in summary and "matplotlib is not installed" in summary
     assert json.loads((tmp_path / "summary.json").read_text())["plots"] is False
+
+
+def test_a_run_of_some_sections_keeps_the_whole_runs_summary(tmp_path):
+    """`seamsim bench --sections X` writes summary_X / machine_X beside the preset's whole run and
+    leaves its summary.* and machine.* as they were (a batch-only run once overwrote them)."""
+    (tmp_path / "summary.txt").write_text("the whole run\n")
+    (tmp_path / "machine.json").write_text("{}\n")
+    res = run_bench(TINY, tmp_path, sections=["pareto"], log=lambda s: None)
+    assert set(res) == {"pareto"}
+    assert (tmp_path / "summary.txt").read_text() == "the whole run\n"
+    assert (tmp_path / "machine.json").read_text() == "{}\n"
+    assert "1. run time against error" in (tmp_path / "summary_pareto.txt").read_text()
+    assert json.loads((tmp_path / "machine_pareto.json").read_text())["sections"] == ["pareto"]
+    assert json.loads((tmp_path / "summary_pareto.json").read_text())["sections"].keys() == {"pareto"}
