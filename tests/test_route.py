@@ -11,15 +11,15 @@ from engine.route import ROUTE_CLEAR, update_routes
 
 @pytest.fixture(scope="module")
 def leg(tmp_path_factory):
-    """A vertical cylinder (a limb), radius 6 cm, axis along y through the origin."""
-    import os
-
+    """A vertical cylinder (a limb), radius 6 cm, axis along y through the origin. Its distance field
+    is cached in a private folder, set only while it is built (never left for the tests after)."""
     import trimesh
 
-    os.environ["SEAMSIM_CACHE_DIR"] = str(tmp_path_factory.mktemp("cache"))
     c = trimesh.creation.cylinder(radius=0.06, height=0.5, sections=64)
     c.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
-    return body_from_arrays(c.vertices, c.faces, name="leg")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("SEAMSIM_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
+        return body_from_arrays(c.vertices, c.faces, name="leg")
 
 
 def _route(body, xe, welded=None, seam=None):
