@@ -31,6 +31,20 @@ from .state import State
 from .step import buffers, control, grid_group, run_steps
 
 PARALLEL_MIN_PARTICLES = 30_000
+LEARN_DAMPING_RATIO = 0.9  # the seam multipliers learn at most this x the damping rate (learn_rate)
+
+
+def learn_rate(rate: float, damping: float) -> float:
+    """The seam multipliers' learning rate (1/s) under mass-proportional damping `damping` (1/s).
+
+    Why capped: learning lam' = r k d is integral feedback on the seam springs. On a mode of
+    frequency w whose stiffness is a share phi of seam springs, lam lags d by 90 degrees and acts
+    as a negative damping r phi M (per unit velocity), against the damping c m: the mode grows
+    once r phi > c (Routh-Hurwitz for M s^3 + c M s^2 + K s + r phi K = 0). A light corner tied to
+    a welded seam (phi ~ 0.9) rang from 8 to 53 m/s in 1.2 s of drape (c = 8/s, r = 10/s:
+    GarmentCode's s002 cuff) and no halving of the step could help. r <= LEARN_DAMPING_RATIO * c
+    keeps every mode damped whatever phi (< 1)."""
+    return min(rate, LEARN_DAMPING_RATIO * damping)
 
 
 @dataclass
@@ -269,7 +283,7 @@ class Integrator:
         opt, sa, h = self.opt, self.seams, self.h
         self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, sa.cap_max)
         self.chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ctrl.ramp
-        ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, opt.seam_integral_rate * h), opt.weld_tol,
+        ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, learn_rate(opt.seam_integral_rate, ctrl.damping) * h), opt.weld_tol,
                       ctrl.ramp >= 1.0, opt.projection_iters, ctrl.kinetic, ctrl.learn)
         body = None
         if self.body is not None:

@@ -154,3 +154,42 @@ def test_reference_and_soa_kernels_agree():
     f_air = -0.7 * area[..., None] * (np.abs(vn) * vn)[..., None] * normals
     live = rest > 0
     np.testing.assert_allclose((fd - f1)[live], f_air[live], atol=1e-14)
+
+
+def _learning_pair_amplitude(rate: float, damping: float, seconds: float = 1.5) -> float:
+    """A welded seam pair whose spring is the only stiffness (phi = 1): particle 0 pinned, particle 1
+    1 mm away, stepped by the engine's own seam_forces (multiplier learning) and leapfrog; returns the
+    largest gap over the last 0.2 s."""
+    m, k, h = 1e-3, 100.0, 1e-4  # omega = 316 rad/s, h omega = 0.03
+    x = np.array([[0.0, 0.0, 0.0], [1e-3, 0.0, 0.0]])
+    v = np.zeros((2, 3))
+    inv_mass = np.array([0.0, 1.0 / m])
+    idx = np.array([[0, -1], [1, -1]], np.int64)
+    w = np.array([[1.0, 0.0], [1.0, 0.0]])
+    idx.flags.writeable = w.flags.writeable = False  # as the Model's embedding: the run's compiled kernel
+    xe, f, speed2, normals = np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2), np.zeros((2, 3))
+    pa, pb = np.array([0], np.int64), np.array([1], np.int64)
+    welded, lam = np.ones(1, np.uint8), np.zeros((1, 3))
+    e0 = np.zeros(0, np.int64)
+    z = np.zeros(0)
+    n = int(seconds / h)
+    gaps = np.zeros(n)
+    for s in range(n):
+        f[:] = 0.0
+        kernels.seam_forces(x, idx, w, xe, pa, pb, np.array([k]), np.array([1e9]), 1e-3, welded, e0, e0, z, z, f,
+                            lam, z, z, np.array([1e9]), z, rate * h, False, 0.0, np.zeros((1, 3)),
+                            np.zeros(1, np.uint8), True)
+        kernels.leapfrog(x, v, f, inv_mass, 0.0, 0.0, 0.0, damping, h, speed2, normals, np.zeros(2), np.ones(2), h)
+        gaps[s] = np.linalg.norm(x[1] - x[0])
+    return float(gaps[-int(0.2 / h):].max())
+
+
+def test_seam_learning_faster_than_damping_grows_and_the_cap_keeps_it_damped():
+    """Integral feedback lam' = r k d on a seam-only mode is a negative damping r M: with r above
+    the damping rate c the pair rings up (s002's cuff corner), with r = learn_rate(r, c) it closes."""
+    from engine.integrator import learn_rate
+    c = 2.0
+    assert learn_rate(10.0, c) == pytest.approx(0.9 * c) and learn_rate(1.0, 8.0) == 1.0
+    assert _learning_pair_amplitude(10.0, c) > 5e-3  # grew from 1 mm (e^(4/s * 1.5 s) ~ 400 x before the cap)
+    assert _learning_pair_amplitude(learn_rate(10.0, c), c) < 1e-3  # never grows (decays, slowly: r near c)
+    assert _learning_pair_amplitude(0.0, c) < 0.3e-3  # the damping alone: e^(-c/2 * 1.5 s)
