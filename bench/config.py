@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Optional
 
-SECTIONS = ("pareto", "join", "stability", "throughput", "warp", "garments", "batch")
+SECTIONS = ("pareto", "join", "stability", "throughput", "warp", "garments", "batch", "real")
 
 
 @dataclass(frozen=True)
@@ -81,6 +81,19 @@ class BatchConfig:
 
 
 @dataclass(frozen=True)
+class RealPatternsConfig:
+    """Section 7 (bench/realpatterns.py): GarmentCode designs assembled on GarmentCode's mean body."""
+
+    folders: tuple[str, ...] = ("tests/data/garmentcode/sampled", "tests/data/garmentcode")  # *.json, checkout-relative
+    only: Optional[tuple[str, ...]] = None  # design-name prefixes (None: every file)
+    body: str = "tests/data/bodies/garmentcode_mean_all.obj"  # checkout-relative, or a body name
+    cap_s: float = 80.0  # CPU seconds per design (45 designs x 80 s / 2 cores: ~30 min at most)
+    fit_body: bool = False
+    workers: Optional[int] = None  # None: one per core
+    build_only: bool = False  # convert and build only (seconds)
+
+
+@dataclass(frozen=True)
 class BenchConfig:
     name: str
     garments: tuple[GarmentSweep, ...]
@@ -92,6 +105,7 @@ class BenchConfig:
     case_wall_cap_s: float = 300.0  # SimOptions.wall_cap_s of every garment run
     garment_time_caps: Optional[tuple[float, float]] = None  # (sew, drape) s simulated; None: the engine's
     batch: BatchConfig = field(default_factory=BatchConfig)
+    real: RealPatternsConfig = field(default_factory=RealPatternsConfig)
     sections: tuple[str, ...] = SECTIONS
 
 
@@ -124,7 +138,8 @@ QUICK = BenchConfig(
     batch=BatchConfig(patterns=("tube",), fabrics=("cotton", "11oz-black-denim"), cell_cm=2.0, wall_cap_s=60.0),
     default_cell=1.0,
     case_wall_cap_s=60.0,
-    sections=("pareto", "join", "stability", "throughput", "warp", "batch"),  # not "garments": minutes on its own
+    real=RealPatternsConfig(build_only=True, only=("s00",)),  # quick: converts and builds 10 designs (~15 s)
+    sections=("pareto", "join", "stability", "throughput", "warp", "batch", "real"),  # not "garments": minutes
 )
 
 TINY = replace(

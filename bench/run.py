@@ -20,11 +20,12 @@ QUICK_DIR = Path("out") / "bench-quick"  # --quick's default (out/ is git-ignore
 
 TITLES = {"pareto": "1. run time against error", "join": "2. bonding against naive join",
           "stability": "3. stability", "throughput": "4. throughput", "warp": "4b. NVIDIA Warp side by side",
-          "garments": "5. bundled garments as jobs (speed)", "batch": "6. batch: local pool and Ray"}
+          "garments": "5. bundled garments as jobs (speed)", "batch": "6. batch: local pool and Ray",
+          "real": "7. real patterns (GarmentCode)"}
 
 
 def _section(name: str, cfg: BenchConfig, out: Path, runs, log) -> dict:
-    from . import batchbench, garment_speed, join, pareto, stability, throughput, warp_compare
+    from . import batchbench, garment_speed, join, pareto, realpatterns, stability, throughput, warp_compare
     if name == "pareto":
         return pareto.run(cfg, out, runs, log)
     if name == "join":
@@ -39,6 +40,8 @@ def _section(name: str, cfg: BenchConfig, out: Path, runs, log) -> dict:
         return garment_speed.run(cfg, out, log)
     if name == "batch":
         return batchbench.run(cfg, out, log)
+    if name == "real":
+        return realpatterns.run(cfg, out, log)
     raise ValueError(f"unknown section {name!r} (choose from {', '.join(SECTIONS)})")
 
 

@@ -1,0 +1,56 @@
+"""bench/realpatterns.py (section 7) and tools/corpus.py: one row per design with its outcome; failures grouped by cause."""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tools"))
+
+import corpus  # noqa: E402
+
+GC = ROOT / "tests" / "data" / "garmentcode"
+
+
+def test_build_only_rows_and_tables(tmp_path):
+    ok = corpus.build_one(GC / "gc_skirt_2panel_gathered_wb.json")
+    bad = corpus.build_one(GC / "sampled" / "s028_dress_manypanel_specification.json")
+    assert ok["design"] == "gc_skirt_2panel_gathered_wb" and ok["outcome"] == "built" and ok["error"] == ""
+    assert bad["design"] == "s028_dress_manypanel" and bad["outcome"] == "convert"
+    assert "GarmentCode panel 'skirt_panel_0' edge 0" in bad["error"]
+    corpus.write_tables([ok, bad], tmp_path)
+    rows = list(csv.DictReader((tmp_path / "corpus.csv").open()))
+    assert [r["outcome"] for r in rows] == ["built", "convert"] and list(rows[0]) == corpus.COLUMNS + corpus.EXTRA
+    md = (tmp_path / "corpus.md").read_text()
+    assert "| convert: error: GarmentCode panel '*' edge #: the circle edge # crosses" in md
+
+
+def test_category_ignores_numbers_and_names():
+    a = {"outcome": "build", "error": "seam 'a.e1 <-> a.e2' bonding particle 3 on piece 'a': no edge particle within 1.5 cells"}
+    b = {"outcome": "build", "error": "seam 'b.e7 <-> b.e6' bonding particle 12 on piece 'b': no edge particle within 1.5 cells"}
+    assert corpus.category(a) == corpus.category(b)
+    assert corpus.category(a) != corpus.category({"outcome": "unstable", "error": a["error"]})
+
+
+def test_bench_section_rows_previous_run_and_cap(tmp_path):
+    """Section 7 on two designs: one refused at conversion, one assembled under a 1 s CPU cap (so it is
+    capped with the metrics of where it stopped); a second run reads the first as its previous run."""
+    from dataclasses import replace
+    from bench import TINY
+    from bench.config import RealPatternsConfig
+    from bench.realpatterns import run
+    cfg = replace(TINY, real=RealPatternsConfig(only=("s028", "s004"), cap_s=1.0, workers=2))
+    first = run(cfg, tmp_path, log=lambda s: None)
+    rows = {r["design"]: r for r in first["rows"]}
+    assert rows["s028_dress_manypanel"]["outcome"] == "convert"
+    capped = rows["s004_top_sleeveless"]
+    assert capped["outcome"] == "capped" and "CPU-time cap of 1 s" in capped["error"]
+    assert capped["steps"] > 0 and capped["seam_gap_max_mm"] > 0 and capped["cpu_s"] >= 1.0
+    assert (tmp_path / "real_patterns.md").read_text().startswith("# Real patterns on garmentcode_mean_all.obj")
+    again = run(replace(cfg, real=replace(cfg.real, build_only=True)), tmp_path, log=lambda s: None)
+    row = {r["design"]: r for r in again["rows"]}["s004_top_sleeveless"]
+    assert row["outcome"] == "built" and row["prev_outcome"] == "capped"
+    assert any(s.startswith("previous run: ") for s in again["summary"])
+    assert "changed: " in again["summary"][-1] and "s004_top_sleeveless capped -> built" in again["summary"][-1]
