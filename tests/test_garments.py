@@ -1,5 +1,8 @@
 """Every bundled garment assembles on the default mannequin: converged, seams closed to length,
-nothing inside the body.
+nothing inside the body. So do GarmentCode garments drafted elsewhere, read as they are and fitted
+to the mannequin (`fit_body`): a hoody (sleeves, hood) passes every check; a pencil dress's darts
+all sew (every seam welded by the end of the sewing stage, nothing in the body; its drape is the
+bench's "real patterns" section's business: it does not settle within this test's budget).
 
 All five run in `make test`. One assembly runs on one core (the engine uses one thread below
 30k particles), so the module assembles the garments in a pool of worker processes, one per core,
@@ -19,9 +22,15 @@ from pathlib import Path
 
 import pytest
 
-PATTERNS = {p.stem: p for p in sorted((Path(__file__).resolve().parent.parent / "patterns").glob("*.json"))}
+ROOT = Path(__file__).resolve().parent.parent
+PATTERNS = {p.stem: p for p in sorted((ROOT / "patterns").glob("*.json"))}
+GC = ROOT / "tests" / "data" / "garmentcode"
+# GarmentCode specifications on the mannequin: name -> (file, AssembleOptions fields, SimOptions fields)
+GARMENTCODE = {"gc_hoody_mean": (GC / "gc_hoody_mean.json", {"fit_body": True}, {}),
+               "gc_dress_pencil": (GC / "gc_dress_pencil.json", {"fit_body": True, "cell_cm": 1.5},
+                                   {"drape_time_max": 0.3})}
 # one-core seconds, measured; only used to start the longest first
-COST = {"trousers": 80, "skirt": 85, "dress": 45, "tshirt": 7, "tube": 6}
+COST = {"trousers": 80, "skirt": 85, "dress": 45, "tshirt": 7, "tube": 6, "gc_hoody_mean": 35, "gc_dress_pencil": 21}
 # cloth edges through cloth in the welded mesh (target 0, issue 10). Known, measured: the skirt's
 # 54 at the waist ends of its four darts (3 cells wide there: the flanks lie within the contact
 # exclusions); the trousers' 26 since the contact and cut changes merged at 07a639c (0 before:
@@ -30,13 +39,15 @@ COST = {"trousers": 80, "skirt": 85, "dress": 45, "tshirt": 7, "tube": 6}
 CROSSINGS_MAX = {"skirt": 60, "trousers": 30}
 
 
-def assemble_and_measure(path: str) -> dict:
+def assemble_and_measure(path: str, assemble_fields: dict | None = None, sim_fields: dict | None = None) -> dict:
     """Worker: assemble one pattern on the default body; what the checks need, as plain data."""
     import numpy as np
 
     from engine.assemble import AssembleOptions, assemble
+    from engine.options import SimOptions
 
-    res = assemble(Path(path), AssembleOptions(body="default"))
+    res = assemble(Path(path), AssembleOptions(body="default", sim=SimOptions(**(sim_fields or {})),
+                                               **(assemble_fields or {})))
     with tempfile.TemporaryDirectory() as d:
         glb = res.export(Path(d) / "garment.glb").stat().st_size
     return {"metrics": res.metrics, "finite": bool(np.isfinite(res.result.x).all()), "glb_bytes": glb}
@@ -46,8 +57,10 @@ def assemble_and_measure(path: str) -> dict:
 def assembled() -> dict[str, Future]:
     workers = max(1, min(len(PATTERNS), len(os.sched_getaffinity(0))))
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
-    order = sorted(PATTERNS, key=lambda n: -COST.get(n, 1000))
-    futures = {n: pool.submit(assemble_and_measure, str(PATTERNS[n])) for n in order}
+    jobs = {n: (str(p),) for n, p in PATTERNS.items()}
+    jobs.update({n: (str(p), a, s) for n, (p, a, s) in GARMENTCODE.items()})
+    order = sorted(jobs, key=lambda n: -COST.get(n, 1000))
+    futures = {n: pool.submit(assemble_and_measure, *jobs[n]) for n in order}
     yield futures
     pool.shutdown(wait=True, cancel_futures=True)
 
@@ -65,3 +78,23 @@ def test_bundled_garment_assembles(name, assembled):
     assert m["welded_seams"] == m["seams"]  # every seam closed: one garment mesh
     assert out["finite"]
     assert out["glb_bytes"] > 1000
+
+
+def test_garmentcode_hoody_on_the_mannequin(assembled):
+    """Sleeves and a hood drafted by GarmentCode, moved onto our mannequin: every check of a pass."""
+    out = assembled["gc_hoody_mean"].result()
+    m = out["metrics"]
+    assert m["converged"], m["stop_reason"]
+    assert m["seam_gap_max_mm"] <= 1.0 and m["seam_length_error_max"] <= 0.01
+    assert m["penetrating_particles"] == 0 and m["backoffs"] == 0 and m["self_crossings"] <= 5
+    assert m["welded_seams"] == m["seams"] and out["finite"]
+
+
+def test_garmentcode_darts_sew(assembled):
+    """GarmentCode's pencil dress: its darts (stitches within one panel) and every other seam weld
+    while sewing, at 1.5 cm cells; nothing ends inside the body."""
+    out = assembled["gc_dress_pencil"].result()
+    m = out["metrics"]
+    assert m["sew_end"] == "all welded" and m["welded_seams"] == m["seams"] >= 20
+    assert m["seam_gap_max_mm"] <= 2.5  # welded, after a 0.3 s drape that has not settled
+    assert m["penetrating_particles"] == 0 and m["backoffs"] == 0 and out["finite"]
