@@ -279,7 +279,14 @@ def _dual_areas(poly: shapely.Polygon, X: np.ndarray, Y: np.ndarray, mask: np.nd
     area of squares whose node is outside goes to the nearest particle; sums to the polygon area."""
     h = b / 2.0
     boxes = shapely.box(X - h, Y - h, X + h, Y + h)
-    area = shapely.area(shapely.intersection(boxes, poly))
+    # only the squares the outline crosses need clipping (the costly call: 80 % of a model's build);
+    # a square wholly inside keeps its own area, one wholly outside has none
+    shapely.prepare(poly)
+    whole = shapely.contains_properly(poly, boxes)
+    cut = ~whole & shapely.intersects(poly, boxes)
+    area = np.zeros(X.shape)
+    area[whole] = shapely.area(boxes[whole])
+    area[cut] = shapely.area(shapely.intersection(boxes[cut], poly))
     area = np.where(area > 0, area, 0.0)
     orphan = (~mask) & (area > 0)
     if orphan.any():

@@ -82,6 +82,30 @@ def test_particles_are_the_nodes_inside(pc, cell_cm):
     assert far.max() <= 3 * pg.cell
 
 
+@settings(max_examples=20)
+@given(st.integers(5, 9), st.floats(0.3, 0.9), st.floats(0.004, 0.03), st.floats(0.0, 1.0))
+def test_dual_areas_equal_clipping_every_square(n, inner, b, shift):
+    """Only the squares the outline crosses are clipped; the result equals clipping every node's
+    square by the piece (the definition), bit for bit, orphans and rescaling included."""
+    from engine.discretize import _dual_areas
+    t = np.linspace(0, 2 * np.pi, 2 * n, endpoint=False)
+    r = np.where(np.arange(2 * n) % 2 == 0, 0.2, 0.2 * inner)
+    poly = shapely.Polygon(np.c_[r * np.cos(t), r * np.sin(t)])
+    g = np.arange(-0.25, 0.25, b) + shift * b
+    X, Y = np.meshgrid(g, g)
+    mask = shapely.contains_xy(poly, X, Y)
+    h = b / 2
+    area = shapely.area(shapely.intersection(shapely.box(X - h, Y - h, X + h, Y + h), poly))
+    area = np.where(area > 0, area, 0.0)
+    orphan = (~mask) & (area > 0)
+    pi, pj = np.nonzero(mask)
+    for oi, oj in zip(*np.nonzero(orphan)):
+        area[pi[np.argmin((pi - oi) ** 2 + (pj - oj) ** 2)], pj[np.argmin((pi - oi) ** 2 + (pj - oj) ** 2)]] += area[oi, oj]
+    area[orphan] = 0.0
+    want = np.where(mask, area, 0.0) * (poly.area / area[mask].sum())
+    assert np.array_equal(_dual_areas(poly, X, Y, mask, b), want)
+
+
 @settings(max_examples=25)
 @given(star_pieces(), CELLS, st.sampled_from([0.05, 0.15, 0.3]))
 def test_mass_conservation(pc, cell_cm, density):
