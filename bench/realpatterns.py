@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 GARMENTCODE_BODY = ROOT / "tests" / "data" / "bodies" / "garmentcode_mean_all.obj"
 COLUMNS = ["design", "outcome", "error", "wall_s", "converged", "seam_gap_max_mm", "seam_length_error_max",
            "penetrating_particles", "self_crossings", "backoffs"]
-EXTRA = ["cpu_s", "steps", "dt_us", "sim_time_s", "sew_end", "particles"]  # the speed of the run
+EXTRA = ["cpu_s", "steps", "dt_us", "sim_time_s", "sew_end", "particles", "compile_s", "prepare_s"]  # its speed
 PASS = dict(seam_gap_max_mm=1.0, seam_length_error_max=0.01, penetrating_particles=0, self_crossings=5, backoffs=0)
 
 
@@ -118,7 +118,8 @@ def assemble_one(args: tuple[str, str, float, bool, bool]) -> dict:
         opt = AssembleOptions(body=body, fit_body=fit, sim=SimOptions(wall_cap_s=None if cpu else cap))
         m = assemble(path, opt, progress=lambda p: last.update(gap=p.seam_gap_max_mm), progress_every_s=1.0,
                      out_of_time=CpuCap(cap) if cpu else None).metrics
-        row.update({k: m.get(k) for k in COLUMNS[4:] + ["steps", "sim_time_s", "sew_end", "particles"]})
+        row.update({k: m.get(k) for k in COLUMNS[4:] + ["steps", "sim_time_s", "sew_end", "particles", "compile_s",
+                                                         "prepare_s"]})
         row["dt_us"] = m["dt"] * 1e6 if m.get("dt") else None
         row["outcome"], row["error"] = judge(m)
     except Exception as e:
@@ -216,8 +217,8 @@ def run(cfg, out: Path, log=print) -> dict:
                                          f"gap {cell(r.get('seam_gap_max_mm'))} mm  {str(r.get('error'))[:90]}"))
     for r in rows:
         before = prev.get(r["design"], {})
-        r.update({f"prev_{k}": before.get(k) for k in ("outcome", "wall_s", "cpu_s", "seam_gap_max_mm",
-                                                        "seam_length_error_max", "self_crossings")})
+        r.update({f"prev_{k}": before.get(k) for k in ("outcome", "wall_s", "cpu_s", "steps", "dt_us", "sim_time_s",
+                                                        "seam_gap_max_mm", "seam_length_error_max", "self_crossings")})
     files_out = write_table(out, "real_patterns", rows)
     md = out / "real_patterns.md"
     cap = "converted and built only" if rc.build_only else f"{rc.cap_s:g} s CPU cap each"
