@@ -43,7 +43,10 @@ def learn_rate(rate: float, damping: float) -> float:
     once r phi > c (Routh-Hurwitz for M s^3 + c M s^2 + K s + r phi K = 0). A light corner tied to
     a welded seam (phi ~ 0.9) rang from 8 to 53 m/s in 1.2 s of drape (c = 8/s, r = 10/s:
     GarmentCode's s002 cuff) and no halving of the step could help. r <= LEARN_DAMPING_RATIO * c
-    keeps every mode damped whatever phi (< 1)."""
+    keeps every mode damped whatever phi (< 1). Applied while draping (engine.simulate.Stages), the long
+    stage where such a ring builds up; while sewing (short, the welds' loads changing fast) capping it
+    slowed the welds' hold: GarmentCode's s004 went from 73,920 steps and 0 self-crossings to 168,768
+    and 54 (cap in the drape only: 76,480 and 0)."""
     return min(rate, LEARN_DAMPING_RATIO * damping)
 
 
@@ -217,6 +220,7 @@ class Control:
     learn: bool = True  # the welded pairs' multipliers learn (off: they keep what they have learnt; chains
     # always learn)
     kinetic: bool = False  # kinetic damping: velocities zeroed at each peak of the kinetic energy
+    damped_learning: bool = False  # the multipliers' learning rate is capped by the damping (learn_rate)
 
 
 @dataclass
@@ -283,7 +287,8 @@ class Integrator:
         opt, sa, h = self.opt, self.seams, self.h
         self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, sa.cap_max)
         self.chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ctrl.ramp
-        ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, learn_rate(opt.seam_integral_rate, ctrl.damping) * h), opt.weld_tol,
+        ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, (learn_rate(opt.seam_integral_rate, ctrl.damping) if ctrl.damped_learning
+                                         else opt.seam_integral_rate) * h), opt.weld_tol,
                       ctrl.ramp >= 1.0, opt.projection_iters, ctrl.kinetic, ctrl.learn)
         body = None
         if self.body is not None:

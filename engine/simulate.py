@@ -253,7 +253,7 @@ class Stages:
         learn = not self.learnt
         return Control(ramp=ramp, grow=grow, gravity=-opt.gravity * (opt.sew_gravity if sewing else self.g_drape),
                        damping=opt.sew_damping if sewing else opt.drape_damping, friction=mu, learn=learn,
-                       kinetic=self.kinetic and not sewing)
+                       kinetic=self.kinetic and not sewing, damped_learning=not sewing)
 
     def backed_off(self) -> None:
         """The state went back to a snapshot: the drift windows start afresh."""

@@ -305,3 +305,20 @@ def test_warm_up_in_background_leaves_nothing_for_the_first_job():
     t.join(600)
     assert not t.is_alive()
     assert warm_up() == 0.0
+
+
+def test_learning_rate_is_capped_by_the_damping_while_draping_only():
+    """Stages asks for the damped learning rate (integrator.learn_rate) in the drape, not while
+    sewing; the Integrator's multiplier step beta follows it."""
+    from engine.integrator import Integrator, learn_rate
+    from engine.simulate import WARM_PATTERN, Stages
+    model = build_model(load_pattern(WARM_PATTERN))
+    opt = SimOptions(seam_integral_rate=50.0)
+    integ = Integrator(model, None, opt)
+    stages = Stages(model, None, opt, integ.free)
+    s = model.state()
+    assert s.stage == "sew" and not stages.control(s).damped_learning
+    s.stage = "drape"
+    ctrl = stages.control(s)
+    assert ctrl.damped_learning and ctrl.damping == opt.drape_damping
+    assert learn_rate(opt.seam_integral_rate, ctrl.damping) == pytest.approx(0.9 * opt.drape_damping)
