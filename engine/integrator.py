@@ -31,7 +31,7 @@ from .state import State
 from .step import buffers, control, grid_group, run_steps
 
 PARALLEL_MIN_PARTICLES = 30_000
-LEARN_DAMPING_RATIO = 0.9  # the seam multipliers learn at most this x the damping rate (learn_rate)
+LEARN_DAMPING_RATIO = 1.0  # the seam multipliers learn at most this x the damping rate (learn_rate)
 
 
 def learn_rate(rate: float, damping: float) -> float:
@@ -43,7 +43,8 @@ def learn_rate(rate: float, damping: float) -> float:
     once r phi > c (Routh-Hurwitz for M s^3 + c M s^2 + K s + r phi K = 0). A light corner tied to
     a welded seam (phi ~ 0.9) rang from 8 to 53 m/s in 1.2 s of drape (c = 8/s, r = 10/s:
     GarmentCode's s002 cuff) and no halving of the step could help. r <= LEARN_DAMPING_RATIO * c
-    keeps every mode damped whatever phi (< 1). Applied while draping (engine.simulate.Stages), the long
+    (1: r <= c) keeps every mode with phi < 1 damped (0.9 x c cost the T-shirt its 1 % length margin:
+    1.005 %; at 1 x c 0.976 %, 11,328 steps). Applied while draping (engine.simulate.Stages), the long
     stage where such a ring builds up; while sewing (short, the welds' loads changing fast) capping it
     slowed the welds' hold: GarmentCode's s004 went from 73,920 steps and 0 self-crossings to 168,768
     and 54 (cap in the drape only: 76,480 and 0)."""

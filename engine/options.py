@@ -107,7 +107,7 @@ class Seams:
     weld_factor: float = opt(0.5, "weld stiffness / stiffest structural spring of the two pieces", lo=0.0,
                              hi=100.0, lo_open=True)
     seam_integral_rate: float = opt(10.0, "welded pairs' and chains' multipliers learn their load at this rate (draping: at "
-                                          "most 0.9 x the damping; faster, a seam-held mode rings up)",
+                                          "most the damping rate; faster, a seam-held mode rings up)",
                                     "1/s", 0.0, 1000.0)
     seam_thread: bool = opt(True, "equal seams get a chain too: a sewn seam keeps its length l_s")
     seam_line_compression: bool = opt(True, "seam chains also resist compression (a stitched seam hardly "

@@ -321,4 +321,4 @@ def test_learning_rate_is_capped_by_the_damping_while_draping_only():
     s.stage = "drape"
     ctrl = stages.control(s)
     assert ctrl.damped_learning and ctrl.damping == opt.drape_damping
-    assert learn_rate(opt.seam_integral_rate, ctrl.damping) == pytest.approx(0.9 * opt.drape_damping)
+    assert learn_rate(opt.seam_integral_rate, ctrl.damping) == pytest.approx(opt.drape_damping)
