@@ -781,20 +781,12 @@ PROJECTION_TOL = 1e-7  # m, accepted shortfall below the skin
 
 
 @njit(cache=True, nogil=True)
-def collide_particle(x: np.ndarray, v: np.ndarray, i: int, sdf: np.ndarray, origin: np.ndarray,
-                     inv_h: float, skin: float, mu_static: float, mu_kinetic: float,
-                     inv_dt: float) -> bool:  # pragma: no cover - numba
-    """One particle of ``collide_body`` (for fused njit kernels): True if it is in contact."""
-    px = x[i, 0]
-    py = x[i, 1]
-    pz = x[i, 2]
-    if sdf_value(sdf, origin, inv_h, px, py, pz) >= skin:
-        return False
+def _to_skin(sdf, origin, inv_h, skin, px, py, pz):  # pragma: no cover - numba
+    """(px, py, pz), below the skin, projected to phi = skin (within PROJECTION_TOL) and the field's
+    gradient there.
+    Newton steps along the interpolant's gradient: near creases its length is well below 1 and
+    unit-length steps would converge only linearly."""
     phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, px, py, pz)
-    depth = skin - phi
-    x0x, x0y, x0z = px, py, pz
-    # Newton steps along the interpolant's gradient: near creases its length is well below 1 and
-    # unit-length steps would converge only linearly.
     for _ in range(PROJECTION_ITERS):
         gn = math.sqrt(gx * gx + gy * gy + gz * gz)
         if gn < 1e-12:  # exactly flat (medial axis): any direction, up is a safe guess
@@ -807,6 +799,21 @@ def collide_particle(x: np.ndarray, v: np.ndarray, i: int, sdf: np.ndarray, orig
         phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, px, py, pz)
         if phi >= skin - PROJECTION_TOL:
             break
+    return px, py, pz, gx, gy, gz
+
+
+@njit(cache=True, nogil=True)
+def collide_particle(x: np.ndarray, v: np.ndarray, i: int, sdf: np.ndarray, origin: np.ndarray,
+                     inv_h: float, skin: float, mu_static: float, mu_kinetic: float,
+                     inv_dt: float) -> bool:  # pragma: no cover - numba
+    """One particle of ``collide_body`` (for fused njit kernels): True if it is in contact."""
+    px = x[i, 0]
+    py = x[i, 1]
+    pz = x[i, 2]
+    if sdf_value(sdf, origin, inv_h, px, py, pz) >= skin:
+        return False
+    x0x, x0y, x0z = px, py, pz
+    px, py, pz, gx, gy, gz = _to_skin(sdf, origin, inv_h, skin, px, py, pz)
     x[i, 0] = px
     x[i, 1] = py
     x[i, 2] = pz
@@ -821,9 +828,13 @@ def collide_particle(x: np.ndarray, v: np.ndarray, i: int, sdf: np.ndarray, orig
     vy = v[i, 1]
     vz = v[i, 2]
     vn0 = vx * nx_ + vy * ny_ + vz * nz_
-    dvn = depth * inv_dt  # the projection counts as a normal impulse
-    if vn0 < 0.0:
-        dvn -= vn0
+    # The normal impulse of the step (per unit mass): the inward velocity the contact cancels,
+    # measured against the normal at the projected point (so a particle sliding over a curved skin
+    # gets its centripetal impulse too). Not also depth / dt: for a particle resting on the skin the
+    # depth is the same impulse again (h^2 a_n = h * h a_n), plus the projection's accepted
+    # shortfall (up to PROJECTION_TOL, ~7x h a_n at the cotton step of 39 us), which made the
+    # Coulomb bound 2-8x too large and different every step.
+    dvn = max(-vn0, 0.0)
     # The velocity the step really had: v + (projection) / dt (position-based). On a smooth surface
     # the projection is along n and this only cancels the inward normal velocity; in a crease (the
     # back of an armpit) it also cancels the tangential velocity that carried the particle into the
@@ -859,6 +870,18 @@ def collide_particle(x: np.ndarray, v: np.ndarray, i: int, sdf: np.ndarray, orig
     v[i, 0] = vn_new * nx_ + tx * scale
     v[i, 1] = vn_new * ny_ + ty * scale
     v[i, 2] = vn_new * nz_ + tz * scale
+    # static friction holds through the step: a stuck particle also gives back the step's tangential
+    # displacement dt * vt (cutting the velocity alone let it creep h * a_t every step, whatever the
+    # friction). A sliding one keeps its displacement (an O(h) lag of the Coulomb slow-down).
+    if scale == 0.0 and inv_dt > 0.0 and vt > 0.0:
+        px -= tx / inv_dt
+        py -= ty / inv_dt
+        pz -= tz / inv_dt
+        if sdf_value(sdf, origin, inv_h, px, py, pz) < skin - PROJECTION_TOL:  # a concave skin: below again
+            px, py, pz, _, _, _ = _to_skin(sdf, origin, inv_h, skin, px, py, pz)
+        x[i, 0] = px
+        x[i, 1] = py
+        x[i, 2] = pz
     return True
 
 
@@ -873,9 +896,10 @@ def collide_body(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf: np.nda
     the one the step really had, v + (projection) / dt (see collide_particle: in a crease this
     also removes the tangential velocity that ran into the other wall); its normal part is
     clamped to [0, max(0, v.n)] (the contact stops inward motion and adds no outward speed). The
-    normal velocity change dvn = max(0, -v.n) + depth / dt (the projection counted as an impulse)
-    bounds the tangential change: |vt| <= mu_static * dvn sticks (vt = 0), otherwise
-    vt *= max(0, 1 - mu_kinetic * dvn / |vt|). active_out[i] = 1 for particles in contact.
+    normal impulse dvn = max(0, -v.n) (n at the projected point) bounds the tangential change:
+    |vt| <= mu_static * dvn sticks (vt = 0, and the step's tangential displacement dt * vt is
+    undone: a stuck particle stays put), otherwise vt *= max(0, 1 - mu_kinetic * dvn / |vt|).
+    active_out[i] = 1 for particles in contact.
     Returns the number of contacts. Particles are independent: parallel yet deterministic.
     """
     n_contacts = 0

@@ -265,29 +265,33 @@ def test_collide_is_deterministic(sphere):
     assert np.array_equal(a[0], c[0]) and np.array_equal(a[1], c[1])
 
 
-def _tangent_setup(speed_t, speed_n=0.05, depth=1e-4, skin=0.002):
-    """One particle on the +x side, slightly below the skin, moving tangentially (+y) and in."""
+def _tangent_setup(sphere, speed_t, speed_n=0.05, depth=1e-4, skin=0.002):
+    """One particle on the +x side, slightly below the skin, moving in at speed_n along the field's
+    normal there (a facet's, not exactly +x) and tangentially (+y, made normal to it) at speed_t."""
     x = np.array([[R + skin - depth, 0.0, 0.0]])
-    v = np.array([[-speed_n, speed_t, 0.0]])
+    _, n = sphere.sample(x)
+    t = np.array([0.0, 1.0, 0.0]) - n[0, 1] * n[0]
+    v = (-speed_n * n[0] + speed_t * t / np.linalg.norm(t))[None, :]
     return x, v
 
 
 def test_static_friction_sticks_slow_slide(sphere):
-    x, v = _tangent_setup(speed_t=0.01)
-    # dvn = 0.05 + 1e-4 / 1e-3 = 0.15 -> static limit 0.5 * 0.15 = 0.075 > 0.01
+    x, v = _tangent_setup(sphere, speed_t=0.01)
+    # dvn = 0.05 (the inward speed cancelled) -> static limit 0.5 * 0.05 = 0.025 > 0.01
     nc, _ = _collide(sphere, x, v, mu_s=0.5, mu_k=0.3)
     assert nc == 1
     assert np.linalg.norm(v) < 1e-9
 
 
 def test_kinetic_friction_slows_fast_slide(sphere):
-    x, v = _tangent_setup(speed_t=1.0)
+    x, v = _tangent_setup(sphere, speed_t=1.0)
     nc, _ = _collide(sphere, x, v, mu_s=0.5, mu_k=0.3)
     assert nc == 1
     phi, n = sphere.sample(x)
     vt = v[0] - np.dot(v[0], n[0]) * n[0]
-    # |vt| ~ 1 * (1 - 0.3 * 0.15 / 1) = 0.955 (the normal is almost exactly +x)
-    assert 0.9 < np.linalg.norm(vt) < 0.99
+    # |vt| = 1 * (1 - 0.3 * 0.05 / 1) = 0.985: the normal impulse is the inward speed, counted once
+    # (the 0.1 mm depth is not a second impulse)
+    assert np.linalg.norm(vt) == pytest.approx(0.985, abs=2e-3)
     assert np.dot(v[0], n[0]) >= -1e-12
 
 
@@ -537,3 +541,50 @@ def test_particle_pressed_into_a_crease_comes_to_rest(cache_dir):
     assert abs(x[0, 0]) < 1e-3 and x[0, 1] == pytest.approx(0.004 * np.sqrt(2), abs=1e-3)  # in the crease, skin off both walls
     assert np.linalg.norm(x - x_mid) < 1e-6
     assert np.linalg.norm(v) < 1e-6
+
+
+def _slope_field(theta: float, spacing: float = 0.01, half: float = 0.12):
+    """The signed distance to the plane through the origin with normal (-sin, cos, 0): a slope
+    rising towards -x at angle theta, as run_steps' body group expects (float32 grid)."""
+    g = np.arange(-half, half + spacing / 2, spacing)
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    phi = -np.sin(theta) * X + np.cos(theta) * Y
+    sdf = np.repeat(phi[:, :, None], len(g), axis=2).astype(np.float32)
+    return sdf, np.array([-half] * 3), 1.0 / spacing, np.array([-np.sin(theta), np.cos(theta), 0.0])
+
+
+def _on_slope(theta, mu_k, mu_s, h=4e-5, t=0.2, g=9.81, skin=0.004):
+    """A particle let go on the slope under gravity (leapfrog + collide_body each step); returns its
+    displacement along the slope (down is +) and its speed there at the end."""
+    sdf, origin, inv_h, n = _slope_field(theta)
+    up = np.array([np.cos(theta), np.sin(theta), 0.0])  # along the slope, uphill
+    x = (skin * n)[None, :].copy()
+    v = np.zeros((1, 3))
+    act = np.zeros(1, np.uint8)
+    for _ in range(int(round(t / h))):
+        v[0, 1] -= h * g
+        x += h * v
+        B.collide_body(x, v, np.ones(1), sdf, origin, inv_h, skin, mu_s, mu_k, h, act)
+    return float(np.dot(x[0] - skin * n, -up)), float(np.dot(v[0], -up))
+
+
+@pytest.mark.parametrize("deg", [20.0, 28.0])
+def test_friction_sticks_on_a_slope_below_static_angle(deg):
+    """Coulomb: a particle at rest on a slope with tan(theta) below the static coefficient stays
+    put, at the cotton step (39 us), where a step's inward speed h g cos is smaller than the
+    projection's tolerance (the old bound counted that depth as impulse too, and the position
+    crept h a_t every step)."""
+    s, vs = _on_slope(np.radians(deg), mu_k=0.5, mu_s=0.6)
+    assert abs(s) < 1e-7 and abs(vs) < 1e-9
+
+
+@pytest.mark.parametrize("deg", [35.0, 50.0])
+def test_friction_slides_down_a_slope_with_coulomb_acceleration(deg):
+    """Above the static angle the particle slides with a = g (sin - mu_k cos): the normal impulse
+    is counted once (the old bound, depth / h plus the inward speed, doubled it and held the
+    particle at 35 degrees)."""
+    th, t = np.radians(deg), 0.2
+    s, vs = _on_slope(th, mu_k=0.5, mu_s=0.6, t=t)
+    a = 9.81 * (np.sin(th) - 0.5 * np.cos(th))
+    assert s == pytest.approx(0.5 * a * t * t, rel=2e-3)
+    assert vs == pytest.approx(a * t, rel=2e-3)
