@@ -1,7 +1,7 @@
 """Section 3: stability stress test, adversarial scenes, long-run energy of undamped leapfrog.
 
 Maps (each cell one short sew + drape of a small scene, two panels sewn in free space):
-  A  h / automatic bound (safety 1, Gershgorin) x stretch stiffness scale (kx, ky, kd1, kd2)
+  A  h / automatic bound (safety 1: 2 / sqrt(lambda_max), Lanczos) x stretch stiffness scale (kx, ky, kd1, kd2)
   B  h / automatic bound x particle mass scale (mass and inv_mass together)
   C  SimOptions.close_speed x seam_strain_cap (automatic h)
 The bound is recomputed for the scaled model, so a row of A at factor 0.9 is the engine's own

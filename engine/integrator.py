@@ -8,9 +8,11 @@ the body's distance field and its clearance cache, the self-contact lists, scrat
 chunk of steps the staging loop (engine.simulate) passes a Control: the seam ramp and cap growth,
 gravity, damping, friction. The steps run in engine.step.run_steps.
 
-Step size: Gershgorin bound on the stiffness of every particle (grid links, bending stencil,
-seam springs through the embedding weights), h = safety * 2 / sqrt(max_i lambda_i / m_i);
-Gershgorin over-estimates the largest eigenvalue, so safety = 0.9 keeps a real margin.
+Step size: h = safety * 2 / sqrt(lambda_max(M^-1 K)), lambda_max by Lanczos on the stiffness at
+the start (engine.stepbound: grid links, bending stencil, seam springs through the embedding
+weights); the Gershgorin row sums per particle (about 2x lambda_max on the lattice) set the
+selective mass scaling, and bound lambda_max from above (SimOptions.step_bound "gershgorin": the
+step from them alone).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from .route import update_routes
 from .selfcontact import SelfContact
 from .state import State
 from .step import buffers, control, grid_group, run_steps
+from .stepbound import Stiffness, max_eigenvalue
 
 PARALLEL_MIN_PARTICLES = 30_000
 
@@ -180,14 +183,20 @@ def inertia(model: Model, sa: SeamArrays, opt: SimOptions,
     M = lam[big] / target
     inv_mass[big] = 1.0 / M
     gscale[big] = m[big] / M
+    if opt.step_bound == "lanczos":  # the largest eigenvalue itself (never above the row-sum bound)
+        target = min(target, max_eigenvalue(Stiffness(model, model.x0, sa), inv_mass))
     return inv_mass, gscale, float(opt.safety * 2.0 / math.sqrt(target))
 
 
-def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
+def auto_dt(model: Model, sa: SeamArrays, safety: float, bound: str = "lanczos") -> float:
+    """safety x the stability bound 2 / sqrt(lambda_max(M^-1 K)) with the true masses (no mass
+    scaling): lambda_max by Lanczos at x0, or Gershgorin's row sums."""
     lam = stiffness_bound(model, sa)
     m = model.mass.reshape(-1)
     live = m > 0
     omega2 = (lam[live] / m[live]).max()
+    if bound == "lanczos":
+        omega2 = min(omega2, max_eigenvalue(Stiffness(model, model.x0, sa), model.inv_mass.reshape(-1)))
     return float(safety * 2.0 / math.sqrt(omega2))
 
 

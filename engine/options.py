@@ -60,8 +60,11 @@ class Integration:
                               none="automatic: safety x the stability bound")
     mass_scaling: float = opt(0.9, "quantile of stiffness/mass the automatic step is set by (stiffer particles "
                                    "get inertial mass); 0: off", lo=0.0, hi=1.0)
-    safety: float = opt(0.9, "fraction of the stability bound (Gershgorin) the automatic step uses", lo=0.0,
+    safety: float = opt(0.9, "fraction of the stability bound the automatic step uses", lo=0.0,
                         hi=4.0, lo_open=True)
+    step_bound: str = opt("lanczos", "the stability bound: lanczos (largest eigenvalue of M^-1 K at the start) or "
+                                     "gershgorin (row sums of |K|, about 2x too high)",
+                          choices=("lanczos", "gershgorin"))
     gravity: float = opt(G, "gravitational acceleration", "m/s^2", 0.0, 100.0)
 
 
