@@ -3,8 +3,9 @@ nothing inside the body.
 
 All five run in `make test`. One assembly runs on one core (the engine uses one thread below
 30k particles), so the module assembles the garments in a pool of worker processes, one per core,
-longest first: on 2 cores the five take about 2 minutes (trousers ~80 s, skirt
-~85 s, dress ~45 s, T-shirt ~7 s, tube ~6 s on one core, numba cache warm). Processes, not threads:
+longest first: on 2 cores the five take about a minute (one core, numba cache warm, CPU s
+measured 2026-12-17 after the friction and step-bound fixes: trousers ~40, dress ~21, skirt ~12,
+T-shirt ~6, tube ~4; skirt 95 and trousers 64 before). Processes, not threads:
 numba's default (workqueue) threading layer must not be entered from two threads at once. Each
 assembly is deterministic, so where it runs does not change what it returns.
 """
@@ -21,7 +22,7 @@ import pytest
 
 PATTERNS = {p.stem: p for p in sorted((Path(__file__).resolve().parent.parent / "patterns").glob("*.json"))}
 # one-core seconds, measured; only used to start the longest first
-COST = {"trousers": 80, "skirt": 85, "dress": 45, "tshirt": 7, "tube": 6}
+COST = {"trousers": 40, "skirt": 12, "dress": 21, "tshirt": 6, "tube": 4}
 # cloth edges through cloth in the welded mesh (target 0, issue 10). Known, measured: the skirt's
 # 54 at the waist ends of its four darts (3 cells wide there: the flanks lie within the contact
 # exclusions); the trousers' 26 since the contact and cut changes merged at 07a639c (0 before:
