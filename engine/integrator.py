@@ -183,8 +183,10 @@ def inertia(model: Model, sa: SeamArrays, opt: SimOptions,
     M = lam[big] / target
     inv_mass[big] = 1.0 / M
     gscale[big] = m[big] / M
-    if opt.step_bound == "lanczos":  # the largest eigenvalue itself (never above the row-sum bound)
-        target = min(target, max_eigenvalue(Stiffness(model, model.x0, sa), inv_mass))
+    if opt.step_bound == "lanczos":  # the largest eigenvalue itself (never above the row-sum bound;
+        # 0 when nothing is free to move: the row-sum step then stands)
+        lam_max = max_eigenvalue(Stiffness(model, model.x0, sa), inv_mass)
+        target = min(target, lam_max) if lam_max > 0 else target
     return inv_mass, gscale, float(opt.safety * 2.0 / math.sqrt(target))
 
 
@@ -196,7 +198,8 @@ def auto_dt(model: Model, sa: SeamArrays, safety: float, bound: str = "lanczos")
     live = m > 0
     omega2 = (lam[live] / m[live]).max()
     if bound == "lanczos":
-        omega2 = min(omega2, max_eigenvalue(Stiffness(model, model.x0, sa), model.inv_mass.reshape(-1)))
+        lam_max = max_eigenvalue(Stiffness(model, model.x0, sa), model.inv_mass.reshape(-1))
+        omega2 = min(omega2, lam_max) if lam_max > 0 else omega2
     return float(safety * 2.0 / math.sqrt(omega2))
 
 
