@@ -24,22 +24,22 @@ Contact radius r (default RADIUS_FACTOR * min b = 0.85 b, b the cell size). Its 
     sqrt(0.85^2 - 0.5) b = 0.47 b before the plane, far more than a step's travel.
   The price: two layers rest r apart (8.5 mm at b = 1 cm), a thick-looking fold.
 
-Exclusions (pairs that never collide):
-  * the same piece within PUSH_SPEED = 0.5  # m/s: a pair closer than r is pushed apart by at most this x h per step (see module doc)
-EXCLUDE_STEPS = 2 grid steps (|di| <= 2 and |dj| <= 2): links and
-    bending act between those, and a compressed or buckled patch must not be blown apart;
-  * across a seam: the grid particles each seam's bonding particles are embedded on (ties and
-    frame particles), dilated by `seam_dilate` grid steps inside their piece, get one bit per
-    (seam, side) in a per-particle int64 mask: bit 2 (s % 32) for side a, 2 (s % 32) + 1 for
-    side b. A pair with side a of a seam on one particle and side b of the same seam on the other
-    is excluded: the seam pulls exactly those together;
-  * at seam junctions (an armpit: front, back and sleeve corners meet, though no one seam joins
-    the sleeve to both): every particle around the junction gets both bits of a junction slot,
-    so any two of them are excluded (see seam_masks).
-  (32 slots: seams, then junctions. Beyond that bits are shared: a few more exclusions between
-  particles of different seams, and only where they touch.)
-  Different pieces otherwise always collide; so do particles of one piece farther apart in the
-  grid (a fold of a piece onto itself).
+Exclusions (pairs that never collide) follow the fabric, not the atlas: a pair is excluded when
+its FABRIC distance, the shortest path over the grid's links (1 cell along a structural link,
+sqrt(2) along a shear link; a link the pattern cuts, e.g. across a dart or a slit, is not a path)
+and across the seams (a bonding pair joins the grid particles its two points are embedded on, at
+their rest distances to those points), is at most EXCLUDE_REACH cells. Links and bending act
+between such particles, a compressed or buckled patch must not be blown apart, and a seam pulls
+its two sides together, so none of them may push back. On an uncut piece EXCLUDE_REACH = 2 sqrt(2)
+is exactly the box |di| <= 2, |dj| <= 2 around a particle; across a seam it is the particles
+within ~1.4 cells of the seam line on both sides, near each other along it; at a junction (an
+armpit: front, back and sleeve meet though no one seam joins all three) the path runs through the
+third piece. Everything else collides: a fold of a piece onto itself, the two legs of a dart
+folded over, a collar folded down onto the torso it is sewn to, two pieces of different seams.
+(Until session 6 the same piece was excluded by grid box and each seam along its whole length,
+2 cells deep on both sides: a collar folded through the torso there, s003's 35 crossings.)
+The lists (CSR, sorted per particle) are built once per model by a bounded Dijkstra (numba) and
+looked up by binary search only for pairs within reach of a list build.
 
 Verlet lists (what makes it cheap): the outer list holds every non-excluded pair closer than
 r + margin + skin at its build (from the spatial hash); the inner list, drawn from the outer one,
@@ -81,7 +81,8 @@ MARGIN_FACTOR = 0.25  # speculative margin / r
 SKIN_FACTOR = 1.0  # outer Verlet skin / r (hash rebuilds; 1.0: half as many as 0.5, lists ~2x longer)
 INNER_SKIN_FACTOR = 0.25  # inner list skin / r (the list walked every step, refilled from the outer)
 PUSH_SPEED = 5.0  # m/s: a pair closer than r is pushed apart by at most this x h per step (see module doc)
-EXCLUDE_STEPS = 2  # same-piece pairs within this many grid steps (both axes) never collide
+EXCLUDE_STEPS = 2  # on an uncut piece: the pairs within this many grid steps (both axes) never collide ...
+EXCLUDE_REACH = EXCLUDE_STEPS * math.sqrt(2.0) + 1e-6  # ... = those within this fabric distance, cells
 PAIRS_PER_PARTICLE = 16  # default list capacity per live particle (two layers at r: ~4)
 _M21 = (1 << 21) - 1
 _H20 = 1 << 20
@@ -117,12 +118,12 @@ def _bucket(cx, cy, cz, mask):
 
 
 @njit(cache=True, nogil=True)
-def build_hash(x, live, info, smask, inv_cell, start, s_id, s_key, s_x, s_info, s_mask, s_bucket):
+def build_hash(x, live, inv_cell, start, s_id, s_key, s_x, s_tmp, s_bucket):
     """Counting sort of the live particles by the hash bucket of their cell (edge 1 / inv_cell).
 
     start (nb + 1,): bucket b's slots are start[b] .. start[b + 1] - 1 (nb a power of two), sorted
-    by cell key inside the bucket; per slot (n_live,): particle id, cell key, position, packed
-    (piece, i, j), seam mask. s_bucket (n_live,) is scratch.
+    by cell key inside the bucket; per slot (n_live,): particle id, cell key, position. s_tmp and
+    s_bucket (n_live,) are scratch.
     """
     nb = start.shape[0] - 1
     mask = nb - 1
@@ -144,36 +145,34 @@ def build_hash(x, live, info, smask, inv_cell, start, s_id, s_key, s_x, s_info, 
         start[b] = acc
     start[nb] = acc
     # reverse + decrement: stable, and start[b] ends at bucket b's first slot; the keys pass
-    # through s_mask (free until filled below)
+    # through s_tmp
     for k in range(n - 1, -1, -1):
         b = s_bucket[k]
         s = start[b] - 1
         start[b] = s
         s_id[s] = live[k]
-        s_mask[s] = s_key[k]
+        s_tmp[s] = s_key[k]
     # inside each bucket, by cell key (insertion sort: buckets hold a few entries; stable, so a
     # cell's particles stay in index order): every cell is then one run of consecutive slots
     for b in range(nb):
         lo = start[b]
         hi = start[b + 1]
         for s in range(lo + 1, hi):
-            kk = s_mask[s]
+            kk = s_tmp[s]
             pp = s_id[s]
             t = s - 1
-            while t >= lo and s_mask[t] > kk:
-                s_mask[t + 1] = s_mask[t]
+            while t >= lo and s_tmp[t] > kk:
+                s_tmp[t + 1] = s_tmp[t]
                 s_id[t + 1] = s_id[t]
                 t -= 1
-            s_mask[t + 1] = kk
+            s_tmp[t + 1] = kk
             s_id[t + 1] = pp
     for s in range(n):
         p = s_id[s]
-        s_key[s] = s_mask[s]
+        s_key[s] = s_tmp[s]
         s_x[s, 0] = x[p, 0]
         s_x[s, 1] = x[p, 1]
         s_x[s, 2] = x[p, 2]
-        s_info[s] = info[p]
-        s_mask[s] = smask[p]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -205,15 +204,17 @@ def _terms(dx, dy, dz, d2, r, inv_h, dvx, dvy, dvz):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _excluded(ia, ib, ma, mb):
-    """Whether the slots with packed (piece, i, j) ia, ib and seam masks ma, mb never collide: the
-    same piece within EXCLUDE_STEPS, or the two sides of one seam (or junction). Branch-free."""
-    di = ((ia >> 21) & _M21) - ((ib >> 21) & _M21)
-    dj = (ia & _M21) - (ib & _M21)
-    near = (((ia >> 42) == (ib >> 42)) & (di >= -EXCLUDE_STEPS) & (di <= EXCLUDE_STEPS)
-            & (dj >= -EXCLUDE_STEPS) & (dj <= EXCLUDE_STEPS))
-    sewn = ((((ma & _EVEN) << 1) & mb) | (((mb & _EVEN) << 1) & ma)) != 0
-    return near | sewn
+def _excluded(p, q, ex_ptr, ex_nbr):
+    """Whether particles p, q never collide: q is in p's sorted exclusion list (binary search)."""
+    lo = ex_ptr[p]
+    hi = ex_ptr[p + 1]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if ex_nbr[mid] < q:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo < ex_ptr[p + 1] and ex_nbr[lo] == q
 
 
 @njit(cache=True, nogil=True)
@@ -249,7 +250,7 @@ def _gather(s, n, forward, start, s_key, mask, buf):
 
 
 @njit(cache=True, nogil=True)
-def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, s_info, s_mask, forward, buf,
+def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_ptr, ex_nbr, forward, buf,
           pairs, collect):
     """Every non-excluded pair closer than `search` (at the build positions s_x) once, cell by cell:
     the slots of a cell and of its 13 forward neighbours are gathered into `buf` (n_live,) once
@@ -273,21 +274,20 @@ def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, s_in
             px = s_x[u, 0]
             py = s_x[u, 1]
             pz = s_x[u, 2]
-            ia = s_info[u]
-            ma = s_mask[u]
+            pu = s_id[u]
             for k in range(u - s + 1, m):
                 t = buf[k]
-                # branch-free filter (one well-predicted branch per entry): in range, not excluded
                 dx = px - s_x[t, 0]
                 dy = py - s_x[t, 1]
                 dz = pz - s_x[t, 2]
-                ok = (dx * dx + dy * dy + dz * dz < search2) & (not _excluded(ia, s_info[t], ma, s_mask[t]))
-                if not ok:  # (NaN-safe: NaN distances fail the range test)
+                if not (dx * dx + dy * dy + dz * dz < search2):  # (NaN-safe: NaN distances fail)
+                    continue
+                if _excluded(pu, s_id[t], ex_ptr, ex_nbr):  # only pairs in reach are looked up
                     continue
                 if collect:
                     if count >= cap:
                         return -1
-                    pairs[count, 0] = s_id[u]
+                    pairs[count, 0] = pu
                     pairs[count, 1] = s_id[t]
                     count += 1
                 else:  # (the same code as the list loop in self_contact; kept as two copies on
@@ -402,8 +402,8 @@ def _inner_list(x, pairs, npairs, search2, ipairs):
 
 
 @njit(cache=True, nogil=True)
-def self_contact(x, v, h, inv_mass, info, smask, r, margin, skin, skin2, live, start, s_id, s_key, s_x,
-                 s_info, s_mask, s_bucket, forward, xb, pairs, xb2, ipairs, state):
+def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, r, margin, skin, skin2, live, start, s_id, s_key, s_x,
+                 s_tmp, s_bucket, forward, xb, pairs, xb2, ipairs, state):
     """One self-contact sweep over all live particles; x, v (N, 3) C-contiguous, corrected in place.
 
     Every non-excluded pair closer than r + margin: closer than r -> pushed apart to r (inverse-
@@ -427,14 +427,14 @@ def self_contact(x, v, h, inv_mass, info, smask, r, margin, skin, skin2, live, s
         state[1] += 1
         _snapshot(x, xb)
         search = reach + skin
-        build_hash(x, live, info, smask, 1.0 / search, start, s_id, s_key, s_x, s_info, s_mask, s_bucket)
-        npairs = _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, s_info, s_mask,
+        build_hash(x, live, 1.0 / search, start, s_id, s_key, s_x, s_tmp, s_bucket)
+        npairs = _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_ptr, ex_nbr,
                        forward, s_bucket, pairs, True)
         state[0] = npairs
         if npairs < 0:
             state[2] += 1
             state[4] = -1
-            return _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, s_info, s_mask,
+            return _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_ptr, ex_nbr,
                          forward, s_bucket, pairs, False)
     if full or state[4] < 0 or (far2 > 0 and _moved(x, xb2, skin2)):
         state[5] += 1
@@ -478,83 +478,123 @@ def self_contact(x, v, h, inv_mass, info, smask, r, margin, skin, skin2, live, s
     return hits
 
 
-def seam_masks(model, dilate: int = 1, junction_tol: float = 1.5) -> np.ndarray:
-    """(N,) int64 seam-exclusion bits per grid node (see the module docstring).
+@njit(cache=True, nogil=True)
+def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, sources, reach, dist, heap_d, heap_n, seen, out_ptr, out_nbr, fill):
+    """Per source: every node within fabric distance `reach` (itself left out), sorted, into out_nbr
+    from out_ptr[source] (fill), or only counted into out_ptr[source + 1] (not fill). dist (N,): all
+    inf on entry and on return; heap_d/heap_n: a lazy binary heap, capacity >= edges + 1; seen
+    (N,) scratch."""
+    for src in sources:
+        heap_d[0] = 0.0
+        heap_n[0] = src
+        nh = 1
+        dist[src] = 0.0
+        m = 0
+        while nh > 0:
+            d = heap_d[0]
+            u = heap_n[0]
+            nh -= 1  # pop: the last entry sifts down from the root
+            if nh > 0:
+                ld = heap_d[nh]
+                ln = heap_n[nh]
+                c = 0
+                while True:
+                    ch = 2 * c + 1
+                    if ch >= nh:
+                        break
+                    if ch + 1 < nh and heap_d[ch + 1] < heap_d[ch]:
+                        ch += 1
+                    if heap_d[ch] >= ld:
+                        break
+                    heap_d[c] = heap_d[ch]
+                    heap_n[c] = heap_n[ch]
+                    c = ch
+                heap_d[c] = ld
+                heap_n[c] = ln
+            if d > dist[u]:
+                continue  # a stale entry
+            for e in range(adj_ptr[u], adj_ptr[u + 1]):
+                w = adj_nbr[e]
+                nd = d + adj_w[e]
+                if nd <= reach and nd < dist[w]:
+                    if dist[w] == np.inf:  # reached for the first time
+                        seen[m] = w
+                        m += 1
+                    dist[w] = nd
+                    c = nh  # push: sift up
+                    nh += 1
+                    while c > 0:
+                        par = (c - 1) >> 1
+                        if heap_d[par] <= nd:
+                            break
+                        heap_d[c] = heap_d[par]
+                        heap_n[c] = heap_n[par]
+                        c = par
+                    heap_d[c] = nd
+                    heap_n[c] = w
+        if fill:
+            k0 = out_ptr[src]
+            out_nbr[k0:k0 + m] = np.sort(seen[:m])
+        else:
+            out_ptr[src + 1] = m
+        for t in range(m):
+            dist[seen[t]] = np.inf
+        dist[src] = np.inf
 
-    Seam s, side t: bit 2 (s % 32) + t on every particle within `dilate` grid steps (same piece) of
-    a particle that one of that side's bonding particles is embedded on.
-    Junctions: where seams meet (the front, back and both sleeve corners at an armpit), pieces that
-    no single seam joins are pulled to one point too. Bonding particles are clustered (union-find)
-    by their pairs and by lying within junction_tol cells of a bonding particle of another seam on
-    the same piece; a cluster spanning two or more seams is a junction J, and both bits of slot
-    (S + J) % 32 go on the particles around all its bonding particles (dilated the same way), so
-    any two of them are excluded.
-    """
+
+def fabric_graph(model, seams: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ptr (N + 1,), neighbour, length in cells) CSR of the fabric: every grid link (structural 1,
+    shear sqrt 2; none where the pattern cuts it) and, with seams, every bonding pair as edges
+    between the grid particles its two points are embedded on, of length the points' rest distances
+    to those particles (each in its piece's cells)."""
     H, W = model.H, model.W
     N = H * W
-    out = np.zeros(N, np.int64)
+    g = np.arange(N, dtype=np.int64).reshape(H, W)
+    us, vs, ws = [], [], []
+    for k, (di, dj), length in ((model.kx, (0, 1), 1.0), (model.ky, (1, 0), 1.0), (model.kd1, (1, 1), math.sqrt(2.0)),
+                                (model.kd2, (1, -1), math.sqrt(2.0))):
+        i, j = np.nonzero(k > 0)
+        ok = (i + di < H) & (j + dj >= 0) & (j + dj < W)
+        i, j = i[ok], j[ok]
+        us.append(g[i, j])
+        vs.append(g[i + di, j + dj])
+        ws.append(np.full(len(i), length))
     pts, emb = model.pts, model.emb
-    pid = model.piece_id.reshape(N)
-
-    def mark(q, bits):
-        for p in emb.idx[q]:
-            if p < 0:
-                break
-            i0, j0 = divmod(int(p), W)
-            for i in range(max(0, i0 - dilate), min(H, i0 + dilate + 1)):
-                for j in range(max(0, j0 - dilate), min(W, j0 + dilate + 1)):
-                    if pid[i * W + j] == pid[p]:
-                        out[i * W + j] |= bits
-
-    bond = np.nonzero(pts.seam >= 0)[0]
-    for q in bond:
-        mark(q, np.int64(1) << np.int64(2 * (int(pts.seam[q]) % 32) + int(pts.side[q])))
-    # junctions
-    parent = np.arange(len(pts.seam))
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    def union(a, b):
-        ra, rb = find(a), find(b)
-        if ra != rb:
-            parent[max(ra, rb)] = min(ra, rb)
-
-    for a, b in zip(pts.pair_a, pts.pair_b):
-        union(int(a), int(b))
-    for pi, info in enumerate(model.pieces):
-        sel = bond[pts.piece[bond] == pi]
-        if len(sel) < 2:
-            continue
-        d = np.linalg.norm(pts.uv[sel][:, None, :] - pts.uv[sel][None, :, :], axis=2)
-        close = (d <= junction_tol * info.grid.cell) & (pts.seam[sel][:, None] != pts.seam[sel][None, :])
-        for u, w in zip(*np.nonzero(np.triu(close, 1))):
-            union(int(sel[u]), int(sel[w]))
-    roots = np.array([find(int(q)) for q in bond], dtype=np.int64)
-    S = len(model.seam_names)
-    junction = 0
-    for root in np.unique(roots):  # ascending: a fixed numbering
-        members = bond[roots == root]
-        if len(np.unique(pts.seam[members])) < 2:
-            continue  # an ordinary bonding pair: its seam's bits already exclude it
-        slot = (S + junction) % 32
-        for q in members:
-            mark(q, np.int64(3) << np.int64(2 * slot))
-        junction += 1
-    return out
+    if seams and len(pts.pair_a):
+        uv = model.uv.reshape(N, 2)
+        cell = np.array([pi.grid.cell for pi in model.pieces])
+        for a, b in zip(pts.pair_a, pts.pair_b):
+            ia, ib = emb.idx[a][emb.idx[a] >= 0], emb.idx[b][emb.idx[b] >= 0]
+            da = np.linalg.norm(uv[ia] - pts.uv[a], axis=1) / cell[pts.piece[a]]
+            db = np.linalg.norm(uv[ib] - pts.uv[b], axis=1) / cell[pts.piece[b]]
+            us.append(np.repeat(ia, len(ib)))
+            vs.append(np.tile(ib, len(ia)))
+            ws.append((da[:, None] + db[None, :]).reshape(-1))
+    u, v, w = np.concatenate(us), np.concatenate(vs), np.concatenate(ws)
+    u, v, w = np.r_[u, v], np.r_[v, u], np.r_[w, w]  # both directions
+    order = np.lexsort((v, u))
+    u, v, w = u[order], v[order], w[order]
+    ptr = np.zeros(N + 1, np.int64)
+    np.add.at(ptr, u + 1, 1)
+    return np.cumsum(ptr), v.astype(np.int64), w.astype(np.float64)
 
 
-def packed_info(model) -> np.ndarray:
-    """(N,) int64: piece << 42 | i << 21 | j per node (dead nodes: piece -1 never matches a live one)."""
-    H, W = model.H, model.W
-    if H >= _M21 or W >= _M21 or len(model.pieces) >= _M21:
-        raise ValueError(f"atlas {H} x {W} with {len(model.pieces)} pieces is too large to pack (2^21 each)")
-    i, j = np.divmod(np.arange(H * W, dtype=np.int64), W)
-    pid = model.piece_id.reshape(-1).astype(np.int64)
-    return ((pid & _M21) << 42) | (i << 21) | j
+def fabric_exclusions(model, live: np.ndarray, reach: float = EXCLUDE_REACH,
+                      seams: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """(ptr (N + 1,), sorted neighbours) CSR: for each live particle, every particle within fabric
+    distance `reach` cells of it (the module docstring's exclusions; fabric_graph). Symmetric."""
+    N = model.H * model.W
+    ptr, nbr, w = fabric_graph(model, seams)
+    dist = np.full(N, np.inf)
+    hd, hn = np.zeros(len(nbr) + 1), np.zeros(len(nbr) + 1, np.int64)
+    src = np.asarray(live, np.int64)
+    cnt = np.zeros(N + 1, np.int64)
+    seen = np.zeros(N, np.int64)
+    _bounded_dijkstra(ptr, nbr, w, src, float(reach), dist, hd, hn, seen, cnt, np.zeros(0, np.int64), False)
+    out_ptr = np.cumsum(cnt)
+    out_nbr = np.zeros(int(out_ptr[-1]), np.int64)
+    _bounded_dijkstra(ptr, nbr, w, src, float(reach), dist, hd, hn, seen, out_ptr, out_nbr, True)
+    return out_ptr, out_nbr
 
 
 class SelfContact:
@@ -571,7 +611,6 @@ class SelfContact:
 
     def __init__(self, model, radius: float | None = None, factor: float = RADIUS_FACTOR,
                  margin: float | None = None, skin: float | None = None, inner_skin: float | None = None,
-                 seam_dilate: int = 1,
                  exclude_seams: bool = True, enabled: bool = True,
                  pairs_per_particle: int = PAIRS_PER_PARTICLE, inv_mass: np.ndarray | None = None):
         H, W = model.H, model.W
@@ -587,9 +626,8 @@ class SelfContact:
         if not (self.r > 0 and self.margin >= 0 and self.skin > 0 and 0 < self.skin2 <= self.skin):
             raise ValueError(f"need r > 0, margin >= 0, 0 < inner_skin <= skin (got {self.r}, {self.margin}, "
                              f"{self.skin2}, {self.skin})")
-        self.info = packed_info(model)
-        self.smask = seam_masks(model, seam_dilate) if exclude_seams else np.zeros(N, np.int64)
         self.live = np.nonzero(live_mask)[0].astype(np.int64) if enabled else np.zeros(0, np.int64)
+        self.ex_ptr, self.ex_nbr = fabric_exclusions(model, self.live, seams=exclude_seams)
         n = len(self.live)
         nb = 16
         while nb < 4 * n:  # (4 x: fewer collisions, ~10 % faster builds than 2 x)
@@ -599,8 +637,7 @@ class SelfContact:
         self.s_id = np.zeros(m, np.int64)
         self.s_key = np.zeros(m, np.int64)
         self.s_x = np.zeros((m, 3))
-        self.s_info = np.zeros(m, np.int64)
-        self.s_mask = np.zeros(m, np.int64)
+        self.s_tmp = np.zeros(m, np.int64)
         self.s_bucket = np.zeros(m, np.int64)
         self.forward = FORWARD.copy()
         self.xb = np.zeros((N, 3))
@@ -642,8 +679,8 @@ class SelfContact:
 
     def args(self) -> tuple:
         """The arguments of self_contact after (x, v, h): self_contact(x, v, h, *sc.args())."""
-        return (self.inv_mass, self.info, self.smask, self.r, self.margin, self.skin, self.skin2, self.live,
-                self.start, self.s_id, self.s_key, self.s_x, self.s_info, self.s_mask, self.s_bucket,
+        return (self.inv_mass, self.ex_ptr, self.ex_nbr, self.r, self.margin, self.skin, self.skin2, self.live,
+                self.start, self.s_id, self.s_key, self.s_x, self.s_tmp, self.s_bucket,
                 self.forward, self.xb, self.pairs, self.xb2, self.ipairs, self.state)
 
     def apply(self, x: np.ndarray, v: np.ndarray, h: float) -> int:

@@ -13,7 +13,7 @@ import pytest
 
 from engine.model import build_model
 from engine.pattern import load_pattern
-from engine.selfcontact import EXCLUDE_STEPS, RADIUS_FACTOR, SelfContact, seam_masks
+from engine.selfcontact import EXCLUDE_REACH, EXCLUDE_STEPS, RADIUS_FACTOR, SelfContact, fabric_exclusions, fabric_graph
 
 B = 0.005  # m: the cell of every scene here (0.5 cm)
 H_STEP = 1e-4  # s
@@ -48,8 +48,9 @@ def _run(sc, x, v, live, steps, h=H_STEP, each=None):
     return hits
 
 
-def _brute_pairs(model, x, dist, exclude_seams=True):
-    """Every non-excluded live pair (p < q) closer than dist, by brute force."""
+def _brute_pairs(model, x, dist):
+    """Every non-excluded live pair (p < q) closer than dist, by brute force (scenes of uncut,
+    unsewn squares: the exclusion is the grid box |di|, |dj| <= EXCLUDE_STEPS)."""
     live = np.nonzero(_live(model))[0]
     W = model.W
     xl = x[live]
@@ -59,12 +60,11 @@ def _brute_pairs(model, x, dist, exclude_seams=True):
     pid = model.piece_id.reshape(-1)
     near = (pid[p] == pid[q]) & (np.abs(p // W - q // W) <= EXCLUDE_STEPS) & (np.abs(p % W - q % W) <= EXCLUDE_STEPS)
     keep = ~near
-    if exclude_seams:
-        m = seam_masks(model)
-        even = np.int64(0x5555555555555555)
-        sewn = ((((m[p] & even) << 1) & m[q]) | (((m[q] & even) << 1) & m[p])) != 0
-        keep &= ~sewn
     return set(zip(p[keep].tolist(), q[keep].tolist()))
+
+
+def _excluded_set(sc, p):
+    return set(sc.ex_nbr[sc.ex_ptr[p]:sc.ex_ptr[p + 1]].tolist())
 
 
 def test_default_radius_between_half_diagonal_and_cell():
@@ -273,12 +273,15 @@ def test_sewn_edges_are_excluded_across_their_seam():
             "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}
     model = _model([_square("a"), _square("b", dx_cm=10.0)], [seam])
     x, v = _state(model)
-    masks = seam_masks(model)
+    sc = SelfContact(model)
+    live = np.nonzero(_live(model))[0]
+    on = live[np.abs(x[live, 0] - 0.10) < 1e-9]  # both pieces' particles on the seam line
     pid = model.piece_id.reshape(-1)
-    assert (masks[pid == 0] & 1).any() and (masks[pid == 1] & 2).any()
-    assert not (masks[pid == 0] & 2).any() and not (masks[pid == 1] & 1).any()
+    for p in on:  # each is excluded from the other side's particle at its place
+        q = on[(pid[on] != pid[p]) & (np.abs(x[on, 1] - x[p, 1]) < 1e-9)]
+        assert len(q) == 1 and int(q[0]) in _excluded_set(sc, p)
     x1, v1 = x.copy(), v.copy()
-    assert SelfContact(model).apply(x1, v1, H_STEP) == 0
+    assert sc.apply(x1, v1, H_STEP) == 0
     assert np.array_equal(x1, x)
     # without the exclusion the coincident edges are pushed apart
     assert SelfContact(model, exclude_seams=False).apply(x.copy(), v.copy(), H_STEP) > 0
@@ -297,12 +300,100 @@ def test_seam_junction_pieces_not_sewn_to_each_other_are_excluded():
     live = _live(model)
     corner = np.nonzero(live & (np.linalg.norm(x[:, :2] - 0.10, axis=1) < 1e-9))[0]
     assert sorted(pid[corner]) == [0, 1, 2]  # the three corners coincide
+    sc = SelfContact(model)
     x1, v1 = x.copy(), v.copy()
-    assert SelfContact(model).apply(x1, v1, H_STEP) == 0
+    assert sc.apply(x1, v1, H_STEP) == 0
     assert np.array_equal(x1, x)
-    # the junction is what excludes B-C: the seam bits alone would push those corners apart
-    masks = seam_masks(model)
-    assert (masks[corner] >> 4 == 3).all()  # slot S + 0 = 2: both bits, on all three corners
+    # B's corner reaches C's through A (the fabric path runs through the third piece)
+    cb, cc = corner[pid[corner] == 1][0], corner[pid[corner] == 2][0]
+    assert int(cc) in _excluded_set(sc, cb)
+
+
+def test_exclusions_are_the_grid_box_on_an_uncut_piece_and_fabric_paths_across_seams():
+    """Independent reference: scipy's Dijkstra on the same fabric graph, limited to EXCLUDE_REACH;
+    and on a square without cuts the lists are exactly |di|, |dj| <= 2 (the interior)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    seam = {"name": "s", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+            "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}
+    model = _model([_square("a", size=4), _square("b", size=4, dx_cm=4.0, z_cm=1.0)], [seam])
+    N, W = model.H * model.W, model.W
+    live = np.nonzero(_live(model))[0]
+    ptr, nbr = fabric_exclusions(model, live)
+    gp, gn, gw = fabric_graph(model)
+    A = csr_matrix((gw + 1e-300, gn, gp), shape=(N, N))  # (explicit zeros must stay edges)
+    D = dijkstra(A, indices=live, limit=EXCLUDE_REACH)
+    for k, p in enumerate(live):
+        ref = set(np.nonzero(np.isfinite(D[k]))[0].tolist()) - {int(p)}
+        assert set(nbr[ptr[p]:ptr[p + 1]].tolist()) == ref
+        assert np.all(np.diff(nbr[ptr[p]:ptr[p + 1]]) > 0)  # sorted (binary search)
+    pid = model.piece_id.reshape(-1)
+    i, j = live // W, live % W
+    inner = live[(pid[live] == 0) & (i >= 2) & (i <= 5) & (j >= 2) & (j <= 3)]  # > 2 steps from the seam
+    for p in inner:
+        box = {int(q) for q in live if pid[q] == 0 and q != p and abs(q // W - p // W) <= 2 and abs(q % W - p % W) <= 2}
+        assert set(nbr[ptr[p]:ptr[p + 1]].tolist()) == box
+    # across the seam: the two sides' particles at the seam line are excluded, those 2 cells in
+    # on both sides (4 cells of fabric apart) are not
+    x = model.x0.reshape(N, 3)
+    ua, ub = model.uv.reshape(N, 2)[:, 0], x[:, 0]
+    a_line = live[(pid[live] == 0) & (np.abs(x[live, 0] - 0.04) < 1e-9)]
+    b_line = live[(pid[live] == 1) & (np.abs(x[live, 0] - 0.04) < 1e-9)]
+    assert len(a_line) and len(b_line) and ua is not None and ub is not None
+    assert set(b_line.tolist()) & set(nbr[ptr[a_line[3]]:ptr[a_line[3] + 1]].tolist())
+    a_in = live[(pid[live] == 0) & (np.abs(x[live, 0] - (0.04 - 2 * B)) < 1e-9)]
+    b_in = live[(pid[live] == 1) & (np.abs(x[live, 0] - (0.04 + 2 * B)) < 1e-9)]
+    assert not set(b_in.tolist()) & set(nbr[ptr[a_in[3]]:ptr[a_in[3] + 1]].tolist())
+
+
+def test_a_slit_is_far_in_the_fabric_though_near_in_the_grid():
+    # a 10 x 10 cm piece with a slit 0.6 cm wide and 7 cm deep from its top edge: the particles
+    # on either side of the slit are 2 grid steps apart but ~15 cm apart in the fabric (around the
+    # slit's end), so they are not excluded and collide when the slit closes
+    W_ = 10.0
+    outline = [[0, 0], [W_, 0], [W_, W_], [5.3, W_], [5.3, 3], [4.7, 3], [4.7, W_], [0, W_]]
+    model = _model([{"name": "s", "outline": outline}])
+    x, v = _state(model)
+    sc = SelfContact(model)
+    live = np.nonzero(_live(model))[0]
+    left = live[(x[live, 0] < 0.047) & (x[live, 0] > 0.047 - B) & (x[live, 1] > 0.06)]
+    right = live[(x[live, 0] > 0.053) & (x[live, 0] < 0.053 + B) & (x[live, 1] > 0.06)]
+    W = model.W
+    p = left[0]
+    q = right[np.argmin(np.abs(x[right, 1] - x[p, 1]))]
+    assert abs(q % W - p % W) <= 2 and abs(q // W - p // W) <= 2  # near in the grid
+    assert int(q) not in _excluded_set(sc, p)
+    # squeeze the slit shut: the two flanks collide (before session 6 they were excluded)
+    x1 = x.copy()
+    x1[right, 0] = x[p, 0] + 0.3 * B
+    assert sc.apply(x1, v.copy(), H_STEP) > 0
+
+
+def test_a_piece_folded_back_over_the_piece_it_is_sewn_to_stays_apart():
+    """A collar folded down onto the torso it is sewn to (s003's crossings): piece b, sewn to a
+    along x = 10 cm, lies folded back over a 3 mm above it and is pressed down. Every pair more
+    than EXCLUDE_REACH cells apart in the fabric (the mirror partners 2 cells and more from the
+    seam: 4 cells of fabric) stays at least r apart and in order; until session 6 the seam
+    excluded a 2-cell band on both sides along the whole seam, which then folded through."""
+    seam = {"name": "s", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+            "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}
+    model = _model([_square("a"), _square("b", dx_cm=10.0)], [seam])
+    x, v = _state(model)
+    sc = SelfContact(model)
+    live_m = _live(model)
+    pid = model.piece_id.reshape(-1)
+    top = live_m & (pid == 1)
+    x[top, 0] = 0.20 - x[top, 0]  # mirrored about the seam line x = 10 cm
+    x[top, 2] = 0.003
+    below = {(round(x[p, 0] / B), round(x[p, 1] / B)): p for p in np.nonzero(live_m & (pid == 0))[0]}
+    tp = np.array([p for p in np.nonzero(top)[0] if 0.10 - x[p, 0] > 1.5 * B])  # 2 cells and more from the seam
+    bp = np.array([below[(round(x[p, 0] / B), round(x[p, 1] / B))] for p in tp])
+    v[tp, 2] = -1.0
+    gaps = []
+    _run(sc, x, v, live_m, 200, each=lambda k: gaps.append((x[tp, 2] - x[bp, 2]).min()))
+    assert min(gaps) > 0.0
+    assert np.linalg.norm(x[tp] - x[bp], axis=1).min() >= sc.r * (1 - 1e-6)
 
 
 def test_disabled_and_restored_state():

@@ -1,0 +1,137 @@
+"""Where a garment's self-crossings come from: one assembly, snapshots on the way, each crossing classified.
+
+    NUMBA_NUM_THREADS=1 python tools/crossing_trace.py trousers --cap 120
+    NUMBA_NUM_THREADS=1 python tools/crossing_trace.py tests/data/garmentcode/sampled/s003_specification.json \
+        --body tests/data/bodies/garmentcode_mean_all.obj --cap 120
+
+Prints, for snapshots every --every s of simulated time, the welded mesh's self-crossings (the
+metric) and the pieces mesh's crossings split into same-piece and different-piece pairs; at the
+end every crossing of the welded mesh with the pieces of its edge and triangle, their fabric
+(grid) distance on a shared piece, whether the triangle's particles are self-contact-excluded from
+the edge's, and the distance of the edge to the nearest seam line. Not part of the package: a
+developer's tool (issue 10's crossings).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _points_of(topo, model, verts):
+    """Per mesh vertex: (piece, grid particle or -1) of its first point."""
+    import numpy as np
+    out = []
+    for v in verts:
+        g = int(topo.vertex_particle[v])
+        if g >= 0:
+            out.append((int(model.piece_id.reshape(-1)[g]), g))
+        else:
+            e = int(topo.vertex_embedded[v])
+            out.append((int(model.pts.piece[e]), int(model.emb.idx[e][0])))
+    return out
+
+
+def classify(model, sc, x, xe, limit: int = 40) -> list[str]:
+    """One line per crossing of the welded mesh (the first `limit`)."""
+    import numpy as np
+    from engine.crossings import crossing_edges
+    from engine.export import export_topology
+    from engine.selfcontact import _excluded
+    topo = export_topology(model, xe, "welded")
+    P = topo.positions(x, xe)
+    edges, hit = crossing_edges(P, topo.faces)
+    W = model.W
+    names = [p.name for p in model.pieces]
+    seam_pts = xe[model.pts.seam >= 0] if (model.pts.seam >= 0).any() else np.zeros((0, 3))
+    lines = []
+    for e in np.nonzero(hit >= 0)[0][:limit]:
+        p, q = edges[e]
+        tri = topo.faces[hit[e]]
+        ep = _points_of(topo, model, (p, q))
+        tp = _points_of(topo, model, tri)
+        gdist, excl = [], []
+        for pe, ge in ep:
+            for pt, gt in tp:
+                if pe == pt and ge >= 0 and gt >= 0:
+                    gdist.append(max(abs(ge // W - gt // W), abs(ge % W - gt % W)))
+                if ge >= 0 and gt >= 0:
+                    excl.append(bool(_excluded(ge, gt, sc.ex_ptr, sc.ex_nbr)))
+        mid = 0.5 * (P[p] + P[q])
+        dseam = float(np.linalg.norm(seam_pts - mid, axis=1).min()) if len(seam_pts) else float("nan")
+        lines.append(f"edge {p}-{q} [{'/'.join(sorted({names[a] for a, _ in ep}))}] x tri "
+                     f"[{'/'.join(sorted({names[a] for a, _ in tp}))}]  grid dist {min(gdist) if gdist else '-'}  "
+                     f"excluded {sum(excl)}/{len(excl)}  seam {dseam * 1e3:.1f} mm  at {np.round(mid, 3)}")
+    return lines
+
+
+def counts(model, x, xe) -> tuple[int, int, int]:
+    """(welded crossings, pieces-mesh crossings on the same piece, on different pieces)."""
+    import numpy as np
+    from engine.crossings import crossing_edges
+    from engine.export import export_topology
+    wt = export_topology(model, xe, "welded")
+    _, wh = crossing_edges(wt.positions(x, xe), wt.faces)
+    pt = export_topology(model, xe, "pieces")
+    pe, ph = crossing_edges(pt.positions(x, xe), pt.faces)
+    sel = ph >= 0
+    vp = np.full(pt.n_vertices, -1)
+    for v in range(pt.n_vertices):
+        g = pt.vertex_particle[v]
+        vp[v] = model.piece_id.reshape(-1)[g] if g >= 0 else model.pts.piece[pt.vertex_embedded[v]]
+    same = int((vp[pe[sel, 0]] == pt.face_piece[ph[sel]]).sum())
+    return int((wh >= 0).sum()), same, int(sel.sum()) - same
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("pattern")
+    ap.add_argument("--body", default="default")
+    ap.add_argument("--fit-body", action="store_true")
+    ap.add_argument("--cap", type=float, default=120.0, help="CPU-time cap of the simulation, s")
+    ap.add_argument("--every", type=float, default=0.1, help="s of simulated time between snapshots")
+    ap.add_argument("--no-self-collision", action="store_true")
+    a = ap.parse_args(argv)
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    sys.path.insert(0, str(ROOT))
+    import numpy as np
+    from engine import kernels
+    from engine.assemble import AssembleOptions, prepare
+    from engine.selfcontact import SelfContact
+    from engine.simulate import SimOptions, simulate
+    sys.path.insert(0, str(ROOT / "tools"))
+    from corpus import CpuCap
+    opt = AssembleOptions(body=a.body, fit_body=a.fit_body, sim=SimOptions(self_collision=not a.no_self_collision))
+    model, body = prepare(Path(a.pattern), opt)
+    snaps: list[tuple[float, str, np.ndarray]] = []
+
+    def progress(p):
+        if not snaps or p.t >= snaps[-1][0] + a.every:
+            snaps.append((p.t, p.stage, p.x.copy()))
+
+    t0 = time.process_time()
+    res = simulate(model, body, opt.sim, progress=progress, progress_every_s=0.0, state=model.state(opt.seed),
+                   out_of_time=CpuCap(a.cap))
+    print(f"{a.pattern}: {res.steps} steps, t = {res.sim_time:.3f} s, {res.stop_reason}, sew end {res.sew_end} "
+          f"at {res.sew_time:.3f} s, CPU {time.process_time() - t0:.1f} s, N live {int((model.inv_mass > 0).sum())}")
+    snaps.append((res.sim_time, "end", res.x.copy()))
+    xe = np.zeros((len(model.pts.uv), 3))
+    print("t      stage  welded  pieces-same  pieces-diff")
+    for t, stage, x in snaps:
+        kernels.embedded_positions(x, model.emb.idx, model.emb.w, xe)
+        w, s, d = counts(model, x, xe)
+        print(f"{t:6.3f} {stage:5s} {w:7d} {s:12d} {d:12d}")
+    sc = SelfContact(model)
+    kernels.embedded_positions(res.x, model.emb.idx, model.emb.w, xe)
+    for line in classify(model, sc, res.x, xe):
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
