@@ -17,8 +17,8 @@ with h) and the run blew up 4 back-offs deep. Bounded, they part within ~50 step
 following, with no back-off.
 
 Contact radius r (default RADIUS_FACTOR * min b = 0.85 b, b the cell size). Its bounds:
-  * r < b: grid neighbours at rest (b apart) are never in contact; the exclusion below only
-    matters for fabric compressed in-plane;
+  * r < b: grid neighbours at rest (b apart) are never in contact (nor are they at 15 % in-plane
+    compression: they are excluded below);
   * r > b / sqrt(2): a particle of one layer passing through the middle of a grid square of the
     other (b / sqrt(2) from all four corners) is caught; at 0.85 b that happens
     sqrt(0.85^2 - 0.5) b = 0.47 b before the plane, far more than a step's travel.
@@ -28,16 +28,22 @@ Exclusions (pairs that never collide) follow the fabric, not the atlas: a pair i
 its FABRIC distance, the shortest path over the grid's links (1 cell along a structural link,
 sqrt(2) along a shear link; a link the pattern cuts, e.g. across a dart or a slit, is not a path)
 and across the seams (a bonding pair joins the grid particles its two points are embedded on, at
-their rest distances to those points), is at most EXCLUDE_REACH cells. Links and bending act
-between such particles, a compressed or buckled patch must not be blown apart, and a seam pulls
-its two sides together, so none of them may push back. On an uncut piece EXCLUDE_REACH = 2 sqrt(2)
-is exactly the box |di| <= 2, |dj| <= 2 around a particle; across a seam it is the particles
-within ~1.4 cells of the seam line on both sides, near each other along it; at a junction (an
-armpit: front, back and sleeve meet though no one seam joins all three) the path runs through the
-third piece. Everything else collides: a fold of a piece onto itself, the two legs of a dart
-folded over, a collar folded down onto the torso it is sewn to, two pieces of different seams.
-(Until session 6 the same piece was excluded by grid box and each seam along its whole length,
-2 cells deep on both sides: a collar folded through the torso there, s003's 35 crossings.)
+their rest distances to those points), is at most EXCLUDE_REACH = sqrt(2) cells: the particles a
+link joins (on an uncut piece the box |di| <= 1, |dj| <= 1), and across a seam those within about
+a cell of each other through the seam line. Their links, or the seam's pull, hold them; a push
+would fight it. Everything else collides: particles two steps apart in the fabric (rest 2 b,
+b sqrt 5, 2 b sqrt 2) come within r = 0.85 b only in a fold or crumple sharper than a cell, which
+the mesh cannot draw without its edges passing through the neighbouring triangles (every point
+of a grid triangle lies within b / sqrt(2) < r of one of its corners, so a particle cannot pass
+through a triangle none of whose corners it is linked to); so does a fold of a piece onto
+itself, the two legs of a dart folded over, a collar folded down onto the torso it is sewn to,
+two pieces of different seams. At a junction (an armpit: front, back and sleeve meet though no
+one seam joins all three) the fabric path runs through the third piece.
+Measured (session 6, on the final exported mesh): until then the same piece was excluded within
+2 grid steps and each seam along its whole length, 2 cells deep on both sides; GarmentCode's s003
+collar folded through the back torso inside that seam band (35 crossings, 0 with fabric paths),
+and the bundled trousers' front panels buckled through themselves inside the 2-step box (15; 48
+with a 2 sqrt 2 fabric reach; 0 with sqrt 2).
 The lists (CSR, sorted per particle) are built once per model by a bounded Dijkstra (numba) and
 looked up by binary search only for pairs within reach of a list build.
 
@@ -81,7 +87,7 @@ MARGIN_FACTOR = 0.25  # speculative margin / r
 SKIN_FACTOR = 1.0  # outer Verlet skin / r (hash rebuilds; 1.0: half as many as 0.5, lists ~2x longer)
 INNER_SKIN_FACTOR = 0.25  # inner list skin / r (the list walked every step, refilled from the outer)
 PUSH_SPEED = 5.0  # m/s: a pair closer than r is pushed apart by at most this x h per step (see module doc)
-EXCLUDE_STEPS = 2  # on an uncut piece: the pairs within this many grid steps (both axes) never collide ...
+EXCLUDE_STEPS = 1  # on an uncut piece: the pairs within this many grid steps (both axes) never collide ...
 EXCLUDE_REACH = EXCLUDE_STEPS * math.sqrt(2.0) + 1e-6  # ... = those within this fabric distance, cells
 PAIRS_PER_PARTICLE = 16  # default list capacity per live particle (two layers at r: ~4)
 _M21 = (1 << 21) - 1
@@ -579,10 +585,12 @@ def fabric_graph(model, seams: bool = True) -> tuple[np.ndarray, np.ndarray, np.
     return np.cumsum(ptr), v.astype(np.int64), w.astype(np.float64)
 
 
-def fabric_exclusions(model, live: np.ndarray, reach: float = EXCLUDE_REACH,
+def fabric_exclusions(model, live: np.ndarray, reach: float | None = None,
                       seams: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(ptr (N + 1,), sorted neighbours) CSR: for each live particle, every particle within fabric
-    distance `reach` cells of it (the module docstring's exclusions; fabric_graph). Symmetric."""
+    distance `reach` cells (default EXCLUDE_REACH) of it (the module docstring's exclusions;
+    fabric_graph). Symmetric."""
+    reach = EXCLUDE_REACH if reach is None else reach
     N = model.H * model.W
     ptr, nbr, w = fabric_graph(model, seams)
     dist = np.full(N, np.inf)

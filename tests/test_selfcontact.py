@@ -2,7 +2,7 @@
 
 Scenes are free particles (no cloth forces) stepped by x += h v, then self_contact, so every
 effect seen is the contact's own: two sheets driven into each other, a sheet folded onto itself,
-compressed fabric (excluded grid neighbours), a seam's coincident edges (excluded), momentum, the
+compressed fabric (excluded linked neighbours, colliding 2-step ones), a seam's coincident edges (excluded), momentum, the
 Verlet list's completeness against brute force, the overflow fallback, and bit-for-bit repeats.
 """
 
@@ -155,7 +155,7 @@ def test_folded_sheet_keeps_its_halves_apart():
     top = live & (j > jc)
     x[top, 0] = 2 * jc * B - x[top, 0]
     x[top, 2] = 0.003
-    # the mirror partner below every top particle, and which pairs the contact sees (|dj| > 2)
+    # the mirror partner below every top particle, and which pairs the contact sees (|dj| > 1)
     flat = {(round(x[p, 0] / B), round(x[p, 1] / B)): p for p in np.nonzero(live & (j < jc))[0]}
     tp = np.array([p for p in np.nonzero(top)[0] if 2 * (j[p] - jc) > EXCLUDE_STEPS])
     bp = np.array([flat[(round(x[p, 0] / B), round(x[p, 1] / B))] for p in tp])
@@ -164,17 +164,17 @@ def test_folded_sheet_keeps_its_halves_apart():
     _run(sc, x, v, live, 200, each=lambda k: gaps.append((x[tp, 2] - x[bp, 2]).min()))
     assert min(gaps) > 0.0
     assert np.linalg.norm(x[tp] - x[bp], axis=1).min() >= sc.r * (1 - 1e-6)
-    # the excluded band at the crease was not touched by the contact
-    band = live & (np.abs(j - jc) <= 1)
-    assert np.array_equal(x[band, 2], np.where(j[band] > jc, 0.003, 0.0))
+    assert (j[tp] == jc + 1).any()  # even the pair next to the crease, 2 steps apart in the fabric
+    # the crease column itself (linked to both halves) was not touched by the contact
+    assert np.array_equal(x[live & (j == jc), 2], np.zeros((live & (j == jc)).sum()))
 
 
-@pytest.mark.parametrize("squeeze", [1.0, 0.4])
+@pytest.mark.parametrize("squeeze", [1.0, 0.6])
 def test_grid_neighbours_are_never_pushed(squeeze):
-    # rest distances b, b sqrt 2, 2 b (and b sqrt 5, 2 b sqrt 2) are all within 2 grid steps;
-    # at rest with a radius reaching past 2 b sqrt 2, and compressed to 0.4 with the default one
+    # linked neighbours (rest b and b sqrt 2) are excluded: at rest with a radius reaching past
+    # b sqrt 2 (not 2 b), and compressed to 0.6 (diagonals at 0.85 b) with the default one
     model = _model([_square("a")])
-    sc = SelfContact(model, radius=2.5 * B) if squeeze == 1.0 else SelfContact(model)
+    sc = SelfContact(model, radius=1.8 * B) if squeeze == 1.0 else SelfContact(model)
     x, v = _state(model)
     x *= squeeze
     rng = np.random.default_rng(3)
@@ -186,11 +186,11 @@ def test_grid_neighbours_are_never_pushed(squeeze):
     assert np.array_equal(x1, x) and np.array_equal(v1, v)
 
 
-def test_three_grid_steps_apart_do_collide():
+def test_two_grid_steps_apart_do_collide():
     model = _model([_square("a")])
     sc = SelfContact(model)
     x, v = _state(model)
-    x *= 0.25  # 3 b -> 0.75 b < r: a crumpled patch, pairs 3 steps apart are in contact
+    x *= 0.4  # 2 b -> 0.8 b < r: a patch crumpled within a cell, pairs 2 steps apart are in contact
     assert sc.apply(x, v, H_STEP) > 0
 
 
@@ -311,7 +311,7 @@ def test_seam_junction_pieces_not_sewn_to_each_other_are_excluded():
 
 def test_exclusions_are_the_grid_box_on_an_uncut_piece_and_fabric_paths_across_seams():
     """Independent reference: scipy's Dijkstra on the same fabric graph, limited to EXCLUDE_REACH;
-    and on a square without cuts the lists are exactly |di|, |dj| <= 2 (the interior)."""
+    and on a square without cuts the lists are exactly |di|, |dj| <= EXCLUDE_STEPS (the interior)."""
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import dijkstra
 
@@ -332,18 +332,18 @@ def test_exclusions_are_the_grid_box_on_an_uncut_piece_and_fabric_paths_across_s
     i, j = live // W, live % W
     inner = live[(pid[live] == 0) & (i >= 2) & (i <= 5) & (j >= 2) & (j <= 3)]  # > 2 steps from the seam
     for p in inner:
-        box = {int(q) for q in live if pid[q] == 0 and q != p and abs(q // W - p // W) <= 2 and abs(q % W - p % W) <= 2}
+        box = {int(q) for q in live if pid[q] == 0 and q != p and abs(q // W - p // W) <= EXCLUDE_STEPS
+               and abs(q % W - p % W) <= EXCLUDE_STEPS}
         assert set(nbr[ptr[p]:ptr[p + 1]].tolist()) == box
-    # across the seam: the two sides' particles at the seam line are excluded, those 2 cells in
-    # on both sides (4 cells of fabric apart) are not
+    # across the seam: the two sides' particles at the seam line are excluded, those 1 cell in
+    # on both sides (2 cells of fabric apart) are not
     x = model.x0.reshape(N, 3)
-    ua, ub = model.uv.reshape(N, 2)[:, 0], x[:, 0]
     a_line = live[(pid[live] == 0) & (np.abs(x[live, 0] - 0.04) < 1e-9)]
     b_line = live[(pid[live] == 1) & (np.abs(x[live, 0] - 0.04) < 1e-9)]
-    assert len(a_line) and len(b_line) and ua is not None and ub is not None
+    assert len(a_line) and len(b_line)
     assert set(b_line.tolist()) & set(nbr[ptr[a_line[3]]:ptr[a_line[3] + 1]].tolist())
-    a_in = live[(pid[live] == 0) & (np.abs(x[live, 0] - (0.04 - 2 * B)) < 1e-9)]
-    b_in = live[(pid[live] == 1) & (np.abs(x[live, 0] - (0.04 + 2 * B)) < 1e-9)]
+    a_in = live[(pid[live] == 0) & (np.abs(x[live, 0] - (0.04 - B)) < 1e-9)]
+    b_in = live[(pid[live] == 1) & (np.abs(x[live, 0] - (0.04 + B)) < 1e-9)]
     assert not set(b_in.tolist()) & set(nbr[ptr[a_in[3]]:ptr[a_in[3] + 1]].tolist())
 
 
@@ -373,8 +373,8 @@ def test_a_slit_is_far_in_the_fabric_though_near_in_the_grid():
 def test_a_piece_folded_back_over_the_piece_it_is_sewn_to_stays_apart():
     """A collar folded down onto the torso it is sewn to (s003's crossings): piece b, sewn to a
     along x = 10 cm, lies folded back over a 3 mm above it and is pressed down. Every pair more
-    than EXCLUDE_REACH cells apart in the fabric (the mirror partners 2 cells and more from the
-    seam: 4 cells of fabric) stays at least r apart and in order; until session 6 the seam
+    than EXCLUDE_REACH cells apart in the fabric (the mirror partners 1 cell and more from the
+    seam: 2 cells of fabric) stays at least r apart and in order; until session 6 the seam
     excluded a 2-cell band on both sides along the whole seam, which then folded through."""
     seam = {"name": "s", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
             "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}
@@ -387,7 +387,7 @@ def test_a_piece_folded_back_over_the_piece_it_is_sewn_to_stays_apart():
     x[top, 0] = 0.20 - x[top, 0]  # mirrored about the seam line x = 10 cm
     x[top, 2] = 0.003
     below = {(round(x[p, 0] / B), round(x[p, 1] / B)): p for p in np.nonzero(live_m & (pid == 0))[0]}
-    tp = np.array([p for p in np.nonzero(top)[0] if 0.10 - x[p, 0] > 1.5 * B])  # 2 cells and more from the seam
+    tp = np.array([p for p in np.nonzero(top)[0] if 0.10 - x[p, 0] > 0.5 * B])  # 1 cell and more from the seam
     bp = np.array([below[(round(x[p, 0] / B), round(x[p, 1] / B))] for p in tp])
     v[tp, 2] = -1.0
     gaps = []

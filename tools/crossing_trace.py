@@ -96,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cap", type=float, default=120.0, help="CPU-time cap of the simulation, s")
     ap.add_argument("--every", type=float, default=0.1, help="s of simulated time between snapshots")
     ap.add_argument("--no-self-collision", action="store_true")
+    ap.add_argument("--reach", type=float, help="self-contact exclusion reach, cells (an experiment)")
+    ap.add_argument("--save", type=Path, help="write the final state here (npz: x, xe)")
     a = ap.parse_args(argv)
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     sys.path.insert(0, str(ROOT))
@@ -106,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     from engine.simulate import SimOptions, simulate
     sys.path.insert(0, str(ROOT / "tools"))
     from corpus import CpuCap
+    if a.reach is not None:
+        import engine.selfcontact
+        engine.selfcontact.EXCLUDE_REACH = a.reach
     opt = AssembleOptions(body=a.body, fit_body=a.fit_body, sim=SimOptions(self_collision=not a.no_self_collision))
     model, body = prepare(Path(a.pattern), opt)
     snaps: list[tuple[float, str, np.ndarray]] = []
@@ -128,6 +133,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{t:6.3f} {stage:5s} {w:7d} {s:12d} {d:12d}")
     sc = SelfContact(model)
     kernels.embedded_positions(res.x, model.emb.idx, model.emb.w, xe)
+    if a.save:
+        np.savez(a.save, x=res.x, xe=xe)
     for line in classify(model, sc, res.x, xe):
         print(line)
     return 0
