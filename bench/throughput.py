@@ -66,7 +66,7 @@ def kernel_rows(tc: ThroughputConfig, log=print) -> list[dict]:
         s = sheet_arrays(n)
         H = W = n
         f = np.zeros((H, W, 3))
-        XS, FB = np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2))
+        XS, FB = np.zeros((4, H + 2, W + 2)), kernels.force_scratch(H, W)
         spans = kernels.full_spans(H, W)
         for t in tc.threads:
             def case(t=t) -> dict:

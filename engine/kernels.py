@@ -12,7 +12,17 @@ Leapfrog as the paper writes it (docs/METHOD.md section 1):
 from __future__ import annotations
 
 import math
+import os
 
+# numba's default threading layer here is OpenMP (libgomp). Its threads spin at every barrier by
+# default; on a host whose other core is busy, the spinning thread holds the core the late thread
+# needs and a 2-thread grid pass fell to 6e5 links/s against 1e8 on one thread (bench/README,
+# section 4). Passive waiting (sleep at once) keeps 2 threads within 0.6-1x of one thread on a
+# loaded host; the Integrator then picks 1 or 2 threads by measured throughput. Read by libgomp
+# when it loads (the first parallel call, after this import); a value the user set is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -441,14 +451,24 @@ def full_spans(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
     return np.arange(H + 1, dtype=np.int64), np.tile(np.array([[0, W]], np.uint64), (H, 1))
 
 
+ROW_SLOTS = 4  # row buffers per block of grid_forces_soa: rows i - 1, i, i + 1 and the gathered force
+
+
+def force_scratch(H: int, W: int, blocks: int = 0) -> np.ndarray:
+    """Zeroed scratch FB of grid_forces_soa: (blocks, ROW_SLOTS, 18, W + 2), one set of row buffers per
+    block of rows (blocks: numba's thread count by default, the most a step can run on)."""
+    blocks = blocks or max(1, numba.config.NUMBA_NUM_THREADS)
+    return np.zeros((blocks, ROW_SLOTS, 18, W + 2))
+
+
 @njit(cache=True, nogil=True, inline="always")
-def _soa_link(XS, FB, o, I, i, j0, j1, di, dj1, k, rest, l0f):
-    """One link family (node (i, j) -> (i + di, j + dj)) over a run of a row, structure-of-arrays.
+def _soa_link(XS, S, o, I, i, j0, j1, di, dj1, k, rest, l0f):
+    """One link family (node (i, j) -> (i + di, j + dj)) over columns [j0, j1) of row i.
 
     Every node gets the same arithmetic (absent links have k = 0 and give exactly 0) so the loop
     over j has no branches and vectorises. j is unsigned (see row_spans); dj1 = dj + 1 >= 0 is
     the neighbour's column offset in the bordered arrays. Writes the force on the lower/left end
-    into FB[o:o+3].
+    into the row buffer S[o:o+3] (bordered column J = j + 1).
     """
     one = np.uint64(1)
     for j in range(j0, j1):
@@ -459,24 +479,86 @@ def _soa_link(XS, FB, o, I, i, j0, j1, di, dj1, k, rest, l0f):
         dz = XS[2, I + di, Jn] - XS[2, I, J]
         l = math.sqrt(dx * dx + dy * dy + dz * dz) + 1e-30
         s = k[i, j] * (l - l0f * rest[i, j]) / l
-        FB[o, I, J] = s * dx
-        FB[o + 1, I, J] = s * dy
-        FB[o + 2, I, J] = s * dz
+        S[o, J] = s * dx
+        S[o + 1, J] = s * dy
+        S[o + 2, J] = s * dz
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _row_terms(XS, S, i, lo, hi, rest, kx, ky, kd1, kd2, kbx, kby, bending):
+    """Row i's terms into its row buffer S (18, W + 2): per link family (weft, warp, two diagonals)
+    the force on the link's lower or left end, then k_b * second difference along weft and warp.
+
+    Computed over [lo, hi), the row's first live node to its last (dead nodes between runs have
+    k = 0 and give 0), zero elsewhere: the buffer held another row before."""
+    one = np.uint64(1)
+    Wb = np.uint64(S.shape[1])
+    for o in range(18):
+        for J in range(np.uint64(0), lo + one):
+            S[o, J] = 0.0
+        for J in range(hi + one, Wb):
+            S[o, J] = 0.0
+    I = i + 1
+    _soa_link(XS, S, 0, I, i, lo, hi, 0, np.uint64(2), kx, rest, 1.0)
+    _soa_link(XS, S, 3, I, i, lo, hi, 1, np.uint64(1), ky, rest, 1.0)
+    _soa_link(XS, S, 6, I, i, lo, hi, 1, np.uint64(2), kd1, rest, SQRT2)
+    _soa_link(XS, S, 9, I, i, lo, hi, 1, np.uint64(0), kd2, rest, SQRT2)
+    for c in range(3):
+        for j in range(lo, hi):
+            J = j + one
+            bx = kbx[i, j] * (XS[c, I, J - one] - 2.0 * XS[c, I, J] + XS[c, I, J + one])
+            by = kby[i, j] * (XS[c, I - 1, J] - 2.0 * XS[c, I, J] + XS[c, I + 1, J])
+            S[12 + c, J] = bx if bending else 0.0
+            S[15 + c, J] = by if bending else 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _row_gather(f, P, C, N, G, i, j0, j1):
+    """f on row i's nodes [j0, j1) from the row buffers of rows i - 1 (P), i (C), i + 1 (N): each
+    link's force +/- on its two ends (each link evaluated once). Summed into G (3, W + 2) with
+    unit-stride loops (SIMD), then written to the (H, W, 3) force array."""
+    one = np.uint64(1)
+    for c in range(3):
+        Gc = G[c]
+        for j in range(j0, j1):
+            J = j + one
+            Gc[J] = (C[c, J] - C[c, J - one] + C[3 + c, J] - P[3 + c, J]
+                     + C[6 + c, J] - P[6 + c, J - one] + C[9 + c, J]
+                     - P[9 + c, J + one]
+                     + 2.0 * C[12 + c, J] - C[12 + c, J - one] - C[12 + c, J + one]
+                     + 2.0 * C[15 + c, J] - P[15 + c, J] - N[15 + c, J])
+    for j in range(j0, j1):
+        J = j + one
+        f[i, j, 0] = G[0, J]
+        f[i, j, 1] = G[1, J]
+        f[i, j, 2] = G[2, J]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _row_extent(run_ptr, runs, i, H):
+    """[first live node, last live node + 1) of row i; (0, 0) for an empty row or one off the grid."""
+    if i < 0 or i >= H or run_ptr[i + 1] == run_ptr[i]:
+        return np.uint64(0), np.uint64(0)
+    return runs[run_ptr[i], 0], runs[run_ptr[i + 1] - 1, 1]
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, runs, bending=True):
-    """The grid's internal forces (each link evaluated once), in structure-of-arrays form.
+def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, runs, bending=True, blocks=0):
+    """The grid's internal forces (each link evaluated once), in structure-of-arrays rows.
 
-    XS (4, H + 2, W + 2): positions per component and the live mask, with a zero border; FB
-    (18, H + 2, W + 2): per link family (weft, warp, two diagonals) the force on the link's lower
-    or left end, then k_b * second difference along weft and warp. Pass 1 computes them with
-    unit-stride branch-free loops (SIMD); pass 2 gathers f = sum of +/- neighbours' entries.
-    XS also feeds grid_normals (air drag) afterwards.
-    Only the nodes in the runs (row_spans of the live mask, or full_spans) are visited. Every link
-    with k > 0 starts at a live node, so the entries of dead nodes are never written: XS, FB and f
-    must come zeroed (as simulate allocates them) and the result equals the full-grid walk bit for
-    bit. The elastic energy is not computed here (see grid_energy), to keep the loops reduction-free.
+    XS (4, H + 2, W + 2): positions per component and the live mask, with a zero border (it also
+    feeds grid_normals afterwards); FB: force_scratch(H, W), row buffers. Pass 1 copies x into XS.
+    Pass 2 splits the rows into contiguous blocks (`blocks`, 0: one per thread); a block walks its rows once,
+    keeping three rows' terms (_row_terms: unit-stride, branch-free loops, SIMD) in a rolling
+    buffer that stays in cache, and gathers each row's f as soon as the row below is done. A
+    block also evaluates the row above it and the row below it (for their warp/diagonal links and
+    bending): 2 rows per block computed twice, and no row is shared between threads, so every
+    force is the same expression evaluated in the same order whatever the thread count: results
+    are bit-identical with 1, 2 or n threads (and to the earlier full-grid FB form of this kernel).
+    Only the nodes in the runs (row_spans of the live mask, or full_spans) are written. Every link
+    with k > 0 starts at a live node; XS and f must come zeroed (as simulate allocates them) so
+    dead nodes read as 0. The elastic energy is not computed here (see grid_energy), to keep the
+    loops reduction-free.
     """
     H, W = rest.shape
     one = np.uint64(1)
@@ -487,35 +569,19 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
                 for c in range(3):
                     XS[c, i + 1, j + one] = x[i, j, c]
                 XS[3, i + 1, j + one] = 1.0 if rest[i, j] > 0.0 else 0.0
-    for i0 in prange(H):
-        i = np.int64(i0)
-        I = i + 1
-        for r in range(run_ptr[i], run_ptr[i + 1]):
-            j0, j1 = runs[r, 0], runs[r, 1]
-            _soa_link(XS, FB, 0, I, i, j0, j1, 0, np.uint64(2), kx, rest, 1.0)
-            _soa_link(XS, FB, 3, I, i, j0, j1, 1, np.uint64(1), ky, rest, 1.0)
-            _soa_link(XS, FB, 6, I, i, j0, j1, 1, np.uint64(2), kd1, rest, SQRT2)
-            _soa_link(XS, FB, 9, I, i, j0, j1, 1, np.uint64(0), kd2, rest, SQRT2)
-            if not bending:  # a scene with zero bending rigidity skips the stencil (FB[12:18] stay 0)
-                continue
-            for c in range(3):
-                for j in range(j0, j1):
-                    J = j + one
-                    FB[12 + c, I, J] = kbx[i, j] * (XS[c, I, J - one] - 2.0 * XS[c, I, J] + XS[c, I, J + one])
-                    FB[15 + c, I, J] = kby[i, j] * (XS[c, I - 1, J] - 2.0 * XS[c, I, J] + XS[c, I + 1, J])
-    for i0 in prange(H):
-        i = np.int64(i0)
-        I = i + 1
-        for r in range(run_ptr[i], run_ptr[i + 1]):
-            j0, j1 = runs[r, 0], runs[r, 1]
-            for c in range(3):
-                for j in range(j0, j1):
-                    J = j + one
-                    f[i, j, c] = (FB[c, I, J] - FB[c, I, J - one] + FB[3 + c, I, J] - FB[3 + c, I - 1, J]
-                                  + FB[6 + c, I, J] - FB[6 + c, I - 1, J - one] + FB[9 + c, I, J]
-                                  - FB[9 + c, I - 1, J + one]
-                                  + 2.0 * FB[12 + c, I, J] - FB[12 + c, I, J - one] - FB[12 + c, I, J + one]
-                                  + 2.0 * FB[15 + c, I, J] - FB[15 + c, I - 1, J] - FB[15 + c, I + 1, J])
+    nb = max(1, min(blocks if blocks > 0 else numba.get_num_threads(), FB.shape[0], H))
+    for b0 in prange(nb):
+        b = np.int64(b0)
+        r0 = b * H // nb
+        r1 = (b + 1) * H // nb
+        for i in range(r0 - 1, r1 + 1):
+            lo, hi = _row_extent(run_ptr, runs, i, H)
+            _row_terms(XS, FB[b, (i + 3) % 3], i, lo, hi, rest, kx, ky, kd1, kd2, kbx, kby, bending)
+            g = i - 1
+            if g >= r0:
+                for r in range(run_ptr[g], run_ptr[g + 1]):
+                    _row_gather(f, FB[b, (g + 2) % 3], FB[b, g % 3], FB[b, i % 3], FB[b, 3], g,
+                                runs[r, 0], runs[r, 1])
 
 
 @njit(parallel=True, cache=True, nogil=True)

@@ -144,7 +144,7 @@ def grid_group(rest, kx, ky, kd1, kd2, kbx, kby, spans) -> tuple:
 def buffers(H: int, W: int, n_embedded: int) -> tuple:
     """Zeroed scratch of run_steps (grid_forces_soa needs XS, FB and f zeroed once: dead nodes stay 0)."""
     N = H * W
-    return (np.zeros((N, 3)), np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2)), np.zeros((N, 3)),
+    return (np.zeros((N, 3)), np.zeros((4, H + 2, W + 2)), kernels.force_scratch(H, W), np.zeros((N, 3)),
             np.zeros(N), np.zeros((n_embedded, 3)), np.zeros(3))
 
 

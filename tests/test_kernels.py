@@ -126,7 +126,7 @@ def test_reference_and_soa_kernels_agree():
     area = np.full((H, W), 1e-4)
     f1, f2 = np.zeros((H, W, 3)), np.zeros((H, W, 3))
     e = np.zeros(H)
-    XS, FB = np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2))
+    XS, FB = np.zeros((4, H + 2, W + 2)), kernels.force_scratch(H, W)
     e1 = kernels.grid_forces(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, 0.0, f1, e)
     kernels.grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f2, XS, FB, *kernels.full_spans(H, W))
     # walking only the live runs of each row gives the same forces bit for bit (dead nodes stay 0)
@@ -137,9 +137,17 @@ def test_reference_and_soa_kernels_agree():
         for j0, j1 in runs[ptr[i]:ptr[i + 1]]:
             walked[i, j0:j1] = True
     assert np.array_equal(walked, mask)
-    f3, XS3, FB3 = np.zeros((H, W, 3)), np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2))
+    f3, XS3, FB3 = np.zeros((H, W, 3)), np.zeros((4, H + 2, W + 2)), kernels.force_scratch(H, W)
     kernels.grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS3, FB3, ptr, runs)
     assert np.array_equal(f3, np.where(mask[..., None], f2, 0.0))
+    # the rows split into 1 .. H blocks (one per thread in a step), over stale row buffers: the same
+    # forces bit for bit, so a run's result does not depend on its thread count
+    for blocks in (1, 2, 3, 5, H):
+        fb, FBb = np.zeros((H, W, 3)), kernels.force_scratch(H, W, blocks)
+        FBb[:] = 7.0
+        kernels.grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, fb, np.zeros((4, H + 2, W + 2)), FBb, ptr, runs,
+                                True, blocks)
+        assert np.array_equal(fb, f3), blocks
     assert e1 == pytest.approx(kernels.grid_energy(x, rest, kx, ky, kd1, kd2, kbx, kby), rel=1e-12)
     np.testing.assert_allclose(f1, f2, atol=1e-15)
     # internal forces sum to zero (Newton's third law)

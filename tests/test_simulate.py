@@ -91,7 +91,7 @@ def test_stretched_sheet_force_matches_tensile_stiffness():
     H, W = model.H, model.W
     f = np.zeros((H, W, 3))
     kernels.grid_forces_soa(res.x.reshape(H, W, 3), model.rest, model.kx, model.ky, model.kd1, model.kd2,
-                            model.kbx, model.kby, f, np.zeros((4, H + 2, W + 2)), np.zeros((18, H + 2, W + 2)),
+                            model.kbx, model.kby, f, np.zeros((4, H + 2, W + 2)), kernels.force_scratch(H, W),
                             *model.spans)
     pull = -f[top][model.mass[top] > 0][:, 1].sum()  # force the top clamp exerts
     width = np.ptp(res.x.reshape(H, W, 3)[H // 2][model.mass[H // 2] > 0][:, 0])
