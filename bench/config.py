@@ -51,6 +51,8 @@ class ThroughputConfig:
 
     grids: tuple[int, ...] = (64, 128, 256, 512)  # n x n particles, grid_forces_soa
     threads: tuple[int, ...] = (1, 2)
+    thread_grids: tuple[int, ...] = (128, 256)  # free sheets stepped by the Integrator, threads 1 / 2 / auto
+    thread_chunks: int = 48  # timed chunks per row (the automatic row probes the other count once in 32)
     min_time_s: float = 0.3  # each kernel timing repeats until it has run this long (best of 3)
     step_grids: tuple[int, ...] = (32, 64, 128)  # full simulate() steps of a free sheet
     step_count: int = 512
@@ -120,7 +122,8 @@ QUICK = BenchConfig(
                               adversarial_drape_s=0.5, energy_steps=100_000),
     throughput=ThroughputConfig(grids=(64, 128), min_time_s=0.15, step_grids=(32, 64), step_count=256,
                                 sphere_subdivisions=(2, 4), default_body=False, body_sheet=24,
-                                pass_cell_cm=3.0, warp_grids=(64,), warp_steps=100),
+                                pass_cell_cm=3.0, warp_grids=(64,), warp_steps=100, thread_grids=(64,),
+                                thread_chunks=8),
     batch=BatchConfig(patterns=("tube",), fabrics=("cotton", "11oz-black-denim"), cell_cm=2.0, wall_cap_s=60.0),
     default_cell=1.0,
     case_wall_cap_s=60.0,
@@ -135,6 +138,7 @@ TINY = replace(
                               close_speeds=(0.5,), strain_caps=(0.1,), sew_time_max=0.1, drape_time_max=0.1,
                               case_wall_cap_s=10.0, adversarial=False, energy_steps=5_000, energy_grid=6),
     throughput=ThroughputConfig(grids=(16,), threads=(1,), min_time_s=0.01, step_grids=(8,), step_count=64,
+                                thread_grids=(8,), thread_chunks=3,
                                 sphere_subdivisions=(1,), default_body=False, body_sheet=8, pass_cell_cm=3.0,
                                 passes=("all on", "no bending", "sleeping"), pass_time_caps=(0.2, 0.2),
                                 warp_grids=(8,), warp_steps=5),

@@ -15,6 +15,8 @@
 
 from __future__ import annotations
 
+import os
+import time
 from pathlib import Path
 from typing import Optional
 
@@ -74,15 +76,73 @@ def kernel_rows(tc: ThroughputConfig, log=print) -> list[dict]:
                 if why:
                     raise RuntimeError(why)
                 numba.set_num_threads(t)
-                sec = best_time(lambda: kernels.grid_forces_soa(s["x"], s["rest"], s["kx"], s["ky"], s["kd1"], s["kd2"],
-                                                                s["kbx"], s["kby"], f, XS, FB, *spans, True), tc.min_time_s)
+                call = lambda: kernels.grid_forces_soa(s["x"], s["rest"], s["kx"], s["ky"], s["kd1"], s["kd2"],  # noqa: E731
+                                                       s["kbx"], s["kby"], f, XS, FB, *spans, True)
+                sec = best_time(call, tc.min_time_s)
                 return {"us_per_call": sec * 1e6, "link_evals_per_s": s["links"] / sec,
-                        "particle_steps_per_s": n * n / sec, "ns_per_link": sec / s["links"] * 1e9}
+                        "particle_steps_per_s": n * n / sec, "ns_per_link": sec / s["links"] * 1e9,
+                        **cpu_split(call, tc.min_time_s)}
             r = guarded(case, kernel="grid_forces_soa", grid=f"{n}x{n}", particles=n * n, links=s["links"], threads=t)
             rows.append(r)
             log(f"  grid_forces_soa {n:4d}^2 x {t} thread(s): " + (f"{r['link_evals_per_s']:.3g} links/s"
                                                                     if r["status"] == "ok" else r["error"]))
     numba.set_num_threads(before)
+    return rows
+
+
+def cpu_split(fn, min_time_s: float) -> dict:
+    """One batch of calls (at least min_time_s): wall and CPU seconds per call, the calling thread's
+    CPU apart from the other threads', and the 1-minute load average (a shared host: a thread that
+    waited shows as wall time without CPU time)."""
+    n, w0, c0, p0 = 0, time.perf_counter(), time.thread_time(), time.process_time()
+    while True:
+        fn()
+        n += 1
+        if time.perf_counter() - w0 >= min_time_s:
+            break
+    wall, main, proc = time.perf_counter() - w0, time.thread_time() - c0, time.process_time() - p0
+    return {"batch_wall_us_per_call": wall / n * 1e6, "cpu_main_us_per_call": main / n * 1e6,
+            "cpu_other_threads_us_per_call": max(0.0, proc - main) / n * 1e6, "load_1min": os.getloadavg()[0]}
+
+
+def thread_rows(tc: ThroughputConfig, log=print) -> list[dict]:
+    """Full steps of a free sheet through the Integrator (chunks of SimOptions.chunk steps) with
+    threads = 1, 2 and 0 (automatic: engine.threads picks 1 or 2 by its own measured chunks). On a
+    loaded host the automatic row should be no slower than the faster fixed one (less one probe
+    chunk in PROBE_EVERY); the final positions are compared bit for bit against threads = 1."""
+    from engine.integrator import Control, Integrator
+    rows = []
+    for n in tc.thread_grids:
+        model = build(flat_sheet(n))
+        ref = None
+        for t in (1, 2, 0):
+            def case(t=t) -> dict:
+                nonlocal ref
+                if t > numba.config.NUMBA_NUM_THREADS:
+                    raise RuntimeError(f"not available: NUMBA_NUM_THREADS = {numba.config.NUMBA_NUM_THREADS}")
+                opt = sim_options(threads=t, free_space_gravity=True)
+                integ, state = Integrator(model, None, opt), model.state()
+                ctrl = Control(ramp=1.0, grow=1.0, gravity=-9.81, damping=1.0, friction=0.0)
+                integ.step(state, opt.chunk, ctrl)  # compile / cache load, not timed
+                w0, c0, p0 = time.perf_counter(), time.thread_time(), time.process_time()
+                for _ in range(tc.thread_chunks):
+                    integ.step(state, opt.chunk, ctrl)
+                wall, main, proc = time.perf_counter() - w0, time.thread_time() - c0, time.process_time() - p0
+                steps = tc.thread_chunks * opt.chunk
+                same = None
+                if t == 1:
+                    ref = state.x.copy()
+                elif ref is not None:
+                    same = bool(np.array_equal(ref, state.x))
+                return {"us_per_step": wall / steps * 1e6, "cpu_main_s": main, "cpu_other_threads_s": max(0.0, proc - main),
+                        "wall_s": wall, "steps": steps, "load_1min": os.getloadavg()[0], "same_x_as_1_thread": same,
+                        **integ.threads.summary()}
+            r = guarded(case, scene=f"free sheet {n}x{n}", particles=n * n, threads_option=t)
+            rows.append(r)
+            log(f"  Integrator, sheet {n}^2, threads={t}: " + (
+                f"{r['us_per_step']:.0f} us/step, cpu main {r['cpu_main_s']:.2f} s other {r['cpu_other_threads_s']:.2f} s"
+                f" of {r['wall_s']:.2f} s, load {r['load_1min']:.1f}, ends on {r['threads']}" if r["status"] == "ok"
+                else r["error"][:100]))
     return rows
 
 
@@ -238,30 +298,39 @@ def plot(kernel: list[dict], steps: list[dict], bodies: list[dict], out: Path) -
 def run(cfg: BenchConfig, out: Path, log=print) -> dict:
     tc = cfg.throughput
     kernel = kernel_rows(tc, log)
+    threads = thread_rows(tc, log)
     steps = step_rows(tc, log)
     bodies = body_rows(tc, log)
     passes = pass_rows(tc, log)
-    files = (write_table(out, "throughput_kernel", kernel) + write_table(out, "throughput_step", steps)
+    files = (write_table(out, "throughput_kernel", kernel) + write_table(out, "throughput_threads", threads)
+             + write_table(out, "throughput_step", steps)
              + write_table(out, "throughput_bodies", bodies) + write_table(out, "passes", passes))
     files += plot_files(plot, kernel, steps, bodies, out)
-    return {"kernel": kernel, "steps": steps, "bodies": bodies, "passes": passes, "files": files,
-            "summary": summary(kernel, steps, bodies, passes)}
+    return {"kernel": kernel, "threads": threads, "steps": steps, "bodies": bodies, "passes": passes, "files": files,
+            "summary": summary(kernel, steps, bodies, passes, threads)}
 
 
 def _spread(vals: list[float]) -> str:
     return f"{min(vals):.1f} .. {max(vals):.1f}" if vals else "-"
 
 
-def summary(kernel, steps, bodies, passes) -> list[str]:
+def summary(kernel, steps, bodies, passes, threads=()) -> list[str]:
     lines = []
     for t in sorted({r["threads"] for r in kernel}):
         ok = [r for r in kernel if r["threads"] == t and r["status"] == "ok"]
         if ok:
             lines.append(f"grid_forces_soa, {t} thread(s): " + ", ".join(
-                f"{r['grid']} {r['link_evals_per_s']:.2g}" for r in ok) + " link evals/s")
+                f"{r['grid']} {r['link_evals_per_s']:.2g}" for r in ok) + " link evals/s (load "
+                + ", ".join(f"{r['load_1min']:.1f}" for r in ok) + "; main-thread CPU us/call "
+                + ", ".join(f"{r['cpu_main_us_per_call']:.0f}" for r in ok) + ")")
         else:
             bad = [r for r in kernel if r["threads"] == t]
             lines.append(f"grid_forces_soa, {t} thread(s): {bad[0].get('error', 'failed') if bad else '-'}")
+    for r in threads:
+        lines.append(f"Integrator {r['scene']}, threads={r['threads_option']}: " + (
+            f"{r['us_per_step']:.0f} us/step (load {r['load_1min']:.1f}), ends on {r['threads']} thread(s)"
+            + ("" if r["same_x_as_1_thread"] is None else f", same positions as 1 thread: {r['same_x_as_1_thread']}")
+            if r["status"] == "ok" else r.get("error", "failed")[:80]))
     ok = [r for r in steps if r["status"] == "ok"]
     if ok:
         lines.append("full step (free sheet): " + ", ".join(f"{r['particles']:,} p {r['us_per_step']:.0f} us"

@@ -1,11 +1,12 @@
-"""Section 4b: seamsim's step kernels side by side with NVIDIA Warp 1.9.1 warp.sim on the CPU.
+"""Section 4b: seamsim's step kernels side by side with NVIDIA Warp (current release) on the CPU.
 
 The same n x n particle sheet and the same link count: Warp gets one spring per seamsim link
 (structural x/y, both shear diagonals, and a spring across two cells for each bending second
 difference; Warp's rest lengths come from the initial positions, so it starts from the flat
-sheet and then gets the same seeded ripple as seamsim). Warp: ModelBuilder.add_particle /
-add_spring, no contact (radius 0, ground off), no gravity, no spring damping,
-SemiImplicitIntegrator (symplectic Euler = the paper's leapfrog). seamsim: grid_forces_soa +
+sheet and then gets the same seeded ripple as seamsim). Warp: the spring step warp.sim's
+SemiImplicitIntegrator ran (one thread per spring with atomic adds, then symplectic Euler = the
+paper's leapfrog), written as two wp.kernel here because warp.sim is no longer part of warp-lang
+(>= 1.10); no contact, no gravity, no damping, float32 as warp.sim. seamsim: grid_forces_soa +
 leapfrog (engine.step.run_steps on the bare grid) on one numba thread. Same step count, same h. Warp's
 compile time (first step) is reported apart. Warp is optional: missing -> a row saying so.
 """
@@ -62,45 +63,82 @@ def seamsim_time(n: int, steps: int, h: float) -> dict:
     return {"seamsim_us_per_step": sec / steps * 1e6, "seamsim_finite": finite_state(x, v), "links": s["links"]}
 
 
+_WARP_KERNELS: dict = {}
+
+
+def _warp_kernels(wp):
+    """Warp's spring step as warp.sim's SemiImplicitIntegrator ran it (eval_springs with atomic
+    adds, then integrate_particles: symplectic Euler), written out here: warp.sim left warp-lang in
+    1.10 (it became the separate Newton project), so the current release has no cloth solver."""
+    if _WARP_KERNELS:
+        return _WARP_KERNELS["springs"], _WARP_KERNELS["integrate"]
+
+    @wp.kernel
+    def springs(q: wp.array(dtype=wp.vec3), idx: wp.array(dtype=int), rest: wp.array(dtype=float),
+                ke: wp.array(dtype=float), f: wp.array(dtype=wp.vec3)):
+        t = wp.tid()
+        i = idx[2 * t]
+        j = idx[2 * t + 1]
+        d = q[i] - q[j]
+        l = wp.length(d)
+        dirn = d / wp.max(l, 1.0e-12)
+        fs = dirn * (ke[t] * (l - rest[t]))
+        wp.atomic_sub(f, i, fs)
+        wp.atomic_add(f, j, fs)
+
+    @wp.kernel
+    def integrate(q: wp.array(dtype=wp.vec3), qd: wp.array(dtype=wp.vec3), f: wp.array(dtype=wp.vec3),
+                  inv_m: wp.array(dtype=float), dt: float):
+        t = wp.tid()
+        v = qd[t] + f[t] * inv_m[t] * dt
+        qd[t] = v
+        q[t] = q[t] + v * dt
+
+    _WARP_KERNELS.update(springs=springs, integrate=integrate)
+    return springs, integrate
+
+
 def warp_time(n: int, steps: int, h: float) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         import warp as wp
-        import warp.sim as wsim
     wp.config.quiet = True
     wp.init()
+    springs_k, integrate_k = _warp_kernels(wp)
     s = sheet_arrays(n)
     N = n * n
     flat = s["x"].reshape(N, 3).copy()
-    flat[:, 2] = 0.0
-    b = wsim.ModelBuilder(gravity=0.0)
-    m = float(s["mass"].flat[0])
-    for p in flat:
-        b.add_particle(tuple(p), (0.0, 0.0, 0.0), m, radius=0.0)
+    flat[:, 2] = 0.0  # rest lengths from the flat sheet, as warp.sim's add_spring took them
     springs = _springs(n, s)
-    for i, j, k in springs:
-        b.add_spring(i, j, k, 0.0, 0.0)
-    model = b.finalize(device="cpu")
-    model.ground = False
-    s0, s1 = model.state(), model.state()
-    s0.particle_q.assign(s["x"].reshape(N, 3).astype(np.float32))
-    integ = wsim.SemiImplicitIntegrator()
+    ij = np.array([(i, j) for i, j, _ in springs], np.int32)
+    rest = np.linalg.norm(flat[ij[:, 0]] - flat[ij[:, 1]], axis=1).astype(np.float32)
+    dev = "cpu"
+    q = wp.array(s["x"].reshape(N, 3).astype(np.float32), dtype=wp.vec3, device=dev)
+    qd = wp.zeros(N, dtype=wp.vec3, device=dev)
+    f = wp.zeros(N, dtype=wp.vec3, device=dev)
+    idx = wp.array(ij.reshape(-1), dtype=int, device=dev)
+    rest_w = wp.array(rest, dtype=float, device=dev)
+    ke = wp.array(np.array([k for _, _, k in springs], np.float32), dtype=float, device=dev)
+    inv_m = wp.array(np.full(N, 1.0 / float(s["mass"].flat[0]), np.float32), dtype=float, device=dev)
+    M = len(springs)
+
+    def step() -> None:
+        f.zero_()
+        wp.launch(springs_k, dim=M, inputs=[q, idx, rest_w, ke, f], device=dev)
+        wp.launch(integrate_k, dim=N, inputs=[q, qd, f, inv_m, float(h)], device=dev)
+
     t0 = time.perf_counter()
-    s0.clear_forces()
-    integ.simulate(model, s0, s1, h)  # first launch compiles (or loads) Warp's kernels
+    step()  # the first launch compiles (or loads from Warp's kernel cache) the module
     wp.synchronize()
     compile_s = time.perf_counter() - t0
-    s0, s1 = s1, s0
     t0 = time.perf_counter()
     for _ in range(steps):
-        s0.clear_forces()
-        integ.simulate(model, s0, s1, h)
-        s0, s1 = s1, s0
+        step()
     wp.synchronize()
     sec = time.perf_counter() - t0
-    q = s0.particle_q.numpy()
-    return {"warp_us_per_step": sec / steps * 1e6, "warp_compile_s": compile_s, "warp_links": len(springs),
-            "warp_finite": bool(np.isfinite(q).all()), "warp_version": wp.config.version}
+    out = q.numpy()
+    return {"warp_us_per_step": sec / steps * 1e6, "warp_compile_s": compile_s, "warp_links": M,
+            "warp_finite": bool(np.isfinite(out).all()), "warp_version": wp.config.version}
 
 
 def run(cfg: BenchConfig, out: Path, log=print) -> dict:

@@ -29,8 +29,7 @@ from .route import update_routes
 from .selfcontact import SelfContact
 from .state import State
 from .step import buffers, control, grid_group, run_steps
-
-PARALLEL_MIN_PARTICLES = 30_000
+from .threads import ThreadPicker
 
 
 @dataclass
@@ -217,8 +216,10 @@ class Integrator:
     """The fixed part of a run (module docstring), and step(state, n, control).
 
     pinned (H, W) or (N,) bool: particles held fixed in this run (a clamp in a test). The Model
-    is only read. threads: numba threads (SimOptions.threads; 0 = all cores only for scenes of at
-    least PARALLEL_MIN_PARTICLES, where a parallel region pays for its fork/join).
+    is only read. Threads: SimOptions.threads if > 0; 0 = 1 or the caller's numba thread count
+    (numba.get_num_threads() when the Integrator is built: NUMBA_NUM_THREADS, or less where a
+    service runs several jobs at once), whichever its own chunks measure faster (engine.threads).
+    Each chunk sets the count for the calling thread and restores the caller's afterwards.
     """
 
     def __init__(self, model: Model, body, opt: SimOptions, pinned: Optional[np.ndarray] = None):
@@ -227,8 +228,7 @@ class Integrator:
         self.seams = sa = seam_arrays(model, opt)
         self.inv_mass, self.gscale, self.h = inertia(model, sa, opt, pinned)
         self.free = self.inv_mass > 0
-        threads = opt.threads or (numba.config.NUMBA_NUM_THREADS if self.free.sum() >= PARALLEL_MIN_PARTICLES else 1)
-        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+        self.threads = ThreadPicker(opt.threads, numba.get_num_threads())
         drag = 0.5 * kernels.RHO_AIR * kernels.CD_PLATE if opt.air_drag else 0.0
         self.grid = grid_group(model.rest, model.kx, model.ky, model.kd1, model.kd2, model.kbx, model.kby,
                                model.spans)
@@ -283,9 +283,15 @@ class Integrator:
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]
-        vmax, gmax, gmean, finite = run_steps(n, (state.x, state.v, state.welded, state.lam_pair, lam_chain),
-                                              self.grid, self.parts, self.bufs, ctl, self.seam_group, body,
-                                              self.selfc, None)
+        caller = numba.get_num_threads()
+        self.threads.use()
+        try:
+            vmax, gmax, gmean, finite = run_steps(n, (state.x, state.v, state.welded, state.lam_pair, lam_chain),
+                                                  self.grid, self.parts, self.bufs, ctl, self.seam_group, body,
+                                                  self.selfc, None)
+        finally:
+            self.threads.done(n)
+            numba.set_num_threads(caller)
         if sa.chain_sel is not None:
             state.lam_chain[sa.chain_sel] = lam_chain
         state.steps += n

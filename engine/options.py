@@ -157,8 +157,8 @@ class Run:
                             hi=100)
     wall_cap_s: Optional[float] = opt(None, "wall-time cap of the simulation", "s", 0.0, lo_open=True,
                                       none="no cap")
-    threads: int = opt(0, "numba threads for the step; 0: automatic (all cores only for scenes of 30k "
-                          "particles and more)", lo=0, hi=1024)
+    threads: int = opt(0, "numba threads for the step; 0: automatic (1 or all cores, whichever the run's "
+                          "own chunks measure faster)", lo=0, hi=1024)
 
 
 SIM_GROUPS: tuple[type, ...] = (Integration, Staging, Seams, Contact, Equilibrium, Run)
