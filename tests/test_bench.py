@@ -45,7 +45,8 @@ def test_tiny_bench_writes_every_table_and_plot(tiny_run):
     for name in ("machine.json", "machine.txt", "summary.txt", "summary.json", "pareto.csv", "pareto.json",
                  "pareto_default.csv", "pareto.png", "join.csv", "join_match.csv", "join.png", "stability.csv",
                  "stability_map.png", "energy_drift.csv", "energy_drift.png", "throughput_kernel.csv",
-                 "throughput_step.csv", "throughput_bodies.csv", "passes.csv", "throughput.png"):
+                 "throughput_step.csv", "throughput_threads.csv", "throughput_bodies.csv", "passes.csv",
+                 "throughput.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     for png in out.glob("*.png"):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -75,6 +76,14 @@ def test_tiny_bench_numbers(tiny_run):
     assert energy["status"] == "ok" and math.isfinite(float(energy["drift_per_1e5_steps_rel"]))
     kern = _rows(out / "throughput_kernel.csv")
     assert min(_finite(kern, "link_evals_per_s")) > 0
+    assert min(_finite(kern, "cpu_main_us_per_call")) > 0
+    _finite(kern, "load_1min")
+    threads = _rows(out / "throughput_threads.csv")
+    assert [r["threads_option"] for r in threads] == ["1", "2", "0"]
+    assert threads[0]["status"] == "ok" and threads[0]["threads"] == "1"
+    # 2 threads (where the host has them) and the automatic choice end where 1 thread did, bit for bit
+    assert all(r["same_x_as_1_thread"] == "True" for r in threads[1:] if r["status"] == "ok")
+    assert threads[2]["status"] == "ok"
     _finite(_rows(out / "throughput_step.csv"), "us_per_step")
     _finite(_rows(out / "throughput_bodies.csv"), "us_per_step")
     passes = {r["variant"]: r for r in _rows(out / "passes.csv")}
