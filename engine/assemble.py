@@ -16,6 +16,7 @@ import numpy as np
 from .body import Body, load_body
 from .model import Model, build_model
 from .options import AssembleOptions
+from .geom import PatternGeom
 from .pattern import load_pattern
 from .simulate import Progress, SimResult, simulate
 
@@ -43,6 +44,14 @@ class Assembly:
 
 def prepare(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions) -> tuple[Model, Optional[Body]]:
     """Validate and compile (raises PatternError / SeamError / ValueError with clear messages)."""
+    _, model, body = prepare_geom(pattern, opt)
+    return model, body
+
+
+def prepare_geom(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions
+                 ) -> tuple[PatternGeom, Model, Optional[Body]]:
+    """prepare, and the validated geometry it built the Model from (coarse-to-fine builds a second
+    Model from it)."""
     body = None
     if opt.fit_body:
         from .garmentcode_fit import fit_source
@@ -54,7 +63,7 @@ def prepare(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions) -> tup
     model = build_model(geom, join=opt.join)
     if body is None:
         body = load_body(opt.body)
-    return model, body
+    return geom, model, body
 
 
 def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptions] = None,
@@ -78,14 +87,20 @@ def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptio
     if opt.export not in EXPORT_MODES:
         raise ValueError(f"export must be one of {', '.join(EXPORT_MODES)}, not {opt.export!r}")
     t0 = time.perf_counter()
-    model, body = prepare(pattern, opt)
+    geom, model, body = prepare_geom(pattern, opt)
     t_prep = time.perf_counter() - t0
     if on_prepared is not None:
         on_prepared(model, body)
     from .simulate import warm_up
     compile_s = warm_up()
-    result = simulate(model, body, opt.sim, progress=progress, should_stop=should_stop,
-                      progress_every_s=progress_every_s, state=model.state(opt.seed), out_of_time=out_of_time)
+    if opt.coarse_to_fine:
+        from .multilevel import simulate_coarse_to_fine
+        result = simulate_coarse_to_fine(geom, model, body, opt.sim, seed=opt.seed, progress=progress,
+                                         should_stop=should_stop, progress_every_s=progress_every_s,
+                                         out_of_time=out_of_time)
+    else:
+        result = simulate(model, body, opt.sim, progress=progress, should_stop=should_stop,
+                          progress_every_s=progress_every_s, state=model.state(opt.seed), out_of_time=out_of_time)
     strain = particle_tension(model, result.x).tension
     colors = tension_colors(model, result.x, result.xe)
     metrics = compute_metrics(model, result, body, compile_s=compile_s)

@@ -212,6 +212,8 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "body_field": body.field_report() if body is not None else None,
         "guard_events": list(getattr(result, "guard_events", []) or []),
     }
+    if getattr(result, "levels", None):
+        m["levels"] = list(result.levels)
     return _clean(m)
 
 

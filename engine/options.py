@@ -52,6 +52,8 @@ class Assembly:
                                 "vertices) or pieces (one mesh per piece)", choices=("welded", "pieces"))
     fit_body: bool = opt(False, "a GarmentCode specification: move its panels from GarmentCode's body onto "
                                 "the body first (see patterns/FORMAT.md)")
+    coarse_to_fine: bool = opt(False, "sew and settle on a grid of twice the cell first, then carry that state to "
+                                      "the real grid and relax there (engine/multilevel.py)")
 
 
 @dataclass

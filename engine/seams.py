@@ -258,14 +258,17 @@ def _frame_off_line(grid: PieceGrid, p: np.ndarray, ties: np.ndarray,
     return None if wt is None else (chosen, wt)
 
 
-def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool, where) -> Embedding:
+def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool, where,
+                 tie_to: np.ndarray | None = None) -> Embedding:
     """Tie points (uv, in the piece plane) to the grid of one piece; gidx maps (i, j) -> global index;
-    where[n] names point n in a message.
+    where[n] names point n in a message. tie_to (ny, nx) bool: the nodes a point may be tied to
+    (default the edge particles: outline points; engine.multilevel passes every live node to embed
+    points anywhere in the piece, the fine grid's nodes in the coarse grid).
 
     Every point gets at least one tie (see _ties) and an exact affine frame (see _frame); the only
     refusal is a point whose visible neighbourhood is a single line of particles (the piece, where
     the point sees it, one row of nodes wide): a cell too coarse for the piece."""
-    edge = grid.edge()
+    edge = grid.edge() if tie_to is None else tie_to
     k = len(uv)
     idx = np.full((k, MAX_WEIGHTS), -1, dtype=np.int64)
     w = np.zeros((k, MAX_WEIGHTS))

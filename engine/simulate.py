@@ -120,6 +120,7 @@ class SimResult:
     warnings: list[str] = field(default_factory=list)  # e.g. pieces pushed out of the body (engine.pushout)
     guard_events: list[str] = field(default_factory=list)  # stability guard verdicts: blow-ups, held contacts
     history: dict[str, list[float]] = field(default_factory=dict)
+    levels: list[dict] = field(default_factory=list)  # coarse-to-fine (engine.multilevel): each level's own figures
 
 
 def drift_speed(x: np.ndarray, x_prev: np.ndarray, dt: float) -> np.ndarray:
