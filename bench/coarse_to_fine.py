@@ -33,9 +33,10 @@ def run_one(pattern: str, coarse_to_fine: bool, cap: float, seed: int = 0):
     from engine.options import SimOptions
     from engine.simulate import warm_up
     warm_up()
-    opt = AssembleOptions(coarse_to_fine=coarse_to_fine, seed=seed, sim=SimOptions(wall_cap_s=cap))
+    opt = AssembleOptions(coarse_to_fine=coarse_to_fine, seed=seed, sim=SimOptions())
     c0 = time.process_time()
-    asm = assemble(resolve_pattern_path(pattern), opt)
+    asm = assemble(resolve_pattern_path(pattern), opt, out_of_time=lambda: f"CPU-time cap of {cap:g} s"
+                   if time.process_time() - c0 > cap else "")
     cpu = time.process_time() - c0
     row = {k: asm.metrics.get(k) for k in KEYS}
     row.update(cpu_s=cpu, wall_s=asm.metrics["wall_s"], levels=asm.metrics.get("levels"))
@@ -69,7 +70,7 @@ def compare(pattern: str, cap: float, noise: bool) -> dict:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("pattern")
-    ap.add_argument("--cap", type=float, default=150.0, help="wall-time cap per run, s")
+    ap.add_argument("--cap", type=float, default=150.0, help="CPU-time cap per run, s (the host is shared)")
     ap.add_argument("--out", type=Path, default=None, help="folder for <pattern>.json")
     ap.add_argument("--noise", action="store_true", help="also run single-level with seed 1 (the yardstick)")
     args = ap.parse_args(argv)

@@ -5,10 +5,16 @@ Why: only the static end state is reported, and the step count is where the time
 the explicit step is about twice as long and there are about four times fewer particles, so a
 simulated second costs about an eighth; the fine run then starts near its own equilibrium.
 
-Prolongation: every fine grid node has a rest position in its piece's plane; it is embedded in the
-coarse piece's grid by the engine's own embedding (engine.seams.embed_points, tied to every live
-coarse node it sees within 1.5 coarse cells instead of to the edge particles only) and gets the
-affine combination of the coarse positions: exact for any affine deformation of the coarse grid.
+Prolongation: every fine grid node has a rest position in its piece's plane. Inside a coarse cell
+that is whole fabric (its four sides and both diagonals made: no cut, no outline through it) it
+gets the bilinear combination of the cell's four corners; elsewhere (the band along the outline,
+beside a cut) it is embedded in the coarse piece's grid by the engine's own embedding
+(engine.seams.embed_points, tied to every live coarse node it sees within 1.5 coarse cells instead
+of to the edge particles only). Both are exact for any affine deformation of the coarse grid. Why
+not the embedding everywhere: it is a weighted least-squares fit over ~8 nodes, which smooths; on
+the tube's settled coarse state (strains < 0.6 %) it shortcut the coarse folds and the fine links
+started up to 5.6 % compressed (15 % at the outline), which sent particles off at 28 m/s in the
+first step; the bilinear interpolation reproduces every coarse node.
 The fine bonding and hem points are embedded in the fine grid (the Model's own embedding) and
 follow it. Velocities start at zero. Fine seam pairs whose two points start within weld_tol are
 welded at once, and so is every fine pair whose coarse neighbours along the seam (the coarse pairs
@@ -22,6 +28,10 @@ where the two sides overlapped (60 crossings at the start). So the welded pairs 
 the first step (snap_welds): the fine grid moves by the least-norm correction that puts both
 points of every welded pair at the pair's midpoint (only the seam ties move, by a few mm; 0
 crossings at the start, gaps <= 0.63 mm, the last where two seams' end points share their ties).
+On a body, fine particles nearer than the skin are then projected out to it (engine.pushout):
+between coarse nodes on the skin of a convex body the interpolation cuts a fraction of a mm inside,
+and contact, which sets a resolved particle's velocity to its displacement over the step, sent the
+tube's particles off at 6-28 m/s in the first steps (a blow-up 4 back-offs deep, h 39 -> 2.4 us).
 
 Multipliers: a welded pair's multiplier is the load its stretch of seam carries (force per pair
 = force per length x pair spacing), so a fine pair takes the coarse multiplier interpolated at its
@@ -45,8 +55,9 @@ from . import kernels
 from .geom import PatternGeom
 from .model import Model, build_model
 from .options import SimOptions
+from .pushout import project_out
 from .seams import SeamError, embed_points
-from .simulate import Progress, SimResult, simulate
+from .simulate import Progress, SimResult, SimulationError, simulate
 from .state import State
 
 COARSEN = 2.0  # coarse cell / fine cell
@@ -72,7 +83,8 @@ def coarse_geom(geom: PatternGeom, factor: float = COARSEN) -> PatternGeom:
 
 
 def prolongation(fine: Model, coarse: Model) -> Prolongation:
-    """Embed every live fine grid node in the coarse grid of its piece (module docstring)."""
+    """Every live fine grid node as a combination of coarse nodes of its piece (module docstring):
+    bilinear in its coarse cell where that cell is whole fabric, else the engine's embedding."""
     from .seams import MAX_WEIGHTS
     N = fine.H * fine.W
     idx = np.full((N, MAX_WEIGHTS), -1, np.int64)
@@ -86,11 +98,30 @@ def prolongation(fine: Model, coarse: Model) -> Prolongation:
         if not len(sel):
             continue
         ny, nx = info.shape
-        g = info.grid
-        names = _NodeNames(fine.pieces[p].name)
-        e = embed_points(g, gidx[:ny, info.col0:info.col0 + nx], uv[sel], False, names, tie_to=g.mask)
-        idx[sel], w[sel] = e.idx, e.w
+        g, gi = info.grid, gidx[:ny, info.col0:info.col0 + nx]
+        cell_ok = coarse.kd1[:ny, info.col0:info.col0 + nx] > 0  # the cell (i, j) is whole fabric
+        inner, nodes, wts = _bilinear(g, gi, cell_ok, uv[sel])
+        idx[sel[inner], :4], w[sel[inner], :4] = nodes, wts
+        rest = sel[~inner]
+        if len(rest):
+            e = embed_points(g, gi, uv[rest], False, _NodeNames(fine.pieces[p].name), tie_to=g.mask)
+            idx[rest], w[rest] = e.idx, e.w
     return Prolongation(idx=idx, w=w)
+
+
+def _bilinear(grid, gidx: np.ndarray, cell_ok: np.ndarray, P: np.ndarray):
+    """(inner (m,) bool, corner nodes (n_inner, 4), bilinear weights (n_inner, 4)) of points P in
+    the piece plane whose grid cell is whole fabric (cell_ok at its lower-left node)."""
+    ny, nx = grid.shape
+    f = (P @ grid.frame - grid.origin) / grid.cell  # fractional (column, row)
+    j0, i0 = np.floor(f[:, 0]).astype(np.int64), np.floor(f[:, 1]).astype(np.int64)
+    ok = (i0 >= 0) & (i0 < ny - 1) & (j0 >= 0) & (j0 < nx - 1)
+    ok[ok] = cell_ok[i0[ok], j0[ok]]
+    i, j = i0[ok], j0[ok]
+    s, t = f[ok, 0] - j, f[ok, 1] - i
+    nodes = np.stack([gidx[i, j], gidx[i, j + 1], gidx[i + 1, j], gidx[i + 1, j + 1]], axis=1)
+    wts = np.stack([(1 - s) * (1 - t), s * (1 - t), (1 - s) * t, s * t], axis=1)
+    return ok, nodes, wts
 
 
 class _NodeNames:
@@ -185,9 +216,10 @@ def snap_welds(fine: Model, x: np.ndarray, welded: np.ndarray) -> None:
 
 
 def prolong_state(fine: Model, coarse: Model, cs: State, opt: SimOptions,
-                  prol: Optional[Prolongation] = None) -> State:
+                  prol: Optional[Prolongation] = None, body=None) -> State:
     """The fine State that continues the coarse run `cs` (module docstring): positions prolonged,
-    velocities zero, pairs within weld_tol welded, multipliers carried, the stage to go on with."""
+    velocities zero, pairs within weld_tol welded, multipliers carried, the stage to go on with;
+    with a body, particles nearer than the skin projected out to it."""
     prol = prolongation(fine, coarse) if prol is None else prol
     s = fine.state()
     s.x[...] = prol.apply(cs.x)
@@ -196,6 +228,11 @@ def prolong_state(fine: Model, coarse: Model, cs: State, opt: SimOptions,
     gap = np.linalg.norm(xe[fine.pts.pair_a] - xe[fine.pts.pair_b], axis=1)
     s.welded[:] = (gap <= opt.weld_tol) | carry_welds(fine, coarse, cs.welded)
     snap_welds(fine, s.x, s.welded)
+    if body is not None:
+        live = np.flatnonzero(fine.inv_mass.reshape(-1) > 0)
+        low = live[body.sample(s.x[live])[0] < opt.skin]
+        if len(low):
+            project_out(body, s.x, low, opt.skin)
     s.lam_pair[...] = carry_pair_multipliers(fine, coarse, cs.lam_pair)
     s.lam_chain[...] = carry_chain_multipliers(fine, coarse, cs.lam_chain)
     s.t, s.steps = cs.t, 0
@@ -213,33 +250,45 @@ def simulate_coarse_to_fine(geom: PatternGeom, fine: Model, body, opt: SimOption
                             should_stop: Optional[Callable[[], bool]] = None, progress_every_s: float = 1 / 30,
                             out_of_time: Optional[Callable[[], str]] = None) -> SimResult:
     """Sew and settle at cell 2b, prolong, relax at b. A pattern whose coarse grid does not build
-    (a piece too small or too thin for 2b) runs single-level, with a warning saying so."""
+    (a piece too small or too thin for 2b), or whose coarse or fine run fails (SimulationError),
+    runs single-level from the start, with a warning saying so (the option never loses a garment
+    the single-level run assembles; the time spent before is counted in wall_s)."""
     t0, c0 = time.perf_counter(), time.process_time()
+    run = dict(should_stop=should_stop, progress_every_s=progress_every_s, out_of_time=out_of_time)
+
+    def single(why: str, levels: list[dict]) -> SimResult:
+        left = None if opt.wall_cap_s is None else max(opt.wall_cap_s - (time.perf_counter() - t0), 1e-3)
+        res = simulate(fine, body, dataclasses.replace(opt, wall_cap_s=left), progress=progress,
+                       state=fine.state(seed), **run)
+        res.warnings.append(f"coarse-to-fine: {why}: single-level run")
+        res.levels, res.wall_s = levels, time.perf_counter() - t0
+        return res
+
     try:
         coarse = build_model(coarse_geom(geom), join=fine.join)
         prol = prolongation(fine, coarse)
     except (SeamError, ValueError) as e:
-        res = simulate(fine, body, opt, progress=progress, should_stop=should_stop, progress_every_s=progress_every_s,
-                       state=fine.state(seed), out_of_time=out_of_time)
-        res.warnings.append(f"coarse-to-fine: the grid at {COARSEN:g} x the cell does not build ({e}): single-level run")
-        return res
+        return single(f"the grid at {COARSEN:g} x the cell does not build ({e})", [])
     shown = None if progress is None else (lambda p: progress(dataclasses.replace(p, x=prol.apply(p.x))))
     cstate = coarse.state(seed)
-    cres = simulate(coarse, body, opt, progress=shown, should_stop=should_stop, progress_every_s=progress_every_s,
-                    state=cstate, out_of_time=out_of_time)
-    fstate = prolong_state(fine, coarse, cstate, opt, prol)
-    welded0 = int(fstate.welded.sum())
+    try:
+        cres = simulate(coarse, body, opt, progress=shown, state=cstate, **run)
+    except SimulationError as e:
+        return single(f"the coarse run failed ({e})", [])
+    fstate = prolong_state(fine, coarse, cstate, opt, prol, body)
+    cpu_coarse, wall_coarse = time.process_time() - c0, time.perf_counter() - t0
+    levels = [_level(coarse, cres, wall_coarse, cpu_coarse, cres.sim_time)]
     fopt = opt
     if opt.wall_cap_s is not None:  # one budget for both levels
-        fopt = dataclasses.replace(opt, wall_cap_s=max(opt.wall_cap_s - (time.perf_counter() - t0), 1e-3))
-    cpu_coarse, wall_coarse = time.process_time() - c0, time.perf_counter() - t0
-    res = simulate(fine, body, fopt, progress=progress, should_stop=should_stop, progress_every_s=progress_every_s,
-                   state=fstate, out_of_time=out_of_time)
-    res.levels = [_level(coarse, cres, wall_coarse, cpu_coarse, cres.sim_time),
-                  dict(_level(fine, res, res.wall_s, time.process_time() - c0 - cpu_coarse, res.sim_time - cres.sim_time),
-                       welded_at_start=welded0, pairs=int(len(fstate.welded)))]
-    res.steps += cres.steps
-    res.wall_s = time.perf_counter() - t0
+        fopt = dataclasses.replace(opt, wall_cap_s=max(opt.wall_cap_s - wall_coarse, 1e-3))
+    try:
+        res = simulate(fine, body, fopt, progress=progress, state=fstate, **run)
+    except SimulationError as e:
+        return single(f"the fine run from the coarse state failed ({e})", levels + [{"failed": str(e)}])
+    levels.append(dict(_level(fine, res, res.wall_s, time.process_time() - c0 - cpu_coarse,
+                              res.sim_time - cres.sim_time), welded_at_start=int(fstate.welded.sum()),
+                       pairs=int(len(fstate.welded))))
+    res.levels, res.steps, res.wall_s = levels, res.steps + cres.steps, time.perf_counter() - t0
     res.backoffs += cres.backoffs
     res.guard_events = cres.guard_events + res.guard_events
     res.warnings = cres.warnings + res.warnings

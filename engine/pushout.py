@@ -81,6 +81,14 @@ def _rigid_push(body, x: np.ndarray, sel: np.ndarray, target: float) -> str:
     return ""
 
 
+def project_out(body, x: np.ndarray, sel: np.ndarray, target: float) -> str:
+    """Project each particle of sel nearer than `target` to the body along the field's gradient to
+    phi = target, in place on x (engine.multilevel: a prolonged state's particles between coarse
+    nodes on the skin lie a fraction of a mm inside it, and contact would push them out in one
+    step, at metres per second)."""
+    return _project_push(body, x, sel, target)
+
+
 def _project_push(body, x: np.ndarray, sel: np.ndarray, target: float) -> str:
     """Project each too-near particle of sel along the field's gradient to phi = target."""
     p = x[sel].copy()

@@ -32,7 +32,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_BODY = ROOT / "tests" / "data" / "bodies" / "garmentcode_mean_all.obj"
 COLUMNS = ["design", "outcome", "error", "wall_s", "converged", "seam_gap_max_mm", "seam_length_error_max",
-           "penetrating_particles", "self_crossings", "backoffs"]
+           "penetrating_particles", "self_crossings", "backoffs", "steps", "cpu_s"]
 PASS = dict(seam_gap_max_mm=1.0, seam_length_error_max=0.01, penetrating_particles=0, self_crossings=5, backoffs=0)
 
 
@@ -89,16 +89,19 @@ class CpuCap:
         return f"CPU-time cap of {self.cap:g} s" if now - self.t0 > self.cap else ""
 
 
-def assemble_one(args: tuple[str, str, float, bool, bool]) -> dict:
-    """One assembly in a worker process (NUMBA_NUM_THREADS=1 set by the parent)."""
+def assemble_one(args: tuple) -> dict:
+    """One assembly in a worker process (NUMBA_NUM_THREADS=1 set by the parent): (path, body, cap,
+    fit_body, cpu cap, coarse_to_fine); cpu_s is the process time of the assembly."""
     path, body, cap, fit, cpu = Path(args[0]), args[1], args[2], args[3], args[4]
+    c2f = bool(args[5]) if len(args) > 5 else False
     from engine.assemble import AssembleOptions, assemble
     from engine.simulate import SimOptions
     row = {"design": design_name(path)}
     last = {}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
-        opt = AssembleOptions(body=body, fit_body=fit, sim=SimOptions(wall_cap_s=None if cpu else cap))
+        opt = AssembleOptions(body=body, fit_body=fit, coarse_to_fine=c2f,
+                              sim=SimOptions(wall_cap_s=None if cpu else cap))
         m = assemble(path, opt, progress=lambda p: last.update(gap=p.seam_gap_max_mm), progress_every_s=1.0,
                      out_of_time=CpuCap(cap) if cpu else None).metrics
         row.update({k: m.get(k) for k in COLUMNS[4:]})
@@ -111,6 +114,7 @@ def assemble_one(args: tuple[str, str, float, bool, bool]) -> dict:
         if "gap" in last:
             row["seam_gap_max_mm"] = round(last["gap"], 2)
     row["wall_s"] = round(time.perf_counter() - t0, 1)
+    row["cpu_s"] = round(time.process_time() - c0, 1)
     return row
 
 
@@ -158,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
                                                        "time (a shared, loaded machine)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--only", nargs="*", help="design names (or prefixes) to run, in this order")
+    ap.add_argument("--coarse-to-fine", action="store_true", help="assemble with coarse_to_fine (engine/multilevel.py)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "corpus")
     a = ap.parse_args(argv)
     os.environ["NUMBA_NUM_THREADS"] = "1"
@@ -178,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
-        jobs = [(str(p), a.body, a.cap, a.fit_body, a.cpu) for p in files]
+        jobs = [(str(p), a.body, a.cap, a.fit_body, a.cpu, a.coarse_to_fine) for p in files]
         with ProcessPoolExecutor(max_workers=a.workers, mp_context=mp.get_context("spawn")) as ex:
             rows = []
             for r in ex.map(assemble_one, jobs):
