@@ -46,7 +46,12 @@ def test_prolongation_is_exact_for_an_affine_map(models):
     A, c = np.eye(3) + 0.3 * rng.normal(size=(3, 3)), rng.normal(size=3)
     xc = coarse.x0.reshape(-1, 3) @ A.T + c
     live = fine.mass.reshape(-1) > 0
-    xf = prolongation(fine, coarse).apply(xc)
+    P = prolongation(fine, coarse)
+    xf = P.apply(xc)
+    # inside whole coarse cells: bilinear (4 weights in [0, 1]: it interpolates, it does not smooth)
+    n = (P.idx >= 0).sum(axis=1)
+    bil = live & (n == 4) & (P.w.min(axis=1) >= 0.0) & (P.w.max(axis=1) <= 1.0)
+    assert bil.sum() > 0.5 * live.sum()
     want = fine.x0.reshape(-1, 3) @ A.T + c
     assert np.abs(xf[live] - want[live]).max() < 1e-12
     assert np.all(xf[~live] == 0.0)
