@@ -15,7 +15,7 @@ from conftest import geom_of, pattern, rect, seam, side
 from engine import kernels
 from engine.model import build_model
 from engine.multilevel import (carry_chain_multipliers, carry_pair_multipliers, coarse_geom, prolong_state,
-                               prolongation)
+                               prolongation, simulate_coarse_to_fine)
 from engine.options import AssembleOptions, SimOptions
 
 
@@ -111,3 +111,22 @@ def test_the_option_is_declared_and_checked():
     assert AssembleOptions(coarse_to_fine=True).coarse_to_fine is True
     with pytest.raises(ValueError, match="coarse_to_fine"):
         AssembleOptions(coarse_to_fine="yes")
+
+
+def _squares(w: float) -> dict:
+    return pattern([rect("a", w, 6), rect("b", w, 6, placement={"translation": [0, 0, 2]})],
+                   [seam("s", side("a", 0, 1), side("b", 0, 1))], cell_size=1.0)
+
+
+def test_a_run_reports_both_levels_and_a_coarse_grid_that_does_not_build_falls_back():
+    quick = SimOptions(sew_time_max=0.15, drape_time_max=0.15, drape_time_min=0.0)
+    g = geom_of(_squares(5.0))
+    fine = build_model(g)
+    res = simulate_coarse_to_fine(g, fine, None, quick)
+    coarse, lvl = res.levels
+    assert (coarse["cell_cm"], lvl["cell_cm"]) == (pytest.approx(2.0), pytest.approx(1.0))
+    assert res.steps == coarse["steps"] + lvl["steps"] and lvl["pairs"] == len(fine.pts.pair_a)
+    assert res.dt == pytest.approx(lvl["dt_us"] * 1e-6) and not res.warnings
+    g = geom_of(_squares(1.5))  # 1.5 cm wide: one row of nodes at 2 cm
+    res = simulate_coarse_to_fine(g, build_model(g), None, quick)
+    assert res.levels == [] and "does not build" in res.warnings[-1] and "single-level run" in res.warnings[-1]
