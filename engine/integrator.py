@@ -311,7 +311,7 @@ class Integrator:
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]
         caller = numba.get_num_threads()
-        self.threads.use()
+        ctl = ctl[:-1] + (self.threads.use(),)  # the grid pass's row blocks: one per thread of this chunk
         try:
             vmax, gmax, gmean, finite = run_steps(n, (state.x, state.v, state.welded, state.lam_pair, lam_chain),
                                                   self.grid, self.parts, self.bufs, ctl, self.seam_group, body,

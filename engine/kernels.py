@@ -548,7 +548,7 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
 
     XS (4, H + 2, W + 2): positions per component and the live mask, with a zero border (it also
     feeds grid_normals afterwards); FB: force_scratch(H, W), row buffers. Pass 1 copies x into XS.
-    Pass 2 splits the rows into contiguous blocks (`blocks`, 0: one per thread); a block walks its rows once,
+    Pass 2 splits the rows into contiguous blocks (`blocks`; 0: FB.shape[0], one per thread it was made for); a block walks its rows once,
     keeping three rows' terms (_row_terms: unit-stride, branch-free loops, SIMD) in a rolling
     buffer that stays in cache, and gathers each row's f as soon as the row below is done. A
     block also evaluates the row above it and the row below it (for their warp/diagonal links and
@@ -569,7 +569,9 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
                 for c in range(3):
                     XS[c, i + 1, j + one] = x[i, j, c]
                 XS[3, i + 1, j + one] = 1.0 if rest[i, j] > 0.0 else 0.0
-    nb = max(1, min(blocks if blocks > 0 else numba.get_num_threads(), FB.shape[0], H))
+    # blocks <= 0: one per row-buffer set of FB. Never numba.get_num_threads() here: a function that
+    # reads it holds a dynamic global and numba cannot cache it (nor run_steps, which calls it)
+    nb = max(1, min(blocks if blocks > 0 else FB.shape[0], FB.shape[0], H))
     for b0 in prange(nb):
         b = np.int64(b0)
         r0 = b * H // nb

@@ -97,7 +97,7 @@ def run_steps(n, state, grid, parts, bufs, ctl, seams, body, selfc, trace):
     rest, kx, ky, kd1, kd2, kbx, kby, run_ptr, runs, bending = grid
     inv_mass, gscale, drag_area = parts
     f, XS, FB, normals, speed2, xe, ke = bufs
-    h, gy, damping, beta, weld_tol, chains_on, proj_iters, kinetic, pairs_learn = ctl
+    h, gy, damping, beta, weld_tol, chains_on, proj_iters, kinetic, pairs_learn, blocks = ctl
     H, W = rest.shape
     x3, f3, normals3 = x.reshape(H, W, 3), f.reshape(H, W, 3), normals.reshape(H, W, 3)
     vmax = 0.0
@@ -105,7 +105,7 @@ def run_steps(n, state, grid, parts, bufs, ctl, seams, body, selfc, trace):
     gmean = 0.0
     drag_on = drag_area.shape[0] > 0 and drag_area.max() > 0.0
     for step in range(n):
-        kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB, run_ptr, runs, bending)
+        kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB, run_ptr, runs, bending, blocks)
         if drag_on and step % NORMAL_EVERY == 0:
             kernels.grid_normals(XS, normals3)
         if seams is not None:
@@ -149,10 +149,12 @@ def buffers(H: int, W: int, n_embedded: int) -> tuple:
 
 
 def control(h: float, gy: float = 0.0, damping: float = 0.0, beta: float = 0.0, weld_tol: float = 0.0,
-            chains_on: bool = False, proj_iters: int = 0, kinetic: bool = False, pairs_learn: bool = True) -> tuple:
-    """The ctl group of run_steps (types fixed: one compiled loop whatever the values)."""
+            chains_on: bool = False, proj_iters: int = 0, kinetic: bool = False, pairs_learn: bool = True,
+            blocks: int = 0) -> tuple:
+    """The ctl group of run_steps (types fixed: one compiled loop whatever the values). blocks: the
+    grid pass's row blocks, the thread count of the chunk (0: one per row-buffer set of FB)."""
     return (float(h), float(gy), float(damping), float(beta), float(weld_tol), bool(chains_on), int(proj_iters),
-            bool(kinetic), bool(pairs_learn))
+            bool(kinetic), bool(pairs_learn), int(blocks))
 
 
 def grid_only(x: np.ndarray, v: np.ndarray, grid: tuple, inv_mass: np.ndarray, h: float,
