@@ -55,3 +55,30 @@ def test_no_cache_keyed_by_object_id():
             if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "id":
                 hits.append(f"{p.relative_to(ROOT)}:{node.lineno} {ast.unparse(node)}")
     assert not hits, "id(...) in engine/ (keep derived data on the Model):\n" + "\n".join(hits)
+
+
+UNCACHEABLE = {"get_num_threads", "get_thread_id", "set_num_threads", "ctypes", "cffi"}
+
+
+def _njit_bodies(path: Path):
+    """(name, line, names read) of every function decorated with njit/jit(...) in a module."""
+    tree = ast.parse(path.read_text(), str(path))
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.FunctionDef):
+            continue
+        decs = [d.func if isinstance(d, ast.Call) else d for d in node.decorator_list]
+        if any((isinstance(d, ast.Name) and d.id in ("njit", "jit")) or
+               (isinstance(d, ast.Attribute) and d.attr in ("njit", "jit")) for d in decs):
+            names = {n.attr for n in ast.walk(node) if isinstance(n, ast.Attribute)}
+            names |= {n.id for n in ast.walk(node) if isinstance(n, ast.Name)}
+            yield node.name, node.lineno, names
+
+
+def test_compiled_kernels_can_be_cached():
+    """No njit function reads numba's thread count (or a ctypes/cffi pointer): such a dynamic global
+    makes numba refuse to cache it and every caller, so each process compiled the step loop again
+    (~70 s) until the row-block count came from the caller."""
+    bad = [f"{p.relative_to(ROOT)}:{line} {name} reads {sorted(names & UNCACHEABLE)}"
+           for p in _engine_files() for name, line, names in _njit_bodies(p) if names & UNCACHEABLE]
+    assert not bad, bad
+    assert any(True for p in _engine_files() for _ in _njit_bodies(p))  # the walk finds the kernels
