@@ -8,9 +8,11 @@ the body's distance field and its clearance cache, the self-contact lists, scrat
 chunk of steps the staging loop (engine.simulate) passes a Control: the seam ramp and cap growth,
 gravity, damping, friction. The steps run in engine.step.run_steps.
 
-Step size: Gershgorin bound on the stiffness of every particle (grid links, bending stencil,
-seam springs through the embedding weights), h = safety * 2 / sqrt(max_i lambda_i / m_i);
-Gershgorin over-estimates the largest eigenvalue, so safety = 0.9 keeps a real margin.
+Step size: h = safety * 2 / sqrt(lambda_max(M^-1 K)), lambda_max by Lanczos on the stiffness at
+the start (engine.stepbound: grid links, bending stencil, seam springs through the embedding
+weights); the Gershgorin row sums per particle (about 2x lambda_max on the lattice) set the
+selective mass scaling, and bound lambda_max from above (SimOptions.step_bound "gershgorin": the
+step from them alone).
 """
 
 from __future__ import annotations
@@ -29,8 +31,9 @@ from .route import update_routes
 from .selfcontact import SelfContact
 from .state import State
 from .step import buffers, control, grid_group, run_steps
+from .stepbound import Stiffness, max_eigenvalue
+from .threads import ThreadPicker
 
-PARALLEL_MIN_PARTICLES = 30_000
 LEARN_DAMPING_RATIO = 1.0  # the seam multipliers learn at most this x the damping rate (learn_rate)
 
 
@@ -198,14 +201,23 @@ def inertia(model: Model, sa: SeamArrays, opt: SimOptions,
     M = lam[big] / target
     inv_mass[big] = 1.0 / M
     gscale[big] = m[big] / M
+    if opt.step_bound == "lanczos":  # the largest eigenvalue itself (never above the row-sum bound;
+        # 0 when nothing is free to move: the row-sum step then stands)
+        lam_max = max_eigenvalue(Stiffness(model, model.x0, sa), inv_mass)
+        target = min(target, lam_max) if lam_max > 0 else target
     return inv_mass, gscale, float(opt.safety * 2.0 / math.sqrt(target))
 
 
-def auto_dt(model: Model, sa: SeamArrays, safety: float) -> float:
+def auto_dt(model: Model, sa: SeamArrays, safety: float, bound: str = "lanczos") -> float:
+    """safety x the stability bound 2 / sqrt(lambda_max(M^-1 K)) with the true masses (no mass
+    scaling): lambda_max by Lanczos at x0, or Gershgorin's row sums."""
     lam = stiffness_bound(model, sa)
     m = model.mass.reshape(-1)
     live = m > 0
     omega2 = (lam[live] / m[live]).max()
+    if bound == "lanczos":
+        lam_max = max_eigenvalue(Stiffness(model, model.x0, sa), model.inv_mass.reshape(-1))
+        omega2 = min(omega2, lam_max) if lam_max > 0 else omega2
     return float(safety * 2.0 / math.sqrt(omega2))
 
 
@@ -236,8 +248,10 @@ class Integrator:
     """The fixed part of a run (module docstring), and step(state, n, control).
 
     pinned (H, W) or (N,) bool: particles held fixed in this run (a clamp in a test). The Model
-    is only read. threads: numba threads (SimOptions.threads; 0 = all cores only for scenes of at
-    least PARALLEL_MIN_PARTICLES, where a parallel region pays for its fork/join).
+    is only read. Threads: SimOptions.threads if > 0; 0 = 1 or the caller's numba thread count
+    (numba.get_num_threads() when the Integrator is built: NUMBA_NUM_THREADS, or less where a
+    service runs several jobs at once), whichever its own chunks measure faster (engine.threads).
+    Each chunk sets the count for the calling thread and restores the caller's afterwards.
     """
 
     def __init__(self, model: Model, body, opt: SimOptions, pinned: Optional[np.ndarray] = None):
@@ -246,8 +260,7 @@ class Integrator:
         self.seams = sa = seam_arrays(model, opt)
         self.inv_mass, self.gscale, self.h = inertia(model, sa, opt, pinned)
         self.free = self.inv_mass > 0
-        threads = opt.threads or (numba.config.NUMBA_NUM_THREADS if self.free.sum() >= PARALLEL_MIN_PARTICLES else 1)
-        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+        self.threads = ThreadPicker(opt.threads, numba.get_num_threads())
         drag = 0.5 * kernels.RHO_AIR * kernels.CD_PLATE if opt.air_drag else 0.0
         self.grid = grid_group(model.rest, model.kx, model.ky, model.kd1, model.kd2, model.kbx, model.kby,
                                model.spans)
@@ -303,9 +316,15 @@ class Integrator:
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]
-        vmax, gmax, gmean, finite = run_steps(n, (state.x, state.v, state.welded, state.lam_pair, lam_chain),
-                                              self.grid, self.parts, self.bufs, ctl, self.seam_group, body,
-                                              self.selfc, None)
+        caller = numba.get_num_threads()
+        ctl = ctl[:-1] + (self.threads.use(),)  # the grid pass's row blocks: one per thread of this chunk
+        try:
+            vmax, gmax, gmean, finite = run_steps(n, (state.x, state.v, state.welded, state.lam_pair, lam_chain),
+                                                  self.grid, self.parts, self.bufs, ctl, self.seam_group, body,
+                                                  self.selfc, None)
+        finally:
+            self.threads.done(n)
+            numba.set_num_threads(caller)
         if sa.chain_sel is not None:
             state.lam_chain[sa.chain_sel] = lam_chain
         state.steps += n

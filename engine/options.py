@@ -52,6 +52,8 @@ class Assembly:
                                 "vertices) or pieces (one mesh per piece)", choices=("welded", "pieces"))
     fit_body: bool = opt(False, "a GarmentCode specification: move its panels from GarmentCode's body onto "
                                 "the body first (see patterns/FORMAT.md)")
+    coarse_to_fine: bool = opt(False, "sew and settle on a grid of twice the cell first, then carry that state to "
+                                      "the real grid and relax there (engine/multilevel.py)")
 
 
 @dataclass
@@ -60,8 +62,11 @@ class Integration:
                               none="automatic: safety x the stability bound")
     mass_scaling: float = opt(0.9, "quantile of stiffness/mass the automatic step is set by (stiffer particles "
                                    "get inertial mass); 0: off", lo=0.0, hi=1.0)
-    safety: float = opt(0.9, "fraction of the stability bound (Gershgorin) the automatic step uses", lo=0.0,
+    safety: float = opt(0.9, "fraction of the stability bound the automatic step uses", lo=0.0,
                         hi=4.0, lo_open=True)
+    step_bound: str = opt("lanczos", "the stability bound: lanczos (largest eigenvalue of M^-1 K at the start) or "
+                                     "gershgorin (row sums of |K|, about 2x too high)",
+                          choices=("lanczos", "gershgorin"))
     gravity: float = opt(G, "gravitational acceleration", "m/s^2", 0.0, 100.0)
 
 
@@ -112,8 +117,8 @@ class Seams:
     seam_thread: bool = opt(True, "equal seams get a chain too: a sewn seam keeps its length l_s")
     seam_line_compression: bool = opt(True, "seam chains also resist compression (a stitched seam hardly "
                                             "gathers)")
-    seam_line_push: float = opt(0.0, "seam chains' multipliers push with at most this x the cap (pushing "
-                                     "buckles the fabric beside a compressed seam)", lo=0.0, hi=10.0)
+    seam_line_push: float = opt(0.1, "seam chains' multipliers push with at most this x the cap (a little keeps a "
+                                     "sewn seam from gathering; much buckles the fabric beside it)", lo=0.0, hi=10.0)
     weld_load_factor: float = opt(4.0, "welded pairs and chains carry at most this x the seam's strain-cap force",
                                   lo=0.0, hi=1000.0)
     projection_iters: int = opt(0, "Gauss-Seidel sweeps of the welded-pair / eased-chain constraints per step",
@@ -158,8 +163,8 @@ class Run:
                             hi=100)
     wall_cap_s: Optional[float] = opt(None, "wall-time cap of the simulation", "s", 0.0, lo_open=True,
                                       none="no cap")
-    threads: int = opt(0, "numba threads for the step; 0: automatic (all cores only for scenes of 30k "
-                          "particles and more)", lo=0, hi=1024)
+    threads: int = opt(0, "numba threads for the step; 0: automatic (1 or all cores, whichever the run's "
+                          "own chunks measure faster)", lo=0, hi=1024)
 
 
 SIM_GROUPS: tuple[type, ...] = (Integration, Staging, Seams, Contact, Equilibrium, Run)

@@ -6,8 +6,9 @@ bench's "real patterns" section's business: it does not settle within this test'
 
 All five run in `make test`. One assembly runs on one core (the engine uses one thread below
 30k particles), so the module assembles the garments in a pool of worker processes, one per core,
-longest first: on 2 cores the five take about 2 minutes (trousers ~80 s, skirt
-~85 s, dress ~45 s, T-shirt ~7 s, tube ~6 s on one core, numba cache warm). Processes, not threads:
+longest first: on 2 cores the bundled five take about a minute (one core, numba cache warm, CPU s
+measured 2026-12-17 after the friction and step-bound fixes: trousers ~40, dress ~21, skirt ~12,
+T-shirt ~6, tube ~4; skirt 95 and trousers 64 before). Processes, not threads:
 numba's default (workqueue) threading layer must not be entered from two threads at once. Each
 assembly is deterministic, so where it runs does not change what it returns.
 """
@@ -30,7 +31,7 @@ GARMENTCODE = {"gc_hoody_mean": (GC / "gc_hoody_mean.json", {"fit_body": True}, 
                "gc_dress_pencil": (GC / "gc_dress_pencil.json", {"fit_body": True, "cell_cm": 1.5},
                                    {"drape_time_max": 0.3})}
 # one-core seconds, measured; only used to start the longest first
-COST = {"trousers": 80, "skirt": 85, "dress": 45, "tshirt": 7, "tube": 6, "gc_hoody_mean": 35, "gc_dress_pencil": 21}
+COST = {"trousers": 40, "skirt": 12, "dress": 21, "tshirt": 6, "tube": 4, "gc_hoody_mean": 35, "gc_dress_pencil": 21}
 # cloth edges through cloth in the welded mesh (target 0, issue 10). Known, measured: the skirt's
 # 54 at the waist ends of its four darts (3 cells wide there: the flanks lie within the contact
 # exclusions); the trousers' 26 since the contact and cut changes merged at 07a639c (0 before:
