@@ -106,8 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     from engine.assemble import AssembleOptions, prepare
     from engine.selfcontact import SelfContact
     from engine.simulate import SimOptions, simulate
-    sys.path.insert(0, str(ROOT / "tools"))
-    from corpus import CpuCap
+    from bench.realpatterns import CpuCap
     if a.reach is not None:
         import engine.selfcontact
         engine.selfcontact.EXCLUDE_REACH = a.reach
