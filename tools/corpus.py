@@ -56,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
                                                        "time (a shared, loaded machine)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--only", nargs="*", help="design names (or prefixes) to run, in this order")
+    ap.add_argument("--coarse-to-fine", action="store_true", help="assemble with coarse_to_fine (engine/multilevel.py)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "corpus")
     a = ap.parse_args(argv)
     os.environ["NUMBA_NUM_THREADS"] = "1"
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{rows[-1]['design']:36s} {rows[-1]['outcome']:8s} {rows[-1]['wall_s']:6.2f} s  "
                   f"{rows[-1]['error'][:150]}", flush=True)
     else:
-        jobs = [(str(p), a.body, a.cap, a.fit_body, a.cpu) for p in files]
+        jobs = [(str(p), a.body, a.cap, a.fit_body, a.cpu, a.coarse_to_fine) for p in files]
         rows: list[dict] = []
 
         def on_row(r: dict) -> None:
