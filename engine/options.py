@@ -114,8 +114,8 @@ class Seams:
     seam_thread: bool = opt(True, "equal seams get a chain too: a sewn seam keeps its length l_s")
     seam_line_compression: bool = opt(True, "seam chains also resist compression (a stitched seam hardly "
                                             "gathers)")
-    seam_line_push: float = opt(0.1, "seam chains' multipliers push with at most this x the cap (a little keeps a "
-                                     "sewn seam from gathering; much buckles the fabric beside it)", lo=0.0, hi=10.0)
+    seam_line_push: float = opt(0.0, "seam chains' multipliers push with at most this x the cap (pushing "
+                                     "buckles the fabric beside a compressed seam)", lo=0.0, hi=10.0)
     weld_load_factor: float = opt(4.0, "welded pairs and chains carry at most this x the seam's strain-cap force",
                                   lo=0.0, hi=1000.0)
     projection_iters: int = opt(0, "Gauss-Seidel sweeps of the welded-pair / eased-chain constraints per step",
