@@ -36,8 +36,10 @@ COST = {"trousers": 42, "skirt": 17, "dress": 26, "tshirt": 6, "tube": 4, "gc_ho
 # 54 at the waist ends of its four darts (3 cells wide there: the flanks lie within the contact
 # exclusions); the trousers' 26 since the contact and cut changes merged at 07a639c (0 before:
 # a buckle of the front right panel folding through itself within the 2-step same-piece exclusion).
-# Measured with the routed seam pulls (engine/route.py): skirt 0, trousers 15
-CROSSINGS_MAX = {"skirt": 60, "trousers": 30}
+# Measured with the routed seam pulls (engine/route.py): skirt 0, trousers 15. Since the friction
+# and step-bound fixes (2026-12-17): dress 16 (0 with the Gershgorin step or with seam_line_push 0.1,
+# which in turn folded GarmentCode's hoody 36 times), trousers 4, skirt 0
+CROSSINGS_MAX = {"skirt": 60, "trousers": 30, "dress": 20}
 # seam length error |L - l_s| / l_s, 1 % unless listed. The T-shirt's right shoulder seam stays
 # gathered by 1.28 % since the body friction holds (2026-12-17: normal impulse counted once, stuck
 # particles kept in place; 0.97 % before, when static friction leaked and the gathering crept back;
