@@ -34,6 +34,11 @@ from .step import buffers, control, grid_group, run_steps
 from .stepbound import Stiffness, max_eigenvalue
 
 PARALLEL_MIN_PARTICLES = 30_000
+# The Lanczos step is safety x NONLINEAR_MARGIN x 2 / omega_max: leapfrog's linear limit h omega < 2
+# is not the limit of a stretched cloth. Undamped, a cotton sheet stretched 3 % with a 1 mm ripple
+# (bench section 3's energy-drift scene) stayed bounded for 40,000 steps at 0.8 x 2 / omega_max, its
+# energy crept up at 0.85 and blew up at 0.9 (the row-sum step was ~0.64 x)
+NONLINEAR_MARGIN = 0.85
 
 
 @dataclass
@@ -185,7 +190,7 @@ def inertia(model: Model, sa: SeamArrays, opt: SimOptions,
     gscale[big] = m[big] / M
     if opt.step_bound == "lanczos":  # the largest eigenvalue itself (never above the row-sum bound;
         # 0 when nothing is free to move: the row-sum step then stands)
-        lam_max = max_eigenvalue(Stiffness(model, model.x0, sa), inv_mass)
+        lam_max = max_eigenvalue(Stiffness(model, model.x0, sa), inv_mass) / NONLINEAR_MARGIN ** 2
         target = min(target, lam_max) if lam_max > 0 else target
     return inv_mass, gscale, float(opt.safety * 2.0 / math.sqrt(target))
 
@@ -198,7 +203,7 @@ def auto_dt(model: Model, sa: SeamArrays, safety: float, bound: str = "lanczos")
     live = m > 0
     omega2 = (lam[live] / m[live]).max()
     if bound == "lanczos":
-        lam_max = max_eigenvalue(Stiffness(model, model.x0, sa), model.inv_mass.reshape(-1))
+        lam_max = max_eigenvalue(Stiffness(model, model.x0, sa), model.inv_mass.reshape(-1)) / NONLINEAR_MARGIN ** 2
         omega2 = min(omega2, lam_max) if lam_max > 0 else omega2
     return float(safety * 2.0 / math.sqrt(omega2))
 

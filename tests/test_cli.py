@@ -205,7 +205,8 @@ def test_assemble_takes_every_declared_option(tmp_path, capsys):
                      "--drape-time-max", "0.01", "--drape-time-min", "0", "--no-self-collision", "--chunk", "16"]) == 0
     m = json.loads(out.read_text())
     assert m["steps"] % 16 == 0 and "self_collision" not in m["passes"]
-    assert m["sim_time_s"] == pytest.approx(0.03, abs=m["dt"] * 16)
+    # each of the two stages ends at the first chunk (16 steps) boundary past its time
+    assert 0.03 <= m["sim_time_s"] + 1e-9 and m["sim_time_s"] < 0.03 + 2 * 16 * m["dt"]
     with pytest.raises(SystemExit):
         cli.main(["assemble", str(f), "--body", "none", "--weld-tol", "-1"])
     assert "argument --weld-tol: -1 is outside (0, 0.1] m" in capsys.readouterr().err

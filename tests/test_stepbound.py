@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from engine import kernels
-from engine.integrator import inertia, seam_arrays, stiffness_bound
+from engine.integrator import NONLINEAR_MARGIN, inertia, seam_arrays, stiffness_bound
 from engine.model import build_model
 from engine.options import SimOptions
 from engine.pattern import load_pattern
@@ -77,7 +77,7 @@ def test_lanczos_finds_the_largest_eigenvalue(model):
     lam_g = (opt.safety * 2 / h_gershgorin) ** 2
     assert 1.4 < lam_g / dense < 2.2
     h = inertia(model, sa, SimOptions())[2]
-    assert h == pytest.approx(0.9 * 2 / np.sqrt(lam), rel=1e-12)
+    assert h == pytest.approx(0.9 * NONLINEAR_MARGIN * 2 / np.sqrt(lam), rel=1e-12)
     assert (stiffness_bound(model, sa) >= 0).all()
 
 
