@@ -7,8 +7,8 @@ bench's "real patterns" section's business: it does not settle within this test'
 All five run in `make test`. One assembly runs on one core (the engine uses one thread below
 30k particles), so the module assembles the garments in a pool of worker processes, one per core,
 longest first: on 2 cores the bundled five take about a minute (one core, numba cache warm, CPU s
-measured 2026-12-17 after the friction and step-bound fixes: trousers ~42, dress ~26, skirt ~17,
-T-shirt ~6, tube ~4; skirt 95 and trousers 64 before). Processes, not threads:
+measured 2026-12-17 after the friction and step-bound fixes: trousers ~45, dress ~26, skirt ~15,
+T-shirt ~6, tube ~3; skirt 95 and trousers 64 before). Processes, not threads:
 numba's default (workqueue) threading layer must not be entered from two threads at once. Each
 assembly is deterministic, so where it runs does not change what it returns.
 """
@@ -31,20 +31,14 @@ GARMENTCODE = {"gc_hoody_mean": (GC / "gc_hoody_mean.json", {"fit_body": True}, 
                "gc_dress_pencil": (GC / "gc_dress_pencil.json", {"fit_body": True, "cell_cm": 1.5},
                                    {"drape_time_max": 0.3})}
 # one-core seconds, measured; only used to start the longest first
-COST = {"trousers": 42, "skirt": 17, "dress": 26, "tshirt": 6, "tube": 4, "gc_hoody_mean": 18, "gc_dress_pencil": 21}
+COST = {"trousers": 45, "skirt": 15, "dress": 26, "tshirt": 6, "tube": 3, "gc_hoody_mean": 18, "gc_dress_pencil": 21}
 # cloth edges through cloth in the welded mesh (target 0, issue 10). Known, measured: the skirt's
 # 54 at the waist ends of its four darts (3 cells wide there: the flanks lie within the contact
 # exclusions); the trousers' 26 since the contact and cut changes merged at 07a639c (0 before:
 # a buckle of the front right panel folding through itself within the 2-step same-piece exclusion).
-# Measured with the routed seam pulls (engine/route.py): skirt 0, trousers 15. Since the friction
-# and step-bound fixes (2026-12-17): dress 16 (0 with the Gershgorin step or with seam_line_push 0.1,
-# which in turn folded GarmentCode's hoody 36 times), trousers 4, skirt 0
-CROSSINGS_MAX = {"skirt": 60, "trousers": 30, "dress": 20}
-# seam length error |L - l_s| / l_s, 1 % unless listed. The T-shirt's right shoulder seam stays
-# gathered by 1.28 % since the body friction holds (2026-12-17: normal impulse counted once, stuck
-# particles kept in place; 0.97 % before, when static friction leaked and the gathering crept back;
-# 0.88 % with the same physics at the Gershgorin step: the frictional equilibrium depends on the path)
-LENGTH_MAX = {"tshirt": 0.015}
+# Measured with the routed seam pulls (engine/route.py): skirt 0, trousers 15; since the friction
+# and step-bound fixes (2026-12-17): skirt 0, trousers 11, dress 0
+CROSSINGS_MAX = {"skirt": 60, "trousers": 30}
 
 
 def assemble_and_measure(path: str, assemble_fields: dict | None = None, sim_fields: dict | None = None) -> dict:
@@ -79,7 +73,7 @@ def test_bundled_garment_assembles(name, assembled):
     m = out["metrics"]
     assert m["converged"], m["stop_reason"]
     assert m["seam_gap_max_mm"] <= 1.0
-    assert m["seam_length_error_max"] <= LENGTH_MAX.get(name, 0.01)
+    assert m["seam_length_error_max"] <= 0.01
     assert m["penetrating_particles"] == 0
     assert m["backoffs"] == 0
     assert m["self_crossings"] <= CROSSINGS_MAX.get(name, 0)
