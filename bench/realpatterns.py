@@ -106,16 +106,19 @@ def judge(m: dict) -> tuple[str, str]:
     return ("capped" if capped else "finished"), str(m.get("stop_reason", ""))
 
 
-def assemble_one(args: tuple[str, str, float, bool, bool]) -> dict:
-    """One assembly (path, body, cap s, fit_body, cap counts CPU time) in a worker process."""
+def assemble_one(args: tuple) -> dict:
+    """One assembly (path, body, cap s, fit_body, cap counts CPU time[, coarse_to_fine]) in a worker
+    process."""
     path, body, cap, fit, cpu = Path(args[0]), args[1], args[2], args[3], args[4]
+    c2f = bool(args[5]) if len(args) > 5 else False
     from engine.assemble import AssembleOptions, assemble
     from engine.simulate import SimOptions
     row = {"design": design_name(path)}
     last: dict = {}
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        opt = AssembleOptions(body=body, fit_body=fit, sim=SimOptions(wall_cap_s=None if cpu else cap))
+        opt = AssembleOptions(body=body, fit_body=fit, coarse_to_fine=c2f,
+                              sim=SimOptions(wall_cap_s=None if cpu else cap))
         m = assemble(path, opt, progress=lambda p: last.update(gap=p.seam_gap_max_mm), progress_every_s=1.0,
                      out_of_time=CpuCap(cap) if cpu else None).metrics
         row.update({k: m.get(k) for k in COLUMNS[4:] + ["steps", "sim_time_s", "sew_end", "particles", "compile_s",

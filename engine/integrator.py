@@ -32,13 +32,27 @@ from .selfcontact import SelfContact
 from .state import State
 from .step import buffers, control, grid_group, run_steps
 from .stepbound import Stiffness, max_eigenvalue
+from .threads import ThreadPicker
 
-PARALLEL_MIN_PARTICLES = 30_000
 # The Lanczos step is safety x NONLINEAR_MARGIN x 2 / omega_max: leapfrog's linear limit h omega < 2
 # is not the limit of a stretched cloth. Undamped, a cotton sheet stretched 3 % with a 1 mm ripple
 # (bench section 3's energy-drift scene) stayed bounded for 40,000 steps at 0.8 x 2 / omega_max, its
 # energy crept up at 0.85 and blew up at 0.9 (the row-sum step was ~0.64 x)
 NONLINEAR_MARGIN = 0.85
+LEARN_DAMPING_RATIO = 0.9  # the seam multipliers learn at most this x the damping rate (learn_rate)
+
+
+def learn_rate(rate: float, damping: float) -> float:
+    """The seam multipliers' learning rate (1/s) under mass-proportional damping `damping` (1/s).
+
+    Why capped: learning lam' = r k d is integral feedback on the seam springs. On a mode of
+    frequency w whose stiffness is a share phi of seam springs, lam lags d by 90 degrees and acts
+    as a negative damping r phi M (per unit velocity), against the damping c m: the mode grows
+    once r phi > c (Routh-Hurwitz for M s^3 + c M s^2 + K s + r phi K = 0). A light corner tied to
+    a welded seam (phi ~ 0.9) rang from 8 to 53 m/s in 1.2 s of drape (c = 8/s, r = 10/s:
+    GarmentCode's s002 cuff) and no halving of the step could help. r <= LEARN_DAMPING_RATIO * c
+    keeps every mode damped whatever phi (< 1)."""
+    return min(rate, LEARN_DAMPING_RATIO * damping)
 
 
 @dataclass
@@ -234,8 +248,10 @@ class Integrator:
     """The fixed part of a run (module docstring), and step(state, n, control).
 
     pinned (H, W) or (N,) bool: particles held fixed in this run (a clamp in a test). The Model
-    is only read. threads: numba threads (SimOptions.threads; 0 = all cores only for scenes of at
-    least PARALLEL_MIN_PARTICLES, where a parallel region pays for its fork/join).
+    is only read. Threads: SimOptions.threads if > 0; 0 = 1 or the caller's numba thread count
+    (numba.get_num_threads() when the Integrator is built: NUMBA_NUM_THREADS, or less where a
+    service runs several jobs at once), whichever its own chunks measure faster (engine.threads).
+    Each chunk sets the count for the calling thread and restores the caller's afterwards.
     """
 
     def __init__(self, model: Model, body, opt: SimOptions, pinned: Optional[np.ndarray] = None):
@@ -244,8 +260,7 @@ class Integrator:
         self.seams = sa = seam_arrays(model, opt)
         self.inv_mass, self.gscale, self.h = inertia(model, sa, opt, pinned)
         self.free = self.inv_mass > 0
-        threads = opt.threads or (numba.config.NUMBA_NUM_THREADS if self.free.sum() >= PARALLEL_MIN_PARTICLES else 1)
-        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+        self.threads = ThreadPicker(opt.threads, numba.get_num_threads())
         drag = 0.5 * kernels.RHO_AIR * kernels.CD_PLATE if opt.air_drag else 0.0
         self.grid = grid_group(model.rest, model.kx, model.ky, model.kd1, model.kd2, model.kbx, model.kby,
                                model.spans)
@@ -286,7 +301,7 @@ class Integrator:
         opt, sa, h = self.opt, self.seams, self.h
         self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, sa.cap_max)
         self.chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ctrl.ramp
-        ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, opt.seam_integral_rate * h), opt.weld_tol,
+        ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, learn_rate(opt.seam_integral_rate, ctrl.damping) * h), opt.weld_tol,
                       ctrl.ramp >= 1.0, opt.projection_iters, ctrl.kinetic, ctrl.learn)
         body = None
         if self.body is not None:
@@ -300,9 +315,15 @@ class Integrator:
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]
-        vmax, gmax, gmean, finite = run_steps(n, (state.x, state.v, state.welded, state.lam_pair, lam_chain),
-                                              self.grid, self.parts, self.bufs, ctl, self.seam_group, body,
-                                              self.selfc, None)
+        caller = numba.get_num_threads()
+        ctl = ctl[:-1] + (self.threads.use(),)  # the grid pass's row blocks: one per thread of this chunk
+        try:
+            vmax, gmax, gmean, finite = run_steps(n, (state.x, state.v, state.welded, state.lam_pair, lam_chain),
+                                                  self.grid, self.parts, self.bufs, ctl, self.seam_group, body,
+                                                  self.selfc, None)
+        finally:
+            self.threads.done(n)
+            numba.set_num_threads(caller)
         if sa.chain_sel is not None:
             state.lam_chain[sa.chain_sel] = lam_chain
         state.steps += n

@@ -52,6 +52,8 @@ class Assembly:
                                 "vertices) or pieces (one mesh per piece)", choices=("welded", "pieces"))
     fit_body: bool = opt(False, "a GarmentCode specification: move its panels from GarmentCode's body onto "
                                 "the body first (see patterns/FORMAT.md)")
+    coarse_to_fine: bool = opt(False, "sew and settle on a grid of twice the cell first, then carry that state to "
+                                      "the real grid and relax there (engine/multilevel.py)")
 
 
 @dataclass
@@ -109,7 +111,8 @@ class Seams:
     weld_tol: float = opt(1e-3, "a bonding pair closed to this is welded", "m", 0.0, 0.1, lo_open=True)
     weld_factor: float = opt(0.5, "weld stiffness / stiffest structural spring of the two pieces", lo=0.0,
                              hi=100.0, lo_open=True)
-    seam_integral_rate: float = opt(10.0, "welded pairs' and chains' multipliers learn their load at this rate",
+    seam_integral_rate: float = opt(10.0, "welded pairs' and chains' multipliers learn their load at this rate (at most "
+                                          "0.9 x the stage's damping: faster, a seam-held mode rings up)",
                                     "1/s", 0.0, 1000.0)
     seam_thread: bool = opt(True, "equal seams get a chain too: a sewn seam keeps its length l_s")
     seam_line_compression: bool = opt(True, "seam chains also resist compression (a stitched seam hardly "
@@ -160,8 +163,8 @@ class Run:
                             hi=100)
     wall_cap_s: Optional[float] = opt(None, "wall-time cap of the simulation", "s", 0.0, lo_open=True,
                                       none="no cap")
-    threads: int = opt(0, "numba threads for the step; 0: automatic (all cores only for scenes of 30k "
-                          "particles and more)", lo=0, hi=1024)
+    threads: int = opt(0, "numba threads for the step; 0: automatic (1 or all cores, whichever the run's "
+                          "own chunks measure faster)", lo=0, hi=1024)
 
 
 SIM_GROUPS: tuple[type, ...] = (Integration, Staging, Seams, Contact, Equilibrium, Run)
