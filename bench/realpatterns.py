@@ -134,13 +134,21 @@ def assemble_one(args: tuple) -> dict:
     return row
 
 
+def _one_thread() -> None:
+    """Pool initializer: one numba thread per worker (set before the worker imports numba)."""
+    os.environ["NUMBA_NUM_THREADS"] = "1"
+
+
 def run_designs(jobs: list[tuple], workers: int, on_row: Callable[[dict], None] = lambda r: None) -> list[dict]:
-    """assemble_one over jobs in a spawned process pool (NUMBA_NUM_THREADS=1 in each), in order."""
+    """assemble_one over jobs in a spawned process pool (NUMBA_NUM_THREADS=1 in each worker), in order."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
-    os.environ["NUMBA_NUM_THREADS"] = "1"  # inherited by the spawned workers
     rows = []
-    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=mp.get_context("spawn")) as ex:
+    # the workers' thread count is set in each worker, before it imports numba; never in this
+    # process's environment: numba reloads its config at every compile and refuses a thread count
+    # that differs from the threads it has launched (a test process running other tests after this)
+    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=mp.get_context("spawn"),
+                             initializer=_one_thread) as ex:
         for r in ex.map(assemble_one, jobs):
             rows.append(r)
             on_row(r)
