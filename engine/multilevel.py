@@ -140,10 +140,10 @@ def _along(model: Model, sel: np.ndarray) -> np.ndarray:
     return pts.order[sel] / np.maximum(pts.seam_n[pts.seam[sel]] - 1, 1)
 
 
-def carry_pair_multipliers(fine: Model, coarse: Model, lam: np.ndarray) -> np.ndarray:
-    """Fine pairs' multipliers (P_f, 3) from the coarse ones (P_c, 3): interpolated along each seam,
-    scaled by the ratio of the pair spacings (N_c - 1) / (N_f - 1) (module docstring)."""
-    out = np.zeros((len(fine.pts.pair_a), 3))
+def _along_seams(fine: Model, coarse: Model, values: np.ndarray) -> np.ndarray:
+    """Per-pair coarse values (P_c, k) interpolated along each seam to the fine pairs (P_f, k);
+    0 on a seam the coarse model has no pair of."""
+    out = np.zeros((len(fine.pts.pair_a), values.shape[1]))
     for s in range(len(fine.seam_names)):
         cf = np.flatnonzero(fine.pts.pair_seam == s)
         cc = np.flatnonzero(coarse.pts.pair_seam == s)
@@ -152,25 +152,22 @@ def carry_pair_multipliers(fine: Model, coarse: Model, lam: np.ndarray) -> np.nd
         tc = _along(coarse, coarse.pts.pair_a[cc])
         order = np.argsort(tc)
         tf = _along(fine, fine.pts.pair_a[cf])
-        scale = (coarse.pts.seam_n[s] - 1) / max(fine.pts.seam_n[s] - 1, 1)
-        for k in range(3):
-            out[cf, k] = scale * np.interp(tf, tc[order], lam[cc[order], k])
+        for k in range(values.shape[1]):
+            out[cf, k] = np.interp(tf, tc[order], values[cc[order], k])
     return out
+
+
+def carry_pair_multipliers(fine: Model, coarse: Model, lam: np.ndarray) -> np.ndarray:
+    """Fine pairs' multipliers (P_f, 3) from the coarse ones (P_c, 3): interpolated along each seam,
+    scaled by the ratio of the pair spacings (N_c - 1) / (N_f - 1) (module docstring)."""
+    scale = (coarse.pts.seam_n - 1) / np.maximum(fine.pts.seam_n - 1, 1)
+    return scale[fine.pts.pair_seam][:, None] * _along_seams(fine, coarse, lam)
 
 
 def carry_welds(fine: Model, coarse: Model, welded: np.ndarray) -> np.ndarray:
     """(P_f,) bool: the fine pairs whose neighbours along the seam, the coarse pairs before and
     after their place on it, are both welded (module docstring)."""
-    out = np.zeros(len(fine.pts.pair_a), bool)
-    for s in range(len(fine.seam_names)):
-        cf = np.flatnonzero(fine.pts.pair_seam == s)
-        cc = np.flatnonzero(coarse.pts.pair_seam == s)
-        if not len(cf) or not len(cc):
-            continue
-        tc = _along(coarse, coarse.pts.pair_a[cc])
-        order = np.argsort(tc)
-        out[cf] = np.interp(_along(fine, fine.pts.pair_a[cf]), tc[order], (welded[cc[order]] != 0).astype(float)) >= 1.0
-    return out
+    return _along_seams(fine, coarse, (welded != 0).astype(float)[:, None])[:, 0] >= 1.0
 
 
 def carry_chain_multipliers(fine: Model, coarse: Model, lam: np.ndarray) -> np.ndarray:
