@@ -26,24 +26,34 @@ Contact radius r (default RADIUS_FACTOR * min b = 0.85 b, b the cell size). Its 
 
 Exclusions (pairs that never collide) follow the fabric, not the atlas: a pair is excluded when
 its FABRIC distance, the shortest path over the grid's links (1 cell along a structural link,
-sqrt(2) along a shear link; a link the pattern cuts, e.g. across a dart or a slit, is not a path)
-and across the seams (a bonding pair joins the grid particles its two points are embedded on, at
-their rest distances to those points), is at most EXCLUDE_REACH = sqrt(2) cells: the particles a
-link joins (on an uncut piece the box |di| <= 1, |dj| <= 1), and across a seam those within about
-a cell of each other through the seam line. Their links, or the seam's pull, hold them; a push
-would fight it. Everything else collides: particles two steps apart in the fabric (rest 2 b,
-b sqrt 5, 2 b sqrt 2) come within r = 0.85 b only in a fold or crumple sharper than a cell, which
-the mesh cannot draw without its edges passing through the neighbouring triangles (every point
-of a grid triangle lies within b / sqrt(2) < r of one of its corners, so a particle cannot pass
-through a triangle none of whose corners it is linked to); so does a fold of a piece onto
-itself, the two legs of a dart folded over, a collar folded down onto the torso it is sewn to,
-two pieces of different seams. At a junction (an armpit: front, back and sleeve meet though no
-one seam joins all three) the fabric path runs through the third piece.
+sqrt(2) along a shear link; a link the pattern cuts, e.g. across a dart or a slit, is not a path),
+is at most EXCLUDE_REACH = sqrt(2) cells: the particles a link joins (on an uncut piece the box
+|di| <= 1, |dj| <= 1). Across the seams (a bonding pair joins the grid particles its two points are
+embedded on, at their rest distances to those points) a path reaches SEAM_EXCLUDE_REACH = 2 sqrt(2)
+cells: those within about two cells of each other through the seam line. Their links, or the seam's
+pull, hold them; a push would fight it. Everything else collides: particles two steps apart in the
+same piece (rest 2 b, b sqrt 5, 2 b sqrt 2) come within r = 0.85 b only in a fold or crumple
+sharper than a cell, which the mesh cannot draw without its edges passing through the neighbouring
+triangles (every point of a grid triangle lies within b / sqrt(2) < r of one of its corners, so a
+particle cannot pass through a triangle none of whose corners it is linked to); so does a fold of a
+piece onto itself, the two legs of a dart folded over, a collar folded down onto the torso it is
+sewn to (beyond two cells of the seam), two pieces of different seams. At a junction (an armpit:
+front, back and sleeve meet though no one seam joins all three) the fabric path runs through the
+third piece.
+Why the seam reach is longer: a seam is a hinge (no bending stiffness across it), and the sewn
+garment holds its two sides at whatever angle the garment's shape needs, down to a few tens of
+degrees at a neck point where collar, front and back meet. Two particles one cell from the seam
+line on either side (2 cells of fabric) are 2 sin(angle / 2) cells apart there, within r below 50
+degrees; at sqrt(2) across the seam such pairs collided, the push fought the seams that held them
+and fed the motion (GarmentCode's s004: a collar kept moving at 0.1-0.4 m/s for the whole 6 s drape
+through 5-6 such pairs at its corners, converged at 2.5 s with them excluded; the hoody fitted to
+the mannequin: 66 self-crossings and no equilibrium at the Lanczos step, 3 crossings and equilibrium
+at 1.7 s). With 2 sqrt(2) a seam folds to 25 degrees before its sides two cells out touch.
 Measured (session 6, on the final exported mesh): until then the same piece was excluded within
 2 grid steps and each seam along its whole length, 2 cells deep on both sides; GarmentCode's s003
 collar folded through the back torso inside that seam band (35 crossings, 0 with fabric paths),
 and the bundled trousers' front panels buckled through themselves inside the 2-step box (15; 48
-with a 2 sqrt 2 fabric reach; 0 with sqrt 2).
+with a 2 sqrt 2 fabric reach in the piece; 0 with sqrt 2).
 The lists (CSR, sorted per particle) are built once per model by a bounded Dijkstra (numba) and
 looked up by binary search only for pairs within reach of a list build.
 
@@ -89,6 +99,7 @@ INNER_SKIN_FACTOR = 0.25  # inner list skin / r (the list walked every step, ref
 PUSH_SPEED = 5.0  # m/s: a pair closer than r is pushed apart by at most this x h per step (see module doc)
 EXCLUDE_STEPS = 1  # on an uncut piece: the pairs within this many grid steps (both axes) never collide ...
 EXCLUDE_REACH = EXCLUDE_STEPS * math.sqrt(2.0) + 1e-6  # ... = those within this fabric distance, cells
+SEAM_EXCLUDE_REACH = 2.0 * math.sqrt(2.0) + 1e-6  # across a seam: those within this, cells (module doc)
 PAIRS_PER_PARTICLE = 16  # default list capacity per live particle (two layers at r: ~4)
 _M21 = (1 << 21) - 1
 _H20 = 1 << 20
@@ -485,11 +496,19 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, r, margin, skin, skin2, live
 
 
 @njit(cache=True, nogil=True)
-def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, sources, reach, dist, heap_d, heap_n, seen, out_ptr, out_nbr, fill):
-    """Per source: every node within fabric distance `reach` (itself left out), sorted, into out_nbr
-    from out_ptr[source] (fill), or only counted into out_ptr[source + 1] (not fill). dist (N,): all
-    inf on entry and on return; heap_d/heap_n: a lazy binary heap, capacity >= edges + 1; seen
-    (N,) scratch."""
+def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, adj_tie, sources, reach, seam_reach, dist, heap_d, heap_n, seen,
+                      mark, out_ptr, out_nbr, fill):
+    """Per source: every node within fabric distance `reach`, or `seam_reach` along a path that
+    crosses a seam (a tie edge, adj_tie), itself left out, sorted, into out_nbr from
+    out_ptr[source] (fill), or only counted into out_ptr[source + 1] (not fill).
+    The search runs on two layers of the N nodes: state u + N * k, k = 1 once the path has crossed
+    a tie; a grid edge keeps the layer, a tie edge leads to layer 1. Every state within
+    max(reach, seam_reach) is expanded (a path may run further than `reach` before it crosses);
+    a node is listed if its layer-0 state is within reach or its layer-1 state within seam_reach.
+    dist (2N,): all inf on entry and on return; heap_d/heap_n: a lazy binary heap, capacity >=
+    2 x edges + 1; seen (2N,) and mark (N,) scratch (mark all 0 on entry and on return)."""
+    N = mark.shape[0]
+    far = max(reach, seam_reach)
     for src in sources:
         heap_d[0] = 0.0
         heap_n[0] = src
@@ -519,10 +538,11 @@ def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, sources, reach, dist, heap_d, hea
                 heap_n[c] = ln
             if d > dist[u]:
                 continue  # a stale entry
-            for e in range(adj_ptr[u], adj_ptr[u + 1]):
-                w = adj_nbr[e]
+            layer = u // N
+            for e in range(adj_ptr[u - layer * N], adj_ptr[u - layer * N + 1]):
+                w = adj_nbr[e] + (N if (layer == 1 or adj_tie[e]) else 0)
                 nd = d + adj_w[e]
-                if nd <= reach and nd < dist[w]:
+                if nd <= far and nd < dist[w]:
                     if dist[w] == np.inf:  # reached for the first time
                         seen[m] = w
                         m += 1
@@ -538,25 +558,34 @@ def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, sources, reach, dist, heap_d, hea
                         c = par
                     heap_d[c] = nd
                     heap_n[c] = w
+        k = 0  # the listed nodes, each once, into the front of seen
+        for t in range(m):
+            w = seen[t]
+            g = w % N
+            if g != src and mark[g] == 0 and dist[w] <= (seam_reach if w >= N else reach):
+                mark[g] = 1
+                seen[k] = g
+                k += 1
+            dist[w] = np.inf
+        dist[src] = np.inf
+        for t in range(k):
+            mark[seen[t]] = 0
         if fill:
             k0 = out_ptr[src]
-            out_nbr[k0:k0 + m] = np.sort(seen[:m])
+            out_nbr[k0:k0 + k] = np.sort(seen[:k])
         else:
-            out_ptr[src + 1] = m
-        for t in range(m):
-            dist[seen[t]] = np.inf
-        dist[src] = np.inf
+            out_ptr[src + 1] = k
 
 
-def fabric_graph(model, seams: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fabric_graph(model, seams: bool = True, ties: bool = False) -> tuple[np.ndarray, ...]:
     """(ptr (N + 1,), neighbour, length in cells) CSR of the fabric: every grid link (structural 1,
     shear sqrt 2; none where the pattern cuts it) and, with seams, every bonding pair as edges
     between the grid particles its two points are embedded on, of length the points' rest distances
-    to those particles (each in its piece's cells)."""
+    to those particles (each in its piece's cells). ties: also (per edge) whether it is a seam's."""
     H, W = model.H, model.W
     N = H * W
     g = np.arange(N, dtype=np.int64).reshape(H, W)
-    us, vs, ws = [], [], []
+    us, vs, ws, ts = [], [], [], []
     for k, (di, dj), length in ((model.kx, (0, 1), 1.0), (model.ky, (1, 0), 1.0), (model.kd1, (1, 1), math.sqrt(2.0)),
                                 (model.kd2, (1, -1), math.sqrt(2.0))):
         i, j = np.nonzero(k > 0)
@@ -565,6 +594,7 @@ def fabric_graph(model, seams: bool = True) -> tuple[np.ndarray, np.ndarray, np.
         us.append(g[i, j])
         vs.append(g[i + di, j + dj])
         ws.append(np.full(len(i), length))
+        ts.append(np.zeros(len(i), bool))
     pts, emb = model.pts, model.emb
     if seams and len(pts.pair_a):
         uv = model.uv.reshape(N, 2)
@@ -576,32 +606,38 @@ def fabric_graph(model, seams: bool = True) -> tuple[np.ndarray, np.ndarray, np.
             us.append(np.repeat(ia, len(ib)))
             vs.append(np.tile(ib, len(ia)))
             ws.append((da[:, None] + db[None, :]).reshape(-1))
-    u, v, w = np.concatenate(us), np.concatenate(vs), np.concatenate(ws)
-    u, v, w = np.r_[u, v], np.r_[v, u], np.r_[w, w]  # both directions
+            ts.append(np.ones(len(ia) * len(ib), bool))
+    u, v, w, t = np.concatenate(us), np.concatenate(vs), np.concatenate(ws), np.concatenate(ts)
+    u, v, w, t = np.r_[u, v], np.r_[v, u], np.r_[w, w], np.r_[t, t]  # both directions
     order = np.lexsort((v, u))
-    u, v, w = u[order], v[order], w[order]
+    u, v, w, t = u[order], v[order], w[order], t[order]
     ptr = np.zeros(N + 1, np.int64)
     np.add.at(ptr, u + 1, 1)
-    return np.cumsum(ptr), v.astype(np.int64), w.astype(np.float64)
+    out = (np.cumsum(ptr), v.astype(np.int64), w.astype(np.float64))
+    return out + (t,) if ties else out
 
 
-def fabric_exclusions(model, live: np.ndarray, reach: float | None = None,
-                      seams: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def fabric_exclusions(model, live: np.ndarray, reach: float | None = None, seams: bool = True,
+                      seam_reach: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(ptr (N + 1,), sorted neighbours) CSR: for each live particle, every particle within fabric
-    distance `reach` cells (default EXCLUDE_REACH) of it (the module docstring's exclusions;
+    distance `reach` cells (default EXCLUDE_REACH) of it, or within `seam_reach` (default
+    SEAM_EXCLUDE_REACH) along a path across a seam (the module docstring's exclusions;
     fabric_graph). Symmetric."""
     reach = EXCLUDE_REACH if reach is None else reach
+    seam_reach = SEAM_EXCLUDE_REACH if seam_reach is None else seam_reach
     N = model.H * model.W
-    ptr, nbr, w = fabric_graph(model, seams)
-    dist = np.full(N, np.inf)
-    hd, hn = np.zeros(len(nbr) + 1), np.zeros(len(nbr) + 1, np.int64)
+    ptr, nbr, w, tie = fabric_graph(model, seams, ties=True)
+    dist = np.full(2 * N, np.inf)
+    hd, hn = np.zeros(2 * len(nbr) + 1), np.zeros(2 * len(nbr) + 1, np.int64)
     src = np.asarray(live, np.int64)
     cnt = np.zeros(N + 1, np.int64)
-    seen = np.zeros(N, np.int64)
-    _bounded_dijkstra(ptr, nbr, w, src, float(reach), dist, hd, hn, seen, cnt, np.zeros(0, np.int64), False)
+    seen = np.zeros(2 * N, np.int64)
+    mark = np.zeros(N, np.int64)
+    args = (ptr, nbr, w, tie, src, float(reach), float(seam_reach), dist, hd, hn, seen, mark)
+    _bounded_dijkstra(*args, cnt, np.zeros(0, np.int64), False)
     out_ptr = np.cumsum(cnt)
     out_nbr = np.zeros(int(out_ptr[-1]), np.int64)
-    _bounded_dijkstra(ptr, nbr, w, src, float(reach), dist, hd, hn, seen, out_ptr, out_nbr, True)
+    _bounded_dijkstra(*args, out_ptr, out_nbr, True)
     return out_ptr, out_nbr
 
 

@@ -13,7 +13,8 @@ import pytest
 
 from engine.model import build_model
 from engine.pattern import load_pattern
-from engine.selfcontact import EXCLUDE_REACH, EXCLUDE_STEPS, RADIUS_FACTOR, SelfContact, fabric_exclusions, fabric_graph
+from engine.selfcontact import (EXCLUDE_REACH, EXCLUDE_STEPS, RADIUS_FACTOR, SEAM_EXCLUDE_REACH, SelfContact,
+                                fabric_exclusions, fabric_graph)
 
 B = 0.005  # m: the cell of every scene here (0.5 cm)
 H_STEP = 1e-4  # s
@@ -309,23 +310,41 @@ def test_seam_junction_pieces_not_sewn_to_each_other_are_excluded():
     assert int(cc) in _excluded_set(sc, cb)
 
 
-def test_exclusions_are_the_grid_box_on_an_uncut_piece_and_fabric_paths_across_seams():
-    """Independent reference: scipy's Dijkstra on the same fabric graph, limited to EXCLUDE_REACH;
-    and on a square without cuts the lists are exactly |di|, |dj| <= EXCLUDE_STEPS (the interior)."""
+def _layered_reference(model, live):
+    """Independent reference for the exclusions: scipy's Dijkstra on the fabric graph doubled into
+    two layers (a seam tie leads from layer 0 to layer 1; layer 1 is the path that crossed a seam),
+    parallel edges reduced to their shortest; per live particle the set within EXCLUDE_REACH on
+    layer 0 or SEAM_EXCLUDE_REACH on layer 1."""
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import dijkstra
 
+    N = model.H * model.W
+    gp, gn, gw, gt = fabric_graph(model, ties=True)
+    u = np.repeat(np.arange(N), np.diff(gp))
+    rows = np.r_[u, u + N]
+    cols = np.r_[gn + N * gt, gn + N]
+    w = np.r_[gw, gw]
+    best: dict[tuple[int, int], float] = {}
+    for a, b, c in zip(rows.tolist(), cols.tolist(), w.tolist()):
+        best[(a, b)] = min(best.get((a, b), np.inf), c)
+    keys = list(best)
+    A = csr_matrix((np.array([best[k] for k in keys]) + 1e-300, ([k[0] for k in keys], [k[1] for k in keys])),
+                   shape=(2 * N, 2 * N))  # (explicit zeros must stay edges)
+    D = dijkstra(A, indices=live, limit=max(EXCLUDE_REACH, SEAM_EXCLUDE_REACH))
+    return [(set(np.nonzero(D[k, :N] <= EXCLUDE_REACH)[0].tolist())
+             | set(np.nonzero(D[k, N:] <= SEAM_EXCLUDE_REACH)[0].tolist())) - {int(p)} for k, p in enumerate(live)]
+
+
+def test_exclusions_are_the_grid_box_on_an_uncut_piece_and_fabric_paths_across_seams():
+    """Against the layered reference (_layered_reference); on a square without cuts the lists are
+    exactly |di|, |dj| <= EXCLUDE_STEPS (the interior); across a seam paths reach 2 sqrt 2 cells."""
     seam = {"name": "s", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
             "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}
     model = _model([_square("a", size=4), _square("b", size=4, dx_cm=4.0, z_cm=1.0)], [seam])
     N, W = model.H * model.W, model.W
     live = np.nonzero(_live(model))[0]
     ptr, nbr = fabric_exclusions(model, live)
-    gp, gn, gw = fabric_graph(model)
-    A = csr_matrix((gw + 1e-300, gn, gp), shape=(N, N))  # (explicit zeros must stay edges)
-    D = dijkstra(A, indices=live, limit=EXCLUDE_REACH)
-    for k, p in enumerate(live):
-        ref = set(np.nonzero(np.isfinite(D[k]))[0].tolist()) - {int(p)}
+    for p, ref in zip(live, _layered_reference(model, live)):
         assert set(nbr[ptr[p]:ptr[p + 1]].tolist()) == ref
         assert np.all(np.diff(nbr[ptr[p]:ptr[p + 1]]) > 0)  # sorted (binary search)
     pid = model.piece_id.reshape(-1)
@@ -335,16 +354,58 @@ def test_exclusions_are_the_grid_box_on_an_uncut_piece_and_fabric_paths_across_s
         box = {int(q) for q in live if pid[q] == 0 and q != p and abs(q // W - p // W) <= EXCLUDE_STEPS
                and abs(q % W - p % W) <= EXCLUDE_STEPS}
         assert set(nbr[ptr[p]:ptr[p + 1]].tolist()) == box
-    # across the seam: the two sides' particles at the seam line are excluded, those 1 cell in
-    # on both sides (2 cells of fabric apart) are not
+    # across the seam: the two sides' particles at the seam line are excluded, and those 1 cell in
+    # on both sides (2 cells of fabric apart, within 2 sqrt 2); 2 cells in on both (4) are not;
+    # in the piece itself 2 steps apart collide (the box above)
     x = model.x0.reshape(N, 3)
-    a_line = live[(pid[live] == 0) & (np.abs(x[live, 0] - 0.04) < 1e-9)]
-    b_line = live[(pid[live] == 1) & (np.abs(x[live, 0] - 0.04) < 1e-9)]
+
+    def line(piece, xcm):
+        return live[(pid[live] == piece) & (np.abs(x[live, 0] - xcm / 100) < 1e-9)]
+
+    def excl(p):
+        return set(nbr[ptr[p]:ptr[p + 1]].tolist())
+
+    a_line, b_line = line(0, 4.0), line(1, 4.0)
     assert len(a_line) and len(b_line)
-    assert set(b_line.tolist()) & set(nbr[ptr[a_line[3]]:ptr[a_line[3] + 1]].tolist())
-    a_in = live[(pid[live] == 0) & (np.abs(x[live, 0] - (0.04 - B)) < 1e-9)]
-    b_in = live[(pid[live] == 1) & (np.abs(x[live, 0] - (0.04 + B)) < 1e-9)]
-    assert not set(b_in.tolist()) & set(nbr[ptr[a_in[3]]:ptr[a_in[3] + 1]].tolist())
+    assert set(b_line.tolist()) & excl(a_line[3])
+    a_in, b_in = line(0, 4.0 - 100 * B), line(1, 4.0 + 100 * B)
+    assert int(b_in[3]) in excl(a_in[3])
+    a_2, b_2 = line(0, 4.0 - 200 * B), line(1, 4.0 + 200 * B)
+    assert not set(b_2.tolist()) & excl(a_2[3])
+
+
+def test_a_seam_folded_to_a_sharp_angle_is_not_pushed_open():
+    """A sewn seam is a hinge: the garment holds its two sides at the angle its shape needs (a neck
+    point where collar, front and back meet folds them to a few tens of degrees). Piece b, sewn to a
+    along x = 10 cm, is folded about the seam line to an angle between the two flat sides: at 30
+    degrees no pair is within r outside the exclusions (nothing is pushed, nothing changes); with
+    the seam reach of the piece (sqrt 2) the particles one cell from the seam on both sides (2 cells
+    of fabric, 2 sin 15 deg = 0.52 cells apart) were pushed against the seam (GarmentCode's s004
+    collar: 5-6 such pairs at its corners kept it moving through the whole drape). At 20 degrees the
+    sides two cells out (4 cells of fabric, 0.69 cells apart) touch: a fold that sharp collides."""
+    seam = {"name": "s", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+            "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}
+    model = _model([_square("a"), _square("b", dx_cm=10.0)], [seam])
+    live_m = _live(model)
+    pid = model.piece_id.reshape(-1)
+    top = live_m & (pid == 1)
+
+    def folded(deg):
+        x, v = _state(model)
+        d = x[top, 0] - 0.10  # distance from the seam line in b's plane
+        x[top, 0] = 0.10 - d * np.cos(np.radians(deg))
+        x[top, 2] = d * np.sin(np.radians(deg))
+        return x, v
+
+    for deg, pushed in ((30.0, False), (20.0, True)):
+        x, v = folded(deg)
+        x1, v1 = x.copy(), v.copy()
+        hits = SelfContact(model).apply(x1, v1, H_STEP)
+        assert (hits > 0) == pushed and np.array_equal(x1, x) != pushed
+    x, v = folded(30.0)  # with the piece's reach across the seam too, that fold is pushed open
+    sc = SelfContact(model)
+    sc.ex_ptr, sc.ex_nbr = fabric_exclusions(model, sc.live, seam_reach=EXCLUDE_REACH)
+    assert sc.apply(x, v, H_STEP) > 0
 
 
 def test_a_slit_is_far_in_the_fabric_though_near_in_the_grid():
@@ -373,9 +434,9 @@ def test_a_slit_is_far_in_the_fabric_though_near_in_the_grid():
 def test_a_piece_folded_back_over_the_piece_it_is_sewn_to_stays_apart():
     """A collar folded down onto the torso it is sewn to (s003's crossings): piece b, sewn to a
     along x = 10 cm, lies folded back over a 3 mm above it and is pressed down. Every pair more
-    than EXCLUDE_REACH cells apart in the fabric (the mirror partners 1 cell and more from the
-    seam: 2 cells of fabric) stays at least r apart and in order; until session 6 the seam
-    excluded a 2-cell band on both sides along the whole seam, which then folded through."""
+    than SEAM_EXCLUDE_REACH cells apart in the fabric across the seam (the mirror partners 2 cells
+    and more from the seam: 4 cells of fabric) stays at least r apart and in order; until session 6
+    the seam excluded a 2-cell band on both sides along the whole seam, which then folded through."""
     seam = {"name": "s", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
             "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}
     model = _model([_square("a"), _square("b", dx_cm=10.0)], [seam])
@@ -387,7 +448,7 @@ def test_a_piece_folded_back_over_the_piece_it_is_sewn_to_stays_apart():
     x[top, 0] = 0.20 - x[top, 0]  # mirrored about the seam line x = 10 cm
     x[top, 2] = 0.003
     below = {(round(x[p, 0] / B), round(x[p, 1] / B)): p for p in np.nonzero(live_m & (pid == 0))[0]}
-    tp = np.array([p for p in np.nonzero(top)[0] if 0.10 - x[p, 0] > 0.5 * B])  # 1 cell and more from the seam
+    tp = np.array([p for p in np.nonzero(top)[0] if 0.10 - x[p, 0] > 1.5 * B])  # 2 cells and more from the seam
     bp = np.array([below[(round(x[p, 0] / B), round(x[p, 1] / B))] for p in tp])
     v[tp, 2] = -1.0
     gaps = []
