@@ -29,9 +29,13 @@ its FABRIC distance, the shortest path over the grid's links (1 cell along a str
 sqrt(2) along a shear link; a link the pattern cuts, e.g. across a dart or a slit, is not a path),
 is at most EXCLUDE_REACH = sqrt(2) cells: the particles a link joins (on an uncut piece the box
 |di| <= 1, |dj| <= 1). Across the seams (a bonding pair joins the grid particles its two points are
-embedded on, at their rest distances to those points) a path reaches SEAM_EXCLUDE_REACH = 2 sqrt(2)
-cells: those within about two cells of each other through the seam line. Their links, or the seam's
-pull, hold them; a push would fight it. Everything else collides: particles two steps apart in the
+embedded on, at their rest distances to those points) a path to the other side of a seam reaches
+SEAM_EXCLUDE_REACH = 2 sqrt(2) cells: those within about two cells of each other through the seam
+line. The other side is another piece, or the same piece along a path that crossed seams an odd
+number of times (a dart's other leg); a path out across a seam and back to the same side gets
+sqrt(2) only (with 2 sqrt(2) there, the bundled trousers' panels folded through themselves beside
+their seams: 7 crossings, 0 without). Their links, or the seam's pull, hold them; a push would
+fight it. Everything else collides: particles two steps apart in the
 same piece (rest 2 b, b sqrt 5, 2 b sqrt 2) come within r = 0.85 b only in a fold or crumple
 sharper than a cell, which the mesh cannot draw without its edges passing through the neighbouring
 triangles (every point of a grid triangle lies within b / sqrt(2) < r of one of its corners, so a
@@ -45,17 +49,22 @@ garment holds its two sides at whatever angle the garment's shape needs, down to
 degrees at a neck point where collar, front and back meet. Two particles one cell from the seam
 line on either side (2 cells of fabric) are 2 sin(angle / 2) cells apart there, within r below 50
 degrees; at sqrt(2) across the seam such pairs collided, the push fought the seams that held them
-and fed the motion (GarmentCode's s004: a collar kept moving at 0.1-0.4 m/s for the whole 6 s drape
-through 5-6 such pairs at its corners, converged at 2.5 s with them excluded; the hoody fitted to
-the mannequin: 66 self-crossings and no equilibrium at the Lanczos step, 3 crossings and equilibrium
-at 1.7 s). With 2 sqrt(2) a seam folds to 25 degrees before its sides two cells out touch.
+and fed the motion. GarmentCode's s004: its collar kept moving at 0.1-0.4 m/s through the whole 6 s
+drape, driven by 5-6 such pairs at its corners (where collar, front and back torso meet); with them
+excluded it settles at 3.17 s (73,984 steps, 0 crossings). The hoody fitted to the mannequin, at the Lanczos step: no equilibrium
+in 7 s and 66 self-crossings (its two front halves through each other beside the centre front seam,
+pairs that do collide: the motion carried them through); now equilibrium at 1.74 s, 3 crossings. At
+the 1.23x shorter row-sum step the hoody had settled with sqrt(2) too (6 crossings), as if the
+energy a fight feeds in grows with h (not measured further). With 2 sqrt(2) a seam folds to 25 degrees before its sides two
+cells out touch.
 Measured (session 6, on the final exported mesh): until then the same piece was excluded within
 2 grid steps and each seam along its whole length, 2 cells deep on both sides; GarmentCode's s003
 collar folded through the back torso inside that seam band (35 crossings, 0 with fabric paths),
 and the bundled trousers' front panels buckled through themselves inside the 2-step box (15; 48
 with a 2 sqrt 2 fabric reach in the piece; 0 with sqrt 2).
-The lists (CSR, sorted per particle) are built once per model by a bounded Dijkstra (numba) and
-looked up by binary search only for pairs within reach of a list build.
+The lists (CSR, sorted per particle) are built once per model by a bounded Dijkstra (numba; on two
+layers, before and after the path's first seam tie) and looked up by binary search only for pairs
+within reach of a list build.
 
 Verlet lists (what makes it cheap): the outer list holds every non-excluded pair closer than
 r + margin + skin at its build (from the spatial hash); the inner list, drawn from the outer one,
@@ -496,17 +505,18 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, r, margin, skin, skin2, live
 
 
 @njit(cache=True, nogil=True)
-def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, adj_tie, sources, reach, seam_reach, dist, heap_d, heap_n, seen,
-                      mark, out_ptr, out_nbr, fill):
-    """Per source: every node within fabric distance `reach`, or `seam_reach` along a path that
-    crosses a seam (a tie edge, adj_tie), itself left out, sorted, into out_nbr from
-    out_ptr[source] (fill), or only counted into out_ptr[source + 1] (not fill).
-    The search runs on two layers of the N nodes: state u + N * k, k = 1 once the path has crossed
-    a tie; a grid edge keeps the layer, a tie edge leads to layer 1. Every state within
-    max(reach, seam_reach) is expanded (a path may run further than `reach` before it crosses);
-    a node is listed if its layer-0 state is within reach or its layer-1 state within seam_reach.
-    dist (2N,): all inf on entry and on return; heap_d/heap_n: a lazy binary heap, capacity >=
-    2 x edges + 1; seen (2N,) and mark (N,) scratch (mark all 0 on entry and on return)."""
+def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, adj_tie, piece, sources, reach, seam_reach, dist, heap_d, heap_n,
+                      seen, mark, out_ptr, out_nbr, fill):
+    """Per source: every node within fabric distance `reach`, or `seam_reach` along a path to the
+    other side of a seam, itself left out, sorted, into out_nbr from out_ptr[source] (fill), or only
+    counted into out_ptr[source + 1] (not fill). The other side: another piece (piece (N,)), or the
+    same piece along a path that crossed seam ties (adj_tie) an odd number of times (a dart's other
+    leg); a path out across a seam and back to the same side has only `reach`.
+    The search runs on two layers of the N nodes: state u + N * k, k the parity of the ties crossed
+    so far. Every state within max(reach, seam_reach) is expanded (a path may run further than
+    `reach` before it crosses). dist (2N,): all inf on entry and on return; heap_d/heap_n: a lazy
+    binary heap, capacity >= 2 x edges + 1; seen (2N,) and mark (N,) scratch (mark all 0 on entry
+    and on return)."""
     N = mark.shape[0]
     far = max(reach, seam_reach)
     for src in sources:
@@ -540,7 +550,7 @@ def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, adj_tie, sources, reach, seam_rea
                 continue  # a stale entry
             layer = u // N
             for e in range(adj_ptr[u - layer * N], adj_ptr[u - layer * N + 1]):
-                w = adj_nbr[e] + (N if (layer == 1 or adj_tie[e]) else 0)
+                w = adj_nbr[e] + N * (layer ^ adj_tie[e])
                 nd = d + adj_w[e]
                 if nd <= far and nd < dist[w]:
                     if dist[w] == np.inf:  # reached for the first time
@@ -562,7 +572,8 @@ def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, adj_tie, sources, reach, seam_rea
         for t in range(m):
             w = seen[t]
             g = w % N
-            if g != src and mark[g] == 0 and dist[w] <= (seam_reach if w >= N else reach):
+            other = w >= N or piece[g] != piece[src]
+            if g != src and mark[g] == 0 and dist[w] <= (seam_reach if other else reach):
                 mark[g] = 1
                 seen[k] = g
                 k += 1
@@ -621,8 +632,8 @@ def fabric_exclusions(model, live: np.ndarray, reach: float | None = None, seams
                       seam_reach: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(ptr (N + 1,), sorted neighbours) CSR: for each live particle, every particle within fabric
     distance `reach` cells (default EXCLUDE_REACH) of it, or within `seam_reach` (default
-    SEAM_EXCLUDE_REACH) along a path across a seam (the module docstring's exclusions;
-    fabric_graph). Symmetric."""
+    SEAM_EXCLUDE_REACH) on the other side of a seam (another piece, or a dart's other leg:
+    _bounded_dijkstra) (the module docstring's exclusions; fabric_graph). Symmetric."""
     reach = EXCLUDE_REACH if reach is None else reach
     seam_reach = SEAM_EXCLUDE_REACH if seam_reach is None else seam_reach
     N = model.H * model.W
@@ -633,7 +644,8 @@ def fabric_exclusions(model, live: np.ndarray, reach: float | None = None, seams
     cnt = np.zeros(N + 1, np.int64)
     seen = np.zeros(2 * N, np.int64)
     mark = np.zeros(N, np.int64)
-    args = (ptr, nbr, w, tie, src, float(reach), float(seam_reach), dist, hd, hn, seen, mark)
+    args = (ptr, nbr, w, tie.astype(np.int64), model.piece_id.reshape(N).astype(np.int64), src, float(reach),
+            float(seam_reach), dist, hd, hn, seen, mark)
     _bounded_dijkstra(*args, cnt, np.zeros(0, np.int64), False)
     out_ptr = np.cumsum(cnt)
     out_nbr = np.zeros(int(out_ptr[-1]), np.int64)

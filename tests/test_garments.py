@@ -1,9 +1,10 @@
 """Every bundled garment assembles on the default mannequin: converged, seams closed to length,
-nothing inside the body. GarmentCode garments drafted elsewhere, read as they are and fitted to the
-mannequin (`fit_body`), sew: a hoody's sleeves and hood and a pencil dress's darts all weld while
-sewing, with nothing in the body. Their drapes do not settle within this test's budget (both reach
-the drape cap with 60-70 self-crossings since the friction, step-bound and self-contact changes of
-2026-12-17; the hoody passed every check before them): the bench's "real patterns" section tracks that.
+nothing inside the body. So do GarmentCode garments drafted elsewhere, read as they are and fitted
+to the mannequin (`fit_body`): a hoody (sleeves, hood) passes every check, self-crossings within
+issue 10's bound of 5; a pencil dress's darts all sew (every seam welded after a short drape, nothing
+in the body; its full drape is the bench's "real patterns" section's business: it does not settle
+within this test's budget). The hoody reached the drape cap with 66 self-crossings from session 6's
+merge until the self-contact exclusions across seams reached 2 sqrt 2 cells (engine.selfcontact).
 
 All of them run in `make test`. One assembly mostly runs on one core (the engine's thread picker
 keeps one thread where two measure no faster), so the module assembles the garments in a pool of worker processes, one per core,
@@ -28,7 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PATTERNS = {p.stem: p for p in sorted((ROOT / "patterns").glob("*.json"))}
 GC = ROOT / "tests" / "data" / "garmentcode"
 # GarmentCode specifications on the mannequin: name -> (file, AssembleOptions fields, SimOptions fields)
-GARMENTCODE = {"gc_hoody_mean": (GC / "gc_hoody_mean.json", {"fit_body": True}, {"drape_time_max": 1.0}),
+GARMENTCODE = {"gc_hoody_mean": (GC / "gc_hoody_mean.json", {"fit_body": True}, {}),
                "gc_dress_pencil": (GC / "gc_dress_pencil.json", {"fit_body": True, "cell_cm": 1.5},
                                    {"drape_time_max": 0.3})}
 # one-core seconds, measured; only used to start the longest first
@@ -79,14 +80,15 @@ def test_bundled_garment_assembles(name, assembled):
     assert out["glb_bytes"] > 1000
 
 
-def test_garmentcode_sleeves_and_hood_sew(assembled):
-    """Sleeves and a hood drafted by GarmentCode, moved onto our mannequin: every seam welds while
-    sewing and stays closed through a 1 s drape, nothing inside the body, no back-off."""
+def test_garmentcode_hoody_on_the_mannequin(assembled):
+    """Sleeves and a hood drafted by GarmentCode, moved onto our mannequin: every check of a pass."""
     out = assembled["gc_hoody_mean"].result()
     m = out["metrics"]
+    assert m["converged"], m["stop_reason"]
     assert m["sew_end"] == "all welded" and m["welded_seams"] == m["seams"] >= 10
-    assert m["seam_gap_max_mm"] <= 1.0
+    assert m["seam_gap_max_mm"] <= 1.0 and m["seam_length_error_max"] <= 0.01
     assert m["penetrating_particles"] == 0 and m["backoffs"] == 0 and out["finite"]
+    assert m["self_crossings"] <= 5  # issue 10's bound (3 measured, at the hood's centre seam)
 
 
 def test_garmentcode_darts_sew(assembled):

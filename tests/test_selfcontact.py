@@ -312,9 +312,9 @@ def test_seam_junction_pieces_not_sewn_to_each_other_are_excluded():
 
 def _layered_reference(model, live):
     """Independent reference for the exclusions: scipy's Dijkstra on the fabric graph doubled into
-    two layers (a seam tie leads from layer 0 to layer 1; layer 1 is the path that crossed a seam),
-    parallel edges reduced to their shortest; per live particle the set within EXCLUDE_REACH on
-    layer 0 or SEAM_EXCLUDE_REACH on layer 1."""
+    two layers (a seam tie leads to the other layer: the layer is the parity of the seams crossed),
+    parallel edges reduced to their shortest; per live particle the set within EXCLUDE_REACH, and
+    within SEAM_EXCLUDE_REACH those on another piece or on the odd layer (across a seam)."""
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import dijkstra
 
@@ -322,7 +322,7 @@ def _layered_reference(model, live):
     gp, gn, gw, gt = fabric_graph(model, ties=True)
     u = np.repeat(np.arange(N), np.diff(gp))
     rows = np.r_[u, u + N]
-    cols = np.r_[gn + N * gt, gn + N]
+    cols = np.r_[gn + N * gt, gn + N * (1 - gt)]
     w = np.r_[gw, gw]
     best: dict[tuple[int, int], float] = {}
     for a, b, c in zip(rows.tolist(), cols.tolist(), w.tolist()):
@@ -331,8 +331,13 @@ def _layered_reference(model, live):
     A = csr_matrix((np.array([best[k] for k in keys]) + 1e-300, ([k[0] for k in keys], [k[1] for k in keys])),
                    shape=(2 * N, 2 * N))  # (explicit zeros must stay edges)
     D = dijkstra(A, indices=live, limit=max(EXCLUDE_REACH, SEAM_EXCLUDE_REACH))
-    return [(set(np.nonzero(D[k, :N] <= EXCLUDE_REACH)[0].tolist())
-             | set(np.nonzero(D[k, N:] <= SEAM_EXCLUDE_REACH)[0].tolist())) - {int(p)} for k, p in enumerate(live)]
+    pid = model.piece_id.reshape(-1)
+    out = []
+    for k, p in enumerate(live):
+        near = np.minimum(D[k, :N], D[k, N:]) <= EXCLUDE_REACH
+        across = (D[k, N:] <= SEAM_EXCLUDE_REACH) | ((pid != pid[p]) & (D[k, :N] <= SEAM_EXCLUDE_REACH))
+        out.append(set(np.nonzero(near | across)[0].tolist()) - {int(p)})
+    return out
 
 
 def test_exclusions_are_the_grid_box_on_an_uncut_piece_and_fabric_paths_across_seams():
