@@ -51,19 +51,19 @@ line on either side (2 cells of fabric) are 2 sin(angle / 2) cells apart there, 
 degrees; at sqrt(2) across the seam such pairs collided, the push fought the seams that held them
 and fed the motion. GarmentCode's s004: its collar kept moving at 0.1-0.4 m/s through the whole 6 s
 drape, driven by 5-6 such pairs at its corners (where collar, front and back torso meet); with them
-excluded it settles at 3.17 s (73,984 steps, 0 crossings). The hoody fitted to the mannequin, at the Lanczos step: no equilibrium
-in 7 s and 66 self-crossings (its two front halves through each other beside the centre front seam,
-pairs that do collide: the motion carried them through); now equilibrium at 1.74 s, 3 crossings. At
-the 1.23x shorter row-sum step the hoody had settled with sqrt(2) too (6 crossings), as if the
-energy a fight feeds in grows with h (not measured further). With 2 sqrt(2) a seam folds to 25 degrees before its sides two
-cells out touch.
+excluded it settles at 3.17 s (73,984 steps, 0 crossings). GarmentCode's hoody fitted to the
+mannequin, at the Lanczos step: no equilibrium in 7 s and 66 self-crossings (its two front halves
+through each other beside the centre front seam, pairs that do collide: the motion carried them
+through); now equilibrium at 1.74 s, 3 crossings. At the 1.23x shorter row-sum step it had settled
+with sqrt(2) too (6 crossings), as if what a fight feeds in grows with h (not measured further).
+With 2 sqrt(2) a seam folds to 25 degrees before its sides two cells out touch.
 Measured (session 6, on the final exported mesh): until then the same piece was excluded within
 2 grid steps and each seam along its whole length, 2 cells deep on both sides; GarmentCode's s003
 collar folded through the back torso inside that seam band (35 crossings, 0 with fabric paths),
 and the bundled trousers' front panels buckled through themselves inside the 2-step box (15; 48
 with a 2 sqrt 2 fabric reach in the piece; 0 with sqrt 2).
 The lists (CSR, sorted per particle) are built once per model by a bounded Dijkstra (numba; on two
-layers, before and after the path's first seam tie) and looked up by binary search only for pairs
+layers, the parity of the seam ties a path crossed) and looked up by binary search only for pairs
 within reach of a list build.
 
 Verlet lists (what makes it cheap): the outer list holds every non-excluded pair closer than
