@@ -377,6 +377,12 @@ def test_exclusions_are_the_grid_box_on_an_uncut_piece_and_fabric_paths_across_s
     assert int(b_in[3]) in excl(a_in[3])
     a_2, b_2 = line(0, 4.0 - 200 * B), line(1, 4.0 + 200 * B)
     assert not set(b_2.tolist()) & excl(a_2[3])
+    # the same side 2 cells apart along the seam line: 2 cells through b too (out and back across
+    # the seam), which is not the other side: they collide (the trousers' panels folded through
+    # themselves beside their seams when such pairs were excluded)
+    y = x[a_line, 1]
+    far = a_line[np.abs(y - y[3] - 2 * B) < 1e-9]
+    assert len(far) == 1 and int(far[0]) not in excl(a_line[3])
 
 
 def test_a_seam_folded_to_a_sharp_angle_is_not_pushed_open():
