@@ -505,6 +505,27 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, r, margin, skin, skin2, live
 
 
 @njit(cache=True, nogil=True)
+def _listed(src, m, piece, reach, seam_reach, dist, seen, mark):
+    """_bounded_dijkstra's list for one source from the m states it reached (seen[:m]): each node
+    once, into seen[:k], returns k; dist and mark reset for the next source."""
+    N = mark.shape[0]
+    k = 0
+    for t in range(m):
+        w = seen[t]
+        g = w % N
+        other = w >= N or piece[g] != piece[src]
+        if g != src and mark[g] == 0 and dist[w] <= (seam_reach if other else reach):
+            mark[g] = 1
+            seen[k] = g
+            k += 1
+        dist[w] = np.inf
+    dist[src] = np.inf
+    for t in range(k):
+        mark[seen[t]] = 0
+    return k
+
+
+@njit(cache=True, nogil=True)
 def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, adj_tie, piece, sources, reach, seam_reach, dist, heap_d, heap_n,
                       seen, mark, out_ptr, out_nbr, fill):
     """Per source: every node within fabric distance `reach`, or `seam_reach` along a path to the
@@ -568,19 +589,7 @@ def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, adj_tie, piece, sources, reach, s
                         c = par
                     heap_d[c] = nd
                     heap_n[c] = w
-        k = 0  # the listed nodes, each once, into the front of seen
-        for t in range(m):
-            w = seen[t]
-            g = w % N
-            other = w >= N or piece[g] != piece[src]
-            if g != src and mark[g] == 0 and dist[w] <= (seam_reach if other else reach):
-                mark[g] = 1
-                seen[k] = g
-                k += 1
-            dist[w] = np.inf
-        dist[src] = np.inf
-        for t in range(k):
-            mark[seen[t]] = 0
+        k = _listed(src, m, piece, reach, seam_reach, dist, seen, mark)
         if fill:
             k0 = out_ptr[src]
             out_nbr[k0:k0 + k] = np.sort(seen[:k])
