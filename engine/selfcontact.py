@@ -89,6 +89,7 @@ INNER_SKIN_FACTOR = 0.25  # inner list skin / r (the list walked every step, ref
 PUSH_SPEED = 5.0  # m/s: a pair closer than r is pushed apart by at most this x h per step (see module doc)
 EXCLUDE_STEPS = 1  # on an uncut piece: the pairs within this many grid steps (both axes) never collide ...
 EXCLUDE_REACH = EXCLUDE_STEPS * math.sqrt(2.0) + 1e-6  # ... = those within this fabric distance, cells
+MOVE_BLOCK = 64  # nodes per block of the move pass (_moves)
 PAIRS_PER_PARTICLE = 16  # default list capacity per live particle (two layers at r: ~4)
 _M21 = (1 << 21) - 1
 _H20 = 1 << 20
@@ -124,17 +125,20 @@ def _bucket(cx, cy, cz, mask):
 
 
 @njit(cache=True, nogil=True)
-def build_hash(x, live, inv_cell, start, s_id, s_key, s_x, s_tmp, s_bucket):
+def build_hash(x, live, inv_cell, start, occ, s_id, s_key, s_x, s_tmp, s_bucket):
     """Counting sort of the live particles by the hash bucket of their cell (edge 1 / inv_cell).
 
     start (nb + 1,): bucket b's slots are start[b] .. start[b + 1] - 1 (nb a power of two), sorted
-    by cell key inside the bucket; per slot (n_live,): particle id, cell key, position. s_tmp and
-    s_bucket (n_live,) are scratch.
+    by cell key inside the bucket; occ (nb / 64,): bit b & 63 of occ[b >> 6] set when bucket b holds
+    a slot; per slot (n_live,): particle id, cell key, position. s_tmp and s_bucket (n_live,) are
+    scratch.
     """
     nb = start.shape[0] - 1
     mask = nb - 1
     for b in range(nb + 1):
         start[b] = 0
+    for w in range(occ.shape[0]):
+        occ[w] = 0
     n = live.shape[0]
     for k in range(n):
         p = live[k]
@@ -145,6 +149,7 @@ def build_hash(x, live, inv_cell, start, s_id, s_key, s_x, s_tmp, s_bucket):
         s_bucket[k] = b
         s_key[k] = _key(cx, cy, cz)  # by live slot for now, moved to its sorted slot below
         start[b] += 1
+        occ[b >> 6] |= np.uint64(1) << np.uint64(b & 63)
     acc = 0
     for b in range(nb):  # inclusive prefix: start[b] = end of bucket b
         acc += start[b]
@@ -223,10 +228,50 @@ def _excluded(p, q, ex_ptr, ex_nbr):
     return lo < ex_ptr[p + 1] and ex_nbr[lo] == q
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _excluded_fast(p, q, ex_box, ex_far, box_dir, ex_ptr, ex_nbr):
+    """_excluded(p, q) (the same answer), in O(1) and without a branch on the direction for the
+    common case: a particle whose exclusions all lie in its 3 x 3 box of grid node indices (every
+    particle of an uncut piece away from its seams) answers from its box bits; others search.
+    box_dir (2 W + 3,): the box bit of node offset d at d + W + 1 (-1 outside the box)."""
+    if ex_far[p] != 0:
+        return _excluded(p, q, ex_ptr, ex_nbr)
+    j = q - p + (box_dir.shape[0] >> 1)
+    if j < 0 or j >= box_dir.shape[0]:
+        return False
+    k = box_dir[j]
+    return k >= 0 and (ex_box[p] >> k) & 1 != 0
+
+
+def box_exclusions(ex_ptr: np.ndarray, ex_nbr: np.ndarray, W: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ex_box uint8 (N,), ex_far uint8 (N,), box_dir int8 (2 W + 3,)) of _excluded_fast from the
+    exclusion CSR: bit k of ex_box[p] is set when p + (the k-th offset of the node box: -W-1, -W,
+    -W+1, -1, 1, W-1, W, W+1) is excluded from p; ex_far[p] = 1 when p has an exclusion outside that
+    box (all of them when W < 3: the offsets are then not distinct)."""
+    N = len(ex_ptr) - 1
+    offsets = (-W - 1, -W, -W + 1, -1, 1, W - 1, W, W + 1)
+    box_dir = np.full(2 * W + 3, -1, np.int8)
+    p = np.repeat(np.arange(N, dtype=np.int64), np.diff(ex_ptr))
+    d = ex_nbr - p
+    k = np.full(len(d), -1, np.int64)
+    for i, off in enumerate(offsets):
+        box_dir[off + W + 1] = i
+        k[d == off] = i
+    box = np.zeros(N, np.int64)
+    np.bitwise_or.at(box, p[k >= 0], np.left_shift(1, k[k >= 0]))
+    far = np.zeros(N, np.uint8)
+    far[p[k < 0]] = 1
+    if W < 3:
+        far[:] = 1
+    return box.astype(np.uint8), far, box_dir
+
+
 @njit(cache=True, nogil=True)
-def _gather(s, n, forward, start, s_key, mask, buf):
+def _gather(s, n, forward, start, occ, s_key, s_x, mask, buf, gx):
     """The cell whose run of slots starts at s (of n): its slots s..e-1, then those of its forward
-    neighbour cells, into buf; returns (e, how many). Slot s + i pairs with buf[i + 1:]."""
+    neighbour cells, into buf, their positions into gx (3, n_live); returns (e, how many). Slot
+    s + i pairs with buf[i + 1:]. occ: a bit per bucket, set when it holds a slot (most of the
+    neighbour cells of a sheet are empty: the bit, in L1, spares a miss on `start`)."""
     key = s_key[s]
     e = s + 1
     while e < n and s_key[e] == key:
@@ -237,27 +282,35 @@ def _gather(s, n, forward, start, s_key, mask, buf):
     m = 0
     for t in range(s, e):  # own cell first
         buf[m] = t
+        gx[0, m] = s_x[t, 0]
+        gx[1, m] = s_x[t, 1]
+        gx[2, m] = s_x[t, 2]
         m += 1
     for o in range(forward.shape[0]):
         ox = cx + forward[o, 0]
         oy = cy + forward[o, 1]
         oz = cz + forward[o, 2]
-        nkey = _key(ox, oy, oz)
         b = _bucket(ox, oy, oz, mask)
+        if (occ[b >> 6] >> np.uint64(b & 63)) & np.uint64(1) == 0:
+            continue
+        nkey = _key(ox, oy, oz)
         t = start[b]
         t1 = start[b + 1]
         while t < t1 and s_key[t] != nkey:
             t += 1
         while t < t1 and s_key[t] == nkey:
             buf[m] = t
+            gx[0, m] = s_x[t, 0]
+            gx[1, m] = s_x[t, 1]
+            gx[2, m] = s_x[t, 2]
             m += 1
             t += 1
     return e, m
 
 
 @njit(cache=True, nogil=True)
-def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_ptr, ex_nbr, forward, buf,
-          pairs, collect):
+def _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr, ex_box, ex_far, box_dir,
+          forward, buf, gx, sel, pairs, collect):
     """Every non-excluded pair closer than `search` (at the build positions s_x) once, cell by cell:
     the slots of a cell and of its 13 forward neighbours are gathered into `buf` (n_live,) once
     per cell, then each particle of the cell runs down that one list (few, long inner loops: the
@@ -275,20 +328,24 @@ def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_p
     count = 0
     s = 0
     while s < n:
-        e, m = _gather(s, n, forward, start, s_key, mask, buf)
+        e, m = _gather(s, n, forward, start, occ, s_key, s_x, mask, buf, gx)
         for u in range(s, e):
             px = s_x[u, 0]
             py = s_x[u, 1]
             pz = s_x[u, 2]
             pu = s_id[u]
+            # the candidates closer than search, in list order, into sel: branch-free (a store and
+            # a conditional count per candidate; ~1 in 4 passes, a branch there mispredicts)
+            nc = 0
             for k in range(u - s + 1, m):
-                t = buf[k]
-                dx = px - s_x[t, 0]
-                dy = py - s_x[t, 1]
-                dz = pz - s_x[t, 2]
-                if not (dx * dx + dy * dy + dz * dz < search2):  # (NaN-safe: NaN distances fail)
-                    continue
-                if _excluded(pu, s_id[t], ex_ptr, ex_nbr):  # only pairs in reach are looked up
+                dx = px - gx[0, k]
+                dy = py - gx[1, k]
+                dz = pz - gx[2, k]
+                sel[nc] = k
+                nc += np.int64(dx * dx + dy * dy + dz * dz < search2)  # (NaN-safe: NaN distances fail)
+            for i in range(nc):
+                t = buf[sel[i]]
+                if _excluded_fast(pu, s_id[t], ex_box, ex_far, box_dir, ex_ptr, ex_nbr):  # only pairs in reach
                     continue
                 if collect:
                     if count >= cap:
@@ -334,50 +391,75 @@ def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_p
     return count
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _top2_span(xf, xbf, lo, hi, a, b):
+    """(largest, second largest, NaN seen) of the squared moves of nodes lo..hi-1 since xbf (flat)
+    joined with (a, b): the exact scalar update (NaN: stops at once)."""
+    for p in range(lo, hi):
+        dx = xf[3 * p] - xbf[3 * p]
+        dy = xf[3 * p + 1] - xbf[3 * p + 1]
+        dz = xf[3 * p + 2] - xbf[3 * p + 2]
+        m2 = dx * dx + dy * dy + dz * dz
+        if not (m2 <= b):
+            if not (m2 == m2):
+                return a, b, True
+            if m2 > a:
+                b = a
+                a = m2
+            else:
+                b = m2
+    return a, b, False
+
+
 @njit(cache=True, nogil=True)
-def _far_counts(x, xb, lim2, xb2, lim2b):
-    """How many nodes moved more than sqrt(lim2) since xb and more than sqrt(lim2b) since xb2 (NaN
-    counts): one flat branch-free pass over every node (dead ones never move), so it vectorises."""
+def _moves(x, xb, xb2, top):
+    """The two largest squared moves of the nodes since xb and since xb2 (dead nodes never move),
+    exactly, into top = (largest, second since xb, largest, second since xb2); returns whether a
+    move since xb, since xb2, is NaN. One pass over x for both lists: per block of MOVE_BLOCK nodes
+    a flat branch-free count of the moves above the current second largest (it vectorises); only
+    a block with one (rare once the two largest are known) is walked again, exactly."""
     xf = x.reshape(x.shape[0] * 3)
     xbf = xb.reshape(xb.shape[0] * 3)
     xbf2 = xb2.reshape(xb2.shape[0] * 3)
-    far = 0
-    far2 = 0
-    for p in range(x.shape[0]):
-        x0 = xf[3 * p]
-        x1 = xf[3 * p + 1]
-        x2 = xf[3 * p + 2]
-        dx = x0 - xbf[3 * p]
-        dy = x1 - xbf[3 * p + 1]
-        dz = x2 - xbf[3 * p + 2]
-        far += np.int64(not (dx * dx + dy * dy + dz * dz <= lim2))
-        dx = x0 - xbf2[3 * p]
-        dy = x1 - xbf2[3 * p + 1]
-        dz = x2 - xbf2[3 * p + 2]
-        far2 += np.int64(not (dx * dx + dy * dy + dz * dz <= lim2b))
-    return far, far2
+    a1 = 0.0
+    b1 = 0.0
+    a2 = 0.0
+    b2 = 0.0
+    nan1 = False
+    nan2 = False
+    n = x.shape[0]
+    for lo in range(0, n, MOVE_BLOCK):
+        hi = min(lo + MOVE_BLOCK, n)
+        c1 = 0
+        c2 = 0
+        for p in range(lo, hi):
+            x0 = xf[3 * p]
+            x1 = xf[3 * p + 1]
+            x2 = xf[3 * p + 2]
+            dx = x0 - xbf[3 * p]
+            dy = x1 - xbf[3 * p + 1]
+            dz = x2 - xbf[3 * p + 2]
+            c1 += np.int64(not (dx * dx + dy * dy + dz * dz <= b1))  # (NaN counts)
+            dx = x0 - xbf2[3 * p]
+            dy = x1 - xbf2[3 * p + 1]
+            dz = x2 - xbf2[3 * p + 2]
+            c2 += np.int64(not (dx * dx + dy * dy + dz * dz <= b2))
+        if c1 > 0 and not nan1:
+            a1, b1, nan1 = _top2_span(xf, xbf, lo, hi, a1, b1)
+        if c2 > 0 and not nan2:
+            a2, b2, nan2 = _top2_span(xf, xbf2, lo, hi, a2, b2)
+    top[0] = a1
+    top[1] = b1
+    top[2] = a2
+    top[3] = b2
+    return nan1, nan2
 
 
-@njit(cache=True, nogil=True)
-def _moved(x, xb, skin):
-    """Whether the two largest moves since xb add up to more than skin (NaN: True); exact, scalar
-    (called only when some node has moved more than skin / 2)."""
-    d1 = 0.0
-    d2 = 0.0
-    for p in range(x.shape[0]):
-        dx = x[p, 0] - xb[p, 0]
-        dy = x[p, 1] - xb[p, 1]
-        dz = x[p, 2] - xb[p, 2]
-        m2 = dx * dx + dy * dy + dz * dz
-        if not (m2 <= d2):
-            if not (m2 == m2):
-                return True
-            if m2 > d1:
-                d2 = d1
-                d1 = m2
-            else:
-                d2 = m2
-    return not (math.sqrt(d1) + math.sqrt(d2) <= skin)
+@njit(cache=True, nogil=True, inline="always")
+def _stale(nan, a, b, skin):
+    """Whether a Verlet list of this skin must be rebuilt: some node moved more than skin / 2 and
+    the two largest moves (a, b squared) add up to more than skin (NaN: always)."""
+    return nan or (a > 0.25 * skin * skin and not (math.sqrt(a) + math.sqrt(b) <= skin))
 
 
 @njit(cache=True, nogil=True)
@@ -408,8 +490,8 @@ def _inner_list(x, pairs, npairs, search2, ipairs):
 
 
 @njit(cache=True, nogil=True)
-def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, r, margin, skin, skin2, live, start, s_id, s_key, s_x,
-                 s_tmp, s_bucket, forward, xb, pairs, xb2, ipairs, state):
+def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, ex_far, box_dir, r, margin, skin, skin2, live, start, occ,
+                 s_id, s_key, s_x, s_tmp, s_bucket, gx, sel, forward, xb, pairs, xb2, ipairs, top, state):
     """One self-contact sweep over all live particles; x, v (N, 3) C-contiguous, corrected in place.
 
     Every non-excluded pair closer than r + margin: closer than r -> pushed apart to r (inverse-
@@ -427,22 +509,22 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, r, margin, skin, skin2, live
         return 0
     reach = r + margin
     inv_h = 1.0 / h
-    far, far2 = _far_counts(x, xb, 0.25 * skin * skin, xb2, 0.25 * skin2 * skin2)
-    full = state[0] < 0 or (far > 0 and _moved(x, xb, skin))
+    nan1, nan2 = _moves(x, xb, xb2, top)
+    full = state[0] < 0 or _stale(nan1, top[0], top[1], skin)
     if full:
         state[1] += 1
         _snapshot(x, xb)
         search = reach + skin
-        build_hash(x, live, 1.0 / search, start, s_id, s_key, s_x, s_tmp, s_bucket)
-        npairs = _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_ptr, ex_nbr,
-                       forward, s_bucket, pairs, True)
+        build_hash(x, live, 1.0 / search, start, occ, s_id, s_key, s_x, s_tmp, s_bucket)
+        npairs = _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr,
+                       ex_box, ex_far, box_dir, forward, s_bucket, gx, sel, pairs, True)
         state[0] = npairs
         if npairs < 0:
             state[2] += 1
             state[4] = -1
-            return _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_ptr, ex_nbr,
-                         forward, s_bucket, pairs, False)
-    if full or state[4] < 0 or (far2 > 0 and _moved(x, xb2, skin2)):
+            return _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr,
+                         ex_box, ex_far, box_dir, forward, s_bucket, gx, sel, pairs, False)
+    if full or state[4] < 0 or _stale(nan2, top[2], top[3], skin2):
         state[5] += 1
         _snapshot(x, xb2)
         state[4] = _inner_list(x, pairs, state[0], (reach + skin2) * (reach + skin2), ipairs)
@@ -636,22 +718,27 @@ class SelfContact:
                              f"{self.skin2}, {self.skin})")
         self.live = np.nonzero(live_mask)[0].astype(np.int64) if enabled else np.zeros(0, np.int64)
         self.ex_ptr, self.ex_nbr = fabric_exclusions(model, self.live, seams=exclude_seams)
+        self.ex_box, self.ex_far, self.box_dir = box_exclusions(self.ex_ptr, self.ex_nbr, W)
         n = len(self.live)
         nb = 16
         while nb < 4 * n:  # (4 x: fewer collisions, ~10 % faster builds than 2 x)
             nb *= 2
         m = max(n, 1)
         self.start = np.zeros(nb + 1, np.int64)
+        self.occ = np.zeros((nb + 63) // 64, np.uint64)
         self.s_id = np.zeros(m, np.int64)
         self.s_key = np.zeros(m, np.int64)
         self.s_x = np.zeros((m, 3))
         self.s_tmp = np.zeros(m, np.int64)
         self.s_bucket = np.zeros(m, np.int64)
+        self.gx = np.zeros((3, m))
+        self.sel = np.zeros(m, np.int64)
         self.forward = FORWARD.copy()
         self.xb = np.zeros((N, 3))
         self.pairs = np.zeros((pairs_per_particle * n + 1024, 2), np.int64)
         self.xb2 = np.zeros((N, 3))
         self.ipairs = np.zeros_like(self.pairs)
+        self.top = np.zeros(4)
         self.state = np.array([-1, 0, 0, 0, -1, 0], np.int64)
 
     def reset(self) -> None:
@@ -687,9 +774,10 @@ class SelfContact:
 
     def args(self) -> tuple:
         """The arguments of self_contact after (x, v, h): self_contact(x, v, h, *sc.args())."""
-        return (self.inv_mass, self.ex_ptr, self.ex_nbr, self.r, self.margin, self.skin, self.skin2, self.live,
-                self.start, self.s_id, self.s_key, self.s_x, self.s_tmp, self.s_bucket,
-                self.forward, self.xb, self.pairs, self.xb2, self.ipairs, self.state)
+        return (self.inv_mass, self.ex_ptr, self.ex_nbr, self.ex_box, self.ex_far, self.box_dir, self.r, self.margin,
+                self.skin, self.skin2, self.live, self.start, self.occ, self.s_id, self.s_key, self.s_x, self.s_tmp,
+                self.s_bucket, self.gx, self.sel, self.forward, self.xb, self.pairs, self.xb2, self.ipairs,
+                self.top, self.state)
 
     def apply(self, x: np.ndarray, v: np.ndarray, h: float) -> int:
         """One self_contact call; returns the number of pairs that were closer than r."""
