@@ -90,6 +90,7 @@ PUSH_SPEED = 5.0  # m/s: a pair closer than r is pushed apart by at most this x 
 EXCLUDE_STEPS = 1  # on an uncut piece: the pairs within this many grid steps (both axes) never collide ...
 EXCLUDE_REACH = EXCLUDE_STEPS * math.sqrt(2.0) + 1e-6  # ... = those within this fabric distance, cells
 MOVE_BLOCK = 64  # nodes per block of the move pass (_moves)
+DENSE_CELLS_PER_PARTICLE = 16  # the dense scan's box of cells, at most (build_dense; beyond it, the hash)
 PAIRS_PER_PARTICLE = 16  # default list capacity per live particle (two layers at r: ~4)
 _M21 = (1 << 21) - 1
 _H20 = 1 << 20
@@ -228,49 +229,41 @@ def _excluded(p, q, ex_ptr, ex_nbr):
     return lo < ex_ptr[p + 1] and ex_nbr[lo] == q
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _excluded_fast(p, q, ex_box, ex_far, box_dir, ex_ptr, ex_nbr):
-    """_excluded(p, q) (the same answer), in O(1) and without a branch on the direction for the
-    common case: a particle whose exclusions all lie in its 3 x 3 box of grid node indices (every
-    particle of an uncut piece away from its seams) answers from its box bits; others search.
-    box_dir (2 W + 3,): the box bit of node offset d at d + W + 1 (-1 outside the box)."""
-    if ex_far[p] != 0:
-        return _excluded(p, q, ex_ptr, ex_nbr)
-    j = q - p + (box_dir.shape[0] >> 1)
-    if j < 0 or j >= box_dir.shape[0]:
-        return False
-    k = box_dir[j]
-    return k >= 0 and (ex_box[p] >> k) & 1 != 0
-
-
-def box_exclusions(ex_ptr: np.ndarray, ex_nbr: np.ndarray, W: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(ex_box uint8 (N,), ex_far uint8 (N,), box_dir int8 (2 W + 3,)) of _excluded_fast from the
-    exclusion CSR: bit k of ex_box[p] is set when p + (the k-th offset of the node box: -W-1, -W,
-    -W+1, -1, 1, W-1, W, W+1) is excluded from p; ex_far[p] = 1 when p has an exclusion outside that
-    box (all of them when W < 3: the offsets are then not distinct)."""
+def box_exclusions(ex_ptr: np.ndarray, ex_nbr: np.ndarray, live: np.ndarray, W: int) -> np.ndarray:
+    """ex_box uint8 (N,): 1 where a particle's exclusions are exactly the live nodes of its 3 x 3 box
+    of grid node indices (offsets -W-1, -W, -W+1, -1, 1, W-1, W, W+1: a live particle of an uncut
+    piece away from its seams and cuts), so that "q is excluded from p" is "q - p is one of those
+    offsets", which the dense scan tests with the distance, branch-free, instead of looking q up
+    (none when W < 3: the offsets are then not distinct)."""
     N = len(ex_ptr) - 1
-    offsets = (-W - 1, -W, -W + 1, -1, 1, W - 1, W, W + 1)
-    box_dir = np.full(2 * W + 3, -1, np.int8)
-    p = np.repeat(np.arange(N, dtype=np.int64), np.diff(ex_ptr))
-    d = ex_nbr - p
-    k = np.full(len(d), -1, np.int64)
-    for i, off in enumerate(offsets):
-        box_dir[off + W + 1] = i
-        k[d == off] = i
-    box = np.zeros(N, np.int64)
-    np.bitwise_or.at(box, p[k >= 0], np.left_shift(1, k[k >= 0]))
-    far = np.zeros(N, np.uint8)
-    far[p[k < 0]] = 1
-    if W < 3:
-        far[:] = 1
-    return box.astype(np.uint8), far, box_dir
+    box = np.zeros(N, np.uint8)
+    if W < 3 or len(live) == 0:
+        return box
+    alive = np.zeros(N, bool)
+    alive[live] = True
+    cnt = np.diff(ex_ptr)
+    p = np.repeat(np.arange(N, dtype=np.int64), cnt)
+    d = np.abs(ex_nbr - p)
+    ok = np.bincount(p[(d == 1) | (np.abs(d - W) <= 1)], minlength=N) == cnt  # every exclusion in the box
+    have = np.sort(p * N + ex_nbr)
+    for off in (-W - 1, -W, -W + 1, -1, 1, W - 1, W, W + 1):  # ... and every live box node excluded
+        q = np.arange(N) + off
+        inside = (q >= 0) & (q < N)
+        lq = np.zeros(N, bool)
+        lq[inside] = alive[q[inside]]
+        key = np.arange(N, dtype=np.int64) * N + q
+        j = np.minimum(np.searchsorted(have, key), max(len(have) - 1, 0))
+        found = (have[j] == key) if len(have) else np.zeros(N, bool)
+        ok &= ~lq | found
+    box[live] = ok[live]
+    return box
 
 
 @njit(cache=True, nogil=True)
-def _gather(s, n, forward, start, occ, s_key, s_x, mask, buf, gx):
-    """The cell whose run of slots starts at s (of n): its slots s..e-1, then those of its forward
-    neighbour cells, into buf, their positions into gx (3, n_live); returns (e, how many). Slot
-    s + i pairs with buf[i + 1:]. occ: a bit per bucket, set when it holds a slot (most of the
+def _gather(s, n, forward, start, occ, s_id, s_key, s_x, mask, buf, gx):
+    """The cell whose run of slots starts at s (of n): the particles of its slots s..e-1, then those
+    of its forward neighbour cells, into buf, their positions into gx (3, n_live); returns (e, how
+    many). Slot s + i pairs with buf[i + 1:]. occ: a bit per bucket, set when it holds a slot (most of the
     neighbour cells of a sheet are empty: the bit, in L1, spares a miss on `start`)."""
     key = s_key[s]
     e = s + 1
@@ -281,7 +274,7 @@ def _gather(s, n, forward, start, occ, s_key, s_x, mask, buf, gx):
     cz = _unkey(key, 0)
     m = 0
     for t in range(s, e):  # own cell first
-        buf[m] = t
+        buf[m] = s_id[t]
         gx[0, m] = s_x[t, 0]
         gx[1, m] = s_x[t, 1]
         gx[2, m] = s_x[t, 2]
@@ -299,7 +292,7 @@ def _gather(s, n, forward, start, occ, s_key, s_x, mask, buf, gx):
         while t < t1 and s_key[t] != nkey:
             t += 1
         while t < t1 and s_key[t] == nkey:
-            buf[m] = t
+            buf[m] = s_id[t]
             gx[0, m] = s_x[t, 0]
             gx[1, m] = s_x[t, 1]
             gx[2, m] = s_x[t, 2]
@@ -309,8 +302,8 @@ def _gather(s, n, forward, start, occ, s_key, s_x, mask, buf, gx):
 
 
 @njit(cache=True, nogil=True)
-def _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr, ex_box, ex_far, box_dir,
-          forward, buf, gx, sel, pairs, collect):
+def _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr, forward, buf, gx,
+          sel, pairs, collect):
     """Every non-excluded pair closer than `search` (at the build positions s_x) once, cell by cell:
     the slots of a cell and of its 13 forward neighbours are gathered into `buf` (n_live,) once
     per cell, then each particle of the cell runs down that one list (few, long inner loops: the
@@ -328,7 +321,7 @@ def _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x,
     count = 0
     s = 0
     while s < n:
-        e, m = _gather(s, n, forward, start, occ, s_key, s_x, mask, buf, gx)
+        e, m = _gather(s, n, forward, start, occ, s_id, s_key, s_x, mask, buf, gx)
         for u in range(s, e):
             px = s_x[u, 0]
             py = s_x[u, 1]
@@ -344,20 +337,19 @@ def _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x,
                 sel[nc] = k
                 nc += np.int64(dx * dx + dy * dy + dz * dz < search2)  # (NaN-safe: NaN distances fail)
             for i in range(nc):
-                t = buf[sel[i]]
-                if _excluded_fast(pu, s_id[t], ex_box, ex_far, box_dir, ex_ptr, ex_nbr):  # only pairs in reach
+                q = buf[sel[i]]
+                if _excluded(pu, q, ex_ptr, ex_nbr):  # only pairs in reach are looked up
                     continue
                 if collect:
                     if count >= cap:
                         return -1
                     pairs[count, 0] = pu
-                    pairs[count, 1] = s_id[t]
+                    pairs[count, 1] = q
                     count += 1
                 else:  # (the same code as the list loop in self_contact; kept as two copies on
                     # purpose: one shared helper taking x, v, inv_mass, inlined or not, made the
                     # list walk 4-5x slower, 50-60 -> 270-290 us per call on two touching 60 cm sheets)
-                    p = s_id[u]
-                    q = s_id[t]
+                    p = pu
                     dx = x[p, 0] - x[q, 0]
                     dy = x[p, 1] - x[q, 1]
                     dz = x[p, 2] - x[q, 2]
@@ -389,6 +381,221 @@ def _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x,
                                 v[q, 2] -= aq * dv * nz
         s = e
     return count
+
+
+@njit(cache=True, nogil=True)
+def build_dense(x, live, inv_cell, dstart, d_cell, d_id, d_x):
+    """The live particles counting-sorted by their cell (edge 1 / inv_cell, the hash's cells) in a
+    dense box of cells, padded by one empty cell on every side, indexed ((z NY) + y) NX + x: a cell's
+    forward neighbours are then 5 runs of consecutive slots (the cell after it, and the 3-cell rows
+    (dz, dy) = (0, +1), (+1, -1), (+1, 0), (+1, +1)). Per slot (n_live,): cell, particle (index order
+    inside a cell), position (d_x (3, n_live)). Returns (NX, NX NY, lowest cell x, y, z), NX = 0 when
+    the box needs more than dstart.shape[0] - 1 cells or a position is not finite (the hash then)."""
+    n = live.shape[0]
+    lo0 = lo1 = lo2 = np.int64(1) << 62
+    hi0 = hi1 = hi2 = -lo0
+    for k in range(n):
+        p = live[k]
+        f0 = x[p, 0] * inv_cell
+        f1 = x[p, 1] * inv_cell
+        f2 = x[p, 2] * inv_cell
+        if not (abs(f0) < 1e15 and abs(f1) < 1e15 and abs(f2) < 1e15):
+            return 0, 0, 0, 0, 0
+        c0 = np.int64(math.floor(f0))
+        c1 = np.int64(math.floor(f1))
+        c2 = np.int64(math.floor(f2))
+        lo0 = min(lo0, c0)
+        hi0 = max(hi0, c0)
+        lo1 = min(lo1, c1)
+        hi1 = max(hi1, c1)
+        lo2 = min(lo2, c2)
+        hi2 = max(hi2, c2)
+    NX = hi0 - lo0 + 3
+    NY = hi1 - lo1 + 3
+    NZ = hi2 - lo2 + 3
+    cap = dstart.shape[0] - 1
+    if n == 0 or NX > cap or NY > cap or NZ > cap or NX * NY > cap or NX * NY * NZ > cap:
+        return 0, 0, 0, 0, 0
+    total = NX * NY * NZ
+    for c in range(total + 1):
+        dstart[c] = 0
+    for k in range(n):
+        p = live[k]
+        c = ((np.int64(math.floor(x[p, 2] * inv_cell)) - lo2 + 1) * NY
+             + np.int64(math.floor(x[p, 1] * inv_cell)) - lo1 + 1) * NX + np.int64(math.floor(x[p, 0] * inv_cell)) - lo0 + 1
+        d_cell[k] = c  # by live slot for now
+        dstart[c] += 1
+    acc = 0
+    for c in range(total):  # inclusive prefix, then reverse + decrement: stable, start of each cell
+        acc += dstart[c]
+        dstart[c] = acc
+    dstart[total] = acc
+    for k in range(n - 1, -1, -1):
+        c = d_cell[k]
+        t = dstart[c] - 1
+        dstart[c] = t
+        d_id[t] = live[k]
+    for t in range(n):
+        p = d_id[t]
+        d_x[0, t] = x[p, 0]
+        d_x[1, t] = x[p, 1]
+        d_x[2, t] = x[p, 2]
+        d_cell[t] = ((np.int64(math.floor(x[p, 2] * inv_cell)) - lo2 + 1) * NY
+                     + np.int64(math.floor(x[p, 1] * inv_cell)) - lo1 + 1) * NX + np.int64(math.floor(x[p, 0] * inv_cell)) - lo0 + 1
+    return NX, NX * NY, lo0, lo1, lo2
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _near(px, py, pz, d_x, lo, hi, search2, sel, nc):
+    """Append the slots lo..hi-1 closer than sqrt(search2) to (px, py, pz) to sel[nc:], in order;
+    returns the new count (branch-free: a store and a conditional count per slot; ~1 in 4 passes,
+    a branch there mispredicts)."""
+    for t in range(lo, hi):
+        dx = px - d_x[0, t]
+        dy = py - d_x[1, t]
+        dz = pz - d_x[2, t]
+        sel[nc] = t
+        nc += np.int64(dx * dx + dy * dy + dz * dz < search2)  # (NaN-safe: NaN distances fail)
+    return nc
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _near_box(px, py, pz, pu, W, d_x, d_id, lo, hi, search2, sel, nc):
+    """_near for a box particle pu (box_exclusions): only the slots that are also not in its box of
+    node indices, i.e. not excluded from it (most of those in reach are: its grid neighbours)."""
+    for t in range(lo, hi):
+        dx = px - d_x[0, t]
+        dy = py - d_x[1, t]
+        dz = pz - d_x[2, t]
+        d = abs(d_id[t] - pu)
+        sel[nc] = t
+        nc += np.int64(dx * dx + dy * dy + dz * dz < search2) & np.int64(d != 1) & np.int64(abs(d - W) > 1)
+    return nc
+
+
+@njit(cache=True, nogil=True)
+def _scan_dense(search, NX, NXY, dstart, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_box, W, sel, out, grp):
+    """The pairs of _scan's list, from the dense cells (build_dense), grouped by their first particle:
+    slot u's pairs go to out[grp[0, u] : grp[0, u] + grp[1, u]], in _scan's order for that particle
+    (its cell's later slots, then the forward cells in FORWARD's order, each in index order: the
+    same runs, walked in the same order). Returns how many (-1: more than out holds). The neighbour
+    runs are near in memory (the hash's buckets are not), and a box particle's exclusions are an
+    index test in the distance loop, not a look-up per pair in reach: what makes this the cheaper scan."""
+    search2 = search * search
+    n = d_id.shape[0]
+    cap = out.shape[0]
+    count = 0
+    s = 0
+    while s < n:
+        c = d_cell[s]
+        e = dstart[c + 1]
+        b = c + NXY
+        # own cell, then (0, 0, +1); the rows (0, +1), (+1, -1), (+1, 0), (+1, +1)
+        r0 = dstart[c + 2]
+        r1, r2 = dstart[c + NX - 1], dstart[c + NX + 2]
+        r3, r4 = dstart[b - NX - 1], dstart[b - NX + 2]
+        r5, r6 = dstart[b - 1], dstart[b + 2]
+        r7, r8 = dstart[b + NX - 1], dstart[b + NX + 2]
+        for u in range(s, e):
+            px = d_x[0, u]
+            py = d_x[1, u]
+            pz = d_x[2, u]
+            pu = d_id[u]
+            box = ex_box[pu] != 0
+            if box:
+                nc = _near_box(px, py, pz, pu, W, d_x, d_id, u + 1, r0, search2, sel, 0)
+                nc = _near_box(px, py, pz, pu, W, d_x, d_id, r1, r2, search2, sel, nc)
+                nc = _near_box(px, py, pz, pu, W, d_x, d_id, r3, r4, search2, sel, nc)
+                nc = _near_box(px, py, pz, pu, W, d_x, d_id, r5, r6, search2, sel, nc)
+                nc = _near_box(px, py, pz, pu, W, d_x, d_id, r7, r8, search2, sel, nc)
+            else:
+                nc = _near(px, py, pz, d_x, u + 1, r0, search2, sel, 0)
+                nc = _near(px, py, pz, d_x, r1, r2, search2, sel, nc)
+                nc = _near(px, py, pz, d_x, r3, r4, search2, sel, nc)
+                nc = _near(px, py, pz, d_x, r5, r6, search2, sel, nc)
+                nc = _near(px, py, pz, d_x, r7, r8, search2, sel, nc)
+            grp[0, u] = count
+            for i in range(nc):
+                q = d_id[sel[i]]
+                if not box and _excluded(pu, q, ex_ptr, ex_nbr):
+                    continue
+                if count >= cap:
+                    return -1
+                out[count, 0] = pu
+                out[count, 1] = q
+                count += 1
+            grp[1, u] = count - grp[0, u]
+        s = e
+    return count
+
+
+@njit(cache=True, nogil=True)
+def _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, out, grp, start, c_cell, c_key, c_tmp, pairs):
+    """_scan_dense's groups into pairs in _scan's order: the cells as the hash orders its slots (by
+    bucket, then by cell key: build_hash's counting sort, over cells instead of particles), each
+    cell's particles in index order. start (nb + 1,), c_cell, c_key, c_tmp (n_live,): scratch."""
+    n = d_cell.shape[0]
+    nb = start.shape[0] - 1
+    mask = nb - 1
+    for b in range(nb + 1):
+        start[b] = 0
+    m = 0
+    for t in range(n):  # the occupied cells, in dense order
+        if t == 0 or d_cell[t] != d_cell[t - 1]:
+            c = d_cell[t]
+            cz = c // NXY
+            cy = (c - cz * NXY) // NX
+            cx = c - cz * NXY - cy * NX
+            cx += lo0 - 1
+            cy += lo1 - 1
+            cz += lo2 - 1
+            c_tmp[m] = c
+            b = _bucket(cx, cy, cz, mask)
+            start[b] += 1
+            m += 1
+    acc = 0
+    for b in range(nb):
+        acc += start[b]
+        start[b] = acc
+    start[nb] = acc
+    for k in range(m - 1, -1, -1):  # by bucket, into c_cell
+        c = c_tmp[k]
+        cz = c // NXY
+        cy = (c - cz * NXY) // NX
+        cx = c - cz * NXY - cy * NX
+        b = _bucket(cx + lo0 - 1, cy + lo1 - 1, cz + lo2 - 1, mask)
+        t = start[b] - 1
+        start[b] = t
+        c_cell[t] = c
+    for t in range(m):
+        c = c_cell[t]
+        cz = c // NXY
+        cy = (c - cz * NXY) // NX
+        cx = c - cz * NXY - cy * NX
+        c_key[t] = _key(cx + lo0 - 1, cy + lo1 - 1, cz + lo2 - 1)
+    for b in range(nb):  # inside a bucket, by cell key (insertion sort: a few cells)
+        lo = start[b]
+        hi = start[b + 1]
+        for t in range(lo + 1, hi):
+            kk = c_key[t]
+            cc = c_cell[t]
+            w = t - 1
+            while w >= lo and c_key[w] > kk:
+                c_key[w + 1] = c_key[w]
+                c_cell[w + 1] = c_cell[w]
+                w -= 1
+            c_key[w + 1] = kk
+            c_cell[w + 1] = cc
+    k = 0
+    for t in range(m):
+        c = c_cell[t]
+        for u in range(dstart[c], dstart[c + 1]):
+            g = grp[0, u]
+            for i in range(grp[1, u]):
+                pairs[k, 0] = out[g + i, 0]
+                pairs[k, 1] = out[g + i, 1]
+                k += 1
+    return k
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -490,8 +697,8 @@ def _inner_list(x, pairs, npairs, search2, ipairs):
 
 
 @njit(cache=True, nogil=True)
-def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, ex_far, box_dir, r, margin, skin, skin2, live, start, occ,
-                 s_id, s_key, s_x, s_tmp, s_bucket, gx, sel, forward, xb, pairs, xb2, ipairs, top, state):
+def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, skin2, live, start, occ,
+                 s_id, s_key, s_x, s_tmp, s_bucket, gx, sel, forward, dense, xb, pairs, xb2, ipairs, top, state):
     """One self-contact sweep over all live particles; x, v (N, 3) C-contiguous, corrected in place.
 
     Every non-excluded pair closer than r + margin: closer than r -> pushed apart to r (inverse-
@@ -515,15 +722,26 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, ex_far, box_dir, r, 
         state[1] += 1
         _snapshot(x, xb)
         search = reach + skin
-        build_hash(x, live, 1.0 / search, start, occ, s_id, s_key, s_x, s_tmp, s_bucket)
-        npairs = _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr,
-                       ex_box, ex_far, box_dir, forward, s_bucket, gx, sel, pairs, True)
+        dstart, d_cell, d_id, d_x, grp = dense
+        NX, NXY, lo0, lo1, lo2 = build_dense(x, live, 1.0 / search, dstart, d_cell, d_id, d_x)
+        if NX > 0:  # ipairs: scratch here (rebuilt below)
+            npairs = _scan_dense(search, NX, NXY, dstart, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_box, W, sel, ipairs,
+                                 grp)
+            if npairs >= 0:
+                npairs = _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, ipairs, grp, start, s_id, s_key, s_tmp,
+                                     pairs)
+        else:
+            build_hash(x, live, 1.0 / search, start, occ, s_id, s_key, s_x, s_tmp, s_bucket)
+            npairs = _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr,
+                           forward, s_bucket, gx, sel, pairs, True)
         state[0] = npairs
         if npairs < 0:
             state[2] += 1
             state[4] = -1
+            if NX > 0:
+                build_hash(x, live, 1.0 / search, start, occ, s_id, s_key, s_x, s_tmp, s_bucket)
             return _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr,
-                         ex_box, ex_far, box_dir, forward, s_bucket, gx, sel, pairs, False)
+                         forward, s_bucket, gx, sel, pairs, False)
     if full or state[4] < 0 or _stale(nan2, top[2], top[3], skin2):
         state[5] += 1
         _snapshot(x, xb2)
@@ -718,7 +936,8 @@ class SelfContact:
                              f"{self.skin2}, {self.skin})")
         self.live = np.nonzero(live_mask)[0].astype(np.int64) if enabled else np.zeros(0, np.int64)
         self.ex_ptr, self.ex_nbr = fabric_exclusions(model, self.live, seams=exclude_seams)
-        self.ex_box, self.ex_far, self.box_dir = box_exclusions(self.ex_ptr, self.ex_nbr, W)
+        self.W = int(W)
+        self.ex_box = box_exclusions(self.ex_ptr, self.ex_nbr, self.live, self.W)
         n = len(self.live)
         nb = 16
         while nb < 4 * n:  # (4 x: fewer collisions, ~10 % faster builds than 2 x)
@@ -732,6 +951,10 @@ class SelfContact:
         self.s_tmp = np.zeros(m, np.int64)
         self.s_bucket = np.zeros(m, np.int64)
         self.gx = np.zeros((3, m))
+        # the dense cells of the scan (build_dense): the box of a garment's cells is ~5-8 x its live
+        # particles; a larger box (pieces far apart) takes the hash
+        self.dense = (np.zeros(DENSE_CELLS_PER_PARTICLE * m + 4096, np.int64), np.zeros(m, np.int64),
+                      np.zeros(m, np.int64), np.zeros((3, m)), np.zeros((2, m), np.int64))
         self.sel = np.zeros(m, np.int64)
         self.forward = FORWARD.copy()
         self.xb = np.zeros((N, 3))
@@ -774,9 +997,9 @@ class SelfContact:
 
     def args(self) -> tuple:
         """The arguments of self_contact after (x, v, h): self_contact(x, v, h, *sc.args())."""
-        return (self.inv_mass, self.ex_ptr, self.ex_nbr, self.ex_box, self.ex_far, self.box_dir, self.r, self.margin,
+        return (self.inv_mass, self.ex_ptr, self.ex_nbr, self.ex_box, self.W, self.r, self.margin,
                 self.skin, self.skin2, self.live, self.start, self.occ, self.s_id, self.s_key, self.s_x, self.s_tmp,
-                self.s_bucket, self.gx, self.sel, self.forward, self.xb, self.pairs, self.xb2, self.ipairs,
+                self.s_bucket, self.gx, self.sel, self.forward, self.dense, self.xb, self.pairs, self.xb2, self.ipairs,
                 self.top, self.state)
 
     def apply(self, x: np.ndarray, v: np.ndarray, h: float) -> int:
