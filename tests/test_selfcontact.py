@@ -432,3 +432,103 @@ def test_callable_from_a_jitted_step_loop():
     hits = loop(20, x, v, sc.inv_mass, H_STEP, sc.args())
     assert hits == sum(_run(sc2, x2, v2, live, 20)) > 0
     assert np.array_equal(x, x2) and np.array_equal(v, v2)
+
+
+def _sewn_folded(seed: int):
+    """Two squares sewn edge to edge (their seam particles have exclusions outside the grid box)
+    with b folded back over a, 3 mm above it, and jittered: pairs across the fold, the seam's
+    exclusions, piece edges."""
+    seam = {"name": "s", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+            "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}
+    model = _model([_square("a", size=6), _square("b", size=6, dx_cm=6.0)], [seam])
+    x, v = _state(model)
+    live = _live(model)
+    b = live & (model.piece_id.reshape(-1) == 1)
+    x[b, 0] = 0.12 - x[b, 0]
+    x[b, 2] = 0.003
+    rng = np.random.default_rng(seed)
+    x[live] += rng.normal(0.0, 0.5e-3, (live.sum(), 3))
+    v[live] = rng.normal(0.0, 0.3, (live.sum(), 3))
+    return model, x, v, live
+
+
+def _lists(sc, x):
+    """The outer list from the hash scan and from the dense scan, at x."""
+    from engine.selfcontact import _hash_order, _scan, _scan_dense, build_dense, build_hash
+    search = sc.r + sc.margin + sc.skin
+    build_hash(x, sc.live, 1.0 / search, sc.start, sc.occ, sc.s_id, sc.s_key, sc.s_x, sc.s_tmp, sc.s_bucket)
+    n = _scan(x, np.zeros_like(x), sc.inv_mass, sc.r, sc.r + sc.margin, 1.0 / H_STEP, search, sc.start, sc.occ, sc.s_id,
+              sc.s_key, sc.s_x, sc.ex_ptr, sc.ex_nbr, sc.forward, sc.s_bucket, sc.gx, sc.sel, sc.pairs, True)
+    hashed = sc.pairs[:n].copy()
+    dstart, d_cell, d_id, d_x, grp = sc.dense
+    NX, NXY, lo0, lo1, lo2 = build_dense(x, sc.live, 1.0 / search, dstart, d_cell, d_id, d_x)
+    assert NX > 0
+    m = _scan_dense(search, NX, NXY, dstart, d_cell, d_id, d_x, sc.ex_ptr, sc.ex_nbr, sc.ex_box, sc.W, sc.sel,
+                    sc.ipairs, grp)
+    m = _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, sc.ipairs, grp, sc.start, sc.s_id, sc.s_key, sc.s_tmp,
+                    sc.pairs)
+    return hashed, sc.pairs[:m].copy(), search
+
+
+def test_dense_scan_lists_every_pair_the_brute_force_finds_in_the_hash_scans_order():
+    model, x, v, live = _sewn_folded(seed=8)
+    sc = SelfContact(model)
+    ids = np.nonzero(live)[0]
+    assert 0 < sc.ex_box[ids].sum() < len(ids)  # box particles and others (seam, edges)
+    rng = np.random.default_rng(9)
+    for k in range(4):
+        x[live] += rng.normal(0.0, 1.0e-3, (live.sum(), 3))  # random moves of ~1 mm
+        hashed, dense, search = _lists(sc, x)
+        assert np.array_equal(hashed, dense)  # the same pairs in the same order
+        d = np.linalg.norm(x[ids][:, None] - x[ids][None, :], axis=2)
+        a, b = np.nonzero(np.triu(d < search, 1))
+        need = {(int(p), int(q)) for p, q in zip(ids[a], ids[b]) if int(q) not in _excluded_set(sc, p)}
+        have = [tuple(sorted(pq)) for pq in dense.tolist()]
+        assert len(have) == len(set(have)) and set(have) == need and len(need) > 100
+
+
+def test_box_particles_exclude_exactly_their_grid_box():
+    model, x, v, live = _sewn_folded(seed=0)
+    sc = SelfContact(model)
+    W = model.W
+    ids = np.nonzero(live)[0]
+    for p in ids[sc.ex_box[ids] == 1]:
+        near = ids[np.abs(ids - p) <= W + 1]
+        in_box = near[(np.abs(near - p) == 1) | (np.abs(np.abs(near - p) - W) <= 1)]
+        assert set(in_box.tolist()) == _excluded_set(sc, p) & set(ids.tolist())
+    # the seam particles are not box particles: their exclusions reach across the seam
+    pid = model.piece_id.reshape(-1)
+    seam_side = ids[[any(pid[q] != pid[p] for q in _excluded_set(sc, p)) for p in ids]]
+    assert len(seam_side) > 0 and not sc.ex_box[seam_side].any()
+
+
+def test_move_pass_finds_the_two_largest_moves_exactly():
+    from engine.selfcontact import MOVE_BLOCK, _moves
+    rng = np.random.default_rng(3)
+    N = 5 * MOVE_BLOCK + 17
+    x = rng.normal(size=(N, 3))
+    top = np.zeros(4)
+    for trial in range(6):
+        xb, xb2 = x + rng.normal(scale=1e-3, size=(N, 3)), x + rng.normal(scale=1e-3, size=(N, 3))
+        if trial == 4:
+            xb2[N - 3, 1] = np.nan
+        nan1, nan2 = _moves(x, xb, xb2, top)
+        for (m0, m1), base in ((top[:2], xb), (top[2:], xb2)):
+            d = x - base
+            m = np.sort(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+            if base is xb2 and trial == 4:
+                assert nan2
+                continue
+            assert (m0, m1) == (m[-1], m[-2])  # exact: the same floats
+        assert not nan1 and nan2 == (trial == 4)
+
+
+def test_the_hash_takes_over_where_the_dense_box_is_too_large_with_the_same_result():
+    model, x, v, live = _sewn_folded(seed=10)
+    dense, hashed = SelfContact(model), SelfContact(model)
+    hashed.dense = (np.zeros(8, np.int64),) + hashed.dense[1:]  # no box fits: every build takes the hash
+    x2, v2 = x.copy(), v.copy()
+    ha = _run(dense, x, v, live, 30)
+    hb = _run(hashed, x2, v2, live, 30)
+    assert ha == hb and sum(ha) > 0 and dense.builds == hashed.builds > 1
+    assert np.array_equal(x, x2) and np.array_equal(v, v2)
