@@ -48,23 +48,35 @@ The lists (CSR, sorted per particle) are built once per model by a bounded Dijks
 looked up by binary search only for pairs within reach of a list build.
 
 Verlet lists (what makes it cheap): the outer list holds every non-excluded pair closer than
-r + margin + skin at its build (from the spatial hash); the inner list, drawn from the outer one,
-those closer than r + margin + skin2, and only the inner list is walked every call. One vectorised
-pass over x per call measures how far the particles have moved since each list's build; while the
-two largest moves add up to at most that list's skin, no pair outside it can have come within
-r + margin, so no contact is ever missed. Otherwise the list is rebuilt first (the outer from the
-hash, the inner from the outer: cheap). The inner list keeps the outer list's order and leaves out
-only pairs out of reach, so walking it gives the same bits as walking the outer list. A restored
-state (a back-off) is just a large move. If the outer list overflows its preallocated capacity,
-that call resolves straight from the hash (the same pairs in the same order: the same result) and
-the next call rebuilds; `overflows` counts it.
+r + margin + skin at its build (from the cells below); the inner list, drawn from the outer one,
+those closer than r + margin + skin2, and only the inner list is walked every call. One pass over x
+per call (_moves: per block of nodes a vectorised count of the moves above the running second
+largest, a block walked again only when it has one) finds the two largest moves since each list's
+build, exactly; while they add up to at most that list's skin, no pair outside it can have come
+within r + margin, so no contact is ever missed. Otherwise the list is rebuilt first (the outer
+from the cells, the inner from the outer: cheap). The inner list keeps the outer list's order and
+leaves out only pairs out of reach, so walking it gives the same bits as walking the outer list. A
+restored state (a back-off) is just a large move. If the outer list overflows its preallocated
+capacity, that call resolves straight from the hash (the same pairs in the same order: the same
+result) and the next call rebuilds; `overflows` counts it.
 
-Spatial hash (for the rebuild): cells of edge `search`, hashed into a power-of-two table (>= 4 x
-live particles); the live particles are counting-sorted by bucket and by cell key inside a bucket
-(stable: index order), so every cell is one run of slots, each slot carrying the cell key (hash
-collisions are filtered exactly), position, packed (piece, i, j) and seam mask. A pair within
-`search` lies in the same or one of the 26 neighbouring cells; each pair is visited once, cell by
-cell: inside the cell, then with its 13 "forward" neighbours.
+Spatial hash (the reference order, and the fallback): cells of edge `search`, hashed into a
+power-of-two table (>= 4 x live particles); the live particles are counting-sorted by bucket and by
+cell key inside a bucket (stable: index order), so every cell is one run of slots, each slot
+carrying the cell key (hash collisions are filtered exactly) and position. A pair within `search`
+lies in the same or one of the 26 neighbouring cells; each pair is visited once, cell by cell:
+inside the cell, then with its 13 "forward" neighbours. That order is the list's order.
+
+Dense cells (the rebuild, session 7): the same cells, counting-sorted in a padded box indexed
+((z NY) + y) NX + x, so a cell's forward neighbours are 5 runs of consecutive slots, walked per
+particle in the hash's order for that particle; particles whose exclusions are exactly their grid
+box of node indices (most) test them as an index offset in the distance loop instead of a look-up
+per pair in reach; the groups are then put in the hash's order of cells (_hash_order): the same
+list, element for element (tests/test_selfcontact.py). The hash's buckets are scattered in
+memory, every neighbour cell a cache miss; the box's runs are not. A box beyond
+DENSE_CELLS_PER_PARTICLE cells per particle (pieces far apart) or a non-finite position takes the
+hash. Measured on GarmentCode s016 (12,852 live particles, one thread, a loaded 2-core machine,
+interleaved): build + scan 5.0 -> 2.6 ms, the same 593 pairs in the same order.
 
 Determinism: serial, fixed order (list order = scan order), corrections applied in place as pairs
 are visited (Gauss-Seidel, one sweep per call), fastmath off: bit-identical between runs.
