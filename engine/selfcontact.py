@@ -610,6 +610,21 @@ def _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, out, grp, start, c_cell,
     return k
 
 
+@njit(cache=True, nogil=True)
+def _dense_list(x, live, search, ex_ptr, ex_nbr, ex_box, W, dense, start, s_id, s_key, s_tmp, sel, out, pairs):
+    """The outer list into pairs from the dense cells (build_dense, _scan_dense, _hash_order; out:
+    scratch of pairs' size); returns (NX, how many): NX = 0 when no dense box fits (the hash then),
+    how many -1 when the list overflows."""
+    dstart, d_cell, d_id, d_x, grp = dense
+    NX, NXY, lo0, lo1, lo2 = build_dense(x, live, 1.0 / search, dstart, d_cell, d_id, d_x)
+    if NX == 0:
+        return 0, 0
+    npairs = _scan_dense(search, NX, NXY, dstart, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_box, W, sel, out, grp)
+    if npairs < 0:
+        return NX, npairs
+    return NX, _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, out, grp, start, s_id, s_key, s_tmp, pairs)
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _top2_span(xf, xbf, lo, hi, a, b):
     """(largest, second largest, NaN seen) of the squared moves of nodes lo..hi-1 since xbf (flat)
@@ -718,7 +733,7 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
     velocity is limited to gap / h. Returns the number of pairs that were closer than r.
 
     Two Verlet lists: `pairs` (every candidate closer than r + margin + skin at its build, from the
-    hash; positions xb) and, drawn from it, `ipairs` (closer than r + margin + skin2 at its build,
+    dense cells, or the hash where no dense box fits; positions xb) and, drawn from it, `ipairs` (closer than r + margin + skin2 at its build,
     positions xb2), which is the one walked every call. Each is rebuilt when the two largest moves
     since its build add up to more than its skin.
     state (6,) int64: [pairs (-1: rebuild), builds, overflows, calls, ipairs (-1: rebuild), inner builds].
@@ -734,15 +749,9 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
         state[1] += 1
         _snapshot(x, xb)
         search = reach + skin
-        dstart, d_cell, d_id, d_x, grp = dense
-        NX, NXY, lo0, lo1, lo2 = build_dense(x, live, 1.0 / search, dstart, d_cell, d_id, d_x)
-        if NX > 0:  # ipairs: scratch here (rebuilt below)
-            npairs = _scan_dense(search, NX, NXY, dstart, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_box, W, sel, ipairs,
-                                 grp)
-            if npairs >= 0:
-                npairs = _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, ipairs, grp, start, s_id, s_key, s_tmp,
-                                     pairs)
-        else:
+        NX, npairs = _dense_list(x, live, search, ex_ptr, ex_nbr, ex_box, W, dense, start, s_id, s_key, s_tmp, sel,
+                                 ipairs, pairs)
+        if NX == 0:
             build_hash(x, live, 1.0 / search, start, occ, s_id, s_key, s_x, s_tmp, s_bucket)
             npairs = _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr,
                            forward, s_bucket, gx, sel, pairs, True)

@@ -454,19 +454,15 @@ def _sewn_folded(seed: int):
 
 def _lists(sc, x):
     """The outer list from the hash scan and from the dense scan, at x."""
-    from engine.selfcontact import _hash_order, _scan, _scan_dense, build_dense, build_hash
+    from engine.selfcontact import _dense_list, _scan, build_hash
     search = sc.r + sc.margin + sc.skin
     build_hash(x, sc.live, 1.0 / search, sc.start, sc.occ, sc.s_id, sc.s_key, sc.s_x, sc.s_tmp, sc.s_bucket)
     n = _scan(x, np.zeros_like(x), sc.inv_mass, sc.r, sc.r + sc.margin, 1.0 / H_STEP, search, sc.start, sc.occ, sc.s_id,
               sc.s_key, sc.s_x, sc.ex_ptr, sc.ex_nbr, sc.forward, sc.s_bucket, sc.gx, sc.sel, sc.pairs, True)
     hashed = sc.pairs[:n].copy()
-    dstart, d_cell, d_id, d_x, grp = sc.dense
-    NX, NXY, lo0, lo1, lo2 = build_dense(x, sc.live, 1.0 / search, dstart, d_cell, d_id, d_x)
-    assert NX > 0
-    m = _scan_dense(search, NX, NXY, dstart, d_cell, d_id, d_x, sc.ex_ptr, sc.ex_nbr, sc.ex_box, sc.W, sc.sel,
-                    sc.ipairs, grp)
-    m = _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, sc.ipairs, grp, sc.start, sc.s_id, sc.s_key, sc.s_tmp,
-                    sc.pairs)
+    NX, m = _dense_list(x, sc.live, search, sc.ex_ptr, sc.ex_nbr, sc.ex_box, sc.W, sc.dense, sc.start, sc.s_id,
+                        sc.s_key, sc.s_tmp, sc.sel, sc.ipairs, sc.pairs)
+    assert NX > 0 and m >= 0
     return hashed, sc.pairs[:m].copy(), search
 
 
