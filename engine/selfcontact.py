@@ -85,6 +85,8 @@ Cost, NUMBA_NUM_THREADS=1 on a shared 2-core Xeon: ~4 ns per particle per call w
 near (the move check), ~12-15 ns when two 10k-particle sheets lie on each other everywhere
 (~1.4 inner pairs per particle), plus an outer rebuild of ~400-700 ns per particle every ~30 steps
 while sewing (the t-shirt: ~30-40 ns per particle per step all told, 6-12 % of its full step).
+Session 7 (dense cells, one move pass), the same calls replayed through both in one process on a
+loaded machine: s016 390 -> 237 us per call, T-shirt 345 -> 163, dress 83 -> 50 (bit-identical).
 """
 
 from __future__ import annotations
