@@ -67,23 +67,35 @@ layers, the parity of the seam ties a path crossed) and looked up by binary sear
 within reach of a list build.
 
 Verlet lists (what makes it cheap): the outer list holds every non-excluded pair closer than
-r + margin + skin at its build (from the spatial hash); the inner list, drawn from the outer one,
-those closer than r + margin + skin2, and only the inner list is walked every call. One vectorised
-pass over x per call measures how far the particles have moved since each list's build; while the
-two largest moves add up to at most that list's skin, no pair outside it can have come within
-r + margin, so no contact is ever missed. Otherwise the list is rebuilt first (the outer from the
-hash, the inner from the outer: cheap). The inner list keeps the outer list's order and leaves out
-only pairs out of reach, so walking it gives the same bits as walking the outer list. A restored
-state (a back-off) is just a large move. If the outer list overflows its preallocated capacity,
-that call resolves straight from the hash (the same pairs in the same order: the same result) and
-the next call rebuilds; `overflows` counts it.
+r + margin + skin at its build (from the cells below); the inner list, drawn from the outer one,
+those closer than r + margin + skin2, and only the inner list is walked every call. One pass over x
+per call (_moves: per block of nodes a vectorised count of the moves above the running second
+largest, a block walked again only when it has one) finds the two largest moves since each list's
+build, exactly; while they add up to at most that list's skin, no pair outside it can have come
+within r + margin, so no contact is ever missed. Otherwise the list is rebuilt first (the outer
+from the cells, the inner from the outer: cheap). The inner list keeps the outer list's order and
+leaves out only pairs out of reach, so walking it gives the same bits as walking the outer list. A
+restored state (a back-off) is just a large move. If the outer list overflows its preallocated
+capacity, that call resolves straight from the hash (the same pairs in the same order: the same
+result) and the next call rebuilds; `overflows` counts it.
 
-Spatial hash (for the rebuild): cells of edge `search`, hashed into a power-of-two table (>= 4 x
-live particles); the live particles are counting-sorted by bucket and by cell key inside a bucket
-(stable: index order), so every cell is one run of slots, each slot carrying the cell key (hash
-collisions are filtered exactly), position, packed (piece, i, j) and seam mask. A pair within
-`search` lies in the same or one of the 26 neighbouring cells; each pair is visited once, cell by
-cell: inside the cell, then with its 13 "forward" neighbours.
+Spatial hash (the reference order, and the fallback): cells of edge `search`, hashed into a
+power-of-two table (>= 4 x live particles); the live particles are counting-sorted by bucket and by
+cell key inside a bucket (stable: index order), so every cell is one run of slots, each slot
+carrying the cell key (hash collisions are filtered exactly) and position. A pair within `search`
+lies in the same or one of the 26 neighbouring cells; each pair is visited once, cell by cell:
+inside the cell, then with its 13 "forward" neighbours. That order is the list's order.
+
+Dense cells (the rebuild, session 7): the same cells, counting-sorted in a padded box indexed
+((z NY) + y) NX + x, so a cell's forward neighbours are 5 runs of consecutive slots, walked per
+particle in the hash's order for that particle; particles whose exclusions are exactly their grid
+box of node indices (most) test them as an index offset in the distance loop instead of a look-up
+per pair in reach; the groups are then put in the hash's order of cells (_hash_order): the same
+list, element for element (tests/test_selfcontact.py). The hash's buckets are scattered in
+memory, every neighbour cell a cache miss; the box's runs are not. A box beyond
+DENSE_CELLS_PER_PARTICLE cells per particle (pieces far apart) or a non-finite position takes the
+hash. Measured on GarmentCode s016 (12,852 live particles, one thread, a loaded 2-core machine,
+interleaved): build + scan 5.0 -> 2.6 ms, the same 593 pairs in the same order.
 
 Determinism: serial, fixed order (list order = scan order), corrections applied in place as pairs
 are visited (Gauss-Seidel, one sweep per call), fastmath off: bit-identical between runs.
@@ -92,6 +104,8 @@ Cost, NUMBA_NUM_THREADS=1 on a shared 2-core Xeon: ~4 ns per particle per call w
 near (the move check), ~12-15 ns when two 10k-particle sheets lie on each other everywhere
 (~1.4 inner pairs per particle), plus an outer rebuild of ~400-700 ns per particle every ~30 steps
 while sewing (the t-shirt: ~30-40 ns per particle per step all told, 6-12 % of its full step).
+Session 7 (dense cells, one move pass), the same calls replayed through both in one process on a
+loaded machine: s016 390 -> 237 us per call, T-shirt 345 -> 163, dress 83 -> 50 (bit-identical).
 """
 
 from __future__ import annotations
@@ -109,6 +123,8 @@ PUSH_SPEED = 5.0  # m/s: a pair closer than r is pushed apart by at most this x 
 EXCLUDE_STEPS = 1  # on an uncut piece: the pairs within this many grid steps (both axes) never collide ...
 EXCLUDE_REACH = EXCLUDE_STEPS * math.sqrt(2.0) + 1e-6  # ... = those within this fabric distance, cells
 SEAM_EXCLUDE_REACH = 2.0 * math.sqrt(2.0) + 1e-6  # across a seam: those within this, cells (module doc)
+MOVE_BLOCK = 64  # nodes per block of the move pass (_moves)
+DENSE_CELLS_PER_PARTICLE = 16  # the dense scan's box of cells, at most (build_dense; beyond it, the hash)
 PAIRS_PER_PARTICLE = 16  # default list capacity per live particle (two layers at r: ~4)
 _M21 = (1 << 21) - 1
 _H20 = 1 << 20
@@ -144,17 +160,20 @@ def _bucket(cx, cy, cz, mask):
 
 
 @njit(cache=True, nogil=True)
-def build_hash(x, live, inv_cell, start, s_id, s_key, s_x, s_tmp, s_bucket):
+def build_hash(x, live, inv_cell, start, occ, s_id, s_key, s_x, s_tmp, s_bucket):
     """Counting sort of the live particles by the hash bucket of their cell (edge 1 / inv_cell).
 
     start (nb + 1,): bucket b's slots are start[b] .. start[b + 1] - 1 (nb a power of two), sorted
-    by cell key inside the bucket; per slot (n_live,): particle id, cell key, position. s_tmp and
-    s_bucket (n_live,) are scratch.
+    by cell key inside the bucket; occ (nb / 64,): bit b & 63 of occ[b >> 6] set when bucket b holds
+    a slot; per slot (n_live,): particle id, cell key, position. s_tmp and s_bucket (n_live,) are
+    scratch.
     """
     nb = start.shape[0] - 1
     mask = nb - 1
     for b in range(nb + 1):
         start[b] = 0
+    for w in range(occ.shape[0]):
+        occ[w] = 0
     n = live.shape[0]
     for k in range(n):
         p = live[k]
@@ -165,6 +184,7 @@ def build_hash(x, live, inv_cell, start, s_id, s_key, s_x, s_tmp, s_bucket):
         s_bucket[k] = b
         s_key[k] = _key(cx, cy, cz)  # by live slot for now, moved to its sorted slot below
         start[b] += 1
+        occ[b >> 6] |= np.uint64(1) << np.uint64(b & 63)
     acc = 0
     for b in range(nb):  # inclusive prefix: start[b] = end of bucket b
         acc += start[b]
@@ -243,10 +263,42 @@ def _excluded(p, q, ex_ptr, ex_nbr):
     return lo < ex_ptr[p + 1] and ex_nbr[lo] == q
 
 
+def box_exclusions(ex_ptr: np.ndarray, ex_nbr: np.ndarray, live: np.ndarray, W: int) -> np.ndarray:
+    """ex_box uint8 (N,): 1 where a particle's exclusions are exactly the live nodes of its 3 x 3 box
+    of grid node indices (offsets -W-1, -W, -W+1, -1, 1, W-1, W, W+1: a live particle of an uncut
+    piece away from its seams and cuts), so that "q is excluded from p" is "q - p is one of those
+    offsets", which the dense scan tests with the distance, branch-free, instead of looking q up
+    (none when W < 3: the offsets are then not distinct)."""
+    N = len(ex_ptr) - 1
+    box = np.zeros(N, np.uint8)
+    if W < 3 or len(live) == 0:
+        return box
+    alive = np.zeros(N, bool)
+    alive[live] = True
+    cnt = np.diff(ex_ptr)
+    p = np.repeat(np.arange(N, dtype=np.int64), cnt)
+    d = np.abs(ex_nbr - p)
+    ok = np.bincount(p[(d == 1) | (np.abs(d - W) <= 1)], minlength=N) == cnt  # every exclusion in the box
+    have = np.sort(p * N + ex_nbr)
+    for off in (-W - 1, -W, -W + 1, -1, 1, W - 1, W, W + 1):  # ... and every live box node excluded
+        q = np.arange(N) + off
+        inside = (q >= 0) & (q < N)
+        lq = np.zeros(N, bool)
+        lq[inside] = alive[q[inside]]
+        key = np.arange(N, dtype=np.int64) * N + q
+        j = np.minimum(np.searchsorted(have, key), max(len(have) - 1, 0))
+        found = (have[j] == key) if len(have) else np.zeros(N, bool)
+        ok &= ~lq | found
+    box[live] = ok[live]
+    return box
+
+
 @njit(cache=True, nogil=True)
-def _gather(s, n, forward, start, s_key, mask, buf):
-    """The cell whose run of slots starts at s (of n): its slots s..e-1, then those of its forward
-    neighbour cells, into buf; returns (e, how many). Slot s + i pairs with buf[i + 1:]."""
+def _gather(s, n, forward, start, occ, s_id, s_key, s_x, mask, buf, gx):
+    """The cell whose run of slots starts at s (of n): the particles of its slots s..e-1, then those
+    of its forward neighbour cells, into buf, their positions into gx (3, n_live); returns (e, how
+    many). Slot s + i pairs with buf[i + 1:]. occ: a bit per bucket, set when it holds a slot (most of the
+    neighbour cells of a sheet are empty: the bit, in L1, spares a miss on `start`)."""
     key = s_key[s]
     e = s + 1
     while e < n and s_key[e] == key:
@@ -256,28 +308,36 @@ def _gather(s, n, forward, start, s_key, mask, buf):
     cz = _unkey(key, 0)
     m = 0
     for t in range(s, e):  # own cell first
-        buf[m] = t
+        buf[m] = s_id[t]
+        gx[0, m] = s_x[t, 0]
+        gx[1, m] = s_x[t, 1]
+        gx[2, m] = s_x[t, 2]
         m += 1
     for o in range(forward.shape[0]):
         ox = cx + forward[o, 0]
         oy = cy + forward[o, 1]
         oz = cz + forward[o, 2]
-        nkey = _key(ox, oy, oz)
         b = _bucket(ox, oy, oz, mask)
+        if (occ[b >> 6] >> np.uint64(b & 63)) & np.uint64(1) == 0:
+            continue
+        nkey = _key(ox, oy, oz)
         t = start[b]
         t1 = start[b + 1]
         while t < t1 and s_key[t] != nkey:
             t += 1
         while t < t1 and s_key[t] == nkey:
-            buf[m] = t
+            buf[m] = s_id[t]
+            gx[0, m] = s_x[t, 0]
+            gx[1, m] = s_x[t, 1]
+            gx[2, m] = s_x[t, 2]
             m += 1
             t += 1
     return e, m
 
 
 @njit(cache=True, nogil=True)
-def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_ptr, ex_nbr, forward, buf,
-          pairs, collect):
+def _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr, forward, buf, gx,
+          sel, pairs, collect):
     """Every non-excluded pair closer than `search` (at the build positions s_x) once, cell by cell:
     the slots of a cell and of its 13 forward neighbours are gathered into `buf` (n_live,) once
     per cell, then each particle of the cell runs down that one list (few, long inner loops: the
@@ -295,32 +355,35 @@ def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_p
     count = 0
     s = 0
     while s < n:
-        e, m = _gather(s, n, forward, start, s_key, mask, buf)
+        e, m = _gather(s, n, forward, start, occ, s_id, s_key, s_x, mask, buf, gx)
         for u in range(s, e):
             px = s_x[u, 0]
             py = s_x[u, 1]
             pz = s_x[u, 2]
             pu = s_id[u]
+            # the candidates closer than search, in list order, into sel: branch-free (a store and
+            # a conditional count per candidate; ~1 in 4 passes, a branch there mispredicts)
+            nc = 0
             for k in range(u - s + 1, m):
-                t = buf[k]
-                dx = px - s_x[t, 0]
-                dy = py - s_x[t, 1]
-                dz = pz - s_x[t, 2]
-                if not (dx * dx + dy * dy + dz * dz < search2):  # (NaN-safe: NaN distances fail)
-                    continue
-                if _excluded(pu, s_id[t], ex_ptr, ex_nbr):  # only pairs in reach are looked up
+                dx = px - gx[0, k]
+                dy = py - gx[1, k]
+                dz = pz - gx[2, k]
+                sel[nc] = k
+                nc += np.int64(dx * dx + dy * dy + dz * dz < search2)  # (NaN-safe: NaN distances fail)
+            for i in range(nc):
+                q = buf[sel[i]]
+                if _excluded(pu, q, ex_ptr, ex_nbr):  # only pairs in reach are looked up
                     continue
                 if collect:
                     if count >= cap:
                         return -1
                     pairs[count, 0] = pu
-                    pairs[count, 1] = s_id[t]
+                    pairs[count, 1] = q
                     count += 1
                 else:  # (the same code as the list loop in self_contact; kept as two copies on
                     # purpose: one shared helper taking x, v, inv_mass, inlined or not, made the
                     # list walk 4-5x slower, 50-60 -> 270-290 us per call on two touching 60 cm sheets)
-                    p = s_id[u]
-                    q = s_id[t]
+                    p = pu
                     dx = x[p, 0] - x[q, 0]
                     dy = x[p, 1] - x[q, 1]
                     dz = x[p, 2] - x[q, 2]
@@ -355,49 +418,304 @@ def _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_p
 
 
 @njit(cache=True, nogil=True)
-def _far_counts(x, xb, lim2, xb2, lim2b):
-    """How many nodes moved more than sqrt(lim2) since xb and more than sqrt(lim2b) since xb2 (NaN
-    counts): one flat branch-free pass over every node (dead ones never move), so it vectorises."""
-    xf = x.reshape(x.shape[0] * 3)
-    xbf = xb.reshape(xb.shape[0] * 3)
-    xbf2 = xb2.reshape(xb2.shape[0] * 3)
-    far = 0
-    far2 = 0
-    for p in range(x.shape[0]):
-        x0 = xf[3 * p]
-        x1 = xf[3 * p + 1]
-        x2 = xf[3 * p + 2]
-        dx = x0 - xbf[3 * p]
-        dy = x1 - xbf[3 * p + 1]
-        dz = x2 - xbf[3 * p + 2]
-        far += np.int64(not (dx * dx + dy * dy + dz * dz <= lim2))
-        dx = x0 - xbf2[3 * p]
-        dy = x1 - xbf2[3 * p + 1]
-        dz = x2 - xbf2[3 * p + 2]
-        far2 += np.int64(not (dx * dx + dy * dy + dz * dz <= lim2b))
-    return far, far2
+def build_dense(x, live, inv_cell, dstart, d_cell, d_id, d_x):
+    """The live particles counting-sorted by their cell (edge 1 / inv_cell, the hash's cells) in a
+    dense box of cells, padded by one empty cell on every side, indexed ((z NY) + y) NX + x: a cell's
+    forward neighbours are then 5 runs of consecutive slots (the cell after it, and the 3-cell rows
+    (dz, dy) = (0, +1), (+1, -1), (+1, 0), (+1, +1)). Per slot (n_live,): cell, particle (index order
+    inside a cell), position (d_x (3, n_live)). Returns (NX, NX NY, lowest cell x, y, z), NX = 0 when
+    the box needs more than dstart.shape[0] - 1 cells or a position is not finite (the hash then)."""
+    n = live.shape[0]
+    lo0 = lo1 = lo2 = np.int64(1) << 62
+    hi0 = hi1 = hi2 = -lo0
+    for k in range(n):
+        p = live[k]
+        f0 = x[p, 0] * inv_cell
+        f1 = x[p, 1] * inv_cell
+        f2 = x[p, 2] * inv_cell
+        if not (abs(f0) < 1e15 and abs(f1) < 1e15 and abs(f2) < 1e15):
+            return 0, 0, 0, 0, 0
+        c0 = np.int64(math.floor(f0))
+        c1 = np.int64(math.floor(f1))
+        c2 = np.int64(math.floor(f2))
+        lo0 = min(lo0, c0)
+        hi0 = max(hi0, c0)
+        lo1 = min(lo1, c1)
+        hi1 = max(hi1, c1)
+        lo2 = min(lo2, c2)
+        hi2 = max(hi2, c2)
+    NX = hi0 - lo0 + 3
+    NY = hi1 - lo1 + 3
+    NZ = hi2 - lo2 + 3
+    cap = dstart.shape[0] - 1
+    if n == 0 or NX > cap or NY > cap or NZ > cap or NX * NY > cap or NX * NY * NZ > cap:
+        return 0, 0, 0, 0, 0
+    total = NX * NY * NZ
+    for c in range(total + 1):
+        dstart[c] = 0
+    for k in range(n):
+        p = live[k]
+        c = ((np.int64(math.floor(x[p, 2] * inv_cell)) - lo2 + 1) * NY
+             + np.int64(math.floor(x[p, 1] * inv_cell)) - lo1 + 1) * NX + np.int64(math.floor(x[p, 0] * inv_cell)) - lo0 + 1
+        d_cell[k] = c  # by live slot for now
+        dstart[c] += 1
+    acc = 0
+    for c in range(total):  # inclusive prefix, then reverse + decrement: stable, start of each cell
+        acc += dstart[c]
+        dstart[c] = acc
+    dstart[total] = acc
+    for k in range(n - 1, -1, -1):
+        c = d_cell[k]
+        t = dstart[c] - 1
+        dstart[c] = t
+        d_id[t] = live[k]
+    for t in range(n):
+        p = d_id[t]
+        d_x[0, t] = x[p, 0]
+        d_x[1, t] = x[p, 1]
+        d_x[2, t] = x[p, 2]
+        d_cell[t] = ((np.int64(math.floor(x[p, 2] * inv_cell)) - lo2 + 1) * NY
+                     + np.int64(math.floor(x[p, 1] * inv_cell)) - lo1 + 1) * NX + np.int64(math.floor(x[p, 0] * inv_cell)) - lo0 + 1
+    return NX, NX * NY, lo0, lo1, lo2
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _near(px, py, pz, d_x, lo, hi, search2, sel, nc):
+    """Append the slots lo..hi-1 closer than sqrt(search2) to (px, py, pz) to sel[nc:], in order;
+    returns the new count (branch-free: a store and a conditional count per slot; ~1 in 4 passes,
+    a branch there mispredicts)."""
+    for t in range(lo, hi):
+        dx = px - d_x[0, t]
+        dy = py - d_x[1, t]
+        dz = pz - d_x[2, t]
+        sel[nc] = t
+        nc += np.int64(dx * dx + dy * dy + dz * dz < search2)  # (NaN-safe: NaN distances fail)
+    return nc
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _near_box(px, py, pz, pu, W, d_x, d_id, lo, hi, search2, sel, nc):
+    """_near for a box particle pu (box_exclusions): only the slots that are also not in its box of
+    node indices, i.e. not excluded from it (most of those in reach are: its grid neighbours)."""
+    for t in range(lo, hi):
+        dx = px - d_x[0, t]
+        dy = py - d_x[1, t]
+        dz = pz - d_x[2, t]
+        d = abs(d_id[t] - pu)
+        sel[nc] = t
+        nc += np.int64(dx * dx + dy * dy + dz * dz < search2) & np.int64(d != 1) & np.int64(abs(d - W) > 1)
+    return nc
 
 
 @njit(cache=True, nogil=True)
-def _moved(x, xb, skin):
-    """Whether the two largest moves since xb add up to more than skin (NaN: True); exact, scalar
-    (called only when some node has moved more than skin / 2)."""
-    d1 = 0.0
-    d2 = 0.0
-    for p in range(x.shape[0]):
-        dx = x[p, 0] - xb[p, 0]
-        dy = x[p, 1] - xb[p, 1]
-        dz = x[p, 2] - xb[p, 2]
-        m2 = dx * dx + dy * dy + dz * dz
-        if not (m2 <= d2):
-            if not (m2 == m2):
-                return True
-            if m2 > d1:
-                d2 = d1
-                d1 = m2
+def _scan_dense(search, NX, NXY, dstart, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_box, W, sel, out, grp):
+    """The pairs of _scan's list, from the dense cells (build_dense), grouped by their first particle:
+    slot u's pairs go to out[grp[0, u] : grp[0, u] + grp[1, u]], in _scan's order for that particle
+    (its cell's later slots, then the forward cells in FORWARD's order, each in index order: the
+    same runs, walked in the same order). Returns how many (-1: more than out holds). The neighbour
+    runs are near in memory (the hash's buckets are not), and a box particle's exclusions are an
+    index test in the distance loop, not a look-up per pair in reach: what makes this the cheaper scan."""
+    search2 = search * search
+    n = d_id.shape[0]
+    cap = out.shape[0]
+    count = 0
+    s = 0
+    while s < n:
+        c = d_cell[s]
+        e = dstart[c + 1]
+        b = c + NXY
+        # own cell, then (0, 0, +1); the rows (0, +1), (+1, -1), (+1, 0), (+1, +1)
+        r0 = dstart[c + 2]
+        r1, r2 = dstart[c + NX - 1], dstart[c + NX + 2]
+        r3, r4 = dstart[b - NX - 1], dstart[b - NX + 2]
+        r5, r6 = dstart[b - 1], dstart[b + 2]
+        r7, r8 = dstart[b + NX - 1], dstart[b + NX + 2]
+        for u in range(s, e):
+            px = d_x[0, u]
+            py = d_x[1, u]
+            pz = d_x[2, u]
+            pu = d_id[u]
+            box = ex_box[pu] != 0
+            if box:
+                nc = _near_box(px, py, pz, pu, W, d_x, d_id, u + 1, r0, search2, sel, 0)
+                nc = _near_box(px, py, pz, pu, W, d_x, d_id, r1, r2, search2, sel, nc)
+                nc = _near_box(px, py, pz, pu, W, d_x, d_id, r3, r4, search2, sel, nc)
+                nc = _near_box(px, py, pz, pu, W, d_x, d_id, r5, r6, search2, sel, nc)
+                nc = _near_box(px, py, pz, pu, W, d_x, d_id, r7, r8, search2, sel, nc)
             else:
-                d2 = m2
-    return not (math.sqrt(d1) + math.sqrt(d2) <= skin)
+                nc = _near(px, py, pz, d_x, u + 1, r0, search2, sel, 0)
+                nc = _near(px, py, pz, d_x, r1, r2, search2, sel, nc)
+                nc = _near(px, py, pz, d_x, r3, r4, search2, sel, nc)
+                nc = _near(px, py, pz, d_x, r5, r6, search2, sel, nc)
+                nc = _near(px, py, pz, d_x, r7, r8, search2, sel, nc)
+            grp[0, u] = count
+            for i in range(nc):
+                q = d_id[sel[i]]
+                if not box and _excluded(pu, q, ex_ptr, ex_nbr):
+                    continue
+                if count >= cap:
+                    return -1
+                out[count, 0] = pu
+                out[count, 1] = q
+                count += 1
+            grp[1, u] = count - grp[0, u]
+        s = e
+    return count
+
+
+@njit(cache=True, nogil=True)
+def _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, out, grp, start, c_cell, c_key, c_tmp, pairs):
+    """_scan_dense's groups into pairs in _scan's order: the cells as the hash orders its slots (by
+    bucket, then by cell key: build_hash's counting sort, over cells instead of particles), each
+    cell's particles in index order. start (nb + 1,), c_cell, c_key, c_tmp (n_live,): scratch."""
+    n = d_cell.shape[0]
+    nb = start.shape[0] - 1
+    mask = nb - 1
+    for b in range(nb + 1):
+        start[b] = 0
+    m = 0
+    for t in range(n):  # the occupied cells, in dense order
+        if t == 0 or d_cell[t] != d_cell[t - 1]:
+            c = d_cell[t]
+            cz = c // NXY
+            cy = (c - cz * NXY) // NX
+            cx = c - cz * NXY - cy * NX
+            cx += lo0 - 1
+            cy += lo1 - 1
+            cz += lo2 - 1
+            c_tmp[m] = c
+            b = _bucket(cx, cy, cz, mask)
+            start[b] += 1
+            m += 1
+    acc = 0
+    for b in range(nb):
+        acc += start[b]
+        start[b] = acc
+    start[nb] = acc
+    for k in range(m - 1, -1, -1):  # by bucket, into c_cell
+        c = c_tmp[k]
+        cz = c // NXY
+        cy = (c - cz * NXY) // NX
+        cx = c - cz * NXY - cy * NX
+        b = _bucket(cx + lo0 - 1, cy + lo1 - 1, cz + lo2 - 1, mask)
+        t = start[b] - 1
+        start[b] = t
+        c_cell[t] = c
+    for t in range(m):
+        c = c_cell[t]
+        cz = c // NXY
+        cy = (c - cz * NXY) // NX
+        cx = c - cz * NXY - cy * NX
+        c_key[t] = _key(cx + lo0 - 1, cy + lo1 - 1, cz + lo2 - 1)
+    for b in range(nb):  # inside a bucket, by cell key (insertion sort: a few cells)
+        lo = start[b]
+        hi = start[b + 1]
+        for t in range(lo + 1, hi):
+            kk = c_key[t]
+            cc = c_cell[t]
+            w = t - 1
+            while w >= lo and c_key[w] > kk:
+                c_key[w + 1] = c_key[w]
+                c_cell[w + 1] = c_cell[w]
+                w -= 1
+            c_key[w + 1] = kk
+            c_cell[w + 1] = cc
+    k = 0
+    for t in range(m):
+        c = c_cell[t]
+        for u in range(dstart[c], dstart[c + 1]):
+            g = grp[0, u]
+            for i in range(grp[1, u]):
+                pairs[k, 0] = out[g + i, 0]
+                pairs[k, 1] = out[g + i, 1]
+                k += 1
+    return k
+
+
+@njit(cache=True, nogil=True)
+def _dense_list(x, live, search, ex_ptr, ex_nbr, ex_box, W, dense, start, s_id, s_key, s_tmp, sel, out, pairs):
+    """The outer list into pairs from the dense cells (build_dense, _scan_dense, _hash_order; out:
+    scratch of pairs' size); returns (NX, how many): NX = 0 when no dense box fits (the hash then),
+    how many -1 when the list overflows."""
+    dstart, d_cell, d_id, d_x, grp = dense
+    NX, NXY, lo0, lo1, lo2 = build_dense(x, live, 1.0 / search, dstart, d_cell, d_id, d_x)
+    if NX == 0:
+        return 0, 0
+    npairs = _scan_dense(search, NX, NXY, dstart, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_box, W, sel, out, grp)
+    if npairs < 0:
+        return NX, npairs
+    return NX, _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, out, grp, start, s_id, s_key, s_tmp, pairs)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _top2_span(xf, xbf, lo, hi, a, b):
+    """(largest, second largest, NaN seen) of the squared moves of nodes lo..hi-1 since xbf (flat)
+    joined with (a, b): the exact scalar update (NaN: stops at once)."""
+    for p in range(lo, hi):
+        dx = xf[3 * p] - xbf[3 * p]
+        dy = xf[3 * p + 1] - xbf[3 * p + 1]
+        dz = xf[3 * p + 2] - xbf[3 * p + 2]
+        m2 = dx * dx + dy * dy + dz * dz
+        if not (m2 <= b):
+            if not (m2 == m2):
+                return a, b, True
+            if m2 > a:
+                b = a
+                a = m2
+            else:
+                b = m2
+    return a, b, False
+
+
+@njit(cache=True, nogil=True)
+def _moves(x, xb, xb2, top):
+    """The two largest squared moves of the nodes since xb and since xb2 (dead nodes never move),
+    exactly, into top = (largest, second since xb, largest, second since xb2); returns whether a
+    move since xb, since xb2, is NaN. One pass over x for both lists: per block of MOVE_BLOCK nodes
+    a flat branch-free count of the moves above the current second largest (it vectorises); only
+    a block with one (rare once the two largest are known) is walked again, exactly."""
+    xf = x.reshape(x.shape[0] * 3)
+    xbf = xb.reshape(xb.shape[0] * 3)
+    xbf2 = xb2.reshape(xb2.shape[0] * 3)
+    a1 = 0.0
+    b1 = 0.0
+    a2 = 0.0
+    b2 = 0.0
+    nan1 = False
+    nan2 = False
+    n = x.shape[0]
+    for lo in range(0, n, MOVE_BLOCK):
+        hi = min(lo + MOVE_BLOCK, n)
+        c1 = 0
+        c2 = 0
+        for p in range(lo, hi):
+            x0 = xf[3 * p]
+            x1 = xf[3 * p + 1]
+            x2 = xf[3 * p + 2]
+            dx = x0 - xbf[3 * p]
+            dy = x1 - xbf[3 * p + 1]
+            dz = x2 - xbf[3 * p + 2]
+            c1 += np.int64(not (dx * dx + dy * dy + dz * dz <= b1))  # (NaN counts)
+            dx = x0 - xbf2[3 * p]
+            dy = x1 - xbf2[3 * p + 1]
+            dz = x2 - xbf2[3 * p + 2]
+            c2 += np.int64(not (dx * dx + dy * dy + dz * dz <= b2))
+        if c1 > 0 and not nan1:
+            a1, b1, nan1 = _top2_span(xf, xbf, lo, hi, a1, b1)
+        if c2 > 0 and not nan2:
+            a2, b2, nan2 = _top2_span(xf, xbf2, lo, hi, a2, b2)
+    top[0] = a1
+    top[1] = b1
+    top[2] = a2
+    top[3] = b2
+    return nan1, nan2
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _stale(nan, a, b, skin):
+    """Whether a Verlet list of this skin must be rebuilt: some node moved more than skin / 2 and
+    the two largest moves (a, b squared) add up to more than skin (NaN: always)."""
+    return nan or (a > 0.25 * skin * skin and not (math.sqrt(a) + math.sqrt(b) <= skin))
 
 
 @njit(cache=True, nogil=True)
@@ -428,8 +746,8 @@ def _inner_list(x, pairs, npairs, search2, ipairs):
 
 
 @njit(cache=True, nogil=True)
-def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, r, margin, skin, skin2, live, start, s_id, s_key, s_x,
-                 s_tmp, s_bucket, forward, xb, pairs, xb2, ipairs, state):
+def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, skin2, live, start, occ,
+                 s_id, s_key, s_x, s_tmp, s_bucket, gx, sel, forward, dense, xb, pairs, xb2, ipairs, top, state):
     """One self-contact sweep over all live particles; x, v (N, 3) C-contiguous, corrected in place.
 
     Every non-excluded pair closer than r + margin: closer than r -> pushed apart to r (inverse-
@@ -437,7 +755,7 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, r, margin, skin, skin2, live
     velocity is limited to gap / h. Returns the number of pairs that were closer than r.
 
     Two Verlet lists: `pairs` (every candidate closer than r + margin + skin at its build, from the
-    hash; positions xb) and, drawn from it, `ipairs` (closer than r + margin + skin2 at its build,
+    dense cells, or the hash where no dense box fits; positions xb) and, drawn from it, `ipairs` (closer than r + margin + skin2 at its build,
     positions xb2), which is the one walked every call. Each is rebuilt when the two largest moves
     since its build add up to more than its skin.
     state (6,) int64: [pairs (-1: rebuild), builds, overflows, calls, ipairs (-1: rebuild), inner builds].
@@ -447,22 +765,27 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, r, margin, skin, skin2, live
         return 0
     reach = r + margin
     inv_h = 1.0 / h
-    far, far2 = _far_counts(x, xb, 0.25 * skin * skin, xb2, 0.25 * skin2 * skin2)
-    full = state[0] < 0 or (far > 0 and _moved(x, xb, skin))
+    nan1, nan2 = _moves(x, xb, xb2, top)
+    full = state[0] < 0 or _stale(nan1, top[0], top[1], skin)
     if full:
         state[1] += 1
         _snapshot(x, xb)
         search = reach + skin
-        build_hash(x, live, 1.0 / search, start, s_id, s_key, s_x, s_tmp, s_bucket)
-        npairs = _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_ptr, ex_nbr,
-                       forward, s_bucket, pairs, True)
+        NX, npairs = _dense_list(x, live, search, ex_ptr, ex_nbr, ex_box, W, dense, start, s_id, s_key, s_tmp, sel,
+                                 ipairs, pairs)
+        if NX == 0:
+            build_hash(x, live, 1.0 / search, start, occ, s_id, s_key, s_x, s_tmp, s_bucket)
+            npairs = _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr,
+                           forward, s_bucket, gx, sel, pairs, True)
         state[0] = npairs
         if npairs < 0:
             state[2] += 1
             state[4] = -1
-            return _scan(x, v, inv_mass, r, reach, inv_h, search, start, s_id, s_key, s_x, ex_ptr, ex_nbr,
-                         forward, s_bucket, pairs, False)
-    if full or state[4] < 0 or (far2 > 0 and _moved(x, xb2, skin2)):
+            if NX > 0:
+                build_hash(x, live, 1.0 / search, start, occ, s_id, s_key, s_x, s_tmp, s_bucket)
+            return _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr,
+                         forward, s_bucket, gx, sel, pairs, False)
+    if full or state[4] < 0 or _stale(nan2, top[2], top[3], skin2):
         state[5] += 1
         _snapshot(x, xb2)
         state[4] = _inner_list(x, pairs, state[0], (reach + skin2) * (reach + skin2), ipairs)
@@ -693,22 +1016,32 @@ class SelfContact:
                              f"{self.skin2}, {self.skin})")
         self.live = np.nonzero(live_mask)[0].astype(np.int64) if enabled else np.zeros(0, np.int64)
         self.ex_ptr, self.ex_nbr = fabric_exclusions(model, self.live, seams=exclude_seams)
+        self.W = int(W)
+        self.ex_box = box_exclusions(self.ex_ptr, self.ex_nbr, self.live, self.W)
         n = len(self.live)
         nb = 16
         while nb < 4 * n:  # (4 x: fewer collisions, ~10 % faster builds than 2 x)
             nb *= 2
         m = max(n, 1)
         self.start = np.zeros(nb + 1, np.int64)
+        self.occ = np.zeros((nb + 63) // 64, np.uint64)
         self.s_id = np.zeros(m, np.int64)
         self.s_key = np.zeros(m, np.int64)
         self.s_x = np.zeros((m, 3))
         self.s_tmp = np.zeros(m, np.int64)
         self.s_bucket = np.zeros(m, np.int64)
+        self.gx = np.zeros((3, m))
+        # the dense cells of the scan (build_dense): the box of a garment's cells is ~5-8 x its live
+        # particles; a larger box (pieces far apart) takes the hash
+        self.dense = (np.zeros(DENSE_CELLS_PER_PARTICLE * m + 4096, np.int64), np.zeros(m, np.int64),
+                      np.zeros(m, np.int64), np.zeros((3, m)), np.zeros((2, m), np.int64))
+        self.sel = np.zeros(m, np.int64)
         self.forward = FORWARD.copy()
         self.xb = np.zeros((N, 3))
         self.pairs = np.zeros((pairs_per_particle * n + 1024, 2), np.int64)
         self.xb2 = np.zeros((N, 3))
         self.ipairs = np.zeros_like(self.pairs)
+        self.top = np.zeros(4)
         self.state = np.array([-1, 0, 0, 0, -1, 0], np.int64)
 
     def reset(self) -> None:
@@ -744,9 +1077,10 @@ class SelfContact:
 
     def args(self) -> tuple:
         """The arguments of self_contact after (x, v, h): self_contact(x, v, h, *sc.args())."""
-        return (self.inv_mass, self.ex_ptr, self.ex_nbr, self.r, self.margin, self.skin, self.skin2, self.live,
-                self.start, self.s_id, self.s_key, self.s_x, self.s_tmp, self.s_bucket,
-                self.forward, self.xb, self.pairs, self.xb2, self.ipairs, self.state)
+        return (self.inv_mass, self.ex_ptr, self.ex_nbr, self.ex_box, self.W, self.r, self.margin,
+                self.skin, self.skin2, self.live, self.start, self.occ, self.s_id, self.s_key, self.s_x, self.s_tmp,
+                self.s_bucket, self.gx, self.sel, self.forward, self.dense, self.xb, self.pairs, self.xb2, self.ipairs,
+                self.top, self.state)
 
     def apply(self, x: np.ndarray, v: np.ndarray, h: float) -> int:
         """One self_contact call; returns the number of pairs that were closer than r."""
