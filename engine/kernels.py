@@ -217,8 +217,27 @@ def _embedded(x, idx, w, e):
 @njit(cache=True, nogil=True)
 def embedded_positions(x, idx, w, out):
     """x_e = sum_t w_t x_t for every embedded point (bonding particles, hem points)."""
-    for e in range(idx.shape[0]):
+    _embedded_upto(x, idx, w, out, idx.shape[0])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _embedded_upto(x, idx, w, out, n):
+    """x_e for the embedded points e < n."""
+    for e in range(n):
         out[e, 0], out[e, 1], out[e, 2] = _embedded(x, idx, w, e)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _max_index(a, n):
+    for k in range(a.shape[0]):
+        n = max(n, a[k])
+    return n
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _points_used(a, b, c, d):
+    """1 + the largest embedded point index in the index arrays a, b, c, d (0 if all are empty)."""
+    return _max_index(d, _max_index(c, _max_index(b, _max_index(a, -1)))) + 1
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -367,9 +386,11 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
     Routed pairs (routed[p] = 1, engine.route: their straight line runs through the body) are
     pulled, while capped, towards the waypoint route[p] beside the body instead of straight at
     each other: both sides around the body, as a thread over it (the body takes the reaction).
-    Returns (max gap, mean gap, seam energy).
+    xe (k, 3) is scratch: only the points the pairs and chains use are placed (the bonding
+    particles come first in the embedding, engine.seams.place_bonding; the hem points after them
+    are left out). Returns (max gap, mean gap, seam energy).
     """
-    embedded_positions(x, idx, w, xe)
+    _embedded_upto(x, idx, w, xe, _points_used(pair_a, pair_b, chain_a, chain_b))
     gmax, gsum, energy = _pair_forces(xe, idx, w, pair_a, pair_b, k_pair, cap, weld_tol, welded, f, lam_pair,
                                       lam_cap, beta if pairs_learn else 0.0, deadband, route, routed)
     energy = _chain_forces(xe, idx, w, chain_a, chain_b, chain_rest, k_chain, f, lam_chain, chain_floor,
@@ -379,7 +400,7 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2, normals, drag_area, gscale, hv):
+def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2, normals, drag_area, gscale, hv, run_ptr, runs):
     """V += hv (F/M + (m g - C V)/M + F_air/M); r += h V  for every live particle (inv_mass > 0).
 
     hv is h, or h / 2 for the first step from rest (V = 0 at the step's start, as after a reset of
@@ -391,23 +412,39 @@ def leapfrog(x, v, f, inv_mass, gx, gy, gz, damping, h, speed2, normals, drag_ar
     normal velocity: F_air = -drag_area |v.n| (v.n) n with drag_area = 1/2 rho_air C_d A per
     particle (0 to switch it off). M is the inertial mass (1 / inv_mass) and gscale = m / M: 1
     everywhere unless the simulation scales some inertial masses up (SimOptions.mass_scaling),
-    which leaves weight and damping force as they are. speed2 (N,) is scratch; returns the max speed.
+    which leaves weight and damping force as they are. Walks only the particles of the runs
+    (row_spans of the (H, W) atlas, particle i * W + j; full_spans(1, N) for all N): the others
+    are dead (inverse mass 0) and never move. speed2 (N,) is scratch, 0 off the runs (zeroed
+    once); returns the max speed.
     """
-    n = x.shape[0]
-    for p in prange(n):
-        im = inv_mass[p]
-        speed2[p] = 0.0
-        if im == 0.0:
-            continue
-        vn = v[p, 0] * normals[p, 0] + v[p, 1] * normals[p, 1] + v[p, 2] * normals[p, 2]
-        a_air = -drag_area[p] * abs(vn) * vn * im
-        for c in range(3):
-            g = gx if c == 0 else (gy if c == 1 else gz)
-            vc = v[p, c] + hv * (f[p, c] * im + (g - damping * v[p, c]) * gscale[p] + a_air * normals[p, c])
-            v[p, c] = vc
-            x[p, c] += h * vc
-        speed2[p] = v[p, 0] ** 2 + v[p, 1] ** 2 + v[p, 2] ** 2
-    return math.sqrt(speed2.max())
+    H = run_ptr.shape[0] - 1
+    W = np.uint64(x.shape[0] // H)
+    for i0 in prange(H):
+        i = np.int64(i0)
+        row = np.uint64(i) * W  # unsigned: no negative-index wraparound check per access (row_spans)
+        for r in range(run_ptr[i], run_ptr[i + 1]):
+            for p in range(row + runs[r, 0], row + runs[r, 1]):
+                im = inv_mass[p]
+                speed2[p] = 0.0
+                if im == 0.0:
+                    continue
+                vn = v[p, 0] * normals[p, 0] + v[p, 1] * normals[p, 1] + v[p, 2] * normals[p, 2]
+                a_air = -drag_area[p] * abs(vn) * vn * im
+                for c in range(3):
+                    g = gx if c == 0 else (gy if c == 1 else gz)
+                    vc = v[p, c] + hv * (f[p, c] * im + (g - damping * v[p, c]) * gscale[p] + a_air * normals[p, c])
+                    v[p, c] = vc
+                    x[p, c] += h * vc
+                speed2[p] = v[p, 0] ** 2 + v[p, 1] ** 2 + v[p, 2] ** 2
+    m = 0.0
+    for i in range(H):
+        row = np.uint64(i) * W
+        for r in range(run_ptr[i], run_ptr[i + 1]):
+            for p in range(row + runs[r, 0], row + runs[r, 1]):
+                s = speed2[p]
+                if s > m or s != s:  # a NaN stays (run_steps stops on it)
+                    m = s
+    return math.sqrt(m)
 
 
 @njit(cache=True, nogil=True)
@@ -485,31 +522,61 @@ def _soa_link(XS, S, o, I, i, j0, j1, di, dj1, k, rest, l0f):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _row_terms(XS, S, i, lo, hi, rest, kx, ky, kd1, kd2, kbx, kby, bending):
+def _row_terms(XS, S, i, runs, q0, q1, rest, kx, ky, kd1, kd2, kbx, kby, bending):
     """Row i's terms into its row buffer S (18, W + 2): per link family (weft, warp, two diagonals)
     the force on the link's lower or left end, then k_b * second difference along weft and warp.
 
-    Computed over [lo, hi), the row's first live node to its last (dead nodes between runs have
-    k = 0 and give 0), zero elsewhere: the buffer held another row before."""
+    Computed over the row's runs runs[q0:q1] only (the dead nodes between them would give exactly
+    0: every link and stencil starts at a node of a run); S must be 0 elsewhere (_clear_stale)."""
     one = np.uint64(1)
-    Wb = np.uint64(S.shape[1])
-    for o in range(18):
-        for J in range(np.uint64(0), lo + one):
-            S[o, J] = 0.0
-        for J in range(hi + one, Wb):
-            S[o, J] = 0.0
     I = i + 1
-    _soa_link(XS, S, 0, I, i, lo, hi, 0, np.uint64(2), kx, rest, 1.0)
-    _soa_link(XS, S, 3, I, i, lo, hi, 1, np.uint64(1), ky, rest, 1.0)
-    _soa_link(XS, S, 6, I, i, lo, hi, 1, np.uint64(2), kd1, rest, SQRT2)
-    _soa_link(XS, S, 9, I, i, lo, hi, 1, np.uint64(0), kd2, rest, SQRT2)
-    for c in range(3):
-        for j in range(lo, hi):
-            J = j + one
-            bx = kbx[i, j] * (XS[c, I, J - one] - 2.0 * XS[c, I, J] + XS[c, I, J + one])
-            by = kby[i, j] * (XS[c, I - 1, J] - 2.0 * XS[c, I, J] + XS[c, I + 1, J])
-            S[12 + c, J] = bx if bending else 0.0
-            S[15 + c, J] = by if bending else 0.0
+    for r in range(q0, q1):
+        lo = runs[r, 0]
+        hi = runs[r, 1]
+        _soa_link(XS, S, 0, I, i, lo, hi, 0, np.uint64(2), kx, rest, 1.0)
+        _soa_link(XS, S, 3, I, i, lo, hi, 1, np.uint64(1), ky, rest, 1.0)
+        _soa_link(XS, S, 6, I, i, lo, hi, 1, np.uint64(2), kd1, rest, SQRT2)
+        _soa_link(XS, S, 9, I, i, lo, hi, 1, np.uint64(0), kd2, rest, SQRT2)
+        for c in range(3):
+            for j in range(lo, hi):
+                J = j + one
+                bx = kbx[i, j] * (XS[c, I, J - one] - 2.0 * XS[c, I, J] + XS[c, I, J + one])
+                by = kby[i, j] * (XS[c, I - 1, J] - 2.0 * XS[c, I, J] + XS[c, I + 1, J])
+                S[12 + c, J] = bx if bending else 0.0
+                S[15 + c, J] = by if bending else 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _zero_cols(S, a, b):
+    """S[:, J] = 0 for the bordered columns J of nodes a <= j < b."""
+    one = np.uint64(1)
+    for o in range(S.shape[0]):
+        for j in range(a, b):
+            S[o, j + one] = 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _clear_stale(S, runs, p0, p1, q0, q1):
+    """Zero what a row buffer still holds of its previous row (runs[p0:p1]) outside the runs of the
+    row it is about to hold (runs[q0:q1]); both lists sorted and disjoint. What stays is
+    overwritten by _row_terms, so the buffer is then 0 off the new row's runs."""
+    q = q0
+    for r in range(p0, p1):
+        a = runs[r, 0]
+        b = runs[r, 1]
+        while q < q1 and runs[q, 1] <= a:
+            q += 1
+        c = a
+        k = q
+        while c < b:
+            if k < q1 and runs[k, 0] < b:
+                if runs[k, 0] > c:
+                    _zero_cols(S, c, runs[k, 0])
+                c = max(c, runs[k, 1])
+                k += 1
+            else:
+                _zero_cols(S, c, b)
+                c = b
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -535,11 +602,11 @@ def _row_gather(f, P, C, N, G, i, j0, j1):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _row_extent(run_ptr, runs, i, H):
-    """[first live node, last live node + 1) of row i; (0, 0) for an empty row or one off the grid."""
-    if i < 0 or i >= H or run_ptr[i + 1] == run_ptr[i]:
-        return np.uint64(0), np.uint64(0)
-    return runs[run_ptr[i], 0], runs[run_ptr[i + 1] - 1, 1]
+def _row_runs(run_ptr, i, H):
+    """Row i's runs as the range [q0, q1) of the run list; empty for a row off the grid."""
+    if i < 0 or i >= H:
+        return 0, 0
+    return run_ptr[i], run_ptr[i + 1]
 
 
 @njit(parallel=True, cache=True, nogil=True)
@@ -576,9 +643,16 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
         b = np.int64(b0)
         r0 = b * H // nb
         r1 = (b + 1) * H // nb
+        for s in range(3):  # whatever an earlier call left (another block split, another grid)
+            for o in range(FB.shape[2]):
+                for J in range(FB.shape[3]):
+                    FB[b, s, o, J] = 0.0
         for i in range(r0 - 1, r1 + 1):
-            lo, hi = _row_extent(run_ptr, runs, i, H)
-            _row_terms(XS, FB[b, (i + 3) % 3], i, lo, hi, rest, kx, ky, kd1, kd2, kbx, kby, bending)
+            q0, q1 = _row_runs(run_ptr, i, H)
+            if i - 3 >= r0 - 1:
+                p0, p1 = _row_runs(run_ptr, i - 3, H)
+                _clear_stale(FB[b, (i + 3) % 3], runs, p0, p1, q0, q1)
+            _row_terms(XS, FB[b, (i + 3) % 3], i, runs, q0, q1, rest, kx, ky, kd1, kd2, kbx, kby, bending)
             g = i - 1
             if g >= r0:
                 for r in range(run_ptr[g], run_ptr[g + 1]):
@@ -587,30 +661,35 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def grid_normals(XS, normals):
+def grid_normals(XS, normals, run_ptr, runs):
     """Unit normal per grid node from central differences of the positions in XS (as left by
     grid_forces_soa); an absent neighbour is replaced by the node itself (one-sided difference),
-    branch-free through the 0/1 live mask XS[3]. normals: (H, W, 3)."""
-    H, W = normals.shape[0], normals.shape[1]
+    branch-free through the 0/1 live mask XS[3]. normals: (H, W, 3), written on the nodes of the
+    runs (row_spans) only: the others keep what they hold (0 from buffers: dead nodes need none)."""
+    H = normals.shape[0]
+    one = np.uint64(1)
     for i0 in prange(H):
         i = np.int64(i0)
         I = i + 1
-        for j in range(W):
-            J = j + 1
-            mr, ml, mu, md = XS[3, I, J + 1], XS[3, I, J - 1], XS[3, I + 1, J], XS[3, I - 1, J]
-            ux = mr * XS[0, I, J + 1] + (1.0 - mr) * XS[0, I, J] - ml * XS[0, I, J - 1] - (1.0 - ml) * XS[0, I, J]
-            uy = mr * XS[1, I, J + 1] + (1.0 - mr) * XS[1, I, J] - ml * XS[1, I, J - 1] - (1.0 - ml) * XS[1, I, J]
-            uz = mr * XS[2, I, J + 1] + (1.0 - mr) * XS[2, I, J] - ml * XS[2, I, J - 1] - (1.0 - ml) * XS[2, I, J]
-            wx = mu * XS[0, I + 1, J] + (1.0 - mu) * XS[0, I, J] - md * XS[0, I - 1, J] - (1.0 - md) * XS[0, I, J]
-            wy = mu * XS[1, I + 1, J] + (1.0 - mu) * XS[1, I, J] - md * XS[1, I - 1, J] - (1.0 - md) * XS[1, I, J]
-            wz = mu * XS[2, I + 1, J] + (1.0 - mu) * XS[2, I, J] - md * XS[2, I - 1, J] - (1.0 - md) * XS[2, I, J]
-            nx = uy * wz - uz * wy
-            ny = uz * wx - ux * wz
-            nz = ux * wy - uy * wx
-            inv = XS[3, I, J] / (math.sqrt(nx * nx + ny * ny + nz * nz) + 1e-300)
-            normals[i, j, 0] = nx * inv
-            normals[i, j, 1] = ny * inv
-            normals[i, j, 2] = nz * inv
+        for r in range(run_ptr[i], run_ptr[i + 1]):
+            for j in range(runs[r, 0], runs[r, 1]):
+                J = j + one
+                Jr = J + one
+                Jl = J - one
+                mr, ml, mu, md = XS[3, I, Jr], XS[3, I, Jl], XS[3, I + 1, J], XS[3, I - 1, J]
+                ux = mr * XS[0, I, Jr] + (1.0 - mr) * XS[0, I, J] - ml * XS[0, I, Jl] - (1.0 - ml) * XS[0, I, J]
+                uy = mr * XS[1, I, Jr] + (1.0 - mr) * XS[1, I, J] - ml * XS[1, I, Jl] - (1.0 - ml) * XS[1, I, J]
+                uz = mr * XS[2, I, Jr] + (1.0 - mr) * XS[2, I, J] - ml * XS[2, I, Jl] - (1.0 - ml) * XS[2, I, J]
+                wx = mu * XS[0, I + 1, J] + (1.0 - mu) * XS[0, I, J] - md * XS[0, I - 1, J] - (1.0 - md) * XS[0, I, J]
+                wy = mu * XS[1, I + 1, J] + (1.0 - mu) * XS[1, I, J] - md * XS[1, I - 1, J] - (1.0 - md) * XS[1, I, J]
+                wz = mu * XS[2, I + 1, J] + (1.0 - mu) * XS[2, I, J] - md * XS[2, I - 1, J] - (1.0 - md) * XS[2, I, J]
+                nx = uy * wz - uz * wy
+                ny = uz * wx - ux * wz
+                nz = ux * wy - uy * wx
+                inv = XS[3, I, J] / (math.sqrt(nx * nx + ny * ny + nz * nz) + 1e-300)
+                normals[i, j, 0] = nx * inv
+                normals[i, j, 1] = ny * inv
+                normals[i, j, 2] = nz * inv
 
 
 @njit(cache=True, nogil=True)

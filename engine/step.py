@@ -67,15 +67,19 @@ def _collide(x, v, inv_mass, h, body):
 
 
 @njit(cache=True, nogil=True)
-def _kinetic_damping(v, inv_mass, ke):
+def _kinetic_damping(v, inv_mass, ke, W, run_ptr, runs):
     """Kinetic damping (dynamic relaxation): once the kinetic energy 1/2 sum M v^2 (inertial mass)
     has passed a peak, every velocity is set to zero. ke = (kinetic energy after the last step,
-    resets so far, 1 if the next step starts from rest: kernels.leapfrog's hv)."""
+    resets so far, 1 if the next step starts from rest: kernels.leapfrog's hv). Walks the runs
+    (particles i * W + j, in index order: the sum of the whole grid's, dead nodes adding nothing)."""
     e = 0.0
-    for p in range(v.shape[0]):
-        im = inv_mass[p]
-        if im > 0.0:
-            e += (v[p, 0] * v[p, 0] + v[p, 1] * v[p, 1] + v[p, 2] * v[p, 2]) / im
+    for i in range(run_ptr.shape[0] - 1):
+        row = np.uint64(i) * np.uint64(W)
+        for r in range(run_ptr[i], run_ptr[i + 1]):
+            for p in range(row + runs[r, 0], row + runs[r, 1]):
+                im = inv_mass[p]
+                if im > 0.0:
+                    e += (v[p, 0] * v[p, 0] + v[p, 1] * v[p, 1] + v[p, 2] * v[p, 2]) / im
     e *= 0.5
     if e < ke[0]:
         for p in range(v.shape[0]):
@@ -107,13 +111,13 @@ def run_steps(n, state, grid, parts, bufs, ctl, seams, body, selfc, trace):
     for step in range(n):
         kernels.grid_forces_soa(x3, rest, kx, ky, kd1, kd2, kbx, kby, f3, XS, FB, run_ptr, runs, bending, blocks)
         if drag_on and step % NORMAL_EVERY == 0:
-            kernels.grid_normals(XS, normals3)
+            kernels.grid_normals(XS, normals3, run_ptr, runs)
         if seams is not None:
             if welded.shape[0] > 0:
                 gmax, gmean = _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, chains_on,
                                          pairs_learn)
         vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area, gscale,
-                                0.5 * h if ke[2] > 0.0 else h)
+                                0.5 * h if ke[2] > 0.0 else h, run_ptr, runs)
         ke[2] = 0.0
         if seams is not None:
             _project(x, v, inv_mass, welded, seams, chains_on, h, proj_iters)
@@ -122,7 +126,7 @@ def run_steps(n, state, grid, parts, bufs, ctl, seams, body, selfc, trace):
         if body is not None:
             _collide(x, v, inv_mass, h, body)
         if kinetic:
-            _kinetic_damping(v, inv_mass, ke)
+            _kinetic_damping(v, inv_mass, ke, W, run_ptr, runs)
         if trace is not None:
             probe, out = trace
             for c in range(3):

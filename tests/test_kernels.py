@@ -157,11 +157,45 @@ def test_reference_and_soa_kernels_agree():
     fd = np.zeros((H, W, 3))
     kernels.grid_forces(x, v, rest, kx, ky, kd1, kd2, kbx, kby, area, 0.7, fd, e)
     normals = np.zeros((H, W, 3))
-    kernels.grid_normals(XS, normals)
+    kernels.grid_normals(XS, normals, *kernels.full_spans(H, W))
+    # on the live runs only: the same normals there, the other nodes left as they were (0)
+    normals_runs = np.zeros((H, W, 3))
+    kernels.grid_normals(XS3, normals_runs, ptr, runs)
+    assert np.array_equal(normals_runs, np.where(mask[..., None], normals, 0.0))
+    assert (np.linalg.norm(normals[mask], axis=1) > 0.99).any()
     vn = (v * normals).sum(axis=-1)
     f_air = -0.7 * area[..., None] * (np.abs(vn) * vn)[..., None] * normals
     live = rest > 0
     np.testing.assert_allclose((fd - f1)[live], f_air[live], atol=1e-14)
+
+
+def test_leapfrog_on_the_live_runs_moves_what_the_whole_grid_moves():
+    """leapfrog over row_spans(live) gives the update of the whole-grid walk bit for bit (dead and
+    pinned particles stay put), the same max speed, and a NaN speed still comes back as NaN."""
+    rng = np.random.default_rng(3)
+    H, W = 7, 11
+    N = H * W
+    live = rng.random((H, W)) > 0.3
+    inv_mass = np.where(live, rng.uniform(50.0, 200.0, (H, W)), 0.0).reshape(N)
+    inv_mass[np.flatnonzero(live)[:3]] = 0.0  # pinned
+    x0, v0, f = rng.normal(size=(N, 3)), rng.normal(size=(N, 3)), rng.normal(size=(N, 3))
+    normals = rng.normal(size=(N, 3))
+    drag, gscale = rng.uniform(0, 1e-3, N), rng.uniform(0.5, 1.0, N)
+    out = []
+    for spans in (kernels.full_spans(1, N), kernels.row_spans(live)):
+        x, v, speed2 = x0.copy(), v0.copy(), np.zeros(N)
+        vmax = kernels.leapfrog(x, v, f, inv_mass, 0.1, -9.8, 0.2, 3.0, 1e-3, speed2, normals, drag, gscale, 5e-4,
+                                *spans)
+        out.append((x, v, vmax))
+    (xa, va, ma), (xb, vb, mb) = out
+    assert np.array_equal(xa, xb) and np.array_equal(va, vb) and ma == mb
+    moved = (xa != x0).any(axis=1)
+    assert np.array_equal(moved, inv_mass > 0)
+    assert ma == pytest.approx(np.sqrt((va[inv_mass > 0] ** 2).sum(axis=1).max()), rel=1e-15)
+    v_nan = v0.copy()
+    v_nan[np.flatnonzero(inv_mass > 0)[5], 1] = np.nan
+    assert math.isnan(kernels.leapfrog(x0.copy(), v_nan, f, inv_mass, 0.0, 0.0, 0.0, 0.0, 1e-3, np.zeros(N), normals,
+                                       drag, gscale, 1e-3, *kernels.row_spans(live)))
 
 
 def _learning_pair_amplitude(rate: float, damping: float, seconds: float = 1.5) -> float:
@@ -187,7 +221,8 @@ def _learning_pair_amplitude(rate: float, damping: float, seconds: float = 1.5) 
         kernels.seam_forces(x, idx, w, xe, pa, pb, np.array([k]), np.array([1e9]), 1e-3, welded, e0, e0, z, z, f,
                             lam, z, z, np.array([1e9]), z, rate * h, False, 0.0, np.zeros((1, 3)),
                             np.zeros(1, np.uint8), True)
-        kernels.leapfrog(x, v, f, inv_mass, 0.0, 0.0, 0.0, damping, h, speed2, normals, np.zeros(2), np.ones(2), h)
+        kernels.leapfrog(x, v, f, inv_mass, 0.0, 0.0, 0.0, damping, h, speed2, normals, np.zeros(2), np.ones(2), h,
+                         *kernels.full_spans(1, 2))
         gaps[s] = np.linalg.norm(x[1] - x[0])
     return float(gaps[-int(0.2 / h):].max())
 
