@@ -471,8 +471,9 @@ def row_spans(live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The runs of live nodes in each row of an (H, W) mask, CSR style: row i's runs are
     runs[ptr[i]:ptr[i + 1]], each (j0, j1) with j0 <= j < j1. ptr (H + 1,) int64, runs (K, 2) uint64.
 
-    The atlas lays pieces side by side, so 25-45 % of its nodes are dead (outside every piece);
-    grid_forces_soa walks only these runs. Unsigned on purpose: numba wraps negative indices, and
+    The atlas lays pieces side by side, so 25-50 % of its nodes are dead (outside every piece);
+    grid_forces_soa, grid_normals and leapfrog walk only these runs (GarmentCode's s016: 12,852
+    live of 24,518 nodes, 434 runs). Unsigned on purpose: numba wraps negative indices, and
     for a loop that starts at a loaded (signed) value it cannot rule that out, so the per-element
     check keeps LLVM from vectorising the loop (measured: 3x slower per link family)."""
     live = np.asarray(live, dtype=bool)
@@ -622,10 +623,11 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
     bending): 2 rows per block computed twice, and no row is shared between threads, so every
     force is the same expression evaluated in the same order whatever the thread count: results
     are bit-identical with 1, 2 or n threads (and to the earlier full-grid FB form of this kernel).
-    Only the nodes in the runs (row_spans of the live mask, or full_spans) are written. Every link
-    with k > 0 starts at a live node; XS and f must come zeroed (as simulate allocates them) so
-    dead nodes read as 0. The elastic energy is not computed here (see grid_energy), to keep the
-    loops reduction-free.
+    Only the nodes in the runs (row_spans of the live mask, or full_spans) are computed and
+    written, dead nodes between runs included nowhere (a row buffer's columns that held an earlier
+    row are zeroed, _clear_stale; FB may hold anything on entry). Every link with k > 0 starts at a
+    node of a run; XS and f must come zeroed (as simulate allocates them) so dead nodes read as 0.
+    The elastic energy is not computed here (see grid_energy), to keep the loops reduction-free.
     """
     H, W = rest.shape
     one = np.uint64(1)

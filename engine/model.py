@@ -112,9 +112,10 @@ class Model:
 
     @cached_property
     def spans(self) -> tuple[np.ndarray, np.ndarray]:
-        """The rows' runs of nodes grid_forces_soa must visit (kernels.row_spans): every live node
-        and every node a link or bending stencil starts at (build_model makes those live anyway)."""
-        owners = self.rest > 0
+        """The rows' runs of nodes the step's grid passes visit (kernels.row_spans): grid_forces_soa,
+        grid_normals and leapfrog walk only these. Every live node, every particle with an inverse
+        mass and every node a link or bending stencil starts at (build_model makes those live anyway)."""
+        owners = (self.rest > 0) | (self.inv_mass > 0)
         for k in (self.kx, self.ky, self.kd1, self.kd2, self.kbx, self.kby):
             owners = owners | (k != 0)
         return _read_only(*kernels.row_spans(owners))

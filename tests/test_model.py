@@ -175,15 +175,16 @@ def test_summary_and_bad_join():
 
 
 def test_grid_runs_cover_exactly_the_live_nodes_and_every_link_owner():
-    """grid_forces_soa visits only Model.spans: for a built model those are the live nodes
-    (every link starts at one); a stiffness put on a dead node widens the runs to it."""
+    """The grid passes (grid_forces_soa, grid_normals, leapfrog) visit only Model.spans: for a built
+    model those are the live nodes, the particles (every link starts at one); a stiffness or an
+    inverse mass put on a dead node widens the runs to it."""
     m = build_model(geom_of(two_rects(20, 30)))
     ptr, runs = m.spans
     walked = np.zeros((m.H, m.W), bool)
     for i in range(m.H):
         for j0, j1 in runs[ptr[i]:ptr[i + 1]]:
             walked[i, j0:j1] = True
-    assert np.array_equal(walked, m.rest > 0)
+    assert np.array_equal(walked, m.rest > 0) and np.array_equal(walked, m.inv_mass > 0)
     dead = np.argwhere(m.rest == 0)
     assert len(dead)  # the atlas has dead nodes (between and around the pieces)
     i, j = dead[0]
@@ -192,6 +193,10 @@ def test_grid_runs_cover_exactly_the_live_nodes_and_every_link_owner():
     ptr, runs = m.replaced(kbx=kbx).spans
     assert any(j0 <= j < j1 for j0, j1 in runs[ptr[i]:ptr[i + 1]])
     assert not any(j0 <= j < j1 for j0, j1 in m.spans[1][m.spans[0][i]:m.spans[0][i + 1]])
+    inv_mass = m.inv_mass.copy()
+    inv_mass[i, j] = 1.0
+    ptr, runs = m.replaced(inv_mass=inv_mass).spans
+    assert any(j0 <= j < j1 for j0, j1 in runs[ptr[i]:ptr[i + 1]])
 
 
 # ------------------------------------------------------------------------------------------------
