@@ -807,11 +807,19 @@ def collide_particle(x: np.ndarray, v: np.ndarray, i: int, sdf: np.ndarray, orig
                      inv_h: float, skin: float, mu_static: float, mu_kinetic: float,
                      inv_dt: float) -> bool:  # pragma: no cover - numba
     """One particle of ``collide_body`` (for fused njit kernels): True if it is in contact."""
+    if sdf_value(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2]) >= skin:
+        return False
+    _respond(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt)
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _respond(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt):  # pragma: no cover - numba
+    """The contact response of particle i, known to be below the skin (its sdf_value < skin): a
+    caller that has sampled the value already does not sample it again."""
     px = x[i, 0]
     py = x[i, 1]
     pz = x[i, 2]
-    if sdf_value(sdf, origin, inv_h, px, py, pz) >= skin:
-        return False
     x0x, x0y, x0z = px, py, pz
     px, py, pz, gx, gy, gz = _to_skin(sdf, origin, inv_h, skin, px, py, pz)
     x[i, 0] = px
@@ -882,7 +890,6 @@ def collide_particle(x: np.ndarray, v: np.ndarray, i: int, sdf: np.ndarray, orig
         x[i, 0] = px
         x[i, 1] = py
         x[i, 2] = pz
-    return True
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -954,9 +961,9 @@ def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf:
             clear[i] = (min(phi, near_limit) - skin) / lipschitz
             continue
         clear[i] = -1.0
-        if collide_particle(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt):
-            active_out[i] = 1
-            n_contacts += 1
+        _respond(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt)  # phi < skin: no resample
+        active_out[i] = 1
+        n_contacts += 1
     return n_contacts
 
 

@@ -265,6 +265,31 @@ def test_collide_is_deterministic(sphere):
     assert np.array_equal(a[0], c[0]) and np.array_equal(a[1], c[1])
 
 
+def test_serial_kernel_with_clearance_cache_matches_uncached_over_steps(sphere):
+    """collide_body_serial (clearance cache, no resample of a contact's value) gives the uncached
+    parallel kernel's positions, velocities and contact set bit for bit over several moving steps."""
+    rng = np.random.default_rng(5)
+    x0 = _shell_points(rng, 5_000, R - 0.005, R + 0.03)
+    v0 = -0.3 * x0 / np.linalg.norm(x0, axis=1, keepdims=True) + 0.1 * rng.normal(size=x0.shape)
+    im = np.ones(len(x0))
+    im[::7] = 0.0  # pinned particles are left alone by both
+    a = [x0.copy(), v0.copy()]
+    c = [x0.copy(), v0.copy()]
+    act_a, act_c = np.zeros(len(x0), np.uint8), np.zeros(len(x0), np.uint8)
+    x_ref, clear = np.zeros_like(x0), np.full(len(x0), -1.0)
+    dt, hits = 2e-3, 0
+    for _ in range(12):
+        for s in (a, c):
+            s[0] += dt * s[1] * im[:, None]
+        na = B.collide_body(a[0], a[1], im, sphere.sdf, sphere.origin, sphere.inv_h, 0.002, 0.5, 0.3, dt, act_a)
+        nc = B.collide_body_serial(c[0], c[1], im, sphere.sdf, sphere.origin, sphere.inv_h, 0.002, 0.5, 0.3, dt,
+                                   act_c, x_ref, clear, sphere.lipschitz, B.NEAR_LIMIT)
+        assert na == nc and np.array_equal(act_a, act_c)
+        assert np.array_equal(a[0], c[0]) and np.array_equal(a[1], c[1])
+        hits += nc
+    assert hits > 1000 and (clear > 0).sum() > 100  # both paths (contacts and cached skips) ran
+
+
 def _tangent_setup(sphere, speed_t, speed_n=0.05, depth=1e-4, skin=0.002):
     """One particle on the +x side, slightly below the skin, moving in at speed_n along the field's
     normal there (a facet's, not exactly +x) and tangentially (+y, made normal to it) at speed_t."""
