@@ -27,7 +27,7 @@ import numpy as np
 from . import kernels
 from .model import Model
 from .options import SimOptions
-from .route import update_routes
+from .route import fabric_probes, fabric_sides, update_routes
 from .selfcontact import SelfContact
 from .state import State
 from .step import buffers, control, grid_group, run_steps
@@ -276,6 +276,7 @@ class Integrator:
         # waypoints of the pulls routed around the body (engine.route), set before every chunk
         self.route = np.zeros((len(sa.pair_a), 3))
         self.routed = np.zeros(len(sa.pair_a), np.uint8)
+        self.probes = fabric_probes(model) if body is not None and len(sa.pair_a) else None
         chain_cap = opt.weld_load_factor * sa.chain_cap
         # > 0: tension only (a thread); <= 0: the chain spring also resists compression, its multiplier
         # pushing with at most -chain_floor (0: the spring alone)
@@ -317,7 +318,8 @@ class Integrator:
         if self.body is not None and self.seam_group is not None and not state.welded.all():
             xe = self.embedded(state)
             update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),
-                          state.welded, float(opt.skin), self.route, self.routed)
+                          state.welded, float(opt.skin), self.route, self.routed,
+                          fabric_sides(state.x, xe, self.probes, sa.pair_a, sa.pair_b))
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]
@@ -336,6 +338,12 @@ class Integrator:
         state.t += n * h
         state.t_stage += n * h
         return StepStats(vmax, gmax, gmean, finite)
+
+    def pulls_growing(self, state: State) -> bool:
+        """Whether an open pair's pull cap is still below its strain cap (it doubles every
+        cap_doubling_time while sewing: the seam may close yet), as set for the last chunk."""
+        open_ = state.welded == 0
+        return bool(open_.any() and (self.cap[open_] < self.seams.cap_max[open_] * (1.0 - 1e-9)).any())
 
     @property
     def contact(self) -> np.ndarray:

@@ -17,6 +17,17 @@ clear again, or that has closed into the linear range, is pulled straight as bef
 Coherence: each pair's choice is weighted towards its seam's common way round (the mean of its
 pairs' ways out, each weighted by how soon it leads out), so a seam whose line runs through the
 middle of a limb goes round one side, not half of it round each.
+
+Side: a seam closes on the side away from its own fabric. Both sides' pieces reach in from their
+seam edges towards the fabric that already joins them (a sleeve's front and back panels, placed in
+front of and behind the arm, join over the top: their underarm edges' fabric reaches up), so the
+way round through that fabric is the wrong one: the seam would close on top of the arm, around
+nothing, and the pull presses the panels onto the arm and stalls. Each bonding point has a fabric
+probe (fabric_probes: a particle of its piece two cells in from it); the sum of the pair's two
+directions to their probes, square to the line, points at the fabric; only ways round whose
+direction is at least square to it are taken (all of them if none leads out), with a preference
+for the way straight away from it. GarmentCode's s007 routed half of each underarm seam over the
+arm and half under (the seam's common way 0.25-0.38 coherent at 0.5-0.75 s of sewing).
 """
 
 from __future__ import annotations
@@ -29,6 +40,47 @@ ROUTE_DIRS = 8  # directions square to the line tried from its deepest point
 ROUTE_STEPS = np.array([0.01, 0.02, 0.03, 0.04, 0.06, 0.08, 0.12, 0.16, 0.24, 0.32])  # m along each
 ROUTE_COHERENCE = 0.3  # preference for the seam's common way round (0: each pair its shortest)
 ROUTE_CLEAR = 0.01  # m: waypoints lie this far beyond the collision skin
+ROUTE_SIDE_MIN = 0.5  # |sum of the two unit fabric directions square to the line| below this: no side known
+ROUTE_SIDE_PULL = 0.5  # preference for the way straight away from the fabric (0: any way at least square to it)
+PROBE_CELLS = 2.0  # fabric probes lie this many cells in from their bonding point
+
+
+def fabric_probes(model) -> np.ndarray:
+    """(k,) int64: for each embedded point of `model` (bonding and hem), the flat index of a live
+    particle of its own piece about PROBE_CELLS cells in from it (towards the centroid of the
+    piece's particles within that radius: into the fabric), or -1 if its piece has none."""
+    from scipy.spatial import cKDTree
+    pts = model.pts
+    probe = np.full(len(pts.uv), -1, np.int64)
+    pid = model.piece_id.reshape(-1)
+    live = model.mass.reshape(-1) > 0
+    uv = model.uv.reshape(-1, 2)
+    for p, info in enumerate(model.pieces):
+        nodes = np.nonzero(live & (pid == p))[0]
+        mine = np.nonzero(pts.piece == p)[0]
+        if len(nodes) == 0 or len(mine) == 0:
+            continue
+        tree = cKDTree(uv[nodes])
+        r = PROBE_CELLS * info.grid.cell
+        near = tree.query_ball_point(pts.uv[mine], r)
+        cen = np.array([uv[nodes[i]].mean(axis=0) if len(i) else q for i, q in zip(near, pts.uv[mine])])
+        d = cen - pts.uv[mine]
+        n = np.linalg.norm(d, axis=1)
+        tgt = pts.uv[mine] + r * d / np.maximum(n, 1e-12)[:, None]
+        probe[mine] = nodes[tree.query(tgt)[1]]
+    return probe
+
+
+def fabric_sides(x: np.ndarray, xe: np.ndarray, probe: np.ndarray, pair_a: np.ndarray,
+                 pair_b: np.ndarray) -> np.ndarray:
+    """(P, 3): per pair, the sum of the unit directions from each side's bonding point to its fabric
+    probe (fabric_probes) at positions x (N, 3) and xe (k, 3): where the pair's fabric lies."""
+    out = np.zeros((len(pair_a), 3))
+    for e in (pair_a, pair_b):
+        pr = probe[e]
+        d = np.where((pr >= 0)[:, None], x[np.maximum(pr, 0)] - xe[e], 0.0)
+        out += d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
+    return out
 
 
 def _square_dirs(u: np.ndarray) -> np.ndarray:
@@ -41,12 +93,27 @@ def _square_dirs(u: np.ndarray) -> np.ndarray:
     return np.cos(ang)[None, :, None] * e1[:, None, :] + np.sin(ang)[None, :, None] * e2[:, None, :]
 
 
+def _side_factor(dirs: np.ndarray, u: np.ndarray, fabric: np.ndarray | None) -> np.ndarray:
+    """(n, D): the factor on each direction's way out: inf towards the pair's fabric (more than
+    square to the way away from it), 1 - ROUTE_SIDE_PULL cos(angle to the way away) otherwise; 1 where
+    the side is not known."""
+    if fabric is None:
+        return np.ones(dirs.shape[:2])
+    f = fabric - np.einsum("nk,nk->n", fabric, u)[:, None] * u
+    fn = np.linalg.norm(f, axis=1)
+    known = fn >= ROUTE_SIDE_MIN
+    cos = -np.einsum("ndk,nk->nd", dirs, f / np.maximum(fn, 1e-12)[:, None])
+    fac = np.where(cos >= -1e-9, 1.0 - ROUTE_SIDE_PULL * cos, np.inf)
+    return np.where(known[:, None], fac, 1.0)
+
+
 def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, pair_seam: np.ndarray,
                   n_seams: int, welded: np.ndarray, skin: float, route: np.ndarray,
-                  routed: np.ndarray) -> int:
+                  routed: np.ndarray, fabric: np.ndarray | None = None) -> int:
     """Set route (P, 3) and routed (P,) uint8 in place from the embedded positions xe (k, 3): a
-    pair whose line comes within `skin` of the body gets a waypoint ROUTE_CLEAR beyond the skin;
-    returns the number of pairs routed."""
+    pair whose line comes within `skin` of the body gets a waypoint ROUTE_CLEAR beyond the skin,
+    on the side away from its fabric (P, 3: fabric_sides; None: any side); returns the number of
+    pairs routed."""
     clear = skin + ROUTE_CLEAR
     routed[:] = 0
     a, b = xe[pair_a], xe[pair_b]
@@ -73,6 +140,9 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
     out = ph.reshape(n, ROUTE_DIRS, len(ROUTE_STEPS)) >= clear
     first = np.where(out.any(axis=2), out.argmax(axis=2), len(ROUTE_STEPS))  # (n, D) first step out
     exit_d = np.append(ROUTE_STEPS, np.inf)[first]
+    side = _side_factor(dirs, u, None if fabric is None else fabric[cand])
+    sided = exit_d * side
+    exit_d = np.where(np.isfinite(sided).any(axis=1, keepdims=True), sided, exit_d)  # none away: any side
     # the seam's common way round: its pairs' directions weighted by how soon they lead out
     wgt = np.where(np.isfinite(exit_d), 1.0 / np.maximum(exit_d, 1e-3), 0.0)
     mean = np.zeros((n_seams, 3))

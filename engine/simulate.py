@@ -261,11 +261,13 @@ class Stages:
         self.window, self.calm = None, 0.0
         self.sleep.prev[:] = False
 
-    def after_chunk(self, s: State, gap_max: float) -> bool:
+    def after_chunk(self, s: State, gap_max: float, growing: bool = False) -> bool:
         """After a good chunk: sewing ends once every pair is welded (or it stalled, or ran out of
-        time); draping once the garment is at rest or out of time. True: the run is over."""
+        time); draping once the garment is at rest or out of time. True: the run is over.
+        growing: an open pair's pull is still below its cap (Integrator.pulls_growing): sewing
+        goes on past sew_patience even if the gaps stopped closing for a while."""
         if s.stage == "sew":
-            self._end_sewing(s, gap_max)
+            self._end_sewing(s, gap_max, growing)
             return False
         return self._drape_over(s, gap_max)
 
@@ -275,14 +277,18 @@ class Stages:
             s.sew_end, s.sew_time = "wall-time cap", s.t_stage
         self.converged, self.stop_reason = False, reason
 
-    def _end_sewing(self, s: State, gap_max: float) -> None:
+    def _end_sewing(self, s: State, gap_max: float, growing: bool = False) -> None:
         opt = self.opt
         stalled = self.sew_watch is not None and self.sew_watch.stalled(s.t_stage, gap_max, int((s.welded == 0).sum()),
                                                                        len(s.welded))
         done = s.welded.all() and s.t_stage >= opt.ramp_time
         closed = (not done and opt.sew_close_tol is not None and gap_max <= opt.sew_close_tol
                   and s.t_stage >= opt.ramp_time)
-        not_closing = not self.closing.closing(s.t_stage, gap_max)
+        # past sew_patience, gaps that stopped closing end the stage only once the open pairs pull
+        # their hardest: a pull still at a fraction of its cap may close them yet (GarmentCode's s007:
+        # its underarm seams 88 mm open at 1 s, their pulls at 21 % of the cap; the drape keeps the
+        # caps where sewing left them, and they stayed open)
+        not_closing = not self.closing.closing(s.t_stage, gap_max) and not growing
         if done or closed or stalled or not_closing or s.t_stage >= opt.sew_time_max:
             s.sew_end = ("all welded" if done else "closed" if closed else "stalled" if stalled
                          else "not closing" if not_closing else "time cap")
@@ -414,7 +420,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             integ.halve_step()
             continue
         good = state.copy()
-        if stages.after_chunk(state, st.gap_max):
+        if stages.after_chunk(state, st.gap_max, sewing and integ.pulls_growing(state)):
             break
         watch.record(model, state, st, sewing)
     m = model.mass.reshape(-1)
