@@ -27,7 +27,7 @@ import numpy as np
 from . import kernels
 from .model import Model
 from .options import SimOptions
-from .route import fabric_probes, fabric_sides, update_routes
+from .route import fabric_probes, fabric_sides, seam_partners, update_routes
 from .selfcontact import SelfContact
 from .state import State
 from .step import buffers, control, grid_group, run_steps
@@ -276,7 +276,10 @@ class Integrator:
         # waypoints of the pulls routed around the body (engine.route), set before every chunk
         self.route = np.zeros((len(sa.pair_a), 3))
         self.routed = np.zeros(len(sa.pair_a), np.uint8)
-        self.probes = fabric_probes(model) if body is not None and len(sa.pair_a) else None
+        # which side of the body each routed seam closes on (engine.route: fabric_sides)
+        if body is not None and len(sa.pair_a):
+            self.sides = (fabric_probes(model), model.pts.pair_seam, seam_partners(model),
+                          np.array([a == b for a, b in model.seam_pieces]))
         chain_cap = opt.weld_load_factor * sa.chain_cap
         # > 0: tension only (a thread); <= 0: the chain spring also resists compression, its multiplier
         # pushing with at most -chain_floor (0: the spring alone)
@@ -319,7 +322,7 @@ class Integrator:
             xe = self.embedded(state)
             update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),
                           state.welded, float(opt.skin), self.route, self.routed,
-                          fabric_sides(state.x, xe, self.probes, sa.pair_a, sa.pair_b))
+                          fabric_sides(state.x, xe, self.sides[0], sa.pair_a, sa.pair_b, *self.sides[1:]))
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]

@@ -81,8 +81,8 @@ class Staging:
     sew_time_max: float = opt(5.0, "hard cap on simulated sewing time; pairs still open then keep pulling (and "
                                    "weld) while draping", "s", 0.0, 3600.0, lo_open=True)
     sew_patience: float = opt(1.0, "after this much sewing the stage also ends once the seams stop closing (the "
-                                   "largest gap not 10 % smaller for sew_progress_window); before it, only "
-                                   "when every pair is welded", "s", 0.0, 3600.0)
+                                   "largest gap not 10 % smaller for sew_progress_window) and every open pair "
+                                   "pulls at its strain cap; before it, only when every pair is welded", "s", 0.0, 3600.0)
     sew_progress_window: float = opt(0.15, "the largest gap must shrink by 10 % within this time for sewing to go "
                                            "on past sew_patience", "s", 0.0, 60.0, lo_open=True)
     sew_stall_time: Optional[float] = opt(None, "end sewing once it stalls this long: a few pairs open, the "

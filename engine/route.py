@@ -18,16 +18,18 @@ Coherence: each pair's choice is weighted towards its seam's common way round (t
 pairs' ways out, each weighted by how soon it leads out), so a seam whose line runs through the
 middle of a limb goes round one side, not half of it round each.
 
-Side: a seam closes on the side away from its own fabric. Both sides' pieces reach in from their
-seam edges towards the fabric that already joins them (a sleeve's front and back panels, placed in
-front of and behind the arm, join over the top: their underarm edges' fabric reaches up), so the
-way round through that fabric is the wrong one: the seam would close on top of the arm, around
-nothing, and the pull presses the panels onto the arm and stalls. Each bonding point has a fabric
-probe (fabric_probes: a particle of its piece two cells in from it); the sum of the pair's two
-directions to their probes, square to the line, points at the fabric; only ways round whose
-direction is at least square to it are taken (all of them if none leads out), with a preference
-for the way straight away from it. GarmentCode's s007 routed half of each underarm seam over the
-arm and half under (the seam's common way 0.25-0.38 coherent at 0.5-0.75 s of sewing).
+Side: a seam closes on the side of the limb away from the fabric that already joins its two sides.
+A sleeve's front and back panels, placed in front of and behind the arm, are sewn over the top and
+under it: the underarm seam taken over the top would close around nothing, and its pull presses
+the panels onto the arm and stalls (GarmentCode's s007 routed half of each underarm seam over the
+arm and half under: the seam's common way only 0.25-0.38 coherent at 0.5-0.75 s of sewing). What
+joins the two sides: the seam's partners (seam_partners), the other seams between the same two
+pieces that do not continue it (touch it on neither outline); the pairs are routed away from their
+partners' centre. A seam within one piece (its two edges sewn into a tube) is joined by the piece
+itself: its pairs are routed away from their fabric (fabric_probes: a particle two cells in from
+each bonding point). A seam with neither (a crotch between two legs' panels, a cuff) keeps the
+shortest way round. Only ways round whose direction is at least square to the way away are taken
+(all of them if none of those leads out), with a preference for the way straight away.
 """
 
 from __future__ import annotations
@@ -40,9 +42,42 @@ ROUTE_DIRS = 8  # directions square to the line tried from its deepest point
 ROUTE_STEPS = np.array([0.01, 0.02, 0.03, 0.04, 0.06, 0.08, 0.12, 0.16, 0.24, 0.32])  # m along each
 ROUTE_COHERENCE = 0.3  # preference for the seam's common way round (0: each pair its shortest)
 ROUTE_CLEAR = 0.01  # m: waypoints lie this far beyond the collision skin
-ROUTE_SIDE_MIN = 0.5  # |sum of the two unit fabric directions square to the line| below this: no side known
+ROUTE_SIDE_MIN = 0.5  # |fabric direction (fabric_sides, up to 2) square to the line| below this: no side known
 ROUTE_SIDE_PULL = 0.5  # preference for the way straight away from the fabric (0: any way at least square to it)
 PROBE_CELLS = 2.0  # fabric probes lie this many cells in from their bonding point
+TOUCH_CELLS = 1.5  # seams whose ends lie this close along a piece's outline continue each other
+
+
+def seam_partners(model) -> np.ndarray:
+    """(S, S) bool: seam t is a partner of seam s if it joins the same two pieces and touches s on
+    neither piece's outline (no end of one within TOUCH_CELLS cells of an end of the other, along
+    the outline): it joins the two sides elsewhere (a sleeve's top seam for its underarm seam),
+    rather than continuing s (a centre front sewn as two stitches). Seams within one piece have
+    none (the piece itself joins their sides: fabric_sides)."""
+    pts = model.pts
+    S = len(model.seam_names)
+    ends = np.zeros((S, 2, 2))  # arc length of each side's first and last bonding point
+    for s in range(S):
+        for side in (0, 1):
+            m = np.nonzero((pts.seam == s) & (pts.side == side))[0]
+            ends[s, side] = pts.s[m[pts.order[m].argmin()]], pts.s[m[pts.order[m].argmax()]]
+    pieces = [tuple(sorted(p)) for p in model.seam_pieces]
+    out = np.zeros((S, S), bool)
+    for s in range(S):
+        for t in range(S):
+            if t == s or pieces[t] != pieces[s] or pieces[s][0] == pieces[s][1]:
+                continue
+            out[s, t] = not any(_touch(model, model.seam_pieces[s][i], ends[s, i], ends[t, j])
+                                for i in (0, 1) for j in (0, 1) if model.seam_pieces[t][j] == model.seam_pieces[s][i])
+    return out
+
+
+def _touch(model, piece: int, e1: np.ndarray, e2: np.ndarray) -> bool:
+    """Whether an end of e1 (2,) lies within TOUCH_CELLS cells of an end of e2, along the outline."""
+    g = model.pieces[piece].grid
+    L = g.outline.length
+    d = np.abs(e1[:, None] - e2[None, :]) % L
+    return bool((np.minimum(d, L - d) <= TOUCH_CELLS * g.cell).any())
 
 
 def fabric_probes(model) -> np.ndarray:
@@ -71,15 +106,29 @@ def fabric_probes(model) -> np.ndarray:
     return probe
 
 
-def fabric_sides(x: np.ndarray, xe: np.ndarray, probe: np.ndarray, pair_a: np.ndarray,
-                 pair_b: np.ndarray) -> np.ndarray:
-    """(P, 3): per pair, the sum of the unit directions from each side's bonding point to its fabric
-    probe (fabric_probes) at positions x (N, 3) and xe (k, 3): where the pair's fabric lies."""
-    out = np.zeros((len(pair_a), 3))
-    for e in (pair_a, pair_b):
-        pr = probe[e]
-        d = np.where((pr >= 0)[:, None], x[np.maximum(pr, 0)] - xe[e], 0.0)
-        out += d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
+def fabric_sides(x: np.ndarray, xe: np.ndarray, probe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray,
+                 pair_seam: np.ndarray, partners: np.ndarray, one_piece: np.ndarray) -> np.ndarray:
+    """(P, 3): per pair, where the fabric that joins its two sides lies (module docstring), at
+    particle positions x (N, 3) and embedded positions xe (k, 3): twice the unit direction from the
+    pair's middle to its seam's partners' centre (partners: seam_partners); for a seam within one
+    piece (one_piece (S,) bool) without partners, the sum of the unit directions from each side's
+    bonding point to its fabric probe (fabric_probes); 0 (no side) otherwise."""
+    S = len(partners)
+    mid = 0.5 * (xe[pair_a] + xe[pair_b])
+    tot = np.zeros((S, 3))
+    np.add.at(tot, pair_seam, mid)
+    cnt = np.bincount(pair_seam, minlength=S).astype(np.float64)
+    pw = partners.astype(np.float64)
+    n = pw @ cnt
+    cen = (pw @ tot) / np.maximum(n, 1.0)[:, None]
+    d = cen[pair_seam] - mid
+    out = np.where((n > 0)[pair_seam, None], 2.0 * d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None], 0.0)
+    own = (one_piece & (n == 0))[pair_seam]
+    if own.any():
+        for e in (pair_a, pair_b):
+            pr = probe[e]
+            v = np.where((pr >= 0)[:, None], x[np.maximum(pr, 0)] - xe[e], 0.0)
+            out[own] += (v / np.maximum(np.linalg.norm(v, axis=1), 1e-12)[:, None])[own]
     return out
 
 

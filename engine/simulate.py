@@ -3,7 +3,8 @@
 Stages (as real garment simulators do): SEW with gravity off and heavy damping while the seams
 close under a ramped, capped pull; once every bonding pair has closed to `weld_tol` it is welded.
 Sewing ends when every pair is welded; past `sew_patience` (1 s) also once the seams stop closing
-(the largest gap not 10 % smaller for `sew_progress_window`), at the latest at `sew_time_max` (5 s).
+(the largest gap not 10 % smaller for `sew_progress_window`) while every open pair already pulls at
+its strain cap (a pull still doubling may close its seam yet), at the latest at `sew_time_max` (5 s).
 Why not a fixed 1 s: GarmentCode places panels 45-55 cm apart around its body, and the last seam
 to close (a centre back: the garment pulled tight around the torso under the 10 % strain cap)
 was still closing, 14 -> 4 -> 0.7 mm per 0.1 s, when a 1 s cap cut it off. Pairs still open when

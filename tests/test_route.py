@@ -57,3 +57,90 @@ def test_weak_pairs_follow_their_seams_way_round(leg):
                    [-0.02, 0.0, -0.08], [0.0, 0.02, -0.08], [-0.02, 0.04, -0.08]])
     n, route, routed = _route(leg, xe)
     assert n == 3 and (route[:, 0] < -0.05).all()
+
+
+def _tube(left: float, right: float) -> dict:
+    """Two panels, x from `left` to `right` cm and y from -5 to 5, in front of (z = +8 cm) and behind
+    (z = -8) the leg, sewn along both side edges into a tube around it."""
+    outline = [[left, -5], [right, -5], [right, 5], [left, 5]]
+    return {"units": "cm", "cell_size": 1.0,
+            "pieces": [{"name": "front", "outline": outline, "placement": {"translation": [0, 0, 8]}},
+                       {"name": "back", "outline": outline, "placement": {"translation": [0, 0, -8]}}],
+            "seams": [{"name": "left", "a": {"piece": "front", "from": 3, "to": 0, "dir": "+"},
+                       "b": {"piece": "back", "from": 3, "to": 0, "dir": "+"}},
+                      {"name": "right", "a": {"piece": "front", "from": 1, "to": 2, "dir": "+"},
+                       "b": {"piece": "back", "from": 1, "to": 2, "dir": "+"}}]}
+
+
+def _tube_routes(leg, pattern: dict, sided: bool):
+    from engine.model import build_model
+    from engine.pattern import load_pattern
+    from engine.route import fabric_probes, fabric_sides, seam_partners
+    model = build_model(load_pattern(pattern))
+    pts, x, xe = model.pts, model.x0.reshape(-1, 3), model.emb_x0
+    P = len(pts.pair_a)
+    one_piece = np.array([a == b for a, b in model.seam_pieces])
+    fabric = (fabric_sides(x, xe, fabric_probes(model), pts.pair_a, pts.pair_b, pts.pair_seam, seam_partners(model),
+                           one_piece) if sided else None)
+    route, routed = np.zeros((P, 3)), np.zeros(P, np.uint8)
+    update_routes(leg, xe, pts.pair_a, pts.pair_b, pts.pair_seam, len(model.seam_names), np.zeros(P, np.uint8),
+                  0.004, route, routed, fabric)
+    return model, route, routed
+
+
+def test_fabric_probes_lie_two_cells_into_their_own_piece():
+    from engine.model import build_model
+    from engine.pattern import load_pattern
+    from engine.route import PROBE_CELLS, fabric_probes
+    model = build_model(load_pattern(_tube(1, 20)))
+    probe = fabric_probes(model)
+    pts = model.pts
+    assert (probe >= 0).all()
+    assert (model.piece_id.reshape(-1)[probe] == pts.piece).all()
+    uv = model.uv.reshape(-1, 2)[probe]
+    # the edge x = 1 cm: its probes lie PROBE_CELLS cells in (x = 3 cm; diagonally in at the corners)
+    left, right = pts.seam == 0, pts.seam == 1
+    inward = np.concatenate([uv[left, 0] - 0.01, 0.20 - uv[right, 0]])
+    assert (inward >= 0.01 - 1e-9).all() and (inward <= PROBE_CELLS * 0.01 + 1e-9).all()
+    assert np.median(inward) == pytest.approx(PROBE_CELLS * 0.01)
+
+
+def test_a_tube_closes_round_the_far_side_of_the_limb_away_from_its_fabric(leg):
+    # the tube's panels reach from x = 1 cm to x = 20 cm: the left seam's lines run through the leg
+    # 1 cm right of its axis. Round the right (+x) is the shorter way out, but the panels join there
+    # (the right seam): the left seam must close round the left (-x), every pair of it, or the tube
+    # would not go round the leg
+    model, route, routed = _tube_routes(leg, _tube(1, 20), sided=True)
+    left = model.pts.pair_seam == 0
+    assert routed[left].all() and not routed[~left].any()
+    assert (route[left, 0] < -0.06).all()
+    phi, _ = leg.sample(route[left])
+    assert (phi >= 0.004 + ROUTE_CLEAR).all()
+    # without the fabric's side each pair takes the shorter way round, through the fabric
+    _, route0, routed0 = _tube_routes(leg, _tube(1, 20), sided=False)
+    assert routed0[left].all() and (route0[left, 0] > 0.06).all()
+
+
+def test_a_narrow_tube_closes_each_seam_on_its_own_side(leg):
+    # panels from x = -4 to +4 cm: both seams' lines run through the leg; each goes round on the
+    # outside of its own edge (left seam at -x, right seam at +x), none through the other panel
+    model, route, routed = _tube_routes(leg, _tube(-4, 4), sided=True)
+    seam = model.pts.pair_seam
+    assert routed.all()
+    assert (route[seam == 0, 0] < -0.06).all() and (route[seam == 1, 0] > 0.06).all()
+
+
+def test_seam_partners_join_the_same_pieces_elsewhere_not_in_continuation():
+    from engine.model import build_model
+    from engine.pattern import load_pattern
+    from engine.route import seam_partners
+    tube = _tube(1, 20)
+    assert seam_partners(build_model(load_pattern(tube))).tolist() == [[False, True], [True, False]]
+    # the left edge sewn as two stitches (y -5..0 and 0..5), plus the right seam: the two halves
+    # continue each other (not partners), each has the right seam as its partner
+    tube["pieces"][0]["outline"] = tube["pieces"][1]["outline"] = [[1, -5], [20, -5], [20, 5], [1, 5], [1, 0]]
+    tube["seams"] = [{"a": {"piece": "front", "from": 3, "to": 4, "dir": "+"}, "b": {"piece": "back", "from": 3, "to": 4, "dir": "+"}},
+                     {"a": {"piece": "front", "from": 4, "to": 0, "dir": "+"}, "b": {"piece": "back", "from": 4, "to": 0, "dir": "+"}},
+                     {"a": {"piece": "front", "from": 1, "to": 2, "dir": "+"}, "b": {"piece": "back", "from": 1, "to": 2, "dir": "+"}}]
+    assert seam_partners(build_model(load_pattern(tube))).tolist() == [[False, False, True], [False, False, True],
+                                                                      [True, True, False]]

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from engine.body import body_from_arrays, penetration
+from engine.integrator import Integrator
 from engine.model import build_model
 from engine.pattern import load_pattern
 from engine.simulate import (SEW_PROGRESS_ABS, SLEEP_SPEED, SLEEP_TILE, SewClosing, SewProgress, SimulationError, SimOptions, SleepMeter,
@@ -228,9 +231,18 @@ def test_sew_closing_rule():
 def test_sewing_that_cannot_close_ends_after_patience():
     model = build_model(load_pattern(_two_panels(10.0, 10.0, gap_cm=20.0)))
     pinned = model.mass > 0  # nothing can move: the seam never closes
-    res = simulate(model, None, SimOptions(sew_patience=0.3, drape_time_max=0.01, drape_time_min=0.0),
-                   pinned=pinned)
-    assert res.sew_end == "not closing" and 0.3 <= res.sew_time < 0.32
+    opt = SimOptions(sew_patience=0.3, drape_time_max=0.01, drape_time_min=0.0)
+    res = simulate(model, None, opt, pinned=pinned)
+    # past sew_patience it goes on while the pull is still growing (doubling every cap_doubling_time
+    # from its speed cap): it ends once the pull has reached its strain cap
+    integ = Integrator(model, None, opt, pinned)
+    t_full = opt.cap_doubling_time * math.log2((integ.seams.cap_max / integ.seams.cap).max())
+    assert t_full > 0.4
+    # (the caps are set at each chunk's start and the stage is judged after it: up to two chunks late)
+    assert res.sew_end == "not closing" and t_full <= res.sew_time <= t_full + 2 * opt.chunk * integ.h + 1e-9
+    res = simulate(model, None, SimOptions(sew_patience=0.3, drape_time_max=0.01, drape_time_min=0.0,
+                                           cap_doubling_time=0.01), pinned=pinned)
+    assert res.sew_end == "not closing" and 0.3 <= res.sew_time < 0.32  # at its cap by then
     res = simulate(model, None, SimOptions(sew_patience=0.3, sew_time_max=0.2, drape_time_max=0.01,
                                            drape_time_min=0.0), pinned=pinned)
     assert res.sew_end == "time cap" and 0.2 <= res.sew_time < 0.22
