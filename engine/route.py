@@ -28,8 +28,9 @@ pieces that do not continue it (touch it on neither outline); the pairs are rout
 partners' centre. A seam within one piece (its two edges sewn into a tube) is joined by the piece
 itself: its pairs are routed away from their fabric (fabric_probes: a particle two cells in from
 each bonding point). A seam with neither (a crotch between two legs' panels, a cuff) keeps the
-shortest way round. Only ways round whose direction is at least square to the way away are taken
-(all of them if none of those leads out), with a preference for the way straight away.
+shortest way round. A pair whose best way round (shortest, weighted by its seam's) leads towards
+that fabric (more than square to the way away from it) takes the best of the others instead, if
+one leads out; a pair whose best way is already away keeps it.
 """
 
 from __future__ import annotations
@@ -43,7 +44,6 @@ ROUTE_STEPS = np.array([0.01, 0.02, 0.03, 0.04, 0.06, 0.08, 0.12, 0.16, 0.24, 0.
 ROUTE_COHERENCE = 0.3  # preference for the seam's common way round (0: each pair its shortest)
 ROUTE_CLEAR = 0.01  # m: waypoints lie this far beyond the collision skin
 ROUTE_SIDE_MIN = 0.5  # |fabric direction (fabric_sides, up to 2) square to the line| below this: no side known
-ROUTE_SIDE_PULL = 0.5  # preference for the way straight away from the fabric (0: any way at least square to it)
 PROBE_CELLS = 2.0  # fabric probes lie this many cells in from their bonding point
 TOUCH_CELLS = 1.5  # seams whose ends lie this close along a piece's outline continue each other
 
@@ -142,18 +142,13 @@ def _square_dirs(u: np.ndarray) -> np.ndarray:
     return np.cos(ang)[None, :, None] * e1[:, None, :] + np.sin(ang)[None, :, None] * e2[:, None, :]
 
 
-def _side_factor(dirs: np.ndarray, u: np.ndarray, fabric: np.ndarray | None) -> np.ndarray:
-    """(n, D): the factor on each direction's way out: inf towards the pair's fabric (more than
-    square to the way away from it), 1 - ROUTE_SIDE_PULL cos(angle to the way away) otherwise; 1 where
-    the side is not known."""
-    if fabric is None:
-        return np.ones(dirs.shape[:2])
+def _away(dirs: np.ndarray, u: np.ndarray, fabric: np.ndarray) -> np.ndarray:
+    """(n, D): inf for the directions that lead towards the pair's fabric (more than square to the
+    way away from it), 1 for the rest and wherever the side is not known."""
     f = fabric - np.einsum("nk,nk->n", fabric, u)[:, None] * u
     fn = np.linalg.norm(f, axis=1)
-    known = fn >= ROUTE_SIDE_MIN
-    cos = -np.einsum("ndk,nk->nd", dirs, f / np.maximum(fn, 1e-12)[:, None])
-    fac = np.where(cos >= -1e-9, 1.0 - ROUTE_SIDE_PULL * cos, np.inf)
-    return np.where(known[:, None], fac, 1.0)
+    towards = np.einsum("ndk,nk->nd", dirs, f / np.maximum(fn, 1e-12)[:, None]) > 1e-9
+    return np.where(towards & (fn >= ROUTE_SIDE_MIN)[:, None], np.inf, 1.0)
 
 
 def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, pair_seam: np.ndarray,
@@ -189,9 +184,6 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
     out = ph.reshape(n, ROUTE_DIRS, len(ROUTE_STEPS)) >= clear
     first = np.where(out.any(axis=2), out.argmax(axis=2), len(ROUTE_STEPS))  # (n, D) first step out
     exit_d = np.append(ROUTE_STEPS, np.inf)[first]
-    side = _side_factor(dirs, u, None if fabric is None else fabric[cand])
-    sided = exit_d * side
-    exit_d = np.where(np.isfinite(sided).any(axis=1, keepdims=True), sided, exit_d)  # none away: any side
     # the seam's common way round: its pairs' directions weighted by how soon they lead out
     wgt = np.where(np.isfinite(exit_d), 1.0 / np.maximum(exit_d, 1e-3), 0.0)
     mean = np.zeros((n_seams, 3))
@@ -199,7 +191,13 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
     m = mean[pair_seam[cand]]
     mn = np.linalg.norm(m, axis=1)
     cos = np.einsum("ndk,nk->nd", dirs, m / np.maximum(mn, 1e-12)[:, None])
-    best = np.argmin(exit_d * (1.0 - ROUTE_COHERENCE * cos), axis=1)
+    score = exit_d * (1.0 - ROUTE_COHERENCE * cos)
+    best = np.argmin(score, axis=1)
+    if fabric is not None:  # a way round towards the fabric that joins the sides: the best way away
+        # from it instead, if one leads out
+        sided = score * _away(dirs, u, fabric[cand])
+        redo = ~np.isfinite(sided[np.arange(n), best]) & np.isfinite(sided).any(axis=1)
+        best[redo] = np.argmin(sided[redo], axis=1)
     ok = np.isfinite(exit_d[np.arange(n), best])
     rows = np.nonzero(ok)[0]
     route[cand[rows]] = probe[rows, best[rows], first[rows, best[rows]]]
