@@ -144,3 +144,23 @@ def test_seam_partners_join_the_same_pieces_elsewhere_not_in_continuation():
                      {"a": {"piece": "front", "from": 1, "to": 2, "dir": "+"}, "b": {"piece": "back", "from": 1, "to": 2, "dir": "+"}}]
     assert seam_partners(build_model(load_pattern(tube))).tolist() == [[False, False, True], [False, False, True],
                                                                       [True, True, False]]
+
+
+def test_a_one_piece_tube_closes_away_from_its_own_fabric(leg):
+    # one panel curled 0.6 of the way round the leg (radius 8 cm, its middle in front), its two
+    # side edges sewn to each other behind the leg: no partner seam, the piece itself joins the two
+    # sides; its probes find the fabric in front (+z) and the seam closes round the back
+    half = 0.6 * np.pi * 8.0
+    outline = [[-half, -5], [half, -5], [half, 5], [-half, 5]]
+    pattern = {"units": "cm", "cell_size": 1.0,
+               "pieces": [{"name": "wrap", "outline": outline,
+                           "placement": {"translation": [0, 0, 8], "wrap": {"radius": 8.0, "axis": "v", "at": 0.0}}}],
+               "seams": [{"a": {"piece": "wrap", "from": 0, "to": 3, "dir": "-"},
+                          "b": {"piece": "wrap", "from": 1, "to": 2, "dir": "+"}}]}
+    model, route, routed = _tube_routes(leg, pattern, sided=True)
+    from engine.route import fabric_probes, fabric_sides, seam_partners
+    pts = model.pts
+    f = fabric_sides(model.x0.reshape(-1, 3), model.emb_x0, fabric_probes(model), pts.pair_a, pts.pair_b,
+                     pts.pair_seam, seam_partners(model), np.array([True]))
+    assert (f[:, 2] > 0.5).all()  # towards the piece's middle, in front
+    assert routed.all() and (route[:, 2] < -0.06).all()
