@@ -343,9 +343,12 @@ class Integrator:
         return StepStats(vmax, gmax, gmean, finite)
 
     def pulls_growing(self, state: State) -> bool:
-        """Whether an open pair's pull cap is still below its strain cap (it doubles every
-        cap_doubling_time while sewing: the seam may close yet), as set for the last chunk."""
-        open_ = state.welded == 0
+        """Whether an open pair pulled straight has its cap still below its strain cap (it doubles
+        every cap_doubling_time while sewing: the seam may close yet), as set for the last chunk.
+        Pairs routed round the body (engine.route) do not count: GarmentCode's s006 sewed on until
+        its routed cuff pulls were at their strain cap, 81 mm open, and blew up 0.2 s into the
+        drape (one particle of the light cuff at 58 m/s, still there at h / 16)."""
+        open_ = (state.welded == 0) & (self.routed == 0)
         return bool(open_.any() and (self.cap[open_] < self.seams.cap_max[open_] * (1.0 - 1e-9)).any())
 
     @property
