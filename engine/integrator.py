@@ -277,7 +277,8 @@ class Integrator:
         self.route = np.zeros((len(sa.pair_a), 3))
         self.routed = np.zeros(len(sa.pair_a), np.uint8)
         # which side of the body each routed seam closes on (engine.route: fabric_sides)
-        if body is not None and len(sa.pair_a):
+        self.sides = None
+        if body is not None and len(sa.pair_a) and opt.route_side:
             self.sides = (fabric_probes(model), model.pts.pair_seam, seam_partners(model),
                           np.array([a == b for a, b in model.seam_pieces]))
         chain_cap = opt.weld_load_factor * sa.chain_cap
@@ -322,6 +323,7 @@ class Integrator:
             xe = self.embedded(state)
             update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),
                           state.welded, float(opt.skin), self.route, self.routed,
+                          None if self.sides is None else
                           fabric_sides(state.x, xe, self.sides[0], sa.pair_a, sa.pair_b, *self.sides[1:]))
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
