@@ -164,3 +164,16 @@ def test_a_one_piece_tube_closes_away_from_its_own_fabric(leg):
                      pts.pair_seam, seam_partners(model), np.array([True]))
     assert (f[:, 2] > 0.5).all()  # towards the piece's middle, in front
     assert routed.all() and (route[:, 2] < -0.06).all()
+
+
+def test_the_side_rule_is_opt_in(leg):
+    # SimOptions.route_side: off by default (each pair's shortest way round, as before); on, the
+    # integrator routes with the seams' partners and fabric probes
+    from engine.integrator import Integrator
+    from engine.model import build_model
+    from engine.options import SimOptions
+    from engine.pattern import load_pattern
+    model = build_model(load_pattern(_tube(1, 20)))
+    assert Integrator(model, leg, SimOptions()).sides is None
+    sides = Integrator(model, leg, SimOptions(route_side=True)).sides
+    assert sides is not None and sides[2].tolist() == [[False, True], [True, False]]
