@@ -347,9 +347,11 @@ class Integrator:
     def pulls_growing(self, state: State) -> bool:
         """Whether an open pair pulled straight has its cap still below its strain cap (it doubles
         every cap_doubling_time while sewing: the seam may close yet), as set for the last chunk.
-        Pairs routed round the body (engine.route) do not count: GarmentCode's s006 sewed on until
-        its routed cuff pulls were at their strain cap, 81 mm open, and blew up 0.2 s into the
-        drape (one particle of the light cuff at 58 m/s, still there at h / 16)."""
+        Pairs routed round the body (engine.route) do not count: their pulls ride on waypoints
+        that move every chunk. (With route_side on, GarmentCode's s006 sewed on until its routed
+        cuff pulls were at their strain cap, 81 mm open, and blew up 0.2 s into the drape: one
+        cuff particle at 58 m/s, still so at h / 16; this exclusion alone did not prevent that,
+        route_side off did: 1.68 mm, all welded, at the 60 s CPU cap.)"""
         open_ = (state.welded == 0) & (self.routed == 0)
         return bool(open_.any() and (self.cap[open_] < self.seams.cap_max[open_] * (1.0 - 1e-9)).any())
 

@@ -31,7 +31,8 @@ each bonding point). A seam with neither (a crotch between two legs' panels, a c
 shortest way round. A pair whose best way round (shortest, weighted by its seam's) leads towards
 that fabric (more than square to the way away from it) takes the best of the others instead, if
 one leads out; a pair whose best way is already away keeps it. Opt-in (SimOptions.route_side):
-on GarmentCode's s018 jumpsuit it redirected the torso's side seams and the trouser legs' seams
+it closed GarmentCode's s013 trousers (crotch and legs: 1.6 mm, all welded, at a 60 s CPU cap;
+106 mm open without it), but on the s018 jumpsuit it redirected the torso's side seams and the trouser legs' seams
 and left 96 mm open at a 60 s CPU cap (2.3 mm with the shortest ways at the same time), and it
 did not close s007's underarm seams (75-88 mm open against 81 mm: at their strain cap they stay
 open around the arm, the sleeve twisted on it).
