@@ -27,7 +27,7 @@ import numpy as np
 from . import kernels
 from .model import Model
 from .options import SimOptions
-from .route import update_routes
+from .route import fabric_probes, fabric_sides, seam_partners, update_routes
 from .selfcontact import SelfContact
 from .state import State
 from .step import buffers, control, grid_group, run_steps
@@ -276,6 +276,11 @@ class Integrator:
         # waypoints of the pulls routed around the body (engine.route), set before every chunk
         self.route = np.zeros((len(sa.pair_a), 3))
         self.routed = np.zeros(len(sa.pair_a), np.uint8)
+        # which side of the body each routed seam closes on (engine.route: fabric_sides)
+        self.sides = None
+        if body is not None and len(sa.pair_a) and opt.route_side:
+            self.sides = (fabric_probes(model), model.pts.pair_seam, seam_partners(model),
+                          np.array([a == b for a, b in model.seam_pieces]))
         chain_cap = opt.weld_load_factor * sa.chain_cap
         # > 0: tension only (a thread); <= 0: the chain spring also resists compression, its multiplier
         # pushing with at most -chain_floor (0: the spring alone)
@@ -317,7 +322,9 @@ class Integrator:
         if self.body is not None and self.seam_group is not None and not state.welded.all():
             xe = self.embedded(state)
             update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),
-                          state.welded, float(opt.skin), self.route, self.routed)
+                          state.welded, float(opt.skin), self.route, self.routed,
+                          None if self.sides is None else
+                          fabric_sides(state.x, xe, self.sides[0], sa.pair_a, sa.pair_b, *self.sides[1:]))
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]
@@ -336,6 +343,17 @@ class Integrator:
         state.t += n * h
         state.t_stage += n * h
         return StepStats(vmax, gmax, gmean, finite)
+
+    def pulls_growing(self, state: State) -> bool:
+        """Whether an open pair pulled straight has its cap still below its strain cap (it doubles
+        every cap_doubling_time while sewing: the seam may close yet), as set for the last chunk.
+        Pairs routed round the body (engine.route) do not count: their pulls ride on waypoints
+        that move every chunk. (With route_side on, GarmentCode's s006 sewed on until its routed
+        cuff pulls were at their strain cap, 81 mm open, and blew up 0.2 s into the drape: one
+        cuff particle at 58 m/s, still so at h / 16; this exclusion alone did not prevent that,
+        route_side off did: 1.68 mm, all welded, at the 60 s CPU cap.)"""
+        open_ = (state.welded == 0) & (self.routed == 0)
+        return bool(open_.any() and (self.cap[open_] < self.seams.cap_max[open_] * (1.0 - 1e-9)).any())
 
     @property
     def contact(self) -> np.ndarray:

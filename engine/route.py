@@ -17,6 +17,25 @@ clear again, or that has closed into the linear range, is pulled straight as bef
 Coherence: each pair's choice is weighted towards its seam's common way round (the mean of its
 pairs' ways out, each weighted by how soon it leads out), so a seam whose line runs through the
 middle of a limb goes round one side, not half of it round each.
+
+Side: a seam closes on the side of the limb away from the fabric that already joins its two sides.
+A sleeve's front and back panels, placed in front of and behind the arm, are sewn over the top and
+under it: the underarm seam taken over the top would close around nothing, and its pull presses
+the panels onto the arm and stalls (GarmentCode's s007 routed half of each underarm seam over the
+arm and half under: the seam's common way only 0.25-0.38 coherent at 0.5-0.75 s of sewing). What
+joins the two sides: the seam's partners (seam_partners), the other seams between the same two
+pieces that do not continue it (touch it on neither outline); the pairs are routed away from their
+partners' centre. A seam within one piece (its two edges sewn into a tube) is joined by the piece
+itself: its pairs are routed away from their fabric (fabric_probes: a particle two cells in from
+each bonding point). A seam with neither (a crotch between two legs' panels, a cuff) keeps the
+shortest way round. A pair whose best way round (shortest, weighted by its seam's) leads towards
+that fabric (more than square to the way away from it) takes the best of the others instead, if
+one leads out; a pair whose best way is already away keeps it. Opt-in (SimOptions.route_side):
+it closed GarmentCode's s013 trousers (crotch and legs: 1.6 mm, all welded, at a 60 s CPU cap;
+106 mm open without it), but on the s018 jumpsuit it redirected the torso's side seams and the trouser legs' seams
+and left 96 mm open at a 60 s CPU cap (2.3 mm with the shortest ways at the same time), and it
+did not close s007's underarm seams (75-88 mm open against 81 mm: at their strain cap they stay
+open around the arm, the sleeve twisted on it).
 """
 
 from __future__ import annotations
@@ -29,6 +48,93 @@ ROUTE_DIRS = 8  # directions square to the line tried from its deepest point
 ROUTE_STEPS = np.array([0.01, 0.02, 0.03, 0.04, 0.06, 0.08, 0.12, 0.16, 0.24, 0.32])  # m along each
 ROUTE_COHERENCE = 0.3  # preference for the seam's common way round (0: each pair its shortest)
 ROUTE_CLEAR = 0.01  # m: waypoints lie this far beyond the collision skin
+ROUTE_SIDE_MIN = 0.5  # |fabric direction (fabric_sides, up to 2) square to the line| below this: no side known
+PROBE_CELLS = 2.0  # fabric probes lie this many cells in from their bonding point
+TOUCH_CELLS = 1.5  # seams whose ends lie this close along a piece's outline continue each other
+
+
+def seam_partners(model) -> np.ndarray:
+    """(S, S) bool: seam t is a partner of seam s if it joins the same two pieces and touches s on
+    neither piece's outline (no end of one within TOUCH_CELLS cells of an end of the other, along
+    the outline): it joins the two sides elsewhere (a sleeve's top seam for its underarm seam),
+    rather than continuing s (a centre front sewn as two stitches). Seams within one piece have
+    none (the piece itself joins their sides: fabric_sides)."""
+    pts = model.pts
+    S = len(model.seam_names)
+    ends = np.zeros((S, 2, 2))  # arc length of each side's first and last bonding point
+    for s in range(S):
+        for side in (0, 1):
+            m = np.nonzero((pts.seam == s) & (pts.side == side))[0]
+            ends[s, side] = pts.s[m[pts.order[m].argmin()]], pts.s[m[pts.order[m].argmax()]]
+    pieces = [tuple(sorted(p)) for p in model.seam_pieces]
+    out = np.zeros((S, S), bool)
+    for s in range(S):
+        for t in range(S):
+            if t == s or pieces[t] != pieces[s] or pieces[s][0] == pieces[s][1]:
+                continue
+            out[s, t] = not any(_touch(model, model.seam_pieces[s][i], ends[s, i], ends[t, j])
+                                for i in (0, 1) for j in (0, 1) if model.seam_pieces[t][j] == model.seam_pieces[s][i])
+    return out
+
+
+def _touch(model, piece: int, e1: np.ndarray, e2: np.ndarray) -> bool:
+    """Whether an end of e1 (2,) lies within TOUCH_CELLS cells of an end of e2, along the outline."""
+    g = model.pieces[piece].grid
+    L = g.outline.length
+    d = np.abs(e1[:, None] - e2[None, :]) % L
+    return bool((np.minimum(d, L - d) <= TOUCH_CELLS * g.cell).any())
+
+
+def fabric_probes(model) -> np.ndarray:
+    """(k,) int64: for each embedded point of `model` (bonding and hem), the flat index of a live
+    particle of its own piece about PROBE_CELLS cells in from it (towards the centroid of the
+    piece's particles within that radius: into the fabric), or -1 if its piece has none."""
+    from scipy.spatial import cKDTree
+    pts = model.pts
+    probe = np.full(len(pts.uv), -1, np.int64)
+    pid = model.piece_id.reshape(-1)
+    live = model.mass.reshape(-1) > 0
+    uv = model.uv.reshape(-1, 2)
+    for p, info in enumerate(model.pieces):
+        nodes = np.nonzero(live & (pid == p))[0]
+        mine = np.nonzero(pts.piece == p)[0]
+        if len(nodes) == 0 or len(mine) == 0:
+            continue
+        tree = cKDTree(uv[nodes])
+        r = PROBE_CELLS * info.grid.cell
+        near = tree.query_ball_point(pts.uv[mine], r)
+        cen = np.array([uv[nodes[i]].mean(axis=0) if len(i) else q for i, q in zip(near, pts.uv[mine])])
+        d = cen - pts.uv[mine]
+        n = np.linalg.norm(d, axis=1)
+        tgt = pts.uv[mine] + r * d / np.maximum(n, 1e-12)[:, None]
+        probe[mine] = nodes[tree.query(tgt)[1]]
+    return probe
+
+
+def fabric_sides(x: np.ndarray, xe: np.ndarray, probe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray,
+                 pair_seam: np.ndarray, partners: np.ndarray, one_piece: np.ndarray) -> np.ndarray:
+    """(P, 3): per pair, where the fabric that joins its two sides lies (module docstring), at
+    particle positions x (N, 3) and embedded positions xe (k, 3): twice the unit direction from the
+    pair's middle to its seam's partners' centre (partners: seam_partners); for a seam within one
+    piece (one_piece (S,) bool) without partners, the sum of the unit directions from each side's
+    bonding point to its fabric probe (fabric_probes); 0 (no side) otherwise."""
+    S = len(partners)
+    mid = 0.5 * (xe[pair_a] + xe[pair_b])
+    tot = np.zeros((S, 3))
+    np.add.at(tot, pair_seam, mid)
+    cnt = np.bincount(pair_seam, minlength=S).astype(np.float64)
+    pw = partners.astype(np.float64)
+    n = pw @ cnt
+    cen = (pw @ tot) / np.maximum(n, 1.0)[:, None]
+    d = cen[pair_seam] - mid
+    out = np.where((n > 0)[pair_seam, None], 2.0 * d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None], 0.0)
+    own = (one_piece & (n == 0))[pair_seam]
+    if own.any():
+        for e in (pair_a, pair_b):
+            pr = probe[e]
+            v = np.where((pr >= 0)[:, None], x[np.maximum(pr, 0)] - xe[e], 0.0)
+            out[own] += (v / np.maximum(np.linalg.norm(v, axis=1), 1e-12)[:, None])[own]
+    return out
 
 
 def _square_dirs(u: np.ndarray) -> np.ndarray:
@@ -41,12 +147,22 @@ def _square_dirs(u: np.ndarray) -> np.ndarray:
     return np.cos(ang)[None, :, None] * e1[:, None, :] + np.sin(ang)[None, :, None] * e2[:, None, :]
 
 
+def _away(dirs: np.ndarray, u: np.ndarray, fabric: np.ndarray) -> np.ndarray:
+    """(n, D): inf for the directions that lead towards the pair's fabric (more than square to the
+    way away from it), 1 for the rest and wherever the side is not known."""
+    f = fabric - np.einsum("nk,nk->n", fabric, u)[:, None] * u
+    fn = np.linalg.norm(f, axis=1)
+    towards = np.einsum("ndk,nk->nd", dirs, f / np.maximum(fn, 1e-12)[:, None]) > 1e-9
+    return np.where(towards & (fn >= ROUTE_SIDE_MIN)[:, None], np.inf, 1.0)
+
+
 def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, pair_seam: np.ndarray,
                   n_seams: int, welded: np.ndarray, skin: float, route: np.ndarray,
-                  routed: np.ndarray) -> int:
+                  routed: np.ndarray, fabric: np.ndarray | None = None) -> int:
     """Set route (P, 3) and routed (P,) uint8 in place from the embedded positions xe (k, 3): a
-    pair whose line comes within `skin` of the body gets a waypoint ROUTE_CLEAR beyond the skin;
-    returns the number of pairs routed."""
+    pair whose line comes within `skin` of the body gets a waypoint ROUTE_CLEAR beyond the skin,
+    on the side away from its fabric (P, 3: fabric_sides; None: any side); returns the number of
+    pairs routed."""
     clear = skin + ROUTE_CLEAR
     routed[:] = 0
     a, b = xe[pair_a], xe[pair_b]
@@ -80,7 +196,13 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
     m = mean[pair_seam[cand]]
     mn = np.linalg.norm(m, axis=1)
     cos = np.einsum("ndk,nk->nd", dirs, m / np.maximum(mn, 1e-12)[:, None])
-    best = np.argmin(exit_d * (1.0 - ROUTE_COHERENCE * cos), axis=1)
+    score = exit_d * (1.0 - ROUTE_COHERENCE * cos)
+    best = np.argmin(score, axis=1)
+    if fabric is not None:  # a way round towards the fabric that joins the sides: the best way away
+        # from it instead, if one leads out
+        sided = score * _away(dirs, u, fabric[cand])
+        redo = ~np.isfinite(sided[np.arange(n), best]) & np.isfinite(sided).any(axis=1)
+        best[redo] = np.argmin(sided[redo], axis=1)
     ok = np.isfinite(exit_d[np.arange(n), best])
     rows = np.nonzero(ok)[0]
     route[cand[rows]] = probe[rows, best[rows], first[rows, best[rows]]]
