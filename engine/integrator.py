@@ -239,6 +239,7 @@ class Control:
     # always learn)
     kinetic: bool = False  # kinetic damping: velocities zeroed at each peak of the kinetic energy
     damped_learning: bool = False  # the multipliers' learning rate is capped by the damping (learn_rate)
+    pair_deadband: float = 0.0  # m: the pairs' multipliers learn only above this gap (0: SEAM_DEADBAND alone)
 
 
 @dataclass
@@ -308,7 +309,8 @@ class Integrator:
         self.chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ctrl.ramp
         ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, (learn_rate(opt.seam_integral_rate, ctrl.damping) if ctrl.damped_learning
                                          else opt.seam_integral_rate) * h), opt.weld_tol,
-                      ctrl.ramp >= 1.0, opt.projection_iters, ctrl.kinetic, ctrl.learn)
+                      ctrl.ramp >= 1.0, opt.projection_iters, ctrl.kinetic, ctrl.learn,
+                      ctrl.pair_deadband)
         body = None
         if self.body is not None:
             sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = self._body

@@ -334,7 +334,7 @@ def _chain_forces(xe, idx, w, chain_a, chain_b, chain_rest, k_chain, f, lam_chai
 @njit(cache=True, nogil=True)
 def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
                 chain_a, chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor,
-                lam_cap, chain_cap, beta, chains_on, deadband, route, routed, pairs_learn=True):
+                lam_cap, chain_cap, beta, chains_on, deadband, route, routed, pairs_learn=True, pair_deadband=0.0):
     """Seam forces on embedded bonding particles, passed to their ties by the embedding weights,
     and the augmented-Lagrangian update of the seam multipliers (lam += beta * k * violation).
 
@@ -364,6 +364,8 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
     0.01 mm gap held by friction wound up until the seam slipped, and the garment never settled
     (stick-slip).
     pairs_learn False: only the chains' multipliers learn (free space, engine.simulate.Stages).
+    pair_deadband (m): the pairs' deadband where it is larger than `deadband` (the drape's: a pair
+    held open by what it is sewn into winds its multiplier up; engine.simulate.DRAPE_LEARN_GAP).
     Routed pairs (routed[p] = 1, engine.route: their straight line runs through the body) are
     pulled, while capped, towards the waypoint route[p] beside the body instead of straight at
     each other: both sides around the body, as a thread over it (the body takes the reaction).
@@ -371,7 +373,8 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
     """
     embedded_positions(x, idx, w, xe)
     gmax, gsum, energy = _pair_forces(xe, idx, w, pair_a, pair_b, k_pair, cap, weld_tol, welded, f, lam_pair,
-                                      lam_cap, beta if pairs_learn else 0.0, deadband, route, routed)
+                                      lam_cap, beta if pairs_learn else 0.0, max(deadband, pair_deadband), route,
+                                      routed)
     energy = _chain_forces(xe, idx, w, chain_a, chain_b, chain_rest, k_chain, f, lam_chain, chain_floor,
                            chain_cap, beta, chains_on, deadband, energy)
     n = pair_a.shape[0]

@@ -21,6 +21,13 @@ stop learning once the drape has closed the gaps below FREE_LEARN_GAP x weld_tol
 is left for them to take up, and learning on they kept the floppy garment changing shape at
 ~40 mm/s (the T-shirt never settled; now: equilibrium at 4.0 s, gap 0.50 mm). The chains' multipliers go
 on learning: an eased seam needs them for its length.
+With a body too, a welded pair's multiplier learns in the drape only while its gap is above
+DRAPE_LEARN_GAP x weld_tol (0.5 mm; while sewing: above SEAM_DEADBAND, 0.05 mm). Why: a pair held
+a few tenths of a mm open by what it is sewn into (a junction of four pieces at GarmentCode's
+pants crotch, fabric pressed on the hips) never reaches the 0.05 mm deadband, so its multiplier
+kept learning (3-8 N/s per pair, windup towards its cap) and its seam kept moving: s037's pants
+drifted at 5-20 cm/s (99th percentile) until the 60 s cap at 4.2 s simulated; with the drape's
+deadband: equilibrium at 1.90 s, gap 0.47 mm (the T-shirt: 5,632 -> 5,504 steps, gap 0.39 -> 0.50 mm).
 
 Sleeping (freezing settled regions) is measured, not built: every drape window the run counts the
 8 x 8 grid tiles whose particles all drifted below SLEEP_SPEED over this window and the one before,
@@ -71,6 +78,7 @@ SEW_PROGRESS_ABS = 0.01  # m: a gap this much smaller counts as closing (SewClos
 SLEEP_TILE = 8  # grid nodes per side of a tile that could sleep (sleep_potential)
 SLEEP_SPEED = 2e-3  # m/s: drift below which a tile counts as settled
 FREE_LEARN_GAP = 0.25  # free space: the seam multipliers stop learning once the gaps are below this x weld_tol
+DRAPE_LEARN_GAP = 0.5  # draping: a bonding pair's multiplier learns only while its gap is above this x weld_tol
 
 
 class SimulationError(RuntimeError):
@@ -252,9 +260,13 @@ class Stages:
         # newton move it at dm/s) and kept the T-shirt changing shape at ~40 mm/s as long as it ran.
         # The chains' multipliers go on learning (the seam length of an eased seam needs them)
         learn = not self.learnt
+        # draping: a pair's multiplier learns only while its gap is above DRAPE_LEARN_GAP x weld_tol
+        # (module docstring): the gap criterion is met without more, and a pair that its own fabric,
+        # a junction or the body holds a few tenths of a mm open wound its multiplier up for seconds
         return Control(ramp=ramp, grow=grow, gravity=-opt.gravity * (opt.sew_gravity if sewing else self.g_drape),
                        damping=opt.sew_damping if sewing else opt.drape_damping, friction=mu, learn=learn,
-                       kinetic=self.kinetic and not sewing, damped_learning=not sewing)
+                       kinetic=self.kinetic and not sewing, damped_learning=not sewing,
+                       pair_deadband=0.0 if sewing else DRAPE_LEARN_GAP * opt.weld_tol)
 
     def backed_off(self) -> None:
         """The state went back to a snapshot: the drift windows start afresh."""

@@ -8,7 +8,8 @@ arrays and numbers, unpacked inside: no cost per step), each built once per run:
     grid    (rest, kx, ky, kd1, kd2, kbx, kby, run_ptr, runs, bending)   the Model's grid (grid_group)
     parts   (inv_mass, gscale, drag_area)               per particle, for this run (mass scaling, pins)
     bufs    (f, XS, FB, normals, speed2, xe, ke)        scratch (buffers); ke: kinetic damping's memory
-    ctl     (h, gy, damping, beta, weld_tol, chains_on, proj_iters, kinetic, pairs_learn)  this chunk's settings
+    ctl     (h, gy, damping, beta, weld_tol, chains_on, proj_iters, kinetic, pairs_learn, pair_deadband,
+             blocks)  this chunk's settings
     seams   (emb_idx, emb_w, pair_a, pair_b, k_pair, cap, lam_cap,
              chain_a, chain_b, chain_rest, k_chain, chain_cap, chain_floor,
              route, routed)  or None (route: engine.route's waypoints)
@@ -41,13 +42,13 @@ NORMAL_EVERY = 8  # steps between updates of the node normals used by air drag (
 
 
 @njit(cache=True, nogil=True)
-def _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, chains_on, pairs_learn):
+def _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, chains_on, pairs_learn, pair_deadband):
     (idx, w, pair_a, pair_b, k_pair, cap, lam_cap, chain_a, chain_b, chain_rest, k_chain, chain_cap, chain_floor,
      route, routed) = seams
     gmax, gmean, _ = kernels.seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded, chain_a,
                                          chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor,
                                          lam_cap, chain_cap, beta, chains_on, SEAM_DEADBAND, route, routed,
-                                         pairs_learn)
+                                         pairs_learn, pair_deadband)
     return gmax, gmean
 
 
@@ -97,7 +98,7 @@ def run_steps(n, state, grid, parts, bufs, ctl, seams, body, selfc, trace):
     rest, kx, ky, kd1, kd2, kbx, kby, run_ptr, runs, bending = grid
     inv_mass, gscale, drag_area = parts
     f, XS, FB, normals, speed2, xe, ke = bufs
-    h, gy, damping, beta, weld_tol, chains_on, proj_iters, kinetic, pairs_learn, blocks = ctl
+    h, gy, damping, beta, weld_tol, chains_on, proj_iters, kinetic, pairs_learn, pair_deadband, blocks = ctl
     H, W = rest.shape
     x3, f3, normals3 = x.reshape(H, W, 3), f.reshape(H, W, 3), normals.reshape(H, W, 3)
     vmax = 0.0
@@ -111,7 +112,7 @@ def run_steps(n, state, grid, parts, bufs, ctl, seams, body, selfc, trace):
         if seams is not None:
             if welded.shape[0] > 0:
                 gmax, gmean = _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, chains_on,
-                                         pairs_learn)
+                                         pairs_learn, pair_deadband)
         vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area, gscale,
                                 0.5 * h if ke[2] > 0.0 else h)
         ke[2] = 0.0
@@ -150,11 +151,12 @@ def buffers(H: int, W: int, n_embedded: int) -> tuple:
 
 def control(h: float, gy: float = 0.0, damping: float = 0.0, beta: float = 0.0, weld_tol: float = 0.0,
             chains_on: bool = False, proj_iters: int = 0, kinetic: bool = False, pairs_learn: bool = True,
-            blocks: int = 0) -> tuple:
-    """The ctl group of run_steps (types fixed: one compiled loop whatever the values). blocks: the
-    grid pass's row blocks, the thread count of the chunk (0: one per row-buffer set of FB)."""
+            pair_deadband: float = 0.0, blocks: int = 0) -> tuple:
+    """The ctl group of run_steps (types fixed: one compiled loop whatever the values). pair_deadband
+    (m): the pairs' multipliers learn only above this gap (and SEAM_DEADBAND; kernels.seam_forces).
+    blocks: the grid pass's row blocks, the thread count of the chunk (0: one per row-buffer set of FB)."""
     return (float(h), float(gy), float(damping), float(beta), float(weld_tol), bool(chains_on), int(proj_iters),
-            bool(kinetic), bool(pairs_learn), int(blocks))
+            bool(kinetic), bool(pairs_learn), float(pair_deadband), int(blocks))
 
 
 def grid_only(x: np.ndarray, v: np.ndarray, grid: tuple, inv_mass: np.ndarray, h: float,

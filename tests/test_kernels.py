@@ -192,6 +192,27 @@ def _learning_pair_amplitude(rate: float, damping: float, seconds: float = 1.5) 
     return float(gaps[-int(0.2 / h):].max())
 
 
+@pytest.mark.parametrize("gap_mm, pair_deadband_mm, learns", [(0.3, 0.0, True), (0.3, 0.5, False),
+                                                              (0.7, 0.5, True), (0.03, 0.0, False)])
+def test_pair_multiplier_learns_only_above_the_larger_deadband(gap_mm, pair_deadband_mm, learns):
+    """One welded pair at a fixed gap: its multiplier grows by beta k d per call above
+    max(deadband, pair_deadband) (SEAM_DEADBAND 0.05 mm here), and is left alone below it."""
+    from engine.step import SEAM_DEADBAND
+    k, beta = 100.0, 1e-3
+    x = np.array([[0.0, 0.0, 0.0], [gap_mm * 1e-3, 0.0, 0.0]])
+    idx = np.array([[0, -1], [1, -1]], np.int64)
+    w = np.array([[1.0, 0.0], [1.0, 0.0]])
+    idx.flags.writeable = w.flags.writeable = False
+    xe, f = np.zeros((2, 3)), np.zeros((2, 3))
+    welded, lam = np.ones(1, np.uint8), np.zeros((1, 3))
+    e0, z = np.zeros(0, np.int64), np.zeros(0)
+    kernels.seam_forces(x, idx, w, xe, np.array([0], np.int64), np.array([1], np.int64), np.array([k]),
+                        np.array([1e9]), 1e-3, welded, e0, e0, z, z, f, lam, z, z, np.array([1e9]), z, beta, False,
+                        SEAM_DEADBAND, np.zeros((1, 3)), np.zeros(1, np.uint8), True, pair_deadband_mm * 1e-3)
+    expected = beta * k * gap_mm * 1e-3 if learns else 0.0
+    assert lam[0, 0] == pytest.approx(expected, abs=1e-15) and lam[0, 1] == lam[0, 2] == 0.0
+
+
 def test_seam_learning_faster_than_damping_grows_and_the_cap_keeps_it_damped():
     """Integral feedback lam' = r k d on a seam-only mode is a negative damping r M: with r above
     the damping rate c the pair rings up (s002's cuff corner), below it (learn_rate: r <= c) it does not."""

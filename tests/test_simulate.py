@@ -307,6 +307,21 @@ def test_warm_up_in_background_leaves_nothing_for_the_first_job():
     assert warm_up() == 0.0
 
 
+def test_pairs_learn_above_the_drape_deadband_only_while_draping():
+    """Sewing: the pairs learn down to SEAM_DEADBAND (pair_deadband 0); draping: only above
+    DRAPE_LEARN_GAP x weld_tol, with a body and in free space."""
+    from engine.simulate import DRAPE_LEARN_GAP, WARM_PATTERN, Stages
+    model = build_model(load_pattern(WARM_PATTERN))
+    free = (model.mass > 0).reshape(-1)
+    opt = SimOptions(weld_tol=2e-3)
+    stages = Stages(model, None, opt, free)
+    s = model.state()
+    assert s.stage == "sew" and stages.control(s).pair_deadband == 0.0
+    s.stage = "drape"
+    assert stages.control(s).pair_deadband == pytest.approx(DRAPE_LEARN_GAP * 2e-3)
+    assert DRAPE_LEARN_GAP * opt.weld_tol < opt.weld_tol  # below the gap a pass allows (weld_tol)
+
+
 def test_learning_rate_is_capped_by_the_damping_while_draping_only():
     """Stages asks for the damped learning rate (integrator.learn_rate) in the drape, not while
     sewing; the Integrator's multiplier step beta follows it."""
