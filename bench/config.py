@@ -89,7 +89,7 @@ class RealPatternsConfig:
     folders: tuple[str, ...] = ("tests/data/garmentcode/sampled", "tests/data/garmentcode")  # *.json, checkout-relative
     only: Optional[tuple[str, ...]] = None  # design-name prefixes (None: every file)
     body: str = "tests/data/bodies/garmentcode_mean_all.obj"  # checkout-relative, or a body name
-    cap_s: float = 80.0  # CPU seconds per design (45 designs x 80 s / 2 cores: ~30 min at most)
+    cap_s: float = 60.0  # CPU seconds per design (45 designs x 60 s / 2 cores: ~25 min at most)
     fit_body: bool = False
     workers: Optional[int] = None  # None: one per core
     build_only: bool = False  # convert and build only (seconds)
