@@ -159,6 +159,25 @@ def _bucket(cx, cy, cz, mask):
     return ((cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)) & mask
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _sort_buckets(start, nb, keys, vals):
+    """Inside each bucket b (slots start[b]..start[b + 1]), the slots by key, vals moved along:
+    insertion sort (a bucket holds a few entries), stable, so equal keys keep their order."""
+    for b in range(nb):
+        lo = start[b]
+        hi = start[b + 1]
+        for s in range(lo + 1, hi):
+            kk = keys[s]
+            vv = vals[s]
+            t = s - 1
+            while t >= lo and keys[t] > kk:
+                keys[t + 1] = keys[t]
+                vals[t + 1] = vals[t]
+                t -= 1
+            keys[t + 1] = kk
+            vals[t + 1] = vv
+
+
 @njit(cache=True, nogil=True)
 def build_hash(x, live, inv_cell, start, occ, s_id, s_key, s_x, s_tmp, s_bucket):
     """Counting sort of the live particles by the hash bucket of their cell (edge 1 / inv_cell).
@@ -200,19 +219,7 @@ def build_hash(x, live, inv_cell, start, occ, s_id, s_key, s_x, s_tmp, s_bucket)
         s_tmp[s] = s_key[k]
     # inside each bucket, by cell key (insertion sort: buckets hold a few entries; stable, so a
     # cell's particles stay in index order): every cell is then one run of consecutive slots
-    for b in range(nb):
-        lo = start[b]
-        hi = start[b + 1]
-        for s in range(lo + 1, hi):
-            kk = s_tmp[s]
-            pp = s_id[s]
-            t = s - 1
-            while t >= lo and s_tmp[t] > kk:
-                s_tmp[t + 1] = s_tmp[t]
-                s_id[t + 1] = s_id[t]
-                t -= 1
-            s_tmp[t + 1] = kk
-            s_id[t + 1] = pp
+    _sort_buckets(start, nb, s_tmp, s_id)
     for s in range(n):
         p = s_id[s]
         s_key[s] = s_tmp[s]
@@ -607,19 +614,7 @@ def _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, out, grp, start, c_cell,
         cy = (c - cz * NXY) // NX
         cx = c - cz * NXY - cy * NX
         c_key[t] = _key(cx + lo0 - 1, cy + lo1 - 1, cz + lo2 - 1)
-    for b in range(nb):  # inside a bucket, by cell key (insertion sort: a few cells)
-        lo = start[b]
-        hi = start[b + 1]
-        for t in range(lo + 1, hi):
-            kk = c_key[t]
-            cc = c_cell[t]
-            w = t - 1
-            while w >= lo and c_key[w] > kk:
-                c_key[w + 1] = c_key[w]
-                c_cell[w + 1] = c_cell[w]
-                w -= 1
-            c_key[w + 1] = kk
-            c_cell[w + 1] = cc
+    _sort_buckets(start, nb, c_key, c_cell)  # inside a bucket, by cell key
     k = 0
     for t in range(m):
         c = c_cell[t]
