@@ -210,7 +210,14 @@ def test_ctrl_c_stops_the_workers_and_a_rerun_resumes(tmp_path):
     a, slow, c = _pattern(tmp_path, "a"), _pattern(tmp_path, "slow"), _pattern(tmp_path, "c", 12.0)
     jobs = _jobs((a, FAST), (slow, SLOW), (c, FAST))
     out = tmp_path / "out"
-    res = run_batch(jobs, out, workers=1, quiet=True, on_record=lambda rec: os.kill(os.getpid(), signal.SIGINT))
+    # Ctrl-C as in a `seamsim batch` process: Python's own handler raises KeyboardInterrupt. An earlier
+    # test in this pytest worker (Ray's driver in tests/test_ray.py) may have left its own handler.
+    prev = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        res = run_batch(jobs, out, workers=1, quiet=True,
+                        on_record=lambda rec: os.kill(os.getpid(), signal.SIGINT))
+    finally:
+        signal.signal(signal.SIGINT, prev)
     assert res.interrupted and [r["outcome"] for r in res.rows] == ["done", "not run", "not run"]
     assert not mp.active_children() and not list(out.glob(".*.part"))
     assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == sorted(
