@@ -211,7 +211,7 @@ def test_ctrl_c_stops_the_workers_and_a_rerun_resumes(tmp_path):
     jobs = _jobs((a, FAST), (slow, SLOW), (c, FAST))
     out = tmp_path / "out"
     # Ctrl-C as in a `seamsim batch` process: Python's own handler raises KeyboardInterrupt. An earlier
-    # test in this pytest worker (Ray's driver in tests/test_ray.py) may have left its own handler.
+    # test in this pytest worker may have left another handler (seen in fresh-clone runs of the suite).
     prev = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         res = run_batch(jobs, out, workers=1, quiet=True,
