@@ -160,6 +160,16 @@ def _bucket(cx, cy, cz, mask):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _inclusive_prefix(count, n):
+    """count[0..n) of a counting sort -> the end of each group, in place; count[n] = the total."""
+    acc = 0
+    for b in range(n):
+        acc += count[b]
+        count[b] = acc
+    count[n] = acc
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _sort_buckets(start, nb, keys, vals):
     """Inside each bucket b (slots start[b]..start[b + 1]), the slots by key, vals moved along:
     insertion sort (a bucket holds a few entries), stable, so equal keys keep their order."""
@@ -204,11 +214,7 @@ def build_hash(x, live, inv_cell, start, occ, s_id, s_key, s_x, s_tmp, s_bucket)
         s_key[k] = _key(cx, cy, cz)  # by live slot for now, moved to its sorted slot below
         start[b] += 1
         occ[b >> 6] |= np.uint64(1) << np.uint64(b & 63)
-    acc = 0
-    for b in range(nb):  # inclusive prefix: start[b] = end of bucket b
-        acc += start[b]
-        start[b] = acc
-    start[nb] = acc
+    _inclusive_prefix(start, nb)  # start[b] = end of bucket b
     # reverse + decrement: stable, and start[b] ends at bucket b's first slot; the keys pass
     # through s_tmp
     for k in range(n - 1, -1, -1):
@@ -466,11 +472,7 @@ def build_dense(x, live, inv_cell, dstart, d_cell, d_id, d_x):
              + np.int64(math.floor(x[p, 1] * inv_cell)) - lo1 + 1) * NX + np.int64(math.floor(x[p, 0] * inv_cell)) - lo0 + 1
         d_cell[k] = c  # by live slot for now
         dstart[c] += 1
-    acc = 0
-    for c in range(total):  # inclusive prefix, then reverse + decrement: stable, start of each cell
-        acc += dstart[c]
-        dstart[c] = acc
-    dstart[total] = acc
+    _inclusive_prefix(dstart, total)  # then reverse + decrement: stable, start of each cell
     for k in range(n - 1, -1, -1):
         c = d_cell[k]
         t = dstart[c] - 1
@@ -594,11 +596,7 @@ def _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, out, grp, start, c_cell,
             b = _bucket(cx, cy, cz, mask)
             start[b] += 1
             m += 1
-    acc = 0
-    for b in range(nb):
-        acc += start[b]
-        start[b] = acc
-    start[nb] = acc
+    _inclusive_prefix(start, nb)
     for k in range(m - 1, -1, -1):  # by bucket, into c_cell
         c = c_tmp[k]
         cz = c // NXY
