@@ -264,9 +264,13 @@ def _pull_towards(f, idx, w, e, xe, route, p, mag, lx, ly, lz):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _learn_pair(lam_pair, p, dx, dy, dz, d, k, linear, lam_cap, beta, deadband):
-    """lam += beta * k * (separation) for pair p, capped at |lam| <= lam_cap (see seam_forces)."""
+def _learn_pair(lam_pair, p, dx, dy, dz, d, k, linear, lam_cap, beta, deadband, band):
+    """lam += beta * k * (separation) for pair p, capped at |lam| <= lam_cap (see seam_forces).
+    Below `band` (the drape's pair deadband) only an overshoot is learnt: a separation against lam,
+    so lam shrinks (seam_forces)."""
     if d < deadband or not linear:
+        return
+    if d < band and dx * lam_pair[p, 0] + dy * lam_pair[p, 1] + dz * lam_pair[p, 2] >= 0.0:
         return
     gx = lam_pair[p, 0] + beta * k * dx
     gy = lam_pair[p, 1] + beta * k * dy
@@ -280,7 +284,7 @@ def _learn_pair(lam_pair, p, dx, dy, dz, d, k, linear, lam_cap, beta, deadband):
 
 @njit(cache=True, nogil=True, inline="always")
 def _pair_forces(xe, idx, w, pair_a, pair_b, k_pair, cap, weld_tol, welded, f, lam_pair, lam_cap, beta,
-                 deadband, route, routed):
+                 deadband, band, route, routed):
     """The pairs' part of seam_forces: capped pull plus multiplier, welding, learning.
     Returns (max gap, sum of gaps, seam energy of the pairs)."""
     gmax = 0.0
@@ -317,7 +321,7 @@ def _pair_forces(xe, idx, w, pair_a, pair_b, k_pair, cap, weld_tol, welded, f, l
             _scatter(f, idx, w, b, -fx, -fy, -fz)
         if beta > 0.0:
             _learn_pair(lam_pair, p, dx, dy, dz, d, k, welded[p] != 0 or k * d <= cap[p], lam_cap[p], beta,
-                        deadband)
+                        deadband, band)
     return gmax, gsum, energy
 
 
@@ -394,7 +398,7 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
     """
     _embedded_upto(x, idx, w, xe, _points_used(pair_a, pair_b, chain_a, chain_b))
     gmax, gsum, energy = _pair_forces(xe, idx, w, pair_a, pair_b, k_pair, cap, weld_tol, welded, f, lam_pair,
-                                      lam_cap, beta if pairs_learn else 0.0, max(deadband, pair_deadband), route,
+                                      lam_cap, beta if pairs_learn else 0.0, deadband, pair_deadband, route,
                                       routed)
     energy = _chain_forces(xe, idx, w, chain_a, chain_b, chain_rest, k_chain, f, lam_chain, chain_floor,
                            chain_cap, beta, chains_on, deadband, energy)

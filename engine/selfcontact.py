@@ -123,6 +123,7 @@ PUSH_SPEED = 5.0  # m/s: a pair closer than r is pushed apart by at most this x 
 EXCLUDE_STEPS = 1  # on an uncut piece: the pairs within this many grid steps (both axes) never collide ...
 EXCLUDE_REACH = EXCLUDE_STEPS * math.sqrt(2.0) + 1e-6  # ... = those within this fabric distance, cells
 SEAM_EXCLUDE_REACH = 2.0 * math.sqrt(2.0) + 1e-6  # across a seam: those within this, cells (module doc)
+SEAM_FOLD_SLOPE = math.sin(math.radians(20.0) / 2.0)  # ... of which those beyond EXCLUDE_REACH collide at this x D b
 MOVE_BLOCK = 64  # nodes per block of the move pass (_moves)
 DENSE_CELLS_PER_PARTICLE = 16  # the dense scan's box of cells, at most (build_dense; beyond it, the hash)
 PAIRS_PER_PARTICLE = 16  # default list capacity per live particle (two layers at r: ~4)
@@ -740,7 +741,8 @@ def _inner_list(x, pairs, npairs, search2, ipairs):
 
 @njit(cache=True, nogil=True)
 def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, skin2, live, start, occ,
-                 s_id, s_key, s_x, s_tmp, s_bucket, gx, sel, forward, dense, xb, pairs, xb2, ipairs, top, state):
+                 s_id, s_key, s_x, s_tmp, s_bucket, gx, sel, forward, dense, xb, pairs, xb2, ipairs, top, state,
+                 zone_pq, zone_r):
     """One self-contact sweep over all live particles; x, v (N, 3) C-contiguous, corrected in place.
 
     Every non-excluded pair closer than r + margin: closer than r -> pushed apart to r (inverse-
@@ -776,8 +778,9 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
             state[4] = -1
             if NX > 0:
                 build_hash(x, live, 1.0 / search, start, occ, s_id, s_key, s_x, s_tmp, s_bucket)
-            return _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr,
+            hits = _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr,
                          forward, s_bucket, gx, sel, pairs, False)
+            return hits + _seam_zone(x, v, inv_mass, zone_pq, zone_r, inv_h)
     if full or state[4] < 0 or _stale(nan2, top[2], top[3], skin2):
         state[5] += 1
         _snapshot(x, xb2)
@@ -817,23 +820,28 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
                     v[q, 0] -= aq * dv * nx
                     v[q, 1] -= aq * dv * ny
                     v[q, 2] -= aq * dv * nz
-    return hits
+    return hits + _seam_zone(x, v, inv_mass, zone_pq, zone_r, inv_h)
 
 
 @njit(cache=True, nogil=True)
-def _listed(src, m, piece, reach, seam_reach, dist, seen, mark):
+def _listed(src, m, piece, reach, seam_reach, dist, seen, mark, dsc):
     """_bounded_dijkstra's list for one source from the m states it reached (seen[:m]): each node
-    once, into seen[:k], returns k; dist and mark reset for the next source."""
+    once, into seen[:k], its shortest qualifying distance (either layer) into dsc[:k], returns k;
+    dist and mark reset for the next source (mark[g] holds g's slot + 1 meanwhile)."""
     N = mark.shape[0]
     k = 0
     for t in range(m):
         w = seen[t]
         g = w % N
         other = w >= N or piece[g] != piece[src]
-        if g != src and mark[g] == 0 and dist[w] <= (seam_reach if other else reach):
-            mark[g] = 1
-            seen[k] = g
-            k += 1
+        if g != src and dist[w] <= (seam_reach if other else reach):
+            if mark[g] == 0:
+                mark[g] = k + 1
+                seen[k] = g
+                dsc[k] = dist[w]
+                k += 1
+            elif dist[w] < dsc[mark[g] - 1]:
+                dsc[mark[g] - 1] = dist[w]
         dist[w] = np.inf
     dist[src] = np.inf
     for t in range(k):
@@ -843,7 +851,7 @@ def _listed(src, m, piece, reach, seam_reach, dist, seen, mark):
 
 @njit(cache=True, nogil=True)
 def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, adj_tie, piece, sources, reach, seam_reach, dist, heap_d, heap_n,
-                      seen, mark, out_ptr, out_nbr, fill):
+                      seen, mark, dsc, out_ptr, out_nbr, out_d, fill):
     """Per source: every node within fabric distance `reach`, or `seam_reach` along a path to the
     other side of a seam, itself left out, sorted, into out_nbr from out_ptr[source] (fill), or only
     counted into out_ptr[source + 1] (not fill). The other side: another piece (piece (N,)), or the
@@ -853,7 +861,8 @@ def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, adj_tie, piece, sources, reach, s
     so far. Every state within max(reach, seam_reach) is expanded (a path may run further than
     `reach` before it crosses). dist (2N,): all inf on entry and on return; heap_d/heap_n: a lazy
     binary heap, capacity >= 2 x edges + 1; seen (2N,) and mark (N,) scratch (mark all 0 on entry
-    and on return)."""
+    and on return); dsc (2N,) scratch. With fill, out_d (parallel to out_nbr) gets each listed
+    node's shortest qualifying fabric distance (> reach: listed only through a seam, SeamZone)."""
     N = mark.shape[0]
     far = max(reach, seam_reach)
     for src in sources:
@@ -905,10 +914,13 @@ def _bounded_dijkstra(adj_ptr, adj_nbr, adj_w, adj_tie, piece, sources, reach, s
                         c = par
                     heap_d[c] = nd
                     heap_n[c] = w
-        k = _listed(src, m, piece, reach, seam_reach, dist, seen, mark)
+        k = _listed(src, m, piece, reach, seam_reach, dist, seen, mark, dsc)
         if fill:
             k0 = out_ptr[src]
-            out_nbr[k0:k0 + k] = np.sort(seen[:k])
+            order = np.argsort(seen[:k])
+            for t in range(k):
+                out_nbr[k0 + t] = seen[order[t]]
+                out_d[k0 + t] = dsc[order[t]]
         else:
             out_ptr[src + 1] = k
 
@@ -954,11 +966,12 @@ def fabric_graph(model, seams: bool = True, ties: bool = False) -> tuple[np.ndar
 
 
 def fabric_exclusions(model, live: np.ndarray, reach: float | None = None, seams: bool = True,
-                      seam_reach: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      seam_reach: float | None = None, distances: bool = False) -> tuple[np.ndarray, ...]:
     """(ptr (N + 1,), sorted neighbours) CSR: for each live particle, every particle within fabric
     distance `reach` cells (default EXCLUDE_REACH) of it, or within `seam_reach` (default
     SEAM_EXCLUDE_REACH) on the other side of a seam (another piece, or a dart's other leg:
-    _bounded_dijkstra) (the module docstring's exclusions; fabric_graph). Symmetric."""
+    _bounded_dijkstra) (the module docstring's exclusions; fabric_graph). Symmetric.
+    distances: also each neighbour's fabric distance, cells (the shortest that lists it)."""
     reach = EXCLUDE_REACH if reach is None else reach
     seam_reach = SEAM_EXCLUDE_REACH if seam_reach is None else seam_reach
     N = model.H * model.W
@@ -970,12 +983,66 @@ def fabric_exclusions(model, live: np.ndarray, reach: float | None = None, seams
     seen = np.zeros(2 * N, np.int64)
     mark = np.zeros(N, np.int64)
     args = (ptr, nbr, w, tie.astype(np.int64), model.piece_id.reshape(N).astype(np.int64), src, float(reach),
-            float(seam_reach), dist, hd, hn, seen, mark)
-    _bounded_dijkstra(*args, cnt, np.zeros(0, np.int64), False)
+            float(seam_reach), dist, hd, hn, seen, mark, np.zeros(2 * N))
+    _bounded_dijkstra(*args, cnt, np.zeros(0, np.int64), np.zeros(0), False)
     out_ptr = np.cumsum(cnt)
     out_nbr = np.zeros(int(out_ptr[-1]), np.int64)
-    _bounded_dijkstra(*args, out_ptr, out_nbr, True)
-    return out_ptr, out_nbr
+    out_d = np.zeros(int(out_ptr[-1]))
+    _bounded_dijkstra(*args, out_ptr, out_nbr, out_d, True)
+    return (out_ptr, out_nbr, out_d) if distances else (out_ptr, out_nbr)
+
+
+def seam_zone(ex_ptr: np.ndarray, ex_nbr: np.ndarray, ex_d: np.ndarray, reach: float, b: float, r: float,
+              slope: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The seam zone's pairs (Z, 2) (p < q) and contact radii (Z,), m: the excluded pairs listed only
+    through a seam (fabric distance D > reach cells, fabric_exclusions' distances), each colliding
+    at min(r, slope D b) (default SEAM_FOLD_SLOPE; module docstring)."""
+    slope = SEAM_FOLD_SLOPE if slope is None else slope
+    p = np.repeat(np.arange(len(ex_ptr) - 1, dtype=np.int64), np.diff(ex_ptr))
+    keep = (ex_d > reach) & (p < ex_nbr)
+    pq = np.ascontiguousarray(np.stack([p[keep], ex_nbr[keep]], axis=1))
+    return pq, np.minimum(r, slope * ex_d[keep] * b)
+
+
+@njit(cache=True, nogil=True)
+def _seam_zone(x, v, inv_mass, zone_pq, zone_r, inv_h):
+    """The seam zone's contacts (seam_zone), each pair at its own radius, in list order, with the
+    same response as the lists' (_terms; the margin MARGIN_FACTOR x its radius). Returns the pairs
+    that were closer than their radius."""
+    hits = 0
+    for k in range(zone_pq.shape[0]):
+        p = zone_pq[k, 0]
+        q = zone_pq[k, 1]
+        rz = zone_r[k]
+        dx = x[p, 0] - x[q, 0]
+        dy = x[p, 1] - x[q, 1]
+        dz = x[p, 2] - x[q, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        reach = rz * (1.0 + MARGIN_FACTOR)
+        if d2 < reach * reach:
+            dvx = v[p, 0] - v[q, 0]
+            dvy = v[p, 1] - v[q, 1]
+            dvz = v[p, 2] - v[q, 2]
+            if d2 < rz * rz or dvx * dx + dvy * dy + dvz * dz < 0.0:
+                nx, ny, nz, c, dv = _terms(dx, dy, dz, d2, rz, inv_h, dvx, dvy, dvz)
+                ap = inv_mass[p] / (inv_mass[p] + inv_mass[q])
+                aq = 1.0 - ap
+                if c > 0.0:
+                    hits += 1
+                    x[p, 0] += ap * c * nx
+                    x[p, 1] += ap * c * ny
+                    x[p, 2] += ap * c * nz
+                    x[q, 0] -= aq * c * nx
+                    x[q, 1] -= aq * c * ny
+                    x[q, 2] -= aq * c * nz
+                if dv > 0.0:
+                    v[p, 0] += ap * dv * nx
+                    v[p, 1] += ap * dv * ny
+                    v[p, 2] += ap * dv * nz
+                    v[q, 0] -= aq * dv * nx
+                    v[q, 1] -= aq * dv * ny
+                    v[q, 2] -= aq * dv * nz
+    return hits
 
 
 class SelfContact:
@@ -1008,7 +1075,8 @@ class SelfContact:
             raise ValueError(f"need r > 0, margin >= 0, 0 < inner_skin <= skin (got {self.r}, {self.margin}, "
                              f"{self.skin2}, {self.skin})")
         self.live = np.nonzero(live_mask)[0].astype(np.int64) if enabled else np.zeros(0, np.int64)
-        self.ex_ptr, self.ex_nbr = fabric_exclusions(model, self.live, seams=exclude_seams)
+        self.ex_ptr, self.ex_nbr, ex_d = fabric_exclusions(model, self.live, seams=exclude_seams, distances=True)
+        self.zone_pq, self.zone_r = seam_zone(self.ex_ptr, self.ex_nbr, ex_d, EXCLUDE_REACH, b_min, self.r)
         self.W = int(W)
         self.ex_box = box_exclusions(self.ex_ptr, self.ex_nbr, self.live, self.W)
         n = len(self.live)
@@ -1073,7 +1141,7 @@ class SelfContact:
         return (self.inv_mass, self.ex_ptr, self.ex_nbr, self.ex_box, self.W, self.r, self.margin,
                 self.skin, self.skin2, self.live, self.start, self.occ, self.s_id, self.s_key, self.s_x, self.s_tmp,
                 self.s_bucket, self.gx, self.sel, self.forward, self.dense, self.xb, self.pairs, self.xb2, self.ipairs,
-                self.top, self.state)
+                self.top, self.state, self.zone_pq, self.zone_r)
 
     def apply(self, x: np.ndarray, v: np.ndarray, h: float) -> int:
         """One self_contact call; returns the number of pairs that were closer than r."""
