@@ -389,6 +389,11 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
     pairs_learn False: only the chains' multipliers learn (free space, engine.simulate.Stages).
     pair_deadband (m): the pairs' deadband where it is larger than `deadband` (the drape's: a pair
     held open by what it is sewn into winds its multiplier up; engine.simulate.DRAPE_LEARN_GAP).
+    Inside it a pair still learns an overshoot (its separation against lam: lam shrinks, no windup):
+    GarmentCode's s033 centre back learnt ~1 N per pair against the side seams' hoop pull while
+    they closed; once they had, lam pushed the two sides 0.48 mm past each other for the rest of the
+    drape, past their edge particles 0.1 mm inside the outline, and the welded mesh crossed itself
+    there (66 of its 79 crossings; 0 once the overshoot is learnt).
     Routed pairs (routed[p] = 1, engine.route: their straight line runs through the body) are
     pulled, while capped, towards the waypoint route[p] beside the body instead of straight at
     each other: both sides around the body, as a thread over it (the body takes the reaction).

@@ -44,6 +44,14 @@ piece onto itself, the two legs of a dart folded over, a collar folded down onto
 sewn to (beyond two cells of the seam), two pieces of different seams. At a junction (an armpit:
 front, back and sleeve meet though no one seam joins all three) the fabric path runs through the
 third piece.
+The seam zone: a pair excluded only through a seam (its fabric distance D is in (sqrt 2, 2 sqrt 2]
+cells, beyond the piece's own reach) still collides, at the radius min(r, SEAM_FOLD_SLOPE D b),
+SEAM_FOLD_SLOPE = sin(10 deg): two particles D / 2 cells from the seam line on either side are
+D b sin(angle / 2) apart, so the zone touches only once the seam folds below ~20 degrees (the
+moderate angles above are not pushed), and a seam that folds shut meets itself there instead of
+passing through (GarmentCode's s037: a leg seam's fin folded flat and its rows one cell out passed
+through each other, 29 crossings beside it; none of that kind with the zone). A static list (seam_zone), walked every call
+after the Verlet lists (_seam_zone), each pair with its own radius and the lists' response.
 Why the seam reach is longer: a seam is a hinge (no bending stiffness across it), and the sewn
 garment holds its two sides at whatever angle the garment's shape needs, down to a few tens of
 degrees at a neck point where collar, front and back meet. Two particles one cell from the seam

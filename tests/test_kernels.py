@@ -248,6 +248,27 @@ def test_pair_multiplier_learns_only_above_the_larger_deadband(gap_mm, pair_dead
     assert lam[0, 0] == pytest.approx(expected, abs=1e-15) and lam[0, 1] == lam[0, 2] == 0.0
 
 
+@pytest.mark.parametrize("lam0, learns", [(-0.02, True), (0.02, False), (0.0, False)])
+def test_inside_the_drape_band_only_an_overshoot_is_learnt(lam0, learns):
+    """A welded pair 0.3 mm apart inside the drape's 0.5 mm band: a multiplier pulling the other
+    way (the pair has overshot: separation against lam, s033's centre back after the side seams'
+    hoop load went) shrinks by beta k d per call; one pulling along the separation (held open) or
+    none is left alone (the band's reason: no windup)."""
+    from engine.step import SEAM_DEADBAND
+    k, beta, gap = 100.0, 1e-3, 0.3e-3
+    x = np.array([[0.0, 0.0, 0.0], [gap, 0.0, 0.0]])
+    idx = np.array([[0, -1], [1, -1]], np.int64)
+    w = np.array([[1.0, 0.0], [1.0, 0.0]])
+    xe, f = np.zeros((2, 3)), np.zeros((2, 3))
+    welded, lam = np.ones(1, np.uint8), np.array([[lam0, 0.0, 0.0]])
+    e0, z = np.zeros(0, np.int64), np.zeros(0)
+    kernels.seam_forces(x, idx, w, xe, np.array([0], np.int64), np.array([1], np.int64), np.array([k]),
+                        np.array([1e9]), 1e-3, welded, e0, e0, z, z, f, lam, z, z, np.array([1e9]), z, beta, False,
+                        SEAM_DEADBAND, np.zeros((1, 3)), np.zeros(1, np.uint8), True, 0.5e-3)
+    expected = lam0 + (beta * k * gap if learns else 0.0)
+    assert lam[0, 0] == pytest.approx(expected, abs=1e-15) and abs(lam[0, 0]) <= abs(lam0)
+
+
 def test_seam_learning_faster_than_damping_grows_and_the_cap_keeps_it_damped():
     """Integral feedback lam' = r k d on a seam-only mode is a negative damping r M: with r above
     the damping rate c the pair rings up (s002's cuff corner), below it (learn_rate: r <= c) it does not."""

@@ -13,8 +13,8 @@ import pytest
 
 from engine.model import build_model
 from engine.pattern import load_pattern
-from engine.selfcontact import (EXCLUDE_REACH, EXCLUDE_STEPS, RADIUS_FACTOR, SEAM_EXCLUDE_REACH, SelfContact,
-                                fabric_exclusions, fabric_graph)
+from engine.selfcontact import (EXCLUDE_REACH, EXCLUDE_STEPS, RADIUS_FACTOR, SEAM_EXCLUDE_REACH, SEAM_FOLD_SLOPE,
+                                SelfContact, fabric_exclusions, fabric_graph)
 
 B = 0.005  # m: the cell of every scene here (0.5 cm)
 H_STEP = 1e-4  # s
@@ -417,6 +417,63 @@ def test_a_seam_folded_to_a_sharp_angle_is_not_pushed_open():
     sc = SelfContact(model)
     sc.ex_ptr, sc.ex_nbr = fabric_exclusions(model, sc.live, seam_reach=EXCLUDE_REACH)
     assert sc.apply(x, v, H_STEP) > 0
+
+
+def _sewn_pair():
+    seam = {"name": "s", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+            "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}
+    return _model([_square("a"), _square("b", dx_cm=10.0)], [seam])
+
+
+def test_the_seam_zone_is_the_pairs_excluded_only_through_the_seam_at_radii_graded_by_fabric_distance():
+    """Two squares sewn along x = 10 cm, grid lines on the seam: a particle 1 cell from the seam and
+    its mirror partner are 2 cells apart in the fabric, excluded only because the path crossed the
+    seam (> sqrt 2): a zone pair of radius sin(10 deg) 2 b. The seam line's own particles (0 cells)
+    and partners 1 cell apart (1 cell) are link-near: never in the zone. Every zone pair is an
+    excluded pair of two pieces, radius min(r, slope D b) with D in (sqrt 2, 2 sqrt 2]."""
+    model = _sewn_pair()
+    sc = SelfContact(model)
+    x = model.x0.reshape(-1, 3)
+    pid = model.piece_id.reshape(-1)
+    zone = {(int(p), int(q)): r for (p, q), r in zip(sc.zone_pq, sc.zone_r)}
+    assert len(zone) and all(p < q and pid[p] != pid[q] for p, q in zone)
+    assert all(q in _excluded_set(sc, p) for p, q in zone)
+    assert sc.zone_r.min() > SEAM_FOLD_SLOPE * EXCLUDE_REACH * B * (1 - 1e-9)
+    assert sc.zone_r.max() <= min(sc.r, SEAM_FOLD_SLOPE * SEAM_EXCLUDE_REACH * B) * (1 + 1e-9)
+
+    def at(piece, xcm, ycm):
+        return int(np.nonzero((pid == piece) & (np.linalg.norm(x[:, :2] - [xcm / 100, ycm / 100], axis=1) < 1e-9))[0][0])
+
+    pair = tuple(sorted((at(0, 9.5, 5.0), at(1, 10.5, 5.0))))
+    assert zone[pair] == pytest.approx(SEAM_FOLD_SLOPE * 2 * B, rel=1e-9)
+    for p, q in ((at(0, 10.0, 5.0), at(1, 10.0, 5.0)), (at(0, 9.5, 5.0), at(1, 10.0, 5.0))):
+        assert q in _excluded_set(sc, p) and tuple(sorted((p, q))) not in zone
+
+
+@pytest.mark.parametrize("zone", [True, False])
+def test_a_seam_folding_shut_does_not_pass_through_itself(zone):
+    """Piece b, sewn to a along x = 10 cm, folded 10 degrees above it and swung shut at 1 m/s (a
+    seam's fin collapsing, GarmentCode s037's leg seam): the particles 1 cell from the seam on both
+    sides (2 cells of fabric, excluded) meet head on. With the seam zone they stop at its radius,
+    b's row still above a's; without it (the exclusion alone) they pass through each other."""
+    model = _sewn_pair()
+    x, v = _state(model)
+    sc = SelfContact(model)
+    if not zone:
+        sc.zone_pq, sc.zone_r = sc.zone_pq[:0], sc.zone_r[:0]
+    live_m = _live(model)
+    pid = model.piece_id.reshape(-1)
+    top = live_m & (pid == 1)
+    d = x[top, 0] - 0.10
+    a = np.radians(10.0)
+    x[top, 0], x[top, 2] = 0.10 - d * np.cos(a), d * np.sin(a)  # folded back over a
+    v[top, 0], v[top, 2] = -d * np.sin(a) * 100.0, -d * np.cos(a) * 100.0  # closing at 100 rad/s
+    row_a = np.nonzero(live_m & (pid == 0) & (np.abs(model.x0.reshape(-1, 3)[:, 0] - (0.10 - B)) < 1e-9))[0]
+    row_b = np.nonzero(top & (np.abs(model.x0.reshape(-1, 3)[:, 0] - (0.10 + B)) < 1e-9))[0]
+    assert len(row_a) == len(row_b) > 10
+    lead = []
+    _run(sc, x, v, live_m, 100, each=lambda k: lead.append((x[row_b, 2] - x[row_a, 2]).min()))
+    assert (min(lead) > 0.0) == zone
 
 
 def test_a_slit_is_far_in_the_fabric_though_near_in_the_grid():
