@@ -50,8 +50,11 @@ SEAM_FOLD_SLOPE = sin(10 deg): two particles D / 2 cells from the seam line on e
 D b sin(angle / 2) apart, so the zone touches only once the seam folds below ~20 degrees (the
 moderate angles above are not pushed), and a seam that folds shut meets itself there instead of
 passing through (GarmentCode's s037: a leg seam's fin folded flat and its rows one cell out passed
-through each other, 29 crossings beside it; none of that kind with the zone). A static list (seam_zone), walked every call
-after the Verlet lists (_seam_zone), each pair with its own radius and the lists' response.
+through each other, 29 crossings beside it; none of that kind with the zone). A static list
+(seam_zone, ~0.5-1 pair per live particle), walked every call after the Verlet lists (_seam_zone),
+each pair with its own radius and the lists' response. Measured against it: GarmentCode's s038
+(godets) had 42 crossings without the zone and 109-182 with it at t = 1.3 s, mid-drape, beside its
+godets' seams (issue 10: open).
 Why the seam reach is longer: a seam is a hinge (no bending stiffness across it), and the sewn
 garment holds its two sides at whatever angle the garment's shape needs, down to a few tens of
 degrees at a neck point where collar, front and back meet. Two particles one cell from the seam
@@ -786,9 +789,8 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
             state[4] = -1
             if NX > 0:
                 build_hash(x, live, 1.0 / search, start, occ, s_id, s_key, s_x, s_tmp, s_bucket)
-            hits = _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr,
-                         forward, s_bucket, gx, sel, pairs, False)
-            return hits + _seam_zone(x, v, inv_mass, zone_pq, zone_r, inv_h)
+            return _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x, ex_ptr, ex_nbr,
+                         forward, s_bucket, gx, sel, pairs, False) + _seam_zone(x, v, inv_mass, zone_pq, zone_r, inv_h)
     if full or state[4] < 0 or _stale(nan2, top[2], top[3], skin2):
         state[5] += 1
         _snapshot(x, xb2)

@@ -442,7 +442,8 @@ def test_the_seam_zone_is_the_pairs_excluded_only_through_the_seam_at_radii_grad
     assert sc.zone_r.max() <= min(sc.r, SEAM_FOLD_SLOPE * SEAM_EXCLUDE_REACH * B) * (1 + 1e-9)
 
     def at(piece, xcm, ycm):
-        return int(np.nonzero((pid == piece) & (np.linalg.norm(x[:, :2] - [xcm / 100, ycm / 100], axis=1) < 1e-9))[0][0])
+        near = np.linalg.norm(x[:, :2] - [xcm / 100, ycm / 100], axis=1) < 1e-9
+        return int(np.nonzero((pid == piece) & near)[0][0])
 
     pair = tuple(sorted((at(0, 9.5, 5.0), at(1, 10.5, 5.0))))
     assert zone[pair] == pytest.approx(SEAM_FOLD_SLOPE * 2 * B, rel=1e-9)
