@@ -75,6 +75,18 @@ class SeamArrays:
     chain_sel: Optional[np.ndarray] = None  # the chains' indices in Model.seam_chains if not all of them
 
 
+def pull_width(Rs: float, n: int, cell: float) -> float:
+    """The width of fabric one bonding pair of a seam pulls on (m), for the strain caps of its pull
+    and its chains: its share R_s of the seam, and at least its share of one cell (the smaller of the
+    two pieces' cells), max(l_s, b) / (N_s - 1). Why: a seam shorter than a cell is tied to a
+    cell's worth of edge particles, not to a strip l_s wide. With R_s alone GarmentCode's 0.75 mm
+    side-seam stub beside a dart (s002, s005, s014, s017, s027) capped its pull at 0.30 N, 13 x
+    below its neighbours': it closed only into a 0.2 mm linear range, never welded within its
+    0.76 mm gap, and the run ended with open seams. The same as R_s for every seam whose finished
+    length l_s is at least a cell (R_s (N_s - 1) = l_s)."""
+    return max(Rs, cell / max(n - 1, 1))
+
+
 def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
     """The seam springs of a run: stiffness, pull caps and the chains' rest lengths per pair and per
     chain link (Model.seam_chains, less the equal seams' threads without opt.seam_thread)."""
@@ -83,6 +95,7 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
     kmax = np.array([max(p.lattice.kx, p.lattice.ky) for p in model.pieces])
     emin = np.array([min(p.lattice.tensile()) for p in model.pieces])
     pmass = np.array([p.mass for p in model.pieces])
+    cells = np.array([p.grid.cell for p in model.pieces])
     k_seam = np.zeros(S)
     cap_seam = np.zeros(S)
     capmax_seam = np.zeros(S)
@@ -90,7 +103,8 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
         k_seam[s] = opt.weld_factor * max(kmax[a], kmax[b])
         n = pts.seam_n[s]
         cap_speed = opt.sew_damping * opt.close_speed * min(pmass[a], pmass[b]) / n
-        cap_strain = opt.seam_strain_cap * min(emin[a], emin[b]) * pts.seam_Rs[s]
+        width = pull_width(float(pts.seam_Rs[s]), int(n), min(cells[a], cells[b]))
+        cap_strain = opt.seam_strain_cap * min(emin[a], emin[b]) * width
         cap_seam[s] = min(cap_speed, cap_strain)
         capmax_seam[s] = cap_strain
     ch = model.seam_chains
