@@ -3,9 +3,13 @@
 Definitions
 - seam_gap_max_mm / seam_gap_mean_mm: |x_bond(n, I) - x_bond(n, II)| over all bonding pairs, at the
   end of the run (the embedded points xe of the result).
-- seam_length_error_max: per seam, the polyline through the midpoints of its paired bonding
-  particles (in seam order) has length L; the error is |L - l_s| / l_s with l_s = min(l^I, l^II)
-  (docs/METHOD.md section 3); the max over seams.
+- seam_length_error_max: per seam line (engine.seamlines: the seams that continue one another
+  between the same two pieces, as GarmentCode splits a side seam at a dart), the polyline through
+  the midpoints of its seams' paired bonding particles (in seam order, seam after seam, with the
+  step from one seam's last midpoint to the next one's first) has length L; the error is
+  |L - l| / l with l the sum of its seams' l_s = min(l^I, l^II) (docs/METHOD.md section 3); the
+  max over lines. seam_length_error_seam_max: the same per seam (a seam shorter than a cell
+  cannot take its own ease: a 1.46 mm edge sewn to a 0.75 mm one stays ~1.3 mm, 38 %).
 - outline_deviation_max_mm / _mean_mm: how far the simulated boundary is from the designed
   outline, measured in each piece's own fabric. For every embedded outline point e (bonding and
   hem) and every edge particle t of its piece within 1.5 b of the point's DESIGNED position
@@ -103,6 +107,35 @@ def seam_length_errors(model, xe: np.ndarray) -> np.ndarray:
     return err
 
 
+def _midline(model, xe: np.ndarray, s: int) -> np.ndarray:
+    """The midpoints of seam s's bonding pairs, in seam order."""
+    pts = model.pts
+    sel = np.nonzero(pts.pair_seam == s)[0]
+    a, b = pts.pair_a[sel], pts.pair_b[sel]
+    o = np.argsort(pts.order[a], kind="stable")
+    return 0.5 * (xe[a[o]] + xe[b[o]])
+
+
+def seam_line_errors(model, xe: np.ndarray) -> np.ndarray:
+    """Per seam line |L - sum l_s| / sum l_s (see module docstring), in engine.seamlines order."""
+    from .seamlines import seam_lines
+    out = []
+    for line in seam_lines(model):
+        L, ls, first, last = 0.0, 0.0, None, None
+        for s, rev in line.seams:
+            mid = _midline(model, xe, s)[::-1] if rev else _midline(model, xe, s)
+            L += float(np.linalg.norm(np.diff(mid, axis=0), axis=1).sum())
+            if last is not None:
+                L += float(np.linalg.norm(mid[0] - last))
+            first = mid[0] if first is None else first
+            last = mid[-1]
+            ls += float(model.pts.seam_ls[s])
+        if line.closed:
+            L += float(np.linalg.norm(first - last))
+        out.append(abs(L - ls) / ls if ls > 0 else 0.0)
+    return np.asarray(out)
+
+
 def _clean(v: Any) -> Any:
     """Plain JSON types; non-finite floats become None."""
     if isinstance(v, dict):
@@ -184,7 +217,8 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "stop_reason": str(getattr(result, "stop_reason", "") or ""),
         "seam_gap_max_mm": _max(gaps) * 1e3,
         "seam_gap_mean_mm": _mean(gaps) * 1e3,
-        "seam_length_error_max": _max(seam_length_errors(model, xe)),
+        "seam_length_error_max": _max(seam_line_errors(model, xe)),
+        "seam_length_error_seam_max": _max(seam_length_errors(model, xe)),
         "outline_deviation_max_mm": _max(dev) * 1e3,
         "outline_deviation_mean_mm": _mean(dev) * 1e3,
         "outline_deviation_seam_max_mm": _max(dev[bond]) * 1e3,
