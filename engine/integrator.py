@@ -40,6 +40,9 @@ from .threads import ThreadPicker
 # energy crept up at 0.85 and blew up at 0.9 (the row-sum step was ~0.64 x)
 NONLINEAR_MARGIN = 0.85
 LEARN_DAMPING_RATIO = 1.0  # the seam multipliers learn at most this x the damping rate (learn_rate)
+# a pair's strain cap counts at least this many cells of fabric width (seam_arrays): its bonding
+# points are tied to the grid within 1.5 cells, so even a seam shorter than a cell pulls on that much
+PULL_MIN_CELLS = 0.5
 
 
 def learn_rate(rate: float, damping: float) -> float:
@@ -83,6 +86,7 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
     kmax = np.array([max(p.lattice.kx, p.lattice.ky) for p in model.pieces])
     emin = np.array([min(p.lattice.tensile()) for p in model.pieces])
     pmass = np.array([p.mass for p in model.pieces])
+    cell = np.array([p.grid.cell for p in model.pieces])
     k_seam = np.zeros(S)
     cap_seam = np.zeros(S)
     capmax_seam = np.zeros(S)
@@ -90,7 +94,11 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
         k_seam[s] = opt.weld_factor * max(kmax[a], kmax[b])
         n = pts.seam_n[s]
         cap_speed = opt.sew_damping * opt.close_speed * min(pmass[a], pmass[b]) / n
-        cap_strain = opt.seam_strain_cap * min(emin[a], emin[b]) * pts.seam_Rs[s]
+        # the width of fabric one pair pulls on: its share of the seam, R_s, but at least
+        # PULL_MIN_CELLS cells (a seam shorter than a cell has 2 pairs R_s = its length apart: at a
+        # junction of GarmentCode's s017, 0.1 cell, its cap so small that its last pair stayed
+        # 0.8 mm open at the cap, above its linear range (0.2 mm), and never welded)
+        cap_strain = opt.seam_strain_cap * min(emin[a], emin[b]) * max(pts.seam_Rs[s], PULL_MIN_CELLS * min(cell[a], cell[b]))
         cap_seam[s] = min(cap_speed, cap_strain)
         capmax_seam[s] = cap_strain
     ch = model.seam_chains
