@@ -43,6 +43,8 @@ LEARN_DAMPING_RATIO = 1.0  # the seam multipliers learn at most this x the dampi
 # a pair's strain cap counts at least this many cells of fabric width (seam_arrays): its bonding
 # points are tied to the grid within 1.5 cells, so even a seam shorter than a cell pulls on that much
 PULL_MIN_CELLS = 0.5
+# an open pair nearer than this many cells may pull as hard as a welded pair holds (Integrator.step)
+NEAR_CELLS = 1.0
 
 
 def learn_rate(rate: float, damping: float) -> float:
@@ -75,6 +77,7 @@ class SeamArrays:
     chain_r1: np.ndarray  # final rest R_s
     k_chain: np.ndarray
     chain_cap: np.ndarray  # |multiplier| cap per chain link, N (as cap_max)
+    near: np.ndarray  # m per pair: nearer than this, its cap may grow to what a welded pair holds
     chain_sel: Optional[np.ndarray] = None  # the chains' indices in Model.seam_chains if not all of them
 
 
@@ -90,6 +93,7 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
     k_seam = np.zeros(S)
     cap_seam = np.zeros(S)
     capmax_seam = np.zeros(S)
+    near_seam = np.array([min(cell[a], cell[b]) for a, b in model.seam_pieces]).reshape(-1)
     for s, (a, b) in enumerate(model.seam_pieces):
         k_seam[s] = opt.weld_factor * max(kmax[a], kmax[b])
         n = pts.seam_n[s]
@@ -112,6 +116,7 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
     piece = np.asarray(model.seam_pieces, np.int64).reshape(-1, 2)[cs, side]
     sa = SeamArrays(pair_a=pts.pair_a.astype(np.int64), pair_b=pts.pair_b.astype(np.int64),
                     k_pair=k_seam[pts.pair_seam], cap=cap_seam[pts.pair_seam], cap_max=capmax_seam[pts.pair_seam],
+                    near=NEAR_CELLS * near_seam[pts.pair_seam],
                     chain_a=ch.a[sel].copy(), chain_b=ch.b[sel].copy(),
                     chain_r0=pts.seam_R[cs, side].astype(np.float64), chain_r1=pts.seam_Rs[cs].astype(np.float64),
                     k_chain=kfac[cs] * np.maximum(kmax[piece], 1e-9) if len(sel) else np.zeros(0),
@@ -281,6 +286,7 @@ class Integrator:
         self.parts = (self.inv_mass, self.gscale, (drag * model.area).reshape(N))
         self.bufs = buffers(model.H, model.W, len(model.pts.uv))
         self.cap = np.zeros_like(sa.cap)
+        self.cap_lim = sa.cap_max  # what the caps may grow to in the last chunk (_cap_limit)
         self.chain_rest = sa.chain_r0.copy()
         # waypoints of the pulls routed around the body (engine.route), set before every chunk
         self.route = np.zeros((len(sa.pair_a), 3))
@@ -318,7 +324,7 @@ class Integrator:
     def step(self, state: State, n: int, ctrl: Control) -> StepStats:
         """n steps from state, in place (time and step count advanced too)."""
         opt, sa, h = self.opt, self.seams, self.h
-        self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, sa.cap_max)
+        self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, self._cap_limit(state))
         self.chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ctrl.ramp
         ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, (learn_rate(opt.seam_integral_rate, ctrl.damping) if ctrl.damped_learning
                                          else opt.seam_integral_rate) * h), opt.weld_tol,
@@ -354,6 +360,23 @@ class Integrator:
         state.t_stage += n * h
         return StepStats(vmax, gmax, gmean, finite)
 
+    def _cap_limit(self, state: State) -> np.ndarray:
+        """(P,) what each pair's cap may grow to this chunk: the strain cap (cap_max), or, for an open
+        pair nearer than sa.near (NEAR_CELLS cells), weld_load_factor x that: what a welded pair holds.
+        Why: the last pairs to close sit at junctions and corners beside welded pairs that hold up to
+        that much; pulled at the strain cap alone they stayed balanced a few mm open (GarmentCode's
+        s019: its waistband side seam 2.6 mm and its shoulder seam 2.4 mm open at the cap, for
+        seconds of drape). Only near pairs: the work such a pull does is bounded by its gap."""
+        sa = self.seams
+        if self.seam_group is None or state.welded.all():
+            self.cap_lim = sa.cap_max
+            return self.cap_lim
+        xe = self.embedded(state)
+        d = xe[sa.pair_b] - xe[sa.pair_a]
+        near = (state.welded == 0) & (np.einsum("ij,ij->i", d, d) < sa.near * sa.near)
+        self.cap_lim = np.where(near, self.opt.weld_load_factor * sa.cap_max, sa.cap_max)
+        return self.cap_lim
+
     def pulls_growing(self, state: State) -> bool:
         """Whether an open pair pulled straight has its cap still below its strain cap (it doubles
         every cap_doubling_time while sewing: the seam may close yet), as set for the last chunk.
@@ -363,7 +386,7 @@ class Integrator:
         cuff particle at 58 m/s, still so at h / 16; this exclusion alone did not prevent that,
         route_side off did: 1.68 mm, all welded, at the 60 s CPU cap.)"""
         open_ = (state.welded == 0) & (self.routed == 0)
-        return bool(open_.any() and (self.cap[open_] < self.seams.cap_max[open_] * (1.0 - 1e-9)).any())
+        return bool(open_.any() and (self.cap[open_] < self.cap_lim[open_] * (1.0 - 1e-9)).any())
 
     @property
     def contact(self) -> np.ndarray:

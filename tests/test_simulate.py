@@ -248,6 +248,53 @@ def test_sewing_that_cannot_close_ends_after_patience():
     assert res.sew_end == "time cap" and 0.2 <= res.sew_time < 0.22
 
 
+def test_a_seam_shorter_than_a_cell_pulls_on_half_a_cell_of_fabric():
+    """A pair's strain cap is the force that strains the fabric it pulls on by seam_strain_cap: its
+    share of the seam (R_s), but never less than PULL_MIN_CELLS cells (a 3 mm seam at 2 cm cells
+    has 2 pairs 3 mm apart; its cap would be 15 % of a long seam's and its linear range 0.2 mm)."""
+    from engine.integrator import PULL_MIN_CELLS, seam_arrays
+
+    notch = [[0, 0], [12, 0], [12, 0.3], [12, 10], [0, 10]]  # edge 1 -> 2 is 3 mm long
+    pat = {"units": "cm", "cell_size": 2.0, "fabric": "gray-interlock",
+           "pieces": [{"name": "a", "outline": notch},
+                      {"name": "b", "outline": notch, "placement": {"translation": [0, 0, 3]}}],
+           "seams": [{"name": "long", "a": {"piece": "a", "from": 2, "to": 3, "dir": "+"},
+                      "b": {"piece": "b", "from": 2, "to": 3, "dir": "+"}},
+                     {"name": "short", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+                      "b": {"piece": "b", "from": 1, "to": 2, "dir": "+"}}]}
+    model = build_model(load_pattern(pat))
+    opt = SimOptions()
+    sa = seam_arrays(model, opt)
+    pts, cell = model.pts, model.pieces[0].grid.cell
+    emin = min(model.pieces[0].lattice.tensile())
+    assert pts.seam_Rs[1] == pytest.approx(0.003) and pts.seam_Rs[0] > PULL_MIN_CELLS * cell
+    short, long_ = pts.pair_seam == 1, pts.pair_seam == 0
+    assert sa.cap_max[short] == pytest.approx(opt.seam_strain_cap * emin * PULL_MIN_CELLS * cell)
+    assert sa.cap_max[long_] == pytest.approx(opt.seam_strain_cap * emin * pts.seam_Rs[0])
+
+
+@pytest.mark.parametrize("gap_cm", [0.5, 20.0])
+def test_a_near_open_pair_may_pull_as_hard_as_a_welded_pair_holds(gap_cm):
+    """Past its strain cap a pull grows on only while its pair is nearer than a cell (NEAR_CELLS),
+    to weld_load_factor x the strain cap: what a welded neighbour holds; a far pair stays at the
+    strain cap. Sewing waits while such a cap still grows (pulls_growing)."""
+    from engine.integrator import NEAR_CELLS, Control
+
+    model = build_model(load_pattern(_two_panels(10.0, 10.0, gap_cm=gap_cm)))
+    pinned = model.mass > 0
+    opt = SimOptions()
+    integ = Integrator(model, None, opt, pinned)
+    sa, s = integ.seams, model.state()
+    assert (sa.near == NEAR_CELLS * model.pieces[0].grid.cell).all() and 0.005 < sa.near.min() < 0.2
+    ctrl = Control(ramp=1.0, grow=2.0 ** 12, gravity=0.0, damping=opt.sew_damping, friction=0.0)
+    integ.step(s, 1, ctrl)
+    lim = opt.weld_load_factor * sa.cap_max if gap_cm < 1.0 else sa.cap_max
+    assert (sa.cap * 2.0 ** 12 > lim).all() and integ.cap == pytest.approx(lim)
+    assert not integ.pulls_growing(s)
+    integ.step(s, 1, Control(ramp=1.0, grow=1.0, gravity=0.0, damping=opt.sew_damping, friction=0.0))
+    assert integ.pulls_growing(s)
+
+
 def test_free_space_multipliers_stop_learning_once_the_drape_has_closed_the_seams():
     from engine.simulate import FREE_LEARN_GAP, Stages
 
