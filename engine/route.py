@@ -40,6 +40,8 @@ open around the arm, the sleeve twisted on it).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 ROUTE_MIN_GAP = 0.02  # m: nearer pairs are pulled straight (the linear range and contact handle them)
@@ -51,6 +53,7 @@ ROUTE_CLEAR = 0.01  # m: waypoints lie this far beyond the collision skin
 ROUTE_SIDE_MIN = 0.5  # |fabric direction (fabric_sides, up to 2) square to the line| below this: no side known
 PROBE_CELLS = 2.0  # fabric probes lie this many cells in from their bonding point
 TOUCH_CELLS = 1.5  # seams whose ends lie this close along a piece's outline continue each other
+ACROSS_DEG = 45.0  # a partner seam lies more than this off a seam's own line, across its pieces
 
 
 def seam_partners(model) -> np.ndarray:
@@ -66,15 +69,41 @@ def seam_partners(model) -> np.ndarray:
         for side in (0, 1):
             m = np.nonzero((pts.seam == s) & (pts.side == side))[0]
             ends[s, side] = pts.s[m[pts.order[m].argmin()]], pts.s[m[pts.order[m].argmax()]]
+    mid, chord = _side_lines(model)
     pieces = [tuple(sorted(p)) for p in model.seam_pieces]
     out = np.zeros((S, S), bool)
     for s in range(S):
         for t in range(S):
             if t == s or pieces[t] != pieces[s] or pieces[s][0] == pieces[s][1]:
                 continue
-            out[s, t] = not any(_touch(model, model.seam_pieces[s][i], ends[s, i], ends[t, j])
-                                for i in (0, 1) for j in (0, 1) if model.seam_pieces[t][j] == model.seam_pieces[s][i])
+            same = [(i, j) for i in (0, 1) for j in (0, 1) if model.seam_pieces[t][j] == model.seam_pieces[s][i]]
+            out[s, t] = (not any(_touch(model, model.seam_pieces[s][i], ends[s, i], ends[t, j]) for i, j in same)
+                         and all(_across(mid[s, i], chord[s, i], mid[t, j]) or _across(mid[t, j], chord[t, j], mid[s, i])
+                                 for i, j in same))
     return out
+
+
+def _side_lines(model) -> tuple[np.ndarray, np.ndarray]:
+    """(S, 2, 2) each seam side's middle (the mean of its bonding points) and chord (last minus
+    first bonding point), in its piece's pattern plane."""
+    pts = model.pts
+    S = len(model.seam_names)
+    mid, chord = np.zeros((S, 2, 2)), np.zeros((S, 2, 2))
+    for s in range(S):
+        for side in (0, 1):
+            m = np.nonzero((pts.seam == s) & (pts.side == side))[0]
+            m = m[np.argsort(pts.order[m])]
+            mid[s, side], chord[s, side] = pts.uv[m].mean(axis=0), pts.uv[m[-1]] - pts.uv[m[0]]
+    return mid, chord
+
+
+def _across(mid: np.ndarray, chord: np.ndarray, other: np.ndarray) -> bool:
+    """Whether `other` (2,) lies across the piece from a seam side (its middle and chord, 2,):
+    more than ACROSS_DEG off the side's own line, as a sleeve's top seam lies from its underarm seam.
+    Seams that lie along each other's line (a waist sewn in parts between darts) are not."""
+    v = other - mid
+    nv, nc = np.linalg.norm(v), np.linalg.norm(chord)
+    return bool(nv > 0 and nc > 0 and abs(v @ chord) < math.cos(math.radians(ACROSS_DEG)) * nv * nc)
 
 
 def _touch(model, piece: int, e1: np.ndarray, e2: np.ndarray) -> bool:

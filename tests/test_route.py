@@ -144,6 +144,13 @@ def test_seam_partners_join_the_same_pieces_elsewhere_not_in_continuation():
                      {"a": {"piece": "front", "from": 1, "to": 2, "dir": "+"}, "b": {"piece": "back", "from": 1, "to": 2, "dir": "+"}}]
     assert seam_partners(build_model(load_pattern(tube))).tolist() == [[False, False, True], [False, False, True],
                                                                       [True, True, False]]
+    # the same with 2 cm unsewn between the halves (a dart's legs, a vent): their ends no longer
+    # touch, but they lie along each other's line, not across the pieces: still not partners
+    tube["pieces"][0]["outline"] = tube["pieces"][1]["outline"] = [[1, -5], [20, -5], [20, 5], [1, 5], [1, 1], [1, -1]]
+    tube["seams"][1] = {"a": {"piece": "front", "from": 5, "to": 0, "dir": "+"},
+                        "b": {"piece": "back", "from": 5, "to": 0, "dir": "+"}}
+    assert seam_partners(build_model(load_pattern(tube))).tolist() == [[False, False, True], [False, False, True],
+                                                                      [True, True, False]]
 
 
 def test_a_one_piece_tube_closes_away_from_its_own_fabric(leg):
