@@ -24,8 +24,9 @@ under it: the underarm seam taken over the top would close around nothing, and i
 the panels onto the arm and stalls (GarmentCode's s007 routed half of each underarm seam over the
 arm and half under: the seam's common way only 0.25-0.38 coherent at 0.5-0.75 s of sewing). What
 joins the two sides: the seam's partners (seam_partners), the other seams between the same two
-pieces that do not continue it (touch it on neither outline); the pairs are routed away from their
-partners' centre. A seam within one piece (its two edges sewn into a tube) is joined by the piece
+pieces that do not continue it (touch it on neither outline) and lie across the pieces from it
+(more than ACROSS_DEG off its line; a waist sewn in parts between darts is one line: GarmentCode's
+s018 routed such parts away from each other); the pairs are routed away from their partners' centre. A seam within one piece (its two edges sewn into a tube) is joined by the piece
 itself: its pairs are routed away from their fabric (fabric_probes: a particle two cells in from
 each bonding point). A seam with neither (a crotch between two legs' panels, a cuff) keeps the
 shortest way round. A pair whose best way round (shortest, weighted by its seam's) leads towards
@@ -59,7 +60,8 @@ ACROSS_DEG = 45.0  # a partner seam lies more than this off a seam's own line, a
 def seam_partners(model) -> np.ndarray:
     """(S, S) bool: seam t is a partner of seam s if it joins the same two pieces and touches s on
     neither piece's outline (no end of one within TOUCH_CELLS cells of an end of the other, along
-    the outline): it joins the two sides elsewhere (a sleeve's top seam for its underarm seam),
+    the outline) and lies across the pieces from it (_across, on each piece, from either seam's
+    view): it joins the two sides elsewhere (a sleeve's top seam for its underarm seam),
     rather than continuing s (a centre front sewn as two stitches). Seams within one piece have
     none (the piece itself joins their sides: fabric_sides)."""
     pts = model.pts
