@@ -240,6 +240,7 @@ class Control:
     kinetic: bool = False  # kinetic damping: velocities zeroed at each peak of the kinetic energy
     damped_learning: bool = False  # the multipliers' learning rate is capped by the damping (learn_rate)
     pair_deadband: float = 0.0  # m: the pairs' multipliers learn only above this gap (0: SEAM_DEADBAND alone)
+    learn_damping: Optional[float] = None  # 1/s: the damping that caps the learning rate (None: `damping`)
 
 
 @dataclass
@@ -312,8 +313,9 @@ class Integrator:
         opt, sa, h = self.opt, self.seams, self.h
         self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, sa.cap_max)
         self.chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ctrl.ramp
-        ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, (learn_rate(opt.seam_integral_rate, ctrl.damping) if ctrl.damped_learning
-                                         else opt.seam_integral_rate) * h), opt.weld_tol,
+        c_learn = ctrl.damping if ctrl.learn_damping is None else ctrl.learn_damping
+        rate = learn_rate(opt.seam_integral_rate, c_learn) if ctrl.damped_learning else opt.seam_integral_rate
+        ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, rate * h), opt.weld_tol,
                       ctrl.ramp >= 1.0, opt.projection_iters, ctrl.kinetic, ctrl.learn,
                       ctrl.pair_deadband)
         body = None
@@ -363,6 +365,12 @@ class Integrator:
         if self.body is None:
             return np.zeros(self.model.H * self.model.W, np.uint8)
         return self._body[5]
+
+    def start_from_rest(self, state: State) -> None:
+        """Every velocity zeroed; the next step starts from rest with half a velocity step (as
+        kinetic damping's reset: kernels.leapfrog's hv, engine.step._kinetic_damping)."""
+        state.v[:] = 0.0
+        self.bufs[6][2] = 1.0
 
     def halve_step(self) -> None:
         """A back-off: the step h is halved for the rest of the run."""

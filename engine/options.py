@@ -94,6 +94,11 @@ class Staging:
     sew_stall_open: float = opt(0.02, "a stalled sew has at most this fraction of the pairs open", lo=0.0, hi=1.0)
     kinetic_damping: bool = opt(False, "drape with kinetic damping (dynamic relaxation): every velocity is set to "
                                        "zero each time the kinetic energy has passed a peak")
+    drape_relaxation: bool = opt(False, "drape by dynamic relaxation (engine.relax) until the drift first passes "
+                                        "the equilibrium test: every velocity is set to zero once the kinetic energy "
+                                        "of the chunks' mean motion has passed a peak, under relax_damping instead of "
+                                        "drape_damping (with a body; free space drapes as without)")
+    relax_damping: float = opt(2.0, "mass-proportional damping while draping by relaxation", "1/s", 0.0, 1000.0)
     drape_time_max: float = opt(6.0, "cap on simulated draping time", "s", 0.0, 3600.0, lo_open=True)
     drape_time_min: float = opt(0.3, "simulated draping time before equilibrium may end the run", "s", 0.0, 3600.0)
     ramp_time: float = opt(0.15, "the seam pull and the chains' rest length ramp in over this time", "s", 0.0,

@@ -30,6 +30,16 @@ kept learning (3-8 N/s per pair, windup towards its cap) and its seam kept movin
 drifted at 5-20 cm/s (99th percentile) until the 60 s cap at 4.2 s simulated; with the drape's
 deadband: equilibrium at 1.90 s, gap 0.47 mm (the T-shirt: 5,632 -> 5,504 steps, gap 0.39 -> 0.50 mm).
 
+Opt-in (`drape_relaxation`, engine.relax): the drape by dynamic relaxation, every velocity zeroed
+once the kinetic energy of the chunks' mean motion has passed a peak, under relax_damping (2/s)
+instead of drape_damping, until the drift first passes the test; the calm that ends the run is
+then measured with the real dynamics, as for `kinetic_damping` (measured, relaxation held to the
+end: GarmentCode's s031 resumed at 2.3 s passed the test at 3.07 s and then moved on 3.1 mm mean,
+21 mm max, to the real equilibrium). The multipliers learn at the drape_damping rate either way.
+Not the default: it ends a swing at once (steps: the dress 35,904 -> 27,200, the tube 22,848 ->
+17,472, the trousers 39,360 -> 34,240; s031 from 2.3 s: equilibrium at 3.67 s instead of 4.14 s)
+but holds up a creep (the skirt 35,328 -> 43,392, the T-shirt 7,296 -> 9,472).
+
 Sleeping (freezing settled regions) is measured, not built: every drape window the run counts the
 8 x 8 grid tiles whose particles all drifted below SLEEP_SPEED over this window and the one before,
 and reports the share of particle-steps spent in such tiles (`sleep_potential`): an upper bound on
@@ -71,6 +81,7 @@ from .guard import judge_chunk
 from .integrator import Control, Integrator, StepStats
 from .model import Model
 from .pushout import push_out_start
+from .relax import ChunkRelaxation
 from .options import SimOptions
 from .state import State
 
@@ -241,6 +252,9 @@ class Stages:
         # run is then measured with the real dynamics (a relaxation that only froze the garment,
         # resets every step while it slid, starts moving again and resets the calm)
         self.kinetic = opt.kinetic_damping
+        # dynamic relaxation of the drape (engine.relax), with a body (or gravity) only: in free space
+        # the garment's rigid drift is no swing to end
+        self.relax = ChunkRelaxation(self.mass) if opt.drape_relaxation and self.g_drape > 0.0 else None
         self.converged = False
         self.stop_reason = ""
         self.learnt = False  # free space: the multipliers have learnt what they need (see control)
@@ -265,14 +279,23 @@ class Stages:
         # (module docstring): the gap criterion is met without more, and a pair that its own fabric,
         # a junction or the body holds a few tenths of a mm open wound its multiplier up for seconds
         return Control(ramp=ramp, grow=grow, gravity=-opt.gravity * (opt.sew_gravity if sewing else self.g_drape),
-                       damping=opt.sew_damping if sewing else opt.drape_damping, friction=mu, learn=learn,
+                       damping=opt.sew_damping if sewing else (opt.drape_damping if self.relax is None
+                                                                   else opt.relax_damping),
+                       friction=mu, learn=learn,
                        kinetic=self.kinetic and not sewing, damped_learning=not sewing,
-                       pair_deadband=0.0 if sewing else DRAPE_LEARN_GAP * opt.weld_tol)
+                       pair_deadband=0.0 if sewing else DRAPE_LEARN_GAP * opt.weld_tol,
+                       learn_damping=None if sewing else opt.drape_damping)
 
     def backed_off(self) -> None:
         """The state went back to a snapshot: the drift windows start afresh."""
         self.window, self.calm = None, 0.0
         self.sleep.prev[:] = False
+        if self.relax is not None:
+            self.relax.restart()
+
+    def relax_now(self, s: State) -> bool:
+        """After a good drape chunk: True if every velocity is to be zeroed now (engine.relax)."""
+        return self.relax is not None and s.stage == "drape" and self.relax.after_chunk(s.x, s.t)
 
     def after_chunk(self, s: State, gap_max: float, growing: bool = False) -> bool:
         """After a good chunk: sewing ends once every pair is welded (or it stalled, or ran out of
@@ -324,8 +347,12 @@ class Stages:
             sq, smax = _drift_speeds(speed, self.free, opt.eq_quantile)
             still = sq < opt.eq_speed and smax < opt.eq_speed_max
             self.calm = self.calm + (s.t - t0) if still else 0.0
-            if still and self.kinetic:
-                self.kinetic, self.calm = False, 0.0
+            if still and (self.kinetic or self.relax is not None):
+                # the calm that ends the run is measured with the real dynamics: a relaxation
+                # (either kind) can pass the test by freezing a creep that goes on without it
+                # (s031 from 2.3 s: "equilibrium" at 3.07 s, then 3.1 mm mean, 21 mm max on to the
+                # real one)
+                self.kinetic, self.relax, self.calm = False, None, 0.0
             self.sleep.window(speed, s.steps - steps0)
             self.window = (s.x.copy(), s.t, s.steps)
         if self.calm >= opt.eq_time and s.t_stage >= opt.drape_time_min:
@@ -432,6 +459,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             stages.backed_off()
             integ.halve_step()
             continue
+        if stages.relax_now(state):
+            integ.start_from_rest(state)
         good = state.copy()
         if stages.after_chunk(state, st.gap_max, sewing and integ.pulls_growing(state)):
             break

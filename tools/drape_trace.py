@@ -6,8 +6,9 @@ DESIGN: a file, or a design name prefix under tests/data/garmentcode/sampled (or
 Runs the design as the corpus does (GarmentCode's mean body) and, every drape window (eq_window), prints
 the drift speed's q99 and max, and for the particles over eq_speed: how many, their pieces, the share in
 contact with the body, on an outline (is_edge), within 2 cells of a seam tie, and their coherence (net
-drift over the window / path length summed over the chunks: ~1 a slide or swing, ~0 a chatter). Also the
-welded pairs' multiplier change over the window (max |d lam| / dt, N/s: seams still learning). Writes
+drift over the window / path length summed over the chunks: ~1 a slide or swing, ~0 a chatter) and how
+many are over eq_speed_max (n>max). Also the welded pairs' multiplier change over the window
+(max |d lam| / dt, N/s: seams still learning). Writes
 DIR/trace.npz: the positions every 0.1 s of drape and the final one, for the end-state comparison.
 
 A developer tool (not part of the package).
@@ -111,7 +112,9 @@ class Trace:
         top = np.argsort(pieces)[::-1][:3]
         where = ", ".join(f"{self.names[i]}:{pieces[i]}" for i in top if pieces[i] > 0)
         imax = int(np.argmax(np.where(free, sp, -1)))
-        row = dict(t=s.t, q99=q, max=float(spf.max()), nfast=int(fast.sum()), contact=float(contact[fast].mean()) if fast.any() else 0,
+        row = dict(t=s.t, q99=q, max=float(spf.max()), nfast=int(fast.sum()),
+                   nmax=int((free & (sp > self.opt.eq_speed_max)).sum()),
+                   contact=float(contact[fast].mean()) if fast.any() else 0,
                    edge=float(self.edge[fast].mean()) if fast.any() else 0, tie=float(self.tie[fast].mean()) if fast.any() else 0,
                    coh=float(np.median(coh)) if fast.any() else 0, dlam=float(dlam), where=where,
                    imax=imax, imax_piece=self.names[self.pid[imax]], imax_contact=int(contact[imax]),
@@ -135,6 +138,7 @@ class Trace:
                                      for k in tp)
         self.rows.append(row)
         print(f"t {row['t']:.3f} q99 {q * 100:6.2f} max {row['max'] * 100:6.2f} cm/s n>1 {row['nfast']:5d} "
+              f"n>max {row['nmax']:4d} "
               f"contact {row['contact']:.2f} edge {row['edge']:.2f} tie {row['tie']:.2f} coh {row['coh']:.2f} "
               f"dlam {dlam:8.3g} N/s | {where} | max@{imax} {row['imax_piece']} c{row['imax_contact']}"
               f"e{row['imax_edge']}t{row['imax_tie']} vmean {row['vmean'] * 100:.2f} || {row.get('seams', '')} ||| {row.get('pairs', '')}", flush=True)
