@@ -40,6 +40,8 @@ from .threads import ThreadPicker
 # energy crept up at 0.85 and blew up at 0.9 (the row-sum step was ~0.64 x)
 NONLINEAR_MARGIN = 0.85
 LEARN_DAMPING_RATIO = 1.0  # the seam multipliers learn at most this x the damping rate (learn_rate)
+# an open pair nearer than this many cells may pull as hard as a welded pair holds (Integrator.step)
+NEAR_CELLS = 1.0
 
 
 def learn_rate(rate: float, damping: float) -> float:
@@ -72,7 +74,20 @@ class SeamArrays:
     chain_r1: np.ndarray  # final rest R_s
     k_chain: np.ndarray
     chain_cap: np.ndarray  # |multiplier| cap per chain link, N (as cap_max)
+    near: np.ndarray  # m per pair: nearer than this, its cap may grow to what a welded pair holds
     chain_sel: Optional[np.ndarray] = None  # the chains' indices in Model.seam_chains if not all of them
+
+
+def pull_width(Rs: float, n: int, cell: float) -> float:
+    """The width of fabric one bonding pair of a seam pulls on (m), for the strain caps of its pull
+    and its chains: its share R_s of the seam, and at least its share of one cell (the smaller of the
+    two pieces' cells), max(l_s, b) / (N_s - 1). Why: a seam shorter than a cell is tied to a
+    cell's worth of edge particles, not to a strip l_s wide. With R_s alone GarmentCode's 0.75 mm
+    side-seam stub beside a dart (s002, s005, s014, s017, s027) capped its pull at 0.30 N, 13 x
+    below its neighbours': it closed only into a 0.2 mm linear range, never welded within its
+    0.76 mm gap, and the run ended with open seams. The same as R_s for every seam whose finished
+    length l_s is at least a cell (R_s (N_s - 1) = l_s)."""
+    return max(Rs, cell / max(n - 1, 1))
 
 
 def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
@@ -83,14 +98,17 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
     kmax = np.array([max(p.lattice.kx, p.lattice.ky) for p in model.pieces])
     emin = np.array([min(p.lattice.tensile()) for p in model.pieces])
     pmass = np.array([p.mass for p in model.pieces])
+    cell = np.array([p.grid.cell for p in model.pieces])
     k_seam = np.zeros(S)
     cap_seam = np.zeros(S)
     capmax_seam = np.zeros(S)
+    near_seam = np.array([min(cell[a], cell[b]) for a, b in model.seam_pieces]).reshape(-1)
     for s, (a, b) in enumerate(model.seam_pieces):
         k_seam[s] = opt.weld_factor * max(kmax[a], kmax[b])
         n = pts.seam_n[s]
         cap_speed = opt.sew_damping * opt.close_speed * min(pmass[a], pmass[b]) / n
-        cap_strain = opt.seam_strain_cap * min(emin[a], emin[b]) * pts.seam_Rs[s]
+        width = pull_width(float(pts.seam_Rs[s]), int(n), min(cell[a], cell[b]))
+        cap_strain = opt.seam_strain_cap * min(emin[a], emin[b]) * width
         cap_seam[s] = min(cap_speed, cap_strain)
         capmax_seam[s] = cap_strain
     ch = model.seam_chains
@@ -104,6 +122,7 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
     piece = np.asarray(model.seam_pieces, np.int64).reshape(-1, 2)[cs, side]
     sa = SeamArrays(pair_a=pts.pair_a.astype(np.int64), pair_b=pts.pair_b.astype(np.int64),
                     k_pair=k_seam[pts.pair_seam], cap=cap_seam[pts.pair_seam], cap_max=capmax_seam[pts.pair_seam],
+                    near=NEAR_CELLS * near_seam[pts.pair_seam],
                     chain_a=ch.a[sel].copy(), chain_b=ch.b[sel].copy(),
                     chain_r0=pts.seam_R[cs, side].astype(np.float64), chain_r1=pts.seam_Rs[cs].astype(np.float64),
                     k_chain=kfac[cs] * np.maximum(kmax[piece], 1e-9) if len(sel) else np.zeros(0),
@@ -240,6 +259,7 @@ class Control:
     kinetic: bool = False  # kinetic damping: velocities zeroed at each peak of the kinetic energy
     damped_learning: bool = False  # the multipliers' learning rate is capped by the damping (learn_rate)
     pair_deadband: float = 0.0  # m: the pairs' multipliers learn only above this gap (0: SEAM_DEADBAND alone)
+    learn_damping: Optional[float] = None  # 1/s: the damping that caps the learning rate (None: `damping`)
 
 
 @dataclass
@@ -273,6 +293,7 @@ class Integrator:
         self.parts = (self.inv_mass, self.gscale, (drag * model.area).reshape(N))
         self.bufs = buffers(model.H, model.W, len(model.pts.uv))
         self.cap = np.zeros_like(sa.cap)
+        self.cap_lim = sa.cap_max  # what the caps may grow to in the last chunk (_cap_limit)
         self.chain_rest = sa.chain_r0.copy()
         # waypoints of the pulls routed around the body (engine.route), set before every chunk
         self.route = np.zeros((len(sa.pair_a), 3))
@@ -310,10 +331,11 @@ class Integrator:
     def step(self, state: State, n: int, ctrl: Control) -> StepStats:
         """n steps from state, in place (time and step count advanced too)."""
         opt, sa, h = self.opt, self.seams, self.h
-        self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, sa.cap_max)
+        self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, self._cap_limit(state))
         self.chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ctrl.ramp
-        ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, (learn_rate(opt.seam_integral_rate, ctrl.damping) if ctrl.damped_learning
-                                         else opt.seam_integral_rate) * h), opt.weld_tol,
+        c_learn = ctrl.damping if ctrl.learn_damping is None else ctrl.learn_damping
+        rate = learn_rate(opt.seam_integral_rate, c_learn) if ctrl.damped_learning else opt.seam_integral_rate
+        ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, rate * h), opt.weld_tol,
                       ctrl.ramp >= 1.0, opt.projection_iters, ctrl.kinetic, ctrl.learn,
                       ctrl.pair_deadband)
         body = None
@@ -346,6 +368,23 @@ class Integrator:
         state.t_stage += n * h
         return StepStats(vmax, gmax, gmean, finite)
 
+    def _cap_limit(self, state: State) -> np.ndarray:
+        """(P,) what each pair's cap may grow to this chunk: the strain cap (cap_max), or, for an open
+        pair nearer than sa.near (NEAR_CELLS cells), weld_load_factor x that: what a welded pair holds.
+        Why: the last pairs to close sit at junctions and corners beside welded pairs that hold up to
+        that much; pulled at the strain cap alone they stayed balanced a few mm open (GarmentCode's
+        s019: its waistband side seam 2.6 mm and its shoulder seam 2.4 mm open at the cap, for
+        seconds of drape). Only near pairs: the work such a pull does is bounded by its gap."""
+        sa = self.seams
+        if self.seam_group is None or state.welded.all():
+            self.cap_lim = sa.cap_max
+            return self.cap_lim
+        xe = self.embedded(state)
+        d = xe[sa.pair_b] - xe[sa.pair_a]
+        near = (state.welded == 0) & (np.einsum("ij,ij->i", d, d) < sa.near * sa.near)
+        self.cap_lim = np.where(near, self.opt.weld_load_factor * sa.cap_max, sa.cap_max)
+        return self.cap_lim
+
     def pulls_growing(self, state: State) -> bool:
         """Whether an open pair pulled straight has its cap still below its strain cap (it doubles
         every cap_doubling_time while sewing: the seam may close yet), as set for the last chunk.
@@ -355,7 +394,7 @@ class Integrator:
         cuff particle at 58 m/s, still so at h / 16; this exclusion alone did not prevent that,
         route_side off did: 1.68 mm, all welded, at the 60 s CPU cap.)"""
         open_ = (state.welded == 0) & (self.routed == 0)
-        return bool(open_.any() and (self.cap[open_] < self.seams.cap_max[open_] * (1.0 - 1e-9)).any())
+        return bool(open_.any() and (self.cap[open_] < self.cap_lim[open_] * (1.0 - 1e-9)).any())
 
     @property
     def contact(self) -> np.ndarray:
@@ -363,6 +402,12 @@ class Integrator:
         if self.body is None:
             return np.zeros(self.model.H * self.model.W, np.uint8)
         return self._body[5]
+
+    def start_from_rest(self, state: State) -> None:
+        """Every velocity zeroed; the next step starts from rest with half a velocity step (as
+        kinetic damping's reset: kernels.leapfrog's hv, engine.step._kinetic_damping)."""
+        state.v[:] = 0.0
+        self.bufs[6][2] = 1.0
 
     def halve_step(self) -> None:
         """A back-off: the step h is halved for the rest of the run."""
