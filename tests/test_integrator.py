@@ -8,6 +8,7 @@ from engine.integrator import pull_width, seam_arrays
 from engine.model import build_model
 from engine.options import SimOptions
 from engine.pattern import load_pattern
+from pattern_util import stub_pattern
 
 
 def test_pull_width_is_the_share_of_the_seam_and_at_least_of_one_cell():
@@ -18,22 +19,10 @@ def test_pull_width_is_the_share_of_the_seam_and_at_least_of_one_cell():
     assert pull_width(0.004, 3, 0.01) == pytest.approx(0.005)  # 8 mm in 2 spacings: half a cell each
 
 
-def _stub_seams() -> dict:
-    """Two panels side by side: a 10 cm seam and, above it, a 0.5 cm stub on the same line (2 cm cells)."""
-    a = {"name": "a", "outline": [[0, 0], [12, 0], [12, 10], [12, 10.5], [0, 10.5]]}
-    b = {"name": "b", "outline": [[0, 0], [12, 0], [12, 10.5], [0, 10.5], [0, 10]],
-         "placement": {"translation": [16.0, 0.0, 0.0]}}
-    return {"units": "cm", "cell_size": 2.0, "fabric": "cotton", "pieces": [a, b],
-            "seams": [{"name": "long", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
-                       "b": {"piece": "b", "from": 0, "to": 4, "dir": "-"}},
-                      {"name": "stub", "a": {"piece": "a", "from": 2, "to": 3, "dir": "+"},
-                       "b": {"piece": "b", "from": 4, "to": 3, "dir": "-"}}]}
-
-
 def test_a_seam_shorter_than_a_cell_pulls_with_a_cells_strain_cap():
     """cap_max = seam_strain_cap x E_min x width: R_s for the long seam, the whole cell (not its
     0.5 cm) for the stub, so that its pairs close into the linear range that welds them."""
-    model = build_model(load_pattern(_stub_seams()))
+    model = build_model(load_pattern(stub_pattern()))
     opt = SimOptions()
     sa = seam_arrays(model, opt)
     pts = model.pts
@@ -44,3 +33,28 @@ def test_a_seam_shorter_than_a_cell_pulls_with_a_cells_strain_cap():
     assert cap[long_] == pytest.approx(opt.seam_strain_cap * emin * pts.seam_Rs[long_], rel=1e-12)
     assert cap[stub] == pytest.approx(opt.seam_strain_cap * emin * 0.02, rel=1e-12)
     assert (cap[stub] / sa.k_pair[pts.pair_seam == stub] > opt.weld_tol).all()  # linear beyond the weld gap
+
+
+def test_a_seam_shorter_than_a_cell_pulls_on_a_cell_of_fabric():
+    """A pair's strain cap is the force that strains the fabric it pulls on by seam_strain_cap: its
+    share of the seam (R_s), but never less than its share of one cell, b / (N_s - 1) (a 3 mm seam
+    at 2 cm cells has 2 pairs 3 mm apart; its cap would be 15 % of a long seam's and its linear
+    range 0.2 mm)."""
+    notch = [[0, 0], [12, 0], [12, 0.3], [12, 10], [0, 10]]  # edge 1 -> 2 is 3 mm long
+    pat = {"units": "cm", "cell_size": 2.0, "fabric": "gray-interlock",
+           "pieces": [{"name": "a", "outline": notch},
+                      {"name": "b", "outline": notch, "placement": {"translation": [0, 0, 3]}}],
+           "seams": [{"name": "long", "a": {"piece": "a", "from": 2, "to": 3, "dir": "+"},
+                      "b": {"piece": "b", "from": 2, "to": 3, "dir": "+"}},
+                     {"name": "short", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+                      "b": {"piece": "b", "from": 1, "to": 2, "dir": "+"}}]}
+    model = build_model(load_pattern(pat))
+    opt = SimOptions()
+    sa = seam_arrays(model, opt)
+    pts, cell = model.pts, model.pieces[0].grid.cell
+    emin = min(model.pieces[0].lattice.tensile())
+    assert pts.seam_n[1] == 2 and pts.seam_Rs[1] == pytest.approx(0.003)
+    assert pts.seam_Rs[0] > cell / (pts.seam_n[0] - 1)
+    short, long_ = pts.pair_seam == 1, pts.pair_seam == 0
+    assert sa.cap_max[short] == pytest.approx(opt.seam_strain_cap * emin * cell)
+    assert sa.cap_max[long_] == pytest.approx(opt.seam_strain_cap * emin * pts.seam_Rs[0])

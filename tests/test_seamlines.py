@@ -13,21 +13,9 @@ from engine import metrics as M
 from engine.model import build_model
 from engine.pattern import load_pattern
 from engine.seamlines import seam_lines
+from pattern_util import stub_pattern
 
 SAMPLED = Path(__file__).resolve().parent / "data" / "garmentcode" / "sampled"
-
-
-def _stub_pattern(stub_b_cm: float) -> dict:
-    """Two panels: a 10 cm seam and above it, on the same line, a stub 0.5 cm on a and stub_b_cm on b."""
-    top = 10.0 + stub_b_cm
-    a = {"name": "a", "outline": [[0, 0], [12, 0], [12, 10], [12, 10.5], [0, 10.5]]}
-    b = {"name": "b", "outline": [[0, 0], [12, 0], [12, top], [0, top], [0, 10]],
-         "placement": {"translation": [16.0, 0.0, 0.0]}}
-    return {"units": "cm", "cell_size": 2.0, "fabric": "cotton", "pieces": [a, b],
-            "seams": [{"name": "long", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
-                       "b": {"piece": "b", "from": 0, "to": 4, "dir": "-"}},
-                      {"name": "stub", "a": {"piece": "a", "from": 2, "to": 3, "dir": "+"},
-                       "b": {"piece": "b", "from": 4, "to": 3, "dir": "-"}}]}
 
 
 def _sewn(model) -> np.ndarray:
@@ -39,7 +27,7 @@ def _sewn(model) -> np.ndarray:
 
 
 def test_a_stub_continues_the_seam_it_shares_a_vertex_with():
-    model = build_model(load_pattern(_stub_pattern(0.5)))
+    model = build_model(load_pattern(stub_pattern(0.5)))
     lines = seam_lines(model)
     assert [ln.seams for ln in lines] == [((0, False), (1, False))] and not lines[0].closed
 
@@ -48,7 +36,7 @@ def test_line_error_is_the_whole_lines_midpoint_length_against_the_sum_of_l_s():
     """b's stub is 1 cm, a's 0.5 cm: sewn flat with each side at its designed length, the stub's
     midpoints run 0.75 cm (its own error (0.75 - 0.5) / 0.5 = 50 %); the line runs 10.75 cm
     against l = 10 + 0.5 cm. Stretched 1 % along the seam, the line is 1 % long."""
-    model = build_model(load_pattern(_stub_pattern(1.0)))
+    model = build_model(load_pattern(stub_pattern(1.0)))
     xe = _sewn(model)
     assert M.seam_length_errors(model, xe) == pytest.approx([0.0, 0.5], abs=1e-9)
     assert M.seam_line_errors(model, xe) == pytest.approx([0.0025 / 0.105], abs=1e-9)

@@ -248,33 +248,6 @@ def test_sewing_that_cannot_close_ends_after_patience():
     assert res.sew_end == "time cap" and 0.2 <= res.sew_time < 0.22
 
 
-def test_a_seam_shorter_than_a_cell_pulls_on_a_cell_of_fabric():
-    """A pair's strain cap is the force that strains the fabric it pulls on by seam_strain_cap: its
-    share of the seam (R_s), but never less than its share of one cell, b / (N_s - 1) (a 3 mm seam
-    at 2 cm cells has 2 pairs 3 mm apart; its cap would be 15 % of a long seam's and its linear
-    range 0.2 mm)."""
-    from engine.integrator import seam_arrays
-
-    notch = [[0, 0], [12, 0], [12, 0.3], [12, 10], [0, 10]]  # edge 1 -> 2 is 3 mm long
-    pat = {"units": "cm", "cell_size": 2.0, "fabric": "gray-interlock",
-           "pieces": [{"name": "a", "outline": notch},
-                      {"name": "b", "outline": notch, "placement": {"translation": [0, 0, 3]}}],
-           "seams": [{"name": "long", "a": {"piece": "a", "from": 2, "to": 3, "dir": "+"},
-                      "b": {"piece": "b", "from": 2, "to": 3, "dir": "+"}},
-                     {"name": "short", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
-                      "b": {"piece": "b", "from": 1, "to": 2, "dir": "+"}}]}
-    model = build_model(load_pattern(pat))
-    opt = SimOptions()
-    sa = seam_arrays(model, opt)
-    pts, cell = model.pts, model.pieces[0].grid.cell
-    emin = min(model.pieces[0].lattice.tensile())
-    assert pts.seam_n[1] == 2 and pts.seam_Rs[1] == pytest.approx(0.003)
-    assert pts.seam_Rs[0] > cell / (pts.seam_n[0] - 1)
-    short, long_ = pts.pair_seam == 1, pts.pair_seam == 0
-    assert sa.cap_max[short] == pytest.approx(opt.seam_strain_cap * emin * cell)
-    assert sa.cap_max[long_] == pytest.approx(opt.seam_strain_cap * emin * pts.seam_Rs[0])
-
-
 @pytest.mark.parametrize("gap_cm", [0.5, 20.0])
 def test_a_near_open_pair_may_pull_as_hard_as_a_welded_pair_holds(gap_cm):
     """Past its strain cap a pull grows on only while its pair is nearer than a cell (NEAR_CELLS),
