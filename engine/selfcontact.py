@@ -1018,7 +1018,8 @@ def seam_zone(ex_ptr: np.ndarray, ex_nbr: np.ndarray, ex_d: np.ndarray, reach: f
 def _seam_zone(x, v, inv_mass, zone_pq, zone_r, inv_h):
     """The seam zone's contacts (seam_zone), each pair at its own radius, in list order, with the
     same response as the lists' (_terms; the margin MARGIN_FACTOR x its radius). Returns the pairs
-    that were closer than their radius."""
+    that were closer than their radius. The response is written out as in _scan's and
+    self_contact's list walks, for their measured reason (a shared helper made the walk 4-5x slower)."""
     hits = 0
     for k in range(zone_pq.shape[0]):
         p = zone_pq[k, 0]
