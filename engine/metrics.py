@@ -10,6 +10,14 @@ Definitions
   |L - l| / l with l the sum of its seams' l_s = min(l^I, l^II) (docs/METHOD.md section 3); the
   max over lines. seam_length_error_seam_max: the same per seam (a seam shorter than a cell
   cannot take its own ease: a 1.46 mm edge sewn to a 0.75 mm one stays ~1.3 mm, 38 %).
+- seam_length_body_stretch_max: per seam line, over its steps (between consecutive midpoints)
+  whose both ends rest on the body (phi < skin + 1 mm): max(0, sum min(|Q_i+1 - Q_i|, |P_i+1 - P_i|)
+  - sum d_i) / l, P the midpoints, Q the same moved onto the body's surface (phi = 0), d_i the
+  steps' designed lengths: the stretch a cloth of no thickness would at least need to lie on the
+  body where the line lies (the shorter step: across a concave skin it need not follow the
+  surface), i.e. the part
+  of the length error that is the pattern's fit (no ease round the body), not the sewing. Max over
+  lines, 0 without a body. A line above 1 % is named in the warnings.
 - outline_deviation_max_mm / _mean_mm: how far the simulated boundary is from the designed
   outline, measured in each piece's own fabric. For every embedded outline point e (bonding and
   hem) and every edge particle t of its piece within 1.5 b of the point's DESIGNED position
@@ -54,6 +62,7 @@ import numpy as np
 from . import tension
 
 PENETRATION_TOL_M = 1e-4
+CONTACT_BAND_M = 1e-3  # a seam point nearer the body than skin + this rests on it
 
 
 def outline_deviation(model, x: np.ndarray, xe: np.ndarray) -> np.ndarray:
@@ -116,24 +125,74 @@ def _midline(model, xe: np.ndarray, s: int) -> np.ndarray:
     return 0.5 * (xe[a[o]] + xe[b[o]])
 
 
+def _design_steps(model, s: int) -> np.ndarray:
+    """The designed length of each step between seam s's consecutive bonding pairs, on the side
+    whose edge is l_s (the shorter: a gathered side takes the other's length)."""
+    pts = model.pts
+    sel = np.nonzero(pts.pair_seam == s)[0]
+    o = sel[np.argsort(pts.order[pts.pair_a[sel]], kind="stable")]
+    da = np.linalg.norm(np.diff(pts.uv[pts.pair_a[o]], axis=0), axis=1)
+    db = np.linalg.norm(np.diff(pts.uv[pts.pair_b[o]], axis=0), axis=1)
+    return da if da.sum() <= db.sum() else db
+
+
+def _line_polyline(model, xe: np.ndarray, line) -> tuple[np.ndarray, np.ndarray, float]:
+    """A seam line's midpoints in order (its first again at the end if it is closed), the designed
+    length of each step between them (0 from one seam's end to the next one's start: they meet in
+    the design) and the line's designed length, the sum of its seams' l_s."""
+    mids, steps = [], []
+    for s, rev in line.seams:
+        mid, d = _midline(model, xe, s), _design_steps(model, s)
+        mids.append(mid[::-1] if rev else mid)
+        steps += ([0.0] if len(mids) > 1 else []) + list(d[::-1] if rev else d)
+    P = np.concatenate(mids) if mids else np.zeros((0, 3))
+    if line.closed and len(P):
+        P, steps = np.vstack([P, P[:1]]), steps + [0.0]
+    return P, np.asarray(steps), float(sum(float(model.pts.seam_ls[s]) for s, _ in line.seams))
+
+
+def _length(P: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum()) if len(P) > 1 else 0.0
+
+
 def seam_line_errors(model, xe: np.ndarray) -> np.ndarray:
     """Per seam line |L - sum l_s| / sum l_s (see module docstring), in engine.seamlines order."""
     from .seamlines import seam_lines
     out = []
     for line in seam_lines(model):
-        L, ls, first, last = 0.0, 0.0, None, None
-        for s, rev in line.seams:
-            mid = _midline(model, xe, s)[::-1] if rev else _midline(model, xe, s)
-            L += float(np.linalg.norm(np.diff(mid, axis=0), axis=1).sum())
-            if last is not None:
-                L += float(np.linalg.norm(mid[0] - last))
-            first = mid[0] if first is None else first
-            last = mid[-1]
-            ls += float(model.pts.seam_ls[s])
-        if line.closed:
-            L += float(np.linalg.norm(first - last))
-        out.append(abs(L - ls) / ls if ls > 0 else 0.0)
+        P, _, ls = _line_polyline(model, xe, line)
+        out.append(abs(_length(P) - ls) / ls if ls > 0 else 0.0)
     return np.asarray(out)
+
+
+def seam_line_body_stretch(model, xe: np.ndarray, body, skin: float) -> tuple[np.ndarray, list[str]]:
+    """Per seam line, the stretch the body forces on it (module docstring), and each line's name
+    (its first seam's). Why: a pattern drafted with no ease where it wraps the body (GarmentCode's
+    pencil skirt s026: an 84.3 cm waist seam where the waist's convex hull measures 84.2-85.7 cm)
+    cannot lie there at its designed length even as a cloth of no thickness: that part of its seam
+    length error is the pattern's fit, not the sewing."""
+    from .seamlines import seam_lines
+    out, names = [], []
+    for line in seam_lines(model):
+        P, d0, ls = _line_polyline(model, xe, line)
+        phi, g = body.sample(P) if len(P) else (np.zeros(0), np.zeros((0, 3)))
+        on = phi < skin + CONTACT_BAND_M
+        # a step onto the surface phi = 0 is shorter where the body is convex across it; where it is
+        # concave a cloth of no thickness need not follow the surface: the shorter of the two
+        step = np.minimum(np.linalg.norm(np.diff(P - phi[:, None] * g, axis=0), axis=1),
+                          np.linalg.norm(np.diff(P, axis=0), axis=1))
+        both = on[1:] & on[:-1]  # steps resting on the body at both ends
+        excess = float(step[both].sum() - d0[both].sum())
+        out.append(max(0.0, excess) / ls if ls > 0 else 0.0)
+        names.append(model.seam_names[line.seams[0][0]])
+    return np.asarray(out), names
+
+
+def body_stretch_warnings(stretch: np.ndarray, names: list[str], tol: float = 0.01) -> list[str]:
+    """One sentence per seam line the body stretches by more than tol (seam_line_body_stretch)."""
+    return [f"seam line '{n}' rests on the body along a path {100 * e:.1f} % longer than the pattern's seam: "
+            f"the pattern is tight there and its seam length error includes that stretch"
+            for e, n in zip(stretch, names) if e > tol]
 
 
 def _clean(v: Any) -> Any:
@@ -173,11 +232,12 @@ def self_crossing_count(model, x: np.ndarray, xe: np.ndarray) -> tuple[int, int]
 
 
 def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
-                    compile_s: Optional[float] = None, penetration_tol: float = PENETRATION_TOL_M) -> dict:
+                    compile_s: Optional[float] = None, penetration_tol: float = PENETRATION_TOL_M,
+                    skin: Optional[float] = None) -> dict:
     """Metrics of a finished run (engine.simulate.SimResult or anything with x, xe and the same
     attribute names; missing run attributes count as 0 / empty). body: engine.body.Body or None.
     wall_s defaults to result.wall_s; compile_s (numba compile time, if the caller measured it)
-    to 0."""
+    to 0; skin (the run's contact offset) to the default option's."""
     N = model.H * model.W
     x = np.ascontiguousarray(np.asarray(result.x, dtype=np.float64).reshape(N, 3))
     xe = np.asarray(result.xe, dtype=np.float64).reshape(-1, 3)
@@ -198,6 +258,11 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
             pen_max, pen_n = penetration(xl, body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing,
                                          float(penetration_tol))
     n_cross, n_welded = self_crossing_count(model, x, xe)
+    stretch, tight = np.zeros(0), []
+    if body is not None:
+        from .options import SimOptions
+        stretch, names = seam_line_body_stretch(model, xe, body, SimOptions().skin if skin is None else float(skin))
+        tight = body_stretch_warnings(stretch, names)
     e_el = float(getattr(result, "energy_elastic", 0.0) or 0.0)
     e_k = float(getattr(result, "energy_kinetic", 0.0) or 0.0)
     m = {
@@ -219,6 +284,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "seam_gap_mean_mm": _mean(gaps) * 1e3,
         "seam_length_error_max": _max(seam_line_errors(model, xe)),
         "seam_length_error_seam_max": _max(seam_length_errors(model, xe)),
+        "seam_length_body_stretch_max": _max(stretch),
         "outline_deviation_max_mm": _max(dev) * 1e3,
         "outline_deviation_mean_mm": _mean(dev) * 1e3,
         "outline_deviation_seam_max_mm": _max(dev[bond]) * 1e3,
@@ -242,7 +308,8 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "sleep_potential": float(getattr(result, "sleep_potential", 0.0) or 0.0),
         "sew_end": str(getattr(result, "sew_end", "") or ""),
         "sew_time_s": float(getattr(result, "sew_time", 0.0) or 0.0),
-        "warnings": (list(body.warnings) if body is not None else []) + list(getattr(result, "warnings", []) or []),
+        "warnings": ((list(body.warnings) if body is not None else []) + list(getattr(result, "warnings", []) or [])
+                     + tight),
         "body_field": body.field_report() if body is not None else None,
         "guard_events": list(getattr(result, "guard_events", []) or []),
     }

@@ -158,3 +158,43 @@ def test_self_crossings_of_the_welded_mesh(models):
     xf[far] -= 0.04 * up * n
     d = M.compute_metrics(m, SimpleNamespace(x=xf, xe=T.embedded_values(m, xf)))
     assert d["self_crossings"] > 10
+
+
+def _on_arc(m, radius: float, arc: float) -> np.ndarray:
+    """Embedded points with the 'side' seam's pairs (both sides) placed in order on a circle of
+    `radius` round the origin in the x-y plane, spanning `arc` radians."""
+    xe = m.emb_x0.copy()
+    pts = m.pts
+    o = np.argsort(pts.order[pts.pair_a], kind="stable")
+    t = np.linspace(0.0, arc, len(o))
+    p = radius * np.stack([np.cos(t), np.sin(t), np.zeros_like(t)], axis=1)
+    xe[pts.pair_a[o]] = p
+    xe[pts.pair_b[o]] = p
+    return xe
+
+
+def test_body_stretch_of_a_seam_line_round_a_sphere(models, tmp_path, monkeypatch):
+    """The 30.4 cm 'side' seam laid round a 10 cm sphere 2 mm off its skin (skin 2 mm): wrapped over
+    an arc whose chords on the sphere measure 1.03 l it is stretched 3 % by the body (the
+    seam_line_body_stretch definition, the sphere's field within 0.1 %) and named in a warning;
+    over an arc of 0.97 l on the sphere it is not (0); lifted 2 cm off, nothing rests on the body."""
+    from engine.body import body_from_arrays
+
+    monkeypatch.setenv("SEAMSIM_CACHE_DIR", str(tmp_path))
+    R, skin = 0.1, 0.002
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=R)
+    body = body_from_arrays(sphere.vertices, sphere.faces, name="sphere", spacing=0.008, use_cache=False)
+    m = models["bonding"]
+    ls = float(m.pts.seam_ls[0])
+    n = int(m.pts.pair_seam.size)
+
+    def arc_for(f: float) -> float:  # the arc whose n - 1 equal chords on the sphere sum to f * ls
+        return 2 * (n - 1) * np.arcsin(f * ls / (2 * (n - 1) * R))
+
+    st, names = M.seam_line_body_stretch(m, _on_arc(m, R + skin, arc_for(1.03)), body, skin)
+    assert names == ["side"] and st == pytest.approx([0.03], abs=1e-3)
+    assert M.body_stretch_warnings(st, names)[0].startswith("seam line 'side' rests on the body along a path 3.0 %")
+    st, _ = M.seam_line_body_stretch(m, _on_arc(m, R + skin, arc_for(0.97)), body, skin)
+    assert st == pytest.approx([0.0]) and M.body_stretch_warnings(st, names) == []
+    st, _ = M.seam_line_body_stretch(m, _on_arc(m, R + 0.02, arc_for(1.03)), body, skin)
+    assert st == pytest.approx([0.0])
