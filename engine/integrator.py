@@ -314,6 +314,10 @@ class Integrator:
         if body is not None:  # + the collision clearance cache (engine.body.collide_body_serial)
             self._body = (body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing, float(opt.skin),
                           float(body.lipschitz), np.zeros(N, np.uint8), np.zeros((N, 3)), np.full(N, -1.0))
+            # the outline points that collide too (engine.outline_contact)
+            on = opt.outline_contact and len(model.emb.idx) > 0
+            self._outline = (np.ascontiguousarray(model.emb.idx if on else np.zeros((0, 1), np.int64)),
+                             np.ascontiguousarray(model.emb.w if on else np.zeros((0, 1))))
         self.self_contact = SelfContact(model, enabled=opt.self_collision, inv_mass=self.inv_mass)
         self.selfc = self.self_contact.args() if len(self.self_contact.live) else None
         self.passes = self._passes(drag > 0)
@@ -342,7 +346,7 @@ class Integrator:
         if self.body is not None:
             sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = self._body
             body = (sdf, origin, inv_h, skin, opt.static_friction * ctrl.friction, ctrl.friction, lipschitz, contact,
-                    x_ref, clear)
+                    x_ref, clear) + self._outline
         if self.body is not None and self.seam_group is not None and not state.welded.all():
             xe = self.embedded(state)
             update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),
