@@ -134,8 +134,7 @@ class Body:
         skin: from a point with phi = d, reaching phi = skin takes a move of at least
         (min(d, NEAR_LIMIT) - skin) / lipschitz."""
         if self._lipschitz is None:
-            la = _field_slopes(self.sdf, NEAR_LIMIT) / self.spacing
-            self._lipschitz = float(np.sqrt(np.sum(np.maximum(la, 1.0) ** 2))) * (1.0 + 1e-6)
+            self._lipschitz = field_lipschitz(self.sdf, self.spacing)
         return self._lipschitz
 
     @property
@@ -166,6 +165,12 @@ class Body:
         return phi, grad
 
 
+def field_lipschitz(sdf: np.ndarray, spacing: float) -> float:
+    """Body.lipschitz of a field: computed once at the build and kept in its cache file's check."""
+    la = _field_slopes(sdf, NEAR_LIMIT) / spacing
+    return float(np.sqrt(np.sum(np.maximum(la, 1.0) ** 2))) * (1.0 + 1e-6)
+
+
 # --------------------------------------------------------------------------------------------
 # Loading
 
@@ -192,12 +197,32 @@ def load_body(spec: "str | os.PathLike[str] | None", *, spacing: float | None = 
                             source=str(path))
 
 
-def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read and validate a triangle mesh file; every failure is a ValueError naming the file."""
-    import trimesh
+_MESH_MEMO: dict[tuple[str, int, int], tuple[np.ndarray, np.ndarray]] = {}
+MESH_MEMO_SIZE = 8  # bodies a long-lived process (the service) keeps parsed
 
+
+def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read and validate a triangle mesh file; every failure is a ValueError naming the file.
+
+    A file read before in this process (same path, size and modification time) is not parsed again:
+    parsing the mannequin's OBJ was 0.15 of a job's 0.4 s of preparation in the service."""
     if not path.is_file():
         raise ValueError(f"body mesh file not found: {path}")
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    hit = _MESH_MEMO.get(key)
+    if hit is None:
+        hit = _parse_mesh(path)
+        if len(_MESH_MEMO) >= MESH_MEMO_SIZE:
+            _MESH_MEMO.pop(next(iter(_MESH_MEMO)))
+        _MESH_MEMO[key] = hit
+    return hit[0].copy(), hit[1].copy()
+
+
+def _parse_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """trimesh's reading of the file, vertices merged by position when that closes an open mesh."""
+    import trimesh
+
     try:
         mesh = trimesh.load(str(path), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types for unreadable input
@@ -286,13 +311,15 @@ def body_from_arrays(vertices: np.ndarray, faces: np.ndarray, *, name: str = "me
         sdf = _build_sdf(dist, origin, h, shape)
         check = check_field(sdf, origin, h, V, F)
         check["buried_faces"] = int(dist.buried.sum())
+        check["lipschitz"] = field_lipschitz(sdf, h)
         if use_cache:
             _cache_store(key, sdf, check)
     else:
         sdf, check = cached
     body = Body(vertices=V, faces=F32, content_hash=content_hash, sdf=sdf, origin=origin,
                 spacing=h, name=name, watertight=True, from_cache=from_cache,
-                build_seconds=time.perf_counter() - t0, grid_params=params, check=check, repaired=repaired)
+                build_seconds=time.perf_counter() - t0, grid_params=params, check=check, repaired=repaired,
+                _lipschitz=check.get("lipschitz"))
     _refuse_broken_field(body, label)
     for w in body.warnings:
         warnings.warn(w, UserWarning, stacklevel=3)

@@ -351,6 +351,18 @@ def test_none_spec_gives_no_body():
     assert B.load_body("None") is None
 
 
+def test_read_mesh_parses_a_file_once_until_it_changes(tmp_path):
+    path = tmp_path / "ball.ply"
+    trimesh.creation.icosphere(subdivisions=1, radius=0.05).export(path)
+    V1, F1 = B.read_mesh(path)
+    V1[:] = 0.0  # the caller's arrays are its own: the memo keeps the file's
+    V2, F2 = B.read_mesh(path)
+    assert len(V2) == 42 and np.ptp(V2[:, 0]) > 0.09 and np.array_equal(F1, F2)
+    trimesh.creation.icosphere(subdivisions=2, radius=0.05).export(path)  # a new file: parsed again
+    V3, _ = B.read_mesh(path)
+    assert len(V3) == 162
+
+
 def test_missing_file_is_a_clear_error(tmp_path):
     missing = tmp_path / "nobody.obj"
     with pytest.raises(ValueError, match="nobody.obj"):
