@@ -231,6 +231,15 @@ def self_crossing_count(model, x: np.ndarray, xe: np.ndarray) -> tuple[int, int]
     return self_crossings(topo.positions(x, xe), topo.faces), len(topo.welded_seams)
 
 
+def _body_stretch(model, xe: np.ndarray, body, skin: Optional[float]) -> tuple[np.ndarray, list[str]]:
+    """seam_line_body_stretch and its warnings (none without a body); skin None: the default's."""
+    if body is None:
+        return np.zeros(0), []
+    from .options import SimOptions
+    stretch, names = seam_line_body_stretch(model, xe, body, SimOptions().skin if skin is None else float(skin))
+    return stretch, body_stretch_warnings(stretch, names)
+
+
 def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
                     compile_s: Optional[float] = None, penetration_tol: float = PENETRATION_TOL_M,
                     skin: Optional[float] = None) -> dict:
@@ -258,11 +267,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
             pen_max, pen_n = penetration(xl, body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing,
                                          float(penetration_tol))
     n_cross, n_welded = self_crossing_count(model, x, xe)
-    stretch, tight = np.zeros(0), []
-    if body is not None:
-        from .options import SimOptions
-        stretch, names = seam_line_body_stretch(model, xe, body, SimOptions().skin if skin is None else float(skin))
-        tight = body_stretch_warnings(stretch, names)
+    stretch, tight = _body_stretch(model, xe, body, skin)
     e_el = float(getattr(result, "energy_elastic", 0.0) or 0.0)
     e_k = float(getattr(result, "energy_kinetic", 0.0) or 0.0)
     m = {
@@ -308,8 +313,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "sleep_potential": float(getattr(result, "sleep_potential", 0.0) or 0.0),
         "sew_end": str(getattr(result, "sew_end", "") or ""),
         "sew_time_s": float(getattr(result, "sew_time", 0.0) or 0.0),
-        "warnings": ((list(body.warnings) if body is not None else []) + list(getattr(result, "warnings", []) or [])
-                     + tight),
+        "warnings": [*(body.warnings if body is not None else []), *(getattr(result, "warnings", []) or []), *tight],
         "body_field": body.field_report() if body is not None else None,
         "guard_events": list(getattr(result, "guard_events", []) or []),
     }

@@ -138,9 +138,10 @@ class Seams:
 class Contact:
     air_drag: bool = opt(True, "quadratic air drag on each particle's area")
     self_collision: bool = opt(True, "cloth self-collision (layers do not pass through each other)")
-    skin: float = opt(0.001, "collision offset from the body surface", "m", 0.0, 0.1)
-    outline_contact: bool = opt(True, "the seams' and hems' embedded points collide with the body too (they "
-                                      "lie up to ~3 mm below the particles where the cloth bends)")
+    skin: float = opt(0.004, "collision offset from the body surface", "m", 0.0, 0.1)
+    outline_contact: bool = opt(False, "the seams' and hems' embedded points collide with the body too (they "
+                                       "lie up to ~3 mm below the particles where the cloth bends): with a "
+                                       "thin skin (1 mm) tight waists sit at their length")
     friction: Optional[float] = opt(None, "Coulomb friction against the body (static: 1.2 x)", lo=0.0, hi=10.0,
                                     none="the fabric's")
     static_friction: float = opt(1.2, "static / kinetic friction coefficient against the body (a contact sticks "

@@ -9,22 +9,28 @@ only): the bundled T-shirt's particles end 4.00 mm off the skin and its outline 
 GarmentCode's s019 100 of 655 (to -2.87 mm). A 4 mm offset hid that dip, at a price: it adds
 2 pi x 4 mm = 2.5 cm to every circumference the garment wraps, 3 % of an 85 cm waist, so every
 waist drafted with little ease read 2-3 % long (s023, s026). Colliding the outline points too
-lets the offset be the cloth's own clearance (options.Contact.skin, 1 mm). Held at the particles'
-skin instead, the outline points kept GarmentCode's s023 moving (not settled after 4 s simulated,
-against 39,360 steps, 1.6 s, held at the surface): every tight hem and seam point was pushed.
+lets the offset be the cloth's own clearance.
 
-The response, after the particles' own contact each step: an outline point inside the body is
-moved out to phi = OUTLINE_FLOOR_M (0: onto the surface; the particles keep their own skin)
-along the field's gradient (body._to_skin) by moving its tie particles t
-of positive weight, each by im_t w_t d / sum_{w > 0} im w^2 (the least mass-weighted move of those
-ties that puts the point exactly there; a lone tie moves by d), and its inward normal velocity is
-cancelled the same way, its tangential velocity under Coulomb friction with that normal impulse
-(as a particle's, body._respond: stick while |v_t| <= mu_s |v_n|, else v_t shrinks by mu_k |v_n|;
-without it the ties of a hem resting on the body through its outline points slid: the tube
-settled in 30,848 steps against 24,512 with the particles' contact alone). Ties of negative weight (the extrapolation's far side) are not moved: they
-would be pushed into the body, and the particles' contact would push them out again every step. Only points with
-a tie within EMBED_NEAR_M (or in contact) of the skin are sampled: the clearance cache of
-body.collide_body_serial, fresh for this step, says which.
+The response, after the particles' own contact each step: an outline point inside the body
+(phi < OUTLINE_FLOOR_M = 0) is moved onto its surface along the field's gradient (body._to_skin)
+by its tie particles t of positive weight, each by im_t w_t d / sum_{w > 0} im w^2 (the least
+mass-weighted move of those ties that puts the point exactly there; a lone tie moves by d); its
+inward normal velocity is cancelled the same way and its tangential velocity is under Coulomb
+friction with that normal impulse (as a particle's, body._respond: stick while |v_t| <= mu_s |v_n|,
+else v_t shrinks by mu_k |v_n|; without friction the ties of a hem resting on the body through
+its outline points slid: the tube settled in 30,848 steps, 24,512 with the particles' contact
+alone). Ties of negative weight (the extrapolation's far side) are not moved: they would be
+pushed into the body and the particles' contact would push them out again every step.
+Only points with a tie within EMBED_NEAR_M of the skin (or in contact) are sampled: the
+clearance cache of body.collide_body_serial, fresh for this step, says which.
+
+Opt-in (options.Contact.outline_contact, with skin 1 mm), not the default, measured on
+garmentcode_mean_all / the default mannequin at skin 1 mm (60 s CPU caps):
+- floor 0 (as built): s023 converges at 0.95 % (39,360 steps; 2.66 % at 4 mm without it), but
+  the bundled T-shirt's shoulder seam, compressed along the shoulder's ridge at every offset
+  (0.79 % at 4 mm, 0.91 % at 1 mm without outline contact), reads 1.20 %: over its 1 % pin.
+- floor 0.5 mm: the T-shirt 0.98 %, but s023 no longer settles (still moving at 4.1 s).
+- floor at the skin (1 mm): s023 and s019 no longer settle either.
 """
 
 from __future__ import annotations
