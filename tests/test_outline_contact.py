@@ -63,3 +63,19 @@ def test_points_above_the_skin_or_with_far_ties_are_left_alone(sphere):
     x, idx, w = _case(0.004)  # below the skin, but the clearance cache says its ties are far
     assert collide_outline(x, v, np.ones(2), idx, w, sphere.sdf, sphere.origin, sphere.inv_h, SKIN, 0.0, 0.0,
                            np.full(2, 2 * EMBED_NEAR_M)) == 0
+
+
+def test_the_option_hands_every_embedded_point_to_the_step_or_none(sphere):
+    """outline_contact on: the step's body tuple carries the model's embedded points (idx, w); off
+    (the default): none, and the step skips the pass."""
+    from engine.integrator import Integrator
+    from engine.model import build_model
+    from engine.options import SimOptions
+    from engine.pattern import load_pattern
+    from pattern_util import stub_pattern
+
+    model = build_model(load_pattern(stub_pattern(1.0)))
+    on = Integrator(model, sphere, SimOptions(outline_contact=True, skin=0.001))._outline
+    assert on[0].shape == model.emb.idx.shape and (on[1] == model.emb.w).all()
+    assert Integrator(model, sphere, SimOptions())._outline[0].shape[0] == 0
+    assert not SimOptions().outline_contact and SimOptions().skin == 0.004
