@@ -787,6 +787,13 @@ def _to_skin(sdf, origin, inv_h, skin, px, py, pz):  # pragma: no cover - numba
     Newton steps along the interpolant's gradient: near creases its length is well below 1 and
     unit-length steps would converge only linearly."""
     phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, px, py, pz)
+    return _to_skin_from(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz)
+
+
+@njit(cache=True, nogil=True)
+def _to_skin_from(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz):  # pragma: no cover - numba
+    """_to_skin from the sample (phi, gx, gy, gz) = _sdf_sample_raw at (px, py, pz) the caller has
+    taken already (the contact kernel's test sample: one field lookup less per contact)."""
     for _ in range(PROJECTION_ITERS):
         gn = math.sqrt(gx * gx + gy * gy + gz * gz)
         if gn < 1e-12:  # exactly flat (medial axis): any direction, up is a safe guess
@@ -807,21 +814,33 @@ def collide_particle(x: np.ndarray, v: np.ndarray, i: int, sdf: np.ndarray, orig
                      inv_h: float, skin: float, mu_static: float, mu_kinetic: float,
                      inv_dt: float) -> bool:  # pragma: no cover - numba
     """One particle of ``collide_body`` (for fused njit kernels): True if it is in contact."""
-    if sdf_value(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2]) >= skin:
+    phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
+    if phi >= skin:
         return False
-    _respond(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt)
+    _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, phi, gx, gy, gz)
     return True
 
 
 @njit(cache=True, nogil=True)
 def _respond(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt):  # pragma: no cover - numba
-    """The contact response of particle i, known to be below the skin (its sdf_value < skin): a
-    caller that has sampled the value already does not sample it again."""
+    """The contact response of particle i, known to be below the skin (its sdf_value < skin)."""
+    phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
+    _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, phi, gx, gy, gz)
+
+
+@njit(cache=True, nogil=True)
+def _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, phi, gx, gy,
+                  gz):  # pragma: no cover - numba
+    """_respond from the sample _sdf_sample_raw(x[i]) = (phi < skin, gx, gy, gz) the caller has
+    taken: a contact costs ~3 field lookups (test, Newton step, the stuck particle's check) and
+    each is ~20-25 ns of arithmetic (measured: the lookup's index arithmetic and the 37 MB field's
+    layout hardly matter, a flat uint64-indexed lookup ran 22.6 against 23.7 ns), so the lookup
+    the test has made is not made again (T-shirt: ~820 contacts per step, 89 % of them stuck)."""
     px = x[i, 0]
     py = x[i, 1]
     pz = x[i, 2]
     x0x, x0y, x0z = px, py, pz
-    px, py, pz, gx, gy, gz = _to_skin(sdf, origin, inv_h, skin, px, py, pz)
+    px, py, pz, gx, gy, gz = _to_skin_from(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz)
     x[i, 0] = px
     x[i, 1] = py
     x[i, 2] = pz
@@ -885,8 +904,9 @@ def _respond(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt): 
         px -= tx / inv_dt
         py -= ty / inv_dt
         pz -= tz / inv_dt
-        if sdf_value(sdf, origin, inv_h, px, py, pz) < skin - PROJECTION_TOL:  # a concave skin: below again
-            px, py, pz, _, _, _ = _to_skin(sdf, origin, inv_h, skin, px, py, pz)
+        phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, px, py, pz)
+        if phi < skin - PROJECTION_TOL:  # a concave skin: below again
+            px, py, pz, _, _, _ = _to_skin_from(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz)
         x[i, 0] = px
         x[i, 1] = py
         x[i, 2] = pz
@@ -953,7 +973,10 @@ def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf:
             dz = x[i, 2] - x_ref[i, 2]
             if dx * dx + dy * dy + dz * dz < c * c:
                 continue
-        phi = sdf_value(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
+        # the full sample (value and gradient): a contact's projection starts from it. Its value is
+        # sdf_value's inside the grid, bit for bit (outside, where the two round differently, it is
+        # the field box's 5 cm margin or more away: no contact, clear at near_limit either way)
+        phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
         if phi >= skin:
             x_ref[i, 0] = x[i, 0]
             x_ref[i, 1] = x[i, 1]
@@ -961,7 +984,7 @@ def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf:
             clear[i] = (min(phi, near_limit) - skin) / lipschitz
             continue
         clear[i] = -1.0
-        _respond(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt)  # phi < skin: no resample
+        _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, phi, gx, gy, gz)
         active_out[i] = 1
         n_contacts += 1
     return n_contacts
