@@ -648,7 +648,7 @@ def _field_slopes(sdf, near_limit):  # pragma: no cover - numba
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _clamp(u, hi):  # pragma: no cover - numba
     """Clamp a grid coordinate to [0, hi]; NaN maps to 0 so a NaN position never reads outside
     the array (int(NaN) is undefined)."""
@@ -656,7 +656,7 @@ def _clamp(u, hi):  # pragma: no cover - numba
     return u if u < hi else hi
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _sdf_sample_raw(sdf, origin, inv_h, px, py, pz):  # pragma: no cover - numba
     """Trilinear value and the exact (unnormalised) gradient of the trilinear interpolant.
 
@@ -790,7 +790,7 @@ def _to_skin(sdf, origin, inv_h, skin, px, py, pz):  # pragma: no cover - numba
     return _to_skin_from(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _to_skin_from(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz):  # pragma: no cover - numba
     """_to_skin from the sample (phi, gx, gy, gz) = _sdf_sample_raw at (px, py, pz) the caller has
     taken already (the contact kernel's test sample: one field lookup less per contact)."""
@@ -828,7 +828,7 @@ def _respond(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt): 
     _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, phi, gx, gy, gz)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, phi, gx, gy,
                   gz):  # pragma: no cover - numba
     """_respond from the sample _sdf_sample_raw(x[i]) = (phi < skin, gx, gy, gz) the caller has

@@ -28,12 +28,20 @@ body contact last (the body has the last word).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import njit
 
 from . import kernels
 from .body import NEAR_LIMIT, collide_body_serial
 from .selfcontact import self_contact
+
+# run_steps (serial, cached) calls parallel kernels. Loaded from numba's cache it does not start
+# numba's threading layer itself (numba issue 8578), and its first parallel region then crashed
+# (a segfault in every second run of tools/step_profile.py, which calls run_steps before anything
+# else parallel; the Integrator sets the thread count, and so starts the layer, before each chunk).
+# Asking for the thread count starts it.
+numba.get_num_threads()
 
 PROJECTION_RELAX = 1.0  # fraction of a seam constraint's violation removed per sweep
 WELD_CLOSE_SPEED = 5.0  # m/s: a seam constraint never closes faster (guards against a kick)
