@@ -1006,8 +1006,10 @@ def seam_zone(ex_ptr: np.ndarray, ex_nbr: np.ndarray, ex_d: np.ndarray, reach: f
               slope: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The seam zone's pairs (Z, 2) (p < q) and contact radii (Z,), m: the excluded pairs listed only
     through a seam (fabric distance D > reach cells, fabric_exclusions' distances), each colliding
-    at min(r, slope D b) (default SEAM_FOLD_SLOPE; module docstring)."""
+    at min(r, slope D b) (default SEAM_FOLD_SLOPE; module docstring). slope 0: no pairs (the zone off)."""
     slope = SEAM_FOLD_SLOPE if slope is None else slope
+    if not slope > 0.0:  # the zone off: an empty list, nothing walked per call
+        return np.zeros((0, 2), np.int64), np.zeros(0)
     p = np.repeat(np.arange(len(ex_ptr) - 1, dtype=np.int64), np.diff(ex_ptr))
     keep = (ex_d > reach) & (p < ex_nbr)
     pq = np.ascontiguousarray(np.stack([p[keep], ex_nbr[keep]], axis=1))

@@ -14,7 +14,7 @@ import pytest
 from engine.model import build_model
 from engine.pattern import load_pattern
 from engine.selfcontact import (EXCLUDE_REACH, EXCLUDE_STEPS, RADIUS_FACTOR, SEAM_EXCLUDE_REACH, SEAM_FOLD_SLOPE,
-                                SelfContact, fabric_exclusions, fabric_graph)
+                                SelfContact, fabric_exclusions, fabric_graph, seam_zone)
 
 B = 0.005  # m: the cell of every scene here (0.5 cm)
 H_STEP = 1e-4  # s
@@ -447,6 +447,11 @@ def test_the_seam_zone_is_the_pairs_excluded_only_through_the_seam_at_radii_grad
 
     pair = tuple(sorted((at(0, 9.5, 5.0), at(1, 10.5, 5.0))))
     assert zone[pair] == pytest.approx(SEAM_FOLD_SLOPE * 2 * B, rel=1e-9)
+    _, _, ex_d = fabric_exclusions(model, sc.live, distances=True)
+    pq, rz = seam_zone(sc.ex_ptr, sc.ex_nbr, ex_d, EXCLUDE_REACH, B, sc.r)  # the default slope: the same list
+    assert np.array_equal(pq, sc.zone_pq) and np.array_equal(rz, sc.zone_r)
+    pq, rz = seam_zone(sc.ex_ptr, sc.ex_nbr, ex_d, EXCLUDE_REACH, B, sc.r, slope=0.0)  # the zone off: nothing walked
+    assert pq.shape == (0, 2) and rz.shape == (0,)
     for p, q in ((at(0, 10.0, 5.0), at(1, 10.0, 5.0)), (at(0, 9.5, 5.0), at(1, 10.0, 5.0))):
         assert q in _excluded_set(sc, p) and tuple(sorted((p, q))) not in zone
 

@@ -97,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=float, default=0.1, help="s of simulated time between snapshots")
     ap.add_argument("--no-self-collision", action="store_true")
     ap.add_argument("--reach", type=float, help="self-contact exclusion reach, cells (an experiment)")
+    ap.add_argument("--tmax", type=float, help="stop at this simulated time, s (capped runs compare)")
+    ap.add_argument("--zone-slope", type=float, help="the seam zone's SEAM_FOLD_SLOPE (0: the zone off; an experiment)")
     ap.add_argument("--save", type=Path, help="write the final state here (npz: x, xe)")
     a = ap.parse_args(argv)
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
@@ -110,17 +112,28 @@ def main(argv: list[str] | None = None) -> int:
     if a.reach is not None:
         import engine.selfcontact
         engine.selfcontact.EXCLUDE_REACH = a.reach
+    if a.zone_slope is not None:
+        import engine.selfcontact
+        engine.selfcontact.SEAM_FOLD_SLOPE = a.zone_slope
     opt = AssembleOptions(body=a.body, fit_body=a.fit_body, sim=SimOptions(self_collision=not a.no_self_collision))
     model, body = prepare(Path(a.pattern), opt)
     snaps: list[tuple[float, str, np.ndarray]] = []
 
+    now = [0.0]
+
     def progress(p):
+        now[0] = p.t
         if not snaps or p.t >= snaps[-1][0] + a.every:
             snaps.append((p.t, p.stage, p.x.copy()))
 
+    cap = CpuCap(a.cap)
+
+    def out_of_time() -> str:
+        return f"--tmax {a.tmax} s" if a.tmax is not None and now[0] >= a.tmax else cap()
+
     t0 = time.process_time()
     res = simulate(model, body, opt.sim, progress=progress, progress_every_s=0.0, state=model.state(opt.seed),
-                   out_of_time=CpuCap(a.cap))
+                   out_of_time=out_of_time)
     print(f"{a.pattern}: {res.steps} steps, t = {res.sim_time:.3f} s, {res.stop_reason}, sew end {res.sew_end} "
           f"at {res.sew_time:.3f} s, CPU {time.process_time() - t0:.1f} s, N live {int((model.inv_mass > 0).sum())}")
     snaps.append((res.sim_time, "end", res.x.copy()))
