@@ -44,17 +44,25 @@ piece onto itself, the two legs of a dart folded over, a collar folded down onto
 sewn to (beyond two cells of the seam), two pieces of different seams. At a junction (an armpit:
 front, back and sleeve meet though no one seam joins all three) the fabric path runs through the
 third piece.
-The seam zone: a pair excluded only through a seam (its fabric distance D is in (sqrt 2, 2 sqrt 2]
-cells, beyond the piece's own reach) still collides, at the radius min(r, SEAM_FOLD_SLOPE D b),
-SEAM_FOLD_SLOPE = sin(10 deg): two particles D / 2 cells from the seam line on either side are
-D b sin(angle / 2) apart, so the zone touches only once the seam folds below ~20 degrees (the
-moderate angles above are not pushed), and a seam that folds shut meets itself there instead of
-passing through (GarmentCode's s037: a leg seam's fin folded flat and its rows one cell out passed
-through each other, 29 crossings beside it; none of that kind with the zone). A static list
-(seam_zone, ~0.5-1 pair per live particle), walked every call after the Verlet lists (_seam_zone),
-each pair with its own radius and the lists' response. Measured against it: GarmentCode's s038
-(godets) had 42 crossings without the zone and 109-182 with it at t = 1.3 s, mid-drape, beside its
-godets' seams (issue 10: open).
+The seam zone (off by default since session 9: SEAM_FOLD_SLOPE = 0, no list, nothing walked): a
+pair excluded only through a seam (its fabric distance D is in (sqrt 2, 2 sqrt 2] cells, beyond the
+piece's own reach) still collides, at the radius min(r, slope D b), slope = sin(10 deg) as built
+(ZONE_SLOPE): two particles D / 2 cells from the seam line on either side are D b sin(angle / 2)
+apart, so the zone touches only once the seam folds below ~20 degrees, and a seam that folds shut
+meets itself there instead of passing through (GarmentCode's s037: a leg seam's fin folded flat and
+its rows one cell out passed through each other). A static list (seam_zone, ~0.5-1 pair per live
+particle), walked every call after the Verlet lists (_seam_zone), each pair with its own radius and
+the lists' response; only pairs beside one seam (single_seam_zone: every seam within 2 sqrt 2 cells
+of either particle is the same one). Bisected on GarmentCode's body (session 9, welded crossings at
+the end, or at a fixed simulated time for designs the 60 s CPU cap stops: s038 at 1.6 s, the pencil
+dress at 2.0 s), zone as built / off / one seam only: s037 17 / 39 / 21 (another seed 20 / 36),
+s038 181 / 50 / 57 (another seed 151 / 29), s024 317 / 283 / 308, pencil dress 92 / 60 / 78,
+hoody 4 / 0 / 4, s033 13 / 13 / -; in all 624 / 445 / 481, so off. Where it hurt most (s038) its
+pushes acted while sewing: a godet's slit leaves strips of skirt 1-5 cells wide between two godets,
+every particle there within reach of two seams, the pieces meeting folded by design; the crossings
+lie at those strips, every pair of them excluded. The one-seam rule removes most of that (s038 57),
+but s024 and the pencil dress stay above off; turning it on only for the drape was worse (s037 45: pairs already inside
+their radius then pushed at once), and a velocity-only response too (s037 34, s038 122).
 Why the seam reach is longer: a seam is a hinge (no bending stiffness across it), and the sewn
 garment holds its two sides at whatever angle the garment's shape needs, down to a few tens of
 degrees at a neck point where collar, front and back meet. Two particles one cell from the seam
@@ -134,7 +142,8 @@ PUSH_SPEED = 5.0  # m/s: a pair closer than r is pushed apart by at most this x 
 EXCLUDE_STEPS = 1  # on an uncut piece: the pairs within this many grid steps (both axes) never collide ...
 EXCLUDE_REACH = EXCLUDE_STEPS * math.sqrt(2.0) + 1e-6  # ... = those within this fabric distance, cells
 SEAM_EXCLUDE_REACH = 2.0 * math.sqrt(2.0) + 1e-6  # across a seam: those within this, cells (module doc)
-SEAM_FOLD_SLOPE = math.sin(math.radians(20.0) / 2.0)  # ... of which those beyond EXCLUDE_REACH collide at this x D b
+ZONE_SLOPE = math.sin(math.radians(20.0) / 2.0)  # the seam zone as built: a seam folded below ~20 deg meets itself
+SEAM_FOLD_SLOPE = 0.0  # the default: pairs beyond EXCLUDE_REACH across a seam collide at this x D b; 0: none (doc)
 MOVE_BLOCK = 64  # nodes per block of the move pass (_moves)
 DENSE_CELLS_PER_PARTICLE = 16  # the dense scan's box of cells, at most (build_dense; beyond it, the hash)
 PAIRS_PER_PARTICLE = 16  # default list capacity per live particle (two layers at r: ~4)
@@ -1016,6 +1025,37 @@ def seam_zone(ex_ptr: np.ndarray, ex_nbr: np.ndarray, ex_d: np.ndarray, reach: f
     return pq, np.minimum(r, slope * ex_d[keep] * b)
 
 
+def seams_near(model, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per grid particle (N,): how many distinct seams have a sewn point within `reach` cells of it
+    (rest positions, in its own piece), and the first of them (-1: none). Used by single_seam_zone."""
+    from scipy.spatial import cKDTree
+    N = model.H * model.W
+    uv, pid = model.uv.reshape(N, 2), model.piece_id.reshape(N)
+    cell = np.array([pc.grid.cell for pc in model.pieces])
+    pts = model.pts
+    count, first = np.zeros(N, np.int64), np.full(N, -1, np.int64)
+    for s in np.unique(pts.seam[pts.seam >= 0]):
+        hit = np.zeros(N, bool)
+        for piece in np.unique(pts.piece[pts.seam == s]):
+            mine = np.nonzero(pid == piece)[0]
+            d, _ = cKDTree(pts.uv[(pts.seam == s) & (pts.piece == piece)]).query(
+                uv[mine], distance_upper_bound=reach * cell[piece])
+            hit[mine[np.isfinite(d)]] = True
+        first[hit & (count == 0)] = s
+        count[hit] += 1
+    return count, first
+
+
+def single_seam_zone(model, zone_pq: np.ndarray, reach: float) -> np.ndarray:
+    """(Z,) bool: the zone pairs beside one seam only: every seam within `reach` cells of either
+    particle is the same one (not at a junction, a corner, or a strip narrower than 2 x reach
+    between two seams, as a godet's slit: there the pieces meet folded by design)."""
+    count, first = seams_near(model, reach)
+    p, q = zone_pq[:, 0], zone_pq[:, 1]
+    return ((count[p] <= 1) & (count[q] <= 1) & (count[p] + count[q] >= 1)
+            & ((first[p] == first[q]) | (count[p] == 0) | (count[q] == 0)))
+
+
 @njit(cache=True, nogil=True)
 def _seam_zone(x, v, inv_mass, zone_pq, zone_r, inv_h):
     """The seam zone's contacts (seam_zone), each pair at its own radius, in list order, with the
@@ -1073,7 +1113,8 @@ class SelfContact:
     def __init__(self, model, radius: float | None = None, factor: float = RADIUS_FACTOR,
                  margin: float | None = None, skin: float | None = None, inner_skin: float | None = None,
                  exclude_seams: bool = True, enabled: bool = True,
-                 pairs_per_particle: int = PAIRS_PER_PARTICLE, inv_mass: np.ndarray | None = None):
+                 pairs_per_particle: int = PAIRS_PER_PARTICLE, inv_mass: np.ndarray | None = None,
+                 zone_slope: float | None = None):
         H, W = model.H, model.W
         N = H * W
         # inv_mass: the run's (mass scaling, pinned particles: those never move, so never collide)
@@ -1089,7 +1130,10 @@ class SelfContact:
                              f"{self.skin2}, {self.skin})")
         self.live = np.nonzero(live_mask)[0].astype(np.int64) if enabled else np.zeros(0, np.int64)
         self.ex_ptr, self.ex_nbr, ex_d = fabric_exclusions(model, self.live, seams=exclude_seams, distances=True)
-        self.zone_pq, self.zone_r = seam_zone(self.ex_ptr, self.ex_nbr, ex_d, EXCLUDE_REACH, b_min, self.r)
+        self.zone_pq, self.zone_r = seam_zone(self.ex_ptr, self.ex_nbr, ex_d, EXCLUDE_REACH, b_min, self.r, zone_slope)
+        if len(self.zone_pq):
+            keep = single_seam_zone(model, self.zone_pq, SEAM_EXCLUDE_REACH)
+            self.zone_pq, self.zone_r = np.ascontiguousarray(self.zone_pq[keep]), self.zone_r[keep]
         self.W = int(W)
         self.ex_box = box_exclusions(self.ex_ptr, self.ex_nbr, self.live, self.W)
         n = len(self.live)

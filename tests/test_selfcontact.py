@@ -13,8 +13,8 @@ import pytest
 
 from engine.model import build_model
 from engine.pattern import load_pattern
-from engine.selfcontact import (EXCLUDE_REACH, EXCLUDE_STEPS, RADIUS_FACTOR, SEAM_EXCLUDE_REACH, SEAM_FOLD_SLOPE,
-                                SelfContact, fabric_exclusions, fabric_graph, seam_zone)
+from engine.selfcontact import (EXCLUDE_REACH, EXCLUDE_STEPS, RADIUS_FACTOR, SEAM_EXCLUDE_REACH, ZONE_SLOPE,
+                                SelfContact, fabric_exclusions, fabric_graph, seam_zone, single_seam_zone)
 
 B = 0.005  # m: the cell of every scene here (0.5 cm)
 H_STEP = 1e-4  # s
@@ -432,28 +432,54 @@ def test_the_seam_zone_is_the_pairs_excluded_only_through_the_seam_at_radii_grad
     and partners 1 cell apart (1 cell) are link-near: never in the zone. Every zone pair is an
     excluded pair of two pieces, radius min(r, slope D b) with D in (sqrt 2, 2 sqrt 2]."""
     model = _sewn_pair()
-    sc = SelfContact(model)
+    assert len(SelfContact(model).zone_pq) == 0  # the default: the zone off (engine.selfcontact's bisect)
+    sc = SelfContact(model, zone_slope=ZONE_SLOPE)
     x = model.x0.reshape(-1, 3)
     pid = model.piece_id.reshape(-1)
     zone = {(int(p), int(q)): r for (p, q), r in zip(sc.zone_pq, sc.zone_r)}
     assert len(zone) and all(p < q and pid[p] != pid[q] for p, q in zone)
     assert all(q in _excluded_set(sc, p) for p, q in zone)
-    assert sc.zone_r.min() > SEAM_FOLD_SLOPE * EXCLUDE_REACH * B * (1 - 1e-9)
-    assert sc.zone_r.max() <= min(sc.r, SEAM_FOLD_SLOPE * SEAM_EXCLUDE_REACH * B) * (1 + 1e-9)
+    assert sc.zone_r.min() > ZONE_SLOPE * EXCLUDE_REACH * B * (1 - 1e-9)
+    assert sc.zone_r.max() <= min(sc.r, ZONE_SLOPE * SEAM_EXCLUDE_REACH * B) * (1 + 1e-9)
 
     def at(piece, xcm, ycm):
         near = np.linalg.norm(x[:, :2] - [xcm / 100, ycm / 100], axis=1) < 1e-9
         return int(np.nonzero((pid == piece) & near)[0][0])
 
     pair = tuple(sorted((at(0, 9.5, 5.0), at(1, 10.5, 5.0))))
-    assert zone[pair] == pytest.approx(SEAM_FOLD_SLOPE * 2 * B, rel=1e-9)
+    assert zone[pair] == pytest.approx(ZONE_SLOPE * 2 * B, rel=1e-9)
     _, _, ex_d = fabric_exclusions(model, sc.live, distances=True)
-    pq, rz = seam_zone(sc.ex_ptr, sc.ex_nbr, ex_d, EXCLUDE_REACH, B, sc.r)  # the default slope: the same list
-    assert np.array_equal(pq, sc.zone_pq) and np.array_equal(rz, sc.zone_r)
-    pq, rz = seam_zone(sc.ex_ptr, sc.ex_nbr, ex_d, EXCLUDE_REACH, B, sc.r, slope=0.0)  # the zone off: nothing walked
+    pq, rz = seam_zone(sc.ex_ptr, sc.ex_nbr, ex_d, EXCLUDE_REACH, B, sc.r, slope=ZONE_SLOPE)
+    assert np.array_equal(pq, sc.zone_pq) and np.array_equal(rz, sc.zone_r)  # one seam: every pair kept
+    pq, rz = seam_zone(sc.ex_ptr, sc.ex_nbr, ex_d, EXCLUDE_REACH, B, sc.r)  # the default slope, 0: nothing walked
     assert pq.shape == (0, 2) and rz.shape == (0,)
     for p, q in ((at(0, 10.0, 5.0), at(1, 10.0, 5.0)), (at(0, 9.5, 5.0), at(1, 10.0, 5.0))):
         assert q in _excluded_set(sc, p) and tuple(sorted((p, q))) not in zone
+
+
+def test_the_seam_zone_keeps_to_pairs_beside_one_seam():
+    """Three pieces sewn a | b | c, b a strip 1 cm (2 cells) wide between two seams, as the strip a
+    godet's slit leaves between two godets (GarmentCode s038): every zone pair touching b, and
+    every one from a to c through it, lies beside two seams and is left out; beside the one seam
+    of two sewn squares every zone pair is kept (single_seam_zone)."""
+    one = _sewn_pair()
+    sc1 = SelfContact(one, zone_slope=ZONE_SLOPE)
+    assert len(sc1.zone_pq) and single_seam_zone(one, sc1.zone_pq, SEAM_EXCLUDE_REACH).all()
+    strip = {"name": "b", "outline": [[0, 0], [1, 0], [1, 10], [0, 10]], "placement": {"translation": [10, 0, 0]}}
+    seams = [{"name": "ab", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+              "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}},
+             {"name": "bc", "a": {"piece": "b", "from": 1, "to": 2, "dir": "+"},
+              "b": {"piece": "c", "from": 0, "to": 3, "dir": "-"}}]
+    model = _model([_square("a"), strip, _square("c", dx_cm=11.0)], seams)
+    sc = SelfContact(model)
+    _, _, ex_d = fabric_exclusions(model, sc.live, distances=True)
+    pq, _ = seam_zone(sc.ex_ptr, sc.ex_nbr, ex_d, EXCLUDE_REACH, B, sc.r, slope=ZONE_SLOPE)
+    keep = single_seam_zone(model, pq, SEAM_EXCLUDE_REACH)
+    pid = model.piece_id.reshape(-1)
+    on_b = (pid[pq] == 1).any(axis=1)
+    a_c = (np.sort(pid[pq], axis=1) == [0, 2]).all(axis=1)
+    assert on_b.any() and a_c.any() and (on_b | a_c).all()  # every zone pair is one of the two kinds
+    assert not keep.any()
 
 
 @pytest.mark.parametrize("zone", [True, False])
@@ -464,9 +490,7 @@ def test_a_seam_folding_shut_does_not_pass_through_itself(zone):
     b's row still above a's; without it (the exclusion alone) they pass through each other."""
     model = _sewn_pair()
     x, v = _state(model)
-    sc = SelfContact(model)
-    if not zone:
-        sc.zone_pq, sc.zone_r = sc.zone_pq[:0], sc.zone_r[:0]
+    sc = SelfContact(model, zone_slope=ZONE_SLOPE if zone else None)  # None: the default, off
     live_m = _live(model)
     pid = model.piece_id.reshape(-1)
     top = live_m & (pid == 1)

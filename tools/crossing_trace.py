@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-self-collision", action="store_true")
     ap.add_argument("--reach", type=float, help="self-contact exclusion reach, cells (an experiment)")
     ap.add_argument("--tmax", type=float, help="stop at this simulated time, s (capped runs compare)")
-    ap.add_argument("--zone-slope", type=float, help="the seam zone's SEAM_FOLD_SLOPE (0: the zone off; an experiment)")
+    ap.add_argument("--zone-slope", type=float, help="the seam zone's SEAM_FOLD_SLOPE (default 0: off; 0.1736 = sin 10 deg: as built, ZONE_SLOPE; an experiment)")
     ap.add_argument("--save", type=Path, help="write the final state here (npz: x, xe)")
     a = ap.parse_args(argv)
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
