@@ -858,11 +858,9 @@ def _respond(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt): 
 @njit(cache=True, nogil=True, inline="always")
 def _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, phi, gx, gy,
                   gz):  # pragma: no cover - numba
-    """_respond from the sample _sdf_sample_raw(x[i]) = (phi < skin, gx, gy, gz) the caller has
-    taken: a contact costs ~3 field lookups (test, Newton step, the stuck particle's check) and
-    each is ~20-25 ns of arithmetic (measured: the lookup's index arithmetic and the 37 MB field's
-    layout hardly matter, a flat uint64-indexed lookup ran 22.6 against 23.7 ns), so the lookup
-    the test has made is not made again (T-shirt: ~820 contacts per step, 89 % of them stuck)."""
+    """_respond from the caller's sample _sdf_sample_raw(x[i]) = (phi < skin, gx, gy, gz): a contact
+    costs ~3 lookups (test, Newton step, a stuck particle's check), ~20-25 ns of arithmetic each
+    (a flat uint64-indexed lookup: 22.6 against 23.7 ns), so the test's is not made again."""
     px = x[i, 0]
     py = x[i, 1]
     pz = x[i, 2]
