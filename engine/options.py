@@ -91,6 +91,10 @@ class Staging:
     sew_close_tol: Optional[float] = opt(None, "sewing also ends once the largest seam gap is below this (the "
                                                "pairs still open keep pulling, and weld, while draping)", "m",
                                          0.0, 0.1, none="off: only once every pair is welded")
+    sew_height_band: Optional[float] = opt(None, "with a body, sewing keeps every piece's centre within this of the "
+                                                 "height it is placed at (engine.hold): far-placed panels that hinge "
+                                                 "on the seams closing first turned a skirt inside out", "m", 0.0, 10.0,
+                                           none="off")
     sew_stall_open: float = opt(0.02, "a stalled sew has at most this fraction of the pairs open", lo=0.0, hi=1.0)
     kinetic_damping: bool = opt(False, "drape with kinetic damping (dynamic relaxation): every velocity is set to "
                                        "zero each time the kinetic energy has passed a peak")

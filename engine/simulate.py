@@ -78,6 +78,7 @@ import numpy as np
 from . import kernels
 from .drift import garment_groups, shape_drift_speed
 from .guard import judge_chunk
+from .hold import HeightHold, held_pieces
 from .integrator import Control, Integrator, StepStats
 from .model import Model
 from .pushout import push_out_start
@@ -233,7 +234,7 @@ class Stages:
     Holds the equilibrium test's window (positions at its start) and its calm time, the stall
     watch and the sleep meter; what the State holds (stage, its time, t_sew) is read from it."""
 
-    def __init__(self, model: Model, body, opt: SimOptions, free: np.ndarray):
+    def __init__(self, model: Model, body, opt: SimOptions, free: np.ndarray, x0: Optional[np.ndarray] = None):
         self.opt, self.free = opt, free
         self.has_seams = len(model.pts.pair_a) > 0
         self.g_drape = 1.0 if (body is not None or opt.free_space_gravity) else 0.0
@@ -255,6 +256,12 @@ class Stages:
         # dynamic relaxation of the drape (engine.relax), with a body (or gravity) only: in free space
         # the garment's rigid drift is no swing to end
         self.relax = ChunkRelaxation(self.mass) if opt.drape_relaxation and self.g_drape > 0.0 else None
+        # with a body, sewing keeps each piece near the height it is placed at (engine.hold)
+        self.hold = None
+        if body is not None and opt.sew_height_band is not None and x0 is not None and hasattr(body, "sample"):
+            live = model.mass.reshape(-1) > 0
+            held = held_pieces(model.piece_id, live, body.sample(x0)[0], len(model.pieces))
+            self.hold = HeightHold(model.piece_id, model.mass, free, x0, opt.sew_height_band, held)
         self.converged = False
         self.stop_reason = ""
         self.learnt = False  # free space: the multipliers have learnt what they need (see control)
@@ -429,7 +436,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         else ([], "")
     if refused:
         raise SimulationError(refused)
-    stages = Stages(model, body, opt, integ.free)
+    stages = Stages(model, body, opt, integ.free, state.x)
     watch = _Watch(opt, progress, should_stop, progress_every_s, out_of_time)
     good = state.copy()
     backoffs = 0
@@ -459,6 +466,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             stages.backed_off()
             integ.halve_step()
             continue
+        if sewing and stages.hold is not None:
+            stages.hold.apply(state.x, state.v)
         if stages.relax_now(state):
             integ.start_from_rest(state)
         good = state.copy()

@@ -1,0 +1,82 @@
+"""Sewing keeps every piece near the height the pattern places it at (with a body).
+
+Why: sewing runs without gravity, so nothing but the seams' pulls (internal forces) moves the
+pieces, and where the garment ends up depends on which seams close first. GarmentCode places a
+flared skirt's panels upright at the hem's radius, 75-90 cm out round the A-posed arms, their hem
+corners already touching: those close first and act as hinges, each panel swings its waist edge
+in and down about its hem, the light waistband (15 g against 174 g of panels) is pulled down to
+meet it, and the skirt ends sewn inside out with its waistband at knee height (s016: waistband
+centre 1.04 -> 0.48 m while the panels' centres moved 3-5 cm; s030: 0.97 -> 0.50 m); the drape
+then let it fall off the hips to the feet, still moving at the CPU cap. The pattern's placement
+says at what height each piece belongs on the body; seams that close by moving pieces towards
+each other hardly need to move them vertically (the bundled T-shirt's pieces: 1-5 cm).
+
+So while sewing, each piece's mass-weighted centre stays within `band` of its starting height:
+past it, the piece's mean vertical velocity away from the band is removed and the piece is shifted
+back to the band's edge, both uniformly over the piece (a rigid vertical move: no strain, no
+change in how it hangs or folds). Inside the band nothing is touched (a run whose pieces stay in it
+is bit-identical to one without the limit). The drape is free of it: only the path to the sewn
+state changes, not the static equilibrium the drape then finds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+
+# a piece whose particles' median clearance from the body is at most this at the start is placed on
+# the body (its height there is the design's) and is held; farther pieces come to it freely. Measured:
+# the bundled five's pieces 4-8 cm, GarmentCode's waistbands 5-10 cm and skirt fronts/backs 11-17 cm,
+# its flared panels and godets 16-89 cm
+HOLD_CLEARANCE = 0.12
+
+
+def held_pieces(piece_id: np.ndarray, live: np.ndarray, clearance: np.ndarray, n: int,
+                limit: float = HOLD_CLEARANCE) -> np.ndarray:
+    """(n,) bool: the pieces whose live particles' median clearance (signed distance to the body,
+    (N,)) is at most `limit`."""
+    pid = piece_id.reshape(-1)
+    out = np.zeros(n, bool)
+    for k in range(n):
+        c = clearance[live & (pid == k)]
+        out[k] = len(c) > 0 and float(np.median(c)) <= limit
+    return out
+
+
+class HeightHold:
+    """The sewing stage's height band per held piece (module docstring), for the free live particles."""
+
+    def __init__(self, piece_id: np.ndarray, mass: np.ndarray, free: np.ndarray, x0: np.ndarray, band: float,
+                 held: np.ndarray):
+        pid = piece_id.reshape(-1)
+        live = free & (mass.reshape(-1) > 0) & (pid >= 0)
+        self.sel = np.nonzero(live & held[np.clip(pid, 0, len(held) - 1)])[0]
+        self.pid = pid[self.sel]
+        self.n = len(held)
+        self.m = mass.reshape(-1)[self.sel]
+        self.M = np.bincount(self.pid, weights=self.m, minlength=self.n)
+        self.band = float(band)
+        self.y0 = self.centres(x0[:, 1])
+
+    def centres(self, a: np.ndarray) -> np.ndarray:
+        """(pieces,) mass-weighted mean of a (N,) per-particle value over each piece (0 for none)."""
+        s = np.bincount(self.pid, weights=self.m * a[self.sel], minlength=self.n)
+        return np.divide(s, self.M, out=np.zeros(self.n), where=self.M > 0)
+
+    def apply(self, x: np.ndarray, v: np.ndarray) -> int:
+        """Pieces whose centre left the band: shifted back to its edge, their mean vertical velocity
+        away from it removed; in place. Returns how many pieces were held."""
+        if len(self.sel) == 0:
+            return 0
+        d = self.centres(x[:, 1]) - self.y0
+        out = (np.abs(d) > self.band) & (self.M > 0)
+        if not out.any():
+            return 0
+        side = np.sign(d)
+        shift = np.where(out, -side * (np.abs(d) - self.band), 0.0)
+        vc = self.centres(v[:, 1])
+        dv = np.where(out & (vc * side > 0.0), -vc, 0.0)
+        x[self.sel, 1] += shift[self.pid]
+        v[self.sel, 1] += dv[self.pid]
+        return int(out.sum())

@@ -1,0 +1,68 @@
+"""engine.hold: while sewing, a piece placed on the body keeps its centre within a band of its height."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from engine.hold import HOLD_CLEARANCE, HeightHold, held_pieces
+
+
+def _two_pieces(n: int = 6):
+    """Two pieces of n particles each (piece 1 twice as heavy per particle), at y 1.0 and 0.5; one
+    dead node (mass 0, piece -1) at the end."""
+    pid = np.array([0] * n + [1] * n + [-1])
+    mass = np.array([1.0] * n + [2.0] * n + [0.0]) * 1e-4
+    x = np.zeros((2 * n + 1, 3))
+    x[:n, 1] = np.linspace(0.95, 1.05, n)
+    x[n:2 * n, 1] = np.linspace(0.4, 0.6, n)
+    return pid, mass, x
+
+
+def test_inside_the_band_nothing_is_touched():
+    pid, mass, x0 = _two_pieces()
+    hold = HeightHold(pid, mass, mass > 0, x0, 0.1, np.array([True, True]))
+    x, v = x0.copy(), np.random.default_rng(0).normal(size=x0.shape)
+    x[:, 1] += 0.09  # both centres 9 cm up: inside a 10 cm band
+    x2, v2 = x.copy(), v.copy()
+    assert hold.apply(x2, v2) == 0
+    assert np.array_equal(x2, x) and np.array_equal(v2, v)  # bit-identical
+
+
+def test_a_piece_past_the_band_goes_back_to_its_edge_rigidly():
+    pid, mass, x0 = _two_pieces()
+    hold = HeightHold(pid, mass, mass > 0, x0, 0.1, np.array([True, True]))
+    x, v = x0.copy(), np.zeros_like(x0)
+    x[:6, 1] -= np.linspace(0.3, 0.4, 6)  # piece 0 pulled down 30-40 cm (centre -0.35) and tilted
+    v[:6, 1] = -np.linspace(1.0, 2.0, 6)  # still moving down, its centre at -1.5 m/s
+    v[6:12, 1] = 0.5  # piece 1 inside its band: left alone
+    x_before = x.copy()
+    assert hold.apply(x, v) == 1
+    c = mass[:6] @ x[:6, 1] / mass[:6].sum()
+    assert abs(c - (1.0 - 0.1)) < 1e-12  # at the band's lower edge
+    shift = x[:6, 1] - x_before[:6, 1]
+    assert np.allclose(shift, 0.25, atol=1e-12)  # one rigid vertical shift: the tilt is kept
+    assert np.allclose(v[:6, 1], -np.linspace(1.0, 2.0, 6) + 1.5)  # mean downward velocity removed only
+    assert np.array_equal(v[6:12, 1], np.full(6, 0.5)) and np.array_equal(x[6:], x_before[6:])
+
+
+def test_a_piece_coming_back_keeps_its_speed():
+    pid, mass, x0 = _two_pieces()
+    hold = HeightHold(pid, mass, mass > 0, x0, 0.1, np.array([True, True]))
+    x, v = x0.copy(), np.zeros_like(x0)
+    x[6:12, 1] += 0.2  # piece 1 20 cm up, moving back down
+    v[6:12, 1] = -0.3
+    assert hold.apply(x, v) == 1
+    assert np.allclose(v[6:12, 1], -0.3)
+
+
+def test_only_pieces_placed_on_the_body_are_held():
+    pid, mass, x0 = _two_pieces()
+    live = mass > 0
+    clearance = np.where(pid == 0, 0.05, 0.6)  # piece 0 on the body, piece 1 60 cm out
+    held = held_pieces(pid, live, clearance, 2)
+    assert held.tolist() == [True, False] and HOLD_CLEARANCE < 0.6
+    hold = HeightHold(pid, mass, live, x0, 0.1, held)
+    x, v = x0.copy(), np.zeros_like(x0)
+    x[6:12, 1] -= 0.5  # the far piece falls 50 cm: free
+    x2 = x.copy()
+    assert hold.apply(x2, v) == 0 and np.array_equal(x2, x)
