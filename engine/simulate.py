@@ -61,6 +61,11 @@ SimulationError saying which; a contact that resists (fast particles pressed on 
 not move) keeps the chunk, its velocities set to what the particles moved. Every verdict is in
 SimResult.guard_events (metrics `guard_events`). Nothing non-finite is ever returned.
 
+Height band (`sew_height_band`, engine.hold): with a body, sewing keeps every piece placed on the body
+(median clearance <= 12 cm) within the band of the height it starts at, so that seams closing first
+cannot hinge far-placed panels round and drag the garment up or down the body (GarmentCode's s016
+was sewn inside out, its waistband at knee height).
+
 Start: pieces placed up to 3 cm inside the body are pushed out first (engine.pushout, a warning
 in SimResult.warnings); deeper starts are refused.
 """
