@@ -11,10 +11,13 @@ then let it fall off the hips to the feet, still moving at the CPU cap. The patt
 says at what height each piece belongs on the body; seams that close by moving pieces towards
 each other hardly need to move them vertically (the bundled T-shirt's pieces: 1-5 cm).
 
-So while sewing, each piece's mass-weighted centre stays within `band` of its starting height:
-past it, the piece's mean vertical velocity away from the band is removed and the piece is shifted
-back to the band's edge, both uniformly over the piece (a rigid vertical move: no strain, no
-change in how it hangs or folds). Inside the band nothing is touched (a run whose pieces stay in it
+So while sewing, each piece placed on the body keeps its mass-weighted centre near `band` of its
+starting height: past it, after every chunk of steps, the piece's mean vertical velocity away from
+the band is removed, uniformly over the piece (no strain, no change in how it hangs or folds; it may
+creep past the band by what one chunk's pull adds). Not also shifted back to the band's edge: with
+that, s030's waistband, held at the edge against pulls still doubling, blew up (4 back-offs at
+t = 1.0 s); without, it sews on (3.8 mm gap at 1.3 s, waistband 14 cm up). Inside the band nothing is
+touched (a run whose pieces stay in it
 is bit-identical to one without the limit). The drape is free of it: only the path to the sewn
 state changes, not the static equilibrium the drape then finds.
 """
@@ -65,8 +68,8 @@ class HeightHold:
         return np.divide(s, self.M, out=np.zeros(self.n), where=self.M > 0)
 
     def apply(self, x: np.ndarray, v: np.ndarray) -> int:
-        """Pieces whose centre left the band: shifted back to its edge, their mean vertical velocity
-        away from it removed; in place. Returns how many pieces were held."""
+        """Pieces whose centre is past the band: their mean vertical velocity away from it removed
+        (v in place; x is only read). Returns how many pieces were past it."""
         if len(self.sel) == 0:
             return 0
         d = self.centres(x[:, 1]) - self.y0
@@ -74,9 +77,7 @@ class HeightHold:
         if not out.any():
             return 0
         side = np.sign(d)
-        shift = np.where(out, -side * (np.abs(d) - self.band), 0.0)
         vc = self.centres(v[:, 1])
         dv = np.where(out & (vc * side > 0.0), -vc, 0.0)
-        x[self.sel, 1] += shift[self.pid]
         v[self.sel, 1] += dv[self.pid]
         return int(out.sum())

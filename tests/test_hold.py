@@ -28,7 +28,7 @@ def test_inside_the_band_nothing_is_touched():
     assert np.array_equal(x2, x) and np.array_equal(v2, v)  # bit-identical
 
 
-def test_a_piece_past_the_band_goes_back_to_its_edge_rigidly():
+def test_a_piece_past_the_band_stops_moving_away_rigidly():
     pid, mass, x0 = _two_pieces()
     hold = HeightHold(pid, mass, mass > 0, x0, 0.1, np.array([True, True]))
     x, v = x0.copy(), np.zeros_like(x0)
@@ -37,12 +37,10 @@ def test_a_piece_past_the_band_goes_back_to_its_edge_rigidly():
     v[6:12, 1] = 0.5  # piece 1 inside its band: left alone
     x_before = x.copy()
     assert hold.apply(x, v) == 1
-    c = mass[:6] @ x[:6, 1] / mass[:6].sum()
-    assert abs(c - (1.0 - 0.1)) < 1e-12  # at the band's lower edge
-    shift = x[:6, 1] - x_before[:6, 1]
-    assert np.allclose(shift, 0.25, atol=1e-12)  # one rigid vertical shift: the tilt is kept
-    assert np.allclose(v[:6, 1], -np.linspace(1.0, 2.0, 6) + 1.5)  # mean downward velocity removed only
-    assert np.array_equal(v[6:12, 1], np.full(6, 0.5)) and np.array_equal(x[6:], x_before[6:])
+    assert np.array_equal(x, x_before)  # positions are never moved
+    assert np.allclose(v[:6, 1], -np.linspace(1.0, 2.0, 6) + 1.5)  # the mean downward velocity removed only
+    assert abs(mass[:6] @ v[:6, 1]) < 1e-15 and np.array_equal(v[:6, [0, 2]], np.zeros((6, 2)))
+    assert np.array_equal(v[6:12, 1], np.full(6, 0.5))
 
 
 def test_a_piece_coming_back_keeps_its_speed():
