@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from engine.body import Body
 from engine.hold import HOLD_CLEARANCE, HeightHold, held_pieces
+from engine.model import build_model
+from engine.options import SimOptions
+from engine.pattern import load_pattern
+from engine.simulate import Stages
+from pattern_util import stub_pattern
 
 
 def _two_pieces(n: int = 6):
@@ -64,3 +70,25 @@ def test_only_pieces_placed_on_the_body_are_held():
     x[6:12, 1] -= 0.5  # the far piece falls 50 cm: free
     x2 = x.copy()
     assert hold.apply(x2, v) == 0 and np.array_equal(x2, x)
+
+
+def test_the_sewing_stage_holds_only_with_a_body_and_a_band():
+    """engine.simulate.Stages builds the hold from the start positions (after any push-out), with a
+    body and sew_height_band set; pieces near the body are held, a piece 1 m out is not. The body: a
+    ball of 15 cm radius at the origin, its exact distance field on a 5 cm grid."""
+    pat = stub_pattern()
+    pat["pieces"][0]["placement"] = {"translation": [-6.0, -5.0, 20.0]}  # 5-10 cm off the ball
+    pat["pieces"][1]["placement"] = {"translation": [-6.0, -5.0, 120.0]}  # 1 m out
+    model = build_model(load_pattern(pat))
+    g = np.arange(-1.5, 1.51, 0.05)
+    X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
+    body = Body(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), np.int32), content_hash="", name="ball",
+                sdf=(np.sqrt(X ** 2 + Y ** 2 + Z ** 2) - 0.15).astype(np.float32), origin=np.full(3, -1.5),
+                spacing=0.05)
+    x0 = model.state().x
+    free = model.mass.reshape(-1) > 0
+    assert Stages(model, body, SimOptions(), free, x0).hold is None  # off by default
+    assert Stages(model, None, SimOptions(sew_height_band=0.1), free, x0).hold is None  # no body
+    hold = Stages(model, body, SimOptions(sew_height_band=0.1), free, x0).hold
+    pid = model.piece_id.reshape(-1)
+    assert set(pid[hold.sel].tolist()) == {0} and hold.band == 0.1
