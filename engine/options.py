@@ -102,6 +102,10 @@ class Staging:
                                         "the equilibrium test: every velocity is set to zero once the kinetic energy "
                                         "of the chunks' mean motion has passed a peak, under relax_damping instead of "
                                         "drape_damping (with a body; free space drapes as without)")
+    drape_damping_relative: bool = opt(False, "with a body, the drape's damping acts on the vertical velocity "
+                                              "relative to the garment's mean (per chunk): a garment sliding or "
+                                              "falling as a whole moves at g, not at the damping's terminal speed "
+                                              "g/c; the equilibrium is the same")
     relax_damping: float = opt(2.0, "mass-proportional damping while draping by relaxation", "1/s", 0.0, 1000.0)
     drape_time_max: float = opt(6.0, "cap on simulated draping time", "s", 0.0, 3600.0, lo_open=True)
     drape_time_min: float = opt(0.3, "simulated draping time before equilibrium may end the run", "s", 0.0, 3600.0)

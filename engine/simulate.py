@@ -251,6 +251,8 @@ class Stages:
         live = model.mass.reshape(-1) > 0
         self.groups = garment_groups(model) if body is None and bool(free[live].all()) else None
         self.mass = model.mass.reshape(-1)
+        self.mass_free = self.mass * free  # the moving particles' true masses (the garment's mean velocity)
+        self.live_mass = float(self.mass_free.sum())
         self.sleep = SleepMeter(model.H, model.W, free)
         self.window: Optional[tuple[np.ndarray, float, int]] = None  # (x, t, steps) at the window's start
         self.calm = 0.0  # s of simulated time the drift has stayed below the bounds
@@ -290,9 +292,13 @@ class Stages:
         # draping: a pair's multiplier learns only while its gap is above DRAPE_LEARN_GAP x weld_tol
         # (module docstring): the gap criterion is met without more, and a pair that its own fabric,
         # a junction or the body holds a few tenths of a mm open wound its multiplier up for seconds
-        return Control(ramp=ramp, grow=grow, gravity=-opt.gravity * (opt.sew_gravity if sewing else self.g_drape),
-                       damping=opt.sew_damping if sewing else (opt.drape_damping if self.relax is None
-                                                                   else opt.relax_damping),
+        damping = opt.sew_damping if sewing else (opt.drape_damping if self.relax is None else opt.relax_damping)
+        gravity = -opt.gravity * (opt.sew_gravity if sewing else self.g_drape)
+        if not sewing and opt.drape_damping_relative and self.g_drape > 0.0 and self.live_mass > 0.0:
+            # the damping c m (v - V) on the vertical velocity relative to the garment's mean V:
+            # c m v in the step, its c m V added back as a uniform push (gravity is per unit mass)
+            gravity += damping * float(self.mass_free @ s.v[:, 1]) / self.live_mass
+        return Control(ramp=ramp, grow=grow, gravity=gravity, damping=damping,
                        friction=mu, learn=learn,
                        kinetic=self.kinetic and not sewing, damped_learning=not sewing,
                        pair_deadband=0.0 if sewing else DRAPE_LEARN_GAP * opt.weld_tol,

@@ -289,6 +289,30 @@ def test_free_space_multipliers_stop_learning_once_the_drape_has_closed_the_seam
         assert st.control(s).learn is learns_after  # and stays so
 
 
+def test_relative_drape_damping_leaves_the_garments_mean_vertical_motion_undamped():
+    """drape_damping_relative: the drape's gravity per chunk gains c V (V the moving particles'
+    mass-weighted mean vertical velocity), so that the damping c m (v - V) sums to nothing: a
+    garment falling as a whole is not held at g/c. Off, or while sewing, or in free space: plain g."""
+    from engine.simulate import Stages
+
+    model = build_model(load_pattern(_two_panels(10.0, 10.0)))
+    free = (model.mass > 0).reshape(-1)
+    m = model.mass.reshape(-1)
+    s = model.state()
+    s.v[:, 1] = np.where(np.arange(len(m)) % 2 == 0, -1.0, -0.2)  # mean by mass, not by count
+    V = float((m * free) @ s.v[:, 1]) / float(m[free].sum())
+    opt = SimOptions(drape_damping_relative=True)
+    ball = object()  # Stages only asks whether there is a body (no height band set)
+    st = Stages(model, ball, opt, free)
+    assert st.control(s).gravity == 0.0  # sewing: no gravity (sew_gravity 0), nothing added
+    s.stage = "drape"
+    c = st.control(s)
+    assert c.gravity == pytest.approx(-opt.gravity + opt.drape_damping * V, rel=1e-12)
+    assert float((m * free) @ (c.gravity - c.damping * s.v[:, 1])) == pytest.approx(-opt.gravity * m[free].sum())
+    assert Stages(model, ball, SimOptions(), free).control(s).gravity == -opt.gravity
+    assert Stages(model, None, opt, free).control(s).gravity == 0.0  # free space: no gravity, nothing added
+
+
 def test_wall_time_cap_ends_with_the_result_of_where_it_stopped():
     model = build_model(load_pattern(_two_panels(10.0, 10.0, gap_cm=20.0)))
     pinned = model.mass > 0  # nothing moves: without the cap it would sew for sew_patience
