@@ -245,6 +245,37 @@ def auto_dt(model: Model, sa: SeamArrays, safety: float, bound: str = "lanczos")
     return float(safety * 2.0 / math.sqrt(omega2))
 
 
+HELD_SPEED = 0.25  # an open pair closing slower than this x close_speed is held (HeldGrowth)
+
+
+class HeldGrowth:
+    """Per open pair, an extra growth factor of its pull cap while sewing: it doubles every
+    held_doubling_time while the pair closes slower than HELD_SPEED x close_speed (measured from
+    chunk to chunk). Why: the common schedule (the cap doubles every cap_doubling_time from the
+    speed cap) brings a pull to its strain cap only after 1.1-1.5 s of sewing on GarmentCode's
+    designs (log2(strain cap / speed cap) ~ 11-15 doublings), and a pair pressed on the body or held
+    by its fabric waits that long whatever it needs; on 15-33k particles 1.2 s of sewing is a
+    minute of CPU (s000, s001, s032, s036, the jumpsuit were still sewing at the 60 s cap). A pair
+    still closing at close_speed keeps the common schedule: the speed cap is what keeps a far piece
+    from slamming into the body."""
+
+    def __init__(self, n_pairs: int, doubling: float, close_speed: float):
+        self.doubling, self.speed = doubling, HELD_SPEED * close_speed
+        self.factor = np.ones(n_pairs)
+        self.gap: Optional[np.ndarray] = None
+        self.t = 0.0
+
+    def update(self, gap: np.ndarray, t: float, open_: np.ndarray, below: np.ndarray) -> np.ndarray:
+        """The factors for the next chunk, from the pairs' gaps (P,) at time t; open_ (P,) bool the
+        pairs not welded, below (P,) bool those whose cap is still below its limit."""
+        if self.gap is not None and t > self.t:
+            dt = t - self.t
+            held = open_ & below & ((self.gap - gap) < self.speed * dt)
+            self.factor[held] *= 2.0 ** (dt / self.doubling)
+        self.gap, self.t = gap, t
+        return self.factor
+
+
 @dataclass
 class Control:
     """What the staging loop (engine.simulate) sets for the next chunk of steps."""
@@ -260,6 +291,7 @@ class Control:
     damped_learning: bool = False  # the multipliers' learning rate is capped by the damping (learn_rate)
     pair_deadband: float = 0.0  # m: the pairs' multipliers learn only above this gap (0: SEAM_DEADBAND alone)
     learn_damping: Optional[float] = None  # 1/s: the damping that caps the learning rate (None: `damping`)
+    held: bool = False  # sewing past the ramp: held pairs' caps grow besides (SimOptions.held_doubling_time)
 
 
 @dataclass
@@ -294,6 +326,8 @@ class Integrator:
         self.bufs = buffers(model.H, model.W, len(model.pts.uv))
         self.cap = np.zeros_like(sa.cap)
         self.cap_lim = sa.cap_max  # what the caps may grow to in the last chunk (_cap_limit)
+        self.held = (HeldGrowth(len(sa.pair_a), opt.held_doubling_time, opt.close_speed)
+                     if opt.held_doubling_time is not None else None)
         self.chain_rest = sa.chain_r0.copy()
         # waypoints of the pulls routed around the body (engine.route), set before every chunk
         self.route = np.zeros((len(sa.pair_a), 3))
@@ -331,7 +365,8 @@ class Integrator:
     def step(self, state: State, n: int, ctrl: Control) -> StepStats:
         """n steps from state, in place (time and step count advanced too)."""
         opt, sa, h = self.opt, self.seams, self.h
-        self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow, self._cap_limit(state))
+        lim = self._cap_limit(state)
+        self.cap[:] = np.minimum(sa.cap * ctrl.ramp * ctrl.grow * self._held_factor(state, ctrl, lim), lim)
         self.chain_rest[:] = sa.chain_r0 + (sa.chain_r1 - sa.chain_r0) * ctrl.ramp
         c_learn = ctrl.damping if ctrl.learn_damping is None else ctrl.learn_damping
         rate = learn_rate(opt.seam_integral_rate, c_learn) if ctrl.damped_learning else opt.seam_integral_rate
@@ -384,6 +419,19 @@ class Integrator:
         near = (state.welded == 0) & (np.einsum("ij,ij->i", d, d) < sa.near * sa.near)
         self.cap_lim = np.where(near, self.opt.weld_load_factor * sa.cap_max, sa.cap_max)
         return self.cap_lim
+
+    def _held_factor(self, state: State, ctrl: Control, lim: np.ndarray) -> np.ndarray | float:
+        """The held pairs' extra cap growth (HeldGrowth) for this chunk; 1 when off."""
+        if self.held is None or self.seam_group is None:
+            return 1.0
+        if not ctrl.held:
+            return self.held.factor
+        sa = self.seams
+        xe = self.embedded(state)
+        d = xe[sa.pair_b] - xe[sa.pair_a]
+        gap = np.sqrt(np.einsum("ij,ij->i", d, d))
+        below = sa.cap * ctrl.ramp * ctrl.grow * self.held.factor < lim * (1.0 - 1e-9)
+        return self.held.update(gap, state.t, state.welded == 0, below)
 
     def pulls_growing(self, state: State) -> bool:
         """Whether an open pair pulled straight has its cap still below its strain cap (it doubles

@@ -111,6 +111,11 @@ class Seams:
                              lo_open=True)
     cap_doubling_time: float = opt(0.1, "the pull cap doubles this often while seams stay open", "s", 0.0, 60.0,
                                    lo_open=True)
+    held_doubling_time: Optional[float] = opt(None, "while sewing, an open pair closing slower than a quarter of "
+                                                    "close_speed (held by the body or its fabric) has its pull cap "
+                                                    "double this often besides (engine.integrator.HeldGrowth)", "s",
+                                              0.0, 60.0, lo_open=True, none="off: every cap doubles on the "
+                                                                              "common schedule alone")
     seam_strain_cap: float = opt(0.1, "the pull never strains the fabric by more than this (fraction)", lo=0.0,
                                  hi=10.0, lo_open=True)
     weld_tol: float = opt(1e-3, "a bonding pair closed to this is welded", "m", 0.0, 0.1, lo_open=True)

@@ -284,7 +284,8 @@ class Stages:
                        friction=mu, learn=learn,
                        kinetic=self.kinetic and not sewing, damped_learning=not sewing,
                        pair_deadband=0.0 if sewing else DRAPE_LEARN_GAP * opt.weld_tol,
-                       learn_damping=None if sewing else opt.drape_damping)
+                       learn_damping=None if sewing else opt.drape_damping,
+                       held=sewing and ramp >= 1.0)
 
     def backed_off(self) -> None:
         """The state went back to a snapshot: the drift windows start afresh."""

@@ -58,3 +58,29 @@ def test_a_seam_shorter_than_a_cell_pulls_on_a_cell_of_fabric():
     short, long_ = pts.pair_seam == 1, pts.pair_seam == 0
     assert sa.cap_max[short] == pytest.approx(opt.seam_strain_cap * emin * cell)
     assert sa.cap_max[long_] == pytest.approx(opt.seam_strain_cap * emin * pts.seam_Rs[0])
+
+
+def test_held_pairs_caps_double_on_their_own_schedule():
+    import numpy as np
+
+    from engine.integrator import HELD_SPEED, HeldGrowth
+    g = HeldGrowth(4, doubling=0.02, close_speed=0.5)
+    open_ = np.array([True, True, True, False])
+    below = np.array([True, True, False, True])
+    gap0 = np.array([0.30, 0.30, 0.30, 0.30])
+    assert (g.update(gap0, 0.0, open_, below) == 1.0).all()  # the first chunk only measures
+    # 10 ms later: pair 0 closed 5 mm (0.5 m/s: pulled in, not held), pair 1 0.5 mm (0.05 m/s,
+    # below HELD_SPEED x close_speed = 0.125 m/s: held), pair 2 held but at its limit, pair 3 welded
+    gap1 = gap0 - np.array([0.005, 0.0005, 0.0, 0.0])
+    f = g.update(gap1, 0.01, open_, below)
+    assert HELD_SPEED * 0.5 == pytest.approx(0.125)
+    assert f[0] == 1.0 and f[1] == pytest.approx(2.0 ** 0.5) and f[2] == 1.0 and f[3] == 1.0
+    f = g.update(gap1, 0.03, open_, below)  # 20 ms with no closing: one more doubling for the held pair
+    assert f[1] == pytest.approx(2.0 ** 1.5) and f[0] == pytest.approx(2.0)
+
+
+def test_held_growth_is_off_by_default():
+    from engine.integrator import Integrator
+    model = build_model(load_pattern(stub_pattern()))
+    assert Integrator(model, None, SimOptions()).held is None
+    assert Integrator(model, None, SimOptions(held_doubling_time=0.025)).held is not None
