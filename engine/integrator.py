@@ -257,7 +257,9 @@ class HeldGrowth:
     by its fabric waits that long whatever it needs; on 15-33k particles 1.2 s of sewing is a
     minute of CPU (s000, s001, s032, s036, the jumpsuit were still sewing at the 60 s cap). A pair
     still closing at close_speed keeps the common schedule: the speed cap is what keeps a far piece
-    from slamming into the body."""
+    from slamming into the body. So does a pair routed round the body (engine.route): with theirs
+    grown so, GarmentCode's s000 reached its cuffs' strain caps at 0.6 s instead of 1.3 s, 70 mm
+    open on the forearm, and blew up at 0.66 s (as s006's routed cuff pulls did at their cap)."""
 
     def __init__(self, n_pairs: int, doubling: float, close_speed: float):
         self.doubling, self.speed = doubling, HELD_SPEED * close_speed
@@ -267,7 +269,8 @@ class HeldGrowth:
 
     def update(self, gap: np.ndarray, t: float, open_: np.ndarray, below: np.ndarray) -> np.ndarray:
         """The factors for the next chunk, from the pairs' gaps (P,) at time t; open_ (P,) bool the
-        pairs not welded, below (P,) bool those whose cap is still below its limit."""
+        pairs that may grow (not welded, not routed), below (P,) bool those whose cap is still below
+        its limit."""
         if self.gap is not None and t > self.t:
             dt = t - self.t
             held = open_ & below & ((self.gap - gap) < self.speed * dt)
@@ -431,7 +434,7 @@ class Integrator:
         d = xe[sa.pair_b] - xe[sa.pair_a]
         gap = np.sqrt(np.einsum("ij,ij->i", d, d))
         below = sa.cap * ctrl.ramp * ctrl.grow * self.held.factor < lim * (1.0 - 1e-9)
-        return self.held.update(gap, state.t, state.welded == 0, below)
+        return self.held.update(gap, state.t, (state.welded == 0) & (self.routed == 0), below)
 
     def pulls_growing(self, state: State) -> bool:
         """Whether an open pair pulled straight has its cap still below its strain cap (it doubles
