@@ -91,6 +91,10 @@ class Staging:
     sew_close_tol: Optional[float] = opt(None, "sewing also ends once the largest seam gap is below this (the "
                                                "pairs still open keep pulling, and weld, while draping)", "m",
                                          0.0, 0.1, none="off: only once every pair is welded")
+    sew_height_band: Optional[float] = opt(None, "with a body, sewing keeps every piece's centre within this of the "
+                                                 "height it is placed at (engine.hold): far-placed panels that hinge "
+                                                 "on the seams closing first turned a skirt inside out", "m", 0.0, 10.0,
+                                           none="off")
     sew_stall_open: float = opt(0.02, "a stalled sew has at most this fraction of the pairs open", lo=0.0, hi=1.0)
     kinetic_damping: bool = opt(False, "drape with kinetic damping (dynamic relaxation): every velocity is set to "
                                        "zero each time the kinetic energy has passed a peak")
@@ -98,6 +102,10 @@ class Staging:
                                         "the equilibrium test: every velocity is set to zero once the kinetic energy "
                                         "of the chunks' mean motion has passed a peak, under relax_damping instead of "
                                         "drape_damping (with a body; free space drapes as without)")
+    drape_damping_relative: bool = opt(False, "with a body, the drape's damping acts on the vertical velocity "
+                                              "relative to the garment's mean (per chunk): a garment sliding or "
+                                              "falling as a whole moves at g, not at the damping's terminal speed "
+                                              "g/c; the equilibrium is the same")
     relax_damping: float = opt(2.0, "mass-proportional damping while draping by relaxation", "1/s", 0.0, 1000.0)
     drape_time_max: float = opt(6.0, "cap on simulated draping time", "s", 0.0, 3600.0, lo_open=True)
     drape_time_min: float = opt(0.3, "simulated draping time before equilibrium may end the run", "s", 0.0, 3600.0)
@@ -111,6 +119,11 @@ class Seams:
                              lo_open=True)
     cap_doubling_time: float = opt(0.1, "the pull cap doubles this often while seams stay open", "s", 0.0, 60.0,
                                    lo_open=True)
+    held_doubling_time: Optional[float] = opt(None, "while sewing, an open pair closing slower than a quarter of "
+                                                    "close_speed (held by the body or its fabric) has its pull cap "
+                                                    "double this often besides (engine.integrator.HeldGrowth)", "s",
+                                              0.0, 60.0, lo_open=True, none="off: every cap doubles on the "
+                                                                              "common schedule alone")
     seam_strain_cap: float = opt(0.1, "the pull never strains the fabric by more than this (fraction)", lo=0.0,
                                  hi=10.0, lo_open=True)
     weld_tol: float = opt(1e-3, "a bonding pair closed to this is welded", "m", 0.0, 0.1, lo_open=True)
