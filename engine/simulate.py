@@ -61,6 +61,11 @@ SimulationError saying which; a contact that resists (fast particles pressed on 
 not move) keeps the chunk, its velocities set to what the particles moved. Every verdict is in
 SimResult.guard_events (metrics `guard_events`). Nothing non-finite is ever returned.
 
+Height band (`sew_height_band`, engine.hold): with a body, sewing keeps every piece placed on the body
+(median clearance <= 12 cm) within the band of the height it starts at, so that seams closing first
+cannot hinge far-placed panels round and drag the garment up or down the body (GarmentCode's s016
+was sewn inside out, its waistband at knee height).
+
 Start: pieces placed up to 3 cm inside the body are pushed out first (engine.pushout, a warning
 in SimResult.warnings); deeper starts are refused.
 """
@@ -78,6 +83,7 @@ import numpy as np
 from . import kernels
 from .drift import garment_groups, shape_drift_speed
 from .guard import judge_chunk
+from .hold import HeightHold, held_pieces
 from .integrator import Control, Integrator, StepStats
 from .model import Model
 from .pushout import push_out_start
@@ -233,7 +239,7 @@ class Stages:
     Holds the equilibrium test's window (positions at its start) and its calm time, the stall
     watch and the sleep meter; what the State holds (stage, its time, t_sew) is read from it."""
 
-    def __init__(self, model: Model, body, opt: SimOptions, free: np.ndarray):
+    def __init__(self, model: Model, body, opt: SimOptions, free: np.ndarray, x0: Optional[np.ndarray] = None):
         self.opt, self.free = opt, free
         self.has_seams = len(model.pts.pair_a) > 0
         self.g_drape = 1.0 if (body is not None or opt.free_space_gravity) else 0.0
@@ -245,6 +251,8 @@ class Stages:
         live = model.mass.reshape(-1) > 0
         self.groups = garment_groups(model) if body is None and bool(free[live].all()) else None
         self.mass = model.mass.reshape(-1)
+        self.mass_free = self.mass * free  # the moving particles' true masses (the garment's mean velocity)
+        self.live_mass = float(self.mass_free.sum())
         self.sleep = SleepMeter(model.H, model.W, free)
         self.window: Optional[tuple[np.ndarray, float, int]] = None  # (x, t, steps) at the window's start
         self.calm = 0.0  # s of simulated time the drift has stayed below the bounds
@@ -255,6 +263,12 @@ class Stages:
         # dynamic relaxation of the drape (engine.relax), with a body (or gravity) only: in free space
         # the garment's rigid drift is no swing to end
         self.relax = ChunkRelaxation(self.mass) if opt.drape_relaxation and self.g_drape > 0.0 else None
+        # with a body, sewing keeps each piece near the height it is placed at (engine.hold)
+        self.hold = None
+        if body is not None and opt.sew_height_band is not None and x0 is not None and hasattr(body, "sample"):
+            live = model.mass.reshape(-1) > 0
+            held = held_pieces(model.piece_id, live, body.sample(x0)[0], len(model.pieces))
+            self.hold = HeightHold(model.piece_id, model.mass, free, x0, opt.sew_height_band, held)
         self.converged = False
         self.stop_reason = ""
         self.learnt = False  # free space: the multipliers have learnt what they need (see control)
@@ -278,13 +292,18 @@ class Stages:
         # draping: a pair's multiplier learns only while its gap is above DRAPE_LEARN_GAP x weld_tol
         # (module docstring): the gap criterion is met without more, and a pair that its own fabric,
         # a junction or the body holds a few tenths of a mm open wound its multiplier up for seconds
-        return Control(ramp=ramp, grow=grow, gravity=-opt.gravity * (opt.sew_gravity if sewing else self.g_drape),
-                       damping=opt.sew_damping if sewing else (opt.drape_damping if self.relax is None
-                                                                   else opt.relax_damping),
+        damping = opt.sew_damping if sewing else (opt.drape_damping if self.relax is None else opt.relax_damping)
+        gravity = -opt.gravity * (opt.sew_gravity if sewing else self.g_drape)
+        if not sewing and opt.drape_damping_relative and self.g_drape > 0.0 and self.live_mass > 0.0:
+            # the damping c m (v - V) on the vertical velocity relative to the garment's mean V:
+            # c m v in the step, its c m V added back as a uniform push (gravity is per unit mass)
+            gravity += damping * float(self.mass_free @ s.v[:, 1]) / self.live_mass
+        return Control(ramp=ramp, grow=grow, gravity=gravity, damping=damping,
                        friction=mu, learn=learn,
                        kinetic=self.kinetic and not sewing, damped_learning=not sewing,
                        pair_deadband=0.0 if sewing else DRAPE_LEARN_GAP * opt.weld_tol,
-                       learn_damping=None if sewing else opt.drape_damping)
+                       learn_damping=None if sewing else opt.drape_damping,
+                       held=sewing and ramp >= 1.0)
 
     def backed_off(self) -> None:
         """The state went back to a snapshot: the drift windows start afresh."""
@@ -429,7 +448,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         else ([], "")
     if refused:
         raise SimulationError(refused)
-    stages = Stages(model, body, opt, integ.free)
+    stages = Stages(model, body, opt, integ.free, state.x)
     watch = _Watch(opt, progress, should_stop, progress_every_s, out_of_time)
     good = state.copy()
     backoffs = 0
@@ -459,6 +478,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             stages.backed_off()
             integ.halve_step()
             continue
+        if sewing and stages.hold is not None:
+            stages.hold.apply(state.x, state.v)
         if stages.relax_now(state):
             integ.start_from_rest(state)
         good = state.copy()

@@ -1,0 +1,94 @@
+"""engine.hold: while sewing, a piece placed on the body keeps its centre within a band of its height."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from engine.body import Body
+from engine.hold import HOLD_CLEARANCE, HeightHold, held_pieces
+from engine.model import build_model
+from engine.options import SimOptions
+from engine.pattern import load_pattern
+from engine.simulate import Stages
+from pattern_util import stub_pattern
+
+
+def _two_pieces(n: int = 6):
+    """Two pieces of n particles each (piece 1 twice as heavy per particle), at y 1.0 and 0.5; one
+    dead node (mass 0, piece -1) at the end."""
+    pid = np.array([0] * n + [1] * n + [-1])
+    mass = np.array([1.0] * n + [2.0] * n + [0.0]) * 1e-4
+    x = np.zeros((2 * n + 1, 3))
+    x[:n, 1] = np.linspace(0.95, 1.05, n)
+    x[n:2 * n, 1] = np.linspace(0.4, 0.6, n)
+    return pid, mass, x
+
+
+def test_inside_the_band_nothing_is_touched():
+    pid, mass, x0 = _two_pieces()
+    hold = HeightHold(pid, mass, mass > 0, x0, 0.1, np.array([True, True]))
+    x, v = x0.copy(), np.random.default_rng(0).normal(size=x0.shape)
+    x[:, 1] += 0.09  # both centres 9 cm up: inside a 10 cm band
+    x2, v2 = x.copy(), v.copy()
+    assert hold.apply(x2, v2) == 0
+    assert np.array_equal(x2, x) and np.array_equal(v2, v)  # bit-identical
+
+
+def test_a_piece_past_the_band_stops_moving_away_rigidly():
+    pid, mass, x0 = _two_pieces()
+    hold = HeightHold(pid, mass, mass > 0, x0, 0.1, np.array([True, True]))
+    x, v = x0.copy(), np.zeros_like(x0)
+    x[:6, 1] -= np.linspace(0.3, 0.4, 6)  # piece 0 pulled down 30-40 cm (centre -0.35) and tilted
+    v[:6, 1] = -np.linspace(1.0, 2.0, 6)  # still moving down, its centre at -1.5 m/s
+    v[6:12, 1] = 0.5  # piece 1 inside its band: left alone
+    x_before = x.copy()
+    assert hold.apply(x, v) == 1
+    assert np.array_equal(x, x_before)  # positions are never moved
+    assert np.allclose(v[:6, 1], -np.linspace(1.0, 2.0, 6) + 1.5)  # the mean downward velocity removed only
+    assert abs(mass[:6] @ v[:6, 1]) < 1e-15 and np.array_equal(v[:6, [0, 2]], np.zeros((6, 2)))
+    assert np.array_equal(v[6:12, 1], np.full(6, 0.5))
+
+
+def test_a_piece_coming_back_keeps_its_speed():
+    pid, mass, x0 = _two_pieces()
+    hold = HeightHold(pid, mass, mass > 0, x0, 0.1, np.array([True, True]))
+    x, v = x0.copy(), np.zeros_like(x0)
+    x[6:12, 1] += 0.2  # piece 1 20 cm up, moving back down
+    v[6:12, 1] = -0.3
+    assert hold.apply(x, v) == 1
+    assert np.allclose(v[6:12, 1], -0.3)
+
+
+def test_only_pieces_placed_on_the_body_are_held():
+    pid, mass, x0 = _two_pieces()
+    live = mass > 0
+    clearance = np.where(pid == 0, 0.05, 0.6)  # piece 0 on the body, piece 1 60 cm out
+    held = held_pieces(pid, live, clearance, 2)
+    assert held.tolist() == [True, False] and HOLD_CLEARANCE < 0.6
+    hold = HeightHold(pid, mass, live, x0, 0.1, held)
+    x, v = x0.copy(), np.zeros_like(x0)
+    x[6:12, 1] -= 0.5  # the far piece falls 50 cm: free
+    x2 = x.copy()
+    assert hold.apply(x2, v) == 0 and np.array_equal(x2, x)
+
+
+def test_the_sewing_stage_holds_only_with_a_body_and_a_band():
+    """engine.simulate.Stages builds the hold from the start positions (after any push-out), with a
+    body and sew_height_band set; pieces near the body are held, a piece 1 m out is not. The body: a
+    ball of 15 cm radius at the origin, its exact distance field on a 5 cm grid."""
+    pat = stub_pattern()
+    pat["pieces"][0]["placement"] = {"translation": [-6.0, -5.0, 20.0]}  # 5-10 cm off the ball
+    pat["pieces"][1]["placement"] = {"translation": [-6.0, -5.0, 120.0]}  # 1 m out
+    model = build_model(load_pattern(pat))
+    g = np.arange(-1.5, 1.51, 0.05)
+    X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
+    body = Body(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), np.int32), content_hash="", name="ball",
+                sdf=(np.sqrt(X ** 2 + Y ** 2 + Z ** 2) - 0.15).astype(np.float32), origin=np.full(3, -1.5),
+                spacing=0.05)
+    x0 = model.state().x
+    free = model.mass.reshape(-1) > 0
+    assert Stages(model, body, SimOptions(), free, x0).hold is None  # off by default
+    assert Stages(model, None, SimOptions(sew_height_band=0.1), free, x0).hold is None  # no body
+    hold = Stages(model, body, SimOptions(sew_height_band=0.1), free, x0).hold
+    pid = model.piece_id.reshape(-1)
+    assert set(pid[hold.sel].tolist()) == {0} and hold.band == 0.1
