@@ -181,6 +181,41 @@ def contact_report(model, integ, x, v, tr) -> None:
                                 f"e{int(tr.edge[i])}t{int(tr.tie[i])}" for i in fastest))
 
 
+def sim_options(pairs: list[str], **extra) -> SimOptions:
+    """SimOptions from the tools' `--set name=value` overrides (bools take 1/true; numbers keep the
+    field's type; a field whose default is None takes a float), then `extra`."""
+    over = {}
+    for kv in pairs:
+        k, v = kv.split("=")
+        d = getattr(SimOptions(), k)
+        over[k] = (v in ("1", "true", "True")) if isinstance(d, bool) else (float(v) if d is None else type(d)(float(v)))
+    over.update(extra)
+    return SimOptions(**over)
+
+
+def run_hooked(model, body, opt: SimOptions, cap: float, on_chunk):
+    """simulate() with on_chunk(integrator, state, stats) after every chunk, stopped at `cap` CPU
+    seconds; prints the END line the tools share and returns the SimResult (the CPU seconds in
+    result.cpu_s)."""
+    orig_step = simmod.Integrator.step
+
+    def step(self, state, n, ctrl):
+        st = orig_step(self, state, n, ctrl)
+        on_chunk(self, state, st)
+        return st
+
+    simmod.Integrator.step = step
+    try:
+        c0 = time.process_time()
+        r = simmod.simulate(model, body, opt, state=model.state(), out_of_time=CpuCap(cap))
+        r.cpu_s = time.process_time() - c0
+    finally:
+        simmod.Integrator.step = orig_step
+    print(f"END {r.stop_reason} steps {r.steps} t {r.sim_time:.3f} sew_end {r.sew_end} sew_time {r.sew_time:.3f} "
+          f"h {r.dt * 1e6:.1f} us gap {r.seam_gap_max * 1e3:.3f} mm cpu {r.cpu_s:.1f}")
+    return r
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("design")
@@ -189,27 +224,15 @@ def main() -> None:
     ap.add_argument("--body", default=str(GARMENTCODE_BODY))
     ap.add_argument("--set", nargs="*", default=[], help="SimOptions overrides name=value")
     a = ap.parse_args()
-    over = {}
-    for kv in a.set:
-        k, v = kv.split("=")
-        over[k] = type(getattr(SimOptions(), k))(float(v)) if not isinstance(getattr(SimOptions(), k), bool) \
-            else v in ("1", "true", "True")
-    opt = SimOptions(**over)
+    opt = sim_options(a.set)
     model, body = prepare(find(a.design), AssembleOptions(body=a.body))
     tr = Trace(model, opt)
-    orig_step = simmod.Integrator.step
 
-    def step(self, state, n, ctrl):
-        tr.integ = self
-        st = orig_step(self, state, n, ctrl)
+    def chunk(integ, state, st):
+        tr.integ = integ
         tr.chunk(state)
-        return st
 
-    simmod.Integrator.step = step
-    c0 = time.process_time()
-    r = simmod.simulate(model, body, opt, state=model.state(), out_of_time=CpuCap(a.cap))
-    print(f"END {r.stop_reason} steps {r.steps} t {r.sim_time:.3f} sew_end {r.sew_end} sew_time {r.sew_time:.3f} "
-          f"h {r.dt * 1e6:.1f} us gap {r.seam_gap_max * 1e3:.3f} mm cpu {time.process_time() - c0:.1f}")
+    r = run_hooked(model, body, opt, a.cap, chunk)
     contact_report(model, tr.integ, r.x, r.v, tr)
     a.out.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(a.out / "trace.npz", v=r.v, snaps=np.array(tr.snaps), snap_t=np.array(tr.snap_t), x=r.x,

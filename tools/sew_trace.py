@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
@@ -26,12 +25,9 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from bench.realpatterns import GARMENTCODE_BODY, CpuCap  # noqa: E402
-from tools.drape_trace import find  # noqa: E402
-import engine.simulate  # noqa: E402,F401
-simmod = sys.modules["engine.simulate"]
+from bench.realpatterns import GARMENTCODE_BODY  # noqa: E402
+from tools.drape_trace import find, run_hooked, sim_options  # noqa: E402
 from engine.assemble import AssembleOptions, prepare  # noqa: E402
-from engine.options import SimOptions  # noqa: E402
 
 
 class SewTrace:
@@ -89,29 +85,17 @@ def main() -> None:
     ap.add_argument("--body", default=str(GARMENTCODE_BODY))
     ap.add_argument("--set", nargs="*", default=[], help="SimOptions overrides name=value")
     a = ap.parse_args()
-    over = {}
-    for kv in a.set:
-        k, v = kv.split("=")
-        d = getattr(SimOptions(), k)
-        over[k] = (v in ("1", "true", "True")) if isinstance(d, bool) else float(v)
-    opt = SimOptions(**over)
+    opt = sim_options(a.set)
     model, body = prepare(find(a.design), AssembleOptions(body=a.body))
     tr = SewTrace(model, a.every, a.top)
-    orig_step = simmod.Integrator.step
     x0 = model.state().x.copy()
 
-    def step(self, state, n, ctrl):
-        tr.integ = self
-        st = orig_step(self, state, n, ctrl)
+    def chunk(integ, state, st):
+        tr.integ = integ
         if state.stage == "sew" or a.drape:
             tr.chunk(state)
-        return st
 
-    simmod.Integrator.step = step
-    c0 = time.process_time()
-    r = simmod.simulate(model, body, opt, state=model.state(), out_of_time=CpuCap(a.cap))
-    print(f"END {r.stop_reason} steps {r.steps} t {r.sim_time:.3f} sew_end {r.sew_end} sew_time {r.sew_time:.3f} "
-          f"h {r.dt * 1e6:.1f} us gap {r.seam_gap_max * 1e3:.3f} mm cpu {time.process_time() - c0:.1f}")
+    r = run_hooked(model, body, opt, a.cap, chunk)
     if a.out is not None:
         a.out.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(a.out / "x.npz", x=r.x, x0=x0, snaps=np.array(tr.snaps), snap_t=np.array(tr.snap_t), pid=model.piece_id.reshape(-1),

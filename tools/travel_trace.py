@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
@@ -31,13 +30,12 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 import numpy as np  # noqa: E402
 
-from bench.realpatterns import GARMENTCODE_BODY, CpuCap  # noqa: E402
-from drape_trace import find  # noqa: E402
+from bench.realpatterns import GARMENTCODE_BODY  # noqa: E402
+from drape_trace import find, run_hooked, sim_options  # noqa: E402
 import engine.simulate  # noqa: E402,F401
 simmod = sys.modules["engine.simulate"]
 from engine.assemble import AssembleOptions, prepare  # noqa: E402
 from engine.drift import rigid_fit  # noqa: E402
-from engine.options import SimOptions  # noqa: E402
 
 
 def q99(a: np.ndarray, q: float) -> float:
@@ -131,31 +129,12 @@ def main() -> None:
     ap.add_argument("--sew-only", action="store_true", help="stop once sewing ends")
     ap.add_argument("--set", nargs="*", default=[], help="SimOptions overrides name=value")
     a = ap.parse_args()
-    over = {}
-    for kv in a.set:
-        k, v = kv.split("=")
-        d = getattr(SimOptions(), k)
-        over[k] = (v in ("1", "true", "True")) if isinstance(d, bool) else (float(v) if d is None else type(d)(float(v)))
     simmod.warm_up()  # compiled (or loaded) before the run: the CPU cap counts the run only
-    if a.sew_only:
-        over.update(drape_time_max=1e-4, drape_time_min=0.0)
-    opt = SimOptions(**over)
+    opt = sim_options(a.set, **(dict(drape_time_max=1e-4, drape_time_min=0.0) if a.sew_only else {}))
     model, body = prepare(find(a.design), AssembleOptions() if a.body == "default" else AssembleOptions(body=a.body))
     tr = Travel(model, opt)
     x_start = model.state().x.copy()
-    orig_step = simmod.Integrator.step
-
-    def step(self, state, n, ctrl):
-        st = orig_step(self, state, n, ctrl)
-        tr.chunk(state, self.free, st.gap_max)
-        return st
-
-    simmod.Integrator.step = step
-    c0 = time.process_time()
-    r = simmod.simulate(model, body, opt, state=model.state(), out_of_time=CpuCap(a.cap))
-    cpu = time.process_time() - c0
-    print(f"END {r.stop_reason} steps {r.steps} t {r.sim_time:.3f} sew_end {r.sew_end} sew_time {r.sew_time:.3f} "
-          f"h {r.dt * 1e6:.1f} us gap {r.seam_gap_max * 1e3:.3f} mm cpu {cpu:.1f}")
+    r = run_hooked(model, body, opt, a.cap, lambda integ, state, st: tr.chunk(state, integ.free, st.gap_max))
     print("start:", extent(tr, x_start))
     if tr.x_sew is not None:
         print("sewn: ", extent(tr, tr.x_sew), f"at t {tr.t_sew:.3f}")
