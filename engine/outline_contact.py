@@ -71,18 +71,13 @@ def collide_outline(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, idx: np.
         if sdf_value(sdf, origin, inv_h, px, py, pz) >= skin:
             continue
         s = 0.0
-        vx = 0.0
-        vy = 0.0
-        vz = 0.0
         for t in range(idx.shape[1]):
             q = idx[e, t]
             if q < 0:
                 break
             if w[e, t] > 0.0:
                 s += inv_mass[q] * w[e, t] * w[e, t]
-            vx += w[e, t] * v[q, 0]
-            vy += w[e, t] * v[q, 1]
-            vz += w[e, t] * v[q, 2]
+        vx, vy, vz = _embedded(v, idx, w, e)  # the point's velocity
         if s <= 0.0:
             continue
         qx, qy, qz, gx, gy, gz = _to_skin(sdf, origin, inv_h, skin, px, py, pz)
