@@ -10,8 +10,13 @@ it is wrong). Told apart by what the particles really did over the chunk:
   displacement over the chunk / chunk time); or the grid's elastic energy more than doubled in
   the chunk (a ringing blow-up moves a particle back and forth, so its net displacement is small,
   but its springs' energy explodes);
-- "held contact": every fast particle is in contact with the body, moved less than a tenth of the
-  limit's distance, and the energy did not jump. Their velocity is set to what they moved (the
+- "held contact": every fast particle is on the body (in contact, or within HELD_NEAR_M of the
+  skin: a particle of a cuff squeezed round a forearm ticks off and on it, or sits a cell out
+  from neighbours in contact), moved at less than half the limit (HELD_MOTION), and the energy did
+  not jump. GarmentCode's s000 ended "unstable" on such particles: its cuffs, routed round the
+  forearm and pulled at their strain cap, slid on it at 1-6 m/s with peaks of 50-62 m/s and the
+  elastic energy flat (3.3 -> 3.4 J) for every halving of h; a tenth of the limit called that a
+  blow-up. Half of it: 23 held contacts, and the run went on to its cap. Their velocity is set to what they moved (the
   displacement rate) and the run goes on; each time is counted and reported.
 """
 
@@ -23,7 +28,8 @@ import numpy as np
 
 ENERGY_JUMP = 2.0  # elastic energy more than this x the last good chunk's (plus the floor): blow-up
 ENERGY_FLOOR_J_PER_KG = 0.01  # J per kg of cloth: energy changes below this never count as growth
-HELD_MOTION = 0.1  # a held particle moved less than this fraction of max_speed * chunk time
+HELD_MOTION = 0.5  # a held particle moved at less than this fraction of max_speed over the chunk
+HELD_NEAR_M = 0.01  # m beyond the contact offset: a fast particle this near the skin counts as on the body
 
 
 @dataclass
@@ -31,6 +37,20 @@ class Verdict:
     blowup: bool
     detail: str  # one sentence for the error message / the run's guard events
     particles: int = 0  # fast particles
+
+
+def on_body(contact: np.ndarray, x: np.ndarray, v: np.ndarray, free: np.ndarray, max_speed: float,
+            body, skin: float) -> np.ndarray:
+    """The contact flags, with the fast particles within skin + HELD_NEAR_M of the body's surface
+    set too (their field values sampled: a handful of particles, once per guard event)."""
+    out = np.array(contact, dtype=np.uint8, copy=True)
+    if body is None or not hasattr(body, "sample"):
+        return out
+    fast = np.nonzero(free & (np.einsum("ij,ij->i", v, v) > max_speed * max_speed))[0]
+    if len(fast):
+        phi = body.sample(x[fast])[0]
+        out[fast[phi < skin + HELD_NEAR_M]] = 1
+    return out
 
 
 def judge_chunk(x_start: np.ndarray, x_end: np.ndarray, v: np.ndarray, contact: np.ndarray,

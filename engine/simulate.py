@@ -82,7 +82,7 @@ import numpy as np
 
 from . import kernels
 from .drift import garment_groups, shape_drift_speed
-from .guard import judge_chunk
+from .guard import judge_chunk, on_body
 from .hold import HeightHold, held_pieces
 from .integrator import Control, Integrator, StepStats
 from .model import Model
@@ -464,7 +464,9 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         st = integ.step(state, opt.chunk, stages.control(state))
         verdict = None
         if not st.finite or st.max_speed > opt.max_speed:
-            verdict = judge_chunk(good.x, state.x, state.v, integ.contact, integ.free, state.t - good.t, st.finite,
+            pressed = on_body(integ.contact, state.x, state.v, integ.free, opt.max_speed, body, opt.skin) \
+                if st.finite else integ.contact
+            verdict = judge_chunk(good.x, state.x, state.v, pressed, integ.free, state.t - good.t, st.finite,
                                   opt.max_speed, grid_energy_of(model, good.x),
                                   grid_energy_of(model, state.x) if st.finite else math.inf, cloth_mass)
             if len(guard_events) < GUARD_EVENTS_KEPT:
