@@ -848,19 +848,13 @@ def collide_particle(x: np.ndarray, v: np.ndarray, i: int, sdf: np.ndarray, orig
     return True
 
 
-@njit(cache=True, nogil=True)
-def _respond(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt):  # pragma: no cover - numba
-    """The contact response of particle i, known to be below the skin (its sdf_value < skin)."""
-    phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
-    _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, phi, gx, gy, gz)
-
-
 @njit(cache=True, nogil=True, inline="always")
 def _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, phi, gx, gy,
                   gz):  # pragma: no cover - numba
-    """_respond from the caller's sample _sdf_sample_raw(x[i]) = (phi < skin, gx, gy, gz): a contact
-    costs ~3 lookups (test, Newton step, a stuck particle's check), ~20-25 ns of arithmetic each
-    (a flat uint64-indexed lookup: 22.6 against 23.7 ns), so the test's is not made again."""
+    """The contact response of particle i, from the caller's sample _sdf_sample_raw(x[i]) =
+    (phi < skin, gx, gy, gz): a contact costs ~3 lookups (test, Newton step, a stuck particle's
+    check), ~20-25 ns of arithmetic each (a flat uint64-indexed lookup: 22.6 against 23.7 ns), so
+    the test's is not made again."""
     px = x[i, 0]
     py = x[i, 1]
     pz = x[i, 2]

@@ -16,8 +16,9 @@ it is wrong). Told apart by what the particles really did over the chunk:
   not jump. GarmentCode's s000 ended "unstable" on such particles: its cuffs, routed round the
   forearm and pulled at their strain cap, slid on it at 1-6 m/s with peaks of 50-62 m/s and the
   elastic energy flat (3.3 -> 3.4 J) for every halving of h; a tenth of the limit called that a
-  blow-up. Half of it: 23 held contacts, and the run went on to its cap. Their velocity is set to what they moved (the
-  displacement rate) and the run goes on; each time is counted and reported.
+  blow-up. Half of it: 23 held contacts, and the run went on to its cap. Their velocity is set
+  to what they moved (the displacement rate) and the run goes on; each time is counted and
+  reported.
 """
 
 from __future__ import annotations

@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import numpy as np
 
-
-
 # a piece whose particles' median clearance from the body is at most this at the start is placed on
 # the body (its height there is the design's) and is held; farther pieces come to it freely. Measured:
 # the bundled five's pieces 4-8 cm, GarmentCode's waistbands 5-10 cm and skirt fronts/backs 11-17 cm,

@@ -16,7 +16,7 @@ The response, after the particles' own contact each step: an outline point insid
 by its tie particles t of positive weight, each by im_t w_t d / sum_{w > 0} im w^2 (the least
 mass-weighted move of those ties that puts the point exactly there; a lone tie moves by d); its
 inward normal velocity is cancelled the same way and its tangential velocity is under Coulomb
-friction with that normal impulse (as a particle's, body._respond: stick while |v_t| <= mu_s |v_n|,
+friction with that normal impulse (as a particle's, body._respond_from: stick while |v_t| <= mu_s |v_n|,
 else v_t shrinks by mu_k |v_n|; without friction the ties of a hem resting on the body through
 its outline points slid: the tube settled in 30,848 steps, 24,512 with the particles' contact
 alone). Ties of negative weight (the extrapolation's far side) are not moved: they would be
@@ -88,7 +88,7 @@ def collide_outline(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, idx: np.
         gy /= gn
         gz /= gn
         vn = min(0.0, vx * gx + vy * gy + vz * gz)  # inward normal speed (<= 0)
-        # Coulomb friction with the normal impulse -vn, as a particle's (body._respond)
+        # Coulomb friction with the normal impulse -vn, as a particle's (body._respond_from)
         tx, ty, tz = vx - (vx * gx + vy * gy + vz * gz) * gx, vy - (vx * gx + vy * gy + vz * gz) * gy, \
             vz - (vx * gx + vy * gy + vz * gz) * gz
         vt = math.sqrt(tx * tx + ty * ty + tz * tz)
