@@ -83,6 +83,7 @@ import numpy as np
 from . import kernels
 from .drift import garment_groups, shape_drift_speed
 from .guard import judge_chunk, on_body
+from .heldopen import run_warnings
 from .hold import HeightHold, held_pieces
 from .integrator import Control, Integrator, StepStats
 from .model import Model
@@ -496,7 +497,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      energy_kinetic=float(0.5 * (m[:, None] * state.v * state.v).sum()), passes=integ.passes,
                      lam_pair=state.lam_pair, mass_scaled=int((integ.gscale < 1.0).sum()),
                      sleep_potential=stages.sleep.potential(state.steps), sew_end=state.sew_end,
-                     sew_time=state.sew_time, warnings=start_warnings, guard_events=guard_events,
+                     sew_time=state.sew_time, warnings=start_warnings + run_warnings(model, integ, state),
+                     guard_events=guard_events,
                      history=watch.hist)
 
 
