@@ -36,7 +36,14 @@ it closed GarmentCode's s013 trousers (crotch and legs: 1.6 mm, all welded, at a
 106 mm open without it), but on the s018 jumpsuit it redirected the torso's side seams and the trouser legs' seams
 and left 96 mm open at a 60 s CPU cap (2.3 mm with the shortest ways at the same time), and it
 did not close s007's underarm seams (75-88 mm open against 81 mm: at their strain cap they stay
-open around the arm, the sleeve twisted on it).
+open around the arm, the sleeve twisted on it). Measured again once the guard let held contacts
+run (60 s CPU cap): s013 converges (0.76 mm, all welded at 1.03 s, but 4.1 % long and 8
+crossings), s006 is capped without a blow-up (1.14 mm, 1.85 % long), s002 needs 85,952 steps
+instead of 65,920 (its left underarm seam, whose shortest way leads over the arm, cosine 0.82 with
+the way to its partner, goes under it), s018 is left 92 mm open; the T-shirt and the trousers are
+unchanged (5,376 and 40,896 steps). Those cases do not separate by how far the shortest way leads
+towards the fabric: s013's and s018's crotch seams and s002's underarm seam all have a median cosine
+of 0.82-0.85.
 """
 
 from __future__ import annotations
