@@ -1,4 +1,4 @@
-"""Seams the body holds open: named in the warnings at the end of a run.
+"""Seams the body holds open: named at the end of a run (SimResult.held_open, the metrics' warnings).
 
 Why: a seam whose pairs pull at their strain cap (the seam pull never strains the fabric by more
 than seam_strain_cap) while pressed on the body, still centimetres open, cannot close in this

@@ -39,7 +39,9 @@ Definitions
   compression_max: the largest compression, as a positive fraction.
 - energy_final_j: elastic (grid + seams, as the step kernels count it) + kinetic energy at the end.
 - warnings: what the user should know about the run's inputs (a body mesh repaired or with a
-  suspicious distance field, pieces pushed out of the body before sewing), one sentence each.
+  suspicious distance field, pieces pushed out of the body before sewing, seam lines the body
+  stretches) and, last, the seams the body holds open at the end of the run (engine.heldopen), one
+  sentence each.
 - guard_events: the stability guard's verdicts (engine.guard), one line each: "numerical blow-up"
   (the chunk was redone with a halved step: a back-off) or "held contact" (velocities of particles
   pressed on the body that did not move set to their displacement rate).
@@ -268,8 +270,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
                                          float(penetration_tol))
     n_cross, n_welded = self_crossing_count(model, x, xe)
     stretch, tight = _body_stretch(model, xe, body, skin)
-    e_el = float(getattr(result, "energy_elastic", 0.0) or 0.0)
-    e_k = float(getattr(result, "energy_kinetic", 0.0) or 0.0)
+    e_el, e_k = float(getattr(result, "energy_elastic", 0.0) or 0.0), float(getattr(result, "energy_kinetic", 0.0) or 0.0)
     m = {
         "particles": int(model.n_particles),
         "links": int(lc["total"]),
@@ -313,7 +314,8 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "sleep_potential": float(getattr(result, "sleep_potential", 0.0) or 0.0),
         "sew_end": str(getattr(result, "sew_end", "") or ""),
         "sew_time_s": float(getattr(result, "sew_time", 0.0) or 0.0),
-        "warnings": [*(body.warnings if body is not None else []), *(getattr(result, "warnings", []) or []), *tight],
+        "warnings": [*(body.warnings if body is not None else []), *(getattr(result, "warnings", []) or []), *tight,
+                     *(getattr(result, "held_open", []) or [])],
         "body_field": body.field_report() if body is not None else None,
         "guard_events": list(getattr(result, "guard_events", []) or []),
     }

@@ -145,6 +145,7 @@ class SimResult:
     # (opt-in SewProgress), "time cap" (sew_time_max), "no seams"
     sew_time: float = 0.0  # s of simulated time spent sewing
     warnings: list[str] = field(default_factory=list)  # e.g. pieces pushed out of the body (engine.pushout)
+    held_open: list[str] = field(default_factory=list)  # seams the body holds open at the end (engine.heldopen)
     guard_events: list[str] = field(default_factory=list)  # stability guard verdicts: blow-ups, held contacts
     history: dict[str, list[float]] = field(default_factory=dict)
     levels: list[dict] = field(default_factory=list)  # coarse-to-fine (engine.multilevel): each level's own figures
@@ -497,7 +498,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      energy_kinetic=float(0.5 * (m[:, None] * state.v * state.v).sum()), passes=integ.passes,
                      lam_pair=state.lam_pair, mass_scaled=int((integ.gscale < 1.0).sum()),
                      sleep_potential=stages.sleep.potential(state.steps), sew_end=state.sew_end,
-                     sew_time=state.sew_time, warnings=start_warnings + run_warnings(model, integ, state),
+                     sew_time=state.sew_time, warnings=start_warnings, held_open=run_warnings(model, integ, state),
                      guard_events=guard_events,
                      history=watch.hist)
 

@@ -73,7 +73,10 @@ def test_a_tube_too_tight_for_its_limb_is_named_at_the_end_of_the_run(leg):
     from engine.simulate import simulate
     model = build_model(load_pattern(_tube(8.0)))
     r = simulate(model, leg, SimOptions(sew_time_max=2.0, drape_time_max=0.05, drape_time_min=0.0))
-    held = [w for w in r.warnings if "held open by the body" in w]
+    held = r.held_open
+    assert not r.warnings  # (those are the run's inputs: pieces pushed out of the body)
     assert r.seam_gap_max > 0.03
     assert len(held) == 2 and "seam 'left'" in held[0] and "seam 'right'" in held[1]
     assert r.sew_end == "not closing" and all("of their strain cap" in w for w in held)
+    from engine.metrics import compute_metrics
+    assert compute_metrics(model, r, leg)["warnings"][-2:] == held
