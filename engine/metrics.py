@@ -18,6 +18,11 @@ Definitions
   surface), i.e. the part
   of the length error that is the pattern's fit (no ease round the body), not the sewing. Max over
   lines, 0 without a body. A line above 1 % is named in the warnings.
+- seam_length_offset_max: per seam line, over the same steps, sum (|P_i+1 - P_i| - min(|Q_i+1 - Q_i|,
+  |P_i+1 - P_i|)) / l: the length the line gains from resting phi ~ skin off the body (the contact
+  offset, a collision margin) rather than on its surface; about 2 pi skin per turn round the body.
+  Max over lines, 0 without a body. With the body stretch it splits a long line's error into what
+  the pattern's fit forces, what the offset adds and the rest (the sewing's).
 - outline_deviation_max_mm / _mean_mm: how far the simulated boundary is from the designed
   outline, measured in each piece's own fabric. For every embedded outline point e (bonding and
   hem) and every edge particle t of its piece within 1.5 b of the point's DESIGNED position
@@ -165,27 +170,39 @@ def seam_line_errors(model, xe: np.ndarray) -> np.ndarray:
     return np.asarray(out)
 
 
-def seam_line_body_stretch(model, xe: np.ndarray, body, skin: float) -> tuple[np.ndarray, list[str]]:
-    """Per seam line, the stretch the body forces on it (module docstring), and each line's name
-    (its first seam's). Why: a pattern drafted with no ease where it wraps the body (GarmentCode's
-    pencil skirt s026: an 84.3 cm waist seam where the waist's convex hull measures 84.2-85.7 cm)
-    cannot lie there at its designed length even as a cloth of no thickness: that part of its seam
-    length error is the pattern's fit, not the sewing."""
+def seam_line_body_parts(model, xe: np.ndarray, body, skin: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Per seam line, the stretch the body forces on it and the length the contact offset adds to
+    it (module docstring), and each line's name (its first seam's).
+
+    Why the stretch: a pattern drafted with no ease where it wraps the body (GarmentCode's pencil
+    skirt s026: an 84.3 cm waist seam where the waist's convex hull measures 84.2-85.7 cm) cannot
+    lie there at its designed length even as a cloth of no thickness: that part of its seam length
+    error is the pattern's fit, not the sewing. Why the offset: the cloth rests phi ~ skin off the
+    body (a collision margin, not the cloth's thickness), and every line that wraps the body is
+    longer there by about 2 pi skin per turn (4 mm: 2.5 cm, 3 % of an 84 cm waist): s026's back
+    waist read 3.08 % long, 3.24 % of it this offset (the same line on the surface 0.16 % short)."""
     from .seamlines import seam_lines
-    out, names = [], []
+    stretch, offset, names = [], [], []
     for line in seam_lines(model):
         P, d0, ls = _line_polyline(model, xe, line)
         phi, g = body.sample(P) if len(P) else (np.zeros(0), np.zeros((0, 3)))
         on = phi < skin + CONTACT_BAND_M
         # a step onto the surface phi = 0 is shorter where the body is convex across it; where it is
         # concave a cloth of no thickness need not follow the surface: the shorter of the two
-        step = np.minimum(np.linalg.norm(np.diff(P - phi[:, None] * g, axis=0), axis=1),
-                          np.linalg.norm(np.diff(P, axis=0), axis=1))
+        raw = np.linalg.norm(np.diff(P, axis=0), axis=1)
+        step = np.minimum(np.linalg.norm(np.diff(P - phi[:, None] * g, axis=0), axis=1), raw)
         both = on[1:] & on[:-1]  # steps resting on the body at both ends
         excess = float(step[both].sum() - d0[both].sum())
-        out.append(max(0.0, excess) / ls if ls > 0 else 0.0)
+        stretch.append(max(0.0, excess) / ls if ls > 0 else 0.0)
+        offset.append(float((raw - step)[both].sum()) / ls if ls > 0 else 0.0)
         names.append(model.seam_names[line.seams[0][0]])
-    return np.asarray(out), names
+    return np.asarray(stretch), np.asarray(offset), names
+
+
+def seam_line_body_stretch(model, xe: np.ndarray, body, skin: float) -> tuple[np.ndarray, list[str]]:
+    """Per seam line, the stretch the body forces on it, and each line's name (seam_line_body_parts)."""
+    stretch, _, names = seam_line_body_parts(model, xe, body, skin)
+    return stretch, names
 
 
 def body_stretch_warnings(stretch: np.ndarray, names: list[str], tol: float = 0.01) -> list[str]:
@@ -231,13 +248,14 @@ def self_crossing_count(model, x: np.ndarray, xe: np.ndarray) -> tuple[int, int]
     return self_crossings(topo.positions(x, xe), topo.faces), len(topo.welded_seams)
 
 
-def _body_stretch(model, xe: np.ndarray, body, skin: Optional[float]) -> tuple[np.ndarray, list[str]]:
-    """seam_line_body_stretch and its warnings (none without a body); skin None: the default's."""
+def _body_stretch(model, xe: np.ndarray, body, skin: Optional[float]) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """seam_line_body_parts' stretch and offset parts and the stretch's warnings (none without a
+    body); skin None: the default's."""
     if body is None:
-        return np.zeros(0), []
+        return np.zeros(0), np.zeros(0), []
     from .options import SimOptions
-    stretch, names = seam_line_body_stretch(model, xe, body, SimOptions().skin if skin is None else float(skin))
-    return stretch, body_stretch_warnings(stretch, names)
+    stretch, offset, names = seam_line_body_parts(model, xe, body, SimOptions().skin if skin is None else float(skin))
+    return stretch, offset, body_stretch_warnings(stretch, names)
 
 
 def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
@@ -267,7 +285,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
             pen_max, pen_n = penetration(xl, body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing,
                                          float(penetration_tol))
     n_cross, n_welded = self_crossing_count(model, x, xe)
-    stretch, tight = _body_stretch(model, xe, body, skin)
+    stretch, offset, tight = _body_stretch(model, xe, body, skin)
     e_el = float(getattr(result, "energy_elastic", 0.0) or 0.0)
     e_k = float(getattr(result, "energy_kinetic", 0.0) or 0.0)
     m = {
@@ -290,6 +308,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "seam_length_error_max": _max(seam_line_errors(model, xe)),
         "seam_length_error_seam_max": _max(seam_length_errors(model, xe)),
         "seam_length_body_stretch_max": _max(stretch),
+        "seam_length_offset_max": _max(offset),
         "outline_deviation_max_mm": _max(dev) * 1e3,
         "outline_deviation_mean_mm": _mean(dev) * 1e3,
         "outline_deviation_seam_max_mm": _max(dev[bond]) * 1e3,

@@ -19,7 +19,7 @@ REQUIRED = ["particles", "links", "seams", "bonding_particles", "steps", "dt", "
             "converged", "stop_reason", "seam_gap_max_mm", "seam_gap_mean_mm", "seam_length_error_max",
             "outline_deviation_max_mm", "penetration_max_mm", "penetrating_particles", "strain_p50", "strain_p95",
             "strain_max", "energy_final_j", "passes", "backoffs", "warnings", "body_field",
-            "self_crossings", "welded_seams"]
+            "self_crossings", "welded_seams", "seam_length_body_stretch_max", "seam_length_offset_max"]
 CELL_CM = 1.0
 
 
@@ -177,7 +177,8 @@ def test_body_stretch_of_a_seam_line_round_a_sphere(models, tmp_path, monkeypatc
     """The 30.4 cm 'side' seam laid round a 10 cm sphere 2 mm off its skin (skin 2 mm): wrapped over
     an arc whose chords on the sphere measure 1.03 l it is stretched 3 % by the body (the
     seam_line_body_stretch definition, the sphere's field within 0.1 %) and named in a warning;
-    over an arc of 0.97 l on the sphere it is not (0); lifted 2 cm off, nothing rests on the body."""
+    over an arc of 0.97 l on the sphere it is not (0); lifted 2 cm off, nothing rests on the body.
+    The offset's part (seam_line_body_parts) is the steps' length over the surface's: skin / R of it."""
     from engine.body import body_from_arrays
 
     monkeypatch.setenv("SEAMSIM_CACHE_DIR", str(tmp_path))
@@ -198,3 +199,12 @@ def test_body_stretch_of_a_seam_line_round_a_sphere(models, tmp_path, monkeypatc
     assert st == pytest.approx([0.0]) and M.body_stretch_warnings(st, names) == []
     st, _ = M.seam_line_body_stretch(m, _on_arc(m, R + 0.02, arc_for(1.03)), body, skin)
     assert st == pytest.approx([0.0])
+    # the offset's part: at R + skin the steps are (R + skin) / R x their length on the surface, so
+    # the line gains 0.97 l x skin / R = 1.94 % (a 2 mm offset on a 10 cm radius) over the surface's;
+    # the body's part of that line is 0 (it fits the surface); lifted off, neither part
+    st, off, names = M.seam_line_body_parts(m, _on_arc(m, R + skin, arc_for(0.97)), body, skin)
+    assert st == pytest.approx([0.0]) and off == pytest.approx([0.97 * skin / R], abs=1e-3) and names == ["side"]
+    st, off, _ = M.seam_line_body_parts(m, _on_arc(m, R + skin, arc_for(1.03)), body, skin)
+    assert st == pytest.approx([0.03], abs=1e-3) and off == pytest.approx([1.03 * skin / R], abs=1e-3)
+    _, off, _ = M.seam_line_body_parts(m, _on_arc(m, R + 0.02, arc_for(1.03)), body, skin)
+    assert off == pytest.approx([0.0])
