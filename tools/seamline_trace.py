@@ -5,7 +5,7 @@
 
 Runs the design as the corpus does (GarmentCode's mean body) and prints, for every seam line whose
 length error is above --min (default 0.5 %): its seams, designed length l, simulated L, error,
-the body-stretch part (engine.metrics.seam_line_body_stretch), and per seam: its own error, its
+the body-stretch and contact-offset parts (engine.metrics.seam_line_body_parts), and per seam: its own error, its
 chain links' strain (d - R_s) / R_s (median, max) and their multipliers / cap (share at the cap),
 the welded share of its pairs and the fabric strain beside it (structural links at the seam's
 ties), and where along the line the excess sits (the five longest steps against their design).
@@ -46,7 +46,8 @@ def report(model, body, opt, x, xe, lam_chain, welded, min_err: float) -> None:
     cseam = ch.seam[sel]
     lines = seam_lines(model)
     err = M.seam_line_errors(model, xe)
-    stretch, _ = M.seam_line_body_stretch(model, xe, body, opt.skin) if body is not None else (np.zeros(len(lines)), [])
+    stretch, offset, _ = (M.seam_line_body_parts(model, xe, body, opt.skin) if body is not None
+                          else (np.zeros(len(lines)), np.zeros(len(lines)), []))
     serr = M.seam_length_errors(model, xe)
     order = np.argsort(err)[::-1]
     for i in order:
@@ -81,15 +82,11 @@ def report(model, body, opt, x, xe, lam_chain, welded, min_err: float) -> None:
         print("   longest steps (excess mm / design mm): " +
               ", ".join(f"#{k} {ex[k] * 1e3:.2f}/{d0[k] * 1e3:.1f}" for k in top))
         if body is not None and len(P):
-            phi, g = body.sample(P)
-            on = phi < opt.skin + 1e-3
-            # the offset's part: over the steps resting on the body at both ends, their length less the
-            # same steps moved onto the surface phi = 0
-            Q = P - phi[:, None] * g
-            both = on[1:] & on[:-1]
-            off = float((np.linalg.norm(np.diff(P, axis=0), axis=1) - np.linalg.norm(np.diff(Q, axis=0), axis=1))[both].sum())
+            phi, _ = body.sample(P)
+            on = phi < opt.skin + M.CONTACT_BAND_M
             print(f"   on body (phi < skin+1mm): {on.mean():.2f} of its points; phi med {np.median(phi) * 1e3:.1f} mm; "
-                  f"offset part {100 * off / ls:+.2f} %")
+                  f"offset part {100 * offset[i]:+.2f} %; rest (signed error - body - offset) "
+                  f"{100 * ((L - ls) / ls - stretch[i] - offset[i]):+.2f} %")
 
 
 def main() -> None:
