@@ -23,6 +23,10 @@ Definitions
   offset, a collision margin) rather than on its surface; about 2 pi skin per turn round the body.
   Max over lines, 0 without a body. With the body stretch it splits a long line's error into what
   the pattern's fit forces, what the offset adds and the rest (the sewing's).
+- seam_length_error_sewing_max: per seam line, with e = (L - l) / l signed: max(0, e - body stretch
+  - offset) where e >= 0, -e where e < 0 (a short line is the sewing's whole); the max over lines.
+  Without a body it is seam_length_error_max. Not a pass criterion of its own: the share of the
+  length error a seam line has beyond what a rigid body and the collision margin force on it.
 - outline_deviation_max_mm / _mean_mm: how far the simulated boundary is from the designed
   outline, measured in each piece's own fabric. For every embedded outline point e (bonding and
   hem) and every edge particle t of its piece within 1.5 b of the point's DESIGNED position
@@ -205,6 +209,21 @@ def seam_line_body_stretch(model, xe: np.ndarray, body, skin: float) -> tuple[np
     return stretch, names
 
 
+def seam_line_sewing_errors(model, xe: np.ndarray, stretch: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Per seam line, the length error the body and the contact offset do not explain (module
+    docstring): a long line's error less its body stretch and offset parts (0 where they explain it
+    all), a short line's error as it is (the offset only lengthens, the body's stretch is none).
+    Why: s026's back waist reads 3.08 % long, the offset 3.24 % of it, the body 0: on its surface
+    it would sit at its length; a waistband side seam 8.26 % short (s014) is the sewing's, whole."""
+    from .seamlines import seam_lines
+    out = []
+    for i, line in enumerate(seam_lines(model)):
+        P, _, ls = _line_polyline(model, xe, line)
+        e = (_length(P) - ls) / ls if ls > 0 else 0.0
+        out.append(-e if e < 0 else max(0.0, e - float(stretch[i]) - float(offset[i])))
+    return np.asarray(out)
+
+
 def body_stretch_warnings(stretch: np.ndarray, names: list[str], tol: float = 0.01) -> list[str]:
     """One sentence per seam line the body stretches by more than tol (seam_line_body_stretch)."""
     return [f"seam line '{n}' rests on the body along a path {100 * e:.1f} % longer than the pattern's seam: "
@@ -248,14 +267,16 @@ def self_crossing_count(model, x: np.ndarray, xe: np.ndarray) -> tuple[int, int]
     return self_crossings(topo.positions(x, xe), topo.faces), len(topo.welded_seams)
 
 
-def _body_stretch(model, xe: np.ndarray, body, skin: Optional[float]) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """seam_line_body_parts' stretch and offset parts and the stretch's warnings (none without a
-    body); skin None: the default's."""
+def _body_stretch(model, xe: np.ndarray, body, skin: Optional[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                               list[str]]:
+    """seam_line_body_parts' stretch and offset parts, the sewing's part (seam_line_sewing_errors:
+    the line errors themselves without a body) and the stretch's warnings; skin None: the default's."""
     if body is None:
-        return np.zeros(0), np.zeros(0), []
+        return np.zeros(0), np.zeros(0), seam_line_errors(model, xe), []
     from .options import SimOptions
     stretch, offset, names = seam_line_body_parts(model, xe, body, SimOptions().skin if skin is None else float(skin))
-    return stretch, offset, body_stretch_warnings(stretch, names)
+    sewing = seam_line_sewing_errors(model, xe, stretch, offset)
+    return stretch, offset, sewing, body_stretch_warnings(stretch, names)
 
 
 def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
@@ -271,8 +292,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
     live = model.mass.reshape(-1) > 0
     pts = model.pts
     lc = model.link_count()
-    gaps = seam_gaps(model, xe)
-    dev = outline_deviation(model, x, xe)
+    gaps, dev = seam_gaps(model, xe), outline_deviation(model, x, xe)
     bond = pts.seam >= 0
     sp = outline_spacing_error(model, xe)
     eps = tension.link_strains(model, x).structural()
@@ -285,7 +305,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
             pen_max, pen_n = penetration(xl, body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing,
                                          float(penetration_tol))
     n_cross, n_welded = self_crossing_count(model, x, xe)
-    stretch, offset, tight = _body_stretch(model, xe, body, skin)
+    stretch, offset, sewing, tight = _body_stretch(model, xe, body, skin)
     e_el = float(getattr(result, "energy_elastic", 0.0) or 0.0)
     e_k = float(getattr(result, "energy_kinetic", 0.0) or 0.0)
     m = {
@@ -308,6 +328,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "seam_length_error_max": _max(seam_line_errors(model, xe)),
         "seam_length_error_seam_max": _max(seam_length_errors(model, xe)),
         "seam_length_body_stretch_max": _max(stretch), "seam_length_offset_max": _max(offset),
+        "seam_length_error_sewing_max": _max(sewing),
         "outline_deviation_max_mm": _max(dev) * 1e3,
         "outline_deviation_mean_mm": _mean(dev) * 1e3,
         "outline_deviation_seam_max_mm": _max(dev[bond]) * 1e3,

@@ -19,7 +19,8 @@ REQUIRED = ["particles", "links", "seams", "bonding_particles", "steps", "dt", "
             "converged", "stop_reason", "seam_gap_max_mm", "seam_gap_mean_mm", "seam_length_error_max",
             "outline_deviation_max_mm", "penetration_max_mm", "penetrating_particles", "strain_p50", "strain_p95",
             "strain_max", "energy_final_j", "passes", "backoffs", "warnings", "body_field",
-            "self_crossings", "welded_seams", "seam_length_body_stretch_max", "seam_length_offset_max"]
+            "self_crossings", "welded_seams", "seam_length_body_stretch_max", "seam_length_offset_max",
+            "seam_length_error_sewing_max"]
 CELL_CM = 1.0
 
 
@@ -208,3 +209,29 @@ def test_body_stretch_of_a_seam_line_round_a_sphere(models, tmp_path, monkeypatc
     assert st == pytest.approx([0.03], abs=1e-3) and off == pytest.approx([1.03 * skin / R], abs=1e-3)
     _, off, _ = M.seam_line_body_parts(m, _on_arc(m, R + 0.02, arc_for(1.03)), body, skin)
     assert off == pytest.approx([0.0])
+
+
+def test_sewing_part_is_what_the_body_and_the_offset_leave():
+    """seam_line_sewing_errors from a line's signed error e (the 'side' seam laid straight, L = f l)
+    and given parts: a long line less its body and offset parts, never below 0; a short line whole."""
+    from engine.seamlines import seam_lines
+    m = build_model(load_pattern(_pattern()), "bonding")
+    assert len(seam_lines(m)) == 1
+    ls = float(m.pts.seam_ls[0])
+
+    def straight(f: float) -> np.ndarray:
+        xe = m.emb_x0.copy()
+        o = np.argsort(m.pts.order[m.pts.pair_a], kind="stable")
+        t = np.linspace(0.0, f * ls, len(o))[:, None] * np.array([[0.0, 1.0, 0.0]])
+        xe[m.pts.pair_a[o]] = t
+        xe[m.pts.pair_b[o]] = t
+        return xe
+
+    assert M.seam_line_sewing_errors(m, straight(1.03), np.array([0.01]), np.array([0.015])) == \
+        pytest.approx([0.005], abs=1e-9)
+    assert M.seam_line_sewing_errors(m, straight(1.03), np.array([0.02]), np.array([0.02])) == pytest.approx([0.0])
+    assert M.seam_line_sewing_errors(m, straight(0.97), np.array([0.0]), np.array([0.02])) == \
+        pytest.approx([0.03], abs=1e-9)
+    # without a body the metric is the line error itself
+    d = M.compute_metrics(m, SimpleNamespace(x=m.x0.reshape(-1, 3), xe=straight(0.97)))
+    assert d["seam_length_error_sewing_max"] == pytest.approx(d["seam_length_error_max"]) == pytest.approx(0.03)
