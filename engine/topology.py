@@ -46,6 +46,7 @@ from . import tension
 SNAP_TOL_M = 1e-7  # corners of band triangles must lie this close to a point of the piece
 COVER_TOL_M = 1e-8  # a cell counts as inside the outline polygon buffered by this much
 MIN_AREA_REL = 1e-10  # triangles smaller than this x b^2 are degenerate and dropped
+SLIVER_REL = 0.25  # x b: a node this close to an outline segment it is not on is no mesh vertex (band slivers)
 
 
 
@@ -185,6 +186,25 @@ def _loop_polygon(name: str, ids: np.ndarray, coords: np.ndarray, warnings: list
     return poly
 
 
+def _near_outline(poly, live: np.ndarray, snap: float) -> np.ndarray:
+    """(ny, nx) bool, grid-index space: the live nodes within SLIVER_REL cells of a segment of the
+    outline loop that they do not lie on (beyond snap): a sliver of band would join them to it."""
+    near = np.zeros(live.shape, dtype=bool)
+    if not SLIVER_REL > 0.0:
+        return near
+    rings = [np.asarray(poly.exterior.coords)] + [np.asarray(r.coords) for r in poly.interiors] \
+        if isinstance(poly, shapely.Polygon) else [np.asarray(r.coords) for g in _polygon_parts(poly)
+                                                    for r in [g.exterior, *g.interiors]]
+    segs = shapely.linestrings(np.concatenate([np.stack([r[:-1], r[1:]], axis=1) for r in rings]))
+    i, j = np.nonzero(live)
+    pts = shapely.points(j.astype(np.float64), i.astype(np.float64))
+    pk, sk = shapely.STRtree(segs).query(pts, predicate="dwithin", distance=SLIVER_REL)
+    d = shapely.distance(pts[pk], segs[sk])
+    hit = pk[(d > snap) & (d < SLIVER_REL)]
+    near[i[hit], j[hit]] = True
+    return near
+
+
 def _band_part_faces(name: str, g, tree: shapely.STRtree, cand: np.ndarray, cxy: np.ndarray, snap: float,
                      min_area: float, warnings: list[str]) -> Optional[np.ndarray]:
     """The triangles (point ids from cand) of one polygon g of the band, or None."""
@@ -270,6 +290,9 @@ def _piece_faces(model, p: int, emb_uv: np.ndarray, rep: np.ndarray, warnings: l
         cover = poly.buffer(cover_tol, join_style="mitre")
         shapely.prepare(cover)
         inside = shapely.covered_by(shapely.box(cj, ci, cj + 1, ci + 1), cover)
+        near = _near_outline(poly, live, snap)
+        inside &= ~(near[ci, cj] | near[ci, cj + 1] | near[ci + 1, cj] | near[ci + 1, cj + 1])
+        live = live & ~near  # neither a cell corner nor a corner of the band
     else:  # no outline loop (a piece without embedded points): every complete cell
         inside = np.ones(len(ci), dtype=bool)
     ci, cj = ci[inside], cj[inside]

@@ -9,7 +9,9 @@ import shapely
 import trimesh
 
 from engine import export as X
+from engine import topology as TP
 from engine import tension as T
+from engine.crossings import self_crossings
 from engine.model import build_model
 from engine.pattern import load_pattern
 
@@ -214,3 +216,52 @@ def test_random_pieces_mesh_as_disks(seed, cell):
     assert mesh.area == pytest.approx(m.pieces[0].area, rel=5e-3)
     assert mesh.face_normals[:, 2].min() > 0.999
     assert not X.mesh_topology(m).warnings
+
+
+def _folded_pair():
+    """Two pieces sewn along a 25.3 cm edge; a's grid nodes lie 0.05 cells inside its outline
+    (a's last column is a sliver of band away from the seam), b's 0.3 cells inside."""
+    a = {"name": "a", "outline": [[0, 0], [20.1, 0], [20.1, 25.3], [0, 25.3]]}
+    b = {"name": "b", "outline": [[0, 0], [20.6, 0], [20.6, 25.3], [0, 25.3]], "placement": {"translation": [30, 0, 0]}}
+    seam = {"name": "s", "a": {"piece": "a", "from": 1, "to": 2, "dir": "+"},
+            "b": {"piece": "b", "from": 0, "to": 3, "dir": "-"}}
+    return build_model(load_pattern(_pat(a, b, seams=[seam])))
+
+
+def _fold(m, dx, dz):
+    """b folded up 90 degrees about the seam line (x = 20.1 cm); a's last column moved dx past the
+    seam line and dz up: where an embedding of the seam's points at a sharp fold puts it."""
+    uv, pid, live = m.uv.reshape(-1, 2), m.piece_id.reshape(-1), m.mass.reshape(-1) > 0
+    a, b = (pid == 0) & live, (pid == 1) & live
+    x = np.zeros((m.H * m.W, 3))
+    x[a, :2] = uv[a]
+    x[b, 0], x[b, 1], x[b, 2] = 0.201, uv[b, 1], uv[b, 0] - uv[b, 0].min() + 0.003
+    last = a & (uv[:, 0] > 0.2)
+    x[last, 0], x[last, 2] = 0.201 + dx, dz
+    return x, T.embedded_values(m, x)
+
+
+@pytest.mark.parametrize("rel", [0.0, TP.SLIVER_REL])
+def test_band_slivers_are_not_drawn(monkeypatch, rel):
+    """A grid node closer to the outline than SLIVER_REL cells (but not on it) is no mesh vertex:
+    a band narrower than that inverts as soon as the seam's embedded points move past the node, and
+    the welded mesh then crosses itself at a seam no particle passed through."""
+    monkeypatch.setattr(TP, "SLIVER_REL", rel)
+    m = _folded_pair()
+    topo = X.mesh_topology(m)
+    uv = m.uv.reshape(-1, 2)
+    used = topo.vertex_particle[topo.vertex_particle >= 0]
+    sliver = (m.piece_id.reshape(-1) == 0) & (m.mass.reshape(-1) > 0) & (uv[:, 0] > 0.2)  # a's last column
+    assert sliver.sum() == 26
+    mesh = _rest_mesh(m)
+    assert mesh.area == pytest.approx(sum(p.area for p in m.pieces), rel=1e-3)  # the band covers it
+    x, xe = _fold(m, 0.0006, 0.0005)
+    welded = X.export_topology(m, xe, "welded")
+    assert welded.welded_seams == (0,)
+    n = self_crossings(welded.positions(x, xe), welded.faces)
+    if rel > 0:
+        assert not np.isin(np.nonzero(sliver)[0], used).any()
+        assert n == 0
+    else:  # the old mesh: the sliver column is drawn and its edges pass through b's band
+        assert np.isin(np.nonzero(sliver)[0], used).all()
+        assert n > 50
