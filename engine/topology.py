@@ -19,6 +19,16 @@ Topology (static per model, `mesh_topology`, built once and kept on the Model as
     triangles inside the band are kept. All of this runs in the piece's grid-index space (the
     piece plane rotated to the grain, shifted and scaled by 1 / b), where grid particles have exact
     integer coordinates, so the union of the cells is exact.
+  * A grid particle closer than SLIVER_REL b to the outline (half a cell: its dual square reaches
+    over it), but not on it, is no vertex of the mesh: its cells are left
+    to the band, which then runs from the next row of particles to the outline. The band would
+    otherwise be a sliver as narrow as that distance, and the outline's points (affine fits of
+    their ties, the welded ones drawn at their pair's midpoint) wander past such a particle as
+    soon as the cloth folds sharply at the seam: the sliver inverts and the welded mesh crosses
+    itself where no particle passed through cloth (GarmentCode's s016: a skirt panel's top row
+    1 mm below the waist seam lay in the waistband's band triangles, 0-20 um through them; its
+    10 self-crossings were all of that kind). Particles on the outline (a seam along a grid line)
+    stay vertices.
   * Cells crossed by the outline loop (a concave corner poking into a cell, or a particle lying
     between the outline and the chord of two outline points) are not cells of the mesh: the band
     covers their part inside the outline. A particle outside the loop polygon is then not a mesh
@@ -46,7 +56,7 @@ from . import tension
 SNAP_TOL_M = 1e-7  # corners of band triangles must lie this close to a point of the piece
 COVER_TOL_M = 1e-8  # a cell counts as inside the outline polygon buffered by this much
 MIN_AREA_REL = 1e-10  # triangles smaller than this x b^2 are degenerate and dropped
-SLIVER_REL = 0.25  # x b: a node this close to an outline segment it is not on is no mesh vertex (band slivers)
+SLIVER_REL = 0.5  # x b: a node this close to the outline, but not on it, is no mesh vertex (module doc)
 
 
 
@@ -187,21 +197,19 @@ def _loop_polygon(name: str, ids: np.ndarray, coords: np.ndarray, warnings: list
 
 
 def _near_outline(poly, live: np.ndarray, snap: float) -> np.ndarray:
-    """(ny, nx) bool, grid-index space: the live nodes within SLIVER_REL cells of a segment of the
-    outline loop that they do not lie on (beyond snap): a sliver of band would join them to it."""
+    """(ny, nx) bool, grid-index space: the live nodes closer than SLIVER_REL cells to the outline
+    loop but not on it (beyond snap of every segment): a sliver of band would join them to it."""
     near = np.zeros(live.shape, dtype=bool)
     if not SLIVER_REL > 0.0:
         return near
-    rings = [np.asarray(poly.exterior.coords)] + [np.asarray(r.coords) for r in poly.interiors] \
-        if isinstance(poly, shapely.Polygon) else [np.asarray(r.coords) for g in _polygon_parts(poly)
-                                                    for r in [g.exterior, *g.interiors]]
+    rings = [np.asarray(r.coords) for g in _polygon_parts(poly) for r in [g.exterior, *g.interiors]]
     segs = shapely.linestrings(np.concatenate([np.stack([r[:-1], r[1:]], axis=1) for r in rings]))
     i, j = np.nonzero(live)
     pts = shapely.points(j.astype(np.float64), i.astype(np.float64))
     pk, sk = shapely.STRtree(segs).query(pts, predicate="dwithin", distance=SLIVER_REL)
     d = shapely.distance(pts[pk], segs[sk])
-    hit = pk[(d > snap) & (d < SLIVER_REL)]
-    near[i[hit], j[hit]] = True
+    near[i[pk[d < SLIVER_REL]], j[pk[d < SLIVER_REL]]] = True
+    near[i[pk[d <= snap]], j[pk[d <= snap]]] = False  # on the outline: a vertex of its ring
     return near
 
 
