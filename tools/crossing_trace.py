@@ -8,8 +8,10 @@ Prints, for snapshots every --every s of simulated time, the welded mesh's self-
 metric) and the pieces mesh's crossings split into same-piece and different-piece pairs; at the
 end every crossing of the welded mesh with the pieces of its edge and triangle, their fabric
 (grid) distance on a shared piece, whether the triangle's particles are self-contact-excluded from
-the edge's, and the distance of the edge to the nearest seam line. Not part of the package: a
-developer's tool (issue 10's crossings).
+the edge's, the distance of the edge to the nearest seam line, and whether edge and triangle are
+grid cells' (all corners particles) or the outline band's (a corner on an outline point: a
+crossing the mesh may draw where no particle passed, engine/topology.py's SLIVER_REL). Not part
+of the package: a developer's tool (issue 10's crossings).
 """
 
 from __future__ import annotations
@@ -62,11 +64,13 @@ def classify(model, sc, x, xe, limit: int = 40) -> list[str]:
                     gdist.append(max(abs(ge // W - gt // W), abs(ge % W - gt % W)))
                 if ge >= 0 and gt >= 0:
                     excl.append(bool(_excluded(ge, gt, sc.ex_ptr, sc.ex_nbr)))
+        kind = ("grid" if (topo.vertex_particle[[p, q]] >= 0).all() else "band") + " edge x " + \
+            ("grid" if (topo.vertex_particle[tri] >= 0).all() else "band") + " tri"
         mid = 0.5 * (P[p] + P[q])
         dseam = float(np.linalg.norm(seam_pts - mid, axis=1).min()) if len(seam_pts) else float("nan")
         lines.append(f"edge {p}-{q} [{'/'.join(sorted({names[a] for a, _ in ep}))}] x tri "
                      f"[{'/'.join(sorted({names[a] for a, _ in tp}))}]  grid dist {min(gdist) if gdist else '-'}  "
-                     f"excluded {sum(excl)}/{len(excl)}  seam {dseam * 1e3:.1f} mm  at {np.round(mid, 3)}")
+                     f"excluded {sum(excl)}/{len(excl)}  seam {dseam * 1e3:.1f} mm  {kind}  at {np.round(mid, 3)}")
     return lines
 
 
