@@ -25,6 +25,7 @@ import numba
 import numpy as np
 
 from . import kernels
+from .body import free_particles
 from .model import Model
 from .options import SimOptions
 from .route import fabric_probes, fabric_sides, seam_partners, update_routes
@@ -348,9 +349,10 @@ class Integrator:
                            opt.weld_load_factor * sa.cap_max, sa.chain_a, sa.chain_b, self.chain_rest, sa.k_chain,
                            chain_cap, chain_floor, self.route, self.routed) if len(sa.pair_a) else None
         self._lam_chain = np.zeros(len(sa.chain_a))  # the used chains' multipliers (sa.chain_sel)
-        if body is not None:  # + the collision clearance cache (engine.body.collide_body_serial)
+        if body is not None:  # + the collision clearance cache (engine.body.collide_body_free)
             self._body = (body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing, float(opt.skin),
-                          float(body.lipschitz), np.zeros(N, np.uint8), np.zeros((N, 3)), np.full(N, -1.0))
+                          float(body.lipschitz), np.zeros(N, np.uint8), np.zeros((N, 3)), np.full(N, -1.0),
+                          free_particles(self.inv_mass))
             # the outline points that collide too (engine.outline_contact)
             on = opt.outline_contact and len(model.emb.idx) > 0
             self._outline = (np.ascontiguousarray(model.emb.idx if on else np.zeros((0, 1), np.int64)),
@@ -380,11 +382,7 @@ class Integrator:
         ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, rate * h), opt.weld_tol,
                       ctrl.ramp >= 1.0, opt.projection_iters, ctrl.kinetic, ctrl.learn,
                       ctrl.pair_deadband)
-        body = None
-        if self.body is not None:
-            sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = self._body
-            body = (sdf, origin, inv_h, skin, opt.static_friction * ctrl.friction, ctrl.friction, lipschitz, contact,
-                    x_ref, clear) + self._outline
+        body = self.body_group(ctrl)
         if self.body is not None and self.seam_group is not None and not state.welded.all():
             xe = self.embedded(state)
             update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),
@@ -409,6 +407,14 @@ class Integrator:
         state.t += n * h
         state.t_stage += n * h
         return StepStats(vmax, gmax, gmean, finite)
+
+    def body_group(self, ctrl: Control) -> Optional[tuple]:
+        """run_steps' body group for a chunk under ctrl (its friction), None without a body."""
+        if self.body is None:
+            return None
+        sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear, free = self._body
+        return (sdf, origin, inv_h, skin, self.opt.static_friction * ctrl.friction, ctrl.friction, lipschitz,
+                contact, x_ref, clear, free) + self._outline
 
     def _cap_limit(self, state: State) -> np.ndarray:
         """(P,) what each pair's cap may grow to this chunk: the strain cap (cap_max), or, for an open

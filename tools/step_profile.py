@@ -98,11 +98,7 @@ def _args(integ, ctrl):
     rate = learn_rate(opt.seam_integral_rate, c_learn) if ctrl.damped_learning else opt.seam_integral_rate
     ctl = control(h, ctrl.gravity, ctrl.damping, min(0.01, rate * h), opt.weld_tol, ctrl.ramp >= 1.0,
                   opt.projection_iters, ctrl.kinetic, ctrl.learn, ctrl.pair_deadband, 1)
-    body = None
-    if integ.body is not None:
-        sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = integ._body
-        body = (sdf, origin, inv_h, skin, opt.static_friction * ctrl.friction, ctrl.friction, lipschitz, contact,
-                x_ref, clear)
+    body = integ.body_group(ctrl)
     return ctl, body
 
 
@@ -179,7 +175,7 @@ def profile(pattern: str, at: float, steps: int, reps: int, repeat: int, keep: P
                        ctl[9])
 
     def k_body():
-        sdf, origin, inv_h, skin, mu_s, mu_k, lip, contact, x_ref, clear = body
+        sdf, origin, inv_h, skin, mu_s, mu_k, lip, contact, x_ref, clear = body[:10]
         for _ in range(reps):
             xx, vv = x.copy(), v.copy()
             clear[:] = -1.0
