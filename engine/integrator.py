@@ -344,8 +344,10 @@ class Integrator:
         # > 0: tension only (a thread); <= 0: the chain spring also resists compression, its multiplier
         # pushing with at most -chain_floor (0: the spring alone)
         chain_floor = np.full_like(chain_cap, 1.0) if not opt.seam_line_compression else -opt.seam_line_push * chain_cap
+        # the pairs' multiplier caps (engine.windup lowers a wound-up pair's in place)
+        self.lam_cap = opt.weld_load_factor * np.asarray(sa.cap_max, np.float64)
         self.seam_group = (model.emb.idx, model.emb.w, sa.pair_a, sa.pair_b, sa.k_pair, self.cap,
-                           opt.weld_load_factor * sa.cap_max, sa.chain_a, sa.chain_b, self.chain_rest, sa.k_chain,
+                           self.lam_cap, sa.chain_a, sa.chain_b, self.chain_rest, sa.k_chain,
                            chain_cap, chain_floor, self.route, self.routed) if len(sa.pair_a) else None
         self._lam_chain = np.zeros(len(sa.chain_a))  # the used chains' multipliers (sa.chain_sel)
         if body is not None:  # + the collision clearance cache (engine.body.collide_body_serial)
@@ -467,6 +469,12 @@ class Integrator:
     def halve_step(self) -> None:
         """A back-off: the step h is halved for the rest of the run."""
         self.h *= 0.5
+
+    def pair_gaps(self, state: State) -> np.ndarray:
+        """(P,) the bonding pairs' gaps at state.x, m."""
+        xe = self.embedded(state)
+        pts = self.model.pts
+        return np.sqrt(((xe[pts.pair_b] - xe[pts.pair_a]) ** 2).sum(1))
 
     def embedded(self, state: State) -> np.ndarray:
         """The embedded points' positions (bonding + hem) at state.x, (k, 3)."""

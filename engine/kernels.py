@@ -267,8 +267,8 @@ def _pull_towards(f, idx, w, e, xe, route, p, mag, lx, ly, lz):
 def _learn_pair(lam_pair, p, dx, dy, dz, d, k, linear, lam_cap, beta, deadband, band):
     """lam += beta * k * (separation) for pair p, capped at |lam| <= lam_cap (see seam_forces).
     Below `band` (the drape's pair deadband) only an overshoot is learnt: a separation against lam,
-    so lam shrinks (seam_forces)."""
-    if d < deadband or not linear:
+    so lam shrinks (seam_forces). lam_cap < 0: the multiplier is frozen (engine.windup)."""
+    if d < deadband or not linear or lam_cap < 0.0:
         return
     if d < band and dx * lam_pair[p, 0] + dy * lam_pair[p, 1] + dz * lam_pair[p, 2] >= 0.0:
         return

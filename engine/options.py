@@ -139,6 +139,10 @@ class Seams:
                                      "buckles the fabric beside a compressed seam)", lo=0.0, hi=10.0)
     weld_load_factor: float = opt(4.0, "welded pairs and chains carry at most this x the seam's strain-cap force",
                                   lo=0.0, hi=1000.0)
+    pair_windup_time: Optional[float] = opt(None, "draping, a welded pair above the learning band whose gap "
+                                                  "has not fallen 10 % within this time while its multiplier "
+                                                  "grew stops raising it (engine.windup)", "s", 0.0, 60.0,
+                                            lo_open=True, none="off: multipliers grow up to their cap")
     projection_iters: int = opt(0, "Gauss-Seidel sweeps of the welded-pair / eased-chain constraints per step",
                                 lo=0, hi=100)
     seam_dt_budget: float = opt(4.0, "seam springs may raise a tie's stiffness/mass to (1 + this) x the "

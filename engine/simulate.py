@@ -90,6 +90,7 @@ from .pushout import push_out_start
 from .relax import ChunkRelaxation
 from .options import SimOptions
 from .state import State
+from .windup import WindupWatch
 
 GUARD_EVENTS_KEPT = 50  # the first this many guard verdicts are kept in SimResult.guard_events
 SEW_PROGRESS_ABS = 0.01  # m: a gap this much smaller counts as closing (SewClosing), whatever its size
@@ -269,6 +270,7 @@ class Stages:
             live = model.mass.reshape(-1) > 0
             held = held_pieces(model.piece_id, live, body.sample(x0)[0], len(model.pieces))
             self.hold = HeightHold(model.piece_id, model.mass, free, x0, opt.sew_height_band, held)
+        self.windup: Optional[Callable[[State], None]] = None  # per drape window (simulate: engine.windup)
         self.converged = False
         self.stop_reason = ""
         self.learnt = False  # free space: the multipliers have learnt what they need (see control)
@@ -373,6 +375,8 @@ class Stages:
                 # real one)
                 self.kinetic, self.relax, self.calm = False, None, 0.0
             self.sleep.window(speed, s.steps - steps0)
+            if self.windup is not None:
+                self.windup(s)
             self.window = (s.x.copy(), s.t, s.steps)
         if self.calm >= opt.eq_time and s.t_stage >= opt.drape_time_min:
             self.converged = bool(s.welded.all()) or not self.has_seams
@@ -449,6 +453,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     if refused:
         raise SimulationError(refused)
     stages = Stages(model, body, opt, integ.free, state.x)
+    stages.windup = _windup_watch(integ, opt)
     watch = _Watch(opt, progress, should_stop, progress_every_s, out_of_time)
     good = state.copy()
     backoffs = 0
@@ -498,6 +503,17 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      sleep_potential=stages.sleep.potential(state.steps), sew_end=state.sew_end,
                      sew_time=state.sew_time, warnings=start_warnings, guard_events=guard_events,
                      history=watch.hist)
+
+
+def _windup_watch(integ: Integrator, opt: SimOptions) -> Optional[Callable[[State], None]]:
+    """The drape's anti-windup of the pairs' multipliers (engine.windup), or None (off, no seams)."""
+    if opt.pair_windup_time is None or integ.seam_group is None:
+        return None
+    watch = WindupWatch(integ.lam_cap, DRAPE_LEARN_GAP * opt.weld_tol, opt.weld_tol, span=opt.pair_windup_time)
+
+    def update(s: State) -> None:
+        watch.update(s.t, integ.pair_gaps(s), s.lam_pair, s.welded)
+    return update
 
 
 _WARM = {"done": False}

@@ -227,11 +227,13 @@ def _learning_pair_amplitude(rate: float, damping: float, seconds: float = 1.5) 
     return float(gaps[-int(0.2 / h):].max())
 
 
-@pytest.mark.parametrize("gap_mm, pair_deadband_mm, learns", [(0.3, 0.0, True), (0.3, 0.5, False),
-                                                              (0.7, 0.5, True), (0.03, 0.0, False)])
-def test_pair_multiplier_learns_only_above_the_larger_deadband(gap_mm, pair_deadband_mm, learns):
+@pytest.mark.parametrize("gap_mm, pair_deadband_mm, learns, lam_cap", [(0.3, 0.0, True, 1e9), (0.3, 0.5, False, 1e9),
+                                                                       (0.7, 0.5, True, 1e9), (0.03, 0.0, False, 1e9),
+                                                                       (0.7, 0.5, False, -1e9)])
+def test_pair_multiplier_learns_only_above_the_larger_deadband(gap_mm, pair_deadband_mm, learns, lam_cap):
     """One welded pair at a fixed gap: its multiplier grows by beta k d per call above
-    max(deadband, pair_deadband) (SEAM_DEADBAND 0.05 mm here), and is left alone below it."""
+    max(deadband, pair_deadband) (SEAM_DEADBAND 0.05 mm here), and is left alone below it, or
+    when its cap is negative (frozen by engine.windup)."""
     from engine.step import SEAM_DEADBAND
     k, beta = 100.0, 1e-3
     x = np.array([[0.0, 0.0, 0.0], [gap_mm * 1e-3, 0.0, 0.0]])
@@ -242,7 +244,7 @@ def test_pair_multiplier_learns_only_above_the_larger_deadband(gap_mm, pair_dead
     welded, lam = np.ones(1, np.uint8), np.zeros((1, 3))
     e0, z = np.zeros(0, np.int64), np.zeros(0)
     kernels.seam_forces(x, idx, w, xe, np.array([0], np.int64), np.array([1], np.int64), np.array([k]),
-                        np.array([1e9]), 1e-3, welded, e0, e0, z, z, f, lam, z, z, np.array([1e9]), z, beta, False,
+                        np.array([1e9]), 1e-3, welded, e0, e0, z, z, f, lam, z, z, np.array([lam_cap]), z, beta, False,
                         SEAM_DEADBAND, np.zeros((1, 3)), np.zeros(1, np.uint8), True, pair_deadband_mm * 1e-3)
     expected = beta * k * gap_mm * 1e-3 if learns else 0.0
     assert lam[0, 0] == pytest.approx(expected, abs=1e-15) and lam[0, 1] == lam[0, 2] == 0.0
