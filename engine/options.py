@@ -140,8 +140,8 @@ class Seams:
     weld_load_factor: float = opt(4.0, "welded pairs and chains carry at most this x the seam's strain-cap force",
                                   lo=0.0, hi=1000.0)
     pair_windup_time: Optional[float] = opt(None, "draping, a welded pair above the learning band whose gap "
-                                                  "has not fallen 10 % within this time while its multiplier "
-                                                  "grew stops raising it (engine.windup)", "s", 0.0, 60.0,
+                                                  "has not fallen 10 % within this time (0.2 measured) while its "
+                                                  "multiplier changed stops learning (engine.windup)", "s", 0.0, 60.0,
                                             lo_open=True, none="off: multipliers grow up to their cap")
     projection_iters: int = opt(0, "Gauss-Seidel sweeps of the welded-pair / eased-chain constraints per step",
                                 lo=0, hi=100)

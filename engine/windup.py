@@ -8,28 +8,33 @@ extrapolated past the last particle row and each is tied to a different waistban
 three seams' pairs cannot all close at once), the gap stays put while the multiplier winds up
 towards its cap (4x the seam's strain-cap force), the pairs of the junction pulling against each
 other harder every window. GarmentCode's s021: such a corner pair 4.5 -> 10.3 N over 1 s of drape,
-its gap 0.87-1.0 mm throughout; the garment around the
+its gap 0.87-1.0 mm throughout, the whole skirt's weight being ~5 N; the garment around the
 junction cannot come to rest while the forces on it keep changing.
 
 The watch (conditional integration, the textbook anti-windup): every drape window, a welded pair
-above the drape's learning band whose gap has not fallen by `response` (10 %) over `span` (0.1 s)
-while its multiplier changed, and within `reopen` (weld_tol, 1 mm), stops learning: its multiplier
-is frozen where it is (a negative cap, kernels._learn_pair), a constant force from then on. Freezing the size alone is not enough: at
+above the drape's learning band whose gap has not fallen by `response` (10 %) over `span` while its
+multiplier changed stops learning: its multiplier is frozen where it is (a negative cap,
+kernels._learn_pair), a constant force from then on. Freezing the size alone is not enough: at
 gc_dress_pencil's waist the multipliers of pairs held 0.6-0.9 mm open turned at 7-14 N/s while
 their size stayed ~2 N, chasing the gap's direction. A frozen pair whose gap later grows past
-`reopen` learns again, so a freeze never holds a gap above weld_tol (GarmentCode's s021 with a
-freeze at any gap and a reopening at 2x the frozen gap: equilibrium at 3.86 s instead of 4.28 s,
-but 2.2 mm open instead of 0.70). The end
-state is still a static equilibrium of the forces then acting; only the frozen multipliers are no
-longer the ones that would close their (unclosable) gaps.
+max(WINDUP_REOPEN x its gap when frozen, `reopen`) carries a new load, not a conflict: it learns
+again. The end state is a static equilibrium of the forces then acting; only the frozen
+multipliers are no longer the ones that would close their gaps, so a gap may stay above weld_tol.
+
+Measured (README, "Integration, staging, stability"): with span 0.2 s the T-shirt and the skirt run
+bit-identical (nothing freezes); span 0.1 s froze T-shirt pairs still closing under a growing load
+(gap 0.50 -> 0.63-1.77 mm, by the reopening factor). GarmentCode's s020 jumpsuit, whose waistband
+pairs (mid-seam, 1.0-1.2 mm open, each learning at 14-20 N/s) kept setting off bursts: equilibrium
+at 2.44 s, but 1.89 mm open. Not the default (SimOptions.pair_windup_time None).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-WINDUP_SPAN = 0.1  # s: a pair's gap must answer its growing multiplier within this
+WINDUP_SPAN = 0.2  # s: a pair's gap must answer its changing multiplier within this
 WINDUP_RESPONSE = 0.1  # ... by falling at least this fraction
+WINDUP_REOPEN = 1.1  # a frozen pair learns again once its gap exceeds this x its gap when frozen
 
 
 class WindupWatch:
@@ -50,11 +55,11 @@ class WindupWatch:
     def update(self, t: float, gap: np.ndarray, lam: np.ndarray, welded: np.ndarray) -> int:
         """After a drape window at time t: gap (P,) m, lam (P, 3) multipliers N, welded (P,).
         Returns how many pairs are frozen now."""
-        back = self.frozen & (gap > self.reopen)
+        back = self.frozen & (gap > np.maximum(WINDUP_REOPEN * self.g_frozen, self.reopen))
         if back.any():  # a new load, not a conflict: the full cap again
             self.lam_cap[back] = self.full[back]
             self.frozen[back] = False
-        active = (welded != 0) & (gap > self.band) & (gap <= self.reopen) & ~self.frozen
+        active = (welded != 0) & (gap > self.band) & ~self.frozen
         restart = ~active | (gap <= (1.0 - self.response) * self.g0)
         due = ~restart & (t - self.t0 >= self.span * (1 - 1e-9))
         wound = due & (np.abs(lam - self.l0).max(1) > 0.0)

@@ -42,17 +42,20 @@ def test_a_pair_not_yet_past_the_span_or_not_learning_stays_free():
     assert cap[0] == 4.0
 
 
-def test_a_frozen_pair_learns_again_past_weld_tol_and_none_is_frozen_above_it():
-    """Frozen at 0.9 mm; at 0.95 mm it stays frozen, at 1.1 mm (past weld_tol: a new load) its
-    full cap is back. A pair stuck at 1.2 mm is never frozen (a freeze holds no gap above 1 mm)."""
+def test_a_frozen_pair_learns_again_once_its_gap_grows_past_weld_tol_and_its_frozen_gap():
+    """Frozen at 0.9 mm: at 0.98 mm (below 1.1 x 0.9 and weld_tol) it stays frozen; at 1.05 mm (a
+    new load) its full cap is back. Frozen at 0.6 mm, 0.8 mm is still within weld_tol: frozen."""
+    from engine.windup import WINDUP_REOPEN
+    assert WINDUP_REOPEN == 1.1
     watch, cap = _watch(1)
     welded = np.ones(1, np.uint8)
     _run(watch, [[0.9e-3]] * 7, [[[0.1 * i, 0, 0]] for i in range(7)], welded)
     assert cap[0] == -4.0
-    watch.update(0.2, np.array([0.95e-3]), np.array([[0.6, 0, 0]]), welded)
+    watch.update(0.2, np.array([0.98e-3]), np.array([[0.6, 0, 0]]), welded)
     assert cap[0] == -4.0
-    watch.update(0.22, np.array([1.1e-3]), np.array([[0.6, 0, 0]]), welded)
+    watch.update(0.22, np.array([1.05e-3]), np.array([[0.6, 0, 0]]), welded)
     assert cap[0] == 4.0 and not watch.frozen[0]
     watch, cap = _watch(1)
-    _run(watch, [[1.2e-3]] * 7, [[[0.1 * i, 0, 0]] for i in range(7)], welded)
-    assert cap[0] == 4.0
+    _run(watch, [[0.6e-3]] * 7, [[[0.1 * i, 0, 0]] for i in range(7)], welded)
+    watch.update(0.2, np.array([0.8e-3]), np.array([[0.6, 0, 0]]), welded)
+    assert cap[0] == -4.0
