@@ -961,33 +961,6 @@ def collide_body(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf: np.nda
     return n_contacts
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _collide_cached(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, x_ref, clear, lipschitz,
-                    near_limit):  # pragma: no cover - numba
-    """collide_body_serial's work on one free particle i (inverse mass > 0): 1 if it is in contact
-    (and responded), 0 if not (skipped by its clearance, or sampled clear of the skin)."""
-    c = clear[i]
-    if c > 0.0:
-        dx = x[i, 0] - x_ref[i, 0]
-        dy = x[i, 1] - x_ref[i, 1]
-        dz = x[i, 2] - x_ref[i, 2]
-        if dx * dx + dy * dy + dz * dz < c * c:
-            return 0
-    # the full sample (value and gradient): a contact's projection starts from it. Its value is
-    # sdf_value's inside the grid, bit for bit (outside, where the two round differently, it is
-    # the field box's 5 cm margin or more away: no contact, clear at near_limit either way)
-    phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
-    if phi >= skin:
-        x_ref[i, 0] = x[i, 0]
-        x_ref[i, 1] = x[i, 1]
-        x_ref[i, 2] = x[i, 2]
-        clear[i] = (min(phi, near_limit) - skin) / lipschitz
-        return 0
-    clear[i] = -1.0
-    _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, phi, gx, gy, gz)
-    return 1
-
-
 @njit(cache=True, nogil=True)
 def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf: np.ndarray,
                         origin: np.ndarray, inv_h: float, skin: float, mu_static: float,
@@ -1012,37 +985,28 @@ def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf:
         active_out[i] = 0
         if inv_mass[i] <= 0.0:
             continue
-        hit = _collide_cached(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, x_ref, clear,
-                              lipschitz, near_limit)
-        active_out[i] = hit
-        n_contacts += hit
+        c = clear[i]
+        if c > 0.0:
+            dx = x[i, 0] - x_ref[i, 0]
+            dy = x[i, 1] - x_ref[i, 1]
+            dz = x[i, 2] - x_ref[i, 2]
+            if dx * dx + dy * dy + dz * dz < c * c:
+                continue
+        # the full sample (value and gradient): a contact's projection starts from it. Its value is
+        # sdf_value's inside the grid, bit for bit (outside, where the two round differently, it is
+        # the field box's 5 cm margin or more away: no contact, clear at near_limit either way)
+        phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
+        if phi >= skin:
+            x_ref[i, 0] = x[i, 0]
+            x_ref[i, 1] = x[i, 1]
+            x_ref[i, 2] = x[i, 2]
+            clear[i] = (min(phi, near_limit) - skin) / lipschitz
+            continue
+        clear[i] = -1.0
+        _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, phi, gx, gy, gz)
+        active_out[i] = 1
+        n_contacts += 1
     return n_contacts
-
-
-@njit(cache=True, nogil=True)
-def collide_body_free(x: np.ndarray, v: np.ndarray, free: np.ndarray, sdf: np.ndarray,
-                      origin: np.ndarray, inv_h: float, skin: float, mu_static: float,
-                      mu_kinetic: float, dt: float, active_out: np.ndarray,
-                      x_ref: np.ndarray, clear: np.ndarray,
-                      lipschitz: float, near_limit: float) -> int:  # pragma: no cover - numba
-    """``collide_body_serial`` over the particles listed in `free` only (the indices with inverse
-    mass > 0, ascending: ``free_particles``), bit-identical. Why: the grid atlas holds dead nodes
-    between the pieces (GarmentCode's s016: 11,666 of 24,518), which the full walk reads to skip.
-    active_out is written on the free particles only: the others must hold 0 (as zeroed)."""
-    n_contacts = 0
-    inv_dt = 1.0 / dt if dt > 0.0 else 0.0
-    for k in range(free.shape[0]):
-        i = free[k]
-        hit = _collide_cached(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, x_ref, clear,
-                              lipschitz, near_limit)
-        active_out[i] = hit
-        n_contacts += hit
-    return n_contacts
-
-
-def free_particles(inv_mass: np.ndarray) -> np.ndarray:
-    """The particles collide_body_free walks: indices with inverse mass > 0, ascending (int64)."""
-    return np.flatnonzero(np.asarray(inv_mass) > 0.0).astype(np.int64)
 
 
 @njit(cache=True, nogil=True, parallel=True)

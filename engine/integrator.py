@@ -25,7 +25,6 @@ import numba
 import numpy as np
 
 from . import kernels
-from .body import free_particles
 from .model import Model
 from .options import SimOptions
 from .route import fabric_probes, fabric_sides, seam_partners, update_routes
@@ -349,10 +348,9 @@ class Integrator:
                            opt.weld_load_factor * sa.cap_max, sa.chain_a, sa.chain_b, self.chain_rest, sa.k_chain,
                            chain_cap, chain_floor, self.route, self.routed) if len(sa.pair_a) else None
         self._lam_chain = np.zeros(len(sa.chain_a))  # the used chains' multipliers (sa.chain_sel)
-        if body is not None:  # + the collision clearance cache (engine.body.collide_body_free)
+        if body is not None:  # + the collision clearance cache (engine.body.collide_body_serial)
             self._body = (body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing, float(opt.skin),
-                          float(body.lipschitz), np.zeros(N, np.uint8), np.zeros((N, 3)), np.full(N, -1.0),
-                          free_particles(self.inv_mass))
+                          float(body.lipschitz), np.zeros(N, np.uint8), np.zeros((N, 3)), np.full(N, -1.0))
             # the outline points that collide too (engine.outline_contact)
             on = opt.outline_contact and len(model.emb.idx) > 0
             self._outline = (np.ascontiguousarray(model.emb.idx if on else np.zeros((0, 1), np.int64)),
@@ -412,9 +410,9 @@ class Integrator:
         """run_steps' body group for a chunk under ctrl (its friction), None without a body."""
         if self.body is None:
             return None
-        sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear, free = self._body
+        sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = self._body
         return (sdf, origin, inv_h, skin, self.opt.static_friction * ctrl.friction, ctrl.friction, lipschitz,
-                contact, x_ref, clear, free) + self._outline
+                contact, x_ref, clear) + self._outline
 
     def _cap_limit(self, state: State) -> np.ndarray:
         """(P,) what each pair's cap may grow to this chunk: the strain cap (cap_max), or, for an open

@@ -681,15 +681,28 @@ def _top2_span(xf, xbf, lo, hi, a, b):
     return a, b, False
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _moves_span(xf, xbf, xbf2, lo, hi, t):
-    """_moves over the nodes lo..hi-1, t = (a1, b1, a2, b2, nan1, nan2) carried along."""
-    a1, b1, a2, b2, nan1, nan2 = t
-    for blo in range(lo, hi, MOVE_BLOCK):
-        bhi = min(blo + MOVE_BLOCK, hi)
+@njit(cache=True, nogil=True)
+def _moves(x, xb, xb2, top):
+    """The two largest squared moves of the nodes since xb and since xb2 (dead nodes never move),
+    exactly, into top = (largest, second since xb, largest, second since xb2); returns whether a
+    move since xb, since xb2, is NaN. One pass over x for both lists: per block of MOVE_BLOCK nodes
+    a flat branch-free count of the moves above the current second largest (it vectorises); only
+    a block with one (rare once the two largest are known) is walked again, exactly."""
+    xf = x.reshape(x.shape[0] * 3)
+    xbf = xb.reshape(xb.shape[0] * 3)
+    xbf2 = xb2.reshape(xb2.shape[0] * 3)
+    a1 = 0.0
+    b1 = 0.0
+    a2 = 0.0
+    b2 = 0.0
+    nan1 = False
+    nan2 = False
+    n = x.shape[0]
+    for lo in range(0, n, MOVE_BLOCK):
+        hi = min(lo + MOVE_BLOCK, n)
         c1 = 0
         c2 = 0
-        for p in range(blo, bhi):
+        for p in range(lo, hi):
             x0 = xf[3 * p]
             x1 = xf[3 * p + 1]
             x2 = xf[3 * p + 2]
@@ -702,38 +715,14 @@ def _moves_span(xf, xbf, xbf2, lo, hi, t):
             dz = x2 - xbf2[3 * p + 2]
             c2 += np.int64(not (dx * dx + dy * dy + dz * dz <= b2))
         if c1 > 0 and not nan1:
-            a1, b1, nan1 = _top2_span(xf, xbf, blo, bhi, a1, b1)
+            a1, b1, nan1 = _top2_span(xf, xbf, lo, hi, a1, b1)
         if c2 > 0 and not nan2:
-            a2, b2, nan2 = _top2_span(xf, xbf2, blo, bhi, a2, b2)
-    return a1, b1, a2, b2, nan1, nan2
-
-
-@njit(cache=True, nogil=True)
-def _moves(x, xb, xb2, top, live):
-    """The two largest squared moves of the live nodes since xb and since xb2, exactly, into top =
-    (largest, second since xb, largest, second since xb2); returns whether a move since xb, since
-    xb2, is NaN. One pass over x for both lists, over the runs of consecutive indices in `live`
-    (sorted; the dead nodes between pieces never move: GarmentCode's s016 has 11,666 of 24,518):
-    per block of MOVE_BLOCK nodes a flat branch-free count of the moves above the current second
-    largest (it vectorises); only a block with one (rare once the two largest are known) is walked
-    again, exactly. The two largest of a set do not depend on the order it is walked in."""
-    xf = x.reshape(x.shape[0] * 3)
-    xbf = xb.reshape(xb.shape[0] * 3)
-    xbf2 = xb2.reshape(xb2.shape[0] * 3)
-    t = (0.0, 0.0, 0.0, 0.0, False, False)
-    n = live.shape[0]
-    k = 0
-    while k < n:
-        e = k + 1
-        while e < n and live[e] == live[e - 1] + 1:
-            e += 1
-        t = _moves_span(xf, xbf, xbf2, live[k], live[e - 1] + 1, t)
-        k = e
-    top[0] = t[0]
-    top[1] = t[1]
-    top[2] = t[2]
-    top[3] = t[3]
-    return t[4], t[5]
+            a2, b2, nan2 = _top2_span(xf, xbf2, lo, hi, a2, b2)
+    top[0] = a1
+    top[1] = b1
+    top[2] = a2
+    top[3] = b2
+    return nan1, nan2
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -791,7 +780,7 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
         return 0
     reach = r + margin
     inv_h = 1.0 / h
-    nan1, nan2 = _moves(x, xb, xb2, top, live)
+    nan1, nan2 = _moves(x, xb, xb2, top)
     full = state[0] < 0 or _stale(nan1, top[0], top[1], skin)
     if full:
         state[1] += 1

@@ -13,9 +13,8 @@ arrays and numbers, unpacked inside: no cost per step), each built once per run:
     seams   (emb_idx, emb_w, pair_a, pair_b, k_pair, cap, lam_cap,
              chain_a, chain_b, chain_rest, k_chain, chain_cap, chain_floor,
              route, routed)  or None (route: engine.route's waypoints)
-    body    (sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, free, emb_idx, emb_w)  or None
-            (free: the particles that collide, body.free_particles; emb_idx, emb_w: the embedded points
-            that collide too, engine.outline_contact; 0 rows: none)
+    body    (sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w)  or None
+            (emb_idx, emb_w: the embedded points that collide too, engine.outline_contact; 0 rows: none)
     selfc   SelfContact.args() or None
     trace   (probe, out): out[s] = (x, v) of particle `probe` after step s, or None
 
@@ -35,7 +34,7 @@ import numpy as np
 from numba import njit
 
 from . import kernels
-from .body import NEAR_LIMIT, collide_body_free
+from .body import NEAR_LIMIT, collide_body_serial
 from .outline_contact import OUTLINE_FLOOR_M, collide_outline
 from .selfcontact import self_contact
 
@@ -73,9 +72,9 @@ def _project(x, v, inv_mass, welded, seams, chains_on, h, iters):
 
 @njit(cache=True, nogil=True)
 def _collide(x, v, inv_mass, h, body):
-    sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, free, emb_idx, emb_w = body
-    collide_body_free(x, v, free, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact, x_ref, clear, lipschitz,
-                      NEAR_LIMIT)
+    sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w = body
+    collide_body_serial(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact, x_ref, clear,
+                        lipschitz, NEAR_LIMIT)
     if emb_idx.shape[0] > 0:
         collide_outline(x, v, inv_mass, emb_idx, emb_w, sdf, origin, inv_h, OUTLINE_FLOOR_M, mu_s, mu_k, clear)
 

@@ -267,33 +267,25 @@ def test_collide_is_deterministic(sphere):
 
 def test_serial_kernel_with_clearance_cache_matches_uncached_over_steps(sphere):
     """collide_body_serial (clearance cache, no resample of a contact's value) gives the uncached
-    parallel kernel's positions, velocities and contact set bit for bit over several moving steps,
-    and so does collide_body_free (the same walk over the free particles' list only), its clearance
-    cache included."""
+    parallel kernel's positions, velocities and contact set bit for bit over several moving steps."""
     rng = np.random.default_rng(5)
     x0 = _shell_points(rng, 5_000, R - 0.005, R + 0.03)
     v0 = -0.3 * x0 / np.linalg.norm(x0, axis=1, keepdims=True) + 0.1 * rng.normal(size=x0.shape)
     im = np.ones(len(x0))
-    im[::7] = 0.0  # pinned particles are left alone by all three
-    free = B.free_particles(im)
-    assert len(free) == (im > 0).sum() and np.all(np.diff(free) > 0)
-    a, c, f = [x0.copy(), v0.copy()], [x0.copy(), v0.copy()], [x0.copy(), v0.copy()]
-    act_a, act_c, act_f = (np.zeros(len(x0), np.uint8) for _ in range(3))
+    im[::7] = 0.0  # pinned particles are left alone by both
+    a = [x0.copy(), v0.copy()]
+    c = [x0.copy(), v0.copy()]
+    act_a, act_c = np.zeros(len(x0), np.uint8), np.zeros(len(x0), np.uint8)
     x_ref, clear = np.zeros_like(x0), np.full(len(x0), -1.0)
-    x_ref_f, clear_f = np.zeros_like(x0), np.full(len(x0), -1.0)
     dt, hits = 2e-3, 0
     for _ in range(12):
-        for s in (a, c, f):
+        for s in (a, c):
             s[0] += dt * s[1] * im[:, None]
         na = B.collide_body(a[0], a[1], im, sphere.sdf, sphere.origin, sphere.inv_h, 0.002, 0.5, 0.3, dt, act_a)
         nc = B.collide_body_serial(c[0], c[1], im, sphere.sdf, sphere.origin, sphere.inv_h, 0.002, 0.5, 0.3, dt,
                                    act_c, x_ref, clear, sphere.lipschitz, B.NEAR_LIMIT)
-        nf = B.collide_body_free(f[0], f[1], free, sphere.sdf, sphere.origin, sphere.inv_h, 0.002, 0.5, 0.3, dt,
-                                 act_f, x_ref_f, clear_f, sphere.lipschitz, B.NEAR_LIMIT)
-        assert na == nc == nf and np.array_equal(act_a, act_c) and np.array_equal(act_a, act_f)
+        assert na == nc and np.array_equal(act_a, act_c)
         assert np.array_equal(a[0], c[0]) and np.array_equal(a[1], c[1])
-        assert np.array_equal(a[0], f[0]) and np.array_equal(a[1], f[1])
-        assert np.array_equal(clear, clear_f) and np.array_equal(x_ref, x_ref_f)
         hits += nc
     assert hits > 1000 and (clear > 0).sum() > 100  # both paths (contacts and cached skips) ran
 

@@ -667,7 +667,7 @@ def test_move_pass_finds_the_two_largest_moves_exactly():
         xb, xb2 = x + rng.normal(scale=1e-3, size=(N, 3)), x + rng.normal(scale=1e-3, size=(N, 3))
         if trial == 4:
             xb2[N - 3, 1] = np.nan
-        nan1, nan2 = _moves(x, xb, xb2, top, np.arange(N))
+        nan1, nan2 = _moves(x, xb, xb2, top)
         for (m0, m1), base in ((top[:2], xb), (top[2:], xb2)):
             d = x - base
             m = np.sort(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
@@ -676,29 +676,6 @@ def test_move_pass_finds_the_two_largest_moves_exactly():
                 continue
             assert (m0, m1) == (m[-1], m[-2])  # exact: the same floats
         assert not nan1 and nan2 == (trial == 4)
-
-
-def test_move_pass_walks_the_live_nodes_only():
-    """Over live runs of uneven lengths (blocks cut at run ends), the two largest moves of the live
-    nodes exactly; the dead nodes between them are not read (their moves here are larger)."""
-    from engine.selfcontact import MOVE_BLOCK, _moves
-    rng = np.random.default_rng(4)
-    N = 6 * MOVE_BLOCK + 5
-    alive = np.zeros(N, bool)
-    for lo, hi in ((0, 3), (10, 10 + MOVE_BLOCK + 7), (2 * MOVE_BLOCK + 30, 4 * MOVE_BLOCK + 1), (N - 2, N)):
-        alive[lo:hi] = True
-    live = np.flatnonzero(alive)
-    x = rng.normal(size=(N, 3))
-    xb, xb2 = x + rng.normal(scale=1e-3, size=(N, 3)), x + rng.normal(scale=1e-3, size=(N, 3))
-    xb[~alive] += 1.0
-    xb2[~alive] = np.nan
-    top = np.zeros(4)
-    nan1, nan2 = _moves(x, xb, xb2, top, live)
-    assert not nan1 and not nan2
-    for (m0, m1), base in ((top[:2], xb), (top[2:], xb2)):
-        d = (x - base)[alive]
-        m = np.sort(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
-        assert (m0, m1) == (m[-1], m[-2])
 
 
 def test_the_hash_takes_over_where_the_dense_box_is_too_large_with_the_same_result():

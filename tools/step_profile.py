@@ -7,7 +7,12 @@ The garment (a bundled name or a pattern file; GarmentCode specifications on Gar
 is assembled as a job is until its simulated time passes --at; the Integrator, State and chunk
 Control are kept. Then, from copies of that state: run_steps of `--steps` steps whole, and with one
 part switched off at a time (the difference is what the part costs inside the loop, dynamics
-included), and each kernel called alone `--reps` times on the captured arrays. One thread, CPU time
+included), and each kernel called alone `--reps` times on the captured arrays. Every run starts with
+the self-contact lists to rebuild: the pair order of a list follows the hash cells at its build, so a
+run's bits depend on when its lists were built (a run from the capture's lists and one from the
+previous run's differ). A part's difference is not its cost inside the full loop: without body
+contact the garment falls and every other part changes (the T-shirt at t = 1 s: body 36 us by
+difference, 144-162 us timed in place). One thread, CPU time
 (process_time: a loaded host inflates wall time, not this); best of
 `--repeat` (this host's throughput is noisy). Prints microseconds per step.
 """
@@ -117,6 +122,8 @@ def profile(pattern: str, at: float, steps: int, reps: int, repeat: int, keep: P
 
     def run(seams=integ.seam_group, bdy=body, selfc=integ.selfc):
         st = s0.copy()
+        if integ.selfc is not None:  # lists rebuilt at the first step of every run: the same work and bits
+            integ.self_contact.reset()
         lam_chain = st.lam_chain if integ.seams.chain_sel is None else st.lam_chain[integ.seams.chain_sel].copy()
         if clear0 is not None:
             body[7][:], body[8][:], body[9][:] = clear0
