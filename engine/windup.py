@@ -25,7 +25,8 @@ Measured (README, "Integration, staging, stability"): with span 0.2 s the T-shir
 bit-identical (nothing freezes); span 0.1 s froze T-shirt pairs still closing under a growing load
 (gap 0.50 -> 0.63-1.77 mm, by the reopening factor). GarmentCode's s020 jumpsuit, whose waistband
 pairs (mid-seam, 1.0-1.2 mm open, each learning at 14-20 N/s) kept setting off bursts: equilibrium
-at 2.44 s, but 1.89 mm open. Not the default (SimOptions.pair_windup_time None).
+at 2.44 s, but 1.89 mm open; gc_dress_pencil: 3.61 s instead of 4.29 s, 0.90 mm instead of 0.51;
+s021: no sooner, 1.44 mm instead of 0.70. Not the default (SimOptions.pair_windup_time None).
 """
 
 from __future__ import annotations
