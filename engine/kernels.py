@@ -380,7 +380,8 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
     lam kicked the ties' stiff, nearly undamped modes, which rang at up to tens of m/s). |lam| is
     capped (lam_cap, chain_cap: the force that would strain the fabric by
     SimOptions.seam_strain_cap, times weld_load_factor) so a seam that cannot close never pulls
-    harder than that; a chain's lam stays >= min(0, chain_floor). Pairs learn once their pull is
+    harder than that (a negative lam_cap: the pair's lam is frozen, engine.windup); a chain's lam
+    stays >= min(0, chain_floor). Pairs learn once their pull is
     in the linear range (welded, or k d below the cap: a pair near a dart tip, whose two sides are
     tied to overlapping fabric, closes only so); chains learn only once their rest is final
     (chains_on). Violations below `deadband` (m) are left alone: a multiplier that kept learning a
