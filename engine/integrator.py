@@ -349,7 +349,8 @@ class Integrator:
         self.lam_cap = opt.weld_load_factor * np.asarray(sa.cap_max, np.float64)
         self.seam_group = (model.emb.idx, model.emb.w, sa.pair_a, sa.pair_b, sa.k_pair, self.cap,
                            self.lam_cap, sa.chain_a, sa.chain_b, self.chain_rest, sa.k_chain,
-                           chain_cap, chain_floor, self.route, self.routed) if len(sa.pair_a) else None
+                           chain_cap, chain_floor, self.route, self.routed,
+                           float(opt.seam_line_push_slack)) if len(sa.pair_a) else None
         self._lam_chain = np.zeros(len(sa.chain_a))  # the used chains' multipliers (sa.chain_sel)
         if body is not None:  # + the collision clearance cache (engine.body.collide_body_free)
             self._body = (body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing, float(opt.skin),

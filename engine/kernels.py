@@ -326,8 +326,23 @@ def _pair_forces(xe, idx, w, pair_a, pair_b, k_pair, cap, weld_tol, welded, f, l
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _chain_error(d: float, rest: float, lam: float, push_slack: float) -> float:
+    """What a chain link's multiplier learns from: d - rest while it pulls (lam > 0) or the link
+    is long; d - (1 - push_slack) rest while it pushes (lam < 0); a link compressed by less than
+    push_slack with lam = 0 learns nothing. Why: a seam line may push back only against a
+    compression beyond push_slack (a plain push buckled the fabric beside every slightly short seam:
+    the hoody's crossings), and a push learnt so holds the link at that strain, unlearning once the
+    load is gone. push_slack = 0: d - rest in every case (the pull-only rule, bit for bit)."""
+    if lam > 0.0 or d >= rest:
+        return d - rest
+    if lam < 0.0:
+        return d - (1.0 - push_slack) * rest
+    return min(0.0, d - (1.0 - push_slack) * rest)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _chain_forces(xe, idx, w, chain_a, chain_b, chain_rest, k_chain, f, lam_chain, chain_floor, chain_cap, beta,
-                  chains_on, deadband, energy):
+                  chains_on, deadband, energy, push_slack):
     """The chains' part of seam_forces (threads and seam lines, their multipliers); returns energy
     plus the chains' seam energy (added in order, so the sum is the one-loop sum bit for bit)."""
     for c in range(chain_a.shape[0]):
@@ -348,16 +363,19 @@ def _chain_forces(xe, idx, w, chain_a, chain_b, chain_rest, k_chain, f, lam_chai
             s = fc / d
             _scatter(f, idx, w, a, s * dx, s * dy, s * dz)
             _scatter(f, idx, w, b, -s * dx, -s * dy, -s * dz)
-        if beta > 0.0 and chains_on and abs(d - chain_rest[c]) >= deadband:
-            lc = lam_chain[c] + beta * k_chain[c] * (d - chain_rest[c])
-            lam_chain[c] = max(min(0.0, chain_floor[c]), min(chain_cap[c], lc))
+        if beta > 0.0 and chains_on:
+            e = _chain_error(d, chain_rest[c], lam_chain[c], push_slack)
+            if abs(e) >= deadband:
+                lc = lam_chain[c] + beta * k_chain[c] * e
+                lam_chain[c] = max(min(0.0, chain_floor[c]), min(chain_cap[c], lc))
     return energy
 
 
 @njit(cache=True, nogil=True)
 def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
                 chain_a, chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor,
-                lam_cap, chain_cap, beta, chains_on, deadband, route, routed, pairs_learn=True, pair_deadband=0.0):
+                lam_cap, chain_cap, beta, chains_on, deadband, route, routed, pairs_learn=True, pair_deadband=0.0,
+                push_slack=0.0):
     """Seam forces on embedded bonding particles, passed to their ties by the embedding weights,
     and the augmented-Lagrangian update of the seam multipliers (lam += beta * k * violation).
 
@@ -406,7 +424,7 @@ def seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded,
                                       lam_cap, beta if pairs_learn else 0.0, deadband, pair_deadband, route,
                                       routed)
     energy = _chain_forces(xe, idx, w, chain_a, chain_b, chain_rest, k_chain, f, lam_chain, chain_floor,
-                           chain_cap, beta, chains_on, deadband, energy)
+                           chain_cap, beta, chains_on, deadband, energy, push_slack)
     n = pair_a.shape[0]
     return gmax, (gsum / n if n > 0 else 0.0), energy
 

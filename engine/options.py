@@ -137,6 +137,8 @@ class Seams:
                                             "gathers)")
     seam_line_push: float = opt(0.0, "seam chains' multipliers push with at most this x the cap (pushing "
                                      "buckles the fabric beside a compressed seam)", lo=0.0, hi=10.0)
+    seam_line_push_slack: float = opt(0.0, "seam chains' multipliers push only against a compression beyond this "
+                                           "strain (with seam_line_push > 0)", lo=0.0, hi=0.5)
     weld_load_factor: float = opt(4.0, "welded pairs and chains carry at most this x the seam's strain-cap force",
                                   lo=0.0, hi=1000.0)
     pair_windup_time: Optional[float] = opt(None, "draping, a welded pair above the learning band whose gap "

@@ -12,7 +12,8 @@ arrays and numbers, unpacked inside: no cost per step), each built once per run:
              blocks)  this chunk's settings
     seams   (emb_idx, emb_w, pair_a, pair_b, k_pair, cap, lam_cap,
              chain_a, chain_b, chain_rest, k_chain, chain_cap, chain_floor,
-             route, routed)  or None (route: engine.route's waypoints)
+             route, routed, push_slack)  or None (route: engine.route's waypoints; push_slack:
+            SimOptions.seam_line_push_slack)
     body    (sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, free, emb_idx, emb_w)  or None
             (free: the particles that collide, body.free_particles; emb_idx, emb_w: the embedded points
             that collide too, engine.outline_contact; 0 rows: none)
@@ -55,17 +56,17 @@ NORMAL_EVERY = 8  # steps between updates of the node normals used by air drag (
 @njit(cache=True, nogil=True)
 def _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, chains_on, pairs_learn, pair_deadband):
     (idx, w, pair_a, pair_b, k_pair, cap, lam_cap, chain_a, chain_b, chain_rest, k_chain, chain_cap, chain_floor,
-     route, routed) = seams
+     route, routed, push_slack) = seams
     gmax, gmean, _ = kernels.seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded, chain_a,
                                          chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor,
                                          lam_cap, chain_cap, beta, chains_on, SEAM_DEADBAND, route, routed,
-                                         pairs_learn, pair_deadband)
+                                         pairs_learn, pair_deadband, push_slack)
     return gmax, gmean
 
 
 @njit(cache=True, nogil=True)
 def _project(x, v, inv_mass, welded, seams, chains_on, h, iters):
-    idx, w, pair_a, pair_b, _, _, _, chain_a, chain_b, chain_rest, _, _, _, _, _ = seams
+    idx, w, pair_a, pair_b, _, _, _, chain_a, chain_b, chain_rest, _, _, _, _, _, _ = seams
     if iters > 0 and pair_a.shape[0] > 0:
         kernels.project_seams(x, v, inv_mass, idx, w, pair_a, pair_b, welded, chain_a, chain_b, chain_rest,
                               chains_on, h, iters, PROJECTION_RELAX, WELD_CLOSE_SPEED * h / iters)
