@@ -280,3 +280,18 @@ def test_seam_learning_faster_than_damping_grows_and_the_cap_keeps_it_damped():
     assert _learning_pair_amplitude(10.0, c) > 5e-3  # grew from 1 mm (e^(4/s * 1.5 s) ~ 400 x before the cap)
     assert _learning_pair_amplitude(0.9 * c, c) < 1e-3  # r < c: never grows (decays, slowly: r near c)
     assert _learning_pair_amplitude(0.0, c) < 0.3e-3  # the damping alone: e^(-c/2 * 1.5 s)
+
+
+def test_chain_push_learns_only_beyond_the_compression_slack():
+    """kernels._chain_error: a link's multiplier learns d - rest while pulling or long, d - (1 - slack)
+    rest while pushing, nothing inside the slack at lam = 0; slack 0 is d - rest everywhere."""
+    from engine.kernels import _chain_error
+
+    rest, slack = 0.01, 0.008
+    assert _chain_error(0.0102, rest, 0.0, slack) == pytest.approx(0.0002)  # long: learn to pull
+    assert _chain_error(0.0098, rest, 0.1, slack) == pytest.approx(-0.0002)  # pulling: unlearn toward rest
+    assert _chain_error(0.00995, rest, 0.0, slack) == 0.0  # 0.5 % short, inside the slack: nothing
+    assert _chain_error(0.0098, rest, 0.0, slack) == pytest.approx(-0.00012)  # 2 % short: push past 0.8 %
+    assert _chain_error(0.00995, rest, -0.1, slack) == pytest.approx(0.00003)  # pushing, back in: unlearn
+    for d, lam in ((0.0102, 0.0), (0.0098, 0.1), (0.00995, 0.0), (0.0098, -0.1)):
+        assert _chain_error(d, rest, lam, 0.0) == d - rest
