@@ -15,3 +15,16 @@ def stub_pattern(stub_b_cm: float = 0.5) -> dict:
                        "b": {"piece": "b", "from": 0, "to": 4, "dir": "-"}},
                       {"name": "stub", "a": {"piece": "a", "from": 2, "to": 3, "dir": "+"},
                        "b": {"piece": "b", "from": 4, "to": 3, "dir": "-"}}]}
+
+
+def tube_pattern(left: float, right: float) -> dict:
+    """Two panels, x from `left` to `right` cm and y from -5 to 5, in front of (z = +8 cm) and behind
+    (z = -8) the leg, sewn along both side edges into a tube around it."""
+    outline = [[left, -5], [right, -5], [right, 5], [left, 5]]
+    return {"units": "cm", "cell_size": 1.0,
+            "pieces": [{"name": "front", "outline": outline, "placement": {"translation": [0, 0, 8]}},
+                       {"name": "back", "outline": outline, "placement": {"translation": [0, 0, -8]}}],
+            "seams": [{"name": "left", "a": {"piece": "front", "from": 3, "to": 0, "dir": "+"},
+                       "b": {"piece": "back", "from": 3, "to": 0, "dir": "+"}},
+                      {"name": "right", "a": {"piece": "front", "from": 1, "to": 2, "dir": "+"},
+                       "b": {"piece": "back", "from": 1, "to": 2, "dir": "+"}}]}

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from engine.heldopen import HELD_OPEN_GAP, held_open_seams, held_open_warnings
+from pattern_util import tube_pattern
 
 
 def test_only_wide_open_pairs_pressed_on_the_body_count():
@@ -48,20 +49,6 @@ def leg(tmp_path_factory):
         return body_from_arrays(c.vertices, c.faces, name="leg")
 
 
-def _tube(half_width: float) -> dict:
-    """Two panels 2 half_width cm wide, 10 cm tall, in front of and behind the leg (z = +-8 cm),
-    sewn along both side edges into a tube round it."""
-    w = half_width
-    outline = [[-w, -5], [w, -5], [w, 5], [-w, 5]]
-    return {"units": "cm", "cell_size": 1.0,
-            "pieces": [{"name": "front", "outline": outline, "placement": {"translation": [0, 0, 8]}},
-                       {"name": "back", "outline": outline, "placement": {"translation": [0, 0, -8]}}],
-            "seams": [{"name": "left", "a": {"piece": "front", "from": 3, "to": 0, "dir": "+"},
-                       "b": {"piece": "back", "from": 3, "to": 0, "dir": "+"}},
-                      {"name": "right", "a": {"piece": "front", "from": 1, "to": 2, "dir": "+"},
-                       "b": {"piece": "back", "from": 1, "to": 2, "dir": "+"}}]}
-
-
 def test_a_tube_too_tight_for_its_limb_is_named_at_the_end_of_the_run(leg):
     # 2 x 16 cm = 32 cm of fabric (35.2 cm at the 10 % strain cap) round a leg 37.7 cm round (40.2 cm
     # at the 4 mm skin offset): both
@@ -71,7 +58,7 @@ def test_a_tube_too_tight_for_its_limb_is_named_at_the_end_of_the_run(leg):
     from engine.options import SimOptions
     from engine.pattern import load_pattern
     from engine.simulate import simulate
-    model = build_model(load_pattern(_tube(8.0)))
+    model = build_model(load_pattern(tube_pattern(-8.0, 8.0)))  # 2 x 16 cm
     r = simulate(model, leg, SimOptions(sew_time_max=2.0, drape_time_max=0.05, drape_time_min=0.0))
     held = r.held_open
     assert not r.warnings  # (those are the run's inputs: pieces pushed out of the body)

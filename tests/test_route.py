@@ -7,6 +7,7 @@ import pytest
 
 from engine.body import body_from_arrays
 from engine.route import ROUTE_CLEAR, update_routes
+from pattern_util import tube_pattern
 
 
 @pytest.fixture(scope="module")
@@ -59,19 +60,6 @@ def test_weak_pairs_follow_their_seams_way_round(leg):
     assert n == 3 and (route[:, 0] < -0.05).all()
 
 
-def _tube(left: float, right: float) -> dict:
-    """Two panels, x from `left` to `right` cm and y from -5 to 5, in front of (z = +8 cm) and behind
-    (z = -8) the leg, sewn along both side edges into a tube around it."""
-    outline = [[left, -5], [right, -5], [right, 5], [left, 5]]
-    return {"units": "cm", "cell_size": 1.0,
-            "pieces": [{"name": "front", "outline": outline, "placement": {"translation": [0, 0, 8]}},
-                       {"name": "back", "outline": outline, "placement": {"translation": [0, 0, -8]}}],
-            "seams": [{"name": "left", "a": {"piece": "front", "from": 3, "to": 0, "dir": "+"},
-                       "b": {"piece": "back", "from": 3, "to": 0, "dir": "+"}},
-                      {"name": "right", "a": {"piece": "front", "from": 1, "to": 2, "dir": "+"},
-                       "b": {"piece": "back", "from": 1, "to": 2, "dir": "+"}}]}
-
-
 def _tube_routes(leg, pattern: dict, sided: bool):
     from engine.model import build_model
     from engine.pattern import load_pattern
@@ -92,7 +80,7 @@ def test_fabric_probes_lie_two_cells_into_their_own_piece():
     from engine.model import build_model
     from engine.pattern import load_pattern
     from engine.route import PROBE_CELLS, fabric_probes
-    model = build_model(load_pattern(_tube(1, 20)))
+    model = build_model(load_pattern(tube_pattern(1, 20)))
     probe = fabric_probes(model)
     pts = model.pts
     assert (probe >= 0).all()
@@ -110,21 +98,21 @@ def test_a_tube_closes_round_the_far_side_of_the_limb_away_from_its_fabric(leg):
     # 1 cm right of its axis. Round the right (+x) is the shorter way out, but the panels join there
     # (the right seam): the left seam must close round the left (-x), every pair of it, or the tube
     # would not go round the leg
-    model, route, routed = _tube_routes(leg, _tube(1, 20), sided=True)
+    model, route, routed = _tube_routes(leg, tube_pattern(1, 20), sided=True)
     left = model.pts.pair_seam == 0
     assert routed[left].all() and not routed[~left].any()
     assert (route[left, 0] < -0.06).all()
     phi, _ = leg.sample(route[left])
     assert (phi >= 0.004 + ROUTE_CLEAR).all()
     # without the fabric's side each pair takes the shorter way round, through the fabric
-    _, route0, routed0 = _tube_routes(leg, _tube(1, 20), sided=False)
+    _, route0, routed0 = _tube_routes(leg, tube_pattern(1, 20), sided=False)
     assert routed0[left].all() and (route0[left, 0] > 0.06).all()
 
 
 def test_a_narrow_tube_closes_each_seam_on_its_own_side(leg):
     # panels from x = -4 to +4 cm: both seams' lines run through the leg; each goes round on the
     # outside of its own edge (left seam at -x, right seam at +x), none through the other panel
-    model, route, routed = _tube_routes(leg, _tube(-4, 4), sided=True)
+    model, route, routed = _tube_routes(leg, tube_pattern(-4, 4), sided=True)
     seam = model.pts.pair_seam
     assert routed.all()
     assert (route[seam == 0, 0] < -0.06).all() and (route[seam == 1, 0] > 0.06).all()
@@ -134,7 +122,7 @@ def test_seam_partners_join_the_same_pieces_elsewhere_not_in_continuation():
     from engine.model import build_model
     from engine.pattern import load_pattern
     from engine.route import seam_partners
-    tube = _tube(1, 20)
+    tube = tube_pattern(1, 20)
     assert seam_partners(build_model(load_pattern(tube))).tolist() == [[False, True], [True, False]]
     # the left edge sewn as two stitches (y -5..0 and 0..5), plus the right seam: the two halves
     # continue each other (not partners), each has the right seam as its partner
@@ -180,7 +168,7 @@ def test_the_side_rule_is_opt_in(leg):
     from engine.model import build_model
     from engine.options import SimOptions
     from engine.pattern import load_pattern
-    model = build_model(load_pattern(_tube(1, 20)))
+    model = build_model(load_pattern(tube_pattern(1, 20)))
     assert Integrator(model, leg, SimOptions()).sides is None
     sides = Integrator(model, leg, SimOptions(route_side=True)).sides
     assert sides is not None and sides[2].tolist() == [[False, True], [True, False]]
