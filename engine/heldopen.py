@@ -62,8 +62,7 @@ def run_warnings(model, integ, state) -> list[str]:
     if integ.body is None or integ.seam_group is None or state.welded.all():
         return []
     pts, idx = model.pts, model.emb.idx
-    xe = integ.embedded(state)
-    gap = np.linalg.norm(xe[pts.pair_a] - xe[pts.pair_b], axis=1)
+    gap = integ.pair_gaps(state)
     pull = integ.cap / np.maximum(integ.seams.cap_max, 1e-30)
     contact = integ.contact.astype(bool)
 

@@ -25,6 +25,7 @@ import numba
 import numpy as np
 
 from . import kernels
+from .metrics import seam_gaps
 from .model import Model
 from .options import SimOptions
 from .route import fabric_probes, fabric_sides, seam_partners, update_routes
@@ -477,9 +478,7 @@ class Integrator:
 
     def pair_gaps(self, state: State) -> np.ndarray:
         """(P,) the bonding pairs' gaps at state.x, m."""
-        xe = self.embedded(state)
-        pts = self.model.pts
-        return np.sqrt(((xe[pts.pair_b] - xe[pts.pair_a]) ** 2).sum(1))
+        return seam_gaps(self.model, self.embedded(state))
 
     def embedded(self, state: State) -> np.ndarray:
         """The embedded points' positions (bonding + hem) at state.x, (k, 3)."""

@@ -205,12 +205,6 @@ def seam_line_body_parts(model, xe: np.ndarray, body, skin: float) -> tuple[np.n
     return np.asarray(stretch), np.asarray(offset), names
 
 
-def seam_line_body_stretch(model, xe: np.ndarray, body, skin: float) -> tuple[np.ndarray, list[str]]:
-    """Per seam line, the stretch the body forces on it, and each line's name (seam_line_body_parts)."""
-    stretch, _, names = seam_line_body_parts(model, xe, body, skin)
-    return stretch, names
-
-
 def seam_line_sewing_errors(model, xe: np.ndarray, stretch: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """Per seam line, the length error the body and the contact offset do not explain (module
     docstring): a long line's error less its body stretch and offset parts (0 where they explain it
@@ -227,7 +221,7 @@ def seam_line_sewing_errors(model, xe: np.ndarray, stretch: np.ndarray, offset: 
 
 
 def body_stretch_warnings(stretch: np.ndarray, names: list[str], tol: float = 0.01) -> list[str]:
-    """One sentence per seam line the body stretches by more than tol (seam_line_body_stretch)."""
+    """One sentence per seam line the body stretches by more than tol (seam_line_body_parts)."""
     return [f"seam line '{n}' rests on the body along a path {100 * e:.1f} % longer than the pattern's seam: "
             f"the pattern is tight there and its seam length error includes that stretch"
             for e, n in zip(stretch, names) if e > tol]

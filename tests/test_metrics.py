@@ -177,7 +177,7 @@ def _on_arc(m, radius: float, arc: float) -> np.ndarray:
 def test_body_stretch_of_a_seam_line_round_a_sphere(models, tmp_path, monkeypatch):
     """The 30.4 cm 'side' seam laid round a 10 cm sphere 2 mm off its skin (skin 2 mm): wrapped over
     an arc whose chords on the sphere measure 1.03 l it is stretched 3 % by the body (the
-    seam_line_body_stretch definition, the sphere's field within 0.1 %) and named in a warning;
+    seam_line_body_parts definition, the sphere's field within 0.1 %) and named in a warning;
     over an arc of 0.97 l on the sphere it is not (0); lifted 2 cm off, nothing rests on the body.
     The offset's part (seam_line_body_parts) is the steps' length over the surface's: skin / R of it."""
     from engine.body import body_from_arrays
@@ -193,12 +193,12 @@ def test_body_stretch_of_a_seam_line_round_a_sphere(models, tmp_path, monkeypatc
     def arc_for(f: float) -> float:  # the arc whose n - 1 equal chords on the sphere sum to f * ls
         return 2 * (n - 1) * np.arcsin(f * ls / (2 * (n - 1) * R))
 
-    st, names = M.seam_line_body_stretch(m, _on_arc(m, R + skin, arc_for(1.03)), body, skin)
+    st, _, names = M.seam_line_body_parts(m, _on_arc(m, R + skin, arc_for(1.03)), body, skin)
     assert names == ["side"] and st == pytest.approx([0.03], abs=1e-3)
     assert M.body_stretch_warnings(st, names)[0].startswith("seam line 'side' rests on the body along a path 3.0 %")
-    st, _ = M.seam_line_body_stretch(m, _on_arc(m, R + skin, arc_for(0.97)), body, skin)
+    st, _, _ = M.seam_line_body_parts(m, _on_arc(m, R + skin, arc_for(0.97)), body, skin)
     assert st == pytest.approx([0.0]) and M.body_stretch_warnings(st, names) == []
-    st, _ = M.seam_line_body_stretch(m, _on_arc(m, R + 0.02, arc_for(1.03)), body, skin)
+    st, _, _ = M.seam_line_body_parts(m, _on_arc(m, R + 0.02, arc_for(1.03)), body, skin)
     assert st == pytest.approx([0.0])
     # the offset's part: at R + skin the steps are (R + skin) / R x their length on the surface, so
     # the line gains 0.97 l x skin / R = 1.94 % (a 2 mm offset on a 10 cm radius) over the surface's;
