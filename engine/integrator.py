@@ -25,7 +25,6 @@ import numba
 import numpy as np
 
 from . import kernels
-from .metrics import seam_gaps
 from .model import Model
 from .options import SimOptions
 from .route import fabric_probes, fabric_sides, seam_partners, update_routes
@@ -478,7 +477,8 @@ class Integrator:
 
     def pair_gaps(self, state: State) -> np.ndarray:
         """(P,) the bonding pairs' gaps at state.x, m."""
-        return seam_gaps(self.model, self.embedded(state))
+        xe, pts = self.embedded(state), self.model.pts
+        return np.linalg.norm(xe[pts.pair_a] - xe[pts.pair_b], axis=1)
 
     def embedded(self, state: State) -> np.ndarray:
         """The embedded points' positions (bonding + hem) at state.x, (k, 3)."""
