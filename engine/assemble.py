@@ -103,7 +103,8 @@ def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptio
                           progress_every_s=progress_every_s, state=model.state(opt.seed), out_of_time=out_of_time)
     strain = particle_tension(model, result.x).tension
     colors = tension_colors(model, result.x, result.xe)
-    metrics = compute_metrics(model, result, body, compile_s=compile_s, skin=opt.sim.skin)
+    metrics = compute_metrics(model, result, body, compile_s=compile_s,
+                              skin=opt.sim.skin if result.skin is None else result.skin)
     metrics["prepare_s"] = t_prep
     return Assembly(model=model, body=body, result=result, metrics=metrics, strain=strain, colors=colors,
                     export_mode=opt.export)

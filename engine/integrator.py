@@ -295,6 +295,7 @@ class Control:
     pair_deadband: float = 0.0  # m: the pairs' multipliers learn only above this gap (0: SEAM_DEADBAND alone)
     learn_damping: Optional[float] = None  # 1/s: the damping that caps the learning rate (None: `damping`)
     held: bool = False  # sewing past the ramp: held pairs' caps grow besides (SimOptions.held_doubling_time)
+    skin: Optional[float] = None  # m: the body contact's offset for this chunk (None: SimOptions.skin; engine.skinramp)
 
 
 @dataclass
@@ -387,7 +388,7 @@ class Integrator:
         if self.body is not None and self.seam_group is not None and not state.welded.all():
             xe = self.embedded(state)
             update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),
-                          state.welded, float(opt.skin), self.route, self.routed,
+                          state.welded, float(opt.skin if ctrl.skin is None else ctrl.skin), self.route, self.routed,
                           None if self.sides is None else
                           fabric_sides(state.x, xe, self.sides[0], sa.pair_a, sa.pair_b, *self.sides[1:]))
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
@@ -414,6 +415,7 @@ class Integrator:
         if self.body is None:
             return None
         sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = self._body
+        skin = skin if ctrl.skin is None else float(ctrl.skin)
         return (sdf, origin, inv_h, skin, self.opt.static_friction * ctrl.friction, ctrl.friction, lipschitz,
                 contact, x_ref, clear) + self._outline
 

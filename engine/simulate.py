@@ -89,6 +89,7 @@ from .integrator import Control, Integrator, StepStats
 from .model import Model
 from .pushout import push_out_start
 from .relax import ChunkRelaxation
+from .skinramp import SkinRamp
 from .options import SimOptions
 from .state import State
 from .windup import WindupWatch
@@ -150,6 +151,7 @@ class SimResult:
     guard_events: list[str] = field(default_factory=list)  # stability guard verdicts: blow-ups, held contacts
     history: dict[str, list[float]] = field(default_factory=dict)
     levels: list[dict] = field(default_factory=list)  # coarse-to-fine (engine.multilevel): each level's own figures
+    skin: Optional[float] = None  # m: the body contact's skin at the end (engine.skinramp; None: SimOptions.skin)
 
 
 def drift_speed(x: np.ndarray, x_prev: np.ndarray, dt: float) -> np.ndarray:
@@ -273,6 +275,8 @@ class Stages:
             held = held_pieces(model.piece_id, live, body.sample(x0)[0], len(model.pieces))
             self.hold = HeightHold(model.piece_id, model.mass, free, x0, opt.sew_height_band, held)
         self.windup: Optional[Callable[[State], None]] = None  # per drape window (simulate: engine.windup)
+        # the body contact's skin, thinned to skin_drape once the drape first calms (engine.skinramp)
+        self.skin = SkinRamp(opt.skin, opt.skin_drape if body is not None else None, opt.skin_ramp_time)
         self.converged = False
         self.stop_reason = ""
         self.learnt = False  # free space: the multipliers have learnt what they need (see control)
@@ -307,7 +311,7 @@ class Stages:
                        kinetic=self.kinetic and not sewing, damped_learning=not sewing,
                        pair_deadband=0.0 if sewing else DRAPE_LEARN_GAP * opt.weld_tol,
                        learn_damping=None if sewing else opt.drape_damping,
-                       held=sewing and ramp >= 1.0)
+                       held=sewing and ramp >= 1.0, skin=self.skin.at(s.t) if self.skin.active else None)
 
     def backed_off(self) -> None:
         """The state went back to a snapshot: the drift windows start afresh."""
@@ -369,7 +373,10 @@ class Stages:
                      else shape_drift_speed(s.x, x0, s.t - t0, self.groups, self.mass))
             sq, smax = _drift_speeds(speed, self.free, opt.eq_quantile)
             still = sq < opt.eq_speed and smax < opt.eq_speed_max
-            self.calm = self.calm + (s.t - t0) if still else 0.0
+            if still:  # settled on the thick skin: it starts to thin (engine.skinramp; off: a no-op)
+                self.skin.start(s.t)
+            # the calm counts only windows stepped on the final skin throughout
+            self.calm = self.calm + (s.t - t0) if still and self.skin.settled_skin(t0) else 0.0
             if still and (self.kinetic or self.relax is not None):
                 # the calm that ends the run is measured with the real dynamics: a relaxation
                 # (either kind) can pass the test by freezing a creep that goes on without it
@@ -471,7 +478,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         st = integ.step(state, opt.chunk, stages.control(state))
         verdict = None
         if not st.finite or st.max_speed > opt.max_speed:
-            pressed = on_body(integ.contact, state.x, state.v, integ.free, opt.max_speed, body, opt.skin) \
+            pressed = on_body(integ.contact, state.x, state.v, integ.free, opt.max_speed, body,
+                              stages.skin.at(good.t)) \
                 if st.finite else integ.contact
             verdict = judge_chunk(good.x, state.x, state.v, pressed, integ.free, state.t - good.t, st.finite,
                                   opt.max_speed, grid_energy_of(model, good.x),
@@ -504,8 +512,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      lam_pair=state.lam_pair, mass_scaled=int((integ.gscale < 1.0).sum()),
                      sleep_potential=stages.sleep.potential(state.steps), sew_end=state.sew_end,
                      sew_time=state.sew_time, warnings=start_warnings, held_open=run_warnings(model, integ, state),
-                     guard_events=guard_events,
-                     history=watch.hist)
+                     guard_events=guard_events, history=watch.hist, skin=stages.skin.at(state.t))
 
 
 def _windup_watch(integ: Integrator, opt: SimOptions) -> Optional[Callable[[State], None]]:
