@@ -158,12 +158,15 @@ class Contact:
     air_drag: bool = opt(True, "quadratic air drag on each particle's area")
     self_collision: bool = opt(True, "cloth self-collision (layers do not pass through each other)")
     skin: float = opt(0.004, "collision offset from the body surface", "m", 0.0, 0.1)
-    skin_drape: Optional[float] = opt(None, "the skin the drape ends on (engine.skinramp): once the drape's drift "
-                                            "first passes the equilibrium test, the collision offset goes from "
-                                            "`skin` to this over skin_ramp_time, and the run ends on the test at "
+    skin_drape: Optional[float] = opt(None, "the skin the drape ends on (engine.skinramp): sewing keeps `skin`; as "
+                                            "the drape starts (or per skin_ramp_after) the collision offset goes to "
+                                            "this over skin_ramp_time, and the run ends on the equilibrium test at "
                                             "this skin (each girth 2 pi x the difference shorter)", "m", 0.0, 0.1,
                                       none="off: `skin` throughout")
-    skin_ramp_time: float = opt(0.05, "with skin_drape: the time over which the skin thins", "s", 0.0, 60.0)
+    skin_ramp_time: float = opt(0.1, "with skin_drape: the time over which the skin thins", "s", 0.0, 60.0)
+    skin_ramp_after: Optional[float] = opt(0.0, "with skin_drape: the skin starts to thin after this much draping, "
+                                                "or once the drift first passes the equilibrium test if sooner",
+                                           "s", 0.0, 3600.0, none="only once the drift first passes the test")
     outline_contact: bool = opt(False, "the seams' and hems' embedded points collide with the body too (they "
                                        "lie up to ~3 mm below the particles where the cloth bends): with a "
                                        "thin skin (1 mm) tight waists sit at their length")

@@ -3,11 +3,16 @@
 Why: the cloth rests `skin` off the body (a collision margin, not its thickness), so every line that
 wraps the body is longer by about 2 pi skin per turn: at 4 mm, 2.5 cm or 3 % of an 84 cm waist
 (GarmentCode's s026 back waist +3.08 % = 0 body + 3.24 offset - 0.16 rest). A thin skin from the
-start removes that but changes the sewing and the fast part of the drape as well. Here the run
-sews and drapes on `skin`; once the drape's drift first passes the equilibrium test (the garment
-has settled on the thick skin) the skin goes linearly to `skin_drape` over `ramp_time`, and the
-equilibrium's calm time is counted only at the final skin: the run still ends on the real
-equilibrium test, at the skin it reports (metrics' offset part uses it).
+start removes that but changes the sewing too: GarmentCode's s026 (a pencil skirt whose waist has
+no ease) then reads 1.70 % (0.68 offset, the rest its waist ending on a wider girth). Here the run
+sews on `skin`; after `skin_ramp_after` of drape (default 0: as the drape starts), or once the
+drape's drift first passes the equilibrium test if that comes first, the skin goes linearly to
+`skin_drape` over `ramp_time`, and the equilibrium's calm time is counted only over drift windows
+stepped on the final skin: the run still ends on the real equilibrium test, at the skin it
+reports (the metrics' offset part uses it). Measured (README, Integration): s026 0.86 %, s023
+0.91 %. Not the default: it costs drape steps where the garment settles twice (s029 +23 %) and
+GarmentCode's s002 ran into the 60 s CPU cap; starting the ramp only at the first calm window
+(skin_ramp_after None) costs more (s023 +56 % steps).
 
 Thinning is safe for body contact's clearance cache (engine.body.collide_body_serial): a clearance
 computed against the thicker skin, (phi - skin) / L, is smaller than against the thinner one.

@@ -46,7 +46,7 @@ def _still_drape(opt):
     return stages, s
 
 
-def test_a_run_thins_its_skin_at_the_first_calm_window_and_ends_on_the_test_at_the_final_skin():
+def test_a_run_thins_its_skin_at_the_first_calm_window_or_a_set_drape_time_and_ends_on_the_test():
     """At rest from the drape's start: the first 20 ms window passes the test at t = 0.02 s, the
     skin goes 4 -> 1 mm over 0.05 s, and only the windows from t = 0.07 s count towards the 0.04 s
     calm (two 20 ms windows, from 0.08 s): the run ends at 0.12 s (off: at 0.04 s), with
@@ -66,12 +66,17 @@ def test_a_run_thins_its_skin_at_the_first_calm_window_and_ends_on_the_test_at_t
 
     t_off, skins_off, st = run()
     assert t_off == pytest.approx(0.04) and set(skins_off) == {None} and st.converged  # off: as before
-    t_end, skins, st = run(skin_drape=0.001, skin_ramp_time=0.05)
+    t_end, skins, st = run(skin_drape=0.001, skin_ramp_time=0.05, skin_ramp_after=None)
     assert st.converged and st.stop_reason == "equilibrium"
     assert t_end == pytest.approx(0.12)
     assert skins[:4] == [0.004] * 4  # until the first calm window ends (t = 0.02): thick
     assert skins[4] == pytest.approx(0.004) and skins[8] == pytest.approx(0.004 - 0.003 * 0.4)
     assert np.allclose(skins[14:], 0.001) and st.skin.at(t_end) == 0.001
+    # the default: the ramp starts with the drape (its first chunk, t = 0.005), final from 0.105 s;
+    # windows from 0.12 s count: the run ends at 0.16 s
+    t_end, skins, st = run(skin_drape=0.001, skin_ramp_time=0.1)
+    assert st.converged and t_end == pytest.approx(0.16) and st.skin.t0 == pytest.approx(0.005)
+    assert skins[0] == 0.004 and skins[11] == pytest.approx(0.004 - 0.003 * 0.5) and np.allclose(skins[21:], 0.001)
 
 
 def test_the_step_gets_the_chunks_skin_or_the_options():
