@@ -164,9 +164,9 @@ class Contact:
                                             "this skin (each girth 2 pi x the difference shorter)", "m", 0.0, 0.1,
                                       none="off: `skin` throughout")
     skin_ramp_time: float = opt(0.1, "with skin_drape: the time over which the skin thins", "s", 0.0, 60.0)
-    skin_ramp_after: Optional[float] = opt(0.0, "with skin_drape: the skin starts to thin after this much draping, "
-                                                "or once the drift first passes the equilibrium test if sooner",
-                                           "s", 0.0, 3600.0, none="only once the drift first passes the test")
+    skin_ramp_after: float = opt(0.0, "with skin_drape: the skin starts to thin after this much draping, or once "
+                                      "the drift first passes the equilibrium test if sooner (past drape_time_max: "
+                                      "only then)", "s", 0.0, 3600.0)
     outline_contact: bool = opt(False, "the seams' and hems' embedded points collide with the body too (they "
                                        "lie up to ~3 mm below the particles where the cloth bends): with a "
                                        "thin skin (1 mm) tight waists sit at their length")

@@ -365,7 +365,7 @@ class Stages:
         opt = self.opt
         if self.g_drape == 0.0 and gap_max < FREE_LEARN_GAP * opt.weld_tol:
             self.learnt = True  # (free space: see control)
-        if opt.skin_ramp_after is not None and s.t_stage >= opt.skin_ramp_after:
+        if s.t_stage >= opt.skin_ramp_after:
             self.skin.start(s.t)  # (engine.skinramp; off: a no-op)
         if self.window is None:
             self.window = (s.x.copy(), s.t, s.steps)

@@ -12,7 +12,7 @@ stepped on the final skin: the run still ends on the real equilibrium test, at t
 reports (the metrics' offset part uses it). Measured (README, Integration): s026 0.86 %, s023
 0.91 %. Not the default: it costs drape steps where the garment settles twice (s029 +23 %) and
 GarmentCode's s002 ran into the 60 s CPU cap; starting the ramp only at the first calm window
-(skin_ramp_after None) costs more (s023 +56 % steps).
+(skin_ramp_after past the drape time cap) costs more (s023 +56 % steps).
 
 Thinning is safe for body contact's clearance cache (engine.body.collide_body_serial): a clearance
 computed against the thicker skin, (phi - skin) / L, is smaller than against the thinner one.

@@ -66,7 +66,7 @@ def test_a_run_thins_its_skin_at_the_first_calm_window_or_a_set_drape_time_and_e
 
     t_off, skins_off, st = run()
     assert t_off == pytest.approx(0.04) and set(skins_off) == {None} and st.converged  # off: as before
-    t_end, skins, st = run(skin_drape=0.001, skin_ramp_time=0.05, skin_ramp_after=None)
+    t_end, skins, st = run(skin_drape=0.001, skin_ramp_time=0.05, skin_ramp_after=3600.0)
     assert st.converged and st.stop_reason == "equilibrium"
     assert t_end == pytest.approx(0.12)
     assert skins[:4] == [0.004] * 4  # until the first calm window ends (t = 0.02): thick
