@@ -388,7 +388,7 @@ class Integrator:
         if self.body is not None and self.seam_group is not None and not state.welded.all():
             xe = self.embedded(state)
             update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),
-                          state.welded, float(opt.skin if ctrl.skin is None else ctrl.skin), self.route, self.routed,
+                          state.welded, float(opt.skin), self.route, self.routed,
                           None if self.sides is None else
                           fabric_sides(state.x, xe, self.sides[0], sa.pair_a, sa.pair_b, *self.sides[1:]))
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain

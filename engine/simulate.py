@@ -275,11 +275,11 @@ class Stages:
             held = held_pieces(model.piece_id, live, body.sample(x0)[0], len(model.pieces))
             self.hold = HeightHold(model.piece_id, model.mass, free, x0, opt.sew_height_band, held)
         self.windup: Optional[Callable[[State], None]] = None  # per drape window (simulate: engine.windup)
-        # the body contact's skin, thinned to skin_drape once the drape first calms (engine.skinramp)
-        self.skin = SkinRamp(opt.skin, opt.skin_drape if body is not None else None, opt.skin_ramp_time)
         self.converged = False
         self.stop_reason = ""
         self.learnt = False  # free space: the multipliers have learnt what they need (see control)
+        # the body contact's skin, thinned to skin_drape in the drape (engine.skinramp; off: fixed)
+        self.skin = SkinRamp(opt.skin, opt.skin_drape if body is not None else None, opt.skin_ramp_time)
 
     def control(self, s: State) -> Control:
         opt = self.opt
@@ -506,7 +506,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             break
         watch.record(model, state, st, sewing)
     m = model.mass.reshape(-1)
-    return SimResult(x=state.x, v=state.v, xe=integ.embedded(state), welded=state.welded, steps=state.steps,
+    result = SimResult(x=state.x, v=state.v, xe=integ.embedded(state), welded=state.welded, steps=state.steps,
                      dt=integ.h, sim_time=state.t, wall_s=watch.wall(), converged=stages.converged,
                      stop_reason=stages.stop_reason, backoffs=backoffs, seam_gap_max=st.gap_max,
                      seam_gap_mean=st.gap_mean, energy_elastic=grid_energy_of(model, state.x),
@@ -514,7 +514,10 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      lam_pair=state.lam_pair, mass_scaled=int((integ.gscale < 1.0).sum()),
                      sleep_potential=stages.sleep.potential(state.steps), sew_end=state.sew_end,
                      sew_time=state.sew_time, warnings=start_warnings, held_open=run_warnings(model, integ, state),
-                     guard_events=guard_events, history=watch.hist, skin=stages.skin.at(state.t))
+                     guard_events=guard_events,
+                     history=watch.hist)
+    result.skin = stages.skin.at(state.t)  # the skin the run ended on (engine.skinramp)
+    return result
 
 
 def _windup_watch(integ: Integrator, opt: SimOptions) -> Optional[Callable[[State], None]]:
