@@ -176,6 +176,73 @@ def seam_line_errors(model, xe: np.ndarray) -> np.ndarray:
     return np.asarray(out)
 
 
+def _grid_walk(a: tuple[int, int], b: tuple[int, int]) -> list[tuple[int, int]]:
+    """Grid nodes from a to b by unit steps (diagonal while both differ): the links between them."""
+    out = [a]
+    i, j = a
+    while (i, j) != b:
+        i += int(np.sign(b[0] - i))
+        j += int(np.sign(b[1] - j))
+        out.append((i, j))
+    return out
+
+
+def _side_fabric_strain(model, x: np.ndarray, pts_idx: np.ndarray) -> float:
+    """Strain of the fabric along one seam side: the path through its bonding particles' nearest
+    ties (edge particles, in seam order) along the grid's links, length at x over length at rest."""
+    H, W = model.H, model.W
+    live = (model.mass > 0).reshape(-1)
+    ties = model.emb.idx[pts_idx, 0]
+    ties = ties[np.r_[True, ties[1:] != ties[:-1]]]
+    uv = model.uv.reshape(-1, 2)
+    L = L0 = 0.0
+    for t0, t1 in zip(ties[:-1], ties[1:]):
+        walk = _grid_walk(divmod(int(t0), W), divmod(int(t1), W))
+        flat = np.array([i * W + j for i, j in walk if 0 <= i < H and 0 <= j < W])
+        if len(flat) != len(walk) or not live[flat].all():
+            flat = np.array([t0, t1])  # no path of live nodes between them: their chord
+        L += float(np.linalg.norm(np.diff(x[flat], axis=0), axis=1).sum())
+        L0 += float(np.linalg.norm(np.diff(uv[flat], axis=0), axis=1).sum())
+    return L / L0 - 1.0 if L0 > 0 else 0.0
+
+
+def seam_line_fabric_errors(model, x: np.ndarray) -> np.ndarray:
+    """Per seam line, the signed strain of the fabric along it: per seam the strain of the path
+    through its ties (_side_fabric_strain) on its l_s side (both sides' mean on an equal seam),
+    weighted by l_s. Why: the seam line is measured through bonding particles about a cell apart;
+    where the cloth folds sharply across the line between two of them (a tight waistband bunched
+    into a crease) that polyline cuts the fold's corner and reads short while the fabric along the
+    seam is at its length: GarmentCode's s014 waistband side seam -8.26 % with its edge particles'
+    path -0.6 % (a 76-84 deg fold at one node row)."""
+    from .seamlines import seam_lines
+    x = np.asarray(x).reshape(-1, 3)
+    pts = model.pts
+    strain = np.zeros(len(model.seam_names))
+    for s in range(len(model.seam_names)):
+        sides = []
+        for side in (0, 1):
+            sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
+            sides.append(_side_fabric_strain(model, x, sel[np.argsort(pts.order[sel], kind="stable")]))
+        R = pts.seam_R[s]
+        strain[s] = 0.5 * (sides[0] + sides[1]) if abs(R[0] - R[1]) <= 1e-9 * max(R) else sides[int(np.argmin(R))]
+    out = []
+    for line in seam_lines(model):
+        ls = np.array([float(pts.seam_ls[s]) for s, _ in line.seams])
+        out.append(float((strain[[s for s, _ in line.seams]] * ls).sum() / ls.sum()) if ls.sum() > 0 else 0.0)
+    return np.asarray(out)
+
+
+def seam_line_fold_parts(model, x: np.ndarray, xe: np.ndarray) -> np.ndarray:
+    """Per seam line, the part of a short line's shortfall that the fabric along it does not share
+    (seam_line_fabric_errors): min(-e, max(0, e_fabric - e)) for e = (L - l) / l < 0, else 0: the
+    length its polyline loses across folds of the cloth, not a compressed seam."""
+    from .seamlines import seam_lines
+    e = np.array([(_length(P) - ls) / ls if ls > 0 else 0.0
+                  for P, _, ls in (_line_polyline(model, xe, line) for line in seam_lines(model))])
+    fab = seam_line_fabric_errors(model, x)
+    return np.where(e < 0, np.minimum(-e, np.maximum(0.0, fab - e)), 0.0)
+
+
 def seam_line_body_parts(model, xe: np.ndarray, body, skin: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Per seam line, the stretch the body forces on it and the length the contact offset adds to
     it (module docstring), and each line's name (its first seam's).
@@ -324,6 +391,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "seam_length_error_seam_max": _max(seam_length_errors(model, xe)),
         "seam_length_body_stretch_max": _max(stretch), "seam_length_offset_max": _max(offset),
         "seam_length_error_sewing_max": _max(sewing),
+        "seam_length_fold_max": _max(seam_line_fold_parts(model, x, xe)),
         "outline_deviation_max_mm": _max(dev) * 1e3,
         "outline_deviation_mean_mm": _mean(dev) * 1e3,
         "outline_deviation_seam_max_mm": _max(dev[bond]) * 1e3,
