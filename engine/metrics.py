@@ -176,71 +176,66 @@ def seam_line_errors(model, xe: np.ndarray) -> np.ndarray:
     return np.asarray(out)
 
 
-def _grid_walk(a: tuple[int, int], b: tuple[int, int]) -> list[tuple[int, int]]:
-    """Grid nodes from a to b by unit steps (diagonal while both differ): the links between them."""
-    out = [a]
-    i, j = a
-    while (i, j) != b:
-        i += int(np.sign(b[0] - i))
-        j += int(np.sign(b[1] - j))
-        out.append((i, j))
-    return out
-
-
 def _side_fabric_strain(model, x: np.ndarray, pts_idx: np.ndarray) -> float:
-    """Strain of the fabric along one seam side: the path through its bonding particles' nearest
-    ties (edge particles, in seam order) along the grid's links, length at x over length at rest."""
-    H, W = model.H, model.W
-    live = (model.mass > 0).reshape(-1)
+    """Strain of the fabric along one seam side that follows a grid line: the polyline through its
+    bonding particles' nearest ties (edge particles, in seam order, each once), length at x over
+    length at rest; NaN where those ties are not consecutive nodes of one grid row or column (a
+    slanted edge's staircase: its links' strain under shear is not the seam's). The cloth bends
+    only at its particles, so a fold at a tie is followed, not cut."""
     ties = model.emb.idx[pts_idx, 0]
     ties = ties[np.r_[True, ties[1:] != ties[:-1]]]
-    uv = model.uv.reshape(-1, 2)
-    L = L0 = 0.0
-    for t0, t1 in zip(ties[:-1], ties[1:]):
-        walk = _grid_walk(divmod(int(t0), W), divmod(int(t1), W))
-        flat = np.array([i * W + j for i, j in walk if 0 <= i < H and 0 <= j < W])
-        if len(flat) != len(walk) or not live[flat].all():
-            flat = np.array([t0, t1])  # no path of live nodes between them: their chord
-        L += float(np.linalg.norm(np.diff(x[flat], axis=0), axis=1).sum())
-        L0 += float(np.linalg.norm(np.diff(uv[flat], axis=0), axis=1).sum())
-    return L / L0 - 1.0 if L0 > 0 else 0.0
+    if len(ties) < 2:
+        return math.nan
+    i, j = np.divmod(ties, model.W)
+    if not ((np.all(i == i[0]) and np.all(np.abs(np.diff(j)) == 1))
+            or (np.all(j == j[0]) and np.all(np.abs(np.diff(i)) == 1))):
+        return math.nan
+    L0 = float(np.linalg.norm(np.diff(model.uv.reshape(-1, 2)[ties], axis=0), axis=1).sum())
+    L = float(np.linalg.norm(np.diff(x[ties], axis=0), axis=1).sum())
+    return L / L0 - 1.0
 
 
 def seam_line_fabric_errors(model, x: np.ndarray) -> np.ndarray:
-    """Per seam line, the signed strain of the fabric along it: per seam the strain of the path
-    through its ties (_side_fabric_strain) on its l_s side (both sides' mean on an equal seam),
-    weighted by l_s. Why: the seam line is measured through bonding particles about a cell apart;
-    where the cloth folds sharply across the line between two of them (a tight waistband bunched
-    into a crease) that polyline cuts the fold's corner and reads short while the fabric along the
-    seam is at its length: GarmentCode's s014 waistband side seam -8.26 % with its edge particles'
-    path -0.6 % (a 76-84 deg fold at one node row)."""
+    """Per seam line, the signed strain of the fabric along it (NaN where unknown): per seam that of
+    its l_s side (_side_fabric_strain; on an equal seam the mean of the sides known), weighted by
+    l_s. Why: the seam line is measured through bonding particles about a cell apart; where the
+    cloth folds sharply across the line between two of them (a tight waistband bunched into a
+    crease) that polyline cuts the fold's corner and reads short while the fabric along the seam is
+    at its length: GarmentCode's s014 waistband side seam reads -8.26 %, the fabric along it -0.65 %
+    (a 76-84 deg fold at one node row)."""
     from .seamlines import seam_lines
     x = np.asarray(x).reshape(-1, 3)
     pts = model.pts
-    strain = np.zeros(len(model.seam_names))
+    strain = np.full(len(model.seam_names), math.nan)
     for s in range(len(model.seam_names)):
         sides = []
         for side in (0, 1):
             sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
             sides.append(_side_fabric_strain(model, x, sel[np.argsort(pts.order[sel], kind="stable")]))
         R = pts.seam_R[s]
-        strain[s] = 0.5 * (sides[0] + sides[1]) if abs(R[0] - R[1]) <= 1e-9 * max(R) else sides[int(np.argmin(R))]
+        if abs(R[0] - R[1]) <= 1e-9 * max(R):
+            known = [v for v in sides if not math.isnan(v)]
+            strain[s] = sum(known) / len(known) if known else math.nan
+        else:
+            strain[s] = sides[int(np.argmin(R))]
     out = []
     for line in seam_lines(model):
         ls = np.array([float(pts.seam_ls[s]) for s, _ in line.seams])
-        out.append(float((strain[[s for s, _ in line.seams]] * ls).sum() / ls.sum()) if ls.sum() > 0 else 0.0)
+        out.append(float((strain[[s for s, _ in line.seams]] * ls).sum() / ls.sum()) if ls.sum() > 0 else math.nan)
     return np.asarray(out)
 
 
 def seam_line_fold_parts(model, x: np.ndarray, xe: np.ndarray) -> np.ndarray:
     """Per seam line, the part of a short line's shortfall that the fabric along it does not share
     (seam_line_fabric_errors): min(-e, max(0, e_fabric - e)) for e = (L - l) / l < 0, else 0: the
-    length its polyline loses across folds of the cloth, not a compressed seam."""
+    length its polyline loses across folds of the cloth, not a compressed seam (0 where the fabric's
+    strain is unknown: a line with a slanted seam)."""
     from .seamlines import seam_lines
     e = np.array([(_length(P) - ls) / ls if ls > 0 else 0.0
                   for P, _, ls in (_line_polyline(model, xe, line) for line in seam_lines(model))])
     fab = seam_line_fabric_errors(model, x)
-    return np.where(e < 0, np.minimum(-e, np.maximum(0.0, fab - e)), 0.0)
+    known = ~np.isnan(fab)
+    return np.where((e < 0) & known, np.minimum(-e, np.maximum(0.0, np.where(known, fab, 0.0) - e)), 0.0)
 
 
 def seam_line_body_parts(model, xe: np.ndarray, body, skin: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
