@@ -241,9 +241,13 @@ def test_fold_part_a_crease_across_the_seam_is_not_a_short_seam():
     """A sewn seam folded 90 deg across itself at a node row: every link keeps its length, so the
     fabric along the seam is at length (seam_line_fabric_errors 0), but the polyline through the
     bonding particles, about a cell apart, cuts the fold's corner and reads short; the fold part is
-    that whole shortfall. The same seam shrunk 3 % with its fabric reads -3 % both ways, fold 0."""
+    that whole shortfall. The same seam shrunk 3 % with its fabric reads -3 % both ways, fold 0.
+    A slanted seam's fabric strain is unknown (its ties are a staircase): no fold part."""
     from engine import kernels
-    m = build_model(load_pattern(_pattern()), "bonding")
+    slanted = build_model(load_pattern(_pattern()), "bonding")
+    assert np.isnan(M.seam_line_fabric_errors(slanted, slanted.x0))
+    assert M.seam_line_fold_parts(slanted, slanted.x0, 0.97 * slanted.emb_x0) == pytest.approx([0.0])
+    m = build_model(load_pattern(_pattern(slant=0.0)), "bonding")
     x = m.x0.reshape(-1, 3).copy()
     pid = m.piece_id.reshape(-1)
     xe0 = m.emb_x0
