@@ -27,6 +27,12 @@ Definitions
   - offset) where e >= 0, -e where e < 0 (a short line is the sewing's whole); the max over lines.
   Without a body it is seam_length_error_max. Not a pass criterion of its own: the share of the
   length error a seam line has beyond what a rigid body and the collision margin force on it.
+- seam_length_fold_max: per seam line read short (e < 0), the part of its shortfall the fabric along
+  it does not share: min(-e, max(0, e_f - e)), e_f the strain of the fabric along the line (per seam
+  the polyline through its bonding particles' nearest ties, on its l_s side, where those ties follow
+  one grid row or column; unknown on a slanted seam: part 0). The bonding polyline, a point about a
+  cell, cuts the corner of a sharp fold of the cloth between two of its points; the ties, where the
+  cloth bends, follow it. Diagnostic, not a pass criterion.
 - outline_deviation_max_mm / _mean_mm: how far the simulated boundary is from the designed
   outline, measured in each piece's own fabric. For every embedded outline point e (bonding and
   hem) and every edge particle t of its piece within 1.5 b of the point's DESIGNED position
