@@ -8,7 +8,7 @@ length error is above --min (default 0.5 %): its seams, designed length l, simul
 the body-stretch and contact-offset parts (engine.metrics.seam_line_body_parts), and per seam: its own error, its
 chain links' strain (d - R_s) / R_s (median, max) and their multipliers / cap (share at the cap),
 the welded share of its pairs and the fabric strain beside it (structural links at the seam's
-ties), and where along the line the excess sits (the five longest steps against their design).
+ties), the fabric's strain along the line and the fold part of a short line (engine.metrics.seam_line_fold_parts), and where along the line the excess sits (the five longest steps against their design).
 Writes DIR/seamlines.npz (x, xe, lam_chain, lam_pair, welded) for --load.
 
 A developer tool (not part of the package).
@@ -49,6 +49,7 @@ def report(model, body, opt, x, xe, lam_chain, welded, min_err: float) -> None:
     stretch, offset, _ = (M.seam_line_body_parts(model, xe, body, opt.skin) if body is not None
                           else (np.zeros(len(lines)), np.zeros(len(lines)), []))
     serr = M.seam_length_errors(model, xe)
+    fabric, fold = M.seam_line_fabric_errors(model, x), M.seam_line_fold_parts(model, x, xe)
     order = np.argsort(err)[::-1]
     for i in order:
         if err[i] < min_err:
@@ -57,7 +58,8 @@ def report(model, body, opt, x, xe, lam_chain, welded, min_err: float) -> None:
         P, d0, ls = M._line_polyline(model, xe, line)
         L = M._length(P)
         print(f"LINE {i}: err {100 * err[i]:.2f} % (L {L * 100:.2f} cm, l {ls * 100:.2f} cm, excess "
-              f"{(L - ls) * 1e3:.1f} mm) body-stretch {100 * stretch[i]:.2f} % closed {line.closed}")
+              f"{(L - ls) * 1e3:.1f} mm) body-stretch {100 * stretch[i]:.2f} % closed {line.closed}; fabric along "
+              f"it {100 * fabric[i]:+.2f} % (nan: a slanted seam), fold part {100 * fold[i]:.2f} %")
         for s, rev in line.seams:
             a, b = model.seam_pieces[s]
             m = cseam == s
