@@ -28,11 +28,12 @@ Definitions
   Without a body it is seam_length_error_max. Not a pass criterion of its own: the share of the
   length error a seam line has beyond what a rigid body and the collision margin force on it.
 - seam_length_fold_max: per seam line read short (e < 0), the part of its shortfall the fabric along
-  it does not share: min(-e, max(0, e_f - e)), e_f the strain of the fabric along the line (per seam
-  the polyline through its bonding particles' nearest ties, on its l_s side, where those ties follow
-  one grid row or column; unknown on a slanted seam: part 0). The bonding polyline, a point about a
-  cell, cuts the corner of a sharp fold of the cloth between two of its points; the ties, where the
-  cloth bends, follow it. Diagnostic, not a pass criterion.
+  it does not share: min(-e, max(0, e_f - e)), e_f the strain of the fabric along the line
+  (seam_line_fabric_errors: per step between bonding particles, the stretch |F t| in the step's
+  designed direction t of the flat grid triangles at its ends' nearest ties, F their deformation
+  gradient; on the l_s side, both sides' mean on an equal seam). The bonding polyline, a point
+  about a cell, cuts the corner of a sharp fold of the cloth between two of its points; the
+  triangles, flat however the cloth bends at its particles, do not. Diagnostic, not a pass criterion.
 - outline_deviation_max_mm / _mean_mm: how far the simulated boundary is from the designed
   outline, measured in each piece's own fabric. For every embedded outline point e (bonding and
   hem) and every edge particle t of its piece within 1.5 b of the point's DESIGNED position
@@ -182,23 +183,49 @@ def seam_line_errors(model, xe: np.ndarray) -> np.ndarray:
     return np.asarray(out)
 
 
+_CORNERS = (((0, 1), (1, 0)), ((1, 0), (0, -1)), ((0, -1), (-1, 0)), ((-1, 0), (0, 1)))
+
+
+def _node_stretch(model, x: np.ndarray, n: int, t: np.ndarray) -> float:
+    """The fabric's stretch |F t| in the direction t (unit, in the piece's plane) at grid node n:
+    the mean over the flat triangles (n and two perpendicular links) around n with live corners of
+    their deformation gradient F (3 x 2) applied to t. NaN if n has no such triangle. A triangle is
+    flat whatever the cloth does, so a fold at n (the cloth bends only at its particles) is not cut."""
+    H, W = model.H, model.W
+    live = (model.mass > 0).reshape(-1)
+    uv = model.uv.reshape(-1, 2)
+    i, j = divmod(int(n), W)
+    out = []
+    for (a1, b1), (a2, b2) in _CORNERS:
+        p, q = (i + a1, j + b1), (i + a2, j + b2)
+        if not all(0 <= r < H and 0 <= c < W for r, c in (p, q)):
+            continue
+        p, q = p[0] * W + p[1], q[0] * W + q[1]
+        if not (live[n] and live[p] and live[q]):
+            continue
+        U = np.stack([uv[p] - uv[n], uv[q] - uv[n]], axis=1)  # 2 x 2
+        X = np.stack([x[p] - x[n], x[q] - x[n]], axis=1)  # 3 x 2
+        out.append(float(np.linalg.norm(X @ np.linalg.solve(U, t))))
+    return sum(out) / len(out) if out else math.nan
+
+
 def _side_fabric_strain(model, x: np.ndarray, pts_idx: np.ndarray) -> float:
-    """Strain of the fabric along one seam side that follows a grid line: the polyline through its
-    bonding particles' nearest ties (edge particles, in seam order, each once), length at x over
-    length at rest; NaN where those ties are not consecutive nodes of one grid row or column (a
-    slanted edge's staircase: its links' strain under shear is not the seam's). The cloth bends
-    only at its particles, so a fold at a tie is followed, not cut."""
+    """Strain of the fabric along one seam side: the steps between consecutive bonding particles,
+    each stretched as the fabric is in the step's direction at the two ends' nearest ties
+    (_node_stretch, the mean of those known), summed by designed length over the steps known; NaN
+    if none is (no tie has a flat triangle)."""
+    uv = model.pts.uv[pts_idx]
+    d = np.diff(uv, axis=0)
+    d0 = np.linalg.norm(d, axis=1)
     ties = model.emb.idx[pts_idx, 0]
-    ties = ties[np.r_[True, ties[1:] != ties[:-1]]]
-    if len(ties) < 2:
-        return math.nan
-    i, j = np.divmod(ties, model.W)
-    if not ((np.all(i == i[0]) and np.all(np.abs(np.diff(j)) == 1))
-            or (np.all(j == j[0]) and np.all(np.abs(np.diff(i)) == 1))):
-        return math.nan
-    L0 = float(np.linalg.norm(np.diff(model.uv.reshape(-1, 2)[ties], axis=0), axis=1).sum())
-    L = float(np.linalg.norm(np.diff(x[ties], axis=0), axis=1).sum())
-    return L / L0 - 1.0
+    L = L0 = 0.0
+    for k in np.flatnonzero(d0 > 0):
+        f = [v for v in (_node_stretch(model, x, ties[k], d[k] / d0[k]),
+                         _node_stretch(model, x, ties[k + 1], d[k] / d0[k])) if not math.isnan(v)]
+        if f:
+            L += d0[k] * sum(f) / len(f)
+            L0 += d0[k]
+    return L / L0 - 1.0 if L0 > 0 else math.nan
 
 
 def seam_line_fabric_errors(model, x: np.ndarray) -> np.ndarray:
@@ -206,9 +233,8 @@ def seam_line_fabric_errors(model, x: np.ndarray) -> np.ndarray:
     its l_s side (_side_fabric_strain; on an equal seam the mean of the sides known), weighted by
     l_s. Why: the seam line is measured through bonding particles about a cell apart; where the
     cloth folds sharply across the line between two of them (a tight waistband bunched into a
-    crease) that polyline cuts the fold's corner and reads short while the fabric along the seam is
-    at its length: GarmentCode's s014 waistband side seam reads -8.26 %, the fabric along it -0.65 %
-    (a 76-84 deg fold at one node row)."""
+    crease) that polyline cuts the fold's corner and reads shorter than the fabric along the seam:
+    GarmentCode's gathered skirt's waistband side seam reads -2.58 %, its fabric +0.67 %."""
     from .seamlines import seam_lines
     x = np.asarray(x).reshape(-1, 3)
     pts = model.pts
@@ -235,7 +261,7 @@ def seam_line_fold_parts(model, x: np.ndarray, xe: np.ndarray) -> np.ndarray:
     """Per seam line, the part of a short line's shortfall that the fabric along it does not share
     (seam_line_fabric_errors): min(-e, max(0, e_fabric - e)) for e = (L - l) / l < 0, else 0: the
     length its polyline loses across folds of the cloth, not a compressed seam (0 where the fabric's
-    strain is unknown: a line with a slanted seam)."""
+    strain is unknown)."""
     from .seamlines import seam_lines
     e = np.array([(_length(P) - ls) / ls if ls > 0 else 0.0
                   for P, _, ls in (_line_polyline(model, xe, line) for line in seam_lines(model))])

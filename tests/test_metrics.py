@@ -237,39 +237,37 @@ def test_sewing_part_is_what_the_body_and_the_offset_leave():
     assert d["seam_length_error_sewing_max"] == pytest.approx(d["seam_length_error_max"]) == pytest.approx(0.03)
 
 
-def test_fold_part_a_crease_across_the_seam_is_not_a_short_seam():
-    """A sewn seam folded 90 deg across itself at a node row: every link keeps its length, so the
-    fabric along the seam is at length (seam_line_fabric_errors 0), but the polyline through the
-    bonding particles, about a cell apart, cuts the fold's corner and reads short; the fold part is
-    that whole shortfall. The same seam shrunk 3 % with its fabric reads -3 % both ways, fold 0.
-    A slanted seam's fabric strain is unknown (its ties are a staircase): no fold part."""
+@pytest.mark.parametrize("slant", [0.0, 5.0])
+def test_fold_part_a_crease_across_the_seam_is_not_a_short_seam(slant):
+    """A sewn seam (straight along a grid column, or slanted across the grid) folded 90 deg across
+    itself at a node row: every triangle of the grid moves rigidly, so the fabric along the seam is
+    at length (seam_line_fabric_errors 0), but the polyline through the bonding particles, about a
+    cell apart, cuts the fold's corner and reads short; the fold part is that whole shortfall. The
+    same seam shrunk 3 % with its fabric reads -3 % both ways, fold 0."""
     from engine import kernels
-    slanted = build_model(load_pattern(_pattern()), "bonding")
-    assert np.isnan(M.seam_line_fabric_errors(slanted, slanted.x0))
-    assert M.seam_line_fold_parts(slanted, slanted.x0, 0.97 * slanted.emb_x0) == pytest.approx([0.0])
-    m = build_model(load_pattern(_pattern(slant=0.0)), "bonding")
+    m = build_model(load_pattern(_pattern(slant=slant)), "bonding")
     x = m.x0.reshape(-1, 3).copy()
     pid = m.piece_id.reshape(-1)
     xe0 = m.emb_x0
     x[pid == 1] += xe0[m.pts.pair_a[0]] - xe0[m.pts.pair_b[0]]  # piece b onto piece a: the seam sewn
+    assert M.seam_line_fabric_errors(m, x) == pytest.approx([0.0], abs=1e-9)
     y0 = 0.15  # a node row (1 cm cells from y = 0)
     assert np.isclose(m.x0.reshape(-1, 3)[:, 1], y0).any()
     top = x[:, 1] > y0 + 1e-9
-    x[top] = _rotate_about(x[top], np.array([0.0, y0, 0.0]), np.array([1.0, 0.0, 0.0]), 90.0)
+    folded = x.copy()
+    folded[top] = _rotate_about(x[top], np.array([0.0, y0, 0.0]), np.array([1.0, 0.0, 0.0]), 90.0)
 
     def embedded(xx: np.ndarray) -> np.ndarray:
         out = np.zeros((len(m.pts.uv), 3))
         kernels.embedded_positions(xx, m.emb.idx, m.emb.w, out)
         return out
 
-    xe = embedded(x)
+    xe = embedded(folded)
     e = M.seam_line_errors(m, xe)
     assert e[0] > 0.01  # the polyline reads more than 1 % short
-    assert M.seam_line_fabric_errors(m, x) == pytest.approx([0.0], abs=1e-9)
-    assert M.seam_line_fold_parts(m, x, xe) == pytest.approx(e, abs=1e-12)
-    flat = x.copy()
-    flat[top] = _rotate_about(x[top], np.array([0.0, y0, 0.0]), np.array([1.0, 0.0, 0.0]), -90.0)
-    short = 0.97 * flat
+    assert M.seam_line_fabric_errors(m, folded) == pytest.approx([0.0], abs=1e-9)
+    assert M.seam_line_fold_parts(m, folded, xe) == pytest.approx(e, abs=1e-12)
+    short = 0.97 * x
     xe = embedded(short)
     assert M.seam_line_errors(m, xe) == pytest.approx([0.03], abs=1e-9)
     assert M.seam_line_fabric_errors(m, short) == pytest.approx([-0.03], abs=1e-9)

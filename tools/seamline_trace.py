@@ -59,7 +59,7 @@ def report(model, body, opt, x, xe, lam_chain, welded, min_err: float) -> None:
         L = M._length(P)
         print(f"LINE {i}: err {100 * err[i]:.2f} % (L {L * 100:.2f} cm, l {ls * 100:.2f} cm, excess "
               f"{(L - ls) * 1e3:.1f} mm) body-stretch {100 * stretch[i]:.2f} % closed {line.closed}; fabric along "
-              f"it {100 * fabric[i]:+.2f} % (nan: a slanted seam), fold part {100 * fold[i]:.2f} %")
+              f"it {100 * fabric[i]:+.2f} %, fold part {100 * fold[i]:.2f} %")
         for s, rev in line.seams:
             a, b = model.seam_pieces[s]
             m = cseam == s
