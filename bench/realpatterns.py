@@ -31,9 +31,11 @@ ROOT = Path(__file__).resolve().parent.parent
 GARMENTCODE_BODY = ROOT / "tests" / "data" / "bodies" / "garmentcode_mean_all.obj"
 COLUMNS = ["design", "outcome", "error", "wall_s", "converged", "seam_gap_max_mm", "seam_length_error_max",
            "penetrating_particles", "self_crossings", "backoffs"]
-# its speed, and the parts of the seam lines' length errors that are the body's, the contact offset's
-# and the sewing's (engine.metrics: seam_length_body_stretch_max, _offset_max, _error_sewing_max)
-LENGTH_PARTS = ["seam_length_body_stretch_max", "seam_length_offset_max", "seam_length_error_sewing_max"]
+# its speed, and the parts of the seam lines' length errors that are the body's, the contact offset's,
+# the sewing's and a short line's folds (engine.metrics: seam_length_body_stretch_max, _offset_max,
+# _error_sewing_max, seam_length_fold_max)
+LENGTH_PARTS = ["seam_length_body_stretch_max", "seam_length_offset_max", "seam_length_error_sewing_max",
+                "seam_length_fold_max"]
 EXTRA = ["cpu_s", "steps", "dt_us", "sim_time_s", "sew_end", "particles", "compile_s", "prepare_s", *LENGTH_PARTS]
 PASS = dict(seam_gap_max_mm=1.0, seam_length_error_max=0.01, penetrating_particles=0, self_crossings=5, backoffs=0)
 
