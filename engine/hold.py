@@ -20,6 +20,12 @@ t = 1.0 s); without, it sews on (3.8 mm gap at 1.3 s, waistband 14 cm up). Insid
 touched (a run whose pieces stay in it
 is bit-identical to one without the limit). The drape is free of it: only the path to the sewn
 state changes, not the static equilibrium the drape then finds.
+
+Grouped (`sew_height_group`): one centre for all held pieces together. Pieces placed on the body
+move towards each other to close their seams (GarmentCode's hoody: back torsos up 10-11 cm, hood
+down 8.5 cm, past a per-piece band at 0.26 s), but their common centre stays (3.2 cm at most);
+what drags the whole placed group up or down the body is the reaction to far pieces (sewing
+conserves momentum: no gravity, internal forces), and that is what the grouped band stops.
 """
 
 from __future__ import annotations
@@ -49,12 +55,13 @@ class HeightHold:
     """The sewing stage's height band per held piece (module docstring), for the free live particles."""
 
     def __init__(self, piece_id: np.ndarray, mass: np.ndarray, free: np.ndarray, x0: np.ndarray, band: float,
-                 held: np.ndarray):
+                 held: np.ndarray, grouped: bool = False):
         pid = piece_id.reshape(-1)
         live = free & (mass.reshape(-1) > 0) & (pid >= 0)
         self.sel = np.nonzero(live & held[np.clip(pid, 0, len(held) - 1)])[0]
-        self.pid = pid[self.sel]
-        self.n = len(held)
+        # grouped: the held pieces share one centre (they may move towards each other freely)
+        self.pid = np.zeros(len(self.sel), np.int64) if grouped else pid[self.sel]
+        self.n = 1 if grouped else len(held)
         self.m = mass.reshape(-1)[self.sel]
         self.M = np.bincount(self.pid, weights=self.m, minlength=self.n)
         self.band = float(band)

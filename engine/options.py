@@ -95,6 +95,8 @@ class Staging:
                                                  "height it is placed at (engine.hold): far-placed panels that hinge "
                                                  "on the seams closing first turned a skirt inside out", "m", 0.0, 10.0,
                                            none="off")
+    sew_height_group: bool = opt(False, "the height band holds the centre of all pieces placed on the body together, "
+                                        "not each piece's")
     sew_stall_open: float = opt(0.02, "a stalled sew has at most this fraction of the pairs open", lo=0.0, hi=1.0)
     kinetic_damping: bool = opt(False, "drape with kinetic damping (dynamic relaxation): every velocity is set to "
                                        "zero each time the kinetic energy has passed a peak")

@@ -271,7 +271,8 @@ class Stages:
         if body is not None and opt.sew_height_band is not None and x0 is not None and hasattr(body, "sample"):
             live = model.mass.reshape(-1) > 0
             held = held_pieces(model.piece_id, live, body.sample(x0)[0], len(model.pieces))
-            self.hold = HeightHold(model.piece_id, model.mass, free, x0, opt.sew_height_band, held)
+            self.hold = HeightHold(model.piece_id, model.mass, free, x0, opt.sew_height_band, held,
+                                   opt.sew_height_group)
         self.windup: Optional[Callable[[State], None]] = None  # per drape window (simulate: engine.windup)
         self.converged = False
         self.stop_reason = ""

@@ -92,3 +92,25 @@ def test_the_sewing_stage_holds_only_with_a_body_and_a_band():
     hold = Stages(model, body, SimOptions(sew_height_band=0.1), free, x0).hold
     pid = model.piece_id.reshape(-1)
     assert set(pid[hold.sel].tolist()) == {0} and hold.band == 0.1
+
+
+def test_grouped_pieces_moving_towards_each_other_are_left_alone():
+    """grouped: one centre for all held pieces. Two pieces closing a seam by moving 30 cm towards each
+    other (each past a per-piece band) keep their group's centre: nothing is touched; the same two
+    dragged down together 30 cm lose their common mean downward velocity."""
+    pid, mass, x0 = _two_pieces()
+    mass = np.where(pid >= 0, 1e-4, 0.0)  # equal particle masses: the group centre is the plain mean
+    held = np.array([True, True])
+    hold = HeightHold(pid, mass, mass > 0, x0, 0.1, held, grouped=True)
+    x, v = x0.copy(), np.zeros_like(x0)
+    x[:6, 1] -= 0.3
+    x[6:12, 1] += 0.3
+    v[:6, 1], v[6:12, 1] = -0.4, 0.4
+    v2 = v.copy()
+    assert hold.apply(x, v2) == 0 and np.array_equal(v2, v)
+    assert HeightHold(pid, mass, mass > 0, x0, 0.1, held).apply(x, v.copy()) == 2  # per piece: both held
+    x, v = x0.copy(), np.zeros_like(x0)
+    x[:12, 1] -= 0.3
+    v[:6, 1], v[6:12, 1] = -1.0, -0.5
+    assert hold.apply(x, v) == 1
+    assert np.allclose(v[:6, 1], -0.25) and np.allclose(v[6:12, 1], 0.25)  # the mean -0.75 m/s removed
