@@ -37,6 +37,11 @@ import numpy as np
 # the bundled five's pieces 4-8 cm, GarmentCode's waistbands 5-10 cm and skirt fronts/backs 11-17 cm,
 # its flared panels and godets 16-89 cm
 HOLD_CLEARANCE = 0.12
+# m: a held group's centre that travels farther than this while sewing is named in the warnings. Measured
+# (sewing only, largest departure): the bundled T-shirt 5.9 cm, GarmentCode's hoody 3.2, s003 4.3, s012
+# 5.4, s024 7.3, s035 9.6; s016's skirt 56 cm down (waistband at the knees), s037's shorts 61 cm down
+# (sewn round the ankles)
+SEW_TRAVEL_WARN = 0.2
 
 
 def held_pieces(piece_id: np.ndarray, live: np.ndarray, clearance: np.ndarray, n: int,
@@ -86,3 +91,36 @@ class HeightHold:
         dv = np.where(out & (vc * side > 0.0), -vc, 0.0)
         v[self.sel, 1] += dv[self.pid]
         return int(out.sum())
+
+
+class SewTravel:
+    """How far the pieces placed on the body (held_pieces) travel up or down it while sewing: the
+    largest vertical departure of their common mass-weighted centre from where it starts (signed, m).
+
+    Why: sewing has no gravity, so nothing but the seams' pulls and the body moves the garment; a
+    group placed on the body that travels tens of cm was dragged away from where the design puts it
+    (GarmentCode's s016: its waistband to the knees; s037: its shorts to the ankles, where the drape
+    then finds an equilibrium the pass criteria cannot tell from the right one). Measuring only."""
+
+    def __init__(self, piece_id: np.ndarray, mass: np.ndarray, free: np.ndarray, x0: np.ndarray, held: np.ndarray,
+                 names: list[str]):
+        self.group = HeightHold(piece_id, mass, free, x0, 0.0, held, grouped=True)
+        self.names = [names[k] for k in np.nonzero(held)[0]]
+        self.travel = 0.0
+
+    def update(self, x: np.ndarray) -> None:
+        """After a sewing chunk: x (N, 3) positions."""
+        if len(self.group.sel) == 0:
+            return
+        d = float(self.group.centres(x[:, 1])[0] - self.group.y0[0])
+        if abs(d) > abs(self.travel):
+            self.travel = d
+
+    def warnings(self, limit: float = SEW_TRAVEL_WARN) -> list[str]:
+        """One sentence if the group travelled farther than `limit`, else none."""
+        if abs(self.travel) <= limit:
+            return []
+        way = "down" if self.travel < 0 else "up"
+        return [f"while sewing, the pieces placed on the body ({', '.join(self.names)}) travelled "
+                f"{abs(self.travel) * 100:.0f} cm {way} it: far pieces dragged the garment away from where "
+                f"the pattern places it, so the drape starts from (and may settle in) a wrong place"]

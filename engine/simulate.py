@@ -84,7 +84,7 @@ from . import kernels
 from .drift import garment_groups, shape_drift_speed
 from .guard import judge_chunk, on_body
 from .heldopen import run_warnings
-from .hold import HeightHold, held_pieces
+from .hold import HeightHold, SewTravel, held_pieces
 from .integrator import Control, Integrator, StepStats
 from .model import Model
 from .pushout import push_out_start
@@ -145,6 +145,7 @@ class SimResult:
     sew_end: str = ""  # how sewing ended: "all welded", "not closing" (past sew_patience), "stalled"
     # (opt-in SewProgress), "time cap" (sew_time_max), "no seams"
     sew_time: float = 0.0  # s of simulated time spent sewing
+    sew_travel: float = 0.0  # m: largest vertical travel of the pieces placed on the body while sewing (hold.SewTravel)
     warnings: list[str] = field(default_factory=list)  # e.g. pieces pushed out of the body (engine.pushout)
     held_open: list[str] = field(default_factory=list)  # seams the body holds open at the end (engine.heldopen)
     guard_events: list[str] = field(default_factory=list)  # stability guard verdicts: blow-ups, held contacts
@@ -267,12 +268,15 @@ class Stages:
         # the garment's rigid drift is no swing to end
         self.relax = ChunkRelaxation(self.mass) if opt.drape_relaxation and self.g_drape > 0.0 else None
         # with a body, sewing keeps each piece near the height it is placed at (engine.hold)
-        self.hold = None
-        if body is not None and opt.sew_height_band is not None and x0 is not None and hasattr(body, "sample"):
+        # and measures how far the pieces placed on the body travel while sewing (engine.hold.SewTravel)
+        self.hold, self.travel = None, None
+        if body is not None and x0 is not None and hasattr(body, "sample"):
             live = model.mass.reshape(-1) > 0
             held = held_pieces(model.piece_id, live, body.sample(x0)[0], len(model.pieces))
-            self.hold = HeightHold(model.piece_id, model.mass, free, x0, opt.sew_height_band, held,
-                                   opt.sew_height_group)
+            self.travel = SewTravel(model.piece_id, model.mass, free, x0, held, [p.name for p in model.pieces])
+            if opt.sew_height_band is not None:
+                self.hold = HeightHold(model.piece_id, model.mass, free, x0, opt.sew_height_band, held,
+                                       opt.sew_height_group)
         self.windup: Optional[Callable[[State], None]] = None  # per drape window (simulate: engine.windup)
         self.converged = False
         self.stop_reason = ""
@@ -490,6 +494,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             continue
         if sewing and stages.hold is not None:
             stages.hold.apply(state.x, state.v)
+        if sewing and stages.travel is not None:
+            stages.travel.update(state.x)
         if stages.relax_now(state):
             integ.start_from_rest(state)
         good = state.copy()
@@ -504,7 +510,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      energy_kinetic=float(0.5 * (m[:, None] * state.v * state.v).sum()), passes=integ.passes,
                      lam_pair=state.lam_pair, mass_scaled=int((integ.gscale < 1.0).sum()),
                      sleep_potential=stages.sleep.potential(state.steps), sew_end=state.sew_end,
-                     sew_time=state.sew_time, warnings=start_warnings, held_open=run_warnings(model, integ, state),
+                     sew_time=state.sew_time, sew_travel=stages.travel.travel if stages.travel is not None else 0.0,
+                     warnings=start_warnings + (stages.travel.warnings() if stages.travel is not None else []), held_open=run_warnings(model, integ, state),
                      guard_events=guard_events,
                      history=watch.hist)
 

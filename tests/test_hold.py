@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from engine.body import Body
-from engine.hold import HOLD_CLEARANCE, HeightHold, held_pieces
+from engine.hold import HOLD_CLEARANCE, SEW_TRAVEL_WARN, HeightHold, SewTravel, held_pieces
 from engine.model import build_model
 from engine.options import SimOptions
 from engine.pattern import load_pattern
@@ -88,6 +88,8 @@ def test_the_sewing_stage_holds_only_with_a_body_and_a_band():
     x0 = model.state().x
     free = model.mass.reshape(-1) > 0
     assert Stages(model, body, SimOptions(), free, x0).hold is None  # off by default
+    assert Stages(model, body, SimOptions(), free, x0).travel.names == ["a"]  # measured by default
+    assert Stages(model, None, SimOptions(), free, x0).travel is None
     assert Stages(model, None, SimOptions(sew_height_band=0.1), free, x0).hold is None  # no body
     hold = Stages(model, body, SimOptions(sew_height_band=0.1), free, x0).hold
     pid = model.piece_id.reshape(-1)
@@ -114,3 +116,22 @@ def test_grouped_pieces_moving_towards_each_other_are_left_alone():
     v[:6, 1], v[6:12, 1] = -1.0, -0.5
     assert hold.apply(x, v) == 1
     assert np.allclose(v[:6, 1], -0.25) and np.allclose(v[6:12, 1], 0.25)  # the mean -0.75 m/s removed
+
+
+def test_sew_travel_is_the_held_groups_largest_signed_departure():
+    """SewTravel keeps the largest |departure| of the held pieces' common centre, signed; a far piece
+    does not count; past SEW_TRAVEL_WARN one sentence names the held pieces, the distance and the way."""
+    pid, mass, x0 = _two_pieces()
+    tr = SewTravel(pid, mass, mass > 0, x0, np.array([True, False]), ["wb", "panel"])
+    x = x0.copy()
+    x[6:12, 1] -= 1.0  # the far piece moves: no travel
+    tr.update(x)
+    assert tr.travel == 0.0 and tr.warnings() == []
+    for dy in (0.1, -0.35, 0.2):  # the held piece up 10 cm, then down 35, then up 20: -35 cm is kept
+        x = x0.copy()
+        x[:6, 1] += dy
+        tr.update(x)
+    assert abs(tr.travel + 0.35) < 1e-12 and SEW_TRAVEL_WARN < 0.35
+    (w,) = tr.warnings()
+    assert "(wb)" in w and "35 cm down" in w
+    assert tr.warnings(limit=0.4) == []
