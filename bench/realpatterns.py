@@ -34,7 +34,10 @@ COLUMNS = ["design", "outcome", "error", "wall_s", "converged", "seam_gap_max_mm
 # its speed, and the parts of the seam lines' length errors that are the body's, the contact offset's
 # and the sewing's (engine.metrics: seam_length_body_stretch_max, _offset_max, _error_sewing_max)
 LENGTH_PARTS = ["seam_length_body_stretch_max", "seam_length_offset_max", "seam_length_error_sewing_max"]
-EXTRA = ["cpu_s", "steps", "dt_us", "sim_time_s", "sew_end", "particles", "compile_s", "prepare_s", *LENGTH_PARTS]
+# sew_travel_mm: how far the pieces placed on the body travelled while sewing (engine.hold.SewTravel; tens
+# of cm: the garment was sewn away from where it is placed)
+EXTRA = ["cpu_s", "steps", "dt_us", "sim_time_s", "sew_end", "particles", "compile_s", "prepare_s", *LENGTH_PARTS,
+         "sew_travel_mm"]
 PASS = dict(seam_gap_max_mm=1.0, seam_length_error_max=0.01, penetrating_particles=0, self_crossings=5, backoffs=0)
 
 
@@ -125,7 +128,7 @@ def assemble_one(args: tuple) -> dict:
         m = assemble(path, opt, progress=lambda p: last.update(gap=p.seam_gap_max_mm), progress_every_s=1.0,
                      out_of_time=CpuCap(cap) if cpu else None).metrics
         row.update({k: m.get(k) for k in COLUMNS[4:] + ["steps", "sim_time_s", "sew_end", "particles", "compile_s",
-                                                         "prepare_s", *LENGTH_PARTS]})
+                                                         "prepare_s", *LENGTH_PARTS, "sew_travel_mm"]})
         row["dt_us"] = m["dt"] * 1e6 if m.get("dt") else None
         row["outcome"], row["error"] = judge(m)
     except Exception as e:
