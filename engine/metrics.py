@@ -48,9 +48,13 @@ Definitions
   compression_max: the largest compression, as a positive fraction.
 - energy_final_j: elastic (grid + seams, as the step kernels count it) + kinetic energy at the end.
 - warnings: what the user should know about the run's inputs (a body mesh repaired or with a
-  suspicious distance field, pieces pushed out of the body before sewing, seam lines the body
-  stretches) and, last, the seams the body holds open at the end of the run (engine.heldopen), one
+  suspicious distance field, pieces pushed out of the body before sewing, pieces placed on the body
+  that travelled more than 20 cm up or down it while sewing, seam lines the body stretches) and, last, the seams the body holds open at the end of the run (engine.heldopen), one
   sentence each.
+- sew_travel_mm: with a body, how far the pieces placed on it (median clearance <= 12 cm at the
+  start) travelled up (+) or down (-) it while sewing: the largest vertical departure of their
+  common mass-weighted centre (engine.hold.SewTravel). Tens of cm: the garment was sewn away from
+  where the pattern places it (GarmentCode's s016 -56 cm, s037 -61 cm; the bundled five 2-6 cm).
 - guard_events: the stability guard's verdicts (engine.guard), one line each: "numerical blow-up"
   (the chunk was redone with a halved step: a back-off) or "held contact" (velocities of particles
   pressed on the body that did not move set to their displacement rate).

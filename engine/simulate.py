@@ -64,7 +64,9 @@ SimResult.guard_events (metrics `guard_events`). Nothing non-finite is ever retu
 Height band (`sew_height_band`, engine.hold): with a body, sewing keeps every piece placed on the body
 (median clearance <= 12 cm) within the band of the height it starts at, so that seams closing first
 cannot hinge far-placed panels round and drag the garment up or down the body (GarmentCode's s016
-was sewn inside out, its waistband at knee height).
+was sewn inside out, its waistband at knee height); `sew_height_group`: one band for the common
+centre of those pieces. Measured on every run with a body (engine.hold.SewTravel): how far that
+centre travelled while sewing (SimResult.sew_travel, a warning past 20 cm).
 
 Start: pieces placed up to 3 cm inside the body are pushed out first (engine.pushout, a warning
 in SimResult.warnings); deeper starts are refused.
