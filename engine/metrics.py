@@ -349,9 +349,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "backoffs": int(getattr(result, "backoffs", 0) or 0),
         "mass_scaled": int(getattr(result, "mass_scaled", 0) or 0),
         "sleep_potential": float(getattr(result, "sleep_potential", 0.0) or 0.0),
-        "sew_end": str(getattr(result, "sew_end", "") or ""),
-        "sew_time_s": float(getattr(result, "sew_time", 0.0) or 0.0),
-        "sew_travel_mm": float(getattr(result, "sew_travel", 0.0) or 0.0) * 1e3,
+        **_sewing(result),
         "warnings": [*(body.warnings if body is not None else []), *(getattr(result, "warnings", []) or []), *tight,
                      *(getattr(result, "held_open", []) or [])],
         "body_field": body.field_report() if body is not None else None,
@@ -360,6 +358,13 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
     if getattr(result, "levels", None):
         m["levels"] = list(result.levels)
     return _clean(m)
+
+
+def _sewing(result) -> dict:
+    """The metrics of how sewing ended: sew_end, sew_time_s, sew_travel_mm (module docstring)."""
+    return {"sew_end": str(getattr(result, "sew_end", "") or ""),
+            "sew_time_s": float(getattr(result, "sew_time", 0.0) or 0.0),
+            "sew_travel_mm": float(getattr(result, "sew_travel", 0.0) or 0.0) * 1e3}
 
 
 def rest_result(model):
