@@ -9,7 +9,7 @@ from engine.hold import HOLD_CLEARANCE, SEW_TRAVEL_WARN, HeightHold, SewTravel, 
 from engine.model import build_model
 from engine.options import SimOptions
 from engine.pattern import load_pattern
-from engine.simulate import Stages
+from engine.simulate import Stages, simulate
 from pattern_util import stub_pattern
 
 
@@ -135,3 +135,25 @@ def test_sew_travel_is_the_held_groups_largest_signed_departure():
     (w,) = tr.warnings()
     assert "(wb)" in w and "35 cm down" in w
     assert tr.warnings(limit=0.4) == []
+
+
+def _ball(radius: float = 0.15) -> Body:
+    """A ball of `radius` at the origin, its exact distance field on a 5 cm grid."""
+    g = np.arange(-1.5, 1.51, 0.05)
+    X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
+    return Body(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), np.int32), content_hash="", name="ball",
+                sdf=(np.sqrt(X ** 2 + Y ** 2 + Z ** 2) - radius).astype(np.float32), origin=np.full(3, -1.5),
+                spacing=0.05)
+
+
+def test_simulate_reports_how_far_a_far_piece_drags_the_placed_one():
+    """Piece a, 5-10 cm off the ball (held), is sewn to piece b placed 30 cm lower and out of reach of
+    the ball: sewing conserves momentum, so they meet about half-way and a travels down ~15 cm
+    (SimResult.sew_travel negative, under the 20 cm warning)."""
+    pat = stub_pattern()
+    pat["pieces"][0]["placement"] = {"translation": [-6.0, -5.0, 20.0]}
+    pat["pieces"][1]["placement"] = {"translation": [10.0, -35.0, 20.0]}
+    res = simulate(build_model(load_pattern(pat)), _ball(), SimOptions(drape_time_max=0.01, drape_time_min=0.0))
+    assert res.sew_end == "all welded"
+    assert -0.2 < res.sew_travel < -0.08, res.sew_travel
+    assert not any("while sewing" in w for w in res.warnings)
