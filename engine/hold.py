@@ -38,9 +38,9 @@ import numpy as np
 # its flared panels and godets 16-89 cm
 HOLD_CLEARANCE = 0.12
 # m: a held group's centre that travels farther than this while sewing is named in the warnings. Measured
-# (sewing only, largest departure): the bundled T-shirt 5.9 cm, GarmentCode's hoody 3.2, s003 4.3, s012
-# 5.4, s024 7.3, s035 9.6; s016's skirt 56 cm down (waistband at the knees), s037's shorts 61 cm down
-# (sewn round the ankles)
+# (sewing only, largest departure): the bundled five 0.5-7.6 cm, GarmentCode's passing designs 0-9.6 cm,
+# the finished ones 3.6-16.4 cm but s014 22 and s005 29; s016's skirt 56 cm down (waistband at the
+# knees), s037's shorts 61 cm down (sewn round the ankles)
 SEW_TRAVEL_WARN = 0.2
 
 

@@ -54,7 +54,7 @@ Definitions
 - sew_travel_mm: with a body, how far the pieces placed on it (median clearance <= 12 cm at the
   start) travelled up (+) or down (-) it while sewing: the largest vertical departure of their
   common mass-weighted centre (engine.hold.SewTravel). Tens of cm: the garment was sewn away from
-  where the pattern places it (GarmentCode's s016 -56 cm, s037 -61 cm; the bundled five 2-6 cm).
+  where the pattern places it (GarmentCode's s016 -56 cm, s037 -61 cm; the bundled five 0.5-7.6 cm).
 - guard_events: the stability guard's verdicts (engine.guard), one line each: "numerical blow-up"
   (the chunk was redone with a halved step: a back-off) or "held contact" (velocities of particles
   pressed on the body that did not move set to their displacement rate).
