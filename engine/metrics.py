@@ -55,9 +55,13 @@ Definitions
   compression_max: the largest compression, as a positive fraction.
 - energy_final_j: elastic (grid + seams, as the step kernels count it) + kinetic energy at the end.
 - warnings: what the user should know about the run's inputs (a body mesh repaired or with a
-  suspicious distance field, pieces pushed out of the body before sewing, seam lines the body
-  stretches) and, last, the seams the body holds open at the end of the run (engine.heldopen), one
+  suspicious distance field, pieces pushed out of the body before sewing, pieces placed on the body
+  that travelled more than 20 cm up or down it while sewing, seam lines the body stretches) and, last, the seams the body holds open at the end of the run (engine.heldopen), one
   sentence each.
+- sew_travel_mm: with a body, how far the pieces placed on it (median clearance <= 12 cm at the
+  start) travelled up (+) or down (-) it while sewing: the largest vertical departure of their
+  common mass-weighted centre (engine.hold.SewTravel). Tens of cm: the garment was sewn away from
+  where the pattern places it (GarmentCode's s016 -56 cm, s037 -61 cm; the bundled five 0.5-7.6 cm).
 - guard_events: the stability guard's verdicts (engine.guard), one line each: "numerical blow-up"
   (the chunk was redone with a halved step: a back-off) or "held contact" (velocities of particles
   pressed on the body that did not move set to their displacement rate).
@@ -439,8 +443,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "backoffs": int(getattr(result, "backoffs", 0) or 0),
         "mass_scaled": int(getattr(result, "mass_scaled", 0) or 0),
         "sleep_potential": float(getattr(result, "sleep_potential", 0.0) or 0.0),
-        "sew_end": str(getattr(result, "sew_end", "") or ""),
-        "sew_time_s": float(getattr(result, "sew_time", 0.0) or 0.0),
+        **_sewing(result),
         "warnings": [*(body.warnings if body is not None else []), *(getattr(result, "warnings", []) or []), *tight,
                      *(getattr(result, "held_open", []) or [])],
         "body_field": body.field_report() if body is not None else None,
@@ -449,6 +452,13 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
     if getattr(result, "levels", None):
         m["levels"] = list(result.levels)
     return _clean(m)
+
+
+def _sewing(result) -> dict:
+    """The metrics of how sewing ended: sew_end, sew_time_s, sew_travel_mm (module docstring)."""
+    return {"sew_end": str(getattr(result, "sew_end", "") or ""),
+            "sew_time_s": float(getattr(result, "sew_time", 0.0) or 0.0),
+            "sew_travel_mm": float(getattr(result, "sew_travel", 0.0) or 0.0) * 1e3}
 
 
 def rest_result(model):
