@@ -54,3 +54,18 @@ def test_bench_section_rows_previous_run_and_cap(tmp_path):
     assert row["outcome"] == "built" and row["prev_outcome"] == "capped"
     assert any(s.startswith("previous run: ") for s in again["summary"])
     assert "changed: " in again["summary"][-1] and "s004_top_sleeveless capped -> built" in again["summary"][-1]
+
+
+def test_judge_names_the_limits_missed_and_the_travel():
+    """A finished run's error says which pass limits it missed; a garment sewn far from where it was
+    placed (|sew_travel_mm| > PASS_TRAVEL_MM) is not a pass even with every other limit met."""
+    from bench.realpatterns import PASS_TRAVEL_MM, judge
+    good = dict(converged=True, stop_reason="equilibrium", seam_gap_max_mm=0.5, seam_length_error_max=0.004,
+                penetrating_particles=0, self_crossings=0, backoffs=0, sew_travel_mm=59.0)
+    assert judge(good) == ("pass", "")
+    outcome, error = judge({**good, "seam_length_error_max": 0.0826, "self_crossings": 20})
+    assert outcome == "finished" and error == ("equilibrium; misses seam_length_error_max 0.0826 > 0.01, "
+                                               "self_crossings 20 > 5")
+    outcome, error = judge({**good, "sew_travel_mm": -(PASS_TRAVEL_MM + 414)})
+    assert outcome == "finished" and error == "equilibrium; misses sewn -61 cm from its placement"
+    assert judge({**good, "converged": False, "stop_reason": "CPU-time cap of 60 s reached"})[0] == "capped"
