@@ -20,6 +20,12 @@ t = 1.0 s); without, it sews on (3.8 mm gap at 1.3 s, waistband 14 cm up). Insid
 touched (a run whose pieces stay in it
 is bit-identical to one without the limit). The drape is free of it: only the path to the sewn
 state changes, not the static equilibrium the drape then finds.
+
+Grouped (`sew_height_group`): one centre for all held pieces together. Pieces placed on the body
+move towards each other to close their seams (GarmentCode's hoody: back torsos up 10-11 cm, hood
+down 8.5 cm, past a per-piece band at 0.26 s), but their common centre stays (3.2 cm at most);
+what drags the whole placed group up or down the body is the reaction to far pieces (sewing
+conserves momentum: no gravity, internal forces), and that is what the grouped band stops.
 """
 
 from __future__ import annotations
@@ -31,6 +37,11 @@ import numpy as np
 # the bundled five's pieces 4-8 cm, GarmentCode's waistbands 5-10 cm and skirt fronts/backs 11-17 cm,
 # its flared panels and godets 16-89 cm
 HOLD_CLEARANCE = 0.12
+# m: a held group's centre that travels farther than this while sewing is named in the warnings. Measured
+# (sewing only, largest departure): the bundled five 0.5-7.6 cm, GarmentCode's passing designs 0-9.6 cm,
+# the finished ones 3.6-16.4 cm but s014 22 and s005 29; s016's skirt 56 cm down (waistband at the
+# knees), s037's shorts 61 cm down (sewn round the ankles)
+SEW_TRAVEL_WARN = 0.2
 
 
 def held_pieces(piece_id: np.ndarray, live: np.ndarray, clearance: np.ndarray, n: int,
@@ -49,12 +60,13 @@ class HeightHold:
     """The sewing stage's height band per held piece (module docstring), for the free live particles."""
 
     def __init__(self, piece_id: np.ndarray, mass: np.ndarray, free: np.ndarray, x0: np.ndarray, band: float,
-                 held: np.ndarray):
+                 held: np.ndarray, grouped: bool = False):
         pid = piece_id.reshape(-1)
         live = free & (mass.reshape(-1) > 0) & (pid >= 0)
         self.sel = np.nonzero(live & held[np.clip(pid, 0, len(held) - 1)])[0]
-        self.pid = pid[self.sel]
-        self.n = len(held)
+        # grouped: the held pieces share one centre (they may move towards each other freely)
+        self.pid = np.zeros(len(self.sel), np.int64) if grouped else pid[self.sel]
+        self.n = 1 if grouped else len(held)
         self.m = mass.reshape(-1)[self.sel]
         self.M = np.bincount(self.pid, weights=self.m, minlength=self.n)
         self.band = float(band)
@@ -79,3 +91,36 @@ class HeightHold:
         dv = np.where(out & (vc * side > 0.0), -vc, 0.0)
         v[self.sel, 1] += dv[self.pid]
         return int(out.sum())
+
+
+class SewTravel:
+    """How far the pieces placed on the body (held_pieces) travel up or down it while sewing: the
+    largest vertical departure of their common mass-weighted centre from where it starts (signed, m).
+
+    Why: sewing has no gravity, so nothing but the seams' pulls and the body moves the garment; a
+    group placed on the body that travels tens of cm was dragged away from where the design puts it
+    (GarmentCode's s016: its waistband to the knees; s037: its shorts to the ankles, where the drape
+    then finds an equilibrium the pass criteria cannot tell from the right one). Measuring only."""
+
+    def __init__(self, piece_id: np.ndarray, mass: np.ndarray, free: np.ndarray, x0: np.ndarray, held: np.ndarray,
+                 names: list[str]):
+        self.group = HeightHold(piece_id, mass, free, x0, 0.0, held, grouped=True)
+        self.names = [names[k] for k in np.nonzero(held)[0]]
+        self.travel = 0.0
+
+    def update(self, x: np.ndarray) -> None:
+        """After a sewing chunk: x (N, 3) positions."""
+        if len(self.group.sel) == 0:
+            return
+        d = float(self.group.centres(x[:, 1])[0] - self.group.y0[0])
+        if abs(d) > abs(self.travel):
+            self.travel = d
+
+    def warnings(self, limit: float = SEW_TRAVEL_WARN) -> list[str]:
+        """One sentence if the group travelled farther than `limit`, else none."""
+        if abs(self.travel) <= limit:
+            return []
+        way = "down" if self.travel < 0 else "up"
+        return [f"while sewing, the pieces placed on the body ({', '.join(self.names)}) travelled "
+                f"{abs(self.travel) * 100:.0f} cm {way} it: far pieces dragged the garment away from where "
+                f"the pattern places it, so the drape starts from (and may settle in) a wrong place"]

@@ -27,6 +27,13 @@ Definitions
   - offset) where e >= 0, -e where e < 0 (a short line is the sewing's whole); the max over lines.
   Without a body it is seam_length_error_max. Not a pass criterion of its own: the share of the
   length error a seam line has beyond what a rigid body and the collision margin force on it.
+- seam_length_fold_max: per seam line read short (e < 0), the part of its shortfall the fabric along
+  it does not share: min(-e, max(0, e_f - e)), e_f the strain of the fabric along the line
+  (seam_line_fabric_errors: per step between bonding particles, the stretch |F t| in the step's
+  designed direction t of the flat grid triangles at its ends' nearest ties, F their deformation
+  gradient; on the l_s side, both sides' mean on an equal seam). The bonding polyline, a point
+  about a cell, cuts the corner of a sharp fold of the cloth between two of its points; the
+  triangles, flat however the cloth bends at its particles, do not. Diagnostic, not a pass criterion.
 - outline_deviation_max_mm / _mean_mm: how far the simulated boundary is from the designed
   outline, measured in each piece's own fabric. For every embedded outline point e (bonding and
   hem) and every edge particle t of its piece within 1.5 b of the point's DESIGNED position
@@ -48,9 +55,13 @@ Definitions
   compression_max: the largest compression, as a positive fraction.
 - energy_final_j: elastic (grid + seams, as the step kernels count it) + kinetic energy at the end.
 - warnings: what the user should know about the run's inputs (a body mesh repaired or with a
-  suspicious distance field, pieces pushed out of the body before sewing, seam lines the body
-  stretches) and, last, the seams the body holds open at the end of the run (engine.heldopen), one
+  suspicious distance field, pieces pushed out of the body before sewing, pieces placed on the body
+  that travelled more than 20 cm up or down it while sewing, seam lines the body stretches) and, last, the seams the body holds open at the end of the run (engine.heldopen), one
   sentence each.
+- sew_travel_mm: with a body, how far the pieces placed on it (median clearance <= 12 cm at the
+  start) travelled up (+) or down (-) it while sewing: the largest vertical departure of their
+  common mass-weighted centre (engine.hold.SewTravel). Tens of cm: the garment was sewn away from
+  where the pattern places it (GarmentCode's s016 -56 cm, s037 -61 cm; the bundled five 0.5-7.6 cm).
 - guard_events: the stability guard's verdicts (engine.guard), one line each: "numerical blow-up"
   (the chunk was redone with a halved step: a back-off) or "held contact" (velocities of particles
   pressed on the body that did not move set to their displacement rate).
@@ -174,6 +185,93 @@ def seam_line_errors(model, xe: np.ndarray) -> np.ndarray:
         P, _, ls = _line_polyline(model, xe, line)
         out.append(abs(_length(P) - ls) / ls if ls > 0 else 0.0)
     return np.asarray(out)
+
+
+_CORNERS = (((0, 1), (1, 0)), ((1, 0), (0, -1)), ((0, -1), (-1, 0)), ((-1, 0), (0, 1)))
+
+
+def _node_stretch(model, x: np.ndarray, n: int, t: np.ndarray) -> float:
+    """The fabric's stretch |F t| in the direction t (unit, in the piece's plane) at grid node n:
+    the mean over the flat triangles (n and two perpendicular links) around n with live corners of
+    their deformation gradient F (3 x 2) applied to t. NaN if n has no such triangle. A triangle is
+    flat whatever the cloth does, so a fold at n (the cloth bends only at its particles) is not cut."""
+    H, W = model.H, model.W
+    live = (model.mass > 0).reshape(-1)
+    uv = model.uv.reshape(-1, 2)
+    i, j = divmod(int(n), W)
+    out = []
+    for (a1, b1), (a2, b2) in _CORNERS:
+        p, q = (i + a1, j + b1), (i + a2, j + b2)
+        if not all(0 <= r < H and 0 <= c < W for r, c in (p, q)):
+            continue
+        p, q = p[0] * W + p[1], q[0] * W + q[1]
+        if not (live[n] and live[p] and live[q]):
+            continue
+        U = np.stack([uv[p] - uv[n], uv[q] - uv[n]], axis=1)  # 2 x 2
+        X = np.stack([x[p] - x[n], x[q] - x[n]], axis=1)  # 3 x 2
+        out.append(float(np.linalg.norm(X @ np.linalg.solve(U, t))))
+    return sum(out) / len(out) if out else math.nan
+
+
+def _side_fabric_strain(model, x: np.ndarray, pts_idx: np.ndarray) -> float:
+    """Strain of the fabric along one seam side: the steps between consecutive bonding particles,
+    each stretched as the fabric is in the step's direction at the two ends' nearest ties
+    (_node_stretch, the mean of those known), summed by designed length over the steps known; NaN
+    if none is (no tie has a flat triangle)."""
+    uv = model.pts.uv[pts_idx]
+    d = np.diff(uv, axis=0)
+    d0 = np.linalg.norm(d, axis=1)
+    ties = model.emb.idx[pts_idx, 0]
+    L = L0 = 0.0
+    for k in np.flatnonzero(d0 > 0):
+        f = [v for v in (_node_stretch(model, x, ties[k], d[k] / d0[k]),
+                         _node_stretch(model, x, ties[k + 1], d[k] / d0[k])) if not math.isnan(v)]
+        if f:
+            L += d0[k] * sum(f) / len(f)
+            L0 += d0[k]
+    return L / L0 - 1.0 if L0 > 0 else math.nan
+
+
+def seam_line_fabric_errors(model, x: np.ndarray) -> np.ndarray:
+    """Per seam line, the signed strain of the fabric along it (NaN where unknown): per seam that of
+    its l_s side (_side_fabric_strain; on an equal seam the mean of the sides known), weighted by
+    l_s. Why: the seam line is measured through bonding particles about a cell apart; where the
+    cloth folds sharply across the line between two of them (a tight waistband bunched into a
+    crease) that polyline cuts the fold's corner and reads shorter than the fabric along the seam:
+    GarmentCode's gathered skirt's waistband side seam reads -2.58 %, its fabric +0.67 %."""
+    from .seamlines import seam_lines
+    x = np.asarray(x).reshape(-1, 3)
+    pts = model.pts
+    strain = np.full(len(model.seam_names), math.nan)
+    for s in range(len(model.seam_names)):
+        sides = []
+        for side in (0, 1):
+            sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
+            sides.append(_side_fabric_strain(model, x, sel[np.argsort(pts.order[sel], kind="stable")]))
+        R = pts.seam_R[s]
+        if abs(R[0] - R[1]) <= 1e-9 * max(R):
+            known = [v for v in sides if not math.isnan(v)]
+            strain[s] = sum(known) / len(known) if known else math.nan
+        else:
+            strain[s] = sides[int(np.argmin(R))]
+    out = []
+    for line in seam_lines(model):
+        ls = np.array([float(pts.seam_ls[s]) for s, _ in line.seams])
+        out.append(float((strain[[s for s, _ in line.seams]] * ls).sum() / ls.sum()) if ls.sum() > 0 else math.nan)
+    return np.asarray(out)
+
+
+def seam_line_fold_parts(model, x: np.ndarray, xe: np.ndarray) -> np.ndarray:
+    """Per seam line, the part of a short line's shortfall that the fabric along it does not share
+    (seam_line_fabric_errors): min(-e, max(0, e_fabric - e)) for e = (L - l) / l < 0, else 0: the
+    length its polyline loses across folds of the cloth, not a compressed seam (0 where the fabric's
+    strain is unknown)."""
+    from .seamlines import seam_lines
+    e = np.array([(_length(P) - ls) / ls if ls > 0 else 0.0
+                  for P, _, ls in (_line_polyline(model, xe, line) for line in seam_lines(model))])
+    fab = seam_line_fabric_errors(model, x)
+    known = ~np.isnan(fab)
+    return np.where((e < 0) & known, np.minimum(-e, np.maximum(0.0, np.where(known, fab, 0.0) - e)), 0.0)
 
 
 def seam_line_body_parts(model, xe: np.ndarray, body, skin: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -323,7 +421,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "seam_length_error_max": _max(seam_line_errors(model, xe)),
         "seam_length_error_seam_max": _max(seam_length_errors(model, xe)),
         "seam_length_body_stretch_max": _max(stretch), "seam_length_offset_max": _max(offset),
-        "seam_length_error_sewing_max": _max(sewing),
+        "seam_length_error_sewing_max": _max(sewing), "seam_length_fold_max": _max(seam_line_fold_parts(model, x, xe)),
         "outline_deviation_max_mm": _max(dev) * 1e3,
         "outline_deviation_mean_mm": _mean(dev) * 1e3,
         "outline_deviation_seam_max_mm": _max(dev[bond]) * 1e3,
@@ -345,8 +443,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "backoffs": int(getattr(result, "backoffs", 0) or 0),
         "mass_scaled": int(getattr(result, "mass_scaled", 0) or 0),
         "sleep_potential": float(getattr(result, "sleep_potential", 0.0) or 0.0),
-        "sew_end": str(getattr(result, "sew_end", "") or ""),
-        "sew_time_s": float(getattr(result, "sew_time", 0.0) or 0.0),
+        **_sewing(result),
         "warnings": [*(body.warnings if body is not None else []), *(getattr(result, "warnings", []) or []), *tight,
                      *(getattr(result, "held_open", []) or [])],
         "body_field": body.field_report() if body is not None else None,
@@ -355,6 +452,13 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
     if getattr(result, "levels", None):
         m["levels"] = list(result.levels)
     return _clean(m)
+
+
+def _sewing(result) -> dict:
+    """The metrics of how sewing ended: sew_end, sew_time_s, sew_travel_mm (module docstring)."""
+    return {"sew_end": str(getattr(result, "sew_end", "") or ""),
+            "sew_time_s": float(getattr(result, "sew_time", 0.0) or 0.0),
+            "sew_travel_mm": float(getattr(result, "sew_travel", 0.0) or 0.0) * 1e3}
 
 
 def rest_result(model):
