@@ -124,6 +124,9 @@ class Seams:
                                                     "double this often besides (engine.integrator.HeldGrowth)", "s",
                                               0.0, 60.0, lo_open=True, none="off: every cap doubles on the "
                                                                               "common schedule alone")
+    held_min_gap: float = opt(0.0, "HeldGrowth only for pairs at least this far apart: a far pair that stopped "
+                                   "closing is held; a near one is finishing its seam", "m", 0.0, 1.0)
+    held_routed: bool = opt(False, "HeldGrowth also for pairs routed round the body (engine.route)")
     seam_strain_cap: float = opt(0.1, "the pull never strains the fabric by more than this (fraction)", lo=0.0,
                                  hi=10.0, lo_open=True)
     weld_tol: float = opt(1e-3, "a bonding pair closed to this is welded", "m", 0.0, 0.1, lo_open=True)
