@@ -27,7 +27,7 @@ import numpy as np
 from . import kernels
 from .model import Model
 from .options import SimOptions
-from .route import fabric_probes, fabric_sides, seam_partners, update_routes
+from .route import fabric_probes, fabric_sides, pair_neighbours, seam_partners, seam_tangents, update_routes
 from .selfcontact import SelfContact
 from .state import State
 from .step import buffers, control, grid_group, run_steps
@@ -335,6 +335,9 @@ class Integrator:
         # waypoints of the pulls routed around the body (engine.route), set before every chunk
         self.route = np.zeros((len(sa.pair_a), 3))
         self.routed = np.zeros(len(sa.pair_a), np.uint8)
+        # each pair's neighbours along its seam: routes go round square to the seam (opt.route_square)
+        self.nbrs = (pair_neighbours(model.pts.pair_seam, model.pts.order[model.pts.pair_a])
+                     if body is not None and len(sa.pair_a) and opt.route_square else None)
         # which side of the body each routed seam closes on (engine.route: fabric_sides)
         self.sides = None
         if body is not None and len(sa.pair_a) and opt.route_side:
@@ -389,7 +392,8 @@ class Integrator:
             update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),
                           state.welded, float(opt.skin), self.route, self.routed,
                           None if self.sides is None else
-                          fabric_sides(state.x, xe, self.sides[0], sa.pair_a, sa.pair_b, *self.sides[1:]))
+                          fabric_sides(state.x, xe, self.sides[0], sa.pair_a, sa.pair_b, *self.sides[1:]),
+                          None if self.nbrs is None else seam_tangents(xe, sa.pair_a, sa.pair_b, *self.nbrs))
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]

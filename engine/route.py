@@ -58,6 +58,8 @@ ROUTE_DIRS = 8  # directions square to the line tried from its deepest point
 ROUTE_STEPS = np.array([0.01, 0.02, 0.03, 0.04, 0.06, 0.08, 0.12, 0.16, 0.24, 0.32])  # m along each
 ROUTE_COHERENCE = 0.3  # preference for the seam's common way round (0: each pair its shortest)
 ROUTE_CLEAR = 0.01  # m: waypoints lie this far beyond the collision skin
+SQUARE_MIN = 0.3  # a seam direction less than this share square to the pair's line is none (route_square)
+SQUARE_SLACK_DEG = 1.0  # route_square: ways round within this of square to the seam's direction
 ROUTE_SIDE_MIN = 0.5  # |fabric direction (fabric_sides, up to 2) square to the line| below this: no side known
 PROBE_CELLS = 2.0  # fabric probes lie this many cells in from their bonding point
 TOUCH_CELLS = 1.5  # seams whose ends lie this close along a piece's outline continue each other
@@ -175,14 +177,49 @@ def fabric_sides(x: np.ndarray, xe: np.ndarray, probe: np.ndarray, pair_a: np.nd
     return out
 
 
-def _square_dirs(u: np.ndarray) -> np.ndarray:
-    """(n, ROUTE_DIRS, 3): unit directions square to each line direction u (n, 3), evenly round it."""
+def pair_neighbours(pair_seam: np.ndarray, order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(P,), (P,) int64: each pair's previous and next pair along its seam (by `order`, the
+    pairs' order along side a; a seam's first pair is its own previous, its last its own next)."""
+    P = len(pair_seam)
+    prev, nxt = np.arange(P), np.arange(P)
+    for s in np.unique(pair_seam):
+        m = np.nonzero(pair_seam == s)[0]
+        m = m[np.argsort(order[m], kind="stable")]
+        prev[m[1:]], nxt[m[:-1]] = m[:-1], m[1:]
+    return prev, nxt
+
+
+def seam_tangents(xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, prev: np.ndarray,
+                  nxt: np.ndarray) -> np.ndarray:
+    """(P, 3): each pair's seam direction, the difference of its neighbours' midpoints (the mean
+    of both sides' lines); 0 for a seam of one pair."""
+    mid = 0.5 * (xe[pair_a] + xe[pair_b])
+    return mid[nxt] - mid[prev]
+
+
+def _square_dirs(u: np.ndarray, tangent: np.ndarray | None = None) -> np.ndarray:
+    """(n, ROUTE_DIRS, 3): unit directions square to each line direction u (n, 3), evenly round it;
+    with `tangent` (n, 3), the first direction is the seam's own direction square to u (where it
+    has one), so that ROUTE_DIRS / 4 and 3 ROUTE_DIRS / 4 are square to the seam too."""
     ref = np.where(np.abs(u[:, 1:2]) < 0.9, np.array([[0.0, 1.0, 0.0]]), np.array([[1.0, 0.0, 0.0]]))
     e1 = np.cross(u, ref)
     e1 /= np.linalg.norm(e1, axis=1)[:, None]
+    if tangent is not None:
+        tq = tangent - np.einsum("nk,nk->n", tangent, u)[:, None] * u
+        tn = np.linalg.norm(tq, axis=1)
+        ok = tn > SQUARE_MIN * np.maximum(np.linalg.norm(tangent, axis=1), 1e-12)
+        e1[ok] = tq[ok] / tn[ok, None]
     e2 = np.cross(u, e1)
     ang = 2 * np.pi * np.arange(ROUTE_DIRS) / ROUTE_DIRS
     return np.cos(ang)[None, :, None] * e1[:, None, :] + np.sin(ang)[None, :, None] * e2[:, None, :]
+
+
+def _along(dirs: np.ndarray, tangent: np.ndarray) -> np.ndarray:
+    """(n, D): inf for the directions more than SQUARE_SLACK_DEG off square to the seam's own
+    direction `tangent` (n, 3), 1 for the rest and where the seam has no direction."""
+    tn = np.linalg.norm(tangent, axis=1)
+    c = np.abs(np.einsum("ndk,nk->nd", dirs, tangent / np.maximum(tn, 1e-12)[:, None]))
+    return np.where((c > math.sin(math.radians(SQUARE_SLACK_DEG))) & (tn > 0)[:, None], np.inf, 1.0)
 
 
 def _away(dirs: np.ndarray, u: np.ndarray, fabric: np.ndarray) -> np.ndarray:
@@ -196,11 +233,13 @@ def _away(dirs: np.ndarray, u: np.ndarray, fabric: np.ndarray) -> np.ndarray:
 
 def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, pair_seam: np.ndarray,
                   n_seams: int, welded: np.ndarray, skin: float, route: np.ndarray,
-                  routed: np.ndarray, fabric: np.ndarray | None = None) -> int:
+                  routed: np.ndarray, fabric: np.ndarray | None = None,
+                  tangent: np.ndarray | None = None) -> int:
     """Set route (P, 3) and routed (P,) uint8 in place from the embedded positions xe (k, 3): a
     pair whose line comes within `skin` of the body gets a waypoint ROUTE_CLEAR beyond the skin,
-    on the side away from its fabric (P, 3: fabric_sides; None: any side); returns the number of
-    pairs routed."""
+    on the side away from its fabric (P, 3: fabric_sides; None: any side); with `tangent` (P, 3:
+    seam_tangents) square to its seam's own direction where a way round leads out so (module
+    docstring); returns the number of pairs routed."""
     clear = skin + ROUTE_CLEAR
     routed[:] = 0
     a, b = xe[pair_a], xe[pair_b]
@@ -221,7 +260,8 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
     n = len(cand)
     u = d[cand] / dist[cand, None]
     deep = a[cand] + t[k][:, None] * d[cand]
-    dirs = _square_dirs(u)  # (n, D, 3)
+    tq = None if tangent is None else tangent[cand]
+    dirs = _square_dirs(u, tq)  # (n, D, 3)
     probe = deep[:, None, None, :] + ROUTE_STEPS[None, None, :, None] * dirs[:, :, None, :]  # (n, D, S, 3)
     ph, _ = body.sample(probe.reshape(-1, 3))
     out = ph.reshape(n, ROUTE_DIRS, len(ROUTE_STEPS)) >= clear
@@ -235,6 +275,10 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
     mn = np.linalg.norm(m, axis=1)
     cos = np.einsum("ndk,nk->nd", dirs, m / np.maximum(mn, 1e-12)[:, None])
     score = exit_d * (1.0 - ROUTE_COHERENCE * cos)
+    if tq is not None:  # square to the seam where one of those leads out: not along the seam's line
+        sq = score * _along(dirs, tq)
+        use = np.isfinite(sq).any(axis=1)
+        score = np.where(use[:, None], sq, score)
     best = np.argmin(score, axis=1)
     if fabric is not None:  # a way round towards the fabric that joins the sides: the best way away
         # from it instead, if one leads out

@@ -172,3 +172,37 @@ def test_the_side_rule_is_opt_in(leg):
     assert Integrator(model, leg, SimOptions()).sides is None
     sides = Integrator(model, leg, SimOptions(route_side=True)).sides
     assert sides is not None and sides[2].tolist() == [[False, True], [True, False]]
+
+
+@pytest.fixture(scope="module")
+def ball(tmp_path_factory):
+    """A sphere of radius 6 cm at the origin (a shoulder's round top), its field cached privately."""
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=4, radius=0.06)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("SEAMSIM_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
+        return body_from_arrays(s.vertices, s.faces, name="ball")
+
+
+def test_routes_go_round_square_to_their_seam(ball):
+    # a seam running along x, 3 cm off the ball's centre; its pair's line (front z = +8 cm to back
+    # z = -8 cm) crosses the ball. Its shortest way out is along +x (3 cm to the surface against
+    # 5.2 cm up or down): that slides the seam along its own line, off the ball
+    from engine.route import pair_neighbours, seam_tangents
+    xe = np.array([[0.02, 0.0, 0.08], [0.03, 0.0, 0.08], [0.04, 0.0, 0.08],
+                   [0.02, 0.0, -0.08], [0.03, 0.0, -0.08], [0.04, 0.0, -0.08]])
+    a, b, seam = np.arange(3), np.arange(3, 6), np.zeros(3, np.int64)
+    prev, nxt = pair_neighbours(seam, np.array([2, 1, 0]))  # the order runs against the index
+    assert prev.tolist() == [1, 2, 2] and nxt.tolist() == [0, 0, 1]
+    tangent = seam_tangents(xe, a, b, prev, nxt)
+    assert np.allclose(tangent, [[-0.01, 0, 0], [-0.02, 0, 0], [-0.01, 0, 0]])
+    for tg in (None, tangent):
+        route, routed = np.zeros((3, 3)), np.zeros(3, np.uint8)
+        n = update_routes(ball, xe, a, b, seam, 1, np.zeros(3, np.uint8), 0.004, route, routed, tangent=tg)
+        assert n == 3
+        if tg is None:
+            assert (route[:, 0] > 0.06).all()  # out along the seam
+        else:  # over the top (or under): square to the seam, where the pairs are
+            assert (np.abs(route[:, 1]) > 0.05).all() and np.allclose(route[:, 0], xe[:3, 0], atol=1e-9)
+            assert (route[:, 1] > 0).all() or (route[:, 1] < 0).all()
