@@ -18,6 +18,15 @@ Coherence: each pair's choice is weighted towards its seam's common way round (t
 pairs' ways out, each weighted by how soon it leads out), so a seam whose line runs through the
 middle of a limb goes round one side, not half of it round each.
 
+Square (SimOptions.route_square): a pair at least SQUARE_GAP apart goes round square to its
+seam's own line (the line of its neighbours' midpoints, seam_tangents), where such a way leads out
+within ROUTE_STEPS; otherwise its shortest way. Why: on a sloped ridge the shortest way out leans
+along the seam (GarmentCode's s032, a shoulder seam placed 55 cm front to back: waypoints 4-6 cm
+out towards the arm), each chunk's waypoint drags the pair a little along the seam, and over its
+travel the seam slid off the shoulder and closed at the armpit, 20 cm low (y 1.41 -> 1.18 m); the
+bodice then hung 20 cm low and both sleeves stayed 83-99 mm open at their strain caps. Square to
+the seam, its shoulder seams stay on the shoulders (y 1.33-1.36 at 0.3 s against 1.24-1.29).
+
 Side: a seam closes on the side of the limb away from the fabric that already joins its two sides.
 A sleeve's front and back panels, placed in front of and behind the arm, are sewn over the top and
 under it: the underarm seam taken over the top would close around nothing, and its pull presses
@@ -59,6 +68,10 @@ ROUTE_STEPS = np.array([0.01, 0.02, 0.03, 0.04, 0.06, 0.08, 0.12, 0.16, 0.24, 0.
 ROUTE_COHERENCE = 0.3  # preference for the seam's common way round (0: each pair its shortest)
 ROUTE_CLEAR = 0.01  # m: waypoints lie this far beyond the collision skin
 SQUARE_MIN = 0.3  # a seam direction less than this share square to the pair's line is none (route_square)
+# route_square only for pairs this far apart: the slide along the seam grows with the way a pair
+# travels on its route (GarmentCode's shoulders slid off at 20-55 cm); the bundled T-shirt's routed
+# pairs (13-15 cm at most) keep the shortest way (rule from 0 cm: 5,376 -> 6,720 steps; from 10 cm 5,312)
+SQUARE_GAP = 0.15
 SQUARE_SLACK_DEG = 1.0  # route_square: ways round within this of square to the seam's direction
 ROUTE_SIDE_MIN = 0.5  # |fabric direction (fabric_sides, up to 2) square to the line| below this: no side known
 PROBE_CELLS = 2.0  # fabric probes lie this many cells in from their bonding point
@@ -260,7 +273,7 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
     n = len(cand)
     u = d[cand] / dist[cand, None]
     deep = a[cand] + t[k][:, None] * d[cand]
-    tq = None if tangent is None else tangent[cand]
+    tq = None if tangent is None else np.where((dist[cand] >= SQUARE_GAP)[:, None], tangent[cand], 0.0)
     dirs = _square_dirs(u, tq)  # (n, D, 3)
     probe = deep[:, None, None, :] + ROUTE_STEPS[None, None, :, None] * dirs[:, :, None, :]  # (n, D, S, 3)
     ph, _ = body.sample(probe.reshape(-1, 3))
