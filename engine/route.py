@@ -18,14 +18,17 @@ Coherence: each pair's choice is weighted towards its seam's common way round (t
 pairs' ways out, each weighted by how soon it leads out), so a seam whose line runs through the
 middle of a limb goes round one side, not half of it round each.
 
-Square (SimOptions.route_square): a pair at least SQUARE_GAP apart goes round square to its
+Square (SimOptions.route_square, opt-in): a pair at least SQUARE_GAP apart goes round square to its
 seam's own line (the line of its neighbours' midpoints, seam_tangents), where such a way leads out
 within ROUTE_STEPS; otherwise its shortest way. Why: on a sloped ridge the shortest way out leans
 along the seam (GarmentCode's s032, a shoulder seam placed 55 cm front to back: waypoints 4-6 cm
 out towards the arm), each chunk's waypoint drags the pair a little along the seam, and over its
 travel the seam slid off the shoulder and closed at the armpit, 20 cm low (y 1.41 -> 1.18 m); the
 bodice then hung 20 cm low and both sleeves stayed 83-99 mm open at their strain caps. Square to
-the seam, its shoulder seams stay on the shoulders (y 1.33-1.36 at 0.3 s against 1.24-1.29).
+the seam, its shoulder seams stay on the shoulders (y 1.33-1.36 at 0.3 s against 1.24-1.29), and
+s032 is 1.4 mm open at the 60 s CPU cap instead of 83 mm. Not the default: s000, s001 and s036 are
+left wider open at the cap (85, 113, 71 mm against 75, 97, 53), s002 no longer settles within it,
+and the passing tops take 1.5-9 % more steps (README, routing).
 
 Side: a seam closes on the side of the limb away from the fabric that already joins its two sides.
 A sleeve's front and back panels, placed in front of and behind the arm, are sewn over the top and

@@ -172,6 +172,10 @@ def test_the_side_rule_is_opt_in(leg):
     assert Integrator(model, leg, SimOptions()).sides is None
     sides = Integrator(model, leg, SimOptions(route_side=True)).sides
     assert sides is not None and sides[2].tolist() == [[False, True], [True, False]]
+    # SimOptions.route_square: off by default too; on, the integrator keeps each pair's neighbours
+    assert Integrator(model, leg, SimOptions()).nbrs is None
+    prev, nxt = Integrator(model, leg, SimOptions(route_square=True)).nbrs
+    assert len(prev) == len(model.pts.pair_a) and (model.pts.pair_seam[prev] == model.pts.pair_seam).all()
 
 
 @pytest.fixture(scope="module")
@@ -206,3 +210,9 @@ def test_routes_go_round_square_to_their_seam(ball):
         else:  # over the top (or under): square to the seam, where the pairs are
             assert (np.abs(route[:, 1]) > 0.05).all() and np.allclose(route[:, 0], xe[:3, 0], atol=1e-9)
             assert (route[:, 1] > 0).all() or (route[:, 1] < 0).all()
+    # pairs nearer than SQUARE_GAP keep the shortest way (along +x here), tangent or not
+    from engine.route import SQUARE_GAP
+    near = xe * np.array([1.0, 1.0, 0.5 * (SQUARE_GAP - 1e-3) / 0.08])
+    route, routed = np.zeros((3, 3)), np.zeros(3, np.uint8)
+    assert update_routes(ball, near, a, b, seam, 1, np.zeros(3, np.uint8), 0.004, route, routed, tangent=tangent) == 3
+    assert (route[:, 0] > 0.06).all()
