@@ -261,8 +261,8 @@ class HeldGrowth:
     grown so, GarmentCode's s000 reached its cuffs' strain caps at 0.6 s instead of 1.3 s, 70 mm
     open on the forearm, and blew up at 0.66 s (as s006's routed cuff pulls did at their cap)."""
 
-    def __init__(self, n_pairs: int, doubling: float, close_speed: float, min_gap: float = 0.0):
-        self.doubling, self.speed, self.min_gap = doubling, HELD_SPEED * close_speed, min_gap
+    def __init__(self, n_pairs: int, doubling: float, close_speed: float):
+        self.doubling, self.speed = doubling, HELD_SPEED * close_speed
         self.factor = np.ones(n_pairs)
         self.gap: Optional[np.ndarray] = None
         self.t = 0.0
@@ -273,7 +273,7 @@ class HeldGrowth:
         its limit."""
         if self.gap is not None and t > self.t:
             dt = t - self.t
-            held = open_ & below & (gap >= self.min_gap) & ((self.gap - gap) < self.speed * dt)
+            held = open_ & below & ((self.gap - gap) < self.speed * dt)
             self.factor[held] *= 2.0 ** (dt / self.doubling)
         self.gap, self.t = gap, t
         return self.factor
@@ -329,7 +329,7 @@ class Integrator:
         self.bufs = buffers(model.H, model.W, len(model.pts.uv))
         self.cap = np.zeros_like(sa.cap)
         self.cap_lim = sa.cap_max  # what the caps may grow to in the last chunk (_cap_limit)
-        self.held = (HeldGrowth(len(sa.pair_a), opt.held_doubling_time, opt.close_speed, opt.held_min_gap)
+        self.held = (HeldGrowth(len(sa.pair_a), opt.held_doubling_time, opt.close_speed)
                      if opt.held_doubling_time is not None else None)
         self.chain_rest = sa.chain_r0.copy()
         # waypoints of the pulls routed around the body (engine.route), set before every chunk
@@ -449,8 +449,7 @@ class Integrator:
         d = xe[sa.pair_b] - xe[sa.pair_a]
         gap = np.sqrt(np.einsum("ij,ij->i", d, d))
         below = sa.cap * ctrl.ramp * ctrl.grow * self.held.factor < lim * (1.0 - 1e-9)
-        open_ = (state.welded == 0) & ((self.routed == 0) | self.opt.held_routed)
-        return self.held.update(gap, state.t, open_, below)
+        return self.held.update(gap, state.t, (state.welded == 0) & (self.routed == 0), below)
 
     def pulls_growing(self, state: State) -> bool:
         """Whether an open pair pulled straight has its cap still below its strain cap (it doubles

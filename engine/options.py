@@ -124,9 +124,6 @@ class Seams:
                                                     "double this often besides (engine.integrator.HeldGrowth)", "s",
                                               0.0, 60.0, lo_open=True, none="off: every cap doubles on the "
                                                                               "common schedule alone")
-    held_min_gap: float = opt(0.0, "HeldGrowth only for pairs at least this far apart: a far pair that stopped "
-                                   "closing is held; a near one is finishing its seam", "m", 0.0, 1.0)
-    held_routed: bool = opt(False, "HeldGrowth also for pairs routed round the body (engine.route)")
     seam_strain_cap: float = opt(0.1, "the pull never strains the fabric by more than this (fraction)", lo=0.0,
                                  hi=10.0, lo_open=True)
     weld_tol: float = opt(1e-3, "a bonding pair closed to this is welded", "m", 0.0, 0.1, lo_open=True)
@@ -171,8 +168,8 @@ class Contact:
                                  lo=1.0, hi=10.0)
     sew_friction: float = opt(0.0, "friction while sewing and while any pair is open (pieces slide over the "
                                    "body)", lo=0.0, hi=10.0)
-    route_square: bool = opt(False, "a far pair routed round the body goes round square to its seam's own line (engine.route): "
-                                    "not along it, which slid a shoulder seam off the shoulder")
+    route_square: bool = opt(False, "a far pair routed round the body goes round square to its seam's own "
+                                    "line (engine.route), not along it: that slid a shoulder seam off the shoulder")
     route_side: bool = opt(False, "a seam routed round the body closes on the side away from the fabric that "
                                   "joins its two sides (engine.route); off: each pair's shortest way round")
 

@@ -79,19 +79,6 @@ def test_held_pairs_caps_double_on_their_own_schedule():
     assert f[1] == pytest.approx(2.0 ** 1.5) and f[0] == pytest.approx(2.0)
 
 
-def test_held_growth_leaves_near_pairs_on_the_common_schedule():
-    import numpy as np
-
-    from engine.integrator import HeldGrowth
-    g = HeldGrowth(3, doubling=0.02, close_speed=0.5, min_gap=0.05)
-    open_, below = np.ones(3, bool), np.ones(3, bool)
-    # three held pairs (none closing): 10 cm, exactly 5 cm and 4.9 cm apart
-    gap = np.array([0.10, 0.05, 0.049])
-    g.update(gap, 0.0, open_, below)
-    f = g.update(gap, 0.02, open_, below)
-    assert f[0] == pytest.approx(2.0) and f[1] == pytest.approx(2.0) and f[2] == 1.0
-
-
 def test_held_growth_is_off_by_default():
     from engine.integrator import Integrator
     model = build_model(load_pattern(stub_pattern()))
