@@ -160,11 +160,11 @@ class Contact:
     air_drag: bool = opt(True, "quadratic air drag on each particle's area")
     self_collision: bool = opt(True, "cloth self-collision (layers do not pass through each other)")
     skin: float = opt(0.004, "collision offset from the body surface", "m", 0.0, 0.1)
-    skin_drape: Optional[float] = opt(None, "the skin the drape ends on (engine.skinramp): sewing keeps `skin`; as "
-                                            "the drape starts (or per skin_ramp_after) the collision offset goes to "
-                                            "this over skin_ramp_time, and the run ends on the equilibrium test at "
-                                            "this skin (each girth 2 pi x the difference shorter)", "m", 0.0, 0.1,
-                                      none="off: `skin` throughout")
+    skin_drape: Optional[float] = opt(0.001, "the skin the drape ends on (engine.skinramp): sewing keeps `skin`; as "
+                                             "the drape starts (or per skin_ramp_after) the collision offset thins "
+                                             "to this (never above `skin`) over skin_ramp_time, and the run ends on "
+                                             "the equilibrium test at this skin (each girth 2 pi x the difference "
+                                             "shorter)", "m", 0.0, 0.1, none="off: `skin` throughout")
     skin_ramp_time: float = opt(0.1, "with skin_drape: the time over which the skin thins", "s", 0.0, 60.0)
     skin_ramp_after: float = opt(0.0, "with skin_drape: the skin starts to thin after this much draping, or once "
                                       "the drift first passes the equilibrium test if sooner (past drape_time_max: "

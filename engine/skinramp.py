@@ -1,4 +1,4 @@
-"""The body-contact skin that thins at the end of the drape (opt-in `skin_drape`).
+"""The body-contact skin that thins in the drape (`skin_drape`, 1 mm by default; None: off).
 
 Why: the cloth rests `skin` off the body (a collision margin, not its thickness), so every line that
 wraps the body is longer by about 2 pi skin per turn: at 4 mm, 2.5 cm or 3 % of an 84 cm waist
@@ -10,9 +10,11 @@ drape's drift first passes the equilibrium test if that comes first, the skin go
 `skin_drape` over `ramp_time`, and the equilibrium's calm time is counted only over drift windows
 stepped on the final skin: the run still ends on the real equilibrium test, at the skin it
 reports (the metrics' offset part uses it). Measured (README, Integration): s026 0.86 %, s023
-0.91 %. Not the default: it costs drape steps where the garment settles twice (s029 +23 %) and
-GarmentCode's s002 ran into the 60 s CPU cap; starting the ramp only at the first calm window
-(skin_ramp_after past the drape time cap) costs more (s023 +56 % steps).
+0.91 %. The default since session 11 (2026-12-18): it costs drape steps where the garment settles
+twice (GarmentCode's s029 +23 %, the dress +16 %) and GarmentCode's s002 ran into the 60 s CPU cap,
+but it turns s026 and s023 into passes, keeps every passing design passing and lowers the bundled
+dress's and trousers' seam length errors (0.79 -> 0.19 %, 0.69 -> 0.28 %); starting the ramp only
+at the first calm window (skin_ramp_after past the drape time cap) costs more (s023 +56 % steps).
 
 Thinning is safe for body contact's clearance cache (engine.body.collide_body_serial): a clearance
 computed against the thicker skin, (phi - skin) / L, is smaller than against the thinner one.
@@ -38,7 +40,7 @@ class SkinRamp:
 
     def __init__(self, skin: float, final: Optional[float], ramp_time: float):
         self.skin, self.ramp_time = float(skin), float(ramp_time)
-        self.final = self.skin if final is None else float(final)
+        self.final = self.skin if final is None else min(self.skin, float(final))  # it only thins
         self.t0: Optional[float] = None  # simulated time the ramp started (None: not yet)
 
     @property

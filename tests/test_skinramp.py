@@ -1,4 +1,4 @@
-"""engine.skinramp: the body-contact skin that thins once the drape first calms (opt-in skin_drape)."""
+"""engine.skinramp: the body-contact skin that thins in the drape (skin_drape, 1 mm by default)."""
 
 from __future__ import annotations
 
@@ -29,6 +29,7 @@ def test_the_ramp_starts_once_and_the_skin_counts_as_final_only_after_it():
     off.start(1.0)
     assert not off.active and off.t0 is None and off.at(2.0) == 0.004 and off.settled_skin(0.0)
     assert not SkinRamp(0.004, 0.004, 0.05).active
+    assert not SkinRamp(0.0005, 0.001, 0.05).active  # a user's skin thinner than skin_drape stays: it only thins
 
 
 def _still_drape(opt):
@@ -64,7 +65,7 @@ def test_a_run_thins_its_skin_at_the_first_calm_window_or_a_set_drape_time_and_e
                 return s.t, skins, stages
         raise AssertionError("never settled")
 
-    t_off, skins_off, st = run()
+    t_off, skins_off, st = run(skin_drape=None)
     assert t_off == pytest.approx(0.04) and set(skins_off) == {None} and st.converged  # off: as before
     t_end, skins, st = run(skin_drape=0.001, skin_ramp_time=0.05, skin_ramp_after=3600.0)
     assert st.converged and st.stop_reason == "equilibrium"
@@ -72,7 +73,7 @@ def test_a_run_thins_its_skin_at_the_first_calm_window_or_a_set_drape_time_and_e
     assert skins[:4] == [0.004] * 4  # until the first calm window ends (t = 0.02): thick
     assert skins[4] == pytest.approx(0.004) and skins[8] == pytest.approx(0.004 - 0.003 * 0.4)
     assert np.allclose(skins[14:], 0.001) and st.skin.at(t_end) == 0.001
-    # the default: the ramp starts with the drape (its first chunk, t = 0.005), final from 0.105 s;
+    # the default trigger: the ramp starts with the drape (its first chunk, t = 0.005), final from 0.105 s;
     # windows from 0.12 s count: the run ends at 0.16 s
     t_end, skins, st = run(skin_drape=0.001, skin_ramp_time=0.1)
     assert st.converged and t_end == pytest.approx(0.16) and st.skin.t0 == pytest.approx(0.005)
