@@ -682,12 +682,17 @@ def _top2_span(xf, xbf, lo, hi, a, b):
 
 
 @njit(cache=True, nogil=True)
-def _moves(x, xb, xb2, top):
-    """The two largest squared moves of the nodes since xb and since xb2 (dead nodes never move),
-    exactly, into top = (largest, second since xb, largest, second since xb2); returns whether a
-    move since xb, since xb2, is NaN. One pass over x for both lists: per block of MOVE_BLOCK nodes
-    a flat branch-free count of the moves above the current second largest (it vectorises); only
-    a block with one (rare once the two largest are known) is walked again, exactly."""
+def _moves(x, xb, xb2, top, spans):
+    """The two largest squared moves of the live nodes since xb and since xb2, exactly, into top =
+    (largest, second since xb, largest, second since xb2); returns whether a move since xb, since
+    xb2, is NaN. Walks only the nodes of `spans` ((K, 2) uint64, runs [lo, hi) of consecutive live
+    node indices: live_spans): the others never move (inverse mass 0), and an atlas is mostly dead
+    nodes where its pieces are curved bands (GarmentCode's s022: 18,057 live of 152,832 nodes, the
+    whole-grid pass 339 us a call, every step). One pass over x for both lists: per block of
+    MOVE_BLOCK nodes a flat branch-free count of the moves above the current second largest (it
+    vectorises); only a block with one (rare once the two largest are known) is walked again,
+    exactly. The two largest of a set do not depend on the order it is walked in: the same floats
+    as the whole-grid pass."""
     xf = x.reshape(x.shape[0] * 3)
     xbf = xb.reshape(xb.shape[0] * 3)
     xbf2 = xb2.reshape(xb2.shape[0] * 3)
@@ -697,27 +702,29 @@ def _moves(x, xb, xb2, top):
     b2 = 0.0
     nan1 = False
     nan2 = False
-    n = x.shape[0]
-    for lo in range(0, n, MOVE_BLOCK):
-        hi = min(lo + MOVE_BLOCK, n)
-        c1 = 0
-        c2 = 0
-        for p in range(lo, hi):
-            x0 = xf[3 * p]
-            x1 = xf[3 * p + 1]
-            x2 = xf[3 * p + 2]
-            dx = x0 - xbf[3 * p]
-            dy = x1 - xbf[3 * p + 1]
-            dz = x2 - xbf[3 * p + 2]
-            c1 += np.int64(not (dx * dx + dy * dy + dz * dz <= b1))  # (NaN counts)
-            dx = x0 - xbf2[3 * p]
-            dy = x1 - xbf2[3 * p + 1]
-            dz = x2 - xbf2[3 * p + 2]
-            c2 += np.int64(not (dx * dx + dy * dy + dz * dz <= b2))
-        if c1 > 0 and not nan1:
-            a1, b1, nan1 = _top2_span(xf, xbf, lo, hi, a1, b1)
-        if c2 > 0 and not nan2:
-            a2, b2, nan2 = _top2_span(xf, xbf2, lo, hi, a2, b2)
+    block = np.uint64(MOVE_BLOCK)
+    for k in range(spans.shape[0]):
+        end = spans[k, 1]
+        for lo in range(spans[k, 0], end, block):
+            hi = min(lo + block, end)
+            c1 = 0
+            c2 = 0
+            for p in range(lo, hi):
+                x0 = xf[3 * p]
+                x1 = xf[3 * p + 1]
+                x2 = xf[3 * p + 2]
+                dx = x0 - xbf[3 * p]
+                dy = x1 - xbf[3 * p + 1]
+                dz = x2 - xbf[3 * p + 2]
+                c1 += np.int64(not (dx * dx + dy * dy + dz * dz <= b1))  # (NaN counts)
+                dx = x0 - xbf2[3 * p]
+                dy = x1 - xbf2[3 * p + 1]
+                dz = x2 - xbf2[3 * p + 2]
+                c2 += np.int64(not (dx * dx + dy * dy + dz * dz <= b2))
+            if c1 > 0 and not nan1:
+                a1, b1, nan1 = _top2_span(xf, xbf, lo, hi, a1, b1)
+            if c2 > 0 and not nan2:
+                a2, b2, nan2 = _top2_span(xf, xbf2, lo, hi, a2, b2)
     top[0] = a1
     top[1] = b1
     top[2] = a2
@@ -733,12 +740,25 @@ def _stale(nan, a, b, skin):
 
 
 @njit(cache=True, nogil=True)
-def _snapshot(x, xb):
-    """xb = x: the positions a Verlet list was built at."""
-    for p in range(x.shape[0]):
-        xb[p, 0] = x[p, 0]
-        xb[p, 1] = x[p, 1]
-        xb[p, 2] = x[p, 2]
+def _snapshot(x, xb, spans):
+    """xb = x on the live nodes (spans, as _moves): the positions a Verlet list was built at."""
+    for k in range(spans.shape[0]):
+        for p in range(spans[k, 0], spans[k, 1]):
+            xb[p, 0] = x[p, 0]
+            xb[p, 1] = x[p, 1]
+            xb[p, 2] = x[p, 2]
+
+
+def live_spans(live: np.ndarray) -> np.ndarray:
+    """(K, 2) uint64: the runs [lo, hi) of consecutive indices in the sorted index array `live`
+    (unsigned, as kernels.row_spans: the move pass's loops then vectorise)."""
+    live = np.asarray(live, np.int64)
+    if len(live) == 0:
+        return np.zeros((0, 2), np.uint64)
+    cut = np.nonzero(np.diff(live) != 1)[0]
+    lo = live[np.concatenate(([0], cut + 1))]
+    hi = live[np.concatenate((cut, [len(live) - 1]))] + 1
+    return np.ascontiguousarray(np.stack([lo, hi], axis=1).astype(np.uint64))
 
 
 @njit(cache=True, nogil=True)
@@ -760,7 +780,7 @@ def _inner_list(x, pairs, npairs, search2, ipairs):
 
 
 @njit(cache=True, nogil=True)
-def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, skin2, live, start, occ,
+def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, skin2, live, spans, start, occ,
                  s_id, s_key, s_x, s_tmp, s_bucket, gx, sel, forward, dense, xb, pairs, xb2, ipairs, top, state,
                  zone_pq, zone_r):
     """One self-contact sweep over all live particles; x, v (N, 3) C-contiguous, corrected in place.
@@ -780,11 +800,11 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
         return 0
     reach = r + margin
     inv_h = 1.0 / h
-    nan1, nan2 = _moves(x, xb, xb2, top)
+    nan1, nan2 = _moves(x, xb, xb2, top, spans)
     full = state[0] < 0 or _stale(nan1, top[0], top[1], skin)
     if full:
         state[1] += 1
-        _snapshot(x, xb)
+        _snapshot(x, xb, spans)
         search = reach + skin
         NX, npairs = _dense_list(x, live, search, ex_ptr, ex_nbr, ex_box, W, dense, start, s_id, s_key, s_tmp, sel,
                                  ipairs, pairs)
@@ -802,7 +822,7 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
                          forward, s_bucket, gx, sel, pairs, False) + _seam_zone(x, v, inv_mass, zone_pq, zone_r, inv_h)
     if full or state[4] < 0 or _stale(nan2, top[2], top[3], skin2):
         state[5] += 1
-        _snapshot(x, xb2)
+        _snapshot(x, xb2, spans)
         state[4] = _inner_list(x, pairs, state[0], (reach + skin2) * (reach + skin2), ipairs)
     r2 = r * r
     reach2 = reach * reach
@@ -1129,6 +1149,7 @@ class SelfContact:
             raise ValueError(f"need r > 0, margin >= 0, 0 < inner_skin <= skin (got {self.r}, {self.margin}, "
                              f"{self.skin2}, {self.skin})")
         self.live = np.nonzero(live_mask)[0].astype(np.int64) if enabled else np.zeros(0, np.int64)
+        self.spans = live_spans(self.live)  # the move pass's runs of live nodes (_moves)
         self.ex_ptr, self.ex_nbr, ex_d = fabric_exclusions(model, self.live, seams=exclude_seams, distances=True)
         self.zone_pq, self.zone_r = seam_zone(self.ex_ptr, self.ex_nbr, ex_d, EXCLUDE_REACH, b_min, self.r, zone_slope)
         if len(self.zone_pq):
@@ -1196,9 +1217,9 @@ class SelfContact:
     def args(self) -> tuple:
         """The arguments of self_contact after (x, v, h): self_contact(x, v, h, *sc.args())."""
         return (self.inv_mass, self.ex_ptr, self.ex_nbr, self.ex_box, self.W, self.r, self.margin,
-                self.skin, self.skin2, self.live, self.start, self.occ, self.s_id, self.s_key, self.s_x, self.s_tmp,
-                self.s_bucket, self.gx, self.sel, self.forward, self.dense, self.xb, self.pairs, self.xb2, self.ipairs,
-                self.top, self.state, self.zone_pq, self.zone_r)
+                self.skin, self.skin2, self.live, self.spans, self.start, self.occ, self.s_id, self.s_key, self.s_x,
+                self.s_tmp, self.s_bucket, self.gx, self.sel, self.forward, self.dense, self.xb, self.pairs, self.xb2,
+                self.ipairs, self.top, self.state, self.zone_pq, self.zone_r)
 
     def apply(self, x: np.ndarray, v: np.ndarray, h: float) -> int:
         """One self_contact call; returns the number of pairs that were closer than r."""

@@ -657,25 +657,36 @@ def test_box_particles_exclude_exactly_their_grid_box():
     assert len(seam_side) > 0 and not sc.ex_box[seam_side].any()
 
 
-def test_move_pass_finds_the_two_largest_moves_exactly():
-    from engine.selfcontact import MOVE_BLOCK, _moves
+def test_move_pass_finds_the_two_largest_moves_of_the_live_nodes_exactly():
+    from engine.selfcontact import MOVE_BLOCK, _moves, live_spans
     rng = np.random.default_rng(3)
     N = 5 * MOVE_BLOCK + 17
     x = rng.normal(size=(N, 3))
     top = np.zeros(4)
+    alive = rng.random(N) < 0.6  # runs of every length, some longer than a block
+    alive[MOVE_BLOCK - 5:3 * MOVE_BLOCK] = True
+    alive[0] = alive[N - 1] = False
+    live = np.nonzero(alive)[0]
+    spans = live_spans(live)
+    assert np.array_equal(np.concatenate([np.arange(a, b) for a, b in spans]), live)
+    assert np.all(spans[1:, 0] > spans[:-1, 1])  # maximal runs: a dead node between any two
     for trial in range(6):
         xb, xb2 = x + rng.normal(scale=1e-3, size=(N, 3)), x + rng.normal(scale=1e-3, size=(N, 3))
+        xb[~alive] = xb2[~alive] = 1e3  # dead nodes are never walked: their "moves" must not count
         if trial == 4:
-            xb2[N - 3, 1] = np.nan
-        nan1, nan2 = _moves(x, xb, xb2, top)
+            xb2[live[-3], 1] = np.nan
+        if trial == 5:
+            xb[N - 1, 0] = np.nan  # a NaN on a dead node is not seen either
+        nan1, nan2 = _moves(x, xb, xb2, top, spans)
         for (m0, m1), base in ((top[:2], xb), (top[2:], xb2)):
-            d = x - base
+            d = (x - base)[alive]
             m = np.sort(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
             if base is xb2 and trial == 4:
                 assert nan2
                 continue
             assert (m0, m1) == (m[-1], m[-2])  # exact: the same floats
         assert not nan1 and nan2 == (trial == 4)
+    assert live_spans(np.zeros(0, np.int64)).shape == (0, 2)
 
 
 def test_the_hash_takes_over_where_the_dense_box_is_too_large_with_the_same_result():
