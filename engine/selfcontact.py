@@ -111,10 +111,13 @@ particle in the hash's order for that particle; particles whose exclusions are e
 box of node indices (most) test them as an index offset in the distance loop instead of a look-up
 per pair in reach; the groups are then put in the hash's order of cells (_hash_order): the same
 list, element for element (tests/test_selfcontact.py). The hash's buckets are scattered in
-memory, every neighbour cell a cache miss; the box's runs are not. A box beyond
-DENSE_CELLS_PER_PARTICLE cells per particle (pieces far apart) or a non-finite position takes the
-hash. Measured on GarmentCode s016 (12,852 live particles, one thread, a loaded 2-core machine,
-interleaved): build + scan 5.0 -> 2.6 ms, the same 593 pairs in the same order.
+memory, every neighbour cell a cache miss; the box's runs are not. Measured on GarmentCode s016
+(12,852 live particles, one thread, a loaded 2-core machine, interleaved): build + scan 5.0 -> 2.6
+ms, the same 593 pairs in the same order. Only the box's rows of cells (z, y) are tabled (session
+11; a run's ends by bisection inside its row): a box of NX NY NZ cells, capped at 16 per particle,
+did not fit the pieces far apart while sewing (GarmentCode's s015, 40,356 particles: the hash
+then, ~25-30 ms a build, ~12 builds per 384 steps). More than DENSE_ROWS_PER_PARTICLE rows (or cells
+along x) per particle, or a non-finite position, takes the hash.
 
 Determinism: serial, fixed order (list order = scan order), corrections applied in place as pairs
 are visited (Gauss-Seidel, one sweep per call), fastmath off: bit-identical between runs.
@@ -145,7 +148,8 @@ SEAM_EXCLUDE_REACH = 2.0 * math.sqrt(2.0) + 1e-6  # across a seam: those within 
 ZONE_SLOPE = math.sin(math.radians(20.0) / 2.0)  # the seam zone as built: a seam folded below ~20 deg meets itself
 SEAM_FOLD_SLOPE = 0.0  # the default: pairs beyond EXCLUDE_REACH across a seam collide at this x D b; 0: none (doc)
 MOVE_BLOCK = 64  # nodes per block of the move pass (_moves)
-DENSE_CELLS_PER_PARTICLE = 16  # the dense scan's box of cells, at most (build_dense; beyond it, the hash)
+DENSE_ROWS_PER_PARTICLE = 4  # the dense scan's rows of cells, and its cells along x, at most (build_dense;
+# beyond it, the hash)
 PAIRS_PER_PARTICLE = 16  # default list capacity per live particle (two layers at r: ~4)
 _M21 = (1 << 21) - 1
 _H20 = 1 << 20
@@ -452,13 +456,19 @@ def _scan(x, v, inv_mass, r, reach, inv_h, search, start, occ, s_id, s_key, s_x,
 
 
 @njit(cache=True, nogil=True)
-def build_dense(x, live, inv_cell, dstart, d_cell, d_id, d_x):
-    """The live particles counting-sorted by their cell (edge 1 / inv_cell, the hash's cells) in a
+def build_dense(x, live, inv_cell, rows, d_cell, d_id, d_x, xcnt, order):
+    """The live particles sorted by their cell (edge 1 / inv_cell, the hash's cells) in the order of a
     dense box of cells, padded by one empty cell on every side, indexed ((z NY) + y) NX + x: a cell's
     forward neighbours are then 5 runs of consecutive slots (the cell after it, and the 3-cell rows
-    (dz, dy) = (0, +1), (+1, -1), (+1, 0), (+1, +1)). Per slot (n_live,): cell, particle (index order
-    inside a cell), position (d_x (3, n_live)). Returns (NX, NX NY, lowest cell x, y, z), NX = 0 when
-    the box needs more than dstart.shape[0] - 1 cells or a position is not finite (the hash then)."""
+    (dz, dy) = (0, +1), (+1, -1), (+1, 0), (+1, +1)). Only the box's rows (z, y) are tabled: rows
+    (NY NZ + 1,) gets the first slot of each row, and a run's ends are found by bisection inside
+    its row (_first): the box itself (NX NY NZ cells) is never allocated nor cleared, so pieces far
+    apart while sewing still take this scan (a box of cells per particle did not fit GarmentCode's
+    s015 there, and the hash scan cost ~25 ms a build instead of ~4). Two stable counting sorts (by
+    x, then by row: index order inside a cell). Per slot (n_live,): cell, particle, position (d_x
+    (3, n_live)); xcnt (>= NX + 1,), order (n_live,): scratch. Returns (NX, NX NY, lowest cell x,
+    y, z), NX = 0 when the rows need more than rows.shape[0] - 2 entries, NX more than xcnt holds,
+    or a position is not finite (the hash then)."""
     n = live.shape[0]
     lo0 = lo1 = lo2 = np.int64(1) << 62
     hi0 = hi1 = hi2 = -lo0
@@ -481,24 +491,36 @@ def build_dense(x, live, inv_cell, dstart, d_cell, d_id, d_x):
     NX = hi0 - lo0 + 3
     NY = hi1 - lo1 + 3
     NZ = hi2 - lo2 + 3
-    cap = dstart.shape[0] - 1
-    if n == 0 or NX > cap or NY > cap or NZ > cap or NX * NY > cap or NX * NY * NZ > cap:
+    cap = rows.shape[0] - 2
+    if n == 0 or NX > xcnt.shape[0] - 1 or NY > cap or NZ > cap or NY * NZ > cap:
         return 0, 0, 0, 0, 0
-    total = NX * NY * NZ
-    for c in range(total + 1):
-        dstart[c] = 0
+    NYZ = NY * NZ
+    for c in range(NX + 1):
+        xcnt[c] = 0
     for k in range(n):
         p = live[k]
         c = ((np.int64(math.floor(x[p, 2] * inv_cell)) - lo2 + 1) * NY
              + np.int64(math.floor(x[p, 1] * inv_cell)) - lo1 + 1) * NX + np.int64(math.floor(x[p, 0] * inv_cell)) - lo0 + 1
         d_cell[k] = c  # by live slot for now
-        dstart[c] += 1
-    _inclusive_prefix(dstart, total)  # then reverse + decrement: stable, start of each cell
+        xcnt[c % NX] += 1
+    _inclusive_prefix(xcnt, NX)  # then reverse + decrement: stable
     for k in range(n - 1, -1, -1):
-        c = d_cell[k]
-        t = dstart[c] - 1
-        dstart[c] = t
-        d_id[t] = live[k]
+        cx = d_cell[k] % NX
+        t = xcnt[cx] - 1
+        xcnt[cx] = t
+        order[t] = k
+    for r in range(NYZ + 2):
+        rows[r] = 0
+    for k in range(n):
+        rows[d_cell[k] // NX] += 1
+    _inclusive_prefix(rows, NYZ)  # then reverse + decrement: the first slot of each row
+    for t in range(n - 1, -1, -1):
+        k = order[t]
+        r = d_cell[k] // NX
+        u = rows[r] - 1
+        rows[r] = u
+        d_id[u] = live[k]
+    rows[NYZ + 1] = n
     for t in range(n):
         p = d_id[t]
         d_x[0, t] = x[p, 0]
@@ -507,6 +529,22 @@ def build_dense(x, live, inv_cell, dstart, d_cell, d_id, d_x):
         d_cell[t] = ((np.int64(math.floor(x[p, 2] * inv_cell)) - lo2 + 1) * NY
                      + np.int64(math.floor(x[p, 1] * inv_cell)) - lo1 + 1) * NX + np.int64(math.floor(x[p, 0] * inv_cell)) - lo0 + 1
     return NX, NX * NY, lo0, lo1, lo2
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _first(c, NX, rows, d_cell):
+    """The first slot whose cell is >= c (build_dense's order: cells ascending): a bisection inside
+    c's row (rows past the box's last: the end). What the dense box's prefix held at c."""
+    r = c // NX  # <= NY NZ: rows[NY NZ] = rows[NY NZ + 1] = n_live
+    lo = rows[r]
+    hi = rows[r + 1]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if d_cell[mid] < c:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -538,7 +576,7 @@ def _near_box(px, py, pz, pu, W, d_x, d_id, lo, hi, search2, sel, nc):
 
 
 @njit(cache=True, nogil=True)
-def _scan_dense(search, NX, NXY, dstart, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_box, W, sel, out, grp):
+def _scan_dense(search, NX, NXY, rows, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_box, W, sel, out, grp):
     """The pairs of _scan's list, from the dense cells (build_dense), grouped by their first particle:
     slot u's pairs go to out[grp[0, u] : grp[0, u] + grp[1, u]], in _scan's order for that particle
     (its cell's later slots, then the forward cells in FORWARD's order, each in index order: the
@@ -552,14 +590,14 @@ def _scan_dense(search, NX, NXY, dstart, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_b
     s = 0
     while s < n:
         c = d_cell[s]
-        e = dstart[c + 1]
+        e = _first(c + 1, NX, rows, d_cell)
         b = c + NXY
         # own cell, then (0, 0, +1); the rows (0, +1), (+1, -1), (+1, 0), (+1, +1)
-        r0 = dstart[c + 2]
-        r1, r2 = dstart[c + NX - 1], dstart[c + NX + 2]
-        r3, r4 = dstart[b - NX - 1], dstart[b - NX + 2]
-        r5, r6 = dstart[b - 1], dstart[b + 2]
-        r7, r8 = dstart[b + NX - 1], dstart[b + NX + 2]
+        r0 = _first(c + 2, NX, rows, d_cell)
+        r1, r2 = _first(c + NX - 1, NX, rows, d_cell), _first(c + NX + 2, NX, rows, d_cell)
+        r3, r4 = _first(b - NX - 1, NX, rows, d_cell), _first(b - NX + 2, NX, rows, d_cell)
+        r5, r6 = _first(b - 1, NX, rows, d_cell), _first(b + 2, NX, rows, d_cell)
+        r7, r8 = _first(b + NX - 1, NX, rows, d_cell), _first(b + NX + 2, NX, rows, d_cell)
         for u in range(s, e):
             px = d_x[0, u]
             py = d_x[1, u]
@@ -594,17 +632,17 @@ def _scan_dense(search, NX, NXY, dstart, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_b
 
 
 @njit(cache=True, nogil=True)
-def _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, out, grp, start, c_cell, c_key, c_tmp, pairs):
+def _hash_order(NX, NXY, lo0, lo1, lo2, cst, d_cell, out, grp, start, c_cell, c_key, c_tmp, pairs):
     """_scan_dense's groups into pairs in _scan's order: the cells as the hash orders its slots (by
     bucket, then by cell key: build_hash's counting sort, over cells instead of particles), each
-    cell's particles in index order. start (nb + 1,), c_cell, c_key, c_tmp (n_live,): scratch."""
+    cell's particles in index order. start (nb + 1,), c_cell, c_key, c_tmp, cst (n_live + 1,): scratch."""
     n = d_cell.shape[0]
     nb = start.shape[0] - 1
     mask = nb - 1
     for b in range(nb + 1):
         start[b] = 0
     m = 0
-    for t in range(n):  # the occupied cells, in dense order
+    for t in range(n):  # the occupied cells, in dense order: cell c_tmp[k] holds slots cst[k]..cst[k + 1]
         if t == 0 or d_cell[t] != d_cell[t - 1]:
             c = d_cell[t]
             cz = c // NXY
@@ -614,11 +652,13 @@ def _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, out, grp, start, c_cell,
             cy += lo1 - 1
             cz += lo2 - 1
             c_tmp[m] = c
+            cst[m] = t
             b = _bucket(cx, cy, cz, mask)
             start[b] += 1
             m += 1
+    cst[m] = n
     _inclusive_prefix(start, nb)
-    for k in range(m - 1, -1, -1):  # by bucket, into c_cell
+    for k in range(m - 1, -1, -1):  # by bucket, into c_cell (the cells' ordinals)
         c = c_tmp[k]
         cz = c // NXY
         cy = (c - cz * NXY) // NX
@@ -626,9 +666,9 @@ def _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, out, grp, start, c_cell,
         b = _bucket(cx + lo0 - 1, cy + lo1 - 1, cz + lo2 - 1, mask)
         t = start[b] - 1
         start[b] = t
-        c_cell[t] = c
+        c_cell[t] = k
     for t in range(m):
-        c = c_cell[t]
+        c = c_tmp[c_cell[t]]
         cz = c // NXY
         cy = (c - cz * NXY) // NX
         cx = c - cz * NXY - cy * NX
@@ -636,8 +676,8 @@ def _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, out, grp, start, c_cell,
     _sort_buckets(start, nb, c_key, c_cell)  # inside a bucket, by cell key
     k = 0
     for t in range(m):
-        c = c_cell[t]
-        for u in range(dstart[c], dstart[c + 1]):
+        o = c_cell[t]
+        for u in range(cst[o], cst[o + 1]):
             g = grp[0, u]
             for i in range(grp[1, u]):
                 pairs[k, 0] = out[g + i, 0]
@@ -651,14 +691,14 @@ def _dense_list(x, live, search, ex_ptr, ex_nbr, ex_box, W, dense, start, s_id, 
     """The outer list into pairs from the dense cells (build_dense, _scan_dense, _hash_order; out:
     scratch of pairs' size); returns (NX, how many): NX = 0 when no dense box fits (the hash then),
     how many -1 when the list overflows."""
-    dstart, d_cell, d_id, d_x, grp = dense
-    NX, NXY, lo0, lo1, lo2 = build_dense(x, live, 1.0 / search, dstart, d_cell, d_id, d_x)
+    rows, d_cell, d_id, d_x, grp, xcnt, order = dense
+    NX, NXY, lo0, lo1, lo2 = build_dense(x, live, 1.0 / search, rows, d_cell, d_id, d_x, xcnt, order)
     if NX == 0:
         return 0, 0
-    npairs = _scan_dense(search, NX, NXY, dstart, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_box, W, sel, out, grp)
+    npairs = _scan_dense(search, NX, NXY, rows, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_box, W, sel, out, grp)
     if npairs < 0:
         return NX, npairs
-    return NX, _hash_order(NX, NXY, lo0, lo1, lo2, dstart, d_cell, out, grp, start, s_id, s_key, s_tmp, pairs)
+    return NX, _hash_order(NX, NXY, lo0, lo1, lo2, order, d_cell, out, grp, start, s_id, s_key, s_tmp, pairs)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -1170,10 +1210,11 @@ class SelfContact:
         self.s_tmp = np.zeros(m, np.int64)
         self.s_bucket = np.zeros(m, np.int64)
         self.gx = np.zeros((3, m))
-        # the dense cells of the scan (build_dense): the box of a garment's cells is ~5-8 x its live
-        # particles; a larger box (pieces far apart) takes the hash
-        self.dense = (np.zeros(DENSE_CELLS_PER_PARTICLE * m + 4096, np.int64), np.zeros(m, np.int64),
-                      np.zeros(m, np.int64), np.zeros((3, m)), np.zeros((2, m), np.int64))
+        # the dense cells of the scan (build_dense): a garment's box has ~5-30 rows of cells (z, y) per
+        # 100 live particles while sewing; more rows than this (a far-flung piece) take the hash
+        self.dense = (np.zeros(DENSE_ROWS_PER_PARTICLE * m + 4096, np.int64), np.zeros(m, np.int64),
+                      np.zeros(m, np.int64), np.zeros((3, m)), np.zeros((2, m), np.int64),
+                      np.zeros(DENSE_ROWS_PER_PARTICLE * m + 4096, np.int64), np.zeros(m + 1, np.int64))
         self.sel = np.zeros(m, np.int64)
         self.forward = FORWARD.copy()
         self.xb = np.zeros((N, 3))

@@ -642,6 +642,21 @@ def test_dense_scan_lists_every_pair_the_brute_force_finds_in_the_hash_scans_ord
         assert len(have) == len(set(have)) and set(have) == need and len(need) > 100
 
 
+def test_dense_scan_keeps_the_hash_order_with_pieces_far_apart():
+    """A few particles 2 m and 1 m away (a piece far off while sewing): a box of cells over
+    everything would need ~800 cells per particle (the box form's cap was 16); the rows of the box
+    are what build_dense tables, and the list is still the hash scan's, pair for pair."""
+    model, x, v, live = _sewn_folded(seed=8)
+    sc = SelfContact(model)
+    ids = np.nonzero(live)[0]
+    far = ids[-6:]
+    x[far] += np.array([2.0, 0.3, 1.0])
+    hashed, dense, search = _lists(sc, x)
+    assert np.array_equal(hashed, dense) and len(dense) > 100
+    span = np.floor(x[ids] / search).max(axis=0) - np.floor(x[ids] / search).min(axis=0) + 3
+    assert span.prod() > 16 * len(ids) + 4096  # the whole box would not have fitted
+
+
 def test_box_particles_exclude_exactly_their_grid_box():
     model, x, v, live = _sewn_folded(seed=0)
     sc = SelfContact(model)
