@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from engine.body import Body
-from engine.hold import HOLD_CLEARANCE, HeightHold, held_pieces
+from engine.hold import HOLD_CLEARANCE, SEW_TRAVEL_WARN, HeightHold, SewTravel, held_pieces
 from engine.model import build_model
 from engine.options import SimOptions
 from engine.pattern import load_pattern
-from engine.simulate import Stages
+from engine.simulate import Stages, simulate
 from pattern_util import stub_pattern
 
 
@@ -88,7 +88,72 @@ def test_the_sewing_stage_holds_only_with_a_body_and_a_band():
     x0 = model.state().x
     free = model.mass.reshape(-1) > 0
     assert Stages(model, body, SimOptions(), free, x0).hold is None  # off by default
+    assert Stages(model, body, SimOptions(), free, x0).travel.names == ["a"]  # measured by default
+    assert Stages(model, None, SimOptions(), free, x0).travel is None
     assert Stages(model, None, SimOptions(sew_height_band=0.1), free, x0).hold is None  # no body
     hold = Stages(model, body, SimOptions(sew_height_band=0.1), free, x0).hold
     pid = model.piece_id.reshape(-1)
     assert set(pid[hold.sel].tolist()) == {0} and hold.band == 0.1
+
+
+def test_grouped_pieces_moving_towards_each_other_are_left_alone():
+    """grouped: one centre for all held pieces. Two pieces closing a seam by moving 30 cm towards each
+    other (each past a per-piece band) keep their group's centre: nothing is touched; the same two
+    dragged down together 30 cm lose their common mean downward velocity."""
+    pid, mass, x0 = _two_pieces()
+    mass = np.where(pid >= 0, 1e-4, 0.0)  # equal particle masses: the group centre is the plain mean
+    held = np.array([True, True])
+    hold = HeightHold(pid, mass, mass > 0, x0, 0.1, held, grouped=True)
+    x, v = x0.copy(), np.zeros_like(x0)
+    x[:6, 1] -= 0.3
+    x[6:12, 1] += 0.3
+    v[:6, 1], v[6:12, 1] = -0.4, 0.4
+    v2 = v.copy()
+    assert hold.apply(x, v2) == 0 and np.array_equal(v2, v)
+    assert HeightHold(pid, mass, mass > 0, x0, 0.1, held).apply(x, v.copy()) == 2  # per piece: both held
+    x, v = x0.copy(), np.zeros_like(x0)
+    x[:12, 1] -= 0.3
+    v[:6, 1], v[6:12, 1] = -1.0, -0.5
+    assert hold.apply(x, v) == 1
+    assert np.allclose(v[:6, 1], -0.25) and np.allclose(v[6:12, 1], 0.25)  # the mean -0.75 m/s removed
+
+
+def test_sew_travel_is_the_held_groups_largest_signed_departure():
+    """SewTravel keeps the largest |departure| of the held pieces' common centre, signed; a far piece
+    does not count; past SEW_TRAVEL_WARN one sentence names the held pieces, the distance and the way."""
+    pid, mass, x0 = _two_pieces()
+    tr = SewTravel(pid, mass, mass > 0, x0, np.array([True, False]), ["wb", "panel"])
+    x = x0.copy()
+    x[6:12, 1] -= 1.0  # the far piece moves: no travel
+    tr.update(x)
+    assert tr.travel == 0.0 and tr.warnings() == []
+    for dy in (0.1, -0.35, 0.2):  # the held piece up 10 cm, then down 35, then up 20: -35 cm is kept
+        x = x0.copy()
+        x[:6, 1] += dy
+        tr.update(x)
+    assert abs(tr.travel + 0.35) < 1e-12 and SEW_TRAVEL_WARN < 0.35
+    (w,) = tr.warnings()
+    assert "(wb)" in w and "35 cm down" in w
+    assert tr.warnings(limit=0.4) == []
+
+
+def _ball(radius: float = 0.15) -> Body:
+    """A ball of `radius` at the origin, its exact distance field on a 5 cm grid."""
+    g = np.arange(-1.5, 1.51, 0.05)
+    X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
+    return Body(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), np.int32), content_hash="", name="ball",
+                sdf=(np.sqrt(X ** 2 + Y ** 2 + Z ** 2) - radius).astype(np.float32), origin=np.full(3, -1.5),
+                spacing=0.05)
+
+
+def test_simulate_reports_how_far_a_far_piece_drags_the_placed_one():
+    """Piece a, 5-10 cm off the ball (held), is sewn to piece b placed 30 cm lower and out of reach of
+    the ball: sewing conserves momentum, so they meet about half-way and a travels down ~15 cm
+    (SimResult.sew_travel negative, under the 20 cm warning)."""
+    pat = stub_pattern()
+    pat["pieces"][0]["placement"] = {"translation": [-6.0, -5.0, 20.0]}
+    pat["pieces"][1]["placement"] = {"translation": [10.0, -35.0, 20.0]}
+    res = simulate(build_model(load_pattern(pat)), _ball(), SimOptions(drape_time_max=0.01, drape_time_min=0.0))
+    assert res.sew_end == "all welded"
+    assert -0.2 < res.sew_travel < -0.08, res.sew_travel
+    assert not any("while sewing" in w for w in res.warnings)
