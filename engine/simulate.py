@@ -523,7 +523,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      lam_pair=state.lam_pair, mass_scaled=int((integ.gscale < 1.0).sum()),
                      sleep_potential=stages.sleep.potential(state.steps), sew_end=state.sew_end,
                      sew_time=state.sew_time, sew_travel=stages.travel.travel if stages.travel is not None else 0.0,
-                     warnings=start_warnings + (stages.travel.warnings() if stages.travel is not None else []), held_open=run_warnings(model, integ, state),
+                     warnings=start_warnings + (stages.travel.warnings() if stages.travel is not None else []),
+                     held_open=run_warnings(model, integ, state),
                      guard_events=guard_events,
                      history=watch.hist)
     result.skin = stages.skin.at(state.t)  # the skin the run ended on (engine.skinramp)
