@@ -288,17 +288,23 @@ def _terms(dx, dy, dz, d2, r, inv_h, dvx, dvy, dvz):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _excluded(p, q, ex_ptr, ex_nbr):
-    """Whether particles p, q never collide: q is in p's sorted exclusion list (binary search)."""
-    lo = ex_ptr[p]
-    hi = ex_ptr[p + 1]
+def _lower_bound(a, lo, hi, v):
+    """The first index in [lo, hi) of the ascending a whose value is >= v (hi if none): bisection."""
     while lo < hi:
         mid = (lo + hi) >> 1
-        if ex_nbr[mid] < q:
+        if a[mid] < v:
             lo = mid + 1
         else:
             hi = mid
-    return lo < ex_ptr[p + 1] and ex_nbr[lo] == q
+    return lo
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _excluded(p, q, ex_ptr, ex_nbr):
+    """Whether particles p, q never collide: q is in p's sorted exclusion list (binary search)."""
+    hi = ex_ptr[p + 1]
+    lo = _lower_bound(ex_nbr, ex_ptr[p], hi, q)
+    return lo < hi and ex_nbr[lo] == q
 
 
 def box_exclusions(ex_ptr: np.ndarray, ex_nbr: np.ndarray, live: np.ndarray, W: int) -> np.ndarray:
@@ -536,15 +542,7 @@ def _first(c, NX, rows, d_cell):
     """The first slot whose cell is >= c (build_dense's order: cells ascending): a bisection inside
     c's row (rows past the box's last: the end). What the dense box's prefix held at c."""
     r = c // NX  # <= NY NZ: rows[NY NZ] = rows[NY NZ + 1] = n_live
-    lo = rows[r]
-    hi = rows[r + 1]
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if d_cell[mid] < c:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
+    return _lower_bound(d_cell, rows[r], rows[r + 1], c)
 
 
 @njit(cache=True, nogil=True, inline="always")
