@@ -56,7 +56,8 @@ Definitions
 - energy_final_j: elastic (grid + seams, as the step kernels count it) + kinetic energy at the end.
 - warnings: what the user should know about the run's inputs (a body mesh repaired or with a
   suspicious distance field, pieces pushed out of the body before sewing, pieces placed on the body
-  that travelled more than 20 cm up or down it while sewing, seam lines the body stretches) and, last, the seams the body holds open at the end of the run (engine.heldopen), one
+  that travelled more than 20 cm up or down it while sewing, seam lines the body stretches) and,
+  last, the seams the body holds open at the end of the run (engine.heldopen), one
   sentence each.
 - sew_travel_mm: with a body, how far the pieces placed on it (median clearance <= 12 cm at the
   start) travelled up (+) or down (-) it while sewing: the largest vertical departure of their
@@ -177,27 +178,31 @@ def _length(P: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum()) if len(P) > 1 else 0.0
 
 
-def seam_line_errors(model, xe: np.ndarray) -> np.ndarray:
-    """Per seam line |L - sum l_s| / sum l_s (see module docstring), in engine.seamlines order."""
+def _seam_line_signed_errors(model, xe: np.ndarray) -> np.ndarray:
+    """Per seam line (L - sum l_s) / sum l_s, signed (short: < 0), in engine.seamlines order."""
     from .seamlines import seam_lines
     out = []
     for line in seam_lines(model):
         P, _, ls = _line_polyline(model, xe, line)
-        out.append(abs(_length(P) - ls) / ls if ls > 0 else 0.0)
+        out.append((_length(P) - ls) / ls if ls > 0 else 0.0)
     return np.asarray(out)
+
+
+def seam_line_errors(model, xe: np.ndarray) -> np.ndarray:
+    """Per seam line |L - sum l_s| / sum l_s (see module docstring), in engine.seamlines order."""
+    return np.abs(_seam_line_signed_errors(model, xe))
 
 
 _CORNERS = (((0, 1), (1, 0)), ((1, 0), (0, -1)), ((0, -1), (-1, 0)), ((-1, 0), (0, 1)))
 
 
-def _node_stretch(model, x: np.ndarray, n: int, t: np.ndarray) -> float:
+def _node_stretch(model, live: np.ndarray, uv: np.ndarray, x: np.ndarray, n: int, t: np.ndarray) -> float:
     """The fabric's stretch |F t| in the direction t (unit, in the piece's plane) at grid node n:
     the mean over the flat triangles (n and two perpendicular links) around n with live corners of
     their deformation gradient F (3 x 2) applied to t. NaN if n has no such triangle. A triangle is
-    flat whatever the cloth does, so a fold at n (the cloth bends only at its particles) is not cut."""
+    flat whatever the cloth does, so a fold at n (the cloth bends only at its particles) is not cut.
+    live (H W,) bool, uv (H W, 2): the model's live nodes and their designed positions, flat."""
     H, W = model.H, model.W
-    live = (model.mass > 0).reshape(-1)
-    uv = model.uv.reshape(-1, 2)
     i, j = divmod(int(n), W)
     out = []
     for (a1, b1), (a2, b2) in _CORNERS:
@@ -218,14 +223,15 @@ def _side_fabric_strain(model, x: np.ndarray, pts_idx: np.ndarray) -> float:
     each stretched as the fabric is in the step's direction at the two ends' nearest ties
     (_node_stretch, the mean of those known), summed by designed length over the steps known; NaN
     if none is (no tie has a flat triangle)."""
+    live, nodes_uv = (model.mass > 0).reshape(-1), model.uv.reshape(-1, 2)
     uv = model.pts.uv[pts_idx]
     d = np.diff(uv, axis=0)
     d0 = np.linalg.norm(d, axis=1)
     ties = model.emb.idx[pts_idx, 0]
     L = L0 = 0.0
     for k in np.flatnonzero(d0 > 0):
-        f = [v for v in (_node_stretch(model, x, ties[k], d[k] / d0[k]),
-                         _node_stretch(model, x, ties[k + 1], d[k] / d0[k])) if not math.isnan(v)]
+        f = [v for v in (_node_stretch(model, live, nodes_uv, x, n, d[k] / d0[k]) for n in (ties[k], ties[k + 1]))
+             if not math.isnan(v)]
         if f:
             L += d0[k] * sum(f) / len(f)
             L0 += d0[k]
@@ -266,9 +272,7 @@ def seam_line_fold_parts(model, x: np.ndarray, xe: np.ndarray) -> np.ndarray:
     (seam_line_fabric_errors): min(-e, max(0, e_fabric - e)) for e = (L - l) / l < 0, else 0: the
     length its polyline loses across folds of the cloth, not a compressed seam (0 where the fabric's
     strain is unknown)."""
-    from .seamlines import seam_lines
-    e = np.array([(_length(P) - ls) / ls if ls > 0 else 0.0
-                  for P, _, ls in (_line_polyline(model, xe, line) for line in seam_lines(model))])
+    e = _seam_line_signed_errors(model, xe)
     fab = seam_line_fabric_errors(model, x)
     known = ~np.isnan(fab)
     return np.where((e < 0) & known, np.minimum(-e, np.maximum(0.0, np.where(known, fab, 0.0) - e)), 0.0)

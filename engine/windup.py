@@ -5,11 +5,11 @@ Why: a pair's multiplier is integral feedback (kernels.seam_forces): it grows by
 second and, where the pair can close, the gap falls at that rate (about e^-8t draping). Where it
 cannot (the last pair of a side seam at the corner where it meets a waistband: its two points are
 extrapolated past the last particle row, tie weights 1.05 / 0.41 / -0.26 / ..., and their ties are
-shared with the waistband seams' last pairs, which pull them elsewhere), the gap stays put while the multiplier winds up
-towards its cap (4x the seam's strain-cap force), the pairs of the junction pulling against each
-other harder every window. GarmentCode's s021: such a corner pair 4.5 -> 10.3 N over 1 s of drape,
-its gap 0.87-1.0 mm throughout; the garment around the
-junction cannot come to rest while the forces on it keep changing.
+shared with the waistband seams' last pairs, which pull them elsewhere), the gap stays put while
+the multiplier winds up towards its cap (4x the seam's strain-cap force), the pairs of the junction
+pulling against each other harder every window. GarmentCode's s021: such a corner pair 4.5 -> 10.3 N
+over 1 s of drape, its gap 0.87-1.0 mm throughout; the garment around the junction cannot come to
+rest while the forces on it keep changing.
 
 The watch (conditional integration, the textbook anti-windup): every drape window, a welded pair
 above the drape's learning band whose gap has not fallen by `response` (10 %) over `span` while its
@@ -26,7 +26,8 @@ bit-identical (nothing freezes); span 0.1 s froze T-shirt pairs still closing un
 (gap 0.50 -> 0.63-1.77 mm, by the reopening factor). GarmentCode's s020 jumpsuit, whose waistband
 pairs (mid-seam, 1.0-1.2 mm open, each learning at 14-20 N/s) kept setting off bursts: equilibrium
 at 2.44 s, but 1.89 mm open; gc_dress_pencil: 3.61 s instead of 4.29 s, 0.90 mm instead of 0.51;
-s021: still moving at 4.09 s (base: equilibrium at 4.28 s), 1.44 mm instead of 0.70. Not the default (SimOptions.pair_windup_time None).
+s021: still moving at 4.09 s (base: equilibrium at 4.28 s), 1.44 mm instead of 0.70. Not the
+default (SimOptions.pair_windup_time None).
 """
 
 from __future__ import annotations
