@@ -339,6 +339,8 @@ class Integrator:
         # each pair's neighbours along its seam: routes go round square to the seam (opt.route_square)
         self.nbrs = (pair_neighbours(model.pts.pair_seam, model.pts.order[model.pts.pair_a])
                      if body is not None and len(sa.pair_a) and opt.route_square else None)
+        # each routed pair's last way round (opt.route_keep; engine.route: Kept)
+        self.way = np.zeros((len(sa.pair_a), 3)) if body is not None and opt.route_keep else None
         # which side of the body each routed seam closes on (engine.route: fabric_sides)
         self.sides = None
         if body is not None and len(sa.pair_a) and opt.route_side:
@@ -394,7 +396,8 @@ class Integrator:
                           state.welded, float(opt.skin), self.route, self.routed,
                           None if self.sides is None else
                           fabric_sides(state.x, xe, self.sides[0], sa.pair_a, sa.pair_b, *self.sides[1:]),
-                          None if self.nbrs is None else seam_tangents(xe, sa.pair_a, sa.pair_b, *self.nbrs))
+                          None if self.nbrs is None else seam_tangents(xe, sa.pair_a, sa.pair_b, *self.nbrs),
+                          self.way)
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]

@@ -179,10 +179,12 @@ class Contact:
                                  lo=1.0, hi=10.0)
     sew_friction: float = opt(0.0, "friction while sewing and while any pair is open (pieces slide over the "
                                    "body)", lo=0.0, hi=10.0)
-    route_square: bool = opt(False, "a far pair routed round the body goes round square to its seam's own "
+    route_square: bool = opt(True, "a far pair routed round the body goes round square to its seam's own "
                                     "line (engine.route), not along it: that slid a shoulder seam off the shoulder")
     route_side: bool = opt(False, "a seam routed round the body closes on the side away from the fabric that "
                                   "joins its two sides (engine.route); off: each pair's shortest way round")
+    route_keep: bool = opt(True, "a pair routed round the body keeps its way round (within 60 deg of the way it "
+                                  "last went, where one leads out: engine.route) until it is near, welded or clear")
 
 
 @dataclass

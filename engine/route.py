@@ -18,7 +18,7 @@ Coherence: each pair's choice is weighted towards its seam's common way round (t
 pairs' ways out, each weighted by how soon it leads out), so a seam whose line runs through the
 middle of a limb goes round one side, not half of it round each.
 
-Square (SimOptions.route_square, opt-in): a pair at least SQUARE_GAP apart goes round square to its
+Square (SimOptions.route_square, on by default since session 12, with Kept): a pair at least SQUARE_GAP apart goes round square to its
 seam's own line (the line of its neighbours' midpoints, seam_tangents), where such a way leads out
 within ROUTE_STEPS; otherwise its shortest way. Why: on a sloped ridge the shortest way out leans
 along the seam (GarmentCode's s032, a shoulder seam placed 55 cm front to back: waypoints 4-6 cm
@@ -26,9 +26,27 @@ out towards the arm), each chunk's waypoint drags the pair a little along the se
 travel the seam slid off the shoulder and closed at the armpit, 20 cm low (y 1.41 -> 1.18 m); the
 bodice then hung 20 cm low and both sleeves stayed 83-99 mm open at their strain caps. Square to
 the seam, its shoulder seams stay on the shoulders (y 1.33-1.36 at 0.3 s against 1.24-1.29), and
-s032 is 1.4 mm open at the 60 s CPU cap instead of 83 mm. Not the default: s000, s001 and s036 are
-left wider open at the cap (85, 113, 71 mm against 75, 97, 53), s002 no longer settles within it,
-and the passing tops take 1.5-9 % more steps (README, routing).
+s032 is 1.4 mm open at the 60 s CPU cap instead of 83 mm. Alone it was not the default: s000, s001 and
+s036 were left wider open at the cap (85, 113, 71 mm against 75, 97, 53), s002 no longer settled within
+it, and the passing tops took 1.5-9 % more steps (README, routing). Why s000 got worse: square while
+far apart, its shoulder pairs went over the top (y 1.32 m at 0.21 s, against 1.20 without), but below
+SQUARE_GAP each chunk's shortest way took them down the front of the shoulder and under the arm:
+they closed behind the armpit at y 1.16 m, 23 cm below the shoulder top, the bodice hung low, its
+sleeves sat in the armpits and pulled the cuffs off the forearms. That is what Kept stops.
+
+Kept (SimOptions.route_keep, on by default): a routed pair keeps its way round. Each chunk it takes
+the best of the ways within 60 deg (KEEP_COS) of the way it last went (square to its line now), where
+one leads out; a pair not routed in a chunk (its line clear, near, welded) forgets its way. Why: the
+shortest way round flips when a line sinks through the middle of a limb. GarmentCode's jumpsuit
+(gc_jumpsuit_mean_all): its left sleeve's over-arm seam first went over the arm; as the sleeve
+panels closed the line sank to the arm's axis, the seam was rerouted under the arm within 0.1 s,
+closed there, the sleeve tube closed in front of the arm around nothing and hung off it at the
+shoulder. Kept, the sleeve closes round the arm. With Square, the far shoulder pairs that Square sends
+over the top stay on top when they come nearer than SQUARE_GAP: s000's shoulders close on the
+shoulders (y 1.43 m at 0.8 s) and it is 40 mm open at the 60 s CPU cap (its cuffs, 21.9 cm round on
+a 25-27 cm upper arm), against 75 mm; s032 is all welded at 1.35 s and 0.60 mm open in the drape at
+the cap (94 mm). A run whose pairs never flip is unchanged: the bundled T-shirt's final state is
+bit-identical (5,376 steps), with Square too (its routed pairs are under SQUARE_GAP).
 
 Side: a seam closes on the side of the limb away from the fabric that already joins its two sides.
 A sleeve's front and back panels, placed in front of and behind the arm, are sewn over the top and
@@ -76,6 +94,7 @@ SQUARE_MIN = 0.3  # a seam direction less than this share square to the pair's l
 # pairs (13-15 cm at most) keep the shortest way (rule from 0 cm: 5,376 -> 6,720 steps; from 10 cm 5,312)
 SQUARE_GAP = 0.15
 SQUARE_SLACK_DEG = 1.0  # route_square: ways round within this of square to the seam's direction
+KEEP_COS = 0.5  # route_keep: a routed pair's next way round stays within 60 deg of its last one
 ROUTE_SIDE_MIN = 0.5  # |fabric direction (fabric_sides, up to 2) square to the line| below this: no side known
 PROBE_CELLS = 2.0  # fabric probes lie this many cells in from their bonding point
 TOUCH_CELLS = 1.5  # seams whose ends lie this close along a piece's outline continue each other
@@ -247,15 +266,25 @@ def _away(dirs: np.ndarray, u: np.ndarray, fabric: np.ndarray) -> np.ndarray:
     return np.where(towards & (fn >= ROUTE_SIDE_MIN)[:, None], np.inf, 1.0)
 
 
+def _kept(dirs: np.ndarray, u: np.ndarray, way: np.ndarray) -> np.ndarray:
+    """(n, D): inf for the directions more than acos(KEEP_COS) off a pair's last way round `way`
+    (n, 3; taken square to the line u), 1 for the rest and where the pair has no last way."""
+    w = way - np.einsum("nk,nk->n", way, u)[:, None] * u
+    wn = np.linalg.norm(w, axis=1)
+    c = np.einsum("ndk,nk->nd", dirs, w / np.maximum(wn, 1e-12)[:, None])
+    return np.where((c < KEEP_COS) & (wn > 0.5)[:, None], np.inf, 1.0)
+
+
 def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, pair_seam: np.ndarray,
                   n_seams: int, welded: np.ndarray, skin: float, route: np.ndarray,
                   routed: np.ndarray, fabric: np.ndarray | None = None,
-                  tangent: np.ndarray | None = None) -> int:
+                  tangent: np.ndarray | None = None, way: np.ndarray | None = None) -> int:
     """Set route (P, 3) and routed (P,) uint8 in place from the embedded positions xe (k, 3): a
     pair whose line comes within `skin` of the body gets a waypoint ROUTE_CLEAR beyond the skin,
     on the side away from its fabric (P, 3: fabric_sides; None: any side); with `tangent` (P, 3:
-    seam_tangents) square to its seam's own direction where a way round leads out so (module
-    docstring); returns the number of pairs routed."""
+    seam_tangents) square to its seam's own direction where a way round leads out so; with `way`
+    (P, 3, in/out: each pair's last way round, a unit vector, 0 for none) within 60 deg of the way it
+    last went, where one leads out (module docstring: Kept); returns the number of pairs routed."""
     clear = skin + ROUTE_CLEAR
     routed[:] = 0
     a, b = xe[pair_a], xe[pair_b]
@@ -263,6 +292,8 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
     dist = np.linalg.norm(d, axis=1)
     cand = np.nonzero((welded == 0) & (dist > ROUTE_MIN_GAP))[0]
     if len(cand) == 0:
+        if way is not None:
+            way[:] = 0.0
         return 0
     t = (np.arange(ROUTE_SAMPLES) + 0.5) / ROUTE_SAMPLES
     pts = a[cand, None, :] + t[None, :, None] * d[cand, None, :]
@@ -271,6 +302,8 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
     k = np.argmin(phi, axis=1)
     hit = phi[np.arange(len(cand)), k] < skin
     if not hit.any():
+        if way is not None:
+            way[:] = 0.0  # no pair routed: all forget their way
         return 0
     cand, k = cand[hit], k[hit]
     n = len(cand)
@@ -295,6 +328,10 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
         sq = score * _along(dirs, tq)
         use = np.isfinite(sq).any(axis=1)
         score = np.where(use[:, None], sq, score)
+    if way is not None:  # a pair routed before keeps its way round, where one near it leads out
+        kept = score * _kept(dirs, u, way[cand])
+        use = np.isfinite(kept).any(axis=1)
+        score = np.where(use[:, None], kept, score)
     best = np.argmin(score, axis=1)
     if fabric is not None:  # a way round towards the fabric that joins the sides: the best way away
         # from it instead, if one leads out
@@ -305,4 +342,7 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
     rows = np.nonzero(ok)[0]
     route[cand[rows]] = probe[rows, best[rows], first[rows, best[rows]]]
     routed[cand[rows]] = 1
+    if way is not None:  # the ways taken, for the next chunk; pairs not routed now forget theirs
+        way[routed == 0] = 0.0
+        way[cand[rows]] = dirs[rows, best[rows]]
     return len(rows)

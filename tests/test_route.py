@@ -161,7 +161,7 @@ def test_a_one_piece_tube_closes_away_from_its_own_fabric(leg):
     assert routed.all() and (route[:, 2] < -0.06).all()
 
 
-def test_the_side_rule_is_opt_in(leg):
+def test_the_side_rule_is_opt_in_square_and_keep_are_on(leg):
     # SimOptions.route_side: off by default (each pair's shortest way round, as before); on, the
     # integrator routes with the seams' partners and fabric probes
     from engine.integrator import Integrator
@@ -172,10 +172,48 @@ def test_the_side_rule_is_opt_in(leg):
     assert Integrator(model, leg, SimOptions()).sides is None
     sides = Integrator(model, leg, SimOptions(route_side=True)).sides
     assert sides is not None and sides[2].tolist() == [[False, True], [True, False]]
-    # SimOptions.route_square: off by default too; on, the integrator keeps each pair's neighbours
-    assert Integrator(model, leg, SimOptions()).nbrs is None
-    prev, nxt = Integrator(model, leg, SimOptions(route_square=True)).nbrs
+    # SimOptions.route_square and route_keep: on by default; the integrator keeps each pair's
+    # neighbours (square) and its last way round (keep, none yet); off, neither
+    assert Integrator(model, leg, SimOptions(route_square=False)).nbrs is None
+    prev, nxt = Integrator(model, leg, SimOptions()).nbrs
     assert len(prev) == len(model.pts.pair_a) and (model.pts.pair_seam[prev] == model.pts.pair_seam).all()
+    assert Integrator(model, leg, SimOptions(route_keep=False)).way is None
+    way = Integrator(model, leg, SimOptions()).way
+    assert way.shape == (len(model.pts.pair_a), 3) and not way.any()
+    assert Integrator(model, None, SimOptions()).way is None  # no body, no routes
+
+
+def test_a_routed_pair_keeps_its_way_round(leg):
+    # the line runs 1 cm right of the leg's axis: its shortest way round is to the right (+x). A pair
+    # that last went round the left (way -x) keeps going left; one that went up the leg's axis (no
+    # way square to this line) or none takes the shortest. The ways taken are stored for the next chunk
+    xe = np.array([[0.01, 0.0, 0.08], [0.01, 0.0, -0.08]])
+    a, b, seam = np.array([0]), np.array([1]), np.zeros(1, np.int64)
+    for last, left in (([-1.0, 0.0, 0.0], True), ([0.0, 1.0, 0.0], False), ([0.0, 0.0, 0.0], False),
+                       ([-0.7, 0.0, 0.7], True)):  # the last: 45 deg off this line's square, still left
+        route, routed, way = np.zeros((1, 3)), np.zeros(1, np.uint8), np.array([last])
+        assert update_routes(leg, xe, a, b, seam, 1, np.zeros(1, np.uint8), 0.004, route, routed, way=way) == 1
+        assert (route[0, 0] < -0.06) if left else (route[0, 0] > 0.06)
+        assert np.isclose(np.linalg.norm(way[0]), 1.0) and abs(way[0, 2]) < 1e-9  # unit, square to the line
+        assert (way[0, 0] < -0.7) if left else (way[0, 0] > 0.7)  # the way it went (or 45 deg off it)
+    # without `way`: the shortest, as before
+    route, routed = np.zeros((1, 3)), np.zeros(1, np.uint8)
+    update_routes(leg, xe, a, b, seam, 1, np.zeros(1, np.uint8), 0.004, route, routed)
+    assert route[0, 0] > 0.06
+    # pairs not routed now (line clear of the leg, near, welded) forget their way
+    clear = np.array([[0.2, 0.0, 0.08], [0.2, 0.0, -0.08]])
+    for x, welded in ((clear, 0), (xe, 1), (np.array([[0.01, 0.0, 0.005], [0.01, 0.0, -0.005]]), 0)):
+        way = np.array([[-1.0, 0.0, 0.0]])
+        assert update_routes(leg, x, a, b, seam, 1, np.array([welded], np.uint8), 0.004, np.zeros((1, 3)),
+                             np.zeros(1, np.uint8), way=way) == 0
+        assert not way.any()
+    # mixed: the pair through the leg keeps its way, the clear one beside it forgets
+    two = np.array([xe[0], clear[0], xe[1], clear[1]])
+    way = np.array([[-1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    route, routed = np.zeros((2, 3)), np.zeros(2, np.uint8)
+    assert update_routes(leg, two, np.array([0, 1]), np.array([2, 3]), np.zeros(2, np.int64), 1,
+                         np.zeros(2, np.uint8), 0.004, route, routed, way=way) == 1
+    assert routed.tolist() == [1, 0] and way[0, 0] < -0.7 and not way[1].any()
 
 
 @pytest.fixture(scope="module")
