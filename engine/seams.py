@@ -31,8 +31,21 @@ one refusal left is a point that sees a single line of particles (the piece one 
 Naive joining (the paper's baseline): each bonding particle is replaced by its nearest grid edge
 particle (weight 1): the seam then follows the grid's staircase, not the outline.
 
-Outline (hem) points: the non-seam parts of every outline get points at spacing <= b, embedded the
-same way; they carry no force and serve the exported mesh (boundary band) and the outline metric.
+Outline (hem) points: the non-seam parts of every outline get points at spacing <= b; they carry no
+force and serve the exported mesh (boundary band) and the outline metric. They are embedded the same
+way (distance-weighted least-norm affine weights, on b) but tied to every live particle they see
+within HEM_RADIUS = 2.5 b (the nearest MAX_WEIGHTS), not only to the edge particles within 1.5 b:
+where a hem wiggles past the grid (a concave stretch), its edge particles that close can be three
+in a thin triangle, whose exact affine weights are large and of both signs, and where the cloth
+folds beside the hem such a point is thrown across the fold. Measured (session 12, GarmentCode's
+s034 on its final state; physics unchanged): one hem point of right_ftorso had ties (31,87)
+-1.01, (30,87) +1.10, (32,88) +0.91 and was drawn 1.53 cells from its nearest tie (0.93 at rest),
+0.37 b from a particle two rows away: the band's triangles through the piece's own cells were all
+7 of its self-crossings, while every particle pair there stayed 1.0-1.23 b apart (contact held).
+With the wider ties: 0 crossings; the hem's outline deviation (p99) 5.2 -> 2.6 mm there, 1.34 ->
+1.46 on s024 (max 3.5 -> 3.3), 5.4 -> 5.4 on the pencil dress. Bonding particles keep the paper's
+ties (edge particles within 1.5 b): they carry the seam forces, and wider ties would spread them
+into the piece.
 """
 
 from __future__ import annotations
@@ -50,6 +63,7 @@ TIE_RADIUS = 1.5  # in cells (docs/METHOD.md section 3)
 FRAME_RADIUS = 2.5  # in cells, only to complete a collinear tie set
 FALLBACK_RADIUS = 4.0  # in cells beyond the nearest particle: frame search at acute corners
 MAX_WEIGHTS = 16
+HEM_RADIUS = FRAME_RADIUS  # in cells: a hem point's ties are every live particle it sees this close (module doc)
 
 
 class SeamError(ValueError):
@@ -161,11 +175,11 @@ def _near_with(grid: PieceGrid, p: np.ndarray, radius: float, want) -> _Near:
         radius *= 2.0
 
 
-def _ties(grid: PieceGrid, edge: np.ndarray, p: np.ndarray) -> np.ndarray:
+def _ties(grid: PieceGrid, edge: np.ndarray, p: np.ndarray, radius: float = TIE_RADIUS) -> np.ndarray:
     """Flat grid indices of the ties of a point p on the outline, nearest first.
 
-    The ties are the edge particles within 1.5 b that p SEES (the segment to them stays inside the
-    piece), at most MAX_WEIGHTS. Why visibility: beside a cut (a dart narrower than a cell, a slit)
+    The ties are the edge particles within 1.5 b (`radius` cells) that p SEES (the segment to them
+    stays inside the piece), at most MAX_WEIGHTS. Why visibility: beside a cut (a dart narrower than a cell, a slit)
     edge particles of the other side lie within 1.5 b too; tied to them, the two legs would move as
     one rigid body and the dart could not close. Where no visible edge particle lies within 1.5 b (a
     corner or a strip thinner than the cell, the tip of a narrow dart) the ties are the nearest
@@ -173,7 +187,7 @@ def _ties(grid: PieceGrid, edge: np.ndarray, p: np.ndarray) -> np.ndarray:
     that stretch of outline, as the paper's ties are where the grid is fine enough. A point that
     sees no edge particle at all (not seen on any reasonable piece) takes the nearest ones."""
     b = grid.cell
-    near = _Near(grid, p, TIE_RADIUS * b * (1 + 1e-9))
+    near = _Near(grid, p, radius * b * (1 + 1e-9))
     cand = np.nonzero(edge[near.i, near.j])[0]
     ties = cand[near.sees(cand)]
     if len(ties) == 0:
@@ -259,11 +273,12 @@ def _frame_off_line(grid: PieceGrid, p: np.ndarray, ties: np.ndarray,
 
 
 def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool, where,
-                 tie_to: np.ndarray | None = None) -> Embedding:
+                 tie_to: np.ndarray | None = None, tie_radius: float = TIE_RADIUS) -> Embedding:
     """Tie points (uv, in the piece plane) to the grid of one piece; gidx maps (i, j) -> global index;
     where[n] names point n in a message. tie_to (ny, nx) bool: the nodes a point may be tied to
     (default the edge particles: outline points; engine.multilevel passes every live node to embed
-    points anywhere in the piece, the fine grid's nodes in the coarse grid).
+    points anywhere in the piece, the fine grid's nodes in the coarse grid; embed_pattern every live
+    node within HEM_RADIUS for the hem points). tie_radius: the ties' radius, cells.
 
     Every point gets at least one tie (see _ties) and an exact affine frame (see _frame); the only
     refusal is a point whose visible neighbourhood is a single line of particles (the piece, where
@@ -276,11 +291,12 @@ def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool,
     g_flat = gidx.reshape(-1)
     flat_uv = grid.uv.reshape(-1, 2)
     # the common case for all points at once (engine/tiebatch.py, bit-identical); the rest one by one
-    done, nodes, wts, nts = embed_many(grid, edge, uv, naive, Rules(TIE_RADIUS, FRAME_RADIUS, MAX_WEIGHTS, _affine_weights))
+    done, nodes, wts, nts = embed_many(grid, edge, uv, naive, Rules(tie_radius, FRAME_RADIUS, MAX_WEIGHTS,
+                                                                   _affine_weights))
     idx[done] = np.where(nodes[done] >= 0, g_flat[nodes[done]], -1)
     w[done], nt[done] = wts[done], nts[done]
     for n in np.flatnonzero(~done):
-        ties = _ties(grid, edge, uv[n])
+        ties = _ties(grid, edge, uv[n], tie_radius)
         if naive:
             idx[n, 0], w[n, 0], nt[n] = g_flat[ties[0]], 1.0, 1
             continue
@@ -414,12 +430,14 @@ def embed_pattern(pat: PatternGeom, grids: list[PieceGrid], gidx: list[np.ndarra
         sel = np.nonzero(pts.piece == p)[0]
         if len(sel) == 0:
             continue
-        e = embed_points(grid, gidx[p], pts.uv[sel], naive, _Names(pat, pts, sel))
-        hem = pts.seam[sel] < 0
-        if naive and hem.any():  # a naive seam point needs no proper embedding, a hem point does
-            e_hem = embed_points(grid, gidx[p], pts.uv[sel][hem], False, _Names(pat, pts, sel[hem]))
-            e.idx[hem], e.w[hem], e.n_ties[hem] = e_hem.idx, e_hem.w, e_hem.n_ties
-        emb.idx[sel], emb.w[sel], emb.n_ties[sel] = e.idx, e.w, e.n_ties
+        for part, hem in ((sel[pts.seam[sel] >= 0], False), (sel[pts.seam[sel] < 0], True)):
+            if len(part) == 0:
+                continue
+            # a naive seam point needs no proper embedding, a hem point does (and has its own ties)
+            e = (embed_points(grid, gidx[p], pts.uv[part], False, _Names(pat, pts, part), tie_to=grid.mask,
+                              tie_radius=HEM_RADIUS) if hem else
+                 embed_points(grid, gidx[p], pts.uv[part], naive, _Names(pat, pts, part)))
+            emb.idx[part], emb.w[part], emb.n_ties[part] = e.idx, e.w, e.n_ties
     return pts, emb
 
 

@@ -17,12 +17,12 @@ import shapely
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from conftest import exact_outline_dense, geom_of, pattern, rect, seam, side, star_pieces
+from conftest import exact_outline_dense, geom_of, pattern, rect, seam, side, star_outline, star_pieces
 from engine.geometry import FLATTEN_TOL_M
 from engine.model import build_model
 from engine.pattern import check_pattern
-from engine.seams import (FALLBACK_RADIUS, FRAME_RADIUS, MAX_WEIGHTS, TIE_RADIUS, SeamError, bonding_count,
-                          bonding_spacing, place_bonding)
+from engine.seams import (FALLBACK_RADIUS, FRAME_RADIUS, HEM_RADIUS, MAX_WEIGHTS, TIE_RADIUS, SeamError,
+                          bonding_count, bonding_spacing, embed_points, place_bonding)
 
 CELLS = st.sampled_from([0.8, 1.0, 1.5, 2.0])  # cm
 UNIT = 0.01
@@ -165,13 +165,16 @@ def _seen_nearest_first(pg, p: np.ndarray, q: np.ndarray, d: np.ndarray, b: floa
 def _check_embedding(model, pts, g, frame_radius: float = FRAME_RADIUS):
     """Every embedded point: its ties are exactly the edge particles of its own piece within 1.5 b
     that it sees (at most MAX_WEIGHTS) -- or, where it sees none that close, the nearest ones it sees
-    and those up to b/2 farther; frame particles are seen and within `frame_radius` b, unless the
-    particles it sees there are all collinear; the affine weights sum to 1 and reproduce the rest
-    position."""
+    and those up to b/2 farther; a hem point's are every live particle of its piece it sees within
+    HEM_RADIUS b (the nearest MAX_WEIGHTS); frame particles are seen and within `frame_radius` b,
+    unless the particles it sees there are all collinear; the affine weights sum to 1 and reproduce
+    the rest position."""
     uv_all = model.uv.reshape(-1, 2)
-    edge_all = model.is_edge.reshape(-1)
     pid_all = model.piece_id.reshape(-1)
     for k in range(len(pts.uv)):
+        hem = pts.seam[k] < 0
+        edge_all = (model.mass.reshape(-1) > 0) if hem else model.is_edge.reshape(-1)
+        radius = HEM_RADIUS if hem else TIE_RADIUS
         idx, w, nt = model.emb.idx[k], model.emb.w[k], model.emb.n_ties[k]
         used = idx >= 0
         assert used[:used.sum()].all()  # -1 padding only at the end
@@ -183,12 +186,15 @@ def _check_embedding(model, pts, g, frame_radius: float = FRAME_RADIUS):
         own_edge = np.nonzero(edge_all & (pid_all == pts.piece[k]))[0]
         d_edge = np.linalg.norm(uv_all[own_edge] - pts.uv[k], axis=1)
         seen = _seen_nearest_first(pg, pts.uv[k], uv_all[own_edge], d_edge, b)
-        close = seen & (d_edge <= TIE_RADIUS * b * (1 + 1e-9))
+        close = seen & (d_edge <= radius * b * (1 + 1e-9))
         ties = idx[:nt]
         assert nt >= 1 and edge_all[ties].all()
         if close.any():  # the paper's ties, on the point's own side of every cut
             assert nt == min(MAX_WEIGHTS, int(close.sum()))
             assert set(ties.tolist()) <= set(own_edge[close].tolist())
+            if hem:  # the nearest ones
+                far = np.linalg.norm(uv_all[ties] - pts.uv[k], axis=1).max()
+                assert far <= np.sort(d_edge[close])[nt - 1] + 1e-12
         elif seen.any():  # the nearest visible edge particles
             d0 = d_edge[seen].min()
             want = own_edge[seen & (d_edge <= d0 + 0.5 * b + 1e-12)]
@@ -357,6 +363,33 @@ def test_hem_points_of_an_unsewn_piece():
     assert (pts.seam == -1).all() and len(pts.pair_a) == 0
     assert len(pts.uv) == math.ceil(2.01 / 0.01)
     _check_loop_coverage(g, pts)
+
+
+def test_hem_points_follow_a_bend_of_the_cloth_beside_them():
+    """Hem points are tied to every live particle they see within HEM_RADIUS, not to the edge
+    particles alone (engine.seams: Hem points): a star's concave corners leave some hem points with a
+    thin triangle of edge ties, whose affine weights amplify any bend of the cloth next to the hem
+    (GarmentCode's s034: a hem point drawn 1.5 cells from its nearest tie, 0.93 at rest, its band
+    through the piece's own cells). Wrapped round a cylinder of radius 3 cells, the drawn hem stays
+    nearer the exact image of the outline than with the edge ties (measured: max 0.34 -> 0.22 b)."""
+    pc = {"name": "p", "outline": star_outline([20, 14, 26, 18, 23, 15, 19], [0.7, 0.9, 0.6, 1.0, 0.8, 0.75, 0.95]),
+          "grain_deg": 33.0}
+    m = build_model(geom_of(pattern([pc], cell_size=1.0)))
+    b, r = m.pieces[0].grid.cell, 3 * m.pieces[0].grid.cell
+    wrap = lambda u: np.stack([r * np.sin(u[:, 0] / r), u[:, 1], r * np.cos(u[:, 0] / r)], axis=1)  # noqa: E731
+    x = wrap(m.uv.reshape(-1, 2))
+    hem = np.nonzero(m.pts.seam < 0)[0]
+    assert len(hem) == len(m.pts.uv)
+    grid_index = np.arange(m.H * m.W).reshape(m.H, m.W)[:, m.pieces[0].col0:m.pieces[0].col0 + m.pieces[0].shape[1]]
+    edge_ties = embed_points(m.pieces[0].grid, grid_index, m.pts.uv[hem], False, [str(k) for k in hem])
+
+    def error(idx, w):  # |drawn - exact| / b per hem point
+        return np.linalg.norm(np.einsum("kt,ktd->kd", w, x[np.maximum(idx, 0)]) - wrap(m.pts.uv[hem]), axis=1) / b
+
+    new, old = error(m.emb.idx[hem], m.emb.w[hem]), error(edge_ties.idx, edge_ties.w)
+    assert new.max() < 0.25 < old.max()
+    assert new.mean() < 0.9 * old.mean()
+    assert np.abs(m.emb.w[hem]).sum(axis=1).max() < np.abs(edge_ties.w).sum(axis=1).max()
 
 
 def test_several_seams_at_one_vertex():
