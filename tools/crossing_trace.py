@@ -10,7 +10,8 @@ end every crossing of the welded mesh with the pieces of its edge and triangle, 
 (grid) distance on a shared piece, whether the triangle's particles are self-contact-excluded from
 the edge's, the distance of the edge to the nearest seam line, and whether edge and triangle are
 grid cells' (all corners particles) or the outline band's (a corner on an outline point: a
-crossing the mesh may draw where no particle passed, engine/topology.py's SLIVER_REL). Not part
+crossing the mesh may draw where no particle passed, engine/topology.py's SLIVER_REL), and whether
+those outline points are hem points or bonding particles (seam). Not part
 of the package: a developer's tool (issue 10's crossings).
 """
 
@@ -39,6 +40,16 @@ def _points_of(topo, model, verts):
     return out
 
 
+def _kind(topo, model, verts) -> str:
+    """"grid" when every vertex is a particle, else "band" and which embedded points draw it: hem
+    points (no force: their ties are engine/seams.py's HEM_RADIUS) or bonding particles (seam)."""
+    emb = [int(topo.vertex_embedded[v]) for v in verts if topo.vertex_particle[v] < 0]
+    if not emb:
+        return "grid"
+    seam = [bool(model.pts.seam[e] >= 0) if e >= 0 else True for e in emb]  # (-1: a welded pair's vertex)
+    return "band(" + "+".join(sorted({"seam" if s else "hem" for s in seam})) + ")"
+
+
 def classify(model, sc, x, xe, limit: int = 40) -> list[str]:
     """One line per crossing of the welded mesh (the first `limit`)."""
     import numpy as np
@@ -64,8 +75,7 @@ def classify(model, sc, x, xe, limit: int = 40) -> list[str]:
                     gdist.append(max(abs(ge // W - gt // W), abs(ge % W - gt % W)))
                 if ge >= 0 and gt >= 0:
                     excl.append(bool(_excluded(ge, gt, sc.ex_ptr, sc.ex_nbr)))
-        kind = ("grid" if (topo.vertex_particle[[p, q]] >= 0).all() else "band") + " edge x " + \
-            ("grid" if (topo.vertex_particle[tri] >= 0).all() else "band") + " tri"
+        kind = _kind(topo, model, [p, q]) + " edge x " + _kind(topo, model, tri) + " tri"
         mid = 0.5 * (P[p] + P[q])
         dseam = float(np.linalg.norm(seam_pts - mid, axis=1).min()) if len(seam_pts) else float("nan")
         lines.append(f"edge {p}-{q} [{'/'.join(sorted({names[a] for a, _ in ep}))}] x tri "
