@@ -125,19 +125,26 @@ def judge(m: dict) -> tuple[str, str]:
     return "finished", reason + ("; misses " + ", ".join(misses) if misses else "")
 
 
+def run_options(cap: float, cpu: bool, sets: Optional[dict] = None):
+    """A corpus run's SimOptions: the wall-time cap unless the cap counts CPU time (CpuCap), then the
+    overrides (tools/corpus.py --set), checked as SimOptions checks them."""
+    from engine.simulate import SimOptions
+    return SimOptions(**{"wall_cap_s": None if cpu else cap, **(sets or {})})
+
+
 def assemble_one(args: tuple) -> dict:
-    """One assembly (path, body, cap s, fit_body, cap counts CPU time[, coarse_to_fine]) in a worker
-    process."""
+    """One assembly (path, body, cap s, fit_body, cap counts CPU time[, coarse_to_fine[, SimOptions
+    overrides: a dict, tools/corpus.py --set]]) in a worker process."""
     path, body, cap, fit, cpu = Path(args[0]), args[1], args[2], args[3], args[4]
     c2f = bool(args[5]) if len(args) > 5 else False
+    sets = dict(args[6]) if len(args) > 6 else {}
     from engine.assemble import AssembleOptions, assemble
-    from engine.simulate import SimOptions
     row = {"design": design_name(path)}
     last: dict = {}
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         opt = AssembleOptions(body=body, fit_body=fit, coarse_to_fine=c2f,
-                              sim=SimOptions(wall_cap_s=None if cpu else cap))
+                              sim=run_options(cap, cpu, sets))
         m = assemble(path, opt, progress=lambda p: last.update(gap=p.seam_gap_max_mm), progress_every_s=1.0,
                      out_of_time=CpuCap(cap) if cpu else None).metrics
         row.update({k: m.get(k) for k in COLUMNS[4:] + ["steps", "sim_time_s", "sew_end", "particles", "compile_s",

@@ -12,6 +12,7 @@ option). From the same declarations:
                                the 422 messages); options_from_flat(values) makes AssembleOptions
     describe(caps)             one plain dict per option (the service's GET /api/options serves them;
                                the page builds its "More options" form from them)
+    parse_setting("KEY=VALUE") one option from text (the developer tools' --set), typed and checked
 Adding an option is one field here (and the code that reads it).
 """
 
@@ -351,6 +352,33 @@ def options_from_flat(values: dict[str, Any]) -> AssembleOptions:
     asm = {k: v for k, v in values.items() if SPECS[k][0] is Assembly}
     sim = {k: v for k, v in values.items() if SPECS[k][0] is not Assembly}
     return AssembleOptions(**asm, sim=SimOptions(**sim))
+
+
+TRUE_WORDS, FALSE_WORDS = ("1", "true", "on", "yes"), ("0", "false", "off", "no")
+
+
+def parse_setting(text: str, sim_only: bool = True) -> tuple[str, Any]:
+    """(name, value) of a `KEY=VALUE` setting (the tools' --set): VALUE read with the option's type
+    (a bool: true/false, 1/0, on/off; an Optional: none) and checked against its bounds. ValueError
+    naming the problem: no '=', an unknown option (sim_only: or an Assembly one), a bad value."""
+    name, sep, raw = text.partition("=")
+    name, raw = name.strip().replace("-", "_"), raw.strip()
+    if not sep or not name:
+        raise ValueError(f"setting {text!r}: expected KEY=VALUE")
+    if name not in SPECS or (sim_only and SPECS[name][0] is Assembly):
+        raise ValueError(f"setting {text!r}: unknown {'simulation ' if sim_only else ''}option {name!r}")
+    scalar, optional = _base(SPECS[name][2])
+    if optional and raw.lower() == "none":
+        return name, check(name, None)
+    if scalar is bool:
+        if raw.lower() not in TRUE_WORDS + FALSE_WORDS:
+            raise ValueError(f"setting {text!r}: option {name} is true or false")
+        return name, raw.lower() in TRUE_WORDS
+    try:
+        value = scalar(raw)
+    except ValueError:
+        raise ValueError(f"setting {text!r}: option {name} is a{'n integer' if scalar is int else ' number'}")
+    return name, check(name, value)
 
 
 # --------------------------------------------------------------------------------------------

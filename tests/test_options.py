@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 from typing import Optional
 
 import pytest
@@ -120,3 +121,21 @@ def test_rest_model_as_a_service_uses_it():
 def test_unknown_option_is_refused():
     with pytest.raises(ValueError, match="unknown option"):
         O.options_from_flat({"sew_dampin": 1.0})
+
+
+def test_parse_setting_reads_the_fields_type_and_bounds():
+    """The tools' --set KEY=VALUE: typed by the option (bool words, int, float, Optional none), bounds
+    checked, and a clear error for a missing '=', an unknown or an Assembly option, a bad value."""
+    assert O.parse_setting("seam_line_push=0.25") == ("seam_line_push", 0.25)
+    assert O.parse_setting("seam-line-push-slack=0.005") == ("seam_line_push_slack", 0.005)
+    assert O.parse_setting("projection_iters=3") == ("projection_iters", 3)
+    assert O.parse_setting("air_drag=off") == ("air_drag", False)
+    assert O.parse_setting("skin_drape=none") == ("skin_drape", None)
+    assert O.parse_setting("step_bound=gershgorin") == ("step_bound", "gershgorin")
+    for text, msg in [("seam_line_push", "expected KEY=VALUE"), ("seam_line_psh=1", "unknown simulation option"),
+                      ("seed=3", "unknown simulation option"), ("projection_iters=2.5", "is an integer"),
+                      ("air_drag=maybe", "is true or false"), ("seam_line_push=-1", "outside [0, 10]"),
+                      ("step_bound=exact", "is not one of lanczos, gershgorin")]:
+        with pytest.raises(ValueError, match=re.escape(msg)):
+            O.parse_setting(text)
+    assert O.parse_setting("seed=3", sim_only=False) == ("seed", 3)

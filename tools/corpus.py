@@ -14,6 +14,12 @@ error <= 1 %, no penetration, self_crossings <= 5, no back-offs), finished (ran 
 pass), convert / pattern / build (refused at that stage), unstable, capped (stopped by --cap: its row
 holds the metrics of where it stopped), error (anything else).
 
+--set KEY=VALUE (repeatable) changes a simulation option (a SimOptions field, read with its type and
+checked against its bounds; bools true/false, Optionals none) for every design, to run an option
+variant over the corpus:
+    python tools/corpus.py tests/data/garmentcode/sampled --cpu --cap 60 --workers 1 --only s002 s033 \
+        --set seam_line_push=0.25 --set seam_line_push_slack=0.005 --out /tmp/push
+
 Not part of the installed package: a tool for the developers. The functions are bench/realpatterns.py's
 (`seamsim bench --sections real` runs the same over the corpus with a CPU cap and keeps the previous run).
 """
@@ -33,6 +39,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.realpatterns import (COLUMNS, EXTRA, GARMENTCODE_BODY as DEFAULT_BODY, PASS, CpuCap,  # noqa: E402,F401
                                 assemble_one, build_one, category, cell as _cell, design_name, markdown, run_designs)
+from engine.options import parse_setting  # noqa: E402
 
 
 def write_tables(rows: list[dict], out: Path) -> None:
@@ -57,8 +64,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--only", nargs="*", help="design names (or prefixes) to run, in this order")
     ap.add_argument("--coarse-to-fine", action="store_true", help="assemble with coarse_to_fine (engine/multilevel.py)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a simulation option (SimOptions field) for every design, e.g. seam_line_push=0.25 "
+                         "(repeatable)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "corpus")
     a = ap.parse_args(argv)
+    try:
+        sets = dict(parse_setting(t) for t in a.set)
+    except ValueError as e:
+        ap.error(str(e))
     os.environ["NUMBA_NUM_THREADS"] = "1"
     files = sorted(p for p in a.folder.glob("*.json"))
     if a.only:  # in the order given
@@ -74,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{rows[-1]['design']:36s} {rows[-1]['outcome']:8s} {rows[-1]['wall_s']:6.2f} s  "
                   f"{rows[-1]['error'][:150]}", flush=True)
     else:
-        jobs = [(str(p), a.body, a.cap, a.fit_body, a.cpu, a.coarse_to_fine) for p in files]
+        jobs = [(str(p), a.body, a.cap, a.fit_body, a.cpu, a.coarse_to_fine, sets) for p in files]
         rows: list[dict] = []
 
         def on_row(r: dict) -> None:

@@ -33,7 +33,7 @@ from bench.realpatterns import GARMENTCODE_BODY, CpuCap  # noqa: E402
 import engine.simulate  # noqa: E402,F401
 simmod = sys.modules["engine.simulate"]
 from engine.assemble import AssembleOptions, prepare  # noqa: E402
-from engine.options import SimOptions  # noqa: E402
+from engine.options import SimOptions, parse_setting  # noqa: E402
 
 
 def find(design: str) -> Path:
@@ -182,13 +182,12 @@ def contact_report(model, integ, x, v, tr) -> None:
 
 
 def sim_options(pairs: list[str], **extra) -> SimOptions:
-    """SimOptions from the tools' `--set name=value` overrides (bools take 1/true; numbers keep the
-    field's type; a field whose default is None takes a float), then `extra`."""
-    over = {}
-    for kv in pairs:
-        k, v = kv.split("=")
-        d = getattr(SimOptions(), k)
-        over[k] = (v in ("1", "true", "True")) if isinstance(d, bool) else (float(v) if d is None else type(d)(float(v)))
+    """SimOptions from the tools' `--set name=value` overrides (engine.options.parse_setting: the
+    field's type, its bounds; bools take 1/true, Optionals none), then `extra`."""
+    try:
+        over = dict(parse_setting(kv) for kv in pairs)
+    except ValueError as e:
+        raise SystemExit(str(e))
     over.update(extra)
     return SimOptions(**over)
 
