@@ -296,6 +296,7 @@ class Control:
     learn_damping: Optional[float] = None  # 1/s: the damping that caps the learning rate (None: `damping`)
     held: bool = False  # sewing past the ramp: held pairs' caps grow besides (SimOptions.held_doubling_time)
     skin: Optional[float] = None  # m: the body contact's offset for this chunk (None: SimOptions.skin; engine.skinramp)
+    push: bool = True  # the seam lines may push (SimOptions.seam_line_push); False: their bound is 0 (sewing)
 
 
 @dataclass
@@ -350,6 +351,10 @@ class Integrator:
         chain_floor = np.full_like(chain_cap, 1.0) if not opt.seam_line_compression else -opt.seam_line_push * chain_cap
         # the pairs' multiplier caps (engine.windup lowers a wound-up pair's in place)
         self.lam_cap = opt.weld_load_factor * np.asarray(sa.cap_max, np.float64)
+        # the seam lines' push bound (-chain_floor) per chain, held at 0 in a chunk whose Control says
+        # push=False (engine.simulate: while sewing); None: no seam line pushes
+        self.push_floor = chain_floor.copy() if opt.seam_line_compression and opt.seam_line_push > 0 else None
+        self.chain_floor = chain_floor
         self.seam_group = (model.emb.idx, model.emb.w, sa.pair_a, sa.pair_b, sa.k_pair, self.cap,
                            self.lam_cap, sa.chain_a, sa.chain_b, self.chain_rest, sa.k_chain,
                            chain_cap, chain_floor, self.route, self.routed,
@@ -398,6 +403,8 @@ class Integrator:
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]
+        if self.push_floor is not None:
+            self.chain_floor[:] = self.push_floor if ctrl.push else 0.0
         caller = numba.get_num_threads()
         ctl = ctl[:-1] + (self.threads.use(),)  # the grid pass's row blocks: one per thread of this chunk
         try:

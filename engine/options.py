@@ -138,10 +138,14 @@ class Seams:
     seam_thread: bool = opt(True, "equal seams get a chain too: a sewn seam keeps its length l_s")
     seam_line_compression: bool = opt(True, "seam chains also resist compression (a stitched seam hardly "
                                             "gathers)")
-    seam_line_push: float = opt(0.0, "seam chains' multipliers push with at most this x the cap (pushing "
-                                     "buckles the fabric beside a compressed seam)", lo=0.0, hi=10.0)
-    seam_line_push_slack: float = opt(0.0, "seam chains' multipliers push only against a compression beyond this "
-                                           "strain (with seam_line_push > 0)", lo=0.0, hi=0.5)
+    seam_line_push: float = opt(0.25, "seam chains' multipliers push with at most this x the cap against a "
+                                      "compression beyond seam_line_push_slack, draping (seam_line_push_sew: "
+                                      "sewing too; 0: they only pull)", lo=0.0, hi=10.0)
+    seam_line_push_slack: float = opt(0.005, "seam chains' multipliers push only against a compression beyond this "
+                                             "strain (with seam_line_push > 0; 0: any compression, which buckles "
+                                             "the fabric beside every slightly short seam)", lo=0.0, hi=0.5)
+    seam_line_push_sew: bool = opt(False, "the seam lines push while sewing too (with seam_line_push > 0; it "
+                                          "lengthens the drapes: the T-shirt 7,296 steps against 5,376)")
     weld_load_factor: float = opt(4.0, "welded pairs and chains carry at most this x the seam's strain-cap force",
                                   lo=0.0, hi=1000.0)
     pair_windup_time: Optional[float] = opt(None, "draping, a welded pair above the learning band whose gap "

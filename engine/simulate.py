@@ -314,6 +314,7 @@ class Stages:
             # c m v in the step, its c m V added back as a uniform push (gravity is per unit mass)
             gravity += damping * float(self.mass_free @ s.v[:, 1]) / self.live_mass
         return Control(ramp=ramp, grow=grow, gravity=gravity, damping=damping,
+                       push=not sewing or opt.seam_line_push_sew,
                        friction=mu, learn=learn,
                        kinetic=self.kinetic and not sewing, damped_learning=not sewing,
                        pair_deadband=0.0 if sewing else DRAPE_LEARN_GAP * opt.weld_tol,

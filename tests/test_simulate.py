@@ -270,6 +270,34 @@ def test_a_near_open_pair_may_pull_as_hard_as_a_welded_pair_holds(gap_cm):
     assert integ.pulls_growing(s)
 
 
+def test_seam_lines_push_only_while_draping_against_a_compression_beyond_the_slack():
+    """The default seam lines push back against a compression beyond seam_line_push_slack, by at most
+    seam_line_push x their cap, only once the drape has started (Stages.control: push); pushing
+    while sewing lengthened the drapes (the T-shirt 7,296 steps against 5,376). A clamped pattern
+    shrunk 3 % about its centre: every chain link is 3 % short."""
+    from engine.integrator import Control
+    from engine.simulate import Stages
+
+    model = build_model(load_pattern(_two_panels(10.0, 10.0)))
+    opt = SimOptions()
+    assert (opt.seam_line_push, opt.seam_line_push_slack, opt.seam_line_push_sew) == (0.25, 0.005, False)
+    st, s = Stages(model, None, opt, (model.mass > 0).reshape(-1)), model.state()
+    assert not st.control(s).push
+    assert Stages(model, None, SimOptions(seam_line_push_sew=True), (model.mass > 0).reshape(-1)).control(s).push
+    s.stage = "drape"
+    assert st.control(s).push
+    lam = {}
+    for push in (False, True):
+        integ, s = Integrator(model, None, opt, model.mass > 0), model.state()
+        c = s.x[model.mass.reshape(-1) > 0].mean(axis=0)
+        s.x[:] = c + 0.97 * (s.x - c)
+        integ.step(s, 200, Control(ramp=1.0, grow=1.0, gravity=0.0, damping=8.0, friction=0.0, push=push))
+        lam[push] = s.lam_chain.copy()
+    cap = opt.weld_load_factor * integ.seams.chain_cap
+    assert (lam[False] == 0.0).all()
+    assert (lam[True] < 0.0).all() and (lam[True] >= -opt.seam_line_push * cap * (1 + 1e-12)).all()
+
+
 def test_free_space_multipliers_stop_learning_once_the_drape_has_closed_the_seams():
     from engine.simulate import FREE_LEARN_GAP, Stages
 
