@@ -60,9 +60,12 @@ def prepare_geom(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions
     geom = load_pattern(pattern, max_particles=opt.max_particles,
                         cell_override_m=opt.cell_cm / 100 if opt.cell_cm else None,
                         fabric_override=opt.fabric)
-    model = build_model(geom, join=opt.join)
     if body is None:
         body = load_body(opt.body)
+    if opt.ring_fit and body is not None:
+        from .ringfit import fit_rings
+        geom = fit_rings(geom, body, opt.sim.skin, opt.sim.seam_strain_cap)
+    model = build_model(geom, join=opt.join)
     return geom, model, body
 
 

@@ -62,6 +62,7 @@ class PatternGeom:
     pieces: list[PieceGeom]
     seams: list[SeamGeom]
     warnings: list[Problem] = field(default_factory=list)
+    placement_warnings: list[str] = field(default_factory=list)  # what moved the placement (engine.ringfit)
 
     def summary(self) -> str:
         lines = [f"pattern {self.name!r}: {len(self.pieces)} pieces, {len(self.seams)} seams"]

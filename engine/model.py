@@ -85,6 +85,7 @@ class Model:
     seam_names: list[str]
     seam_pieces: list[tuple[int, int]]
     warnings: list[str] = field(default_factory=list)
+    placement_warnings: list[str] = field(default_factory=list)  # the placement moved (engine.ringfit)
 
     def __post_init__(self) -> None:
         for obj in (self, self.emb, self.pts):
@@ -327,4 +328,4 @@ def build_model(pat: PatternGeom, join: str = "bonding") -> Model:
                  piece_id=piece_id, uv=uv, x0=x0, is_edge=is_edge, emb=emb, pts=pts, emb_x0=emb_x0,
                  pieces=infos, seam_names=[s.name for s in pat.seams],
                  seam_pieces=[(s.a.piece, s.b.piece) for s in pat.seams],
-                 warnings=[str(w) for w in pat.warnings])
+                 warnings=[str(w) for w in pat.warnings], placement_warnings=list(pat.placement_warnings))

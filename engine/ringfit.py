@@ -1,0 +1,328 @@
+"""Closed rings of fabric round the body placed where the body is too wide for them: the garment
+is moved up or down the body to where they fit, before it is built.
+
+Why: sewing runs without gravity and without friction on the placed pieces, so a closed band
+(a waistband, a belt: pieces sewn into a ring round the trunk) that is placed where the body is
+wider than the band is squeezed, and on a tapering body the squeeze has a component along the
+body's axis that pushes it, and the garment sewn to it, down (or up) the taper until it fits:
+GarmentCode's s037 has an 84 cm waistband, 20 cm tall, placed at y 0.89-1.09 m where its body is
+93-102 cm round (84 cm only at the waist, y 1.10 m); sewing dragged the shorts 61 cm down, to the
+ankles (s016's skirt 56 cm, s030's 50 cm). The pattern tool placed the band by a rule of thumb;
+the user would move it to the waist by hand.
+
+What is done (fit_rings), with a body:
+1. Loops: each piece whose world height is affine in its plane (flat or wrapped about a vertical
+   axis) is cut by horizontal planes (every LEVEL_STEP). A cut's ends lie on the outline; where an
+   end lies on a seam, the seam's other side continues the loop (same fraction along the side) on
+   its piece, cut at that point's height. A chain of cuts that comes back to its start is a loop:
+   its girth is the fabric's rest length round it (the sum of the cuts). Only loops round the
+   trunk count (their xz polygon holds the trunk's axis point RING_AXIS_MARGIN inside).
+2. The body's girth at a loop's height: the perimeter of the convex hull of the body's
+   cross-sections inside the loop (a band bridges hollows), plus 2 pi skin (the collision offset).
+3. The garment's misfit at a vertical shift dy: the largest (body girth - fabric girth) / fabric
+   girth over its loops. Above RING_TOL at the placement (a band too tight by more than a band
+   stretches), the whole garment is moved to the nearest shift (up to RING_SHIFT_MAX either way)
+   where it is at most RING_TOL, or if there is none, to the shift of least misfit, if that is
+   RING_TOL better. The pieces keep their shape, rotation and relative places; a warning names
+   the loops' pieces and the distance. Patterns whose rings fit are untouched (bit-identical).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+import shapely
+
+from .geom import PatternGeom, PieceGeom, SideGeom
+
+LEVEL_STEP = 0.01  # m between the horizontal cuts of a piece
+AFFINE_TOL = 0.03  # m: a piece whose world height departs farther from affine in its plane is not cut (the bundled
+# skirt: wrapped and tilted 9 deg, 1.8 cm)
+END_TOL = 0.02  # m: a seam's far point and the cut it continues into meet within this
+SEAM_TOL = 0.003  # m: a cut's end this near a seam side's range counts as on it
+MAX_LOOP_CUTS = 60  # a chain longer than this is not a loop
+TRUNK_REACH = 0.2  # m: body cross-sections centred this near the trunk's axis are what a ring round it wraps (legs:
+# 0.10-0.17 m out on the mannequin and GarmentCode's body; arms and hands farther: 0.24-0.65 m)
+RING_AXIS_MARGIN = 0.03  # m: a loop round the trunk holds the trunk's axis point this far inside
+RING_TOL = 0.03  # misfit (body girth over fabric girth, - 1) a band may take at its placement
+RING_SHIFT_MAX = 0.4  # m: the farthest the garment is moved up or down
+SHIFT_STEP = 0.01  # m between the trial shifts
+RING_RISE = 0.02  # the walk up stops once the misfit has risen this far above the least met
+RING_GAIN = 0.05  # a shift that fits nowhere is made only if it lowers the misfit by this much
+HANG_MARGIN = 0.05  # m: a piece reaching this far above the top ring's highest loop hangs the garment
+
+
+@dataclass
+class Loop:
+    """A closed loop of fabric through the seams: its pieces (in order), height, girth, xz polygon."""
+
+    pieces: tuple[int, ...]
+    y: float  # m: mean world height of its cuts' ends
+    girth: float  # m: rest length of fabric round it
+    xz: np.ndarray  # (k, 2): its cuts' world points, in order round it
+
+
+class _Cutter:
+    """A piece's horizontal cuts: world height affine in its plane, y = g . uv + c (ok False if
+    not), and its seam sides (each with the side it is sewn to)."""
+
+    def __init__(self, pg: PieceGeom, geom: PatternGeom):
+        self.pg, self.o = pg, pg.outline
+        uv = self.o.point_at(np.linspace(0.0, self.o.length, 64, endpoint=False))
+        y = pg.to_world(uv)[:, 1]
+        A = np.column_stack([uv, np.ones(len(uv))])
+        coef = np.linalg.lstsq(A, y, rcond=None)[0]
+        self.g, self.c = coef[:2], float(coef[2])
+        self.ok = float(np.abs(A @ coef - y).max()) <= AFFINE_TOL and float(np.hypot(*self.g)) > 0.3
+        self.ylo, self.yhi = float(y.min()), float(y.max())
+        self.sides = [(a, b) for sm in geom.seams for a, b in ((sm.a, sm.b), (sm.b, sm.a)) if a.piece == pg.index]
+
+    def height(self, s: float) -> float:
+        """World height of the outline point at arc length s."""
+        return float(self.g @ self.o.point_at(np.array([s]))[0] + self.c)
+
+    def cuts(self, y: float) -> list[tuple[float, float, float]]:
+        """The cut at world height y, each part inside the piece as (arc length of one end, of the
+        other, its length): the outline's crossings of the level, in order along it, paired."""
+        P = self.o.points
+        h = P @ self.g + self.c - y
+        h1 = np.roll(h, -1)
+        k = np.nonzero((h >= 0.0) != (h1 >= 0.0))[0]
+        if len(k) < 2:
+            return []
+        t = h[k] / (h[k] - h1[k])
+        X = P[k] + t[:, None] * (np.roll(P, -1, axis=0)[k] - P[k])
+        s = self.o.cum[k] + t * self.o.seg_len[k]
+        order = np.argsort(X @ np.array([-self.g[1], self.g[0]]))
+        X, s = X[order], s[order]
+        return [(float(s[i]), float(s[i + 1]), float(np.linalg.norm(X[i + 1] - X[i])))
+                for i in range(0, len(s) - 1, 2) if np.linalg.norm(X[i + 1] - X[i]) > 1e-6]
+
+    def near(self, s: float, s2: float) -> bool:
+        """Arc lengths s and s2 on the outline within END_TOL (round the closed outline)."""
+        d = abs(s - s2) % self.o.length
+        return min(d, self.o.length - d) <= END_TOL
+
+
+def _on_side(s: float, side: SideGeom, L: float) -> Optional[float]:
+    """The fraction along `side` of arc length s on its piece (perimeter L), or None if off it."""
+    f = ((s - side.s0) * side.direction) % L
+    if f <= side.length + SEAM_TOL:
+        return min(f, side.length) / side.length if side.length > 0 else 0.0
+    if L - f <= SEAM_TOL:
+        return 0.0
+    return None
+
+
+def _across(cutters: list[_Cutter], piece: int, s: float) -> Optional[tuple[int, float]]:
+    """The seam partner (piece, arc length) of arc length s on `piece`'s outline, or None."""
+    for a, b in cutters[piece].sides:
+        f = _on_side(s, a, cutters[piece].o.length)
+        if f is not None and cutters[b.piece].ok:
+            return b.piece, (b.s0 + b.direction * f * b.length) % cutters[b.piece].o.length
+    return None
+
+
+def _trace(cutters: list[_Cutter], start: int, part: tuple[float, float, float],
+           seen: set[tuple[int, int]]) -> Optional[Loop]:
+    """Follow the seams from the cut `part` of piece `start` round to it again (a Loop), or None.
+    Adds every (piece, level) it cuts to `seen` (a loop, or a chain that ends, is the same from any
+    of its cuts)."""
+    piece, (s_in, s_out, length) = start, part
+    pieces, ends = [start], [(start, s_in), (start, s_out)]
+    for _ in range(MAX_LOOP_CUTS):
+        nxt = _across(cutters, piece, s_out)
+        if nxt is None:
+            return None
+        piece, s = nxt
+        ct = cutters[piece]
+        y = ct.height(s)
+        seen.add((piece, math.floor(y / LEVEL_STEP)))
+        if piece == start and ct.near(s, part[0]):
+            W = np.vstack([cutters[k].pg.to_world(cutters[k].o.point_at(np.array([q]))) for k, q in ends])
+            return Loop(tuple(pieces), float(W[:, 1].mean()), length, W[:, [0, 2]])
+        cut = [c for c in ct.cuts(y) if ct.near(c[0], s) or ct.near(c[1], s)]
+        if not cut:
+            return None
+        c = cut[0]
+        s_in, s_out = (c[0], c[1]) if ct.near(c[0], s) else (c[1], c[0])
+        pieces.append(piece)
+        ends += [(piece, s_in), (piece, s_out)]
+        length += c[2]
+    return None
+
+
+def garment_loops(geom: PatternGeom) -> list[Loop]:
+    """Every loop (module docstring, step 1), each found once: from the first of its pieces cut at
+    a level that no loop or chain found before has cut."""
+    cutters = [_Cutter(pg, geom) for pg in geom.pieces]
+    loops: list[Loop] = []
+    seen: set[tuple[int, int]] = set()
+    for k, ct in enumerate(cutters):
+        if not ct.ok:
+            continue
+        for y in np.arange(ct.ylo + LEVEL_STEP / 2, ct.yhi, LEVEL_STEP):
+            if (k, math.floor(y / LEVEL_STEP)) in seen:
+                continue
+            for part in ct.cuts(float(y)):
+                lp = _trace(cutters, k, part, seen)
+                if lp is not None:
+                    loops.append(lp)
+    return loops
+
+
+class BodyGirth:
+    """The body's convex girth round its trunk (or legs) at a height (module docstring, step 2),
+    from its mesh's horizontal cross-sections (cached per LEVEL_STEP)."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, skin: float = 0.0):
+        self.V = np.asarray(vertices, np.float64)
+        self.F = np.asarray(faces, np.int64)
+        self.skin = float(skin)
+        fy = self.V[self.F, 1]
+        self.fy_lo, self.fy_hi = fy.min(axis=1), fy.max(axis=1)
+        self.ylo, self.yhi = float(self.V[:, 1].min()), float(self.V[:, 1].max())
+        self._girth: dict[int, float] = {}
+        self.axis = np.zeros(2)
+        H = self.yhi - self.ylo
+        cs = [_centre(max(s, key=len)) for f in (0.52, 0.58, 0.64, 0.70) if (s := self.sections(self.ylo + f * H))]
+        if cs:  # the trunk's axis point: the largest cross-section's centre, hips to chest (arms are smaller)
+            self.axis = np.mean(cs, axis=0)
+
+    def sections(self, y: float) -> list[np.ndarray]:
+        """The body's cross-sections at height y: each connected cut as its xz points (k, 2). Each
+        face that the level crosses gives the segment between its two crossed edges; an edge's
+        point is computed from its lower-numbered vertex, so both faces on it give the same."""
+        F = self.F[(self.fy_lo < y) & (self.fy_hi >= y)]
+        if len(F) == 0:
+            return []
+        E = np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=1)  # (m, 3, 2) vertex ids
+        E = np.sort(E, axis=2)
+        a, b = self.V[E[..., 0]], self.V[E[..., 1]]
+        da, db = a[..., 1] - y, b[..., 1] - y
+        cross = (da >= 0.0) != (db >= 0.0)
+        t = np.where(cross, da / np.where(cross, da - db, 1.0), 0.0)
+        P = a + t[..., None] * (b - a)
+        keep = cross.sum(axis=1) == 2
+        order = np.argsort(~cross[keep], axis=1, kind="stable")[:, :2]
+        seg = np.take_along_axis(P[keep][..., [0, 2]], order[..., None], axis=1)  # (m, 2, 2)
+        # the cut's segments joined into connected cuts (ends snapped to 1 um so they meet exactly)
+        merged = shapely.line_merge(shapely.multilinestrings(shapely.linestrings(np.round(seg, 6))))
+        return [shapely.get_coordinates(g) for g in shapely.get_parts(merged) if shapely.get_num_points(g) > 2]
+
+    def girth(self, y: float) -> float:
+        """m: the perimeter of the convex hull of the cross-sections at y (rounded to LEVEL_STEP)
+        centred within TRUNK_REACH of the trunk's axis, plus 2 pi skin; 0 where there are none."""
+        k = int(round(y / LEVEL_STEP))
+        if k not in self._girth:
+            near = [p for p in self.sections(k * LEVEL_STEP) if np.linalg.norm(_centre(p) - self.axis) <= TRUNK_REACH]
+            self._girth[k] = (float(shapely.MultiPoint(np.vstack(near)).convex_hull.length) + 2.0 * math.pi * self.skin
+                              if near else 0.0)
+        return self._girth[k]
+
+
+def _centre(p: np.ndarray) -> np.ndarray:
+    """The centre of a cross-section's points (k, 2): the middle of their bounding box."""
+    return (p.min(axis=0) + p.max(axis=0)) / 2
+
+
+def round_trunk(loops: list[Loop], axis: np.ndarray) -> list[Loop]:
+    """The loops round the trunk: their xz polygon holds the trunk's axis point RING_AXIS_MARGIN
+    inside (a leg's or an arm's loop does not)."""
+    out = []
+    pt = shapely.Point(axis)
+    for lp in loops:
+        poly = shapely.Polygon(lp.xz).buffer(0)
+        if isinstance(poly, shapely.Polygon) and poly.contains(pt) and poly.exterior.distance(pt) >= RING_AXIS_MARGIN:
+            out.append(lp)
+    return out
+
+
+def misfit(rings: list[Loop], body: BodyGirth, dy: float) -> float:
+    """The largest (body girth - fabric girth) / fabric girth over the loops moved by dy (-1: none)."""
+    return max((body.girth(lp.y + dy) / lp.girth - 1.0 for lp in rings if lp.girth > 0), default=-1.0)
+
+
+def top_ring(rings: list[Loop]) -> list[Loop]:
+    """The loops of the highest ring (the set of pieces whose loop is highest): what the garment
+    hangs from unless pieces reach above it."""
+    if not rings:
+        return []
+    top = frozenset(max(rings, key=lambda lp: lp.y).pieces)
+    return [lp for lp in rings if frozenset(lp.pieces) == top]
+
+
+def _garment_points(geom: PatternGeom) -> np.ndarray:
+    """(k, 3) world points on every piece: its outline and a grid over its inside."""
+    out = []
+    for pg in geom.pieces:
+        o = pg.outline.point_at(np.linspace(0.0, pg.outline.length, 64, endpoint=False))
+        lo, hi = o.min(axis=0), o.max(axis=0)
+        g = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], 10), np.linspace(lo[1], hi[1], 10)), -1).reshape(-1, 2)
+        out.append(pg.to_world(np.vstack([o, g[shapely.contains_xy(pg.polygon, g[:, 0], g[:, 1])]])))
+    return np.vstack(out)
+
+
+def best_shift(top: list[Loop], body: BodyGirth, clear=None) -> tuple[float, float]:
+    """(dy, misfit there): walking up from the placement in SHIFT_STEP steps to RING_SHIFT_MAX, the
+    first shift where the ring fits (misfit <= 0: nothing to stretch), else the least misfit met
+    before it rises RING_RISE above it again (the narrowest place above: the waist); only shifts
+    where clear(dy) (the garment no deeper in the body than at its placement) count. dy 0: none is
+    RING_GAIN better than the placement."""
+    m0 = misfit(top, body, 0.0)
+    best, m_best = 0.0, m0
+    for dy in np.arange(SHIFT_STEP, RING_SHIFT_MAX + 1e-9, SHIFT_STEP):
+        m = misfit(top, body, float(dy))
+        if m > m_best + RING_RISE:
+            break
+        if clear is not None and not clear(float(dy)):
+            continue
+        if m < m_best:
+            best, m_best = float(dy), m
+        if m <= 0.0:
+            break
+    return (best, m_best) if m0 - m_best >= RING_GAIN else (0.0, m0)
+
+
+def fit_rings(geom: PatternGeom, body, skin: float, tol: float) -> PatternGeom:
+    """The pattern with the garment moved to where its top ring fits (module docstring, step 3),
+    what was done (or why not) in its placement_warnings; geom itself when the ring fits or there
+    is none round the trunk. body: engine.body.Body (its mesh and signed distance); skin: the
+    collision offset (m); tol: the misfit a ring may take (the seams' strain cap)."""
+    dy, notes = ring_shift(geom, body, skin, tol)
+    if not notes:
+        return geom
+    pieces = [dataclasses.replace(pg, translation=pg.translation + np.array([0.0, dy, 0.0])) for pg in geom.pieces] \
+        if dy else geom.pieces
+    return dataclasses.replace(geom, pieces=pieces, placement_warnings=[*geom.placement_warnings, *notes])
+
+
+def ring_shift(geom: PatternGeom, body, skin: float, tol: float) -> tuple[float, list[str]]:
+    """(dy, warnings) for fit_rings: how far up to move the garment (m, 0: not) and why."""
+    if body is None or len(getattr(body, "faces", ())) == 0:
+        return 0.0, []
+    bg = BodyGirth(body.vertices, body.faces, skin)
+    top = top_ring(round_trunk(garment_loops(geom), bg.axis))
+    m0 = misfit(top, bg, 0.0)
+    if not top or m0 <= tol:
+        return 0.0, []
+    names = ", ".join(geom.pieces[k].name for k in sorted(set(top[0].pieces)))
+    worst = max(top, key=lambda lp: bg.girth(lp.y) / lp.girth)
+    what = (f"placement: the closed ring of pieces {names} is {worst.girth * 100:.1f} cm round at y {worst.y:.2f} m, "
+            f"where the body is {bg.girth(worst.y) * 100:.1f} cm round ({m0 * 100:.0f} % too tight, over the "
+            f"{tol * 100:.0f} % its seams stretch it: sewing would squeeze it, and the garment, along the body)")
+    y_top = max(lp.y for lp in top)
+    above = [pg.name for pg in geom.pieces if float(pg.to_world(pg.outline.points)[:, 1].max()) > y_top + HANG_MARGIN]
+    if above:
+        return 0.0, [f"{what}; not moved: pieces above it ({', '.join(above)}) place the garment"]
+    P = _garment_points(geom)
+    phi0 = float(body.sample(P)[0].min())
+    dy, m = best_shift(top, bg, lambda d: float(body.sample(P + np.array([0.0, d, 0.0]))[0].min()) >= min(phi0, skin))
+    if dy == 0.0:
+        return 0.0, [f"{what}; not moved: no height up to {RING_SHIFT_MAX * 100:.0f} cm above fits it better"]
+    there = "it fits" if m <= 0.0 else f"it is {m * 100:.0f} % too tight at most (the least above)"
+    return dy, [f"{what}; the garment is moved {dy * 100:.0f} cm up the body, where {there}"]

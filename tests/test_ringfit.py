@@ -1,0 +1,125 @@
+"""engine.ringfit: loops of fabric round the body, the body's convex girth, and the move of a
+garment whose top ring is too tight where it is placed."""
+
+import math
+
+import numpy as np
+import pytest
+
+from engine.body import body_from_arrays
+from engine.pattern import load_pattern
+from engine.ringfit import (BodyGirth, fit_rings, garment_loops, misfit, ring_shift, round_trunk, top_ring)
+
+SEGMENTS = 48  # sides of the test body's cross-sections
+
+
+def radius(y: np.ndarray) -> np.ndarray:
+    """The test body: a column of revolution, 15 cm round-radius at the 'hips' (y 0.8 m), 12 cm
+    at the 'waist' (y 1.0 m), a cosine between and constant beyond (y 0.3-1.5 m)."""
+    t = np.clip((np.asarray(y) - 0.8) / 0.2, 0.0, 1.0)
+    return 0.15 - 0.03 * (1 - np.cos(math.pi * t)) / 2
+
+
+def column():
+    """The test body's closed mesh (SEGMENTS-sided rings every cm, capped)."""
+    ys = np.arange(0.3, 1.5001, 0.01)
+    a = 2 * math.pi * np.arange(SEGMENTS) / SEGMENTS
+    V = [np.column_stack([r * np.cos(a), np.full(SEGMENTS, y), r * np.sin(a)]) for y, r in zip(ys, radius(ys))]
+    V = np.vstack(V + [[[0, ys[0], 0]], [[0, ys[-1], 0]]])
+    F = []
+    for i in range(len(ys) - 1):
+        for j in range(SEGMENTS):
+            a0, a1 = i * SEGMENTS + j, i * SEGMENTS + (j + 1) % SEGMENTS
+            F += [[a0, a1 + SEGMENTS, a1], [a0, a0 + SEGMENTS, a1 + SEGMENTS]]
+    lo, hi = len(V) - 2, len(V) - 1
+    top = (len(ys) - 1) * SEGMENTS
+    for j in range(SEGMENTS):
+        F += [[lo, j, (j + 1) % SEGMENTS], [hi, top + (j + 1) % SEGMENTS, top + j]]
+    return V, np.asarray(F)
+
+
+@pytest.fixture(scope="module")
+def body():
+    V, F = column()
+    return body_from_arrays(V, F, name="column", spacing=0.02, use_cache=False)
+
+
+def band(girth_cm: float, y_cm: float, height_cm: float = 10.0, above: bool = False) -> dict:
+    """A waistband of two rectangles (front at z +20 cm, back at -20 cm) sewn at both sides, its
+    bottom at y_cm; `above`: a third piece sewn to its top edge reaching 40 cm higher (a bodice)."""
+    w = girth_cm / 4
+    rect = [[-w, 0], [w, 0], [w, height_cm], [-w, height_cm]]
+    pieces = [{"name": "wb_front", "outline": rect, "placement": {"translation": [0, y_cm, 20]}},
+              {"name": "wb_back", "outline": rect, "placement": {"translation": [0, y_cm, -20],
+                                                                 "rotation_deg": [0, 180, 0]}}]
+    seams = [{"a": {"piece": "wb_front", "from": 1, "to": 2, "dir": "+"},
+              "b": {"piece": "wb_back", "from": 0, "to": 3, "dir": "-"}},
+             {"a": {"piece": "wb_front", "from": 0, "to": 3, "dir": "-"},
+              "b": {"piece": "wb_back", "from": 1, "to": 2, "dir": "+"}}]
+    if above:
+        pieces.append({"name": "bodice", "outline": [[-w, 0], [w, 0], [w, 40], [-w, 40]],
+                       "placement": {"translation": [0, y_cm + height_cm, 20]}})
+        seams.append({"a": {"piece": "wb_front", "from": 2, "to": 3, "dir": "+"},
+                      "b": {"piece": "bodice", "from": 1, "to": 0, "dir": "-"}})
+    return {"units": "cm", "cell_size": 2.0, "pieces": pieces, "seams": seams}
+
+
+def test_body_girth_is_the_convex_perimeter_plus_skin(body):
+    """The column's cross-section is a regular SEGMENTS-gon: perimeter 2 n r sin(pi / n); the skin
+    adds 2 pi skin; the axis is the column's (0, 0)."""
+    g = BodyGirth(body.vertices, body.faces, skin=0.004)
+    n = SEGMENTS
+    for y in (0.5, 0.9, 1.0, 1.3):
+        want = 2 * n * float(radius(y)) * math.sin(math.pi / n) + 2 * math.pi * 0.004
+        assert g.girth(y) == pytest.approx(want, abs=1e-6)
+    assert np.abs(g.axis).max() < 1e-3
+    assert g.girth(1.8) == 0.0  # above the body: nothing to wrap
+
+
+def test_band_loops_are_found_with_their_girth_and_height(body):
+    """Two 21 cm rectangles sewn at both sides: one loop per cm of height, 84 cm of fabric round,
+    round the trunk; a loop that is not closed (no side seams) is none."""
+    geom = load_pattern(band(84.0, 80.0))
+    loops = round_trunk(garment_loops(geom), np.zeros(2))
+    assert len(loops) == 10
+    assert all(lp.girth == pytest.approx(0.84, abs=1e-9) for lp in loops)
+    assert sorted(set(lp.pieces) for lp in loops)[0] == {0, 1}
+    assert [round(lp.y, 3) for lp in sorted(loops, key=lambda lp: lp.y)] == pytest.approx(
+        [0.805 + 0.01 * k for k in range(10)])
+    open_band = band(84.0, 80.0)
+    open_band["seams"] = open_band["seams"][:1]
+    assert garment_loops(load_pattern(open_band)) == []
+
+
+def test_misfit_of_a_band_against_the_column(body):
+    """misfit = body girth / fabric girth - 1 at the band's worst level, shifted by dy."""
+    g = BodyGirth(body.vertices, body.faces)
+    loops = top_ring(round_trunk(garment_loops(load_pattern(band(84.0, 80.0))), g.axis))
+    worst = max(g.girth(lp.y) for lp in loops)
+    assert misfit(loops, g, 0.0) == pytest.approx(worst / 0.84 - 1)
+    assert misfit(loops, g, 0.0) > 0.1  # ~94 cm of hips against 84 cm of band
+    assert misfit(loops, g, 0.2) < 0.0  # at the waist (75 cm round) it is loose
+
+
+def test_a_tight_band_is_moved_up_to_where_it_fits(body):
+    """An 84 cm band at the 94 cm hips moves up to the first height where the column is at most
+    84 cm round; its pieces keep their shapes and relative places; the warning names them."""
+    geom = load_pattern(band(84.0, 80.0))
+    moved = fit_rings(geom, body, 0.004, 0.1)
+    dy = moved.pieces[0].translation[1] - geom.pieces[0].translation[1]
+    assert 0.05 < dy < 0.2
+    assert moved.pieces[1].translation[1] - geom.pieces[1].translation[1] == pytest.approx(dy)
+    g = BodyGirth(body.vertices, body.faces, 0.004)
+    loops = top_ring(round_trunk(garment_loops(geom), g.axis))
+    assert misfit(loops, g, dy) <= 0.0 < misfit(loops, g, dy - 0.01)
+    (w,) = moved.placement_warnings
+    assert "pieces wb_front, wb_back is 84.0 cm round" in w and f"moved {dy * 100:.0f} cm up the body, where it fits" in w
+
+
+def test_a_band_that_fits_or_hangs_from_pieces_above_is_not_moved(body):
+    """A band that fits is untouched (the same geometry, no warning); a tight one with a bodice
+    above it is not moved (the bodice places it) but named."""
+    geom = load_pattern(band(100.0, 80.0))
+    assert fit_rings(geom, body, 0.004, 0.1) is geom
+    dy, (w,) = ring_shift(load_pattern(band(84.0, 80.0, above=True)), body, 0.004, 0.1)
+    assert dy == 0.0 and "not moved: pieces above it (bodice)" in w
