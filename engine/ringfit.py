@@ -128,10 +128,10 @@ def _across(cutters: list[_Cutter], piece: int, s: float) -> Optional[tuple[int,
 
 
 def _trace(cutters: list[_Cutter], start: int, part: tuple[float, float, float],
-           seen: set[tuple[int, int]]) -> Optional[Loop]:
-    """Follow the seams from the cut `part` of piece `start` round to it again (a Loop), or None.
-    Adds every (piece, level) it cuts to `seen` (a loop, or a chain that ends, is the same from any
-    of its cuts)."""
+           seen: set[tuple[int, int]], within: Optional[frozenset] = None) -> Optional[Loop]:
+    """Follow the seams from the cut `part` of piece `start` round to it again (a Loop), or None
+    (also if it enters a piece not `within`). Adds every (piece, level) it cuts to `seen` (a loop,
+    or a chain that ends, is the same from any of its cuts)."""
     piece, (s_in, s_out, length) = start, part
     pieces, ends = [start], [(start, s_in), (start, s_out)]
     for _ in range(MAX_LOOP_CUTS):
@@ -139,6 +139,8 @@ def _trace(cutters: list[_Cutter], start: int, part: tuple[float, float, float],
         if nxt is None:
             return None
         piece, s = nxt
+        if within is not None and piece not in within:
+            return None
         ct = cutters[piece]
         y = ct.height(s)
         seen.add((piece, math.floor(y / LEVEL_STEP)))
@@ -156,23 +158,37 @@ def _trace(cutters: list[_Cutter], start: int, part: tuple[float, float, float],
     return None
 
 
-def garment_loops(geom: PatternGeom) -> list[Loop]:
-    """Every loop (module docstring, step 1), each found once: from the first of its pieces cut at
-    a level that no loop or chain found before has cut."""
+def garment_loops(geom: PatternGeom, only: Optional[frozenset] = None, first=None) -> list[Loop]:
+    """Every loop (module docstring, step 1), each found once, scanning the levels from the top
+    down: from the first of its pieces cut at a level that no loop or chain found before has cut.
+    only: the loops through these pieces alone; first(loop) true: stop there and return [loop]
+    (the highest such loop)."""
     cutters = [_Cutter(pg, geom) for pg in geom.pieces]
     loops: list[Loop] = []
     seen: set[tuple[int, int]] = set()
-    for k, ct in enumerate(cutters):
-        if not ct.ok:
+    levels = sorted(((float(y), k) for k, ct in enumerate(cutters) if ct.ok and (only is None or k in only)
+                     for y in np.arange(ct.ylo + LEVEL_STEP / 2, ct.yhi, LEVEL_STEP)), reverse=True)
+    for y, k in levels:
+        if (k, math.floor(y / LEVEL_STEP)) in seen:
             continue
-        for y in np.arange(ct.ylo + LEVEL_STEP / 2, ct.yhi, LEVEL_STEP):
-            if (k, math.floor(y / LEVEL_STEP)) in seen:
-                continue
-            for part in ct.cuts(float(y)):
-                lp = _trace(cutters, k, part, seen)
-                if lp is not None:
-                    loops.append(lp)
+        for part in cutters[k].cuts(y):
+            lp = _trace(cutters, k, part, seen, only)
+            if lp is not None and first is not None and first(lp):
+                return [lp]
+            if lp is not None:
+                loops.append(lp)
     return loops
+
+
+def ring_loops(geom: PatternGeom, axis: np.ndarray) -> list[Loop]:
+    """The top ring's loops round the trunk (top_ring of all of them), found without tracing the
+    pieces below it: the highest loop round the trunk names the ring's pieces, then only those
+    are cut."""
+    found = garment_loops(geom, first=lambda lp: bool(round_trunk([lp], axis)))
+    if not found:
+        return []
+    top = frozenset(found[0].pieces)
+    return [lp for lp in round_trunk(garment_loops(geom, only=top), axis) if frozenset(lp.pieces) == top]
 
 
 class BodyGirth:
@@ -306,7 +322,7 @@ def ring_shift(geom: PatternGeom, body, skin: float, tol: float) -> tuple[float,
     if body is None or len(getattr(body, "faces", ())) == 0:
         return 0.0, []
     bg = BodyGirth(body.vertices, body.faces, skin)
-    top = top_ring(round_trunk(garment_loops(geom), bg.axis))
+    top = ring_loops(geom, bg.axis)
     m0 = misfit(top, bg, 0.0)
     if not top or m0 <= tol:
         return 0.0, []
@@ -317,8 +333,8 @@ def ring_shift(geom: PatternGeom, body, skin: float, tol: float) -> tuple[float,
             f"{tol * 100:.0f} % its seams stretch it: sewing would squeeze it, and the garment, along the body)")
     y_top = max(lp.y for lp in top)
     above = [pg.name for pg in geom.pieces if float(pg.to_world(pg.outline.points)[:, 1].max()) > y_top + HANG_MARGIN]
-    if above:
-        return 0.0, [f"{what}; not moved: pieces above it ({', '.join(above)}) place the garment"]
+    if above:  # a bodice places the garment (no warning: at the armpits the girth takes in the arms)
+        return 0.0, []
     P = _garment_points(geom)
     phi0 = float(body.sample(P)[0].min())
     dy, m = best_shift(top, bg, lambda d: float(body.sample(P + np.array([0.0, d, 0.0]))[0].min()) >= min(phi0, skin))

@@ -8,7 +8,8 @@ import pytest
 
 from engine.body import body_from_arrays
 from engine.pattern import load_pattern
-from engine.ringfit import (BodyGirth, fit_rings, garment_loops, misfit, ring_shift, round_trunk, top_ring)
+from engine.ringfit import (BodyGirth, fit_rings, garment_loops, misfit, ring_loops, ring_shift, round_trunk,
+                            top_ring)
 
 SEGMENTS = 48  # sides of the test body's cross-sections
 
@@ -117,9 +118,12 @@ def test_a_tight_band_is_moved_up_to_where_it_fits(body):
 
 
 def test_a_band_that_fits_or_hangs_from_pieces_above_is_not_moved(body):
-    """A band that fits is untouched (the same geometry, no warning); a tight one with a bodice
-    above it is not moved (the bodice places it) but named."""
+    """A band that fits is untouched (the same geometry, no warning); so is a tight one with a
+    bodice above it (the bodice places the garment), though alone it would move."""
     geom = load_pattern(band(100.0, 80.0))
     assert fit_rings(geom, body, 0.004, 0.1) is geom
-    dy, (w,) = ring_shift(load_pattern(band(84.0, 80.0, above=True)), body, 0.004, 0.1)
-    assert dy == 0.0 and "not moved: pieces above it (bodice)" in w
+    hung = load_pattern(band(84.0, 80.0, above=True))
+    assert ring_shift(hung, body, 0.004, 0.1) == (0.0, [])
+    g = BodyGirth(body.vertices, body.faces, 0.004)
+    ring = ring_loops(hung, g.axis)
+    assert {frozenset(lp.pieces) for lp in ring} == {frozenset({0, 1})} and misfit(ring, g, 0.0) > 0.1
