@@ -96,13 +96,15 @@ def assemble(pattern: Union[str, bytes, Path, dict], opt: Optional[AssembleOptio
         on_prepared(model, body)
     from .simulate import warm_up
     compile_s = warm_up()
+    from .ringfit import sew_options
+    sim = sew_options(geom, opt.sim)  # a garment moved to where its ring fits is held there while sewing
     if opt.coarse_to_fine:
         from .multilevel import simulate_coarse_to_fine
-        result = simulate_coarse_to_fine(geom, model, body, opt.sim, seed=opt.seed, progress=progress,
+        result = simulate_coarse_to_fine(geom, model, body, sim, seed=opt.seed, progress=progress,
                                          should_stop=should_stop, progress_every_s=progress_every_s,
                                          out_of_time=out_of_time)
     else:
-        result = simulate(model, body, opt.sim, progress=progress, should_stop=should_stop,
+        result = simulate(model, body, sim, progress=progress, should_stop=should_stop,
                           progress_every_s=progress_every_s, state=model.state(opt.seed), out_of_time=out_of_time)
     strain = particle_tension(model, result.x).tension
     colors = tension_colors(model, result.x, result.xe)

@@ -63,6 +63,7 @@ class PatternGeom:
     seams: list[SeamGeom]
     warnings: list[Problem] = field(default_factory=list)
     placement_warnings: list[str] = field(default_factory=list)  # what moved the placement (engine.ringfit)
+    ring_shift: float = 0.0  # m the garment was moved up to where its top ring fits (engine.ringfit)
 
     def summary(self) -> str:
         lines = [f"pattern {self.name!r}: {len(self.pieces)} pieces, {len(self.seams)} seams"]

@@ -54,7 +54,7 @@ class Assembly:
                                 "the body first (see patterns/FORMAT.md)")
     ring_fit: bool = opt(True, "with a body, a garment whose top ring (a waistband: pieces sewn into a closed loop "
                                "round the trunk) is too tight where it is placed is moved up the body to where it "
-                               "fits (engine/ringfit.py)")
+                               "fits, and held there while sewing (engine/ringfit.py)")
     coarse_to_fine: bool = opt(False, "sew and settle on a grid of twice the cell first, then carry that state to "
                                       "the real grid and relax there (engine/multilevel.py)")
 

@@ -1,5 +1,5 @@
-"""Closed rings of fabric round the body placed where the body is too wide for them: the garment
-is moved up or down the body to where they fit, before it is built.
+"""A garment whose top ring (a waistband) is placed where the body is too wide for it: moved up the
+body to where the ring fits, before it is built, and held there while sewing.
 
 Why: sewing runs without gravity and without friction on the placed pieces, so a closed band
 (a waistband, a belt: pieces sewn into a ring round the trunk) that is placed where the body is
@@ -10,21 +10,29 @@ GarmentCode's s037 has an 84 cm waistband, 20 cm tall, placed at y 0.89-1.09 m w
 ankles (s016's skirt 56 cm, s030's 50 cm). The pattern tool placed the band by a rule of thumb;
 the user would move it to the waist by hand.
 
-What is done (fit_rings), with a body:
-1. Loops: each piece whose world height is affine in its plane (flat or wrapped about a vertical
-   axis) is cut by horizontal planes (every LEVEL_STEP). A cut's ends lie on the outline; where an
-   end lies on a seam, the seam's other side continues the loop (same fraction along the side) on
-   its piece, cut at that point's height. A chain of cuts that comes back to its start is a loop:
-   its girth is the fabric's rest length round it (the sum of the cuts). Only loops round the
-   trunk count (their xz polygon holds the trunk's axis point RING_AXIS_MARGIN inside).
-2. The body's girth at a loop's height: the perimeter of the convex hull of the body's
-   cross-sections inside the loop (a band bridges hollows), plus 2 pi skin (the collision offset).
-3. The garment's misfit at a vertical shift dy: the largest (body girth - fabric girth) / fabric
-   girth over its loops. Above RING_TOL at the placement (a band too tight by more than a band
-   stretches), the whole garment is moved to the nearest shift (up to RING_SHIFT_MAX either way)
-   where it is at most RING_TOL, or if there is none, to the shift of least misfit, if that is
-   RING_TOL better. The pieces keep their shape, rotation and relative places; a warning names
-   the loops' pieces and the distance. Patterns whose rings fit are untouched (bit-identical).
+What is done (fit_rings, before the model is built), with a body:
+1. Loops: each piece whose world height is affine in its plane (flat, or wrapped about a vertical
+   axis; within AFFINE_TOL) is cut by horizontal planes every LEVEL_STEP. A cut's ends lie on the
+   outline; where an end lies on a seam, the seam's other side continues the loop (the same
+   fraction along the side) on its piece, cut at that point's height. A chain of cuts that comes
+   back to its start is a loop; its girth is the fabric's rest length round it (the sum of the
+   cuts: darts and seams closed). Loops round the trunk hold the trunk's axis point
+   RING_AXIS_MARGIN inside their xz polygon (a leg's or an arm's loop does not).
+2. The body's girth at a height: the perimeter of the convex hull of its mesh's cross-sections
+   there centred within TRUNK_REACH of the trunk's axis (trunk or legs; a band bridges hollows),
+   plus 2 pi skin (the collision offset).
+3. The top ring: the pieces of the highest loop round the trunk. Its misfit after a vertical shift
+   dy: the largest (body girth - fabric girth) / fabric girth over its loops. Above the caller's
+   tol (the seams' strain cap: a band the pulls cannot stretch round the body) at the placement,
+   and with no piece reaching HANG_MARGIN above the ring (else a bodice places the garment), the
+   whole garment is moved up (best_shift) to the first height where the ring fits, else to its
+   least misfit above (the waist), if that is RING_GAIN better; never deeper into the body than it
+   started. The pieces keep their shapes, rotations and relative places; a warning names the
+   ring's pieces, the girths and the distance. Garments whose ring fits are untouched (the same
+   geometry: bit-identical runs).
+4. A moved garment sews with engine.hold's height band (sew_options, RING_HOLD_BAND): a flared
+   skirt's far panels, hinging on their hems, otherwise drag the band off the waist again while
+   its side seams are still open (s016, s030).
 """
 
 from __future__ import annotations
@@ -48,11 +56,11 @@ MAX_LOOP_CUTS = 60  # a chain longer than this is not a loop
 TRUNK_REACH = 0.2  # m: body cross-sections centred this near the trunk's axis are what a ring round it wraps (legs:
 # 0.10-0.17 m out on the mannequin and GarmentCode's body; arms and hands farther: 0.24-0.65 m)
 RING_AXIS_MARGIN = 0.03  # m: a loop round the trunk holds the trunk's axis point this far inside
-RING_TOL = 0.03  # misfit (body girth over fabric girth, - 1) a band may take at its placement
-RING_SHIFT_MAX = 0.4  # m: the farthest the garment is moved up or down
+RING_SHIFT_MAX = 0.4  # m: the farthest the garment is moved up
 SHIFT_STEP = 0.01  # m between the trial shifts
 RING_RISE = 0.02  # the walk up stops once the misfit has risen this far above the least met
 RING_GAIN = 0.05  # a shift that fits nowhere is made only if it lowers the misfit by this much
+RING_HOLD_BAND = 0.1  # m: a moved garment's placed pieces are held this near their height while sewing
 HANG_MARGIN = 0.05  # m: a piece reaching this far above the top ring's highest loop hangs the garment
 
 
@@ -314,7 +322,18 @@ def fit_rings(geom: PatternGeom, body, skin: float, tol: float) -> PatternGeom:
         return geom
     pieces = [dataclasses.replace(pg, translation=pg.translation + np.array([0.0, dy, 0.0])) for pg in geom.pieces] \
         if dy else geom.pieces
-    return dataclasses.replace(geom, pieces=pieces, placement_warnings=[*geom.placement_warnings, *notes])
+    return dataclasses.replace(geom, pieces=pieces, placement_warnings=[*geom.placement_warnings, *notes],
+                               ring_shift=geom.ring_shift + dy)
+
+
+def sew_options(geom: PatternGeom, sim):
+    """The SimOptions to sew a garment with: if fit_rings moved it, each piece placed on the body is
+    held within RING_HOLD_BAND of its new height while sewing (engine.hold; unless the caller set a
+    band), so that the far pieces' pulls do not drag it off again (measured: s016 -282 -> -114 mm,
+    s030 -639 -> -118 mm of travel; garments not moved sew as before)."""
+    if geom.ring_shift == 0.0 or sim.sew_height_band is not None:
+        return sim
+    return dataclasses.replace(sim, sew_height_band=RING_HOLD_BAND)
 
 
 def ring_shift(geom: PatternGeom, body, skin: float, tol: float) -> tuple[float, list[str]]:

@@ -8,8 +8,9 @@ import pytest
 
 from engine.body import body_from_arrays
 from engine.pattern import load_pattern
-from engine.ringfit import (BodyGirth, fit_rings, garment_loops, misfit, ring_loops, ring_shift, round_trunk,
-                            top_ring)
+from engine.options import SimOptions
+from engine.ringfit import (RING_HOLD_BAND, BodyGirth, fit_rings, garment_loops, misfit, ring_loops, ring_shift,
+                            round_trunk, sew_options, top_ring)
 
 SEGMENTS = 48  # sides of the test body's cross-sections
 
@@ -115,6 +116,12 @@ def test_a_tight_band_is_moved_up_to_where_it_fits(body):
     assert misfit(loops, g, dy) <= 0.0 < misfit(loops, g, dy - 0.01)
     (w,) = moved.placement_warnings
     assert "pieces wb_front, wb_back is 84.0 cm round" in w and f"moved {dy * 100:.0f} cm up the body, where it fits" in w
+    # sewn held at its new height (unless the caller chose a band); an unmoved garment sews as asked
+    assert moved.ring_shift == pytest.approx(dy) and geom.ring_shift == 0.0
+    assert sew_options(moved, SimOptions()).sew_height_band == RING_HOLD_BAND
+    assert sew_options(moved, SimOptions(sew_height_band=0.3)).sew_height_band == 0.3
+    opt = SimOptions()
+    assert sew_options(geom, opt) is opt
 
 
 def test_a_band_that_fits_or_hangs_from_pieces_above_is_not_moved(body):
