@@ -12,6 +12,7 @@ option). From the same declarations:
                                the 422 messages); options_from_flat(values) makes AssembleOptions
     describe(caps)             one plain dict per option (the service's GET /api/options serves them;
                                the page builds its "More options" form from them)
+    parse_setting("KEY=VALUE") one option from text (the developer tools' --set), typed and checked
 Adding an option is one field here (and the code that reads it).
 """
 
@@ -140,10 +141,14 @@ class Seams:
     seam_thread: bool = opt(True, "equal seams get a chain too: a sewn seam keeps its length l_s")
     seam_line_compression: bool = opt(True, "seam chains also resist compression (a stitched seam hardly "
                                             "gathers)")
-    seam_line_push: float = opt(0.0, "seam chains' multipliers push with at most this x the cap (pushing "
-                                     "buckles the fabric beside a compressed seam)", lo=0.0, hi=10.0)
-    seam_line_push_slack: float = opt(0.0, "seam chains' multipliers push only against a compression beyond this "
-                                           "strain (with seam_line_push > 0)", lo=0.0, hi=0.5)
+    seam_line_push: float = opt(0.25, "seam chains' multipliers push with at most this x the cap against a "
+                                      "compression beyond seam_line_push_slack, draping (seam_line_push_sew: "
+                                      "sewing too; 0: they only pull)", lo=0.0, hi=10.0)
+    seam_line_push_slack: float = opt(0.005, "seam chains' multipliers push only against a compression beyond this "
+                                             "strain (with seam_line_push > 0; 0: any compression, which buckles "
+                                             "the fabric beside every slightly short seam)", lo=0.0, hi=0.5)
+    seam_line_push_sew: bool = opt(False, "the seam lines push while sewing too (with seam_line_push > 0; it "
+                                          "lengthens the drapes: the T-shirt 7,296 steps against 5,376)")
     weld_load_factor: float = opt(4.0, "welded pairs and chains carry at most this x the seam's strain-cap force",
                                   lo=0.0, hi=1000.0)
     pair_windup_time: Optional[float] = opt(None, "draping, a welded pair above the learning band whose gap "
@@ -354,6 +359,33 @@ def options_from_flat(values: dict[str, Any]) -> AssembleOptions:
     asm = {k: v for k, v in values.items() if SPECS[k][0] is Assembly}
     sim = {k: v for k, v in values.items() if SPECS[k][0] is not Assembly}
     return AssembleOptions(**asm, sim=SimOptions(**sim))
+
+
+TRUE_WORDS, FALSE_WORDS = ("1", "true", "on", "yes"), ("0", "false", "off", "no")
+
+
+def parse_setting(text: str, sim_only: bool = True) -> tuple[str, Any]:
+    """(name, value) of a `KEY=VALUE` setting (the tools' --set): VALUE read with the option's type
+    (a bool: true/false, 1/0, on/off; an Optional: none) and checked against its bounds. ValueError
+    naming the problem: no '=', an unknown option (sim_only: or an Assembly one), a bad value."""
+    name, sep, raw = text.partition("=")
+    name, raw = name.strip().replace("-", "_"), raw.strip()
+    if not sep or not name:
+        raise ValueError(f"setting {text!r}: expected KEY=VALUE")
+    if name not in SPECS or (sim_only and SPECS[name][0] is Assembly):
+        raise ValueError(f"setting {text!r}: unknown {'simulation ' if sim_only else ''}option {name!r}")
+    scalar, optional = _base(SPECS[name][2])
+    if optional and raw.lower() == "none":
+        return name, check(name, None)
+    if scalar is bool:
+        if raw.lower() not in TRUE_WORDS + FALSE_WORDS:
+            raise ValueError(f"setting {text!r}: option {name} is true or false")
+        return name, raw.lower() in TRUE_WORDS
+    try:
+        value = scalar(raw)
+    except ValueError:
+        raise ValueError(f"setting {text!r}: option {name} is a{'n integer' if scalar is int else ' number'}")
+    return name, check(name, value)
 
 
 # --------------------------------------------------------------------------------------------
