@@ -40,12 +40,16 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Optional
+from typing import TYPE_CHECKING, Callable, Optional
 
 import numpy as np
 import shapely
 
 from .geom import PatternGeom, PieceGeom, SideGeom
+
+if TYPE_CHECKING:
+    from .body import Body
+    from .options import SimOptions
 
 LEVEL_STEP = 0.01  # m between the horizontal cuts of a piece
 AFFINE_TOL = 0.03  # m: a piece whose world height departs farther from affine in its plane is not cut (the bundled
@@ -166,7 +170,8 @@ def _trace(cutters: list[_Cutter], start: int, part: tuple[float, float, float],
     return None
 
 
-def garment_loops(geom: PatternGeom, only: Optional[frozenset] = None, first=None) -> list[Loop]:
+def garment_loops(geom: PatternGeom, only: Optional[frozenset] = None,
+                  first: Optional[Callable[[Loop], bool]] = None) -> list[Loop]:
     """Every loop (module docstring, step 1), each found once, scanning the levels from the top
     down: from the first of its pieces cut at a level that no loop or chain found before has cut.
     only: the loops through these pieces alone; first(loop) true: stop there and return [loop]
@@ -291,7 +296,8 @@ def _garment_points(geom: PatternGeom) -> np.ndarray:
     return np.vstack(out)
 
 
-def best_shift(top: list[Loop], body: BodyGirth, clear=None) -> tuple[float, float]:
+def best_shift(top: list[Loop], body: BodyGirth, clear: Optional[Callable[[float], bool]] = None
+               ) -> tuple[float, float]:
     """(dy, misfit there): walking up from the placement in SHIFT_STEP steps to RING_SHIFT_MAX, the
     first shift where the ring fits (misfit <= 0: nothing to stretch), else the least misfit met
     before it rises RING_RISE above it again (the narrowest place above: the waist); only shifts
@@ -312,8 +318,8 @@ def best_shift(top: list[Loop], body: BodyGirth, clear=None) -> tuple[float, flo
     return (best, m_best) if m0 - m_best >= RING_GAIN else (0.0, m0)
 
 
-def fit_rings(geom: PatternGeom, body, skin: float, tol: float) -> PatternGeom:
-    """The pattern with the garment moved to where its top ring fits (module docstring, step 3),
+def fit_rings(geom: PatternGeom, body: Optional["Body"], skin: float, tol: float) -> PatternGeom:
+    """The pattern with the garment moved to where its top ring fits (module docstring, steps 1-3),
     what was done (or why not) in its placement_warnings; geom itself when the ring fits or there
     is none round the trunk. body: engine.body.Body (its mesh and signed distance); skin: the
     collision offset (m); tol: the misfit a ring may take (the seams' strain cap)."""
@@ -326,7 +332,7 @@ def fit_rings(geom: PatternGeom, body, skin: float, tol: float) -> PatternGeom:
                                ring_shift=geom.ring_shift + dy)
 
 
-def sew_options(geom: PatternGeom, sim):
+def sew_options(geom: PatternGeom, sim: "SimOptions") -> "SimOptions":
     """The SimOptions to sew a garment with: if fit_rings moved it, each piece placed on the body is
     held within RING_HOLD_BAND of its new height while sewing (engine.hold; unless the caller set a
     band), so that the far pieces' pulls do not drag it off again (measured: s016 -282 -> -114 mm,
@@ -336,7 +342,7 @@ def sew_options(geom: PatternGeom, sim):
     return dataclasses.replace(sim, sew_height_band=RING_HOLD_BAND)
 
 
-def ring_shift(geom: PatternGeom, body, skin: float, tol: float) -> tuple[float, list[str]]:
+def ring_shift(geom: PatternGeom, body: Optional["Body"], skin: float, tol: float) -> tuple[float, list[str]]:
     """(dy, warnings) for fit_rings: how far up to move the garment (m, 0: not) and why."""
     if body is None or len(getattr(body, "faces", ())) == 0:
         return 0.0, []
