@@ -521,6 +521,10 @@ def full_spans(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 ROW_SLOTS = 4  # row buffers per block of grid_forces_soa: rows i - 1, i, i + 1 and the gathered force
+# grid_forces_soa's mark (in the gathered force's unused border column) that a block's three row
+# buffers were left zero: the next call skips zeroing them whole (3 x 18 x (W + 2) doubles a block,
+# 283 kB a step for GarmentCode's 654-column atlases)
+FB_CLEAN = -1.2345e300
 
 
 def force_scratch(H: int, W: int, blocks: int = 0) -> np.ndarray:
@@ -656,7 +660,9 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
     are bit-identical with 1, 2 or n threads (and to the earlier full-grid FB form of this kernel).
     Only the nodes in the runs (row_spans of the live mask, or full_spans) are computed and
     written, dead nodes between runs included nowhere (a row buffer's columns that held an earlier
-    row are zeroed, _clear_stale; FB may hold anything on entry). Every link with k > 0 starts at a
+    row are zeroed, _clear_stale; FB may hold anything on entry: a block zeroes its buffers whole
+    unless its last call left them zero, each row's runs cleared at its end and marked FB_CLEAN; the
+    whole zeroing was ~10 % of the pass on 654-column atlases). Every link with k > 0 starts at a
     node of a run; XS and f must come zeroed (as simulate allocates them) so dead nodes read as 0.
     The elastic energy is not computed here (see grid_energy), to keep the loops reduction-free.
     """
@@ -676,10 +682,11 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
         b = np.int64(b0)
         r0 = b * H // nb
         r1 = (b + 1) * H // nb
-        for s in range(3):  # whatever an earlier call left (another block split, another grid)
-            for o in range(FB.shape[2]):
-                for J in range(FB.shape[3]):
-                    FB[b, s, o, J] = 0.0
+        if FB[b, 3, 0, 0] != FB_CLEAN:  # whatever an earlier call or the caller left
+            for s in range(3):
+                for o in range(FB.shape[2]):
+                    for J in range(FB.shape[3]):
+                        FB[b, s, o, J] = 0.0
         for i in range(r0 - 1, r1 + 1):
             q0, q1 = _row_runs(run_ptr, i, H)
             if i - 3 >= r0 - 1:
@@ -691,6 +698,11 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
                 for r in range(run_ptr[g], run_ptr[g + 1]):
                     _row_gather(f, FB[b, (g + 2) % 3], FB[b, g % 3], FB[b, i % 3], FB[b, 3], g,
                                 runs[r, 0], runs[r, 1])
+        for i in range(max(r0 - 1, r1 - 2), r1 + 1):  # the three rows the buffers hold: left zero
+            q0, q1 = _row_runs(run_ptr, i, H)
+            for r in range(q0, q1):
+                _zero_cols(FB[b, (i + 3) % 3], runs[r, 0], runs[r, 1])
+        FB[b, 3, 0, 0] = FB_CLEAN
 
 
 @njit(parallel=True, cache=True, nogil=True)

@@ -148,6 +148,13 @@ def test_reference_and_soa_kernels_agree():
         kernels.grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, fb, np.zeros((4, H + 2, W + 2)), FBb, ptr, runs,
                                 True, blocks)
         assert np.array_equal(fb, f3), blocks
+        # again on the buffers that call left (marked clean: not zeroed whole), same split and one block
+        assert (FBb[:, 3, 0, 0] == kernels.FB_CLEAN).all() and not FBb[:, :3].any()
+        for again in (blocks, 1):
+            fb[:] = 0.0
+            kernels.grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, fb, np.zeros((4, H + 2, W + 2)), FBb, ptr,
+                                    runs, True, again)
+            assert np.array_equal(fb, f3), (blocks, again)
     assert e1 == pytest.approx(kernels.grid_energy(x, rest, kx, ky, kd1, kd2, kbx, kby), rel=1e-12)
     np.testing.assert_allclose(f1, f2, atol=1e-15)
     # internal forces sum to zero (Newton's third law)
