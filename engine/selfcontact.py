@@ -147,6 +147,8 @@ EXCLUDE_REACH = EXCLUDE_STEPS * math.sqrt(2.0) + 1e-6  # ... = those within this
 SEAM_EXCLUDE_REACH = 2.0 * math.sqrt(2.0) + 1e-6  # across a seam: those within this, cells (module doc)
 ZONE_SLOPE = math.sin(math.radians(20.0) / 2.0)  # the seam zone as built: a seam folded below ~20 deg meets itself
 SEAM_FOLD_SLOPE = 0.0  # the default: pairs beyond EXCLUDE_REACH across a seam collide at this x D b; 0: none (doc)
+FOLD_GUARD = 0.0  # the fold guard's gap, cells (fold_guard; an experiment, off by default): 0 = none
+FOLD_FLAT = 1.5  # the fold guard acts only while its outer pair is within this x r (the seam folded flat)
 MOVE_BLOCK = 64  # nodes per block of the move pass (_moves)
 DENSE_ROWS_PER_PARTICLE = 4  # the dense scan's rows of cells, and its cells along x, at most (build_dense;
 # beyond it, the hash)
@@ -1114,12 +1116,112 @@ def single_seam_zone(model, zone_pq: np.ndarray, reach: float) -> np.ndarray:
             & ((first[p] == first[q]) | (count[p] == 0) | (count[q] == 0)))
 
 
+def _seam_distance(model) -> np.ndarray:
+    """Per grid particle (N,): its rest (uv) distance to the nearest sewn point of its piece, cells
+    (inf: a piece with no seam)."""
+    from scipy.spatial import cKDTree
+    N = model.H * model.W
+    uv, pid = model.uv.reshape(N, 2), model.piece_id.reshape(N)
+    pts = model.pts
+    out = np.full(N, np.inf)
+    for piece, pc in enumerate(model.pieces):
+        sel = (pts.seam >= 0) & (pts.piece == piece)
+        if sel.any():
+            mine = np.nonzero(pid == piece)[0]
+            out[mine] = cKDTree(pts.uv[sel]).query(uv[mine])[0] / pc.grid.cell
+    return out
+
+
+def _outward(model, live_mask: np.ndarray, dseam: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Per particle of g: its live, linked grid neighbour (one structural step) farthest from the
+    seam, if at least half a cell farther than itself; -1 where none is."""
+    H, W = model.H, model.W
+    i, j = g // W, g % W
+    best, bd = np.full(len(g), -1, np.int64), dseam[g] + 0.5
+    for k, di, dj in ((model.kx, 0, 1), (model.kx, 0, -1), (model.ky, 1, 0), (model.ky, -1, 0)):
+        ni, nj = i + di, j + dj
+        ok = (ni >= 0) & (ni < H) & (nj >= 0) & (nj < W)
+        li, lj = np.where(di + dj > 0, i, ni), np.where(di + dj > 0, j, nj)  # the link's own node
+        ok[ok] &= k[li[ok], lj[ok]] > 0
+        n = np.where(ok, ni * W + nj, 0)
+        ok &= live_mask[n]
+        far = ok & (dseam[n] > bd)
+        best[far], bd[far] = n[far], dseam[n[far]]
+    return best
+
+
+def fold_guard(model, ex_ptr: np.ndarray, ex_nbr: np.ndarray, ex_d: np.ndarray, live_mask: np.ndarray,
+               gap: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The fold guard's quads (Z, 4) (p, q, p', q') and gaps (Z,), cells -> times b by the caller:
+    every pair (p, q) excluded only through one seam (seam_zone's pairs, single_seam_zone) with, for
+    each, its grid neighbour one step farther from the seam (p', q'). While the outer pair lies within
+    FOLD_FLAT x r (the seam folded flat into a fin), p - q may not fall below `gap` along the outer
+    pair's separation: the inner rows beside a seam folded flat cannot pass through each other
+    (GarmentCode s037's leg seam: the rows one cell out passed, the rows two out held at r, the two
+    separations at cos -0.44 and -0.63), and at any open angle the guard never touches (there
+    p - q is parallel to p' - q'). gap default FOLD_GUARD; 0: none."""
+    gap = FOLD_GUARD if gap is None else gap
+    if not gap > 0.0:
+        return np.zeros((0, 2), np.int64), np.zeros(0)
+    pq, _ = seam_zone(ex_ptr, ex_nbr, ex_d, EXCLUDE_REACH, 1.0, 1.0, slope=1.0)
+    pq = pq[single_seam_zone(model, pq, SEAM_EXCLUDE_REACH)]
+    dseam = _seam_distance(model)
+    po, qo = _outward(model, live_mask, dseam, pq[:, 0]), _outward(model, live_mask, dseam, pq[:, 1])
+    ok = (po >= 0) & (qo >= 0)
+    quads = np.ascontiguousarray(np.stack([pq[ok, 0], pq[ok, 1], po[ok], qo[ok]], axis=1))
+    return quads, np.full(len(quads), float(gap))
+
+
+@njit(cache=True, nogil=True)
+def _fold_guard(x, v, inv_mass, quads, gaps, flat, inv_h):
+    """fold_guard's one-sided contacts: (x_p - x_q) . s >= gap, s the unit separation of the outer
+    pair (p', q'), only while |x_p' - x_q'| < flat; the push bounded as the lists' (PUSH_SPEED h),
+    the velocity along s that deepens it removed. Returns the pairs pushed."""
+    hits = 0
+    cap = PUSH_SPEED / inv_h
+    for k in range(quads.shape[0]):
+        p, q, po, qo = quads[k, 0], quads[k, 1], quads[k, 2], quads[k, 3]
+        sx = x[po, 0] - x[qo, 0]
+        sy = x[po, 1] - x[qo, 1]
+        sz = x[po, 2] - x[qo, 2]
+        ls = math.sqrt(sx * sx + sy * sy + sz * sz)
+        if not (ls > 0.0 and ls < flat):
+            continue
+        sx /= ls
+        sy /= ls
+        sz /= ls
+        g = (x[p, 0] - x[q, 0]) * sx + (x[p, 1] - x[q, 1]) * sy + (x[p, 2] - x[q, 2]) * sz
+        if g >= gaps[k]:
+            continue
+        ap = inv_mass[p] / (inv_mass[p] + inv_mass[q])
+        aq = 1.0 - ap
+        c = min(gaps[k] - g, cap)
+        hits += 1
+        x[p, 0] += ap * c * sx
+        x[p, 1] += ap * c * sy
+        x[p, 2] += ap * c * sz
+        x[q, 0] -= aq * c * sx
+        x[q, 1] -= aq * c * sy
+        x[q, 2] -= aq * c * sz
+        dv = (v[p, 0] - v[q, 0]) * sx + (v[p, 1] - v[q, 1]) * sy + (v[p, 2] - v[q, 2]) * sz
+        if dv < 0.0:
+            v[p, 0] -= ap * dv * sx
+            v[p, 1] -= ap * dv * sy
+            v[p, 2] -= ap * dv * sz
+            v[q, 0] += aq * dv * sx
+            v[q, 1] += aq * dv * sy
+            v[q, 2] += aq * dv * sz
+    return hits
+
+
 @njit(cache=True, nogil=True)
 def _seam_zone(x, v, inv_mass, zone_pq, zone_r, inv_h):
     """The seam zone's contacts (seam_zone), each pair at its own radius, in list order, with the
     same response as the lists' (_terms; the margin MARGIN_FACTOR x its radius). Returns the pairs
     that were closer than their radius. The response is written out as in _scan's and
     self_contact's list walks, for their measured reason (a shared helper made the walk 4-5x slower)."""
+    if zone_pq.shape[1] == 4:  # the fold guard's quads (fold_guard): zone_r = [flat, gap, gap, ...]
+        return _fold_guard(x, v, inv_mass, zone_pq, zone_r[1:], zone_r[0], inv_h)
     hits = 0
     for k in range(zone_pq.shape[0]):
         p = zone_pq[k, 0]
@@ -1172,7 +1274,7 @@ class SelfContact:
                  margin: float | None = None, skin: float | None = None, inner_skin: float | None = None,
                  exclude_seams: bool = True, enabled: bool = True,
                  pairs_per_particle: int = PAIRS_PER_PARTICLE, inv_mass: np.ndarray | None = None,
-                 zone_slope: float | None = None):
+                 zone_slope: float | None = None, fold_gap: float | None = None):
         H, W = model.H, model.W
         N = H * W
         # inv_mass: the run's (mass scaling, pinned particles: those never move, so never collide)
@@ -1193,6 +1295,12 @@ class SelfContact:
         if len(self.zone_pq):
             keep = single_seam_zone(model, self.zone_pq, SEAM_EXCLUDE_REACH)
             self.zone_pq, self.zone_r = np.ascontiguousarray(self.zone_pq[keep]), self.zone_r[keep]
+        if fold_gap is not None or FOLD_GUARD > 0.0:
+            quads, gaps = fold_guard(model, self.ex_ptr, self.ex_nbr, ex_d, live_mask & enabled, fold_gap)
+            if len(quads):  # the walk's one list: the zone, or the guard (zone_r = [flat, gaps...], m)
+                if len(self.zone_pq):
+                    raise ValueError("the seam zone and the fold guard are alternatives: set one")
+                self.zone_pq, self.zone_r = quads, np.r_[FOLD_FLAT * self.r, gaps * b_min]
         self.W = int(W)
         self.ex_box = box_exclusions(self.ex_ptr, self.ex_nbr, self.live, self.W)
         n = len(self.live)

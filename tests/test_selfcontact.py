@@ -482,7 +482,7 @@ def test_the_seam_zone_keeps_to_pairs_beside_one_seam():
     assert not keep.any()
 
 
-@pytest.mark.parametrize("zone", [True, False])
+@pytest.mark.parametrize("zone", [True, False, "guard"])
 def test_a_seam_folding_shut_does_not_pass_through_itself(zone):
     """Piece b, sewn to a along x = 10 cm, folded 10 degrees above it and swung shut at 1 m/s (a
     seam's fin collapsing, GarmentCode s037's leg seam): the particles 1 cell from the seam on both
@@ -490,7 +490,11 @@ def test_a_seam_folding_shut_does_not_pass_through_itself(zone):
     b's row still above a's; without it (the exclusion alone) they pass through each other."""
     model = _sewn_pair()
     x, v = _state(model)
-    sc = SelfContact(model, zone_slope=ZONE_SLOPE if zone else None)  # None: the default, off
+    if zone == "guard":  # the fold guard instead (fold_guard): the rows one cell out stay in order
+        sc = SelfContact(model, fold_gap=0.1)
+        assert sc.zone_pq.shape[1] == 4 and len(sc.zone_pq)
+    else:
+        sc = SelfContact(model, zone_slope=ZONE_SLOPE if zone else None)  # None: the default, off
     live_m = _live(model)
     pid = model.piece_id.reshape(-1)
     top = live_m & (pid == 1)
@@ -503,7 +507,7 @@ def test_a_seam_folding_shut_does_not_pass_through_itself(zone):
     assert len(row_a) == len(row_b) > 10
     lead = []
     _run(sc, x, v, live_m, 100, each=lambda k: lead.append((x[row_b, 2] - x[row_a, 2]).min()))
-    assert (min(lead) > 0.0) == zone
+    assert (min(lead) > 0.0) == bool(zone)
 
 
 def test_a_slit_is_far_in_the_fabric_though_near_in_the_grid():
