@@ -63,6 +63,16 @@ every particle there within reach of two seams, the pieces meeting folded by des
 lie at those strips, every pair of them excluded. The one-seam rule removes most of that (s038 57),
 but s024 and the pencil dress stay above off; turning it on only for the drape was worse (s037 45: pairs already inside
 their radius then pushed at once), and a velocity-only response too (s037 34, s038 122).
+The fold guard (session 12, off by default: FOLD_GUARD = 0; fold_guard, _fold_guard), the zone's
+one-sided alternative: for each pair excluded only through one seam, its two grid neighbours one
+step farther from the seam form an outer pair; while that pair lies within FOLD_FLAT r (the seam
+folded flat into a fin, its outer rows held at r by the lists), the inner pair's separation along
+the outer pair's may not fall below FOLD_GUARD cells. At any open angle the two separations are
+parallel and the inner one is its full length, so the guard never pushes a hinge the garment holds
+sharp (what the zone did); it stops only the inner rows passing through each other. GarmentCode's
+s037 (its leg seam's fin: the rows one cell out had passed, at cos -0.44 / -0.63 to the rows two
+out held at r): 16 -> 6 crossings at 0.1 cells (the 10 grid x grid gone; the 6 left are the
+bonding points' band at the seam line), equilibrium in 48,000 steps (45,184).
 Why the seam reach is longer: a seam is a hinge (no bending stiffness across it), and the sewn
 garment holds its two sides at whatever angle the garment's shape needs, down to a few tens of
 degrees at a neck point where collar, front and back meet. Two particles one cell from the seam

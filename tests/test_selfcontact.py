@@ -510,6 +510,36 @@ def test_a_seam_folding_shut_does_not_pass_through_itself(zone):
     assert (min(lead) > 0.0) == bool(zone)
 
 
+def test_the_fold_guard_leaves_an_open_seam_alone_and_stops_a_fin_passing_through():
+    """The fold guard (fold_guard, _fold_guard): piece b folded 30 degrees back over a at the seam,
+    at rest: a sharp hinge, not a fin, so nothing is pushed though the outer pairs lie within
+    FOLD_FLAT r; then b's row one cell out put 0.2 cells below a's (passed through, the outer rows
+    still in order): those pairs are pushed back towards their gap along the outer pairs."""
+    from engine.selfcontact import _fold_guard
+    model = _sewn_pair()
+    x, v = _state(model)
+    sc = SelfContact(model, fold_gap=0.1)
+    quads, flat, gaps = sc.zone_pq, sc.zone_r[0], sc.zone_r[1:]
+    assert quads.shape[1] == 4 and len(quads) and np.allclose(gaps, 0.1 * B)
+    pid = model.piece_id.reshape(-1)
+    assert (pid[quads[:, 0]] != pid[quads[:, 1]]).all() and (pid[quads[:, 0]] == pid[quads[:, 2]]).all()
+    top = _live(model) & (pid == 1)
+    d = x[top, 0] - 0.10
+    a = np.radians(30.0)
+    x[top, 0], x[top, 2] = 0.10 - d * np.cos(a), d * np.sin(a)
+    x0 = x.copy()
+    assert _fold_guard(x, v, sc.inv_mass, quads, gaps, flat, 1.0 / H_STEP) == 0 and np.array_equal(x, x0)
+    x0r = model.x0.reshape(-1, 3)
+    inner_b = top & (np.abs(x0r[:, 0] - (0.10 + B)) < 1e-9)
+    x[inner_b, 2] = -0.2 * B  # below a's row (z = 0): passed through
+    g0 = (x[quads[:, 0]] - x[quads[:, 1]]) * np.sign(pid[quads[:, 0]] - 0.5)[:, None]
+    hit = _fold_guard(x, v, sc.inv_mass, quads, gaps, flat, 1.0 / H_STEP)
+    assert hit > 0
+    g1 = (x[quads[:, 0]] - x[quads[:, 1]]) * np.sign(pid[quads[:, 0]] - 0.5)[:, None]
+    moved = np.abs(g1 - g0).max(axis=1) > 0
+    assert moved.any() and (g1[moved, 2] > g0[moved, 2]).all()  # b's particle back up, towards above a's
+
+
 def test_a_slit_is_far_in_the_fabric_though_near_in_the_grid():
     # a 10 x 10 cm piece with a slit 0.6 cm wide and 7 cm deep from its top edge: the particles
     # on either side of the slit are 2 grid steps apart but ~15 cm apart in the fabric (around the
