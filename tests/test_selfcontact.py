@@ -482,7 +482,7 @@ def test_the_seam_zone_keeps_to_pairs_beside_one_seam():
     assert not keep.any()
 
 
-@pytest.mark.parametrize("zone", [True, False])
+@pytest.mark.parametrize("zone", [True, False, "guard"])
 def test_a_seam_folding_shut_does_not_pass_through_itself(zone):
     """Piece b, sewn to a along x = 10 cm, folded 10 degrees above it and swung shut at 1 m/s (a
     seam's fin collapsing, GarmentCode s037's leg seam): the particles 1 cell from the seam on both
@@ -490,7 +490,11 @@ def test_a_seam_folding_shut_does_not_pass_through_itself(zone):
     b's row still above a's; without it (the exclusion alone) they pass through each other."""
     model = _sewn_pair()
     x, v = _state(model)
-    sc = SelfContact(model, zone_slope=ZONE_SLOPE if zone else None)  # None: the default, off
+    if zone == "guard":  # the fold guard instead (fold_guard): the rows one cell out stay in order
+        sc = SelfContact(model, fold_gap=0.1)
+        assert sc.zone_pq.shape[1] == 4 and len(sc.zone_pq)
+    else:
+        sc = SelfContact(model, zone_slope=ZONE_SLOPE if zone else None)  # None: the default, off
     live_m = _live(model)
     pid = model.piece_id.reshape(-1)
     top = live_m & (pid == 1)
@@ -503,7 +507,37 @@ def test_a_seam_folding_shut_does_not_pass_through_itself(zone):
     assert len(row_a) == len(row_b) > 10
     lead = []
     _run(sc, x, v, live_m, 100, each=lambda k: lead.append((x[row_b, 2] - x[row_a, 2]).min()))
-    assert (min(lead) > 0.0) == zone
+    assert (min(lead) > 0.0) == bool(zone)
+
+
+def test_the_fold_guard_leaves_an_open_seam_alone_and_stops_a_fin_passing_through():
+    """The fold guard (fold_guard, _fold_guard): piece b folded 30 degrees back over a at the seam,
+    at rest: a sharp hinge, not a fin, so nothing is pushed though the outer pairs lie within
+    FOLD_FLAT r; then b's row one cell out put 0.2 cells below a's (passed through, the outer rows
+    still in order): those pairs are pushed back towards their gap along the outer pairs."""
+    from engine.selfcontact import _fold_guard
+    model = _sewn_pair()
+    x, v = _state(model)
+    sc = SelfContact(model, fold_gap=0.1)
+    quads, flat, gaps = sc.zone_pq, sc.zone_r[0], sc.zone_r[1:]
+    assert quads.shape[1] == 4 and len(quads) and np.allclose(gaps, 0.1 * B)
+    pid = model.piece_id.reshape(-1)
+    assert (pid[quads[:, 0]] != pid[quads[:, 1]]).all() and (pid[quads[:, 0]] == pid[quads[:, 2]]).all()
+    top = _live(model) & (pid == 1)
+    d = x[top, 0] - 0.10
+    a = np.radians(30.0)
+    x[top, 0], x[top, 2] = 0.10 - d * np.cos(a), d * np.sin(a)
+    x0 = x.copy()
+    assert _fold_guard(x, v, sc.inv_mass, quads, gaps, flat, 1.0 / H_STEP) == 0 and np.array_equal(x, x0)
+    x0r = model.x0.reshape(-1, 3)
+    inner_b = top & (np.abs(x0r[:, 0] - (0.10 + B)) < 1e-9)
+    x[inner_b, 2] = -0.2 * B  # below a's row (z = 0): passed through
+    g0 = (x[quads[:, 0]] - x[quads[:, 1]]) * np.sign(pid[quads[:, 0]] - 0.5)[:, None]
+    hit = _fold_guard(x, v, sc.inv_mass, quads, gaps, flat, 1.0 / H_STEP)
+    assert hit > 0
+    g1 = (x[quads[:, 0]] - x[quads[:, 1]]) * np.sign(pid[quads[:, 0]] - 0.5)[:, None]
+    moved = np.abs(g1 - g0).max(axis=1) > 0
+    assert moved.any() and (g1[moved, 2] > g0[moved, 2]).all()  # b's particle back up, towards above a's
 
 
 def test_a_slit_is_far_in_the_fabric_though_near_in_the_grid():
