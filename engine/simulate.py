@@ -98,6 +98,7 @@ from .windup import WindupWatch
 
 GUARD_EVENTS_KEPT = 50  # the first this many guard verdicts are kept in SimResult.guard_events
 SEW_PROGRESS_ABS = 0.01  # m: a gap this much smaller counts as closing (SewClosing), whatever its size
+SKIN_CLOSE_GAP = 0.01  # m: a sew not closing with every gap below this thins the skin and sews on (SewClosing.thin_skin)
 SLEEP_TILE = 8  # grid nodes per side of a tile that could sleep (sleep_potential)
 SLEEP_SPEED = 2e-3  # m/s: drift below which a tile counts as settled
 FREE_LEARN_GAP = 0.25  # free space: the seam multipliers stop learning once the gaps are below this x weld_tol
@@ -203,6 +204,10 @@ class SewClosing:
         if gap_max < self.best - min(0.1 * self.best, SEW_PROGRESS_ABS):
             self.best, self.t_best = gap_max, t
         return t < self.patience or t - self.t_best < self.window
+
+    def restart(self, t: float, gap_max: float) -> None:
+        """Sewing goes on from t as if the gaps had last closed then (to gap_max)."""
+        self.best, self.t_best = gap_max, t
 
 
 class SleepMeter:
@@ -359,6 +364,8 @@ class Stages:
         # its underarm seams 88 mm open at 1 s, their pulls at 21 % of the cap; the drape keeps the
         # caps where sewing left them, and they stayed open)
         not_closing = not self.closing.closing(s.t_stage, gap_max) and not growing
+        if not_closing and self._thin_skin_to_close(s, gap_max):
+            not_closing = False
         if done or closed or stalled or not_closing or s.t_stage >= opt.sew_time_max:
             s.sew_end = ("all welded" if done else "closed" if closed else "stalled" if stalled
                          else "not closing" if not_closing else "time cap")
@@ -367,6 +374,20 @@ class Stages:
             s.stage, s.t_sew, s.t_stage = "drape", (opt.sew_time_max if (stalled or closed) else s.t_stage), 0.0
             self.calm = 0.0
             self.window = (s.x.copy(), s.t, s.steps)
+
+    def _thin_skin_to_close(self, s: State, gap_max: float) -> bool:
+        """The last pairs held open by the sewing skin: a sew not closing with every gap below
+        SKIN_CLOSE_GAP starts the skin's thinning now (engine.skinramp, once) and sews on for the
+        ramp and a progress window. True: it does. Why: on the 4 mm skin a tight band wraps the body
+        2.5 cm long, and the last pair of a side seam where it meets the band carries the band's
+        hoop tension alone. GarmentCode's s019 ended sewing "not closing" with 2 pairs at its
+        waistband junction 1.2-1.3 mm open at 4x the strain cap (16x: 1.4-1.5 mm; self-contact off:
+        1.3-1.4), the fabric there stretched 14-15 %; sewn on a 1 mm skin, every pair welded."""
+        if gap_max > SKIN_CLOSE_GAP or not self.skin.active or self.skin.t0 is not None:
+            return False
+        self.skin.start(s.t)
+        self.closing.restart(s.t_stage + self.opt.skin_ramp_time, gap_max)
+        return True
 
     def _drape_over(self, s: State, gap_max: float) -> bool:
         opt = self.opt

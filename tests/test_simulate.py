@@ -228,6 +228,42 @@ def test_sew_closing_rule():
     assert SEW_PROGRESS_ABS == pytest.approx(0.01)
 
 
+
+def test_a_sew_held_just_open_thins_the_skin_and_sews_on():
+    """Past patience, a sew not closing with every gap below SKIN_CLOSE_GAP starts the skin's
+    thinning (once) and goes on for the ramp and a progress window; a wider gap, or no skin to
+    thin, ends it "not closing" at once."""
+    from engine.simulate import SKIN_CLOSE_GAP, Stages
+
+    model = build_model(load_pattern(_two_panels(10.0, 10.0)))
+    free = (model.mass > 0).reshape(-1)
+    opt = SimOptions(sew_patience=0.3)
+    dt = 0.01
+
+    def run(gap: float, body, t_end: float = 1.0):
+        st = Stages(model, body, opt, free)  # any body: Stages only asks whether there is one
+        s = model.state()
+        s.t = s.t_stage = 0.0
+        while s.stage == "sew" and s.t < t_end:
+            s.t += dt
+            s.t_stage += dt
+            st.after_chunk(s, gap)
+        return st, s
+
+    st, s = run(0.5 * SKIN_CLOSE_GAP, object())
+    # not closing from 0.3 s (the gap never changed): the skin starts to thin then, and sewing goes
+    # on through the ramp (skin_ramp_time) and one more window before it ends
+    assert st.skin.t0 == pytest.approx(opt.sew_patience, abs=dt + 1e-9)
+    end = st.skin.t0 + opt.skin_ramp_time + opt.sew_progress_window
+    assert s.stage == "drape" and s.sew_end == "not closing"
+    assert end - 1e-9 <= s.sew_time <= end + dt + 1e-9
+    assert st.skin.at(st.skin.t0 + opt.skin_ramp_time) == pytest.approx(opt.skin_drape)
+    st, s = run(2.0 * SKIN_CLOSE_GAP, object())  # too wide for the skin to be what holds it
+    assert st.skin.t0 is None and s.sew_end == "not closing" and s.sew_time < opt.sew_patience + 2 * dt
+    st, s = run(0.5 * SKIN_CLOSE_GAP, None)  # no body: no skin to thin
+    assert st.skin.t0 is None and s.sew_end == "not closing" and s.sew_time < opt.sew_patience + 2 * dt
+
+
 def test_sewing_that_cannot_close_ends_after_patience():
     model = build_model(load_pattern(_two_panels(10.0, 10.0, gap_cm=20.0)))
     pinned = model.mass > 0  # nothing can move: the seam never closes
