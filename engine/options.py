@@ -99,6 +99,9 @@ class Staging:
                                                  "height it is placed at (engine.hold): far-placed panels that hinge "
                                                  "on the seams closing first turned a skirt inside out", "m", 0.0, 10.0,
                                            none="off")
+    sew_thin_skin: bool = opt(False, "a sew not closing with every gap below 1 cm starts the skin's thinning "
+                                     "(skin_drape) then and sews on for its ramp and a progress window "
+                                     "(engine.simulate Stages._thin_skin_to_close; measured, not the default)")
     sew_height_group: bool = opt(False, "the height band holds the centre of all pieces placed on the body together, "
                                         "not each piece's")
     sew_stall_open: float = opt(0.02, "a stalled sew has at most this fraction of the pairs open", lo=0.0, hi=1.0)

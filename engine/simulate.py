@@ -384,8 +384,11 @@ class Stages:
         2.5 cm long, and the last pair of a side seam where it meets the band carries the band's
         hoop tension alone. GarmentCode's s019 ended sewing "not closing" with 2 pairs at its
         waistband junction 1.2-1.3 mm open at 4x the strain cap (16x: 1.4-1.5 mm; self-contact off:
-        1.3-1.4), the fabric there stretched 14-15 %; sewn on a 1 mm skin, every pair welded."""
-        if gap_max > SKIN_CLOSE_GAP or not self.skin.active or self.skin.t0 is not None:
+        1.3-1.4), the fabric there stretched 14-15 %; sewn on a 1 mm skin, every pair welded. Opt-in
+        (sew_thin_skin): with it s019 sews "all welded" but still finishes 3.9 % long (73,344 steps,
+        63,424 without), and s008 sews "all welded" but its drape is still 1.37 mm open at the 60 s
+        CPU cap (README, Status)."""
+        if not self.opt.sew_thin_skin or gap_max > SKIN_CLOSE_GAP or not self.skin.active or self.skin.t0 is not None:
             return False
         self.skin.start(s.t)
         self.closing.restart(s.t_stage + self.opt.skin_ramp_time, gap_max)

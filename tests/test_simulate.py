@@ -230,17 +230,17 @@ def test_sew_closing_rule():
 
 
 def test_a_sew_held_just_open_thins_the_skin_and_sews_on():
-    """Past patience, a sew not closing with every gap below SKIN_CLOSE_GAP starts the skin's
+    """With sew_thin_skin: past patience, a sew not closing with every gap below SKIN_CLOSE_GAP starts the skin's
     thinning (once) and goes on for the ramp and a progress window; a wider gap, or no skin to
     thin, ends it "not closing" at once."""
     from engine.simulate import SKIN_CLOSE_GAP, Stages
 
     model = build_model(load_pattern(_two_panels(10.0, 10.0)))
     free = (model.mass > 0).reshape(-1)
-    opt = SimOptions(sew_patience=0.3)
+    opt = SimOptions(sew_patience=0.3, sew_thin_skin=True)
     dt = 0.01
 
-    def run(gap: float, body, t_end: float = 1.0):
+    def run(gap: float, body, t_end: float = 1.0, opt: SimOptions = opt):
         st = Stages(model, body, opt, free)  # any body: Stages only asks whether there is one
         s = model.state()
         s.t = s.t_stage = 0.0
@@ -261,6 +261,8 @@ def test_a_sew_held_just_open_thins_the_skin_and_sews_on():
     st, s = run(2.0 * SKIN_CLOSE_GAP, object())  # too wide for the skin to be what holds it
     assert st.skin.t0 is None and s.sew_end == "not closing" and s.sew_time < opt.sew_patience + 2 * dt
     st, s = run(0.5 * SKIN_CLOSE_GAP, None)  # no body: no skin to thin
+    assert st.skin.t0 is None and s.sew_end == "not closing" and s.sew_time < opt.sew_patience + 2 * dt
+    st, s = run(0.5 * SKIN_CLOSE_GAP, object(), opt=SimOptions(sew_patience=0.3))  # off by default
     assert st.skin.t0 is None and s.sew_end == "not closing" and s.sew_time < opt.sew_patience + 2 * dt
 
 
