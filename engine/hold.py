@@ -120,7 +120,10 @@ class SewTravel:
         """One sentence if the group travelled farther than `limit`, else none."""
         if abs(self.travel) <= limit:
             return []
-        way = "down" if self.travel < 0 else "up"
-        return [f"while sewing, the pieces placed on the body ({', '.join(self.names)}) travelled "
-                f"{abs(self.travel) * 100:.0f} cm {way} it: far pieces dragged the garment away from where "
-                f"the pattern places it, so the drape starts from (and may settle in) a wrong place"]
+        head = (f"while sewing, the pieces placed on the body ({', '.join(self.names)}) travelled "
+                f"{abs(self.travel) * 100:.0f} cm {'down' if self.travel < 0 else 'up'} it: ")
+        if self.travel < 0:
+            return [head + "far pieces or a tight band dragged the garment away from where the pattern places "
+                           "it, so the drape starts from (and may settle in) a wrong place"]
+        return [head + "the seams lifted it (onto the waist or the shoulders, where it hangs, if the pattern "
+                       "was placed low): check that it ends where the pattern means it to"]

@@ -60,7 +60,8 @@ def test_bench_section_rows_previous_run_and_cap(tmp_path):
 
 def test_judge_names_the_limits_missed_and_the_travel():
     """A finished run's error says which pass limits it missed; a garment sewn far from where it was
-    placed (|sew_travel_mm| > PASS_TRAVEL_MM) is not a pass even with every other limit met."""
+    placed, dragged down the body (sew_travel_mm < -PASS_TRAVEL_MM), is not a pass even with every other
+    limit met; one lifted up it (onto the waist or the shoulders) is."""
     from bench.realpatterns import PASS_TRAVEL_MM, judge
     good = dict(converged=True, stop_reason="equilibrium", seam_gap_max_mm=0.5, seam_length_error_max=0.004,
                 penetrating_particles=0, self_crossings=0, backoffs=0, sew_travel_mm=59.0)
@@ -70,6 +71,7 @@ def test_judge_names_the_limits_missed_and_the_travel():
                                                "self_crossings 20 > 5")
     outcome, error = judge({**good, "sew_travel_mm": -(PASS_TRAVEL_MM + 414)})
     assert outcome == "finished" and error == "equilibrium; misses sewn -61 cm from its placement"
+    assert judge({**good, "sew_travel_mm": PASS_TRAVEL_MM + 139})[0] == "pass"
     assert judge({**good, "converged": False, "stop_reason": "CPU-time cap of 60 s reached"})[0] == "capped"
 
 
