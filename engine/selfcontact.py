@@ -558,6 +558,15 @@ def _first(c, NX, rows, d_cell):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _ahead(t, c, n, d_cell):
+    """The first slot >= t whose cell is >= c (d_cell ascending; n if none): _first's result when
+    the answer is known to be >= t, by a forward walk (the scan's runs' ends only move forward)."""
+    while t < n and d_cell[t] < c:
+        t += 1
+    return t
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _near(px, py, pz, d_x, lo, hi, search2, sel, nc):
     """Append the slots lo..hi-1 closer than sqrt(search2) to (px, py, pz) to sel[nc:], in order;
     returns the new count (branch-free: a store and a conditional count per slot; ~1 in 4 passes,
@@ -598,16 +607,22 @@ def _scan_dense(search, NX, NXY, rows, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_box
     cap = out.shape[0]
     count = 0
     s = 0
+    # the runs' ends: the first slot of a cell >= c + offset, for the 9 offsets below; the cells c
+    # ascend, so each end only moves forward (a merge walk: each pointer crosses the n slots once in
+    # all, instead of a bisection per end per cell, which cost most of the scan)
+    r0 = r1 = r2 = r3 = r4 = r5 = r6 = r7 = r8 = 0
     while s < n:
         c = d_cell[s]
-        e = _first(c + 1, NX, rows, d_cell)
+        e = s + 1
+        while e < n and d_cell[e] == c:
+            e += 1
         b = c + NXY
         # own cell, then (0, 0, +1); the rows (0, +1), (+1, -1), (+1, 0), (+1, +1)
-        r0 = _first(c + 2, NX, rows, d_cell)
-        r1, r2 = _first(c + NX - 1, NX, rows, d_cell), _first(c + NX + 2, NX, rows, d_cell)
-        r3, r4 = _first(b - NX - 1, NX, rows, d_cell), _first(b - NX + 2, NX, rows, d_cell)
-        r5, r6 = _first(b - 1, NX, rows, d_cell), _first(b + 2, NX, rows, d_cell)
-        r7, r8 = _first(b + NX - 1, NX, rows, d_cell), _first(b + NX + 2, NX, rows, d_cell)
+        r0 = _ahead(r0, c + 2, n, d_cell)
+        r1, r2 = _ahead(r1, c + NX - 1, n, d_cell), _ahead(r2, c + NX + 2, n, d_cell)
+        r3, r4 = _ahead(r3, b - NX - 1, n, d_cell), _ahead(r4, b - NX + 2, n, d_cell)
+        r5, r6 = _ahead(r5, b - 1, n, d_cell), _ahead(r6, b + 2, n, d_cell)
+        r7, r8 = _ahead(r7, b + NX - 1, n, d_cell), _ahead(r8, b + NX + 2, n, d_cell)
         for u in range(s, e):
             px = d_x[0, u]
             py = d_x[1, u]
@@ -782,6 +797,81 @@ def _moves(x, xb, xb2, top, spans):
     return nan1, nan2
 
 
+@njit(cache=True, nogil=True)
+def _moves_one(x, xb, spans):
+    """_moves for one list: (largest, second largest squared move since xb, NaN seen), the same
+    floats (the block pass reads x and xb only: the call's usual pass, see _bounded_outer)."""
+    xf = x.reshape(x.shape[0] * 3)
+    xbf = xb.reshape(xb.shape[0] * 3)
+    a = 0.0
+    b = 0.0
+    block = np.uint64(MOVE_BLOCK)
+    for k in range(spans.shape[0]):
+        end = spans[k, 1]
+        for lo in range(spans[k, 0], end, block):
+            hi = min(lo + block, end)
+            c = 0
+            for p in range(lo, hi):
+                dx = xf[3 * p] - xbf[3 * p]
+                dy = xf[3 * p + 1] - xbf[3 * p + 1]
+                dz = xf[3 * p + 2] - xbf[3 * p + 2]
+                c += np.int64(not (dx * dx + dy * dy + dz * dz <= b))  # (NaN counts)
+            if c > 0:
+                a, b, nan = _top2_span(xf, xbf, lo, hi, a, b)
+                if nan:
+                    return a, b, True
+    return a, b, False
+
+
+@njit(cache=True, nogil=True)
+def _snapshot_gap(x, xb, xb2, spans):
+    """xb2 = x on the live nodes (an inner build) and the sum of the two largest distances |x - xb|
+    (since the outer build) then, m (NaN if any is): _bounded_outer's bound until the next inner build."""
+    a = 0.0
+    b = 0.0
+    for k in range(spans.shape[0]):
+        for p in range(spans[k, 0], spans[k, 1]):
+            dx = x[p, 0] - xb[p, 0]
+            dy = x[p, 1] - xb[p, 1]
+            dz = x[p, 2] - xb[p, 2]
+            m2 = dx * dx + dy * dy + dz * dz
+            if not (m2 <= b):
+                if not (m2 == m2):
+                    a = b = np.nan
+                elif m2 > a:
+                    b = a
+                    a = m2
+                else:
+                    b = m2
+            xb2[p, 0] = x[p, 0]
+            xb2[p, 1] = x[p, 1]
+            xb2[p, 2] = x[p, 2]
+    return math.sqrt(a) + math.sqrt(b)
+
+
+@njit(cache=True, nogil=True)
+def _bounded_outer(x, xb, xb2, top, spans, skin, valid):
+    """The move pass of a call (_moves' results into top[0:4], the NaN flags returned), reading xb only
+    when the outer list may be stale. For the two nodes p, q that moved most since the outer build,
+    |x - xb|_p + |x - xb|_q <= (|x - xb2|_p + |x - xb2|_q) + (|xb2 - xb|_p + |xb2 - xb|_q), at most the
+    two largest moves since the inner build plus top[4] (_snapshot_gap's sum at that build): while that
+    is within the skin (less 1e-9 of it: rounding), the outer list is not stale (_stale) and its
+    moves are not needed (top[0:2] = 0), the same decision as from the exact pass: the same rebuilds,
+    the same bits, at one pass over x and xb2 (s016: 12,852 live particles, ~1/3 of the pass). valid:
+    the lists and top[4] are (after a build). Otherwise the exact moves since xb too."""
+    a2, b2, nan2 = _moves_one(x, xb2, spans)
+    top[2] = a2
+    top[3] = b2
+    top[0] = 0.0
+    top[1] = 0.0
+    if valid and not nan2 and math.sqrt(a2) + math.sqrt(b2) + top[4] <= skin * (1.0 - 1e-9):
+        return False, nan2
+    a1, b1, nan1 = _moves_one(x, xb, spans)
+    top[0] = a1
+    top[1] = b1
+    return nan1, nan2
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _stale(nan, a, b, skin):
     """Whether a Verlet list of this skin must be rebuilt: some node moved more than skin / 2 and
@@ -850,7 +940,7 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
         return 0
     reach = r + margin
     inv_h = 1.0 / h
-    nan1, nan2 = _moves(x, xb, xb2, top, spans)
+    nan1, nan2 = _bounded_outer(x, xb, xb2, top, spans, skin, state[0] >= 0 and state[4] >= 0)
     full = state[0] < 0 or _stale(nan1, top[0], top[1], skin)
     if full:
         state[1] += 1
@@ -872,7 +962,7 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
                          forward, s_bucket, gx, sel, pairs, False) + _seam_zone(x, v, inv_mass, zone_pq, zone_r, inv_h)
     if full or state[4] < 0 or _stale(nan2, top[2], top[3], skin2):
         state[5] += 1
-        _snapshot(x, xb2, spans)
+        top[4] = _snapshot_gap(x, xb, xb2, spans)
         state[4] = _inner_list(x, pairs, state[0], (reach + skin2) * (reach + skin2), ipairs)
     r2 = r * r
     reach2 = reach * reach
@@ -1337,7 +1427,7 @@ class SelfContact:
         self.pairs = np.zeros((pairs_per_particle * n + 1024, 2), np.int64)
         self.xb2 = np.zeros((N, 3))
         self.ipairs = np.zeros_like(self.pairs)
-        self.top = np.zeros(4)
+        self.top = np.zeros(5)  # the move pass's two largest moves since xb, since xb2; _snapshot_gap's bound
         self.state = np.array([-1, 0, 0, 0, -1, 0], np.int64)
 
     def reset(self) -> None:
