@@ -98,11 +98,14 @@ within reach of a list build.
 Verlet lists (what makes it cheap): the outer list holds every non-excluded pair closer than
 r + margin + skin at its build (from the cells below); the inner list, drawn from the outer one,
 those closer than r + margin + skin2, and only the inner list is walked every call. One pass over x
-per call (_moves: per block of nodes a vectorised count of the moves above the running second
+per call (_moves_one: per block of nodes a vectorised count of the moves above the running second
 largest, a block walked again only when it has one) finds the two largest moves since each list's
 build, exactly; while they add up to at most that list's skin, no pair outside it can have come
 within r + margin, so no contact is ever missed. Otherwise the list is rebuilt first (the outer
-from the cells, the inner from the outer: cheap). The inner list keeps the outer list's order and
+from the cells, the inner from the outer: cheap). The pass reads the outer list's positions only
+when the inner moves plus the outer moves at the inner build (a triangle-inequality bound,
+_bounded_outer) may exceed the outer skin: the same rebuilds at one pass over x and xb2 instead of
+x, xb and xb2 (session 13: the move pass 38 -> 22-31 us a call on s010, 8,341 live particles). The inner list keeps the outer list's order and
 leaves out only pairs out of reach, so walking it gives the same bits as walking the outer list. A
 restored state (a back-off) is just a large move. If the outer list overflows its preallocated
 capacity, that call resolves straight from the hash (the same pairs in the same order: the same
@@ -138,6 +141,13 @@ near (the move check), ~12-15 ns when two 10k-particle sheets lie on each other 
 while sewing (the t-shirt: ~30-40 ns per particle per step all told, 6-12 % of its full step).
 Session 7 (dense cells, one move pass), the same calls replayed through both in one process on a
 loaded machine: s016 390 -> 237 us per call, T-shirt 345 -> 163, dress 83 -> 50 (bit-identical).
+Session 13 (the runs' ends by forward walks, a branch-free exclusion look-up, the bounded move pass):
+an outer build s010 2.78 -> 2.07 ms, s016 3.60 -> 3.00, s021 2.67 -> 2.23, T-shirt 1.38 -> 1.12 (the
+same list); 1000 steps from a drape state (1.5 s; the T-shirt 1.0 s), self-contact in place, us per
+step, bit-identical x: see the commit. Where it goes now (s010 at 1.5 s, tools/selfcontact_cost.py):
+~12 outer builds per 1000 steps, the scan's ~20 distance tests per particle (~4.4 within the search,
+~0.24 pairs kept: the rest its own fabric) ~55 % of a build, the runs' ends ~10 %, the two sorts
+and the hash order ~20 %; the move pass ~60 % of a call without a build.
 """
 
 from __future__ import annotations
@@ -159,7 +169,7 @@ ZONE_SLOPE = math.sin(math.radians(20.0) / 2.0)  # the seam zone as built: a sea
 SEAM_FOLD_SLOPE = 0.0  # the default: pairs beyond EXCLUDE_REACH across a seam collide at this x D b; 0: none (doc)
 FOLD_GUARD = 0.0  # the fold guard's gap, cells (fold_guard; an experiment, off by default): 0 = none
 FOLD_FLAT = 1.5  # the fold guard acts only while its outer pair is within this x r (the seam folded flat)
-MOVE_BLOCK = 64  # nodes per block of the move pass (_moves)
+MOVE_BLOCK = 64  # nodes per block of the move pass (_moves_one)
 DENSE_ROWS_PER_PARTICLE = 4  # the dense scan's rows of cells, and its cells along x, at most (build_dense;
 # beyond it, the hash)
 PAIRS_PER_PARTICLE = 16  # default list capacity per live particle (two layers at r: ~4)
@@ -313,10 +323,18 @@ def _lower_bound(a, lo, hi, v):
 
 @njit(cache=True, nogil=True, inline="always")
 def _excluded(p, q, ex_ptr, ex_nbr):
-    """Whether particles p, q never collide: q is in p's sorted exclusion list (binary search)."""
-    hi = ex_ptr[p + 1]
-    lo = _lower_bound(ex_nbr, ex_ptr[p], hi, q)
-    return lo < hi and ex_nbr[lo] == q
+    """Whether particles p, q never collide: q is in p's sorted exclusion list (a branch-free
+    bisection: its trip count depends on the list's length only, the halving is a select; the
+    scan's look-ups, ~2 per non-box particle, mispredicted a branch per halving)."""
+    base = ex_ptr[p]
+    n = ex_ptr[p + 1] - base
+    if n == 0:
+        return False
+    while n > 1:  # invariant: q, if listed, is in [base, base + n)
+        half = n >> 1
+        base = base + half if ex_nbr[base + half] <= q else base
+        n -= half
+    return ex_nbr[base] == q
 
 
 def box_exclusions(ex_ptr: np.ndarray, ex_nbr: np.ndarray, live: np.ndarray, W: int) -> np.ndarray:
@@ -581,6 +599,19 @@ def _near(px, py, pz, d_x, lo, hi, search2, sel, nc):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _count_box(px, py, pz, pu, W, d_x, d_id, lo, hi, search2):
+    """How many slots _near_box would append (the same test, counted only)."""
+    k = 0
+    for t in range(lo, hi):
+        dx = px - d_x[0, t]
+        dy = py - d_x[1, t]
+        dz = pz - d_x[2, t]
+        d = abs(d_id[t] - pu)
+        k += np.int64(dx * dx + dy * dy + dz * dz < search2) & np.int64(d != 1) & np.int64(abs(d - W) > 1)
+    return k
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _near_box(px, py, pz, pu, W, d_x, d_id, lo, hi, search2, sel, nc):
     """_near for a box particle pu (box_exclusions): only the slots that are also not in its box of
     node indices, i.e. not excluded from it (most of those in reach are: its grid neighbours)."""
@@ -630,6 +661,17 @@ def _scan_dense(search, NX, NXY, rows, d_cell, d_id, d_x, ex_ptr, ex_nbr, ex_box
             pu = d_id[u]
             box = ex_box[pu] != 0
             if box:
+                # most box particles keep no pair (their fabric is all that is near): a count first,
+                # a plain reduction, spares them the list's stores (a store per candidate, chained)
+                k = _count_box(px, py, pz, pu, W, d_x, d_id, u + 1, r0, search2)
+                k += _count_box(px, py, pz, pu, W, d_x, d_id, r1, r2, search2)
+                k += _count_box(px, py, pz, pu, W, d_x, d_id, r3, r4, search2)
+                k += _count_box(px, py, pz, pu, W, d_x, d_id, r5, r6, search2)
+                k += _count_box(px, py, pz, pu, W, d_x, d_id, r7, r8, search2)
+                if k == 0:
+                    grp[0, u] = count
+                    grp[1, u] = 0
+                    continue
                 nc = _near_box(px, py, pz, pu, W, d_x, d_id, u + 1, r0, search2, sel, 0)
                 nc = _near_box(px, py, pz, pu, W, d_x, d_id, r1, r2, search2, sel, nc)
                 nc = _near_box(px, py, pz, pu, W, d_x, d_id, r3, r4, search2, sel, nc)
@@ -747,60 +789,15 @@ def _top2_span(xf, xbf, lo, hi, a, b):
 
 
 @njit(cache=True, nogil=True)
-def _moves(x, xb, xb2, top, spans):
-    """The two largest squared moves of the live nodes since xb and since xb2, exactly, into top =
-    (largest, second since xb, largest, second since xb2); returns whether a move since xb, since
-    xb2, is NaN. Walks only the nodes of `spans` ((K, 2) uint64, runs [lo, hi) of consecutive live
-    node indices: live_spans): the others never move (inverse mass 0), and an atlas is mostly dead
-    nodes where its pieces are curved bands (GarmentCode's s022: 18,057 live of 152,832 nodes, the
-    whole-grid pass 339 us a call, every step). One pass over x for both lists: per block of
-    MOVE_BLOCK nodes a flat branch-free count of the moves above the current second largest (it
-    vectorises); only a block with one (rare once the two largest are known) is walked again,
-    exactly. The two largest of a set do not depend on the order it is walked in: the same floats
-    as the whole-grid pass."""
-    xf = x.reshape(x.shape[0] * 3)
-    xbf = xb.reshape(xb.shape[0] * 3)
-    xbf2 = xb2.reshape(xb2.shape[0] * 3)
-    a1 = 0.0
-    b1 = 0.0
-    a2 = 0.0
-    b2 = 0.0
-    nan1 = False
-    nan2 = False
-    block = np.uint64(MOVE_BLOCK)
-    for k in range(spans.shape[0]):
-        end = spans[k, 1]
-        for lo in range(spans[k, 0], end, block):
-            hi = min(lo + block, end)
-            c1 = 0
-            c2 = 0
-            for p in range(lo, hi):
-                x0 = xf[3 * p]
-                x1 = xf[3 * p + 1]
-                x2 = xf[3 * p + 2]
-                dx = x0 - xbf[3 * p]
-                dy = x1 - xbf[3 * p + 1]
-                dz = x2 - xbf[3 * p + 2]
-                c1 += np.int64(not (dx * dx + dy * dy + dz * dz <= b1))  # (NaN counts)
-                dx = x0 - xbf2[3 * p]
-                dy = x1 - xbf2[3 * p + 1]
-                dz = x2 - xbf2[3 * p + 2]
-                c2 += np.int64(not (dx * dx + dy * dy + dz * dz <= b2))
-            if c1 > 0 and not nan1:
-                a1, b1, nan1 = _top2_span(xf, xbf, lo, hi, a1, b1)
-            if c2 > 0 and not nan2:
-                a2, b2, nan2 = _top2_span(xf, xbf2, lo, hi, a2, b2)
-    top[0] = a1
-    top[1] = b1
-    top[2] = a2
-    top[3] = b2
-    return nan1, nan2
-
-
-@njit(cache=True, nogil=True)
 def _moves_one(x, xb, spans):
-    """_moves for one list: (largest, second largest squared move since xb, NaN seen), the same
-    floats (the block pass reads x and xb only: the call's usual pass, see _bounded_outer)."""
+    """(largest, second largest squared move of the live nodes since xb, NaN seen), exactly. Walks
+    only the nodes of `spans` ((K, 2) uint64, runs [lo, hi) of consecutive live node indices:
+    live_spans): the others never move (inverse mass 0), and an atlas is mostly dead nodes where its
+    pieces are curved bands (GarmentCode's s022: 18,057 live of 152,832 nodes, the whole-grid pass
+    339 us a call, every step). Per block of MOVE_BLOCK nodes a flat branch-free count of the moves
+    above the current second largest (it vectorises); only a block with one (rare once the two
+    largest are known) is walked again, exactly. The two largest of a set do not depend on the
+    order it is walked in: the same floats as a whole-grid pass."""
     xf = x.reshape(x.shape[0] * 3)
     xbf = xb.reshape(xb.shape[0] * 3)
     a = 0.0
@@ -851,14 +848,15 @@ def _snapshot_gap(x, xb, xb2, spans):
 
 @njit(cache=True, nogil=True)
 def _bounded_outer(x, xb, xb2, top, spans, skin, valid):
-    """The move pass of a call (_moves' results into top[0:4], the NaN flags returned), reading xb only
-    when the outer list may be stale. For the two nodes p, q that moved most since the outer build,
-    |x - xb|_p + |x - xb|_q <= (|x - xb2|_p + |x - xb2|_q) + (|xb2 - xb|_p + |xb2 - xb|_q), at most the
-    two largest moves since the inner build plus top[4] (_snapshot_gap's sum at that build): while that
-    is within the skin (less 1e-9 of it: rounding), the outer list is not stale (_stale) and its
-    moves are not needed (top[0:2] = 0), the same decision as from the exact pass: the same rebuilds,
-    the same bits, at one pass over x and xb2 (s016: 12,852 live particles, ~1/3 of the pass). valid:
-    the lists and top[4] are (after a build). Otherwise the exact moves since xb too."""
+    """The move pass of a call: the two largest squared moves since xb2 (the inner build) into
+    top[2:4], since xb (the outer build) into top[0:2], the NaN flags returned; xb is read only when
+    the outer list may be stale. For the two nodes p, q that moved most since the outer build,
+    |x - xb|_p + |x - xb|_q <= (|x - xb2|_p + |x - xb2|_q) + (|xb2 - xb|_p + |xb2 - xb|_q): at most
+    the two largest moves since the inner build plus top[4] (_snapshot_gap's sum at that build).
+    While that is within the skin (less 1e-9 of it, for rounding) the outer list is not stale
+    (_stale) and top[0:2] = 0 says so: the decision the exact moves give, so the same rebuilds and
+    bits, from one pass over x and xb2 instead of x, xb and xb2. valid: the lists and top[4] are
+    set (a build since the last reset). Otherwise the exact moves since xb too."""
     a2, b2, nan2 = _moves_one(x, xb2, spans)
     top[2] = a2
     top[3] = b2
@@ -881,7 +879,7 @@ def _stale(nan, a, b, skin):
 
 @njit(cache=True, nogil=True)
 def _snapshot(x, xb, spans):
-    """xb = x on the live nodes (spans, as _moves): the positions a Verlet list was built at."""
+    """xb = x on the live nodes (spans, as _moves_one): the positions a Verlet list was built at."""
     for k in range(spans.shape[0]):
         for p in range(spans[k, 0], spans[k, 1]):
             xb[p, 0] = x[p, 0]
@@ -1389,7 +1387,7 @@ class SelfContact:
             raise ValueError(f"need r > 0, margin >= 0, 0 < inner_skin <= skin (got {self.r}, {self.margin}, "
                              f"{self.skin2}, {self.skin})")
         self.live = np.nonzero(live_mask)[0].astype(np.int64) if enabled else np.zeros(0, np.int64)
-        self.spans = live_spans(self.live)  # the move pass's runs of live nodes (_moves)
+        self.spans = live_spans(self.live)  # the move pass's runs of live nodes (_moves_one)
         self.ex_ptr, self.ex_nbr, ex_d = fabric_exclusions(model, self.live, seams=exclude_seams, distances=True)
         self.zone_pq, self.zone_r = seam_zone(self.ex_ptr, self.ex_nbr, ex_d, EXCLUDE_REACH, b_min, self.r, zone_slope)
         if len(self.zone_pq):

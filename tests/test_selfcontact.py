@@ -707,7 +707,7 @@ def test_box_particles_exclude_exactly_their_grid_box():
 
 
 def test_move_pass_finds_the_two_largest_moves_of_the_live_nodes_exactly():
-    from engine.selfcontact import MOVE_BLOCK, _moves, live_spans
+    from engine.selfcontact import MOVE_BLOCK, _moves_one, live_spans
     rng = np.random.default_rng(3)
     N = 5 * MOVE_BLOCK + 17
     x = rng.normal(size=(N, 3))
@@ -726,7 +726,8 @@ def test_move_pass_finds_the_two_largest_moves_of_the_live_nodes_exactly():
             xb2[live[-3], 1] = np.nan
         if trial == 5:
             xb[N - 1, 0] = np.nan  # a NaN on a dead node is not seen either
-        nan1, nan2 = _moves(x, xb, xb2, top, spans)
+        top[0], top[1], nan1 = _moves_one(x, xb, spans)
+        top[2], top[3], nan2 = _moves_one(x, xb2, spans)
         for (m0, m1), base in ((top[:2], xb), (top[2:], xb2)):
             d = (x - base)[alive]
             m = np.sort(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
@@ -747,3 +748,42 @@ def test_the_hash_takes_over_where_the_dense_box_is_too_large_with_the_same_resu
     hb = _run(hashed, x2, v2, live, 30)
     assert ha == hb and sum(ha) > 0 and dense.builds == hashed.builds > 1
     assert np.array_equal(x, x2) and np.array_equal(v, v2)
+
+
+def _top2_sum(x, base, ids):
+    d = x[ids] - base[ids]
+    m2 = np.sort(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+    return m2[-1], m2[-2]
+
+
+def test_the_bounded_move_pass_rebuilds_exactly_when_the_exact_moves_say_so():
+    """The move pass reads the outer list's positions only when the inner moves plus the outer gap
+    at the inner build may exceed the skin (_bounded_outer): every call must still rebuild the outer
+    and inner lists exactly when the two largest moves since their builds say so (_stale), and the
+    scene must reach calls where the bound fails while the outer list is not stale (the exact pass)."""
+    model, x, v, live = _scrambled_two_sheets(seed=6, jitter=0.3e-3, speed=0.1)
+    sc = SelfContact(model)
+    ids = np.nonzero(live)[0]
+    rng = np.random.default_rng(7)
+    shaky = rng.choice(ids, 40, replace=False)  # back and forth: the triangle bound is loose for these
+    h = 5e-4
+    sc.apply(x, v, h)
+    gap = 0.0  # the outer gap at the last inner build (what _snapshot_gap returns)
+    exact_steps = 0
+    for k in range(120):
+        x[live] += h * v[live]
+        x[shaky, 2] += 0.4e-3 * (-1.0) ** k
+        a1, b1 = _top2_sum(x, sc.xb, ids)
+        a2, b2 = _top2_sum(x, sc.xb2, ids)
+        outer = a1 > 0.25 * sc.skin ** 2 and np.sqrt(a1) + np.sqrt(b1) > sc.skin
+        inner = outer or (a2 > 0.25 * sc.skin2 ** 2 and np.sqrt(a2) + np.sqrt(b2) > sc.skin2)
+        bound_fails = np.sqrt(a2) + np.sqrt(b2) + gap > sc.skin * (1.0 - 1e-9)
+        exact_steps += bool(bound_fails and not outer)
+        n0, i0 = sc.builds, sc.inner_builds
+        before = x.copy()
+        sc.apply(x, v, h)
+        assert (sc.builds - n0, sc.inner_builds - i0) == (int(outer), int(inner)), f"call {k}"
+        if inner:
+            am, bm = _top2_sum(before, sc.xb, ids)
+            gap = np.sqrt(am) + np.sqrt(bm)
+    assert sc.builds > 3 and sc.inner_builds > 2 * sc.builds and exact_steps > 5

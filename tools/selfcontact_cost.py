@@ -6,7 +6,7 @@
 From a captured state (tools/step_profile.py's capture and --keep pickles), --steps steps of the real
 loop (tools/step_parts.py's timed_steps, the lists rebuilt at the first) give self-contact's us per
 step in place, its outer and inner rebuilds per 1000 steps and the lists' mean lengths. Then at the
-run's last state each part is timed alone (best of --reps, one thread, CPU clock): the move pass,
+run's last state each part is timed alone (best of --reps, one thread, CPU clock): the move pass (one list),
 an outer build (build_dense, _scan_dense, _hash_order), an inner build, and a call with nothing to
 rebuild (the move pass plus the inner list's walk); and the outer scan's candidates (the distance
 tests per particle), those closer than the search (before the exclusion test) and the pairs kept.
@@ -110,7 +110,7 @@ def cost(pattern: str, at: float, steps: int, reps: int, keep: Path | None) -> d
     x, v, h = st.x, st.v, integ.h
     search = sc.r + sc.margin + sc.skin
     rows, d_cell, d_id, d_x, grp, xcnt, order = sc.dense
-    out["moves_us"] = _best(lambda: scm._moves(x, sc.xb, sc.xb2, sc.top, sc.spans), reps)
+    out["move_pass_us"] = _best(lambda: scm._moves_one(x, sc.xb2, sc.spans), reps)
     out["build_dense_us"] = _best(lambda: scm.build_dense(x, sc.live, 1.0 / search, rows, d_cell, d_id, d_x, xcnt,
                                                            order), reps)
     NX, NXY, lo0, lo1, lo2 = scm.build_dense(x, sc.live, 1.0 / search, rows, d_cell, d_id, d_x, xcnt, order)
