@@ -79,13 +79,17 @@ def _best(fn, reps):
     return best / 1e3
 
 
-def cost(pattern: str, at: float, steps: int, reps: int, keep: Path | None) -> dict:
+def cost(pattern: str, at: float, steps: int, reps: int, keep: Path | None, skin: float | None = None) -> dict:
     import step_parts
     import step_profile as sp
     integ, s0, ctrl = sp.capture(pattern, at, keep)
     ctl, body = sp._args(integ, ctrl)
     if integ.selfc is not None:  # made anew: a pickle from an older engine holds that engine's arrays
-        integ.self_contact = scm.SelfContact(integ.model, enabled=integ.opt.self_collision, inv_mass=integ.inv_mass)
+        sc = scm.SelfContact(integ.model, enabled=integ.opt.self_collision, inv_mass=integ.inv_mass)
+        if skin is not None:  # another outer skin (x r): other rebuild steps, so other bits
+            sc = scm.SelfContact(integ.model, enabled=integ.opt.self_collision, inv_mass=integ.inv_mass,
+                                 skin=skin * sc.r)
+        integ.self_contact = sc
         integ.selfc = integ.self_contact.args()
     sc = integ.self_contact
     n_live = len(sc.live)
@@ -145,8 +149,9 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--keep", type=Path)
+    ap.add_argument("--skin", type=float, help="the outer skin / r (default SKIN_FACTOR): changes the bits")
     a = ap.parse_args(argv)
-    for k, val in cost(a.pattern, a.at, a.steps, a.reps, a.keep).items():
+    for k, val in cost(a.pattern, a.at, a.steps, a.reps, a.keep, a.skin).items():
         print(f"  {k:22s} {val:10.2f}" if isinstance(val, float) else f"  {k:22s} {val:10d}")
     return 0
 
