@@ -138,16 +138,18 @@ def run_options(cap: float, cpu: bool, sets: Optional[dict] = None):
 
 def assemble_one(args: tuple) -> dict:
     """One assembly (path, body, cap s, fit_body, cap counts CPU time[, coarse_to_fine[, SimOptions
-    overrides: a dict, tools/corpus.py --set]]) in a worker process."""
+    and Assembly overrides: a dict, tools/corpus.py --set]]) in a worker process."""
     path, body, cap, fit, cpu = Path(args[0]), args[1], args[2], args[3], args[4]
     c2f = bool(args[5]) if len(args) > 5 else False
     sets = dict(args[6]) if len(args) > 6 else {}
     from engine.assemble import AssembleOptions, assemble
+    from engine.options import SPECS, Assembly
+    asm = {k: sets.pop(k) for k in list(sets) if SPECS[k][0] is Assembly}  # --set of an assembly option
     row = {"design": design_name(path)}
     last: dict = {}
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        opt = AssembleOptions(body=body, fit_body=fit, coarse_to_fine=c2f,
+        opt = AssembleOptions(**{"body": body, "fit_body": fit, "coarse_to_fine": c2f, **asm},
                               sim=run_options(cap, cpu, sets))
         m = assemble(path, opt, progress=lambda p: last.update(gap=p.seam_gap_max_mm), progress_every_s=1.0,
                      out_of_time=CpuCap(cap) if cpu else None).metrics

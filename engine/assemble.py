@@ -65,7 +65,7 @@ def prepare_geom(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions
     if opt.ring_fit and body is not None:
         from .ringfit import fit_rings
         geom = fit_rings(geom, body, opt.sim.skin, opt.sim.seam_strain_cap)
-    model = build_model(geom, join=opt.join)
+    model = build_model(geom, join=opt.join, retie_corners=opt.retie_corners)
     return geom, model, body
 
 

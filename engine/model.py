@@ -86,6 +86,7 @@ class Model:
     seam_pieces: list[tuple[int, int]]
     warnings: list[str] = field(default_factory=list)
     placement_warnings: list[str] = field(default_factory=list)  # the placement moved (engine.ringfit)
+    retie_corners: bool = False  # built with least-spread ties at far-extrapolated corners (engine/tiespread.py)
 
     def __post_init__(self) -> None:
         for obj in (self, self.emb, self.pts):
@@ -263,8 +264,10 @@ def _bending_stencils(links: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return bx, by
 
 
-def build_model(pat: PatternGeom, join: str = "bonding") -> Model:
-    """Discretise every piece, place the bonding particles, tie them, and pack the arrays."""
+def build_model(pat: PatternGeom, join: str = "bonding", retie_corners: bool = False) -> Model:
+    """Discretise every piece, place the bonding particles, tie them, and pack the arrays.
+    retie_corners: the bonding particles the paper's ties extrapolate far get least-spread ties
+    (engine/tiespread.py)."""
     if join not in ("bonding", "naive"):
         raise ValueError(f"join must be 'bonding' or 'naive', not {join!r}")
     grids = [discretize_piece(pg) for pg in pat.pieces]
@@ -310,7 +313,8 @@ def build_model(pat: PatternGeom, join: str = "bonding") -> Model:
                                area=pg.polygon.area, mass=float(mass[sl].sum()), loop=np.zeros(0, np.int64)))
         col += nx + 1
     naive = join == "naive"
-    pts, emb = embed_pattern(pat, grids, [gidx[:i.shape[0], i.col0:i.col0 + i.shape[1]] for i in infos], naive)
+    pts, emb = embed_pattern(pat, grids, [gidx[:i.shape[0], i.col0:i.col0 + i.shape[1]] for i in infos], naive,
+                             retie=retie_corners)
     emb_x0 = np.zeros((len(pts.uv), 3))
     for pi, (pg, info) in enumerate(zip(pat.pieces, infos)):
         sel = np.nonzero(pts.piece == pi)[0]
@@ -328,4 +332,5 @@ def build_model(pat: PatternGeom, join: str = "bonding") -> Model:
                  piece_id=piece_id, uv=uv, x0=x0, is_edge=is_edge, emb=emb, pts=pts, emb_x0=emb_x0,
                  pieces=infos, seam_names=[s.name for s in pat.seams],
                  seam_pieces=[(s.a.piece, s.b.piece) for s in pat.seams],
-                 warnings=[str(w) for w in pat.warnings], placement_warnings=list(pat.placement_warnings))
+                 warnings=[str(w) for w in pat.warnings], placement_warnings=list(pat.placement_warnings),
+                 retie_corners=retie_corners)

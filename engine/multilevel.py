@@ -262,7 +262,7 @@ def simulate_coarse_to_fine(geom: PatternGeom, fine: Model, body, opt: SimOption
         return res
 
     try:
-        coarse = build_model(coarse_geom(geom), join=fine.join)
+        coarse = build_model(coarse_geom(geom), join=fine.join, retie_corners=fine.retie_corners)
         prol = prolongation(fine, coarse)
     except (SeamError, ValueError) as e:
         return single(f"the grid at {COARSEN:g} x the cell does not build ({e})", [])

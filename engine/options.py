@@ -58,6 +58,9 @@ class Assembly:
                                "fits, and held there while sewing (engine/ringfit.py)")
     coarse_to_fine: bool = opt(False, "sew and settle on a grid of twice the cell first, then carry that state to "
                                       "the real grid and relax there (engine/multilevel.py)")
+    retie_corners: bool = opt(False, "re-tie the bonding particles whose paper ties extrapolate far (sum |w| over 4: "
+                                     "a corner or tip of the outline past the last grid nodes) to the particles they "
+                                     "see deeper in, by least spread (engine/tiespread.py; measured mixed: opt-in)")
 
 
 @dataclass

@@ -28,6 +28,11 @@ corner, a strip or a dart tip finer than the cell) the ties are the nearest visi
 and those up to half a cell farther (see _ties), so a pattern never fails for its cell size; the
 one refusal left is a point that sees a single line of particles (the piece one node row wide).
 
+Opt-in (Assembly.retie_corners): where those weights spread far (sum |w| > 4: a corner or tip of
+the outline past the last grid nodes, ties on one side only) the bonding particle is re-tied to the
+particles it sees a little deeper, by the exact affine weights of least spread (engine/tiespread.py);
+every other point keeps the paper's ties bit for bit.
+
 Naive joining (the paper's baseline): each bonding particle is replaced by its nearest grid edge
 particle (weight 1): the seam then follows the grid's staircase, not the outline.
 
@@ -58,6 +63,7 @@ import numpy as np
 from .discretize import PieceGrid, discretize_piece, linked_layers
 from .geom import PatternGeom, SideGeom
 from .tiebatch import Rules, embed_many
+from .tiespread import SPREAD_BOUND, SPREAD_REACH, least_spread, spread
 
 TIE_RADIUS = 1.5  # in cells (docs/METHOD.md section 3)
 FRAME_RADIUS = 2.5  # in cells, only to complete a collinear tie set
@@ -98,6 +104,7 @@ class Embedding:
     idx: np.ndarray  # (k, MAX_WEIGHTS) int64, -1 padded
     w: np.ndarray  # (k, MAX_WEIGHTS) float64
     n_ties: np.ndarray  # (k,) number of true ties (edge particles within 1.5 b), first in idx
+    retied: np.ndarray | None = None  # (k,) bool: re-tied by least spread (engine/tiespread.py)
 
 
 def _affine_weights(X: np.ndarray, target: np.ndarray, scale: float) -> np.ndarray | None:
@@ -273,12 +280,14 @@ def _frame_off_line(grid: PieceGrid, p: np.ndarray, ties: np.ndarray,
 
 
 def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool, where,
-                 tie_to: np.ndarray | None = None, tie_radius: float = TIE_RADIUS) -> Embedding:
+                 tie_to: np.ndarray | None = None, tie_radius: float = TIE_RADIUS,
+                 respread: bool = False) -> Embedding:
     """Tie points (uv, in the piece plane) to the grid of one piece; gidx maps (i, j) -> global index;
     where[n] names point n in a message. tie_to (ny, nx) bool: the nodes a point may be tied to
     (default the edge particles: outline points; engine.multilevel passes every live node to embed
     points anywhere in the piece, the fine grid's nodes in the coarse grid; embed_pattern every live
-    node within HEM_RADIUS for the hem points). tie_radius: the ties' radius, cells.
+    node within HEM_RADIUS for the hem points). tie_radius: the ties' radius, cells. respread: re-tie
+    the points whose weights spread over SPREAD_BOUND (bonding particles; engine/tiespread.py).
 
     Every point gets at least one tie (see _ties) and an exact affine frame (see _frame); the only
     refusal is a point whose visible neighbourhood is a single line of particles (the piece, where
@@ -311,7 +320,36 @@ def embed_points(grid: PieceGrid, gidx: np.ndarray, uv: np.ndarray, naive: bool,
         idx[n, : len(flat)] = g_flat[flat]
         w[n, : len(flat)] = wt
         nt[n] = len(ties)
-    return Embedding(idx=idx, w=w, n_ties=nt)
+    retied = _respread(grid, g_flat, uv, idx, w, nt) if respread and not naive else np.zeros(k, dtype=bool)
+    return Embedding(idx=idx, w=w, n_ties=nt, retied=retied)
+
+
+def _respread(grid: PieceGrid, g_flat: np.ndarray, uv: np.ndarray, idx: np.ndarray, w: np.ndarray,
+              nt: np.ndarray) -> np.ndarray:
+    """Re-tie, in place, the points whose weights spread over SPREAD_BOUND to the particles they see
+    within SPREAD_REACH cells beyond the nearest, by least spread (engine/tiespread.py), where that
+    lowers it; every other point keeps the paper's ties bit for bit. Returns which were re-tied."""
+    b = grid.cell
+    s_old = spread(w)
+    out = np.zeros(len(uv), dtype=bool)
+    for n in np.flatnonzero(s_old > SPREAD_BOUND):
+        near = _near_with(grid, uv[n], (SPREAD_REACH + 2.0) * b, lambda nr: _first_seen(nr) is not None)
+        first = _first_seen(near)
+        if first is None:
+            continue
+        d0 = float(near.d[first])
+        reach = d0 + SPREAD_REACH * max(b, d0)  # a tip d0 past the grid needs particles as deep (tiespread)
+        if reach > near.radius:
+            near = _Near(grid, uv[n], reach)
+        r = np.flatnonzero(near.d <= reach)
+        r = r[near.sees(r)]
+        got = least_spread(near.uv(r), uv[n], near.d[r], b)
+        if got is None or spread(got[1]) >= s_old[n]:
+            continue
+        t, wt = got
+        idx[n], w[n] = -1, 0.0
+        idx[n, :len(t)], w[n, :len(t)], nt[n], out[n] = g_flat[near.flat[r[t]]], wt, len(t), True
+    return out
 
 
 @dataclass
@@ -418,14 +456,15 @@ class _Names:
 
 
 def embed_pattern(pat: PatternGeom, grids: list[PieceGrid], gidx: list[np.ndarray], naive: bool = False,
-                  pts: SeamPoints | None = None) -> tuple[SeamPoints, Embedding]:
+                  pts: SeamPoints | None = None, retie: bool = False) -> tuple[SeamPoints, Embedding]:
     """Bonding particles and hem points of a whole pattern (pts, or place_bonding's), tied to the
     pieces' grids (gidx[p]: grid (i, j) of piece p -> the index the embedding stores). Hem points
-    are always embedded properly (they only draw the outline); bonding particles follow `naive`."""
+    are always embedded properly (they only draw the outline); bonding particles follow `naive`, and
+    with `retie` the far-extrapolated ones are re-tied (engine/tiespread.py)."""
     pts = place_bonding(pat) if pts is None else pts
     k = len(pts.uv)
     emb = Embedding(idx=np.full((k, MAX_WEIGHTS), -1, np.int64), w=np.zeros((k, MAX_WEIGHTS)),
-                    n_ties=np.zeros(k, np.int64))
+                    n_ties=np.zeros(k, np.int64), retied=np.zeros(k, dtype=bool))
     for p, grid in enumerate(grids):
         sel = np.nonzero(pts.piece == p)[0]
         if len(sel) == 0:
@@ -436,8 +475,8 @@ def embed_pattern(pat: PatternGeom, grids: list[PieceGrid], gidx: list[np.ndarra
             # a naive seam point needs no proper embedding, a hem point does (and has its own ties)
             e = (embed_points(grid, gidx[p], pts.uv[part], False, _Names(pat, pts, part), tie_to=grid.mask,
                               tie_radius=HEM_RADIUS) if hem else
-                 embed_points(grid, gidx[p], pts.uv[part], naive, _Names(pat, pts, part)))
-            emb.idx[part], emb.w[part], emb.n_ties[part] = e.idx, e.w, e.n_ties
+                 embed_points(grid, gidx[p], pts.uv[part], naive, _Names(pat, pts, part), respread=retie))
+            emb.idx[part], emb.w[part], emb.n_ties[part], emb.retied[part] = e.idx, e.w, e.n_ties, e.retied
     return pts, emb
 
 

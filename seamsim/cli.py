@@ -58,7 +58,7 @@ def cmd_discretize(args: argparse.Namespace) -> int:
     try:
         geom = load_pattern(resolve_pattern_path(args.file),
                             cell_override_m=opt.cell_cm / 100 if opt.cell_cm else None)
-        model = build_model(geom, join=opt.join)
+        model = build_model(geom, join=opt.join, retie_corners=opt.retie_corners)
     except (PatternError, SeamError) as e:
         print(e, file=sys.stderr)
         return 2

@@ -183,6 +183,12 @@ def _check_embedding(model, pts, g, frame_radius: float = FRAME_RADIUS):
         b = pg.cell
         assert len(set(ii.tolist())) == len(ii)
         assert (pid_all[ii] == pts.piece[k]).all()
+        if model.emb.retied is not None and model.emb.retied[k]:  # least spread (test_retied_*)
+            assert not hem and nt == len(ii) <= 3 and (model.mass.reshape(-1)[ii] > 0).all()
+            assert _sees(pg, pts.uv[k], uv_all[ii]).all()
+            assert ww.sum() == pytest.approx(1.0, abs=1e-9)
+            assert np.linalg.norm(ww @ uv_all[ii] - pts.uv[k]) < 1e-9
+            continue
         own_edge = np.nonzero(edge_all & (pid_all == pts.piece[k]))[0]
         d_edge = np.linalg.norm(uv_all[own_edge] - pts.uv[k], axis=1)
         seen = _seen_nearest_first(pg, pts.uv[k], uv_all[own_edge], d_edge, b)

@@ -15,8 +15,8 @@ pass), convert / pattern / build (refused at that stage), unstable, capped (stop
 holds the metrics of where it stopped), error (anything else).
 
 --set KEY=VALUE (repeatable) changes a simulation option (a SimOptions field, read with its type and
-checked against its bounds; bools true/false, Optionals none) for every design, to run an option
-variant over the corpus:
+checked against its bounds; bools true/false, Optionals none), or an assembly one (an Assembly field:
+retie_corners=true), for every design, to run an option variant over the corpus:
     python tools/corpus.py tests/data/garmentcode/sampled --cpu --cap 60 --workers 1 --only s002 s033 \
         --set seam_line_push=0.25 --set seam_line_push_slack=0.005 --out /tmp/push
 
@@ -65,12 +65,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", nargs="*", help="design names (or prefixes) to run, in this order")
     ap.add_argument("--coarse-to-fine", action="store_true", help="assemble with coarse_to_fine (engine/multilevel.py)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="a simulation option (SimOptions field) for every design, e.g. seam_line_push=0.25 "
-                         "(repeatable)")
+                    help="a simulation option (SimOptions field) or an assembly one (e.g. retie_corners=true) "
+                         "for every design, e.g. seam_line_push=0.25 (repeatable)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "corpus")
     a = ap.parse_args(argv)
     try:
-        sets = dict(parse_setting(t) for t in a.set)
+        sets = dict(parse_setting(t, sim_only=False) for t in a.set)
     except ValueError as e:
         ap.error(str(e))
     os.environ["NUMBA_NUM_THREADS"] = "1"
