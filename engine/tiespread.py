@@ -29,12 +29,14 @@ bundled garments and the sampled corpus the re-tied points end at S <= 3.4 (from
 Why opt-in (session 13, 60 s CPU cap, corpus tool; before -> after): the hypothesis that these
 corners keep their seams open did not hold. Bound 4: s008 stays capped "not closing", gap 1.11 ->
 0.67 mm and 12 -> 0 crossings but length error 4.7 -> 6.0 %; s019 1.20 -> 5.8 % and 0 -> 12
-crossings; the dress -1.7 % steps; the others named above bit-identical. Bound 3 (every point over
-the straight-edge bound, 28 of the T-shirt): s024 gap 1.20 -> 0.50 mm, length 2.55 -> 2.15 % (still
-finished), s008 crossings 12 -> 92, s019 4.4 %, s018 still 80 mm open; steps T-shirt +19 %, trousers
-+15 %, skirt +7 %. A smooth variant (distance-weighted least norm over the 16 nearest particles in
-the same reach, scale 2 b) did no better: s019 2.0 % and 16 crossings, the pencil dress pass ->
-capped (1.44 %, 10 crossings), the T-shirt +37 % steps at bound 3.
+crossings; the pencil dress pass -> finished (length 0.93 -> 1.02 %, crossings 2 -> 7); the dress
+-1.7 % steps; the others named above bit-identical. Bound 3 (every point over the straight-edge
+bound, 28 of the T-shirt): s024 gap 1.20 -> 0.50 mm, length 2.55 -> 2.15 % (still finished), s008
+crossings 12 -> 92, s019 4.4 %, s018 still 80 mm open, s033 pass -> finished (11 crossings), s002,
+s004, s012 still pass (s012 +49 % steps); the bundled T-shirt +19 % steps, trousers +15 %, skirt
++7 %, dress +2 %. A smooth variant (distance-weighted least norm over the 16 nearest particles in the
+same reach, scale 2 b) did no better: at bound 4 s019 2.0 % and 16 crossings, s008 capped at 0.83
+mm, the pencil dress pass -> capped (1.44 %, 10 crossings); at bound 3 the T-shirt +37 % steps.
 """
 
 from __future__ import annotations
