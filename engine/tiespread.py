@@ -27,7 +27,9 @@ the nearer of nearly equal choices. The new weights replace the old only where S
 bundled garments and the sampled corpus the re-tied points end at S <= 3.4 (from up to 5.65).
 
 Why opt-in (session 13, 60 s CPU cap, corpus tool; before -> after): the hypothesis that these
-corners keep their seams open did not hold. Bound 4: s008 stays capped "not closing", gap 1.11 ->
+corners keep their seams open did not hold. The re-tie does what it should to the springs: a seam
+spring is capped through its ends' weights (engine/integrator.py _fit_seam_stiffness), and s019's
+four waistband-corner pairs rise from 0.29-0.35 to 0.48-0.96 x the median pair stiffness. Bound 4: s008 stays capped "not closing", gap 1.11 ->
 0.67 mm and 12 -> 0 crossings but length error 4.7 -> 6.0 %; s019 1.20 -> 5.8 % and 0 -> 12
 crossings; the pencil dress pass -> finished (length 0.93 -> 1.02 %, crossings 2 -> 7); the dress
 -1.7 % steps; the others named above bit-identical. Bound 3 (every point over the straight-edge

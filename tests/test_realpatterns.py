@@ -78,15 +78,17 @@ def test_judge_names_the_limits_missed_and_the_travel():
 
 def test_corpus_set_refuses_an_unknown_option_and_sets_the_runs_options(capsys):
     """tools/corpus.py --set: an unknown key is a usage error naming it; known ones, typed, are the
-    workers' SimOptions (bench.realpatterns.run_options) on top of the cap's."""
+    workers' SimOptions (bench.realpatterns.run_options) on top of the cap's; an Assembly option is
+    accepted too (bench.realpatterns.assemble_one gives it to AssembleOptions)."""
     from bench.realpatterns import run_options
     from engine.options import SimOptions
     with pytest.raises(SystemExit) as e:
         corpus.main([str(GC), "--set", "seam_line_psh=0.25"])
-    assert e.value.code == 2 and "unknown simulation option 'seam_line_psh'" in capsys.readouterr().err
+    assert e.value.code == 2 and "unknown option 'seam_line_psh'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         corpus.main([str(GC), "--set", "seam_line_push=-1"])
     assert "seam_line_push: -1 is outside [0, 10]" in capsys.readouterr().err
+    assert corpus.parse_setting("retie_corners=true", sim_only=False) == ("retie_corners", True)
     sets = dict(corpus.parse_setting(t) for t in ("seam_line_push=0.5", "skin_drape=none"))
     opt = run_options(60.0, True, sets)
     assert (opt.seam_line_push, opt.skin_drape, opt.wall_cap_s) == (0.5, None, None)
