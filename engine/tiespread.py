@@ -31,8 +31,10 @@ corners keep their seams open did not hold. The re-tie does what it should to th
 spring is capped through its ends' weights (engine/integrator.py _fit_seam_stiffness), and s019's
 four waistband-corner pairs rise from 0.29-0.35 to 0.48-0.96 x the median pair stiffness. Bound 4: s008 stays capped "not closing", gap 1.11 ->
 0.67 mm and 12 -> 0 crossings but length error 4.7 -> 6.0 %; s019 1.20 -> 5.8 % and 0 -> 12
-crossings; the pencil dress pass -> finished (length 0.93 -> 1.02 %, crossings 2 -> 7); the dress
--1.7 % steps; the others named above bit-identical. Bound 3 (every point over the straight-edge
+crossings; the pencil dress pass -> finished (length 0.93 -> 1.02 %, crossings 2 -> 7); s002 pass
+-> capped (74,048 steps in 45 s -> 98,240 in 60 s, still draping); s018 still sewing at the cap, 88
+-> 99 mm open; s012 still a pass (+1.4 % steps); the dress -1.7 % steps; the others named above
+bit-identical. Bound 3 (every point over the straight-edge
 bound, 28 of the T-shirt): s024 gap 1.20 -> 0.50 mm, length 2.55 -> 2.15 % (still finished), s008
 crossings 12 -> 92, s019 4.4 %, s018 still 80 mm open, s033 pass -> finished (11 crossings), s002,
 s004, s012 still pass (s012 +49 % steps); the bundled T-shirt +19 % steps, trousers +15 %, skirt
