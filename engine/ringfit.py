@@ -16,7 +16,10 @@ What is done (fit_rings, before the model is built), with a body:
    outline; where an end lies on a seam, the seam's other side continues the loop (the same
    fraction along the side) on its piece, cut at that point's height. A chain of cuts that comes
    back to its start is a loop; its girth is the fabric's rest length round it (the sum of the
-   cuts: darts and seams closed). Loops round the trunk hold the trunk's axis point
+   cuts: darts and seams closed). A curved band (a back waistband whose edges dip more than its
+   height: no level joins its side seams) is crossed from side seam to side seam at the same
+   fraction of each, along the band (_band_cut; a second scan, so garments the levels trace are
+   traced as before). Loops round the trunk hold the trunk's axis point
    RING_AXIS_MARGIN inside their xz polygon (a leg's or an arm's loop does not).
 2. The body's girth at a height: the perimeter of the convex hull of its mesh's cross-sections
    there centred within TRUNK_REACH of the trunk's axis (trunk or legs; a band bridges hollows),
@@ -65,6 +68,7 @@ SHIFT_STEP = 0.01  # m between the trial shifts
 RING_RISE = 0.02  # the walk up stops once the misfit has risen this far above the least met
 RING_GAIN = 0.05  # a shift that fits nowhere is made only if it lowers the misfit by this much
 RING_HOLD_BAND = 0.1  # m: a moved garment's placed pieces are held this near their height while sewing
+BAND_REACH = 0.1  # m: a band's loop reaches at most this far above the level it is started from (a curved band's dip)
 HANG_MARGIN = 0.05  # m: a piece reaching this far above the top ring's highest loop hangs the garment
 
 
@@ -139,13 +143,51 @@ def _across(cutters: list[_Cutter], piece: int, s: float) -> Optional[tuple[int,
     return None
 
 
+def _side_span(side: SideGeom, L: float) -> tuple[float, float]:
+    """(arc length where `side` starts in the outline's order, its length)."""
+    return (side.s0 if side.direction > 0 else (side.s0 - side.length) % L), side.length
+
+
+def _band_cut(cutters: list[_Cutter], piece: int, s: float, within: Optional[frozenset] = None
+              ) -> Optional[tuple[float, float, float]]:
+    """A cut across a curved band from arc length s on a seam side to the same fraction of the
+    piece's opposite seam side (the one farthest round the outline), or None: (s, its far end, its
+    rest length along the band, between the two outline chains that join the sides). Why: a band
+    whose sagitta is more than its height (GarmentCode's curved back waistbands: s006's wb_back is
+    6 cm tall, its edges dip 6.3 cm at the centre back) has no horizontal level from one side seam
+    to the other; every level leaves it by its top or bottom edge."""
+    ct = cutters[piece]
+    L = ct.o.length
+    on = [(a, f) for a, _ in ct.sides if (f := _on_side(s, a, L)) is not None]
+    if not on:
+        return None
+    A, f = on[0]
+    a0, la = _side_span(A, L)
+    g = f if A.direction > 0 else 1.0 - f  # s's fraction along A in the outline's order
+    far = [(abs(((_side_span(a, L)[0] + a.length / 2) - (a0 + la / 2)) % L - L / 2), a) for a, b in ct.sides
+           if a is not A and cutters[b.piece].ok and (within is None or b.piece in within)]
+    if not far or la <= 0.0:
+        return None
+    C = min(far, key=lambda t: t[0])[1]
+    c0, lc = _side_span(C, L)
+    t = np.linspace(0.0, 1.0, 65)
+    near_edge = ct.o.point_at((a0 + la + t * ((c0 - a0 - la) % L)) % L)  # A's end to C's start
+    far_edge = ct.o.point_at((a0 - t * ((a0 - c0 - lc) % L)) % L)  # A's start back to C's end
+    P = g * near_edge + (1.0 - g) * far_edge
+    return s, (c0 + (1.0 - g) * lc) % L, float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum())
+
+
 def _trace(cutters: list[_Cutter], start: int, part: tuple[float, float, float],
-           seen: set[tuple[int, int]], within: Optional[frozenset] = None) -> Optional[Loop]:
+           seen: set[tuple[int, int]], within: Optional[frozenset] = None, bands: bool = False) -> Optional[Loop]:
     """Follow the seams from the cut `part` of piece `start` round to it again (a Loop), or None
     (also if it enters a piece not `within`). Adds every (piece, level) it cuts to `seen` (a loop,
-    or a chain that ends, is the same from any of its cuts)."""
+    or a chain that ends, is the same from any of its cuts). bands: where a piece's level leaves it
+    by a free edge, cross it as a band (_band_cut) instead, and return only loops that did (a
+    chain from a free edge is none: it cannot close)."""
     piece, (s_in, s_out, length) = start, part
-    pieces, ends = [start], [(start, s_in), (start, s_out)]
+    if bands and _across(cutters, start, s_in) is None:
+        return None
+    pieces, ends, crossed = [start], [(start, s_in), (start, s_out)], False
     for _ in range(MAX_LOOP_CUTS):
         nxt = _across(cutters, piece, s_out)
         if nxt is None:
@@ -157,13 +199,18 @@ def _trace(cutters: list[_Cutter], start: int, part: tuple[float, float, float],
         y = ct.height(s)
         seen.add((piece, math.floor(y / LEVEL_STEP)))
         if piece == start and ct.near(s, part[0]):
+            if bands and not crossed:
+                return None
             W = np.vstack([cutters[k].pg.to_world(cutters[k].o.point_at(np.array([q]))) for k, q in ends])
             return Loop(tuple(pieces), float(W[:, 1].mean()), length, W[:, [0, 2]])
         cut = [c for c in ct.cuts(y) if ct.near(c[0], s) or ct.near(c[1], s)]
-        if not cut:
+        c = cut[0] if cut else None
+        s_in, s_out = ((c[0], c[1]) if ct.near(c[0], s) else (c[1], c[0])) if c else (s, s)
+        if bands and (c is None or _across(cutters, piece, s_out) is None):  # the level leaves by a free edge
+            c, crossed = _band_cut(cutters, piece, s, within), True
+            s_in, s_out = (s, c[1]) if c else (s, s)
+        if c is None:
             return None
-        c = cut[0]
-        s_in, s_out = (c[0], c[1]) if ct.near(c[0], s) else (c[1], c[0])
         pieces.append(piece)
         ends += [(piece, s_in), (piece, s_out)]
         length += c[2]
@@ -173,23 +220,30 @@ def _trace(cutters: list[_Cutter], start: int, part: tuple[float, float, float],
 def garment_loops(geom: PatternGeom, only: Optional[frozenset] = None,
                   first: Optional[Callable[[Loop], bool]] = None) -> list[Loop]:
     """Every loop (module docstring, step 1), each found once, scanning the levels from the top
-    down: from the first of its pieces cut at a level that no loop or chain found before has cut.
-    only: the loops through these pieces alone; first(loop) true: stop there and return [loop]
-    (the highest such loop)."""
+    down: from the first of its pieces cut at a level that no loop or chain found before has cut;
+    then, in a second scan, the loops that cross a curved band (_trace's bands: none of the first
+    scan's). only: the loops through these pieces alone; first(loop) true: return [the highest such
+    loop] (each scan stops at its first)."""
     cutters = [_Cutter(pg, geom) for pg in geom.pieces]
     loops: list[Loop] = []
-    seen: set[tuple[int, int]] = set()
+    hits: list[Loop] = []
     levels = sorted(((float(y), k) for k, ct in enumerate(cutters) if ct.ok and (only is None or k in only)
                      for y in np.arange(ct.ylo + LEVEL_STEP / 2, ct.yhi, LEVEL_STEP)), reverse=True)
-    for y, k in levels:
-        if (k, math.floor(y / LEVEL_STEP)) in seen:
-            continue
-        for part in cutters[k].cuts(y):
-            lp = _trace(cutters, k, part, seen, only)
-            if lp is not None and first is not None and first(lp):
-                return [lp]
-            if lp is not None:
-                loops.append(lp)
+    for bands in (False, True):
+        seen: set[tuple[int, int]] = set()
+        for y, k in levels:
+            if hits and hits[-1].y >= y + BAND_REACH:  # nothing this scan finds from here is higher
+                break
+            if (k, math.floor(y / LEVEL_STEP)) in seen:
+                continue
+            lps = [lp for part in cutters[k].cuts(y) if (lp := _trace(cutters, k, part, seen, only, bands))]
+            found = [lp for lp in lps if first is not None and first(lp)]
+            if found:
+                hits.append(found[0])
+                break
+            loops += lps
+    if first is not None:
+        return [max(hits, key=lambda lp: lp.y)] if hits else []
     return loops
 
 

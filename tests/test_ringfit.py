@@ -134,3 +134,40 @@ def test_a_band_that_fits_or_hangs_from_pieces_above_is_not_moved(body):
     g = BodyGirth(body.vertices, body.faces, 0.004)
     ring = ring_loops(hung, g.axis)
     assert {frozenset(lp.pieces) for lp in ring} == {frozenset({0, 1})} and misfit(ring, g, 0.0) > 0.1
+
+
+def curved_band(sag_cm: float = 6.0, height_cm: float = 4.0, w: float = 21.0, n: int = 12) -> dict:
+    """A two-piece band like GarmentCode's curved waistbands: the front a trapezoid, the back a
+    'smile' whose edges dip sag_cm at its centre, more than its height; both with short slanted
+    side seams (4 cm tall, 1 cm out), sewn at both sides; its bottom at y 90 cm."""
+    xs = np.linspace(-w, w, n + 1)
+    dip = sag_cm * ((xs / w) ** 2 - 1.0)
+    bottom = [[float(x), float(y)] for x, y in zip(xs, dip)]
+    top = [[float(x * (w + 1) / w), float(y + height_cm)] for x, y in zip(xs, dip)][::-1]
+    front = [[-w, 0], [w, 0], [w + 1, height_cm], [-w - 1, height_cm]]
+    pieces = [{"name": "wb_front", "outline": front, "placement": {"translation": [0, 90, 20]}},
+              {"name": "wb_back", "outline": bottom + top, "placement": {"translation": [0, 90, -20],
+                                                                        "rotation_deg": [0, 180, 0]}}]
+    seams = [{"a": {"piece": "wb_front", "from": 1, "to": 2, "dir": "+"},
+              "b": {"piece": "wb_back", "from": 0, "to": 2 * n + 1, "dir": "-"}},
+             {"a": {"piece": "wb_front", "from": 0, "to": 3, "dir": "-"},
+              "b": {"piece": "wb_back", "from": n, "to": n + 1, "dir": "+"}}]
+    return {"units": "cm", "cell_size": 2.0, "pieces": pieces, "seams": seams}
+
+
+def test_a_curved_band_with_short_slanted_sides_is_a_loop():
+    """No horizontal level joins the curved back's two side seams (every level leaves it by its
+    top or bottom edge), yet the band is a closed ring: its loops cross the back along it, side
+    seam to side seam, their girth the front's cut plus the back's length between its edges."""
+    spec = curved_band()
+    geom = load_pattern(spec)
+    loops = round_trunk(garment_loops(geom), np.zeros(2))
+    assert loops and all(set(lp.pieces) == {0, 1} for lp in loops)
+    back = np.asarray(spec["pieces"][1]["outline"]) / 100
+    edge = [float(np.linalg.norm(np.diff(e, axis=0), axis=1).sum()) for e in (back[:13], back[13:])]
+    for lp in loops:
+        front = 0.42 + 0.02 * (lp.y - 0.9) / 0.04  # the trapezoid's width at the loop's height
+        assert min(edge) - 0.005 <= lp.girth - front <= max(edge) + 0.005
+    flat = load_pattern(curved_band(sag_cm=0.0))  # a flat back: the levels cross it as before
+    assert all(lp.girth == pytest.approx(0.42 + 0.42 + 0.04 * (lp.y - 0.9) / 0.04, abs=1e-6)
+               for lp in round_trunk(garment_loops(flat), np.zeros(2)))
