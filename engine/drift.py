@@ -60,3 +60,29 @@ def shape_drift_speed(x: np.ndarray, x_prev: np.ndarray, dt: float, groups: np.n
         d = x[sel] - rigid_fit(x_prev[sel], x[sel], mass[sel])
         out[sel] = np.sqrt(np.einsum("ij,ij->i", d, d)) / dt
     return out
+
+
+class SpanDrift:
+    """The positions at the last few equilibrium-window ends, for the drift over a longer span.
+
+    Why: the equilibrium test's drift over one 20 ms window also counts a ringing of a few tenths
+    of a mm whose period is near the window (25-50 Hz: a drift of 2 A / window, 1 cm/s for
+    A = 0.1 mm), and mass-proportional damping takes such a ring down no faster than a swing.
+    GarmentCode's s032 (godet dress) lay within 0.63 mm (q99) of its end state at 2.58 s while its
+    20 ms drift stayed at 1.0-1.7 cm/s until 3.09 s; over 50 ms it was 0.9, over 100 ms 0.5 cm/s.
+    A creep or a swing slower than the span drifts the same whatever the span; the ring does not."""
+
+    def __init__(self, span: float, window: float):
+        self.k = max(1, int(round(span / window)))  # windows per span
+        self.marks: list[tuple[float, np.ndarray]] = []
+
+    def reset(self) -> None:
+        self.marks.clear()
+
+    def push(self, t: float, x: np.ndarray) -> tuple[float, np.ndarray] | None:
+        """Records (t, x) at a window's end; returns (t, x) one span back, or None if the drape has
+        not run that long since the last reset."""
+        self.marks.append((t, x.copy()))
+        if len(self.marks) > self.k + 1:
+            self.marks.pop(0)
+        return self.marks[0] if len(self.marks) == self.k + 1 else None

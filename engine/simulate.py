@@ -17,7 +17,9 @@ stiff, nearly undamped mode keeps its instantaneous speed at cm/s to dm/s long a
 has stopped moving, while its position stays put; the bound on the max still rules out any real
 sliding or swinging. In free space with nothing pinned the drift is measured relative to the
 garment's best-fit rigid motion over the window (engine.drift): nothing holds it, so its slow
-drift and spin are not a lack of equilibrium. There (no gravity either) the seam multipliers also
+drift and spin are not a lack of equilibrium. With `eq_span` (engine.drift.SpanDrift) the quantile
+and the max are those of the drift over the last eq_span, still checked every window (the window's
+own max stays bounded): a ring of a few tenths of a mm near the window's period is not drift. There (no gravity either) the seam multipliers also
 stop learning once the drape has closed the gaps below FREE_LEARN_GAP x weld_tol: no outside load
 is left for them to take up, and learning on they kept the floppy garment changing shape at
 ~40 mm/s (the T-shirt never settled; now: equilibrium at 4.0 s, gap 0.50 mm). The chains' multipliers go
@@ -84,7 +86,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import kernels
-from .drift import garment_groups, shape_drift_speed
+from .drift import SpanDrift, garment_groups, shape_drift_speed
 from .guard import judge_chunk, on_body
 from .heldopen import run_warnings
 from .hold import HeightHold, SewTravel, held_pieces
@@ -270,6 +272,8 @@ class Stages:
         self.sleep = SleepMeter(model.H, model.W, free)
         self.window: Optional[tuple[np.ndarray, float, int]] = None  # (x, t, steps) at the window's start
         self.calm = 0.0  # s of simulated time the drift has stayed below the bounds
+        # the drift over the last eq_span too (engine.drift.SpanDrift; None: over each window alone)
+        self.span = SpanDrift(opt.eq_span, opt.eq_window) if opt.eq_span is not None else None
         # kinetic damping until the drift first passes the equilibrium test: the calm that ends the
         # run is then measured with the real dynamics (a relaxation that only froze the garment,
         # resets every step while it slid, starts moving again and resets the calm)
@@ -330,6 +334,8 @@ class Stages:
     def backed_off(self) -> None:
         """The state went back to a snapshot: the drift windows start afresh."""
         self.window, self.calm = None, 0.0
+        if self.span is not None:
+            self.span.reset()
         self.sleep.prev[:] = False
         if self.relax is not None:
             self.relax.restart()
@@ -394,6 +400,25 @@ class Stages:
         self.closing.restart(s.t_stage + self.opt.skin_ramp_time, gap_max)
         return True
 
+    def _drift(self, x: np.ndarray, x0: np.ndarray, dt: float) -> np.ndarray:
+        """Each particle's drift speed from x0 to x over dt (free space: its group's rigid motion out)."""
+        return (drift_speed(x, x0, dt) if self.groups is None
+                else shape_drift_speed(x, x0, dt, self.groups, self.mass))
+
+    def _still(self, s: State, speed: np.ndarray) -> bool:
+        """Does this window pass the equilibrium test? speed: the drift speeds over the window.
+        With eq_span (engine.drift.SpanDrift) the quantile and the max are those of the drift over
+        the last span, and the window's own max stays below eq_speed_max too (a jolt within it)."""
+        opt = self.opt
+        sq, smax = _drift_speeds(speed, self.free, opt.eq_quantile)
+        if self.span is None:
+            return sq < opt.eq_speed and smax < opt.eq_speed_max
+        then = self.span.push(s.t, s.x)
+        if then is None or smax >= opt.eq_speed_max:
+            return False
+        lq, lmax = _drift_speeds(self._drift(s.x, then[1], s.t - then[0]), self.free, opt.eq_quantile)
+        return lq < opt.eq_speed and lmax < opt.eq_speed_max
+
     def _drape_over(self, s: State, gap_max: float) -> bool:
         opt = self.opt
         if self.g_drape == 0.0 and gap_max < FREE_LEARN_GAP * opt.weld_tol:
@@ -403,11 +428,11 @@ class Stages:
         if self.window is None:
             self.window = (s.x.copy(), s.t, s.steps)
         x0, t0, steps0 = self.window
+        if self.span is not None and not self.span.marks:
+            self.span.push(t0, x0)
         if s.t - t0 >= opt.eq_window * (1 - 1e-9):
-            speed = (drift_speed(s.x, x0, s.t - t0) if self.groups is None
-                     else shape_drift_speed(s.x, x0, s.t - t0, self.groups, self.mass))
-            sq, smax = _drift_speeds(speed, self.free, opt.eq_quantile)
-            still = sq < opt.eq_speed and smax < opt.eq_speed_max
+            speed = self._drift(s.x, x0, s.t - t0)
+            still = self._still(s, speed)
             if still:  # settled on the thick skin: it starts to thin (engine.skinramp; off: a no-op)
                 self.skin.start(s.t)
             # the calm counts only windows stepped on the final skin throughout

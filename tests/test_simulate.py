@@ -461,3 +461,51 @@ def test_learning_rate_is_capped_by_the_damping_while_draping_only():
     ctrl = stages.control(s)
     assert ctrl.damped_learning and ctrl.damping == opt.drape_damping
     assert learn_rate(opt.seam_integral_rate, ctrl.damping) == pytest.approx(opt.drape_damping)
+
+
+def test_eq_span_tells_a_ring_from_a_creep():
+    """eq_span (engine.drift.SpanDrift): 5 % of the particles ringing at 27 Hz, 0.15 mm, drift
+    ~1.5 cm/s over a 20 ms window but 0.24 cm/s over 0.1 s: only the span's test settles. A creep
+    at 1.5 cm/s fails it either way, and so does a swing that the span's ends miss (the
+    window's max)."""
+    from engine.simulate import Stages
+
+    model = build_model(load_pattern(_two_panels(10.0, 10.0)))
+    free = (model.mass > 0).reshape(-1)
+    rng = np.random.default_rng(3)
+    ring = free & (rng.uniform(size=free.size) < 0.05)
+    phase = rng.uniform(0, 2 * np.pi, free.size)
+
+    def run(opt: SimOptions, motion, t_end: float = 1.0) -> bool:
+        st, s = Stages(model, object(), opt, free), model.state()  # any body: Stages only asks whether there is one
+        base = s.x.copy()
+        s.stage, s.t = "drape", 0.0
+        s.welded[:] = 1
+        while s.t < t_end - 1e-9:
+            s.t += 0.0025
+            s.t_stage = s.t
+            s.x[:] = base + motion(s.t)
+            if st.after_chunk(s, 0.0):
+                return st.converged
+        return False
+
+    def ringing(t):
+        d = np.zeros_like(model.state().x)
+        d[ring, 2] = 1.5e-4 * np.sin(2 * np.pi * 27.0 * t + phase[ring])
+        return d
+
+    def creep(t):
+        return np.array([0.015 * t, 0.0, 0.0])
+
+    def swing(t):  # one particle swinging 5 mm at 10 Hz: no drift over exactly 0.1 s
+        d = np.zeros_like(model.state().x)
+        d[np.nonzero(free)[0][0], 2] = 5e-3 * np.sin(2 * np.pi * 10.0 * t)
+        return d
+
+    span = SimOptions(eq_span=0.1)
+    assert SimOptions().eq_span is None
+    assert not run(SimOptions(), ringing)
+    assert run(span, ringing)
+    assert not run(span, creep) and not run(SimOptions(), creep)
+    assert not run(span, swing)  # the window's own max bound
+    assert run(SimOptions(eq_span=0.1, eq_speed_max=1.0), swing)
