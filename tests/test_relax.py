@@ -98,7 +98,7 @@ def test_the_calm_is_measured_with_the_real_dynamics():
     from engine.simulate import WARM_PATTERN, Stages
     model = build_model(load_pattern(WARM_PATTERN))
     free = (model.mass > 0).reshape(-1)
-    opt = SimOptions(drape_relaxation=True)
+    opt = SimOptions(drape_relaxation=True, eq_span=None)  # each window judged on its own drift
     stages = Stages(model, object(), opt, free)  # any body: Stages only asks whether there is one
     s = model.state()
     s.stage = "drape"

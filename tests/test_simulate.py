@@ -502,10 +502,9 @@ def test_eq_span_tells_a_ring_from_a_creep():
         d[np.nonzero(free)[0][0], 2] = 5e-3 * np.sin(2 * np.pi * 10.0 * t)
         return d
 
-    span = SimOptions(eq_span=0.1)
-    assert SimOptions().eq_span is None
-    assert not run(SimOptions(), ringing)
+    span, window = SimOptions(eq_span=0.1), SimOptions(eq_span=None)
+    assert not run(window, ringing)
     assert run(span, ringing)
-    assert not run(span, creep) and not run(SimOptions(), creep)
+    assert not run(span, creep) and not run(window, creep)
     assert not run(span, swing)  # the window's own max bound
     assert run(SimOptions(eq_span=0.1, eq_speed_max=1.0), swing)

@@ -55,7 +55,9 @@ def test_a_run_thins_its_skin_at_the_first_calm_window_or_a_set_drape_time_and_e
     from engine.options import SimOptions
 
     def run(**kw):
-        opt = SimOptions(eq_time=0.039, drape_time_min=0.0, **kw)  # two 20 ms windows (their float sum)
+        # two 20 ms windows (their float sum), each judged on its own drift (eq_span off: the span's
+        # first test would wait for 0.1 s of drape)
+        opt = SimOptions(eq_time=0.039, drape_time_min=0.0, eq_span=None, **kw)
         stages, s = _still_drape(opt)
         skins, dt = [], 0.005
         for _ in range(1000):
