@@ -206,9 +206,10 @@ class Equilibrium:
     eq_speed_max: float = opt(0.1, "the fastest particle's drift speed must stay below this", "m/s", 0.0, 100.0)
     eq_window: float = opt(0.02, "simulated time over which drift speeds are measured", "s", 0.0, 60.0,
                            lo_open=True)
-    eq_span: Optional[float] = opt(0.1, "the drift speeds' eq_quantile and max are measured over the last "
-                                         "eq_span of simulated time, checked every eq_window (the window's own "
-                                         "max stays below eq_speed_max too): a ring of a few tenths of a mm near "
+    eq_span: Optional[float] = opt(0.1, "with a body, the drift speeds' eq_quantile and max are measured over "
+                                         "the last eq_span of simulated time, checked every eq_window (the "
+                                         "window's own max stays below eq_speed_max too): a ring of a few tenths "
+                                         "of a mm near "
                                          "the window's period is not drift (engine.drift.SpanDrift)", "s", 0.0, 60.0,
                                    lo_open=True, none="off: over each eq_window alone (before session 13)")
     eq_time: float = opt(0.2, "simulated time the drift must stay below the bounds", "s", 0.0)

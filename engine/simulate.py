@@ -17,9 +17,10 @@ stiff, nearly undamped mode keeps its instantaneous speed at cm/s to dm/s long a
 has stopped moving, while its position stays put; the bound on the max still rules out any real
 sliding or swinging. In free space with nothing pinned the drift is measured relative to the
 garment's best-fit rigid motion over the window (engine.drift): nothing holds it, so its slow
-drift and spin are not a lack of equilibrium. With `eq_span` (engine.drift.SpanDrift) the quantile
-and the max are those of the drift over the last eq_span, still checked every window (the window's
-own max stays bounded): a ring of a few tenths of a mm near the window's period is not drift. There (no gravity either) the seam multipliers also
+drift and spin are not a lack of equilibrium. With a body and `eq_span` (engine.drift.SpanDrift,
+default 0.1 s) the quantile and the max are those of the drift over the last eq_span, still checked
+every window (the window's own max stays bounded): a ring of a few tenths of a mm near the window's
+period is not drift. There (no gravity either) the seam multipliers also
 stop learning once the drape has closed the gaps below FREE_LEARN_GAP x weld_tol: no outside load
 is left for them to take up, and learning on they kept the floppy garment changing shape at
 ~40 mm/s (the T-shirt never settled; now: equilibrium at 4.0 s, gap 0.50 mm). The chains' multipliers go
@@ -272,8 +273,12 @@ class Stages:
         self.sleep = SleepMeter(model.H, model.W, free)
         self.window: Optional[tuple[np.ndarray, float, int]] = None  # (x, t, steps) at the window's start
         self.calm = 0.0  # s of simulated time the drift has stayed below the bounds
-        # the drift over the last eq_span too (engine.drift.SpanDrift; None: over each window alone)
-        self.span = SpanDrift(opt.eq_span, opt.eq_window) if opt.eq_span is not None else None
+        # the drift over the last eq_span too (engine.drift.SpanDrift; None: over each window alone).
+        # With a body only: in free space nothing loads the garment, and an eased seam's chains go on
+        # shortening it at ~2 mm/s, below eq_speed either way; the window test stopped the 1.3x eased
+        # two-panel seam 0.23 s later only because its ring lasted (0.83 % long, gap 0.475 mm, against
+        # the span's 1.32 %, 0.502 mm)
+        self.span = SpanDrift(opt.eq_span, opt.eq_window) if opt.eq_span is not None and body is not None else None
         # kinetic damping until the drift first passes the equilibrium test: the calm that ends the
         # run is then measured with the real dynamics (a relaxation that only froze the garment,
         # resets every step while it slid, starts moving again and resets the calm)
