@@ -369,7 +369,8 @@ class Integrator:
             on = opt.outline_contact and len(model.emb.idx) > 0
             self._outline = (np.ascontiguousarray(model.emb.idx if on else np.zeros((0, 1), np.int64)),
                              np.ascontiguousarray(model.emb.w if on else np.zeros((0, 1))))
-        self.self_contact = SelfContact(model, enabled=opt.self_collision, inv_mass=self.inv_mass)
+        self.self_contact = SelfContact(model, enabled=opt.self_collision, inv_mass=self.inv_mass,
+                                        band=opt.self_contact_band)
         self.selfc = self.self_contact.args() if len(self.self_contact.live) else None
         self.passes = self._passes(drag > 0)
 

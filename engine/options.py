@@ -183,6 +183,8 @@ class Contact:
     outline_contact: bool = opt(False, "the seams' and hems' embedded points collide with the body too (they "
                                        "lie up to ~3 mm below the particles where the cloth bends): with a "
                                        "thin skin (1 mm) tight waists sit at their length")
+    self_contact_band: bool = opt(False, "the seams' and hems' embedded points (the outline band's outer corners) "
+                                         "collide with other cloth particles too (engine.bandcontact)")
     friction: Optional[float] = opt(None, "Coulomb friction against the body (static: 1.2 x)", lo=0.0, hi=10.0,
                                     none="the fabric's")
     static_friction: float = opt(1.2, "static / kinetic friction coefficient against the body (a contact sticks "

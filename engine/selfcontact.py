@@ -147,6 +147,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .bandcontact import band_contact, band_group
+
 RADIUS_FACTOR = 0.85  # r / min b
 MARGIN_FACTOR = 0.25  # speculative margin / r
 SKIN_FACTOR = 1.0  # outer Verlet skin / r (hash rebuilds; 1.0: half as many as 0.5, lists ~2x longer)
@@ -832,7 +834,7 @@ def _inner_list(x, pairs, npairs, search2, ipairs):
 @njit(cache=True, nogil=True)
 def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, skin2, live, spans, start, occ,
                  s_id, s_key, s_x, s_tmp, s_bucket, gx, sel, forward, dense, xb, pairs, xb2, ipairs, top, state,
-                 zone_pq, zone_r):
+                 zone_pq, zone_r, band):
     """One self-contact sweep over all live particles; x, v (N, 3) C-contiguous, corrected in place.
 
     Every non-excluded pair closer than r + margin: closer than r -> pushed apart to r (inverse-
@@ -848,8 +850,7 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
     state[3] += 1
     if live.shape[0] == 0:
         return 0
-    reach = r + margin
-    inv_h = 1.0 / h
+    reach, inv_h = r + margin, 1.0 / h
     nan1, nan2 = _moves(x, xb, xb2, top, spans)
     full = state[0] < 0 or _stale(nan1, top[0], top[1], skin)
     if full:
@@ -909,6 +910,7 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
                     v[q, 0] -= aq * dv * nx
                     v[q, 1] -= aq * dv * ny
                     v[q, 2] -= aq * dv * nz
+    hits += band_contact(x, v, h, inv_mass, pairs, state, r, margin, skin, PUSH_SPEED, ex_ptr, ex_nbr, band)  # (engine.bandcontact)
     return hits + _seam_zone(x, v, inv_mass, zone_pq, zone_r, inv_h)
 
 
@@ -1284,7 +1286,7 @@ class SelfContact:
                  margin: float | None = None, skin: float | None = None, inner_skin: float | None = None,
                  exclude_seams: bool = True, enabled: bool = True,
                  pairs_per_particle: int = PAIRS_PER_PARTICLE, inv_mass: np.ndarray | None = None,
-                 zone_slope: float | None = None, fold_gap: float | None = None):
+                 zone_slope: float | None = None, fold_gap: float | None = None, band: bool = False):
         H, W = model.H, model.W
         N = H * W
         # inv_mass: the run's (mass scaling, pinned particles: those never move, so never collide)
@@ -1339,6 +1341,7 @@ class SelfContact:
         self.ipairs = np.zeros_like(self.pairs)
         self.top = np.zeros(4)
         self.state = np.array([-1, 0, 0, 0, -1, 0], np.int64)
+        self.band = band_group(model, self.inv_mass, band and enabled, n)  # the outline band (engine.bandcontact)
 
     def reset(self) -> None:
         """Rebuild the list on the next call (never needed for correctness)."""
@@ -1376,7 +1379,7 @@ class SelfContact:
         return (self.inv_mass, self.ex_ptr, self.ex_nbr, self.ex_box, self.W, self.r, self.margin,
                 self.skin, self.skin2, self.live, self.spans, self.start, self.occ, self.s_id, self.s_key, self.s_x,
                 self.s_tmp, self.s_bucket, self.gx, self.sel, self.forward, self.dense, self.xb, self.pairs, self.xb2,
-                self.ipairs, self.top, self.state, self.zone_pq, self.zone_r)
+                self.ipairs, self.top, self.state, self.zone_pq, self.zone_r, self.band)
 
     def apply(self, x: np.ndarray, v: np.ndarray, h: float) -> int:
         """One self_contact call; returns the number of pairs that were closer than r."""
