@@ -114,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tmax", type=float, help="stop at this simulated time, s (capped runs compare)")
     ap.add_argument("--zone-slope", type=float, help="the seam zone's SEAM_FOLD_SLOPE (default 0: off; 0.1736 = sin 10 deg: as built, ZONE_SLOPE; an experiment)")
     ap.add_argument("--fold-gap", type=float, help="the fold guard's FOLD_GUARD, cells (default 0: off; an experiment)")
+    ap.add_argument("--band", action="store_true", help="the outline band in the self-contact (self_contact_band)")
     ap.add_argument("--save", type=Path, help="write the final state here (npz: x, xe)")
     a = ap.parse_args(argv)
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
@@ -133,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.fold_gap is not None:
         import engine.selfcontact
         engine.selfcontact.FOLD_GUARD = a.fold_gap
-    opt = AssembleOptions(body=a.body, fit_body=a.fit_body, sim=SimOptions(self_collision=not a.no_self_collision))
+    opt = AssembleOptions(body=a.body, fit_body=a.fit_body, sim=SimOptions(self_collision=not a.no_self_collision,
+                                                                             self_contact_band=a.band))
     model, body = prepare(Path(a.pattern), opt)
     snaps: list[tuple[float, str, np.ndarray]] = []
 
