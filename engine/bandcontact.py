@@ -38,6 +38,8 @@ loaded ~6x, so the capped drapes reach less simulated time than the committed ta
 designs compared at equal simulated time with the default's crossing_trace snapshots):
   s038 capped at t = 1.50 s: 3 crossings (default 14 at 1.4 and 1.6 s, 14 at its cap);
   s010 capped at t = 1.63 s: 19 (default 24 at 1.61 s, 23 at 1.81 s, 16 at its cap, 2.13 s);
+  s024 capped at t = 2.58 s (59,328 steps; the default finished at 2.80 s): 0 (default 5 at 2.41 s,
+  2 at 2.61 s and at its end), gap 1.06 mm, length 2.6 % (as the default);
   passes kept: s004 51,136 steps (51,776), s034 40,896 (40,384), s033 50,560 (42,944: +18 %),
   gc_shirt 43,584 (40,576), 0 crossings each; the bundled T-shirt 5,312 steps (5,376), 0 crossings;
   lost: the GarmentCode hoody (pass at 36,032 steps) capped at t = 6.69 s, 147,584 steps, gap
@@ -46,7 +48,7 @@ designs compared at equal simulated time with the default's crossing_trace snaps
   self-contact (one thread, A/B in one process).
 TIE_EXCLUSION (a point excluded from every tie's list: the fight with compressed fabric beside it
 gone): s033 44,416 steps, s004 48,960, s034 40,384, T-shirt 5,312, but s038 20 crossings at 1.73 s
-and s010 42 at 1.77 s: so off. s033's +18 % is the price of the anchor's narrower exclusion.
+and s010 42 at 1.77 s, and the hoody worse (capped at 6.35 s, 72 crossings, gap 3.46 mm): so off.
 """
 
 from __future__ import annotations
