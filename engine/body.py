@@ -731,6 +731,8 @@ def _sdf_sample_raw(sdf, origin, inv_h, px, py, pz):  # pragma: no cover - numba
     gy = ((c10 - c00) + ((c11 - c01) - (c10 - c00)) * fz) * inv_h
     # d/dz
     gz = (c1 - c0) * inv_h
+    if ux == cx and uy == cy and uz == cz:  # inside the grid: out would be 0 (three divisions and a root
+        return phi, gx, gy, gz  # less: a contact's 3-4 samples were bound by the divider)
     ox = (ux - cx) / inv_h
     oy = (uy - cy) / inv_h
     oz = (uz - cz) / inv_h
@@ -821,7 +823,17 @@ def _to_skin(sdf, origin, inv_h, skin, px, py, pz):  # pragma: no cover - numba
 def _to_skin_from(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz):  # pragma: no cover - numba
     """_to_skin from the sample (phi, gx, gy, gz) = _sdf_sample_raw at (px, py, pz) the caller has
     taken already (the contact kernel's test sample: one field lookup less per contact)."""
-    for _ in range(PROJECTION_ITERS):
+    px, py, pz, _, gx, gy, gz = _newton(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz, PROJECTION_ITERS)
+    return px, py, pz, gx, gy, gz
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _newton(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz, iters):  # pragma: no cover - numba
+    """At most `iters` of _to_skin_from's Newton steps from the sample (phi, gx, gy, gz) at (px, py, pz):
+    (px, py, pz, phi, gx, gy, gz) at the last sample. Stopped early where phi >= skin - PROJECTION_TOL,
+    so _newton(..., 1) and then, if still below, _newton(..., PROJECTION_ITERS - 1) from its result is
+    _newton(..., PROJECTION_ITERS) step for step."""
+    for _ in range(iters):
         gn = math.sqrt(gx * gx + gy * gy + gz * gz)
         if gn < 1e-12:  # exactly flat (medial axis): any direction, up is a safe guess
             gx, gy, gz, gn = 0.0, 1.0, 0.0, 1.0
@@ -833,7 +845,7 @@ def _to_skin_from(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz):  # pra
         phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, px, py, pz)
         if phi >= skin - PROJECTION_TOL:
             break
-    return px, py, pz, gx, gy, gz
+    return px, py, pz, phi, gx, gy, gz
 
 
 @njit(cache=True, nogil=True)
@@ -854,7 +866,7 @@ def _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_
     """The contact response of particle i, from the caller's sample _sdf_sample_raw(x[i]) =
     (phi < skin, gx, gy, gz): a contact costs ~3 lookups (test, Newton step, a stuck particle's
     check), ~20-25 ns of arithmetic each (a flat uint64-indexed lookup: 22.6 against 23.7 ns), so
-    the test's is not made again."""
+    the test's is not made again. collide_body_serial does the same arithmetic in stages."""
     px = x[i, 0]
     py = x[i, 1]
     pz = x[i, 2]
@@ -863,6 +875,17 @@ def _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_
     x[i, 0] = px
     x[i, 1] = py
     x[i, 2] = pz
+    stuck, tx, ty, tz = _contact_velocity(v, i, px - x0x, py - x0y, pz - x0z, gx, gy, gz, mu_static, mu_kinetic,
+                                          inv_dt)
+    if stuck:
+        x[i, 0], x[i, 1], x[i, 2] = _stuck_back(sdf, origin, inv_h, skin, px, py, pz, tx, ty, tz, inv_dt)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _contact_velocity(v, i, dx, dy, dz, gx, gy, gz, mu_static, mu_kinetic, inv_dt):  # pragma: no cover - numba
+    """v[i] after the contact whose projection moved the particle by (dx, dy, dz) onto the skin, where
+    the field's gradient is (gx, gy, gz). Returns (stuck, tx, ty, tz): stuck when static friction
+    holds and the step's tangential displacement (t / inv_dt) is to be undone (_stuck_back)."""
     # contact normal at the projected point (the last sample)
     gn = math.sqrt(gx * gx + gy * gy + gz * gz)
     if gn < 1e-12:
@@ -887,9 +910,9 @@ def _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_
     # other wall. Keeping that tangential velocity (as a plain normal cancel does) let a particle
     # pressed into a crease gain speed every step while it stayed put (24 -> 61 m/s), until the
     # stability guard aborted the run.
-    vx += (px - x0x) * inv_dt
-    vy += (py - x0y) * inv_dt
-    vz += (pz - x0z) * inv_dt
+    vx += dx * inv_dt
+    vy += dy * inv_dt
+    vz += dz * inv_dt
     vn = vx * nx_ + vy * ny_ + vz * nz_
     # the contact stops inward motion and adds no speed: the normal part is at most the outward
     # speed it came with, the tangential part at most the tangential speed it came with (a deep
@@ -916,19 +939,22 @@ def _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_
     v[i, 0] = vn_new * nx_ + tx * scale
     v[i, 1] = vn_new * ny_ + ty * scale
     v[i, 2] = vn_new * nz_ + tz * scale
-    # static friction holds through the step: a stuck particle also gives back the step's tangential
-    # displacement dt * vt (cutting the velocity alone let it creep h * a_t every step, whatever the
-    # friction). A sliding one keeps its displacement (an O(h) lag of the Coulomb slow-down).
-    if scale == 0.0 and inv_dt > 0.0 and vt > 0.0:
-        px -= tx / inv_dt
-        py -= ty / inv_dt
-        pz -= tz / inv_dt
-        phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, px, py, pz)
-        if phi < skin - PROJECTION_TOL:  # a concave skin: below again
-            px, py, pz, _, _, _ = _to_skin_from(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz)
-        x[i, 0] = px
-        x[i, 1] = py
-        x[i, 2] = pz
+    return scale == 0.0 and inv_dt > 0.0 and vt > 0.0, tx, ty, tz
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _stuck_back(sdf, origin, inv_h, skin, px, py, pz, tx, ty, tz, inv_dt):  # pragma: no cover - numba
+    """Static friction holds through the step: a stuck particle also gives back the step's tangential
+    displacement dt * vt (cutting the velocity alone let it creep h * a_t every step, whatever the
+    friction; a sliding one keeps its displacement, an O(h) lag of the Coulomb slow-down). On a
+    concave skin that lands below it again: projected once more."""
+    px -= tx / inv_dt
+    py -= ty / inv_dt
+    pz -= tz / inv_dt
+    phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, px, py, pz)
+    if phi < skin - PROJECTION_TOL:  # a concave skin: below again
+        px, py, pz, _, _, _ = _to_skin_from(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz)
+    return px, py, pz
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -961,6 +987,9 @@ def collide_body(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf: np.nda
     return n_contacts
 
 
+CONTACT_BLOCK = 512  # particles whose contacts collide_body_serial gathers before it responds to them
+
+
 @njit(cache=True, nogil=True)
 def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf: np.ndarray,
                         origin: np.ndarray, inv_h: float, skin: float, mu_static: float,
@@ -978,10 +1007,41 @@ def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf:
     leapfrog step, self-contact, a back-off restore). The skip never changes a result: contacts
     are exactly those of the uncached kernel. clear[i] < 0 forces a sample (initialise to -1).
     For small particle counts or a machine whose cores are already busy (parallel regions then
-    wait on descheduled threads) this serial kernel beats the parallel one."""
+    wait on descheduled threads) this serial kernel beats the parallel one.
+
+    Why in stages: a contact is one long chain of dependent arithmetic (test sample, Newton step,
+    friction, a stuck particle's check: ~170 ns on the T-shirt, ~500 cycles, of which the field's
+    cache misses are a fraction), too long for the core to overlap one particle's with the next.
+    Per block of CONTACT_BLOCK particles: the tests (_test_block), then every contact's Newton
+    projection (_project_block), then every response (_respond_block): each stage's iterations are
+    independent, so the core runs several contacts at once. The same operations on the same
+    numbers as collide_body's particle by particle: bit-identical (particles are independent)."""
     n_contacts = 0
     inv_dt = 1.0 / dt if dt > 0.0 else 0.0
-    for i in range(x.shape[0]):
+    idx = np.empty(CONTACT_BLOCK, np.int64)
+    s = np.empty((CONTACT_BLOCK, 7))
+    n = x.shape[0]
+    for start in range(0, n, CONTACT_BLOCK):
+        m = _test_block(x, inv_mass, sdf, origin, inv_h, skin, active_out, x_ref, clear, lipschitz, near_limit,
+                        start, min(start + CONTACT_BLOCK, n), idx, s)
+        _project_block(x, sdf, origin, inv_h, skin, idx, s, m)
+        _respond_block(x, v, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, idx, s, m)
+        n_contacts += m
+    return n_contacts
+
+
+@njit(cache=True, nogil=True)
+def _test_block(x, inv_mass, sdf, origin, inv_h, skin, active_out, x_ref, clear, lipschitz, near_limit, start,
+                stop, idx, s):  # pragma: no cover - numba
+    """collide_body_serial's first stage for particles start..stop-1: the clearance check, then, for
+    those it does not clear, the field's full sample (value and gradient: a contact's projection
+    starts from it), then the verdict. Three loops, so that the samples run back to back (one after
+    the clearance check's branches cost ~50 ns, in a loop of their own ~29: the T-shirt). The value
+    is sdf_value's inside the grid, bit for bit (outside, where the two round differently, it is the
+    field box's 5 cm margin or more away: no contact, clear at near_limit either way). A contact's
+    index goes to idx and its sample to s[:, 0:4]; returns how many."""
+    m = 0
+    for i in range(start, stop):
         active_out[i] = 0
         if inv_mass[i] <= 0.0:
             continue
@@ -992,10 +1052,15 @@ def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf:
             dz = x[i, 2] - x_ref[i, 2]
             if dx * dx + dy * dy + dz * dz < c * c:
                 continue
-        # the full sample (value and gradient): a contact's projection starts from it. Its value is
-        # sdf_value's inside the grid, bit for bit (outside, where the two round differently, it is
-        # the field box's 5 cm margin or more away: no contact, clear at near_limit either way)
-        phi, gx, gy, gz = _sdf_sample_raw(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
+        idx[m] = i
+        m += 1
+    for q in range(m):
+        i = idx[q]
+        s[q, 0], s[q, 1], s[q, 2], s[q, 3] = _sdf_sample_raw(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
+    k = 0
+    for q in range(m):
+        i = idx[q]
+        phi = s[q, 0]
         if phi >= skin:
             x_ref[i, 0] = x[i, 0]
             x_ref[i, 1] = x[i, 1]
@@ -1003,10 +1068,49 @@ def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf:
             clear[i] = (min(phi, near_limit) - skin) / lipschitz
             continue
         clear[i] = -1.0
-        _respond_from(x, v, i, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, phi, gx, gy, gz)
         active_out[i] = 1
-        n_contacts += 1
-    return n_contacts
+        idx[k] = i
+        for c in range(4):
+            s[k, c] = s[q, c]
+        k += 1
+    return k
+
+
+@njit(cache=True, nogil=True)
+def _project_block(x, sdf, origin, inv_h, skin, idx, s, m):  # pragma: no cover - numba
+    """The second stage: each contact's _to_skin_from, its first Newton step for all of them (nearly
+    every contact needs one only), the rest for those still below. s[:, 1:4] becomes the gradient at
+    the projected point, s[:, 4:7] the point; x is not written yet (the response needs the start)."""
+    for q in range(m):
+        i = idx[q]
+        px, py, pz, phi, gx, gy, gz = _newton(sdf, origin, inv_h, skin, x[i, 0], x[i, 1], x[i, 2], s[q, 0],
+                                              s[q, 1], s[q, 2], s[q, 3], 1)
+        if phi < skin - PROJECTION_TOL:
+            px, py, pz, phi, gx, gy, gz = _newton(sdf, origin, inv_h, skin, px, py, pz, phi, gx, gy, gz,
+                                                  PROJECTION_ITERS - 1)
+        s[q, 1] = gx
+        s[q, 2] = gy
+        s[q, 3] = gz
+        s[q, 4] = px
+        s[q, 5] = py
+        s[q, 6] = pz
+
+
+@njit(cache=True, nogil=True)
+def _respond_block(x, v, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, idx, s,
+                   m):  # pragma: no cover - numba
+    """The last stage: each contact's velocity (_contact_velocity) and position (the projected point,
+    or a stuck particle's _stuck_back), as _respond_from."""
+    for q in range(m):
+        i = idx[q]
+        px, py, pz = s[q, 4], s[q, 5], s[q, 6]
+        stuck, tx, ty, tz = _contact_velocity(v, i, px - x[i, 0], py - x[i, 1], pz - x[i, 2], s[q, 1], s[q, 2],
+                                              s[q, 3], mu_static, mu_kinetic, inv_dt)
+        if stuck:
+            px, py, pz = _stuck_back(sdf, origin, inv_h, skin, px, py, pz, tx, ty, tz, inv_dt)
+        x[i, 0] = px
+        x[i, 1] = py
+        x[i, 2] = pz
 
 
 @njit(cache=True, nogil=True, parallel=True)

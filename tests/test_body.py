@@ -115,6 +115,54 @@ def test_sample_outside_grid_is_positive_and_points_outward(sphere):
     assert np.allclose(np.linalg.norm(grad, axis=1), 1.0)
 
 
+def _trilinear_reference(sdf, origin, h, p):
+    """numpy's trilinear value and interpolant gradient at points p (the kernel's formulas, written
+    once more), and outside the grid box: the clamped value + the distance to the box, the unit
+    direction away from it."""
+    n = np.array(sdf.shape)
+    u = (p - origin) / h
+    c = np.clip(np.nan_to_num(u), 0.0, n - 1.0)
+    i = np.minimum(c.astype(np.int64), n - 2)
+    f = c - i
+    C = np.stack([[[sdf[i[:, 0] + a, i[:, 1] + b, i[:, 2] + d].astype(np.float64) for d in (0, 1)]
+                   for b in (0, 1)] for a in (0, 1)])  # C[a, b, d, point]
+    fx, fy, fz = f.T
+    lx = C[0] + (C[1] - C[0]) * fx  # [b, d]
+    ly = lx[0] + (lx[1] - lx[0]) * fy  # [d]
+    phi = ly[0] + (ly[1] - ly[0]) * fz
+    dx = C[1] - C[0]
+    gx = (dx[0, 0] + (dx[1, 0] - dx[0, 0]) * fy) * (1 - fz) + (dx[0, 1] + (dx[1, 1] - dx[0, 1]) * fy) * fz
+    gy = (lx[1, 0] - lx[0, 0]) * (1 - fz) + (lx[1, 1] - lx[0, 1]) * fz
+    gz = ly[1] - ly[0]
+    g = np.stack([gx, gy, gz], axis=1) / h
+    off = (u - c) * h
+    out = np.linalg.norm(off, axis=1)
+    o = out > 0
+    phi[o] += out[o]
+    g[o] = off[o] / out[o, None]
+    return phi, g / np.linalg.norm(g, axis=1, keepdims=True)
+
+
+def test_sample_matches_a_reference_trilinear_inside_and_outside_the_grid(sphere):
+    """The raw sample (value and gradient) is trilinear interpolation of the stored field inside the
+    grid and the clamped value + the distance to the box outside it, at random points in, across
+    and beyond the grid box (the inside test returns before the out-of-box distance is computed)."""
+    rng = np.random.default_rng(11)
+    lo, hi = sphere.origin, sphere.grid_max
+    span = hi - lo
+    p = np.concatenate([rng.uniform(lo, hi, (3000, 3)), rng.uniform(lo - 0.2 * span, hi + 0.2 * span, (3000, 3)),
+                        _shell_points(rng, 3000, R - 0.01, R + 0.01)])
+    phi, grad = sphere.sample(p)
+    ref_phi, ref_grad = _trilinear_reference(sphere.sdf, sphere.origin, sphere.spacing, p)
+    assert np.allclose(phi, ref_phi, rtol=0, atol=1e-9)
+    assert np.allclose(grad, ref_grad, rtol=0, atol=1e-6)
+    inside = np.all((p >= lo) & (p <= hi), axis=1)
+    assert 2000 < inside.sum() < len(p) - 1000  # both branches ran
+    # inside the grid the full sample's value is sdf_value's, bit for bit (collide_body_serial's test)
+    vals = np.array([B.sdf_value(sphere.sdf, sphere.origin, sphere.inv_h, *q) for q in p[inside][:500]])
+    assert np.array_equal(vals, phi[inside][:500])
+
+
 def test_nan_positions_do_not_crash(sphere):
     x = np.array([[np.nan, 0.0, 0.0], [0.0, np.inf, 0.0], [-np.inf, np.nan, 1.0]])
     v = np.zeros_like(x)
