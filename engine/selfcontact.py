@@ -938,8 +938,7 @@ def self_contact(x, v, h, inv_mass, ex_ptr, ex_nbr, ex_box, W, r, margin, skin, 
     state[3] += 1
     if live.shape[0] == 0:
         return 0
-    reach = r + margin
-    inv_h = 1.0 / h
+    reach, inv_h = r + margin, 1.0 / h
     nan1, nan2 = _bounded_outer(x, xb, xb2, top, spans, skin, state[0] >= 0 and state[4] >= 0)
     full = state[0] < 0 or _stale(nan1, top[0], top[1], skin)
     if full:
