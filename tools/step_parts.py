@@ -5,7 +5,8 @@
 
 The state is captured as tools/step_profile.py does (and shares its --keep pickles). The loop below
 is engine.step.run_steps' body, part for part, with clock_gettime read between parts from compiled
-code: by default the thread's CPU clock (a loaded host's preemption does not count; a read is a
+code (a copy, so it can time inside the loop: a part added to run_steps must be added here too,
+or its time goes uncounted); by default the thread's CPU clock (a loaded host's preemption does not count; a read is a
 system call here, ~1.3 us, measured and taken off every part), or --clock wall (CLOCK_MONOTONIC,
 ~30 ns a read, but preemption counts). Each part's figure is its best over --repeat runs. Unlike step_profile's
 "without X" differences the dynamics are the real ones, so every part costs what it costs in a run.
