@@ -58,6 +58,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .exclusion import excluded
+
 TIE_EXCLUSION = False  # True: a point is excluded from what any of its ties is, not only its anchor (module doc)
 
 
@@ -143,21 +145,12 @@ def _tie_of(idx, e, q):
 
 @njit(cache=True, nogil=True)
 def _excluded_from_ties(idx, e, q, ex_ptr, ex_nbr):
-    """Whether q is one of e's ties or in the exclusion list of one (each list sorted: bisection)."""
+    """Whether q is one of e's ties or in the exclusion list of one."""
     for j in range(idx.shape[1]):
         t = idx[e, j]
         if t < 0:
             break
-        if t == q:
-            return True
-        lo, hi = ex_ptr[t], ex_ptr[t + 1]
-        while lo < hi:
-            mid = (lo + hi) >> 1
-            if ex_nbr[mid] < q:
-                lo = mid + 1
-            else:
-                hi = mid
-        if lo < ex_ptr[t + 1] and ex_nbr[lo] == q:
+        if t == q or excluded(t, q, ex_ptr, ex_nbr):
             return True
     return False
 

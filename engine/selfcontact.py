@@ -158,6 +158,7 @@ import numpy as np
 from numba import njit
 
 from .bandcontact import band_contact, band_group
+from .exclusion import excluded as _excluded
 
 RADIUS_FACTOR = 0.85  # r / min b
 MARGIN_FACTOR = 0.25  # speculative margin / r
@@ -321,22 +322,6 @@ def _lower_bound(a, lo, hi, v):
         else:
             hi = mid
     return lo
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _excluded(p, q, ex_ptr, ex_nbr):
-    """Whether particles p, q never collide: q is in p's sorted exclusion list (a branch-free
-    bisection: its trip count depends on the list's length only, the halving is a select; the
-    scan's look-ups, ~2 per non-box particle, mispredicted a branch per halving)."""
-    base = ex_ptr[p]
-    n = ex_ptr[p + 1] - base
-    if n == 0:
-        return False
-    while n > 1:  # invariant: q, if listed, is in [base, base + n)
-        half = n >> 1
-        base = base + half if ex_nbr[base + half] <= q else base
-        n -= half
-    return ex_nbr[base] == q
 
 
 def box_exclusions(ex_ptr: np.ndarray, ex_nbr: np.ndarray, live: np.ndarray, W: int) -> np.ndarray:
