@@ -39,8 +39,9 @@ LENGTH_PARTS = ["seam_length_body_stretch_max", "seam_length_offset_max", "seam_
                 "seam_length_fold_max"]
 # sew_travel_mm: how far the pieces placed on the body travelled while sewing (engine.hold.SewTravel; tens
 # of cm: the garment was sewn away from where it is placed)
+# seam_length_fit_min: the least length error the body forces on a closed seam ring or band (engine.seamrings)
 EXTRA = ["cpu_s", "steps", "dt_us", "sim_time_s", "sew_end", "particles", "compile_s", "prepare_s", *LENGTH_PARTS,
-         "sew_travel_mm"]
+         "seam_length_fit_min", "sew_travel_mm"]
 PASS = dict(seam_gap_max_mm=1.0, seam_length_error_max=0.01, penetrating_particles=0, self_crossings=5, backoffs=0)
 # ... and not dragged down the body: pieces placed on the body that travelled more than this down it while
 # sewing (sew_travel_mm < -PASS_TRAVEL_MM; engine.hold.SEW_TRAVEL_WARN) ended elsewhere than designed
@@ -126,6 +127,10 @@ def judge(m: dict) -> tuple[str, str]:
     capped = " cap of " in reason  # wall or CPU cap: the metrics of where it stopped
     if capped:
         return "capped", reason
+    fit = [w for w in m.get("warnings") or [] if w.startswith("fit: ")]  # engine.seamrings
+    if fit and any(x.startswith("seam_length_error_max") for x in misses):
+        misses.append(f"the pattern is too small for the body ({len(fit)} seam ring(s) or band(s) in the warnings, "
+                      f"seam_length_fit_min {m.get('seam_length_fit_min') or 0:.4g})")
     return "finished", reason + ("; misses " + ", ".join(misses) if misses else "")
 
 
@@ -154,7 +159,7 @@ def assemble_one(args: tuple) -> dict:
         m = assemble(path, opt, progress=lambda p: last.update(gap=p.seam_gap_max_mm), progress_every_s=1.0,
                      out_of_time=CpuCap(cap) if cpu else None).metrics
         row.update({k: m.get(k) for k in COLUMNS[4:] + ["steps", "sim_time_s", "sew_end", "particles", "compile_s",
-                                                         "prepare_s", *LENGTH_PARTS, "sew_travel_mm"]})
+                                                         "prepare_s", *LENGTH_PARTS, "seam_length_fit_min", "sew_travel_mm"]})
         row["dt_us"] = m["dt"] * 1e6 if m.get("dt") else None
         row["outcome"], row["error"] = judge(m)
     except Exception as e:

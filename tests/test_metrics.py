@@ -20,7 +20,7 @@ REQUIRED = ["particles", "links", "seams", "bonding_particles", "steps", "dt", "
             "outline_deviation_max_mm", "penetration_max_mm", "penetrating_particles", "strain_p50", "strain_p95",
             "strain_max", "energy_final_j", "passes", "backoffs", "warnings", "body_field",
             "self_crossings", "welded_seams", "seam_length_body_stretch_max", "seam_length_offset_max",
-            "seam_length_error_sewing_max", "seam_length_fold_max"]
+            "seam_length_error_sewing_max", "seam_length_fold_max", "seam_length_fit_min"]
 CELL_CM = 1.0
 
 

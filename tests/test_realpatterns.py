@@ -73,6 +73,11 @@ def test_judge_names_the_limits_missed_and_the_travel():
     assert outcome == "finished" and error == "equilibrium; misses sewn -61 cm from its placement"
     assert judge({**good, "sew_travel_mm": PASS_TRAVEL_MM + 139})[0] == "pass"
     assert judge({**good, "converged": False, "stop_reason": "CPU-time cap of 60 s reached"})[0] == "capped"
+    # a length miss that the body forces (engine.seamrings' warnings) says so
+    tight = {**good, "seam_length_error_max": 0.0283, "seam_length_fit_min": 0.0419, "warnings": ["fit: the ring"]}
+    assert judge(tight)[1] == ("equilibrium; misses seam_length_error_max 0.0283 > 0.01, the pattern is too small for "
+                               "the body (1 seam ring(s) or band(s) in the warnings, seam_length_fit_min 0.0419)")
+    assert judge({**tight, "seam_length_error_max": 0.004})[0] == "pass"
 
 
 

@@ -9,6 +9,8 @@ the body-stretch and contact-offset parts (engine.metrics.seam_line_body_parts),
 chain links' strain (d - R_s) / R_s (median, max) and their multipliers / cap (share at the cap),
 the welded share of its pairs and the fabric strain beside it (structural links at the seam's
 ties), the fabric's strain along the line and the fold part of a short line (engine.metrics.seam_line_fold_parts), and where along the line the excess sits (the five longest steps against their design).
+Last, the seam rings and bands the body is too big for (engine.seamrings' warnings). A garment that
+engine.ringfit moved is sewn held at its height, as assemble does (ringfit.sew_options).
 Writes DIR/seamlines.npz (x, xe, lam_chain, lam_pair, welded) for --load.
 
 A developer tool (not part of the package).
@@ -29,9 +31,10 @@ import numpy as np  # noqa: E402
 
 from tools.drape_trace import GARMENTCODE_BODY, find, run_hooked, sim_options  # noqa: E402
 from engine import metrics as M  # noqa: E402
-from engine.assemble import AssembleOptions, prepare  # noqa: E402
+from engine.assemble import AssembleOptions, prepare_geom  # noqa: E402
 from engine.integrator import seam_arrays  # noqa: E402
 from engine.seamlines import seam_lines  # noqa: E402
+from engine.seamrings import ring_fits, ring_warnings  # noqa: E402
 
 
 def report(model, body, opt, x, xe, lam_chain, welded, min_err: float) -> None:
@@ -102,8 +105,9 @@ def main() -> None:
     ap.add_argument("--body", default=str(GARMENTCODE_BODY))
     ap.add_argument("--set", nargs="*", default=[], help="SimOptions overrides name=value")
     a = ap.parse_args()
-    opt = sim_options(a.set)
-    model, body = prepare(find(a.design), AssembleOptions(body=a.body))
+    from engine.ringfit import sew_options
+    geom, model, body = prepare_geom(find(a.design), AssembleOptions(body=a.body))
+    opt = sew_options(geom, sim_options(a.set))  # a garment ringfit moved is held there while sewing, as assemble does
     if a.load:
         z = np.load(a.load)
         x, xe, lam_chain, welded = z["x"], z["xe"], z["lam_chain"], z["welded"]
@@ -126,6 +130,8 @@ def main() -> None:
         np.savez_compressed(a.out / "seamlines.npz", x=x, xe=xe, lam_chain=lam_chain, lam_pair=r.lam_pair,
                             welded=welded)
     report(model, body, opt, x, xe, lam_chain, welded, a.min)
+    for w in ring_warnings(model, ring_fits(model, xe, body, opt.skin_drape or opt.skin)):
+        print(w)
 
 
 if __name__ == "__main__":
