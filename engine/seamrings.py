@@ -12,7 +12,7 @@ its seam length error under the 1 % a pass allows. That is the pattern's fit, no
 run says so (a warning naming the ring's seams and pieces, its length, the body's least girth and
 where) instead of leaving a length miss to be chased in the engine.
 
-What is measured (seam_rings, ring_fit):
+What is measured (seam_rings, ring_fits):
 1. Seam ends meet at garment points (engine.seamlines: sewn end pairs and ends that coincide on
    their piece). A ring is a cycle of seams, each between two different pieces, that continue one
    another across one divide: at a garment point the next seam's pieces are the current one's or
