@@ -36,14 +36,14 @@ Definitions
   triangles, flat however the cloth bends at its particles, do not. Diagnostic, not a pass criterion.
 - seam_length_fit_min: with a body, per closed seam ring round the trunk (engine.seamrings: the seams
   that close into a ring across one divide, a waistband sewn to a skirt), the body's least girth
-  at the end skin over the heights the ring can slide to, against the ring's designed length (the
-  sum of its seams' l_s): (g_min - l) / l, the least length error the body forces on its lines
-  together; a band (two rings sewn to the same pieces, a waistband's edges, its height apart) the
-  larger of its two rings' where that is least; max over rings and bands (negative: every ring
-  fits with that much to spare), 0 without a body or ring. One above 1 % is named in the warnings:
-  no run of that pattern on that body passes. A band with a free hem (a hoodie's hem band) is
-  named where its fabric must stretch more than 1 % at its ring or hem (not in this value: the hem
-  may take it).
+  (convex hull, at its surface) over the heights the ring can slide to, against the ring's designed
+  length (the sum of its seams' l_s): (g_min - l) / l, the least length error the body forces on
+  its lines together, held level (tilted, a little less: s031 +3.4 %, its lines read 2.4-2.9 %);
+  for a band (two rings sewn to the same pieces, a waistband's edges, its height apart) the larger
+  of its two rings' where that is least; max over rings and bands (negative: every ring fits with
+  that much to spare), 0 without a body or ring. One above 1 % is named in the warnings: no run
+  of that pattern on that body passes. A band with a free hem (a hoodie's hem band) is named where
+  its fabric must stretch more than 3 % at its ring or hem (not in this value: the hem may take it).
 - outline_deviation_max_mm / _mean_mm: how far the simulated boundary is from the designed
   outline, measured in each piece's own fabric. For every embedded outline point e (bonding and
   hem) and every edge particle t of its piece within 1.5 b of the point's DESIGNED position
@@ -385,16 +385,17 @@ def _body_stretch(model, xe: np.ndarray, body, skin: Optional[float]) -> tuple[n
     from .options import SimOptions
     stretch, offset, names = seam_line_body_parts(model, xe, body, SimOptions().skin if skin is None else float(skin))
     sewing = seam_line_sewing_errors(model, xe, stretch, offset)
-    return stretch, offset, sewing, _ring_fit(model, xe, body, skin)[1] + body_stretch_warnings(stretch, names)
+    return stretch, offset, sewing, _ring_fit(model, xe, body)[1] + body_stretch_warnings(stretch, names)
 
 
-def _ring_fit(model, xe: np.ndarray, body, skin: Optional[float]) -> tuple[float, list[str]]:
-    """seam_length_fit_min and the warnings of the seam rings the body is too big for (engine.seamrings)."""
+def _ring_fit(model, xe: np.ndarray, body) -> tuple[float, list[str]]:
+    """seam_length_fit_min and the warnings of the seam rings the body is too big for (engine.seamrings),
+    against the body's surface (skin 0): a tight seam presses into the contact offset (s031's waist
+    midpoints rest at phi -0.4 mm, median, under a 1 mm skin)."""
     if body is None:
         return 0.0, []
-    from .options import SimOptions
     from .seamrings import ring_fits, ring_warnings
-    fits = ring_fits(model, xe, body, SimOptions().skin if skin is None else float(skin))
+    fits = ring_fits(model, xe, body, 0.0)
     seams = [f.forced for f in fits if f.lower is None or f.lower.seams]  # a hem band's hem may take it instead
     return (max(seams) if seams else 0.0), ring_warnings(model, fits)
 
@@ -448,7 +449,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "seam_length_error_seam_max": _max(seam_length_errors(model, xe)),
         "seam_length_body_stretch_max": _max(stretch), "seam_length_offset_max": _max(offset),
         "seam_length_error_sewing_max": _max(sewing), "seam_length_fold_max": _max(seam_line_fold_parts(model, x, xe)),
-        "seam_length_fit_min": _ring_fit(model, xe, body, skin)[0], "outline_deviation_max_mm": _max(dev) * 1e3,
+        "seam_length_fit_min": _ring_fit(model, xe, body)[0], "outline_deviation_max_mm": _max(dev) * 1e3,
         "outline_deviation_mean_mm": _mean(dev) * 1e3,
         "outline_deviation_seam_max_mm": _max(dev[bond]) * 1e3,
         "outline_deviation_hem_max_mm": _max(dev[~bond]) * 1e3,

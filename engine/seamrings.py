@@ -6,11 +6,13 @@ seam lines are measured against their designed length l_s = min(l^I, l^II) per s
 (engine.metrics), so the ring's designed length is the sum of its seams' l_s: GarmentCode's
 s031 (an asymmetric circle skirt) splits its 84.3 cm skirt top 42.2 / 42.2 cm front / back and its
 84.3 cm waistband 45.2 / 39.1 cm, and stitches front to front, back to back: as sewn the ring is
-42.2 + 39.1 = 81.3 cm, where GarmentCode's body is at least 84.7 cm round (its waist, 1 mm off the
-skin) at every height: the ring must stretch 4.2 % wherever it sits, and no simulator can bring
-its seam length error under the 1 % a pass allows. That is the pattern's fit, not the sewing: the
-run says so (a warning naming the ring's seams and pieces, its length, the body's least girth and
-where) instead of leaving a length miss to be chased in the engine.
+42.2 + 39.1 = 81.3 cm, where GarmentCode's body is at least 84.1 cm round (its waist's convex hull,
+y 1.11 m) at every height: held level, the ring must stretch 3.4 % wherever it sits, and no
+simulator can bring its seam length error under the 1 % a pass allows (run, tilted 1.5 cm front to
+back and pressed 0.4 mm into the contact offset, it reads 2.4-2.9 %: still a miss). That is the
+pattern's fit, not the sewing: the run says so (a warning naming the ring's seams and pieces, its
+length, the body's least girth and where) instead of leaving a length miss to be chased in the
+engine.
 
 What is measured (seam_rings, ring_fits):
 1. Seam ends meet at garment points (engine.seamlines: sewn end pairs and ends that coincide on
@@ -19,19 +21,20 @@ What is measured (seam_rings, ring_fits):
    joined to them by a seam that ends there (a side seam), on the same side each. Its xz polygon
    (the seams' placed midpoints) must hold the body's trunk axis (engine.ringfit.round_trunk).
 2. The body's girth at a height: engine.ringfit.BodyGirth (the convex hull of the trunk's
-   cross-sections plus 2 pi skin, the skin the run ended on): a closed curve round a horizontal
-   cross-section, skin off it, is at least that long. Once the ring is sewn (every gap of its seams
+   cross-sections, plus 2 pi skin; the metric takes skin 0, the body's surface, as a tight seam
+   presses into the contact offset): a closed curve round a horizontal cross-section is at least
+   that long. Once the ring is sewn (every gap of its seams
    within RING_CLOSED: where the flat pieces are placed says nothing of where it forms), its least
    over the heights it can reach from where it ended without passing a wider part of the body
    (basin_min: a waist ring cannot pass the bust to the neck), against l: the least length error
-   its lines take together (RingFit.forced; a lower bound: a tilted ring may be forced more).
+   its lines take together, held level (RingFit.forced; a tilted ring can take a little less).
 3. A band: two rings sewn to the same pieces on facing sides (a waistband's top and bottom seams),
    its height h their distance on those pieces: where the upper ring sits at y the lower one sits
    at y - h, and the band's misfit is the larger of the two rings'. GarmentCode's s014 sews an
    84.2 cm waistband, 4.7 cm tall, between an 84.2 cm bodice and its skirt: each ring alone fits
-   the waist (84.7 cm at the skin: +0.6 %), but the band's two edges cannot both sit there: 1.5-1.8 %.
+   the waist (84.1 cm: -0.2 %), but the band's two edges cannot both sit there: +1.0 %.
    A ring's side pieces with a free edge at one distance from it (a hoodie's hem band, s024: 84.3 cm,
-   15.7 cm tall) are a band with that hem; the hem is not a seam and may take the strain, so such a
+   15.7 cm tall: +6.1 %) are a band with that hem; the hem is not a seam and may take the strain, so such a
    band is named only past HEM_TOL and is not in the metric.
 Diagnostic only: nothing in the run changes.
 """
@@ -46,7 +49,7 @@ import numpy as np
 MAX_RING_SEAMS = 64
 RING_CLOSED = 0.01  # m: a ring is judged once sewn: every gap of its seams within this (not where it was placed)
 HEM_TOL = 0.03  # a hem band is named where its fabric must stretch more than this (a hem may take some: s026's
-# waistband, 1.6 % at its free top edge, passes at 0.74 %; s024's hoodie hem band, 6.8 %, reads 2.6 %)
+# waistband, 0.9 % at its free top edge, passes at 0.74 %; s024's hoodie hem band, 6.1 %, reads 2.6 %)
 HEM_SPREAD = 0.2  # a band's hem lies at one distance from its ring: the interquartile range within this of it
 
 
@@ -190,7 +193,7 @@ class RingFit:
     ring: SeamRing
     y0: float  # m: its placed mean height
     y1: float  # m: its final mean height
-    girth_min: float  # m: the body's girth (at the skin) where it fits best (a band: at its ring)
+    girth_min: float  # m: the body's girth (at `skin`) where it fits best (a band: at its ring)
     y_min: float  # m: that height
     girth_end: float  # m: the body's girth at its final height
     forced: float  # the least length error it takes there (> 0: too small everywhere it can reach)
@@ -336,18 +339,18 @@ def ring_warnings(model, fits: list[RingFit], tol: float = 0.01) -> list[str]:
             band = ", ".join(sorted(model.pieces[p].name for p in f.lower.pieces[0]))
             what = (f"the band of pieces {band} between the closed seam ring {_names(model, f.ring)} "
                     f"({f.ring.length * 100:.1f} cm) and its hem ({f.lower.length * 100:.1f} cm, "
-                    f"{f.height * 100:.1f} cm away) fits the body best with its ring at y {f.y_min:.2f} m, where the body is "
-                    f"{f.girth_min * 100:.1f} cm round ({f.forced_lower * 100:+.1f} % at its hem")
+                    f"{f.height * 100:.1f} cm away) fits the body best with its ring at y {f.y_min:.2f} m, where the "
+                    f"body is {f.girth_min * 100:.1f} cm round ({f.forced_lower * 100:+.1f} % at its hem")
         else:
             what = (f"the band between the closed seam rings {_names(model, f.ring)} ({f.ring.length * 100:.1f} cm) "
                     f"and {_names(model, f.lower)} ({f.lower.length * 100:.1f} cm, {f.height * 100:.1f} cm below; "
                     f"pieces {', '.join(pieces)}) fits the body best with its upper ring at y {f.y_min:.2f} m, where "
                     f"the body is {f.girth_min * 100:.1f} cm round ({f.forced_lower * 100:+.1f} % at its lower ring")
-        then = (f"its fabric must stretch {f.forced * 100:.1f} % or more at its ring or its hem wherever it sits: "
-                f"woven, it pulls its seam long" if hem else
-                f"it must stretch {f.forced * 100:.1f} % or more wherever it sits, so its seam length error cannot be "
-                f"under {tol * 100:.0f} %")
-        out.append(f"fit: {what}; {f.girth_end * 100:.1f} cm where it ends, y {f.y1:.2f} m, at the skin): {then}: "
+        then = (f"held level its fabric must stretch {f.forced * 100:.2f} % or more at its ring or its hem wherever "
+                f"it sits: woven, it pulls its seam long" if hem else
+                f"held level it must stretch {f.forced * 100:.2f} % or more wherever it sits (tilted a little less), "
+                f"so its seam length error will not come under {tol * 100:.0f} %")
+        out.append(f"fit: {what}; {f.girth_end * 100:.1f} cm where it ends, y {f.y1:.2f} m): {then}: "
                    f"the pattern is too small for this body there")
     return out
 

@@ -188,6 +188,6 @@ def test_the_metrics_carry_the_forced_error_and_the_warning(body):
     N = m.H * m.W
     res = SimpleNamespace(x=m.x0.reshape(N, 3), xe=xe)
     out = M.compute_metrics(m, res, body, skin=SKIN)
-    f = [f for f in ring_fits(m, xe, body, SKIN) if f.lower is None or f.lower.seams]
+    f = [f for f in ring_fits(m, xe, body, 0.0) if f.lower is None or f.lower.seams]  # the body's surface
     assert out["seam_length_fit_min"] == pytest.approx(max(g.forced for g in f))
     assert any(w.startswith("fit: the closed seam ring") for w in out["warnings"])

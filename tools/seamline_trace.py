@@ -130,7 +130,7 @@ def main() -> None:
         np.savez_compressed(a.out / "seamlines.npz", x=x, xe=xe, lam_chain=lam_chain, lam_pair=r.lam_pair,
                             welded=welded)
     report(model, body, opt, x, xe, lam_chain, welded, a.min)
-    for w in ring_warnings(model, ring_fits(model, xe, body, opt.skin_drape or opt.skin)):
+    for w in ring_warnings(model, ring_fits(model, xe, body, 0.0)):
         print(w)
 
 
