@@ -123,7 +123,7 @@ def test_a_ring_smaller_than_the_body_everywhere_is_named_with_the_strain_it_for
     assert f.girth_min == pytest.approx(girth(WAIST_Y), rel=2e-3)
     assert f.forced == pytest.approx(f.girth_min / f.ring.length - 1, rel=1e-9) and f.forced > 0.05
     w = ring_warnings(m, fits)
-    assert len(w) == 1 and "'waist_front'" in w[0] and "'waist_back'" in w[0] and f"{f.forced * 100:.1f} %" in w[0]
+    assert len(w) == 1 and "'waist_front'" in w[0] and "'waist_back'" in w[0] and f"{f.forced * 100:.2f} %" in w[0]
 
 
 def test_a_ring_that_fits_is_not_named(body):
