@@ -454,8 +454,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "body_field": body.field_report() if body is not None else None,
         "guard_events": list(getattr(result, "guard_events", []) or []),
     }
-    if getattr(result, "levels", None):
-        m["levels"] = list(result.levels)
+    m.update({k: getattr(result, k) for k in ("levels", "soft_path") if getattr(result, k, None)})  # multilevel, softpath
     return _clean(m)
 
 

@@ -75,6 +75,15 @@ class Integration:
                                      "gershgorin (row sums of |K|, about 2x too high)",
                           choices=("lanczos", "gershgorin"))
     gravity: float = opt(G, "gravitational acceleration", "m/s^2", 0.0, 100.0)
+    soft_path: Optional[float] = opt(None, "sew on a membrane this times as stiff (grid links, seam springs and "
+                                           "pull caps scaled; bending as is), then go on with the real fabric to "
+                                           "the real equilibrium (engine/softpath.py): a longer step where the "
+                                           "membrane sets it", lo=0.0, hi=1.0, lo_open=True,
+                                     none="off: the real fabric throughout")
+    soft_path_drape: Optional[float] = opt(None, "with soft_path: the drape too starts on the soft membrane, "
+                                                 "until its drift first passes the equilibrium test or for at "
+                                                 "most this long", "s", 0.0, 3600.0,
+                                           none="switch to the real fabric when sewing ends")
 
 
 @dataclass

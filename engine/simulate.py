@@ -96,6 +96,7 @@ from .model import Model
 from .pushout import push_out_start
 from .relax import ChunkRelaxation
 from .skinramp import SkinRamp
+from .softpath import start_soft_path
 from .options import SimOptions
 from .state import State
 from .windup import WindupWatch
@@ -160,6 +161,7 @@ class SimResult:
     history: dict[str, list[float]] = field(default_factory=dict)
     levels: list[dict] = field(default_factory=list)  # coarse-to-fine (engine.multilevel): each level's own figures
     skin: Optional[float] = None  # m: the body contact's skin at the end (engine.skinramp; None: SimOptions.skin)
+    soft_path: dict = field(default_factory=dict)  # engine.softpath: alpha, switch time, steps and h on the soft path
 
 
 def drift_speed(x: np.ndarray, x_prev: np.ndarray, dt: float) -> np.ndarray:
@@ -273,6 +275,7 @@ class Stages:
         self.sleep = SleepMeter(model.H, model.W, free)
         self.window: Optional[tuple[np.ndarray, float, int]] = None  # (x, t, steps) at the window's start
         self.calm = 0.0  # s of simulated time the drift has stayed below the bounds
+        self.stills = 0  # drape windows that passed the test (engine.softpath switches at the first)
         # the drift over the last eq_span too (engine.drift.SpanDrift; None: over each window alone).
         # With a body only: in free space nothing loads the garment, and an eased seam's chains go on
         # shortening it at ~2 mm/s, below eq_speed either way; the window test stopped the 1.3x eased
@@ -440,6 +443,7 @@ class Stages:
             still = self._still(s, speed)
             if still:  # settled on the thick skin: it starts to thin (engine.skinramp; off: a no-op)
                 self.skin.start(s.t)
+                self.stills += 1
             # the calm counts only windows stepped on the final skin throughout
             self.calm = self.calm + (s.t - t0) if still and self.skin.settled_skin(t0) else 0.0
             if still and (self.kinetic or self.relax is not None):
@@ -520,7 +524,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
     left out; "" while there is time), ends the run with the result of where it stopped: converged
     false, stop_reason "<the limit> reached at t = ...", converged false."""
     opt = opt or SimOptions()
-    integ = Integrator(model, body, opt, pinned)
+    integ, soft = start_soft_path(model, body, opt, pinned)  # (engine.softpath; off: the model's own Integrator)
     state = model.state() if state is None else state
     start_warnings, refused = push_out_start(model, body, state.x, integ.free, opt.skin) if body is not None \
         else ([], "")
@@ -547,8 +551,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                               stages.skin.at(good.t)) \
                 if st.finite else integ.contact
             verdict = judge_chunk(good.x, state.x, state.v, pressed, integ.free, state.t - good.t, st.finite,
-                                  opt.max_speed, grid_energy_of(model, good.x),
-                                  grid_energy_of(model, state.x) if st.finite else math.inf, cloth_mass)
+                                  opt.max_speed, grid_energy_of(integ.model, good.x),
+                                  grid_energy_of(integ.model, state.x) if st.finite else math.inf, cloth_mass)
             if len(guard_events) < GUARD_EVENTS_KEPT:
                 guard_events.append(f"t = {good.t:.4f} s: {verdict.detail}")
         if verdict is not None and verdict.blowup:
@@ -569,6 +573,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         good = state.copy()
         if stages.after_chunk(state, st.gap_max, sewing and integ.pulls_growing(state)):
             break
+        if soft is not None and soft.due(state, stages.stills > 0):
+            integ = soft.switch(integ, model, body, opt, pinned, state, stages)
         watch.record(model, state, st, sewing)
     m = model.mass.reshape(-1)
     result = SimResult(x=state.x, v=state.v, xe=integ.embedded(state), welded=state.welded, steps=state.steps,
@@ -581,7 +587,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      sew_time=state.sew_time, sew_travel=stages.travel.travel if stages.travel is not None else 0.0,
                      warnings=start_warnings + (stages.travel.warnings() if stages.travel is not None else []),
                      held_open=run_warnings(model, integ, state),
-                     guard_events=guard_events,
+                     guard_events=guard_events, soft_path={} if soft is None else soft.report,
                      history=watch.hist)
     result.skin = stages.skin.at(state.t)  # the skin the run ended on (engine.skinramp)
     return result
