@@ -84,6 +84,9 @@ class Integration:
                                                  "until its drift first passes the equilibrium test or for at "
                                                  "most this long", "s", 0.0, 3600.0,
                                            none="switch to the real fabric when sewing ends")
+    soft_path_gap: float = opt(0.005, "with soft_path: sewing switches to the real fabric once the largest seam gap is "
+                                      "below this (the last mm, where a tight garment's fabric is stretched round "
+                                      "the body, closes on the real fabric; 0: only when sewing ends)", "m", 0.0, 1.0)
 
 
 @dataclass

@@ -573,7 +573,7 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
         good = state.copy()
         if stages.after_chunk(state, st.gap_max, sewing and integ.pulls_growing(state)):
             break
-        if soft is not None and soft.due(state, stages.stills > 0):
+        if soft is not None and soft.due(state, stages.stills > 0, st.gap_max):
             integ = soft.switch(integ, model, body, opt, pinned, state, stages)
         watch.record(model, state, st, sewing)
     m = model.mass.reshape(-1)

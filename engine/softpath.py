@@ -10,8 +10,20 @@ they are. The seam springs and pull caps follow the soft fabric (its lattice is 
 Integrator's seam_arrays reads the pieces' lattices): the strain cap then strains the soft fabric
 as far as the real pull strains the real one, and the seam springs keep their ratio to the fabric.
 The multipliers (loads, N) and the pull caps' growth carry over at the switch; the real fabric
-then removes the soft fabric's excess strain (at garment loads cotton strains ~1e-4..1e-3, so a
-few tenths of a mm: a fast, stiff mode) and the run ends on the usual equilibrium test.
+then removes the soft fabric's excess strain and the run ends on the usual equilibrium test.
+
+When it switches (measured, session 14, README "Speed"): once the largest seam gap is below
+soft_path_gap (5 mm) while sewing. Sewn soft to the end, a tight garment closes its last mm by
+stretching the soft fabric round the body, faster than the real one would (the tube's sew 0.26
+against 0.37 s), and its drape starts from another place: end states 2-5 x the seed yardstick
+from the default's (the tube slid 2.4 mm round the body, GarmentCode's pencil skirt s026 sat
+11 mm higher, s017 2.71 mm mean against the seed's 0.58). With the last 5 mm closed on the real
+fabric the sew ends when the default's does and the end states land about on the yardstick (skirt
+1.83 / 3.35 mm mean / p95 against the seed's 3.03 / 5.70, s017 0.33 / 1.06 against 0.58 / 1.41).
+Draping soft too (soft_path_drape) is not the default: the drape under gravity and friction ends
+elsewhere on the soft fabric (the tube 10-15 mm lower), and after the switch the real fabric took
+0.5-0.75 s to pull it back (the recoil decays at the damping rate, not the membrane's: kinetic
+damping after the switch froze it, and it moved on at 20-30 cm/s once released).
 """
 
 from __future__ import annotations
@@ -52,20 +64,23 @@ def start_soft_path(model: Model, body, opt: SimOptions, pinned: Optional[np.nda
 class SoftPath:
     """When the run leaves the soft membrane, and the switch to the real one.
 
-    Switch: at the end of sewing (soft_path_drape None), or once the soft drape's drift first
-    passes the equilibrium test, at the latest after soft_path_drape s of drape."""
+    Switch (soft_path_drape None): once the largest seam gap is below soft_path_gap while sewing,
+    at the latest when sewing ends; with soft_path_drape: once the soft drape's drift first passes
+    the equilibrium test, at the latest after soft_path_drape s of drape."""
 
     def __init__(self, model: Model, opt: SimOptions):
         self.alpha = float(opt.soft_path)
-        self.drape = opt.soft_path_drape
+        self.drape, self.gap = opt.soft_path_drape, opt.soft_path_gap
         self.model = soft_model(model, self.alpha)
         self.on = True
         self.report: dict = {"alpha": self.alpha}
 
-    def due(self, s: State, first_still: bool) -> bool:
-        """Is it time to switch to the real fabric (after a good chunk)?"""
-        if not self.on or s.stage != "drape":
+    def due(self, s: State, first_still: bool, gap_max: float) -> bool:
+        """Is it time to switch to the real fabric (after a good chunk whose widest pair was gap_max)?"""
+        if not self.on:
             return False
+        if s.stage == "sew":
+            return self.drape is None and gap_max < self.gap
         return self.drape is None or first_still or s.t_stage >= self.drape
 
     def switch(self, soft: Integrator, model: Model, body, opt: SimOptions, pinned: Optional[np.ndarray],

@@ -22,6 +22,12 @@ def model():
                                        [seam("s", side("a", 0, 1), side("b", 0, 1))], cell_size=1.0)))
 
 
+@pytest.fixture(scope="module")
+def ref(model):
+    """The default run (no soft path)."""
+    return simulate(model, None, SimOptions())
+
+
 def _aligned(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """x moved by the rigid motion that best fits it to ref (free space: the garment may drift)."""
     cx, cr = x.mean(0), ref.mean(0)
@@ -45,12 +51,15 @@ def test_the_soft_model_scales_the_membrane_only_and_its_step_is_longer(model):
     assert 1.8 < h_soft / h_real < 2.05  # 1/sqrt(0.25) = 2 where the membrane sets the bound
 
 
-def test_a_soft_path_run_switches_after_sewing_and_ends_near_the_default_state(model):
-    ref = simulate(model, None, SimOptions())
-    res = simulate(model, None, SimOptions(soft_path=1 / 9))
+@pytest.mark.parametrize("gap", [0.0, 0.005])
+def test_a_soft_path_run_switches_while_sewing_and_ends_near_the_default_state(model, ref, gap):
+    res = simulate(model, None, SimOptions(soft_path=1 / 9, soft_path_gap=gap))
     sp = res.soft_path
     assert res.converged and res.stop_reason == "equilibrium" and res.sew_end == "all welded"
-    assert sp["t_switch"] == pytest.approx(res.sew_time)  # the switch at the end of sewing
+    if gap:  # the last mm of the 2 cm gap close on the real fabric
+        assert 0.0 < sp["t_switch"] < res.sew_time
+    else:  # the switch at the end of sewing
+        assert sp["t_switch"] == pytest.approx(res.sew_time)
     assert sp["dt_soft_us"] > 2.5 * sp["dt_real_us"] and res.dt == pytest.approx(sp["dt_real_us"] * 1e-6)
     assert res.dt == pytest.approx(ref.dt)  # the run ends on the real fabric's step
     assert res.steps < ref.steps and not ref.soft_path
