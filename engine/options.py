@@ -78,7 +78,9 @@ class Integration:
     soft_path: Optional[float] = opt(None, "sew on a membrane this times as stiff (grid links, seam springs and "
                                            "pull caps scaled; bending as is), then go on with the real fabric to "
                                            "the real equilibrium (engine/softpath.py): a longer step where the "
-                                           "membrane sets it", lo=0.0, hi=1.0, lo_open=True,
+                                           "membrane sets it (measured at 1/4: the bundled cotton garments 14-23 % "
+                                           "fewer steps, but GarmentCode's circle skirt s012 1.8 x more: opt-in)",
+                                     lo=0.0, hi=1.0, lo_open=True,
                                      none="off: the real fabric throughout")
     soft_path_drape: Optional[float] = opt(None, "with soft_path: the drape too starts on the soft membrane, "
                                                  "until its drift first passes the equilibrium test or for at "

@@ -20,8 +20,12 @@ from the default's (the tube slid 2.4 mm round the body, GarmentCode's pencil sk
 11 mm higher, s017 2.71 mm mean against the seed's 0.58). With the last 5 mm closed on the real
 fabric the sew ends when the default's does and the end states land about on the yardstick (skirt
 1.83 / 3.35 mm mean / p95 against the seed's 3.03 / 5.70, s017 0.33 / 1.06 against 0.58 / 1.41).
-Draping soft too (soft_path_drape) is not the default: the drape under gravity and friction ends
-elsewhere on the soft fabric (the tube 10-15 mm lower), and after the switch the real fabric took
+Not the default: at 1/4 the bundled cotton garments took 14-23 % fewer steps (the T-shirt's knit
+12 % more), the dress and the trousers ended at 1.1-1.5 x the seed yardstick, and GarmentCode's
+circle skirt s012 draped 4.0 s instead of 1.8 from its soft-sewn state (94,592 steps against
+52,160) and ended 15 mm (mean) from the default's state against the seed's 0.4.
+Draping soft too (soft_path_drape) is not the default either: the drape under gravity and
+friction ends elsewhere on the soft fabric (the tube 10-15 mm lower), and after the switch the real fabric took
 0.5-0.75 s to pull it back (the recoil decays at the damping rate, not the membrane's: kinetic
 damping after the switch froze it, and it moved on at 20-30 cm/s once released).
 """
