@@ -26,6 +26,24 @@ move towards each other to close their seams (GarmentCode's hoody: back torsos u
 down 8.5 cm, past a per-piece band at 0.26 s), but their common centre stays (3.2 cm at most);
 what drags the whole placed group up or down the body is the reaction to far pieces (sewing
 conserves momentum: no gravity, internal forces), and that is what the grouped band stops.
+
+Garment centre (`sew_centre_band`, opt-in): the whole garment's centre of mass (every piece, placed
+on the body or not), pinned: past the band it loses its mean vertical velocity and is moved back to
+the band's edge by one uniform shift (a rigid translation: nothing strains, unlike a per-piece shift).
+Why: sewing has no gravity and the seams' pulls are internal, so only the body moves that centre,
+and GarmentCode's pants slide down it. s006: its pants' top (95 cm) is placed at y 0.87-0.92 m on
+103-106 cm of hips; from 0.2 s of sewing ~70 of their particles press on the body's downward-facing
+surface at y 0.82 (the seat's underside), the body's push accelerates the whole garment, every
+piece at the same -1.1 to -1.3 m/s, and it slides 46 cm to the ankles by 0.8 s. The per-piece band
+cannot stop it: GarmentCode places the pant legs 12+ cm off the body, so only the cuffs and a
+waistband are held. The velocity alone (no shift) let the centre creep 3.3 cm in 0.8 s at a 2 cm
+band (the push grows as the seams close), so it is pinned. Measured at 0.02 m (60 s CPU cap, the
+corpus): s006 sew travel -490 -> -28 mm, 31 -> 17 crossings but 2.4 -> 11 % length (held on the hips:
+body stretch 9 %), still capped; s013 -469 -> +76 mm but its crotch seams stay 14 cm open on the body
+(58 -> 106 mm at the cap: the slide was what let them close); s020 capped while sewing at 37 mm
+(was draping at 1.48 mm); at 0.1 m s006 -96 mm, 0.96 mm open, 80 crossings, 8.9 % length, s013
+109 mm, s020 capped sewing at 2.3 mm. The bundled trousers
+are bit-identical (41,280 steps), the skirt takes 36,672 -> 43,904 steps. So not the default.
 """
 
 from __future__ import annotations
@@ -60,7 +78,7 @@ class HeightHold:
     """The sewing stage's height band per held piece (module docstring), for the free live particles."""
 
     def __init__(self, piece_id: np.ndarray, mass: np.ndarray, free: np.ndarray, x0: np.ndarray, band: float,
-                 held: np.ndarray, grouped: bool = False):
+                 held: np.ndarray, grouped: bool = False, pin: bool = False):
         pid = piece_id.reshape(-1)
         live = free & (mass.reshape(-1) > 0) & (pid >= 0)
         self.sel = np.nonzero(live & held[np.clip(pid, 0, len(held) - 1)])[0]
@@ -70,6 +88,7 @@ class HeightHold:
         self.m = mass.reshape(-1)[self.sel]
         self.M = np.bincount(self.pid, weights=self.m, minlength=self.n)
         self.band = float(band)
+        self.pin = pin  # also move a piece past the band back to its edge (sew_centre_band: one group, a rigid shift)
         self.y0 = self.centres(x0[:, 1])
 
     def centres(self, a: np.ndarray) -> np.ndarray:
@@ -79,7 +98,8 @@ class HeightHold:
 
     def apply(self, x: np.ndarray, v: np.ndarray) -> int:
         """Pieces whose centre is past the band: their mean vertical velocity away from it removed
-        (v in place; x is only read). Returns how many pieces were past it."""
+        (v in place; x is only read unless pin: then each such piece is moved back to the band's
+        edge, uniformly). Returns how many pieces were past it."""
         if len(self.sel) == 0:
             return 0
         d = self.centres(x[:, 1]) - self.y0
@@ -90,6 +110,8 @@ class HeightHold:
         vc = self.centres(v[:, 1])
         dv = np.where(out & (vc * side > 0.0), -vc, 0.0)
         v[self.sel, 1] += dv[self.pid]
+        if self.pin:
+            x[self.sel, 1] -= np.where(out, d - side * self.band, 0.0)[self.pid]
         return int(out.sum())
 
 

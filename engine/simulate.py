@@ -69,7 +69,9 @@ Height band (`sew_height_band`, engine.hold): with a body, sewing keeps every pi
 cannot hinge far-placed panels round and drag the garment up or down the body (GarmentCode's s016
 was sewn inside out, its waistband at knee height); `sew_height_group`: one band for the common
 centre of those pieces. Measured on every run with a body (engine.hold.SewTravel): how far that
-centre travelled while sewing (SimResult.sew_travel, a warning past 20 cm). engine.assemble sets a
+centre travelled while sewing (SimResult.sew_travel, a warning past 20 cm). Opt-in `sew_centre_band`:
+the whole garment's centre of mass held, moved back rigidly (engine.hold: the body's push slid
+GarmentCode's pants down it). engine.assemble sets a
 0.1 m band for a garment that engine.ringfit moved to where its top ring fits (ringfit.sew_options).
 
 Start: pieces placed up to 3 cm inside the body are pushed out first (engine.pushout, a warning
@@ -288,7 +290,7 @@ class Stages:
         self.relax = ChunkRelaxation(self.mass) if opt.drape_relaxation and self.g_drape > 0.0 else None
         # with a body, sewing keeps each piece near the height it is placed at (engine.hold)
         # and measures how far the pieces placed on the body travel while sewing (engine.hold.SewTravel)
-        self.hold, self.travel = None, None
+        self.hold, self.travel, self.centre_hold = None, None, None
         if body is not None and x0 is not None and hasattr(body, "sample"):
             live = model.mass.reshape(-1) > 0
             held = held_pieces(model.piece_id, live, body.sample(x0)[0], len(model.pieces))
@@ -296,6 +298,9 @@ class Stages:
             if opt.sew_height_band is not None:
                 self.hold = HeightHold(model.piece_id, model.mass, free, x0, opt.sew_height_band, held,
                                        opt.sew_height_group)
+            if opt.sew_centre_band is not None:
+                self.centre_hold = HeightHold(model.piece_id, model.mass, free, x0, opt.sew_centre_band,
+                                              np.ones(len(model.pieces), bool), grouped=True, pin=True)
         self.windup: Optional[Callable[[State], None]] = None  # per drape window (simulate: engine.windup)
         self.converged = False
         self.stop_reason = ""
@@ -560,8 +565,9 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             stages.backed_off()
             integ.halve_step()
             continue
-        if sewing and stages.hold is not None:
-            stages.hold.apply(state.x, state.v)
+        for hold in (stages.hold, stages.centre_hold) if sewing else ():
+            if hold is not None:
+                hold.apply(state.x, state.v)
         if sewing and stages.travel is not None:
             stages.travel.update(state.x)
         if stages.relax_now(state):

@@ -157,3 +157,67 @@ def test_simulate_reports_how_far_a_far_piece_drags_the_placed_one():
     assert res.sew_end == "all welded"
     assert -0.2 < res.sew_travel < -0.08, res.sew_travel
     assert not any("while sewing" in w for w in res.warnings)
+
+
+def test_the_centre_band_holds_the_whole_garment_pinned():
+    """sew_centre_band: Stages holds every piece's common centre (a piece 1 m off the body too), pinned
+    (moved back rigidly); with a body only, off by default."""
+    pat = stub_pattern()
+    pat["pieces"][0]["placement"] = {"translation": [-6.0, -5.0, 20.0]}
+    pat["pieces"][1]["placement"] = {"translation": [-6.0, -5.0, 120.0]}  # 1 m out
+    model = build_model(load_pattern(pat))
+    g = np.arange(-1.5, 1.51, 0.05)
+    X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
+    body = Body(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), np.int32), content_hash="", name="ball",
+                sdf=(np.sqrt(X ** 2 + Y ** 2 + Z ** 2) - 0.15).astype(np.float32), origin=np.full(3, -1.5),
+                spacing=0.05)
+    x0 = model.state().x
+    free = model.mass.reshape(-1) > 0
+    opt = SimOptions(sew_centre_band=0.02)
+    assert Stages(model, body, SimOptions(), free, x0).centre_hold is None  # off by default
+    assert Stages(model, None, opt, free, x0).centre_hold is None  # no body
+    hold = Stages(model, body, opt, free, x0).centre_hold
+    pid = model.piece_id.reshape(-1)
+    assert set(pid[hold.sel].tolist()) == {0, 1} and hold.n == 1 and hold.pin and hold.band == 0.02
+
+
+def test_a_pinned_group_past_the_band_is_moved_back_rigidly():
+    """pin (the garment's centre hold, sew_centre_band): a group whose centre went 30 cm down is moved
+    back to the band's edge by one uniform shift (no strain: every particle the same), and loses its
+    mean downward velocity; inside the band it is untouched."""
+    pid, mass, x0 = _two_pieces()
+    hold = HeightHold(pid, mass, mass > 0, x0, 0.02, np.array([True, True]), grouped=True, pin=True)
+    x, v = x0.copy(), np.zeros_like(x0)
+    x[:12, 1] -= 0.3 + np.linspace(0.0, 0.01, 12)  # the garment slid 30-31 cm down the body
+    v[:12, 1] = -0.5
+    x_before = x.copy()
+    assert hold.apply(x, v) == 1
+    shift = x[:12, 1] - x_before[:12, 1]
+    assert np.allclose(shift, shift[0]) and shift[0] > 0.27  # uniform, back up
+    assert abs(hold.centres(x[:, 1])[0] - hold.y0[0] + 0.02) < 1e-12  # at the band's edge
+    assert np.allclose(v[:12, 1], 0.0) and x[12, 1] == x_before[12, 1]  # the dead node is not moved
+    x2, v2 = x.copy(), v.copy()
+    x2[:12, 1] += 0.01  # back inside the band
+    x3 = x2.copy()
+    assert hold.apply(x2, v2) == 0 and np.array_equal(x2, x3)
+
+
+def test_simulate_holds_the_garment_centre_against_an_outside_push():
+    """With sewing under full gravity (the outside push a body gives GarmentCode's pants), the sewn
+    pair falls ~10 cm; with sew_centre_band 2 cm its centre ends within the band (a chunk's fall
+    past it is moved back), and the run sews all welded the same way."""
+    pat = stub_pattern()
+    pat["pieces"][0]["placement"] = {"translation": [-6.0, -5.0, 20.0]}
+    pat["pieces"][1]["placement"] = {"translation": [10.0, -5.0, 20.0]}
+    model = build_model(load_pattern(pat))
+    m = model.mass.reshape(-1)
+    y0 = float(m @ model.state().x[:, 1]) / m.sum()
+    drop = {}
+    for band in (None, 0.02):
+        opt = SimOptions(sew_gravity=1.0, sew_time_max=0.2, sew_patience=0.2, drape_time_max=1e-4, drape_time_min=0.0,
+                         sew_centre_band=band)
+        res = simulate(model, _ball(), opt)
+        drop[band] = float(m @ res.x[:, 1]) / m.sum() - y0
+        assert res.sew_end in ("all welded", "time cap")
+    assert drop[None] < -0.05, drop
+    assert -0.021 < drop[0.02] < 0.0, drop
