@@ -28,8 +28,13 @@ what drags the whole placed group up or down the body is the reaction to far pie
 conserves momentum: no gravity, internal forces), and that is what the grouped band stops.
 
 Garment centre (`sew_centre_band`, opt-in): the whole garment's centre of mass (every piece, placed
-on the body or not), pinned: past the band it loses its mean vertical velocity and is moved back to
-the band's edge by one uniform shift (a rigid translation: nothing strains, unlike a per-piece shift).
+on the body or not), pinned: once more than the band below where it started, it loses its mean
+vertical velocity and is moved back to the band's edge by one uniform shift (a rigid translation:
+nothing strains, unlike a per-piece shift). Below only: the body lifts tops and dresses while
+sewing (centre up 5-22 cm: s004 7.8, s012 5.4, s026 12.6, s033 22.2, the T-shirt 5.9, the dress 7.8;
+never more than 1.2 cm down: the trousers), onto the shoulders or the waist, where the drape's
+gravity finds them hanging; a garment slid down the legs does not climb back.
+
 Why: sewing has no gravity and the seams' pulls are internal, so only the body moves that centre,
 and GarmentCode's pants slide down it. s006: its pants' top (95 cm) is placed at y 0.87-0.92 m on
 103-106 cm of hips; from 0.2 s of sewing ~70 of their particles press on the body's downward-facing
@@ -38,12 +43,21 @@ piece at the same -1.1 to -1.3 m/s, and it slides 46 cm to the ankles by 0.8 s. 
 cannot stop it: GarmentCode places the pant legs 12+ cm off the body, so only the cuffs and a
 waistband are held. The velocity alone (no shift) let the centre creep 3.3 cm in 0.8 s at a 2 cm
 band (the push grows as the seams close), so it is pinned. Measured at 0.02 m (60 s CPU cap, the
-corpus): s006 sew travel -490 -> -28 mm, 31 -> 17 crossings but 2.4 -> 11 % length (held on the hips:
-body stretch 9 %), still capped; s013 -469 -> +76 mm but its crotch seams stay 14 cm open on the body
-(58 -> 106 mm at the cap: the slide was what let them close); s020 capped while sewing at 37 mm
-(was draping at 1.48 mm); at 0.1 m s006 -96 mm, 0.96 mm open, 80 crossings, 8.9 % length, s013
-109 mm, s020 capped sewing at 2.3 mm. The bundled trousers
-are bit-identical (41,280 steps), the skirt takes 36,672 -> 43,904 steps. So not the default.
+corpus, a loaded host; before -> after): s006 sew travel -490 -> -28 mm, gap 1.70 -> 1.16 mm,
+31 -> 14 crossings, but length 2.4 -> 11 % (held on the hips: body stretch 9 %), still capped in
+the drape; s013 -469 -> +76 mm, but its crotch seams stay 14 cm open on the body (58 -> 106 mm at
+the cap: the slide was what let them close); s020 (its held waistband first lifted +17 cm) gap
+1.48 -> 0.93 mm, 13 -> 17 crossings, length 2.6 -> 4.5 %, capped in the drape. Held both ways
+(first tried): s006 the same, s020 capped while sewing at 37 mm, the skirt 36,672 -> 43,904 steps;
+at 0.1 m both ways s006 -96 mm, 80 crossings, s013 109 mm. Below only, the nine other garments
+measured sew bit-identically (s004, s012, s026, s033, gc_dress_pencil, the bundled T-shirt, dress,
+skirt and trousers: their centre never 2 cm down while sewing). No pass gained or lost; s013 worse: so not the default.
+
+Tried, not kept: the top ring (s006's waistband, engine.ringfit's ring) held alone, its centre
+pinned at 2 cm (an outside hold, as GarmentCode attaches waistbands to the body, for the seams to
+pull the pants up to it): the garment's centre stayed (+1.7 cm at 0.8 s), but the light band pinned
+against the pants' pull backed off (s006: 2 back-offs, capped sewing at 20 mm; s013: 1, 104 mm); its
+velocity alone (no shift) only slowed the slide (-4.3 cm at 0.8 s against -46).
 """
 
 from __future__ import annotations
@@ -78,7 +92,7 @@ class HeightHold:
     """The sewing stage's height band per held piece (module docstring), for the free live particles."""
 
     def __init__(self, piece_id: np.ndarray, mass: np.ndarray, free: np.ndarray, x0: np.ndarray, band: float,
-                 held: np.ndarray, grouped: bool = False, pin: bool = False):
+                 held: np.ndarray, grouped: bool = False, pin: bool = False, below_only: bool = False):
         pid = piece_id.reshape(-1)
         live = free & (mass.reshape(-1) > 0) & (pid >= 0)
         self.sel = np.nonzero(live & held[np.clip(pid, 0, len(held) - 1)])[0]
@@ -89,6 +103,7 @@ class HeightHold:
         self.M = np.bincount(self.pid, weights=self.m, minlength=self.n)
         self.band = float(band)
         self.pin = pin  # also move a piece past the band back to its edge (sew_centre_band: one group, a rigid shift)
+        self.below_only = below_only  # only a piece below the band is held (sew_centre_band: the body lifts tops)
         self.y0 = self.centres(x0[:, 1])
 
     def centres(self, a: np.ndarray) -> np.ndarray:
@@ -103,7 +118,7 @@ class HeightHold:
         if len(self.sel) == 0:
             return 0
         d = self.centres(x[:, 1]) - self.y0
-        out = (np.abs(d) > self.band) & (self.M > 0)
+        out = ((-d if self.below_only else np.abs(d)) > self.band) & (self.M > 0)
         if not out.any():
             return 0
         side = np.sign(d)

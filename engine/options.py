@@ -102,11 +102,11 @@ class Staging:
                                                  "height it is placed at (engine.hold): far-placed panels that hinge "
                                                  "on the seams closing first turned a skirt inside out", "m", 0.0, 10.0,
                                            none="off")
-    sew_centre_band: Optional[float] = opt(None, "with a body, sewing keeps the whole garment's centre of mass within "
-                                                 "this of the height it starts at, moved back rigidly (engine.hold): "
-                                                 "the body's push on pants squeezed round the hips slid them 46 cm "
-                                                 "down it (measured, not the default: engine/hold.py)", "m", 0.0, 10.0,
-                                           none="off")
+    sew_centre_band: Optional[float] = opt(None, "with a body, sewing keeps the whole garment's centre of mass from "
+                                                 "going more than this below where it starts, moved back rigidly "
+                                                 "(engine.hold): the body's push on pants squeezed round the hips slid "
+                                                 "them 46 cm down it (measured, not the default: engine/hold.py)", "m",
+                                           0.0, 10.0, none="off")
     sew_thin_skin: bool = opt(False, "a sew not closing with every gap below 1 cm starts the skin's thinning "
                                      "(skin_drape) then and sews on for its ramp and a progress window "
                                      "(engine.simulate Stages._thin_skin_to_close; measured, not the default)")

@@ -70,8 +70,8 @@ cannot hinge far-placed panels round and drag the garment up or down the body (G
 was sewn inside out, its waistband at knee height); `sew_height_group`: one band for the common
 centre of those pieces. Measured on every run with a body (engine.hold.SewTravel): how far that
 centre travelled while sewing (SimResult.sew_travel, a warning past 20 cm). Opt-in `sew_centre_band`:
-the whole garment's centre of mass held, moved back rigidly (engine.hold: the body's push slid
-GarmentCode's pants down it). engine.assemble sets a
+the whole garment's centre of mass held from sliding down the body, moved back rigidly
+(engine.hold: the body's push slid GarmentCode's pants down it). engine.assemble sets a
 0.1 m band for a garment that engine.ringfit moved to where its top ring fits (ringfit.sew_options).
 
 Start: pieces placed up to 3 cm inside the body are pushed out first (engine.pushout, a warning
@@ -300,7 +300,8 @@ class Stages:
                                        opt.sew_height_group)
             if opt.sew_centre_band is not None:
                 self.centre_hold = HeightHold(model.piece_id, model.mass, free, x0, opt.sew_centre_band,
-                                              np.ones(len(model.pieces), bool), grouped=True, pin=True)
+                                              np.ones(len(model.pieces), bool), grouped=True, pin=True,
+                                              below_only=True)
         self.windup: Optional[Callable[[State], None]] = None  # per drape window (simulate: engine.windup)
         self.converged = False
         self.stop_reason = ""

@@ -178,7 +178,8 @@ def test_the_centre_band_holds_the_whole_garment_pinned():
     assert Stages(model, None, opt, free, x0).centre_hold is None  # no body
     hold = Stages(model, body, opt, free, x0).centre_hold
     pid = model.piece_id.reshape(-1)
-    assert set(pid[hold.sel].tolist()) == {0, 1} and hold.n == 1 and hold.pin and hold.band == 0.02
+    assert set(pid[hold.sel].tolist()) == {0, 1} and hold.n == 1 and hold.pin and hold.below_only
+    assert hold.band == 0.02
 
 
 def test_a_pinned_group_past_the_band_is_moved_back_rigidly():
@@ -200,6 +201,14 @@ def test_a_pinned_group_past_the_band_is_moved_back_rigidly():
     x2[:12, 1] += 0.01  # back inside the band
     x3 = x2.copy()
     assert hold.apply(x2, v2) == 0 and np.array_equal(x2, x3)
+    below = HeightHold(pid, mass, mass > 0, x0, 0.02, np.array([True, True]), grouped=True, pin=True,
+                       below_only=True)
+    x, v = x0.copy(), np.full_like(x0, 0.5)
+    x[:12, 1] += 0.3  # lifted 30 cm (the body lifting a top onto the shoulders): left alone
+    x2, v2 = x.copy(), v.copy()
+    assert below.apply(x2, v2) == 0 and np.array_equal(x2, x) and np.array_equal(v2, v)
+    x[:12, 1] -= 0.6  # 30 cm down: held
+    assert below.apply(x, v) == 1 and abs(below.centres(x[:, 1])[0] - below.y0[0] + 0.02) < 1e-12
 
 
 def test_simulate_holds_the_garment_centre_against_an_outside_push():
