@@ -47,7 +47,8 @@ corpus, a loaded host; before -> after): s006 sew travel -490 -> -28 mm, gap 1.7
 31 -> 14 crossings, but length 2.4 -> 11 % (held on the hips: body stretch 9 %), still capped in
 the drape; s013 -469 -> +76 mm, but its crotch seams stay 14 cm open on the body (58 -> 106 mm at
 the cap: the slide was what let them close); s020 (its held waistband first lifted +17 cm) gap
-1.48 -> 0.93 mm, 13 -> 17 crossings, length 2.6 -> 4.5 %, capped in the drape. Held both ways
+1.48 -> 0.93 mm, 13 -> 17 crossings, length 2.6 -> 4.5 %, capped in the drape; s018 87 -> 118 mm
+(its bodice still slides: travel -367 -> -310 mm); s037 (held by the ring fit) untouched. Held both ways
 (first tried): s006 the same, s020 capped while sewing at 37 mm, the skirt 36,672 -> 43,904 steps;
 at 0.1 m both ways s006 -96 mm, 80 crossings, s013 109 mm. Below only, the nine other garments
 measured sew bit-identically (s004, s012, s026, s033, gc_dress_pencil, the bundled T-shirt, dress,
