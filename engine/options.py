@@ -82,6 +82,9 @@ class Staging:
     free_space_gravity: bool = opt(False, "drape under gravity in free space too (with no body nothing holds "
                                           "the garment: off by default)")
     sew_gravity: float = opt(0.0, "fraction of gravity while sewing", lo=0.0, hi=1.0)
+    ring_sew_gravity: float = opt(0.0, "fraction of gravity a garment that the ring fit moved up the body sews "
+                                       "under, where sew_gravity is 0 (engine/ringfit.py sew_options; 0.3 closed "
+                                       "s016's side seams but left s030 sewing: opt-in)", lo=0.0, hi=1.0)
     sew_damping: float = opt(6.0, "mass-proportional damping while sewing (the paper's C = c m)", "1/s", 0.0, 1000.0)
     drape_damping: float = opt(8.0, "damping while draping (settles fast; the equilibrium does not depend on "
                                     "it)", "1/s", 0.0, 1000.0)

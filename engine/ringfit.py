@@ -35,7 +35,9 @@ What is done (fit_rings, before the model is built), with a body:
    geometry: bit-identical runs).
 4. A moved garment sews with engine.hold's height band (sew_options, RING_HOLD_BAND): a flared
    skirt's far panels, hinging on their hems, otherwise drag the band off the waist again while
-   its side seams are still open (s016, s030).
+   its side seams are still open (s016, s030); opt-in (SimOptions.ring_sew_gravity), under a
+   fraction of gravity, so that those panels hang from the band rather than swing up round it
+   (s016's side seams closed round the arms).
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ SHIFT_STEP = 0.01  # m between the trial shifts
 RING_RISE = 0.02  # the walk up stops once the misfit has risen this far above the least met
 RING_GAIN = 0.05  # a shift that fits nowhere is made only if it lowers the misfit by this much
 RING_HOLD_BAND = 0.1  # m: a moved garment's placed pieces are held this near their height while sewing
+RING_SEW_GRAVITY = 0.3  # the tried fraction of gravity for a moved garment's sewing (SimOptions.ring_sew_gravity)
 BAND_REACH = 0.1  # m: a band's loop reaches at most this far above the level it is started from (a curved band's dip)
 HANG_MARGIN = 0.05  # m: a piece reaching this far above the top ring's highest loop hangs the garment
 
@@ -390,10 +393,22 @@ def sew_options(geom: PatternGeom, sim: "SimOptions") -> "SimOptions":
     """The SimOptions to sew a garment with: if fit_rings moved it, each piece placed on the body is
     held within RING_HOLD_BAND of its new height while sewing (engine.hold; unless the caller set a
     band), so that the far pieces' pulls do not drag it off again (measured: s016 -282 -> -114 mm,
-    s030 -639 -> -118 mm of travel; garments not moved sew as before)."""
-    if geom.ring_shift == 0.0 or sim.sew_height_band is not None:
+    s030 -639 -> -118 mm of travel; garments not moved sew as before); and, opt-in
+    (sim.ring_sew_gravity > 0, where sim.sew_gravity is 0), it sews under that fraction of gravity.
+    Why: sewn without gravity, s016's ten flared panels (placed upright at the hem's radius, hem
+    corners touching) hinge on their hem seams with nothing to say which way is down; they swung up
+    round the held band (hem at y 1.1 m, over the forearms) and two side seams closed round the
+    arms, 60-70 mm open at their caps, sewing "not closing". Corpus, 60 s CPU cap, loaded host, at
+    RING_SEW_GRAVITY (0.3): s016 69.5 -> 0.61 mm, 91 -> 6 crossings, length 7.8 -> 3.5 %; s037
+    1.23 -> 1.01 mm, 8.5 -> 8.2 %, 10 crossings as before; but s030 (its band 15 % too tight
+    anywhere) went from all welded, 0.73 mm, 0 crossings to still sewing at the cap (2.5 mm, 44
+    crossings): so it stays off. Only moved garments: they hang from a ring (fit_rings moves no
+    garment a bodice places); every other run is unchanged either way."""
+    if geom.ring_shift == 0.0:
         return sim
-    return dataclasses.replace(sim, sew_height_band=RING_HOLD_BAND)
+    band = RING_HOLD_BAND if sim.sew_height_band is None else sim.sew_height_band
+    gravity = sim.ring_sew_gravity if sim.sew_gravity == 0.0 else sim.sew_gravity
+    return dataclasses.replace(sim, sew_height_band=band, sew_gravity=gravity)
 
 
 def ring_shift(geom: PatternGeom, body: Optional["Body"], skin: float, tol: float) -> tuple[float, list[str]]:

@@ -70,7 +70,8 @@ cannot hinge far-placed panels round and drag the garment up or down the body (G
 was sewn inside out, its waistband at knee height); `sew_height_group`: one band for the common
 centre of those pieces. Measured on every run with a body (engine.hold.SewTravel): how far that
 centre travelled while sewing (SimResult.sew_travel, a warning past 20 cm). engine.assemble sets a
-0.1 m band for a garment that engine.ringfit moved to where its top ring fits (ringfit.sew_options).
+0.1 m band (and, opt-in, ring_sew_gravity) for a garment that engine.ringfit moved to where its top
+ring fits (ringfit.sew_options).
 
 Start: pieces placed up to 3 cm inside the body are pushed out first (engine.pushout, a warning
 in SimResult.warnings); deeper starts are refused.

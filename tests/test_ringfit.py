@@ -1,6 +1,7 @@
 """engine.ringfit: loops of fabric round the body, the body's convex girth, and the move of a
 garment whose top ring is too tight where it is placed."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,8 +10,8 @@ import pytest
 from engine.body import body_from_arrays
 from engine.pattern import load_pattern
 from engine.options import SimOptions
-from engine.ringfit import (RING_HOLD_BAND, BodyGirth, fit_rings, garment_loops, misfit, ring_loops, ring_shift,
-                            round_trunk, sew_options, top_ring)
+from engine.ringfit import (RING_HOLD_BAND, RING_SEW_GRAVITY, BodyGirth, fit_rings, garment_loops, misfit,
+                            ring_loops, ring_shift, round_trunk, sew_options, top_ring)
 
 SEGMENTS = 48  # sides of the test body's cross-sections
 
@@ -120,6 +121,12 @@ def test_a_tight_band_is_moved_up_to_where_it_fits(body):
     assert moved.ring_shift == pytest.approx(dy) and geom.ring_shift == 0.0
     assert sew_options(moved, SimOptions()).sew_height_band == RING_HOLD_BAND
     assert sew_options(moved, SimOptions(sew_height_band=0.3)).sew_height_band == 0.3
+    # opt-in, under a fraction of gravity, so that its flared panels hang from the band (sew_gravity wins)
+    assert sew_options(moved, SimOptions()).sew_gravity == 0.0
+    ring = SimOptions(ring_sew_gravity=RING_SEW_GRAVITY)
+    assert sew_options(moved, ring).sew_gravity == RING_SEW_GRAVITY > 0.0
+    assert sew_options(moved, dataclasses.replace(ring, sew_gravity=1.0)).sew_gravity == 1.0
+    assert sew_options(geom, ring) is ring
     opt = SimOptions()
     assert sew_options(geom, opt) is opt
 
