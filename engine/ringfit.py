@@ -402,7 +402,8 @@ def sew_options(geom: PatternGeom, sim: "SimOptions") -> "SimOptions":
     RING_SEW_GRAVITY (0.3): s016 69.5 -> 0.61 mm, 91 -> 6 crossings, length 7.8 -> 3.5 %; s037
     1.23 -> 1.01 mm, 8.5 -> 8.2 %, 10 crossings as before; but s030 (its band 15 % too tight
     anywhere) went from all welded, 0.73 mm, 0 crossings to still sewing at the cap (2.5 mm, 44
-    crossings): so it stays off. Only moved garments: they hang from a ring (fit_rings moves no
+    crossings): so it stays off (at 0.1 g s016 stays 69.7 mm open and s030 still sews at the cap).
+    Only moved garments: they hang from a ring (fit_rings moves no
     garment a bodice places); every other run is unchanged either way."""
     if geom.ring_shift == 0.0:
         return sim
