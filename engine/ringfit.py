@@ -399,7 +399,8 @@ def sew_options(geom: PatternGeom, sim: "SimOptions") -> "SimOptions":
     corners touching) hinge on their hem seams with nothing to say which way is down; they swung up
     round the held band (hem at y 1.1 m, over the forearms) and two side seams closed round the
     arms, 60-70 mm open at their caps, sewing "not closing". Corpus, 60 s CPU cap, loaded host, at
-    RING_SEW_GRAVITY (0.3): s016 69.5 -> 0.61 mm, 91 -> 6 crossings, length 7.8 -> 3.5 %; s037
+    RING_SEW_GRAVITY (0.3): s016 69.5 -> 0.61 mm, 91 -> 6 crossings, length 7.8 -> 3.5 % (150 s
+    cap: equilibrium at 5.28 s, 0.69 mm, 5.0 % long, 4.3 % of it body stretch); s037
     1.23 -> 1.01 mm, 8.5 -> 8.2 %, 10 crossings as before; but s030 (its band 15 % too tight
     anywhere) went from all welded, 0.73 mm, 0 crossings to still sewing at the cap (2.5 mm, 44
     crossings): so it stays off (at 0.1 g s016 stays 69.7 mm open and s030 still sews at the cap).
