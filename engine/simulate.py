@@ -72,7 +72,8 @@ centre of those pieces. Measured on every run with a body (engine.hold.SewTravel
 centre travelled while sewing (SimResult.sew_travel, a warning past 20 cm). Opt-in `sew_centre_band`:
 the whole garment's centre of mass held from sliding down the body, moved back rigidly
 (engine.hold: the body's push slid GarmentCode's pants down it). engine.assemble sets a
-0.1 m band for a garment that engine.ringfit moved to where its top ring fits (ringfit.sew_options).
+0.1 m band (and, opt-in, ring_sew_gravity) for a garment that engine.ringfit moved to where its top
+ring fits (ringfit.sew_options).
 
 Start: pieces placed up to 3 cm inside the body are pushed out first (engine.pushout, a warning
 in SimResult.warnings); deeper starts are refused.
