@@ -49,6 +49,21 @@ designs compared at equal simulated time with the default's crossing_trace snaps
 TIE_EXCLUSION (a point excluded from every tie's list: the fight with compressed fabric beside it
 gone): s033 44,416 steps, s004 48,960, s034 40,384, T-shirt 5,312, but s038 20 crossings at 1.73 s
 and s010 42 at 1.77 s, and the hoody worse (capped at 6.35 s, 72 crossings, gap 3.46 mm): so off.
+Session 14 (tools/crossing_trace.py, GarmentCode's body, compared at equal simulated time; the
+default's crossings: the committed 60 s table, s011 133 at 2.23 s, s027 16 at 1.83 s):
+  while sewing only (SimOptions.self_contact_band_sew_only, the empty group from the drape's first
+  chunk: crossings form while sewing): s011 112 at 2.30 s, s027 67 at 1.90 s (worse: 64-68 from the
+  drape's start, the default 32 at 1.40 s); the hoody passes (43,904 steps, default 32,896: +33 %),
+  s033 passes (48,320, default 41,600: +16 %). So off.
+  velocity only (BAND_PUSH = False: a point inside r keeps its distance, nothing is pushed, the
+  whole run): s011 81 at 2.30 s, s027 67 at 1.90 s (the same counts as with the push at every
+  snapshot while sewing: no point came inside r there), and the hoody still never settles (7.24 s, 159,680 steps, its
+  welded crossings flipping between 0 and ~48 every 0.5 s snapshot: a band point oscillating
+  through a fold): so off. What is left on s011 (the velocity run's 81): the front torso's
+  neckline rolled over itself beside the collar seam, its grid through its own band(seam)
+  triangles (31), grid through grid (14), every pair of particles involved in contact (not
+  excluded) and the crossings all made between 1.0 and 1.2 s while sewing (the pieces mesh's
+  same-piece crossings 0 -> 39): what passes there is the particle contact, not only the band.
 """
 
 from __future__ import annotations
@@ -61,6 +76,7 @@ from numba import njit
 from .exclusion import excluded
 
 TIE_EXCLUSION = False  # True: a point is excluded from what any of its ties is, not only its anchor (module doc)
+BAND_PUSH = True  # False: a point inside r is not pushed out, only its approach removed (velocity only; an experiment)
 
 
 
@@ -108,16 +124,18 @@ def band_anchors(idx: np.ndarray, w: np.ndarray, inv_mass: np.ndarray) -> tuple[
 
 def band_group(model, inv_mass: np.ndarray, on: bool, n_live: int) -> tuple:
     """The `band` argument of selfcontact.self_contact: (anchor ptr, points, idx, w, m_e^-1,
-    candidate list (C, 2), state [outer build seen, candidates]); empty when off."""
+    candidate list (C, 2), state [outer build seen, candidates, TIE_EXCLUSION, BAND_PUSH]); empty
+    when off."""
     N = len(inv_mass)
     if not on or len(model.emb.idx) == 0:
         return (np.zeros(N + 1, np.int64), np.zeros(0, np.int64), np.zeros((0, 1), np.int64), np.zeros((0, 1)),
-                np.zeros(0), np.zeros((0, 2), np.int64), np.array([-1, 0, 0], np.int64))
+                np.zeros(0), np.zeros((0, 2), np.int64), np.array([-1, 0, 0, 1], np.int64))
     idx = np.ascontiguousarray(model.emb.idx, dtype=np.int64)
     w = np.ascontiguousarray(model.emb.w, dtype=np.float64)
     ptr, pts, im_e = band_anchors(idx, w, inv_mass)
     cap = 8 * len(pts) + 4 * n_live + 1024
-    return ptr, pts, idx, w, im_e, np.zeros((cap, 2), np.int64), np.array([-1, 0, int(TIE_EXCLUSION)], np.int64)
+    bstate = np.array([-1, 0, int(TIE_EXCLUSION), int(BAND_PUSH)], np.int64)
+    return ptr, pts, idx, w, im_e, np.zeros((cap, 2), np.int64), bstate
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -207,6 +225,7 @@ def band_contact(x, v, h, inv_mass, pairs, state, r, margin, skin, push, ex_ptr,
                                cand)
         bstate[0] = state[1]
     inv_h = 1.0 / h
+    push = push if bstate[3] > 0 else 0.0
     reach = r + margin
     reach2 = reach * reach
     r2 = r * r

@@ -25,6 +25,7 @@ import numba
 import numpy as np
 
 from . import kernels
+from .bandcontact import band_group
 from .model import Model
 from .options import SimOptions
 from .route import fabric_probes, fabric_sides, pair_neighbours, seam_partners, seam_tangents, update_routes
@@ -370,8 +371,12 @@ class Integrator:
             self._outline = (np.ascontiguousarray(model.emb.idx if on else np.zeros((0, 1), np.int64)),
                              np.ascontiguousarray(model.emb.w if on else np.zeros((0, 1))))
         self.self_contact = SelfContact(model, enabled=opt.self_collision, inv_mass=self.inv_mass,
-                                        band=opt.self_contact_band)
+                                        band=opt.self_contact_band,
+                                        fold_gap=opt.fold_guard if opt.fold_guard > 0.0 else None)
         self.selfc = self.self_contact.args() if len(self.self_contact.live) else None
+        # the band's contact for the sew stage only (SimOptions.self_contact_band_sew_only): the empty group
+        self._band_drape = band_group(model, self.inv_mass, False, 0) \
+            if opt.self_contact_band and opt.self_contact_band_sew_only and self.selfc is not None else None
         self.passes = self._passes(drag > 0)
 
     def _passes(self, drag: bool) -> list[str]:
@@ -396,6 +401,8 @@ class Integrator:
                       ctrl.ramp >= 1.0, opt.projection_iters, ctrl.kinetic, ctrl.learn,
                       ctrl.pair_deadband)
         body = self.body_group(ctrl)
+        if self._band_drape is not None and state.stage != "sew":
+            self.selfc = self.selfc[:-1] + (self._band_drape,)
         if self.body is not None and self.seam_group is not None and not state.welded.all():
             xe = self.embedded(state)
             update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),

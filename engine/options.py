@@ -188,6 +188,12 @@ class Contact:
                                        "thin skin (1 mm) tight waists sit at their length")
     self_contact_band: bool = opt(False, "the seams' and hems' embedded points (the outline band's outer corners) "
                                          "collide with other cloth particles too (engine.bandcontact)")
+    self_contact_band_sew_only: bool = opt(False, "with self_contact_band: the band's contact only while "
+                                                  "sewing, where the crossings form (off from the drape's "
+                                                  "start); measured no better (engine/bandcontact.py)")
+    fold_guard: float = opt(0.0, "a seam folded flat into a fin: the rows either side of it, excluded from "
+                                 "each other, keep at least this gap along their outer rows (engine/selfcontact.py "
+                                 "fold_guard); 0: off", "cells", 0.0, 1.0)
     friction: Optional[float] = opt(None, "Coulomb friction against the body (static: 1.2 x)", lo=0.0, hi=10.0,
                                     none="the fabric's")
     static_friction: float = opt(1.2, "static / kinetic friction coefficient against the body (a contact sticks "

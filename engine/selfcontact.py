@@ -73,6 +73,12 @@ sharp (what the zone did); it stops only the inner rows passing through each oth
 s037 (its leg seam's fin: the rows one cell out had passed, at cos -0.44 / -0.63 to the rows two
 out held at r): 16 -> 6 crossings at 0.1 cells (the 10 grid x grid gone; the 6 left are the
 bonding points' band at the seam line), equilibrium in 48,000 steps (45,184).
+Session 14: an option now (SimOptions.fold_guard, cells; default 0, off). At 0.1 cells, on
+GarmentCode's body (crossing_trace at equal simulated time; the default's from the committed 60 s
+table): s027 5 crossings at 1.90 s (default 16 at 1.83 s; its fins at the waistband's seams, every
+pair excluded), s008 11 at 2.60 s (12 at 2.59; its gap 0.75 mm, default 1.16), the hoody 34,304 steps
+(32,896), gc_shirt 34,368 (36,544), s033 41,600 (the same), the bundled dress 39,104 (the same), but
+s004 62,784 (48,192: +30 %) and the bundled T-shirt 5,376 (4,992: +8 %): so opt-in.
 Why the seam reach is longer: a seam is a hinge (no bending stiffness across it), and the sewn
 garment holds its two sides at whatever angle the garment's shape needs, down to a few tens of
 degrees at a neck point where collar, front and back meet. Two particles one cell from the seam

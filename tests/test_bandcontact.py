@@ -19,7 +19,7 @@ def _setup(qz: float):
     idx = np.array([[1, 0, -1]], np.int64)
     w = np.array([[1.5, -0.5, 0.0]])
     ptr, pts, im_e = band_anchors(idx, w, inv_mass)
-    band = (ptr, pts, idx, w, im_e, np.zeros((8, 2), np.int64), np.array([-1, 0, 0], np.int64))
+    band = (ptr, pts, idx, w, im_e, np.zeros((8, 2), np.int64), np.array([-1, 0, 0, 1], np.int64))
     pairs = np.array([[1, 2]], np.int64)
     state = np.array([1, 1, 0, 0, -1, 0], np.int64)  # one outer pair, first build
     return x, v, inv_mass, idx, w, band, pairs, state
@@ -45,6 +45,19 @@ def test_point_inside_r_is_pushed_to_r_and_momentum_is_kept():
     assert np.allclose((m[:, None] * x).sum(axis=0), p0, atol=1e-15)
 
 
+def test_velocity_only_keeps_a_point_inside_r_where_it_is_and_stops_its_approach():
+    """BAND_PUSH off (band state [3] = 0): nothing moves, the approaching normal velocity goes."""
+    r = 0.008
+    x, v, im, idx, w, band, pairs, state = _setup(0.004)
+    band[6][3] = 0
+    v[2, 2] = -1.0  # the particle comes down onto the point
+    x0 = x.copy()
+    assert band_contact(x, v, 1e-3, im, pairs, state, r, 0.25 * r, r, 100.0, *_NO_EX, band) == 0
+    assert np.array_equal(x, x0)
+    e_v = w[0, 0] * v[1] + w[0, 1] * v[0]
+    assert abs((v[2] - e_v)[2]) < 1e-12 and v[2, 2] < 0.0  # relative normal velocity 0, both move down
+
+
 def test_point_far_or_a_tie_is_not_touched():
     r = 0.008
     x, v, im, idx, w, band, pairs, state = _setup(0.05)  # beyond the search radius at the build
@@ -66,5 +79,30 @@ def test_with_tie_exclusion_a_particle_excluded_from_any_tie_is_not_a_candidate(
     x0 = x.copy()
     assert band_contact(x, v, 1e-3, im, pairs, state, r, 0.25 * r, r, 100.0, *ex, band) == 0
     assert band[6][1] == 0 and np.array_equal(x, x0)
-    band = band[:6] + (np.array([-1, 0, 0], np.int64),)  # anchor's exclusions only (the default)
+    band = band[:6] + (np.array([-1, 0, 0, 1], np.int64),)  # anchor's exclusions only (the default)
     assert band_contact(x, v, 1e-3, im, pairs, state, r, 0.25 * r, r, 100.0, *ex, band) == 1
+
+
+def test_sew_only_band_contact_is_dropped_when_the_drape_starts():
+    """SimOptions.self_contact_band_sew_only: the band's points collide while sewing, and from the
+    first chunk of the drape the step gets the empty band group (nothing to resolve)."""
+    from engine.integrator import Control, Integrator
+    from engine.model import build_model
+    from engine.options import SimOptions
+    from engine.pattern import load_pattern
+    from pattern_util import stub_pattern
+    model = build_model(load_pattern(stub_pattern()))
+    opt = SimOptions(self_contact_band=True, self_contact_band_sew_only=True)
+    integ = Integrator(model, None, opt)
+    assert len(integ.selfc[-1][1]) > 0  # points to collide while sewing
+    state = model.state()
+    integ.step(state, 2, Control(0.0, 1.0, 0.0, 0.0, 0.0))
+    assert len(integ.selfc[-1][1]) > 0
+    state.stage = "drape"
+    integ.step(state, 2, Control(0.0, 1.0, 0.0, 0.0, 0.0))
+    assert len(integ.selfc[-1][1]) == 0
+    on = Integrator(model, None, SimOptions(self_contact_band=True))
+    state = model.state()
+    state.stage = "drape"
+    on.step(state, 2, Control(0.0, 1.0, 0.0, 0.0, 0.0))
+    assert len(on.selfc[-1][1]) > 0  # without sew_only: the whole run

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from engine.integrator import pull_width, seam_arrays
@@ -84,3 +85,17 @@ def test_held_growth_is_off_by_default():
     model = build_model(load_pattern(stub_pattern()))
     assert Integrator(model, None, SimOptions()).held is None
     assert Integrator(model, None, SimOptions(held_doubling_time=0.025)).held is not None
+
+
+def test_fold_guard_option_builds_the_guard_and_is_off_by_default():
+    """SimOptions.fold_guard (cells) reaches SelfContact's fold guard (engine.selfcontact.fold_guard):
+    its quads of particles in the walked list, the first radius entry FOLD_FLAT r, then each gap."""
+    from engine.integrator import Integrator
+    from engine.selfcontact import FOLD_FLAT
+    model = build_model(load_pattern(stub_pattern()))
+    off = Integrator(model, None, SimOptions()).self_contact
+    assert len(off.zone_pq) == 0
+    sc = Integrator(model, None, SimOptions(fold_guard=0.1)).self_contact
+    b = float(model.rest[model.rest > 0].min())
+    assert sc.zone_pq.shape[1] == 4 and len(sc.zone_pq) > 0
+    assert sc.zone_r[0] == pytest.approx(FOLD_FLAT * sc.r) and np.allclose(sc.zone_r[1:], 0.1 * b)

@@ -84,6 +84,21 @@ def classify(model, sc, x, xe, limit: int = 40) -> list[str]:
     return lines
 
 
+def summary(lines: list[str]) -> list[tuple[int, str]]:
+    """classify's lines counted by (edge's pieces, triangle's pieces, kind, any pair excluded), most first."""
+    import re
+    from collections import Counter
+    c: Counter = Counter()
+    pat = re.compile(r"edge \S+ \[(.*?)\] x tri \[(.*?)\]  grid dist \S+  excluded (\d+)/\d+  seam \S+ mm  (.*?)  at")
+    for line in lines:
+        m = pat.match(line)
+        if m:
+            ep, tp, ex, kind = m.groups()
+            side = re.compile(r"\b(left|right)_")
+            c[f"{side.sub('', ep)} x {side.sub('', tp)}: {kind}, {'excluded' if int(ex) else 'not excluded'}"] += 1
+    return [(n, k) for k, n in c.most_common()]
+
+
 def counts(model, x, xe) -> tuple[int, int, int]:
     """(welded crossings, pieces-mesh crossings on the same piece, on different pieces)."""
     import numpy as np
@@ -115,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--zone-slope", type=float, help="the seam zone's SEAM_FOLD_SLOPE (default 0: off; 0.1736 = sin 10 deg: as built, ZONE_SLOPE; an experiment)")
     ap.add_argument("--fold-gap", type=float, help="the fold guard's FOLD_GUARD, cells (default 0: off; an experiment)")
     ap.add_argument("--band", action="store_true", help="the outline band in the self-contact (self_contact_band)")
+    ap.add_argument("--band-sew", action="store_true", help="with --band: only while sewing (self_contact_band_sew_only)")
+    ap.add_argument("--band-velocity", action="store_true", help="with --band: velocity only (bandcontact.BAND_PUSH off)")
     ap.add_argument("--save", type=Path, help="write the final state here (npz: x, xe)")
     a = ap.parse_args(argv)
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
@@ -128,6 +145,9 @@ def main(argv: list[str] | None = None) -> int:
     if a.reach is not None:
         import engine.selfcontact
         engine.selfcontact.EXCLUDE_REACH = a.reach
+    if a.band_velocity:
+        import engine.bandcontact
+        engine.bandcontact.BAND_PUSH = False
     if a.zone_slope is not None:
         import engine.selfcontact
         engine.selfcontact.SEAM_FOLD_SLOPE = a.zone_slope
@@ -135,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
         import engine.selfcontact
         engine.selfcontact.FOLD_GUARD = a.fold_gap
     opt = AssembleOptions(body=a.body, fit_body=a.fit_body, sim=SimOptions(self_collision=not a.no_self_collision,
-                                                                             self_contact_band=a.band))
+                                                                             self_contact_band=a.band,
+                                                                             self_contact_band_sew_only=a.band_sew))
     model, body = prepare(Path(a.pattern), opt)
     snaps: list[tuple[float, str, np.ndarray]] = []
 
@@ -167,8 +188,12 @@ def main(argv: list[str] | None = None) -> int:
     kernels.embedded_positions(res.x, model.emb.idx, model.emb.w, xe)
     if a.save:
         np.savez(a.save, x=res.x, xe=xe)
-    for line in classify(model, sc, res.x, xe):
+    lines = classify(model, sc, res.x, xe, limit=100000)
+    for line in lines[:40]:
         print(line)
+    print("by kind (pieces without left_/right_; excluded: some particle pair of edge and triangle is):")
+    for n, key in summary(lines):
+        print(f"{n:5d}  {key}")
     return 0
 
 
