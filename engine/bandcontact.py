@@ -63,7 +63,8 @@ default's crossings: the committed 60 s table, s011 133 at 2.23 s, s027 16 at 1.
   neckline rolled over itself beside the collar seam, its grid through its own band(seam)
   triangles (31), grid through grid (14), every pair of particles involved in contact (not
   excluded) and the crossings all made between 1.0 and 1.2 s while sewing (the pieces mesh's
-  same-piece crossings 0 -> 39): what passes there is the particle contact, not only the band.
+  same-piece crossings 0 -> 39; the default's: 0 -> 56 from 0.4 to 1.2 s): what passes there is
+  the particle contact, not only the band.
 """
 
 from __future__ import annotations

@@ -77,8 +77,9 @@ Session 14: an option now (SimOptions.fold_guard, cells; default 0, off). At 0.1
 GarmentCode's body (crossing_trace at equal simulated time; the default's from the committed 60 s
 table): s027 5 crossings at 1.90 s (default 16 at 1.83 s; its fins at the waistband's seams, every
 pair excluded), s008 11 at 2.60 s (12 at 2.59; its gap 0.75 mm, default 1.16), the hoody 34,304 steps
-(32,896), gc_shirt 34,368 (36,544), s033 41,600 (the same), the bundled dress 39,104 (the same), but
-s004 62,784 (48,192: +30 %) and the bundled T-shirt 5,376 (4,992: +8 %): so opt-in.
+(32,896), gc_shirt 34,368 (36,544), s033 41,600 (the same), s035 49,344 (49,920), the bundled dress
+39,104 (the same), but s004 62,784 (48,192: +30 %), the bundled T-shirt 5,376 (4,992: +8 %), s038 58
+crossings at 2.60 s (14) and s010 33 at 2.50 s (15; its sew "not closing", gap 1.57 mm): so opt-in.
 Why the seam reach is longer: a seam is a hinge (no bending stiffness across it), and the sewn
 garment holds its two sides at whatever angle the garment's shape needs, down to a few tens of
 degrees at a neck point where collar, front and back meet. Two particles one cell from the seam
