@@ -64,7 +64,8 @@ default's crossings: the committed 60 s table, s011 133 at 2.23 s, s027 16 at 1.
   triangles (31), grid through grid (14), every pair of particles involved in contact (not
   excluded) and the crossings all made between 1.0 and 1.2 s while sewing (the pieces mesh's
   same-piece crossings 0 -> 39; the default's: 0 -> 56 from 0.4 to 1.2 s): what passes there is
-  the particle contact, not only the band.
+  the particle contact, not only the band. Not its push bound: selfcontact.PUSH_SPEED 20 m/s (not
+  5) gave the default's counts at every snapshot to 1.0 s, and 84 crossings at 1.45 s (91).
 """
 
 from __future__ import annotations
