@@ -355,6 +355,14 @@ class Stages:
         if self.relax is not None:
             self.relax.restart()
 
+    def sewn_chunk(self, s: State) -> None:
+        """After a kept sewing chunk: the height holds act, the travel meter reads."""
+        for hold in (self.hold, self.centre_hold):
+            if hold is not None:
+                hold.apply(s.x, s.v)
+        if self.travel is not None:
+            self.travel.update(s.x)
+
     def relax_now(self, s: State) -> bool:
         """After a good drape chunk: True if every velocity is to be zeroed now (engine.relax)."""
         return self.relax is not None and s.stage == "drape" and self.relax.after_chunk(s.x, s.t)
@@ -571,11 +579,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
             stages.backed_off()
             integ.halve_step()
             continue
-        for hold in (stages.hold, stages.centre_hold) if sewing else ():
-            if hold is not None:
-                hold.apply(state.x, state.v)
-        if sewing and stages.travel is not None:
-            stages.travel.update(state.x)
+        if sewing:
+            stages.sewn_chunk(state)
         if stages.relax_now(state):
             integ.start_from_rest(state)
         good = state.copy()
