@@ -72,21 +72,26 @@ def test_only_pieces_placed_on_the_body_are_held():
     assert hold.apply(x2, v) == 0 and np.array_equal(x2, x)
 
 
-def test_the_sewing_stage_holds_only_with_a_body_and_a_band():
-    """engine.simulate.Stages builds the hold from the start positions (after any push-out), with a
-    body and sew_height_band set; pieces near the body are held, a piece 1 m out is not. The body: a
-    ball of 15 cm radius at the origin, its exact distance field on a 5 cm grid."""
+def _two_pieces_by_a_ball():
+    """The stub pattern's piece a placed 5-10 cm off a ball of 15 cm radius at the origin (its exact
+    distance field on a 5 cm grid), piece b 1 m out: (model, body, start x, free)."""
     pat = stub_pattern()
-    pat["pieces"][0]["placement"] = {"translation": [-6.0, -5.0, 20.0]}  # 5-10 cm off the ball
-    pat["pieces"][1]["placement"] = {"translation": [-6.0, -5.0, 120.0]}  # 1 m out
+    pat["pieces"][0]["placement"] = {"translation": [-6.0, -5.0, 20.0]}
+    pat["pieces"][1]["placement"] = {"translation": [-6.0, -5.0, 120.0]}
     model = build_model(load_pattern(pat))
     g = np.arange(-1.5, 1.51, 0.05)
     X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
     body = Body(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), np.int32), content_hash="", name="ball",
                 sdf=(np.sqrt(X ** 2 + Y ** 2 + Z ** 2) - 0.15).astype(np.float32), origin=np.full(3, -1.5),
                 spacing=0.05)
-    x0 = model.state().x
-    free = model.mass.reshape(-1) > 0
+    return model, body, model.state().x, model.mass.reshape(-1) > 0
+
+
+def test_the_sewing_stage_holds_only_with_a_body_and_a_band():
+    """engine.simulate.Stages builds the hold from the start positions (after any push-out), with a
+    body and sew_height_band set; pieces near the body are held, a piece 1 m out is not. The body: a
+    ball of 15 cm radius at the origin, its exact distance field on a 5 cm grid."""
+    model, body, x0, free = _two_pieces_by_a_ball()
     assert Stages(model, body, SimOptions(), free, x0).hold is None  # off by default
     assert Stages(model, body, SimOptions(), free, x0).travel.names == ["a"]  # measured by default
     assert Stages(model, None, SimOptions(), free, x0).travel is None
@@ -162,17 +167,7 @@ def test_simulate_reports_how_far_a_far_piece_drags_the_placed_one():
 def test_the_centre_band_holds_the_whole_garment_pinned():
     """sew_centre_band: Stages holds every piece's common centre (a piece 1 m off the body too), pinned
     (moved back rigidly); with a body only, off by default."""
-    pat = stub_pattern()
-    pat["pieces"][0]["placement"] = {"translation": [-6.0, -5.0, 20.0]}
-    pat["pieces"][1]["placement"] = {"translation": [-6.0, -5.0, 120.0]}  # 1 m out
-    model = build_model(load_pattern(pat))
-    g = np.arange(-1.5, 1.51, 0.05)
-    X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
-    body = Body(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), np.int32), content_hash="", name="ball",
-                sdf=(np.sqrt(X ** 2 + Y ** 2 + Z ** 2) - 0.15).astype(np.float32), origin=np.full(3, -1.5),
-                spacing=0.05)
-    x0 = model.state().x
-    free = model.mass.reshape(-1) > 0
+    model, body, x0, free = _two_pieces_by_a_ball()
     opt = SimOptions(sew_centre_band=0.02)
     assert Stages(model, body, SimOptions(), free, x0).centre_hold is None  # off by default
     assert Stages(model, None, opt, free, x0).centre_hold is None  # no body

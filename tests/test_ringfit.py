@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from body_util import revolution_mesh
 from engine.body import body_from_arrays
 from engine.pattern import load_pattern
 from engine.options import SimOptions
@@ -25,20 +26,7 @@ def radius(y: np.ndarray) -> np.ndarray:
 
 def column():
     """The test body's closed mesh (SEGMENTS-sided rings every cm, capped)."""
-    ys = np.arange(0.3, 1.5001, 0.01)
-    a = 2 * math.pi * np.arange(SEGMENTS) / SEGMENTS
-    V = [np.column_stack([r * np.cos(a), np.full(SEGMENTS, y), r * np.sin(a)]) for y, r in zip(ys, radius(ys))]
-    V = np.vstack(V + [[[0, ys[0], 0]], [[0, ys[-1], 0]]])
-    F = []
-    for i in range(len(ys) - 1):
-        for j in range(SEGMENTS):
-            a0, a1 = i * SEGMENTS + j, i * SEGMENTS + (j + 1) % SEGMENTS
-            F += [[a0, a1 + SEGMENTS, a1], [a0, a0 + SEGMENTS, a1 + SEGMENTS]]
-    lo, hi = len(V) - 2, len(V) - 1
-    top = (len(ys) - 1) * SEGMENTS
-    for j in range(SEGMENTS):
-        F += [[lo, j, (j + 1) % SEGMENTS], [hi, top + (j + 1) % SEGMENTS, top + j]]
-    return V, np.asarray(F)
+    return revolution_mesh(radius, SEGMENTS)
 
 
 @pytest.fixture(scope="module")

@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from body_util import revolution_mesh
 from engine import metrics as M
 from engine.body import body_from_arrays
 from engine.model import build_model
@@ -33,19 +34,8 @@ def girth(y: float) -> float:
 
 @pytest.fixture(scope="module")
 def body():
-    ys = np.arange(0.3, 1.5001, 0.01)
-    a = 2 * math.pi * np.arange(SEGMENTS) / SEGMENTS
-    V = [np.column_stack([r * np.cos(a), np.full(SEGMENTS, y), r * np.sin(a)]) for y, r in zip(ys, radius(ys))]
-    V = np.vstack(V + [[[0, ys[0], 0]], [[0, ys[-1], 0]]])
-    F = []
-    for i in range(len(ys) - 1):
-        for j in range(SEGMENTS):
-            a0, a1 = i * SEGMENTS + j, i * SEGMENTS + (j + 1) % SEGMENTS
-            F += [[a0, a1 + SEGMENTS, a1], [a0, a0 + SEGMENTS, a1 + SEGMENTS]]
-    lo, hi, top = len(V) - 2, len(V) - 1, (len(ys) - 1) * SEGMENTS
-    for j in range(SEGMENTS):
-        F += [[lo, j, (j + 1) % SEGMENTS], [hi, top + (j + 1) % SEGMENTS, top + j]]
-    return body_from_arrays(V, np.asarray(F), name="waist", spacing=0.02, use_cache=False)
+    V, F = revolution_mesh(radius, SEGMENTS)
+    return body_from_arrays(V, F, name="waist", spacing=0.02, use_cache=False)
 
 
 def _tube(name: str, front: float, back: float, height: float, y: float) -> tuple[list, list]:
