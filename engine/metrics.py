@@ -262,8 +262,7 @@ def seam_line_fabric_errors(model, x: np.ndarray) -> np.ndarray:
     for s in range(len(model.seam_names)):
         sides = []
         for side in (0, 1):
-            sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
-            sides.append(_side_fabric_strain(model, x, sel[np.argsort(pts.order[sel], kind="stable")]))
+            sides.append(_side_fabric_strain(model, x, pts.side_points(s, side)))
         R = pts.seam_R[s]
         if abs(R[0] - R[1]) <= 1e-9 * max(R):
             known = [v for v in sides if not math.isnan(v)]
@@ -378,14 +377,13 @@ def self_crossing_count(model, x: np.ndarray, xe: np.ndarray) -> tuple[int, int]
 def _body_stretch(model, xe: np.ndarray, body, skin: Optional[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                                                list[str]]:
     """seam_line_body_parts' stretch and offset parts, the sewing's part (seam_line_sewing_errors:
-    the line errors themselves without a body) and the warnings: the seam rings the body is too big
-    for (_ring_fit), then the lines it stretches; skin None: the default's."""
+    the line errors themselves without a body) and the stretch's warnings; skin None: the default's."""
     if body is None:
         return np.zeros(0), np.zeros(0), seam_line_errors(model, xe), []
     from .options import SimOptions
     stretch, offset, names = seam_line_body_parts(model, xe, body, SimOptions().skin if skin is None else float(skin))
     sewing = seam_line_sewing_errors(model, xe, stretch, offset)
-    return stretch, offset, sewing, _ring_fit(model, xe, body)[1] + body_stretch_warnings(stretch, names)
+    return stretch, offset, sewing, body_stretch_warnings(stretch, names)
 
 
 def _ring_fit(model, xe: np.ndarray, body) -> tuple[float, list[str]]:
@@ -426,7 +424,8 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
             pen_max, pen_n = penetration(xl, body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing,
                                          float(penetration_tol))
     n_cross, n_welded = self_crossing_count(model, x, xe)
-    stretch, offset, sewing, tight = _body_stretch(model, xe, body, skin)  # tight: the rings' warnings, then the lines'
+    stretch, offset, sewing, tight = _body_stretch(model, xe, body, skin)
+    fit_min, fit_warnings = _ring_fit(model, xe, body)  # engine.seamrings, once: 0.1-0.2 s of CPU a run
     e_el, e_k = float(getattr(result, "energy_elastic", 0.0) or 0.0), float(getattr(result, "energy_kinetic", 0.0) or 0.0)
     m = {
         "particles": int(model.n_particles),
@@ -449,7 +448,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "seam_length_error_seam_max": _max(seam_length_errors(model, xe)),
         "seam_length_body_stretch_max": _max(stretch), "seam_length_offset_max": _max(offset),
         "seam_length_error_sewing_max": _max(sewing), "seam_length_fold_max": _max(seam_line_fold_parts(model, x, xe)),
-        "seam_length_fit_min": _ring_fit(model, xe, body)[0], "outline_deviation_max_mm": _max(dev) * 1e3,
+        "seam_length_fit_min": fit_min, "outline_deviation_max_mm": _max(dev) * 1e3,
         "outline_deviation_mean_mm": _mean(dev) * 1e3,
         "outline_deviation_seam_max_mm": _max(dev[bond]) * 1e3,
         "outline_deviation_hem_max_mm": _max(dev[~bond]) * 1e3,
@@ -472,7 +471,7 @@ def compute_metrics(model, result, body=None, *, wall_s: Optional[float] = None,
         "sleep_potential": float(getattr(result, "sleep_potential", 0.0) or 0.0),
         **_sewing(result),
         "warnings": [*(body.warnings if body is not None else []), *getattr(model, "placement_warnings", []),
-                     *(getattr(result, "warnings", []) or []), *tight,
+                     *(getattr(result, "warnings", []) or []), *fit_warnings, *tight,
                      *(getattr(result, "held_open", []) or [])],
         "body_field": body.field_report() if body is not None else None,
         "guard_events": list(getattr(result, "guard_events", []) or []),

@@ -130,8 +130,7 @@ class Model:
         for s in range(len(self.seam_names)):
             eased = max(pts.seam_R[s]) / pts.seam_Rs[s] > 1.0 + 1e-9
             for side in ((0, 1) if eased else (0,)):
-                sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
-                sel = sel[np.argsort(pts.order[sel])]
+                sel = pts.side_points(s, side)
                 n = len(sel) - 1
                 parts.append((sel[:-1], sel[1:], np.full(n, s), np.full(n, side), np.full(n, not eased)))
         dts = (np.int64, np.int64, np.int64, np.int64, bool)

@@ -137,8 +137,7 @@ def _side_lines(model) -> tuple[np.ndarray, np.ndarray]:
     mid, chord = np.zeros((S, 2, 2)), np.zeros((S, 2, 2))
     for s in range(S):
         for side in (0, 1):
-            m = np.nonzero((pts.seam == s) & (pts.side == side))[0]
-            m = m[np.argsort(pts.order[m])]
+            m = pts.side_points(s, side)
             mid[s, side], chord[s, side] = pts.uv[m].mean(axis=0), pts.uv[m[-1]] - pts.uv[m[0]]
     return mid, chord
 

@@ -82,8 +82,7 @@ def _tangent(model, s: int, piece: int, node_end: int, into: bool) -> Optional[n
     a, b = (int(v) for v in model.seam_pieces[s])
     if piece not in (a, b):
         return None
-    sel = np.nonzero((pts.seam == s) & (pts.side == (0 if piece == a else 1)))[0]
-    uv = pts.uv[sel[np.argsort(pts.order[sel], kind="stable")]]
+    uv = pts.uv[pts.side_points(s, 0 if piece == a else 1)]
     if len(uv) < 2:
         return None
     d = uv[1] - uv[0] if node_end == 0 else uv[-2] - uv[-1]  # away from the end, into the seam
@@ -159,9 +158,7 @@ def seam_rings(model) -> list[SeamRing]:
 
 def _edge_length(model, s: int, side: int) -> float:
     """m: the designed length of seam s's side (0: a, 1: b) through its bonding particles."""
-    pts = model.pts
-    sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
-    uv = pts.uv[sel[np.argsort(pts.order[sel], kind="stable")]]
+    uv = model.pts.uv[model.pts.side_points(s, side)]
     return float(np.linalg.norm(np.diff(uv, axis=0), axis=1).sum())
 
 

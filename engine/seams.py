@@ -370,6 +370,11 @@ class SeamPoints:
     seam_R: np.ndarray  # (S, 2) R^I, R^II
     seam_n: np.ndarray  # (S,) N_s
 
+    def side_points(self, s: int, side: int) -> np.ndarray:
+        """Point indices of seam s's bonding particles on side `side` (0 a, 1 b), in order along the seam."""
+        sel = np.nonzero((self.seam == s) & (self.side == side))[0]
+        return sel[np.argsort(self.order[sel], kind="stable")]
+
 
 def place_bonding(pat: PatternGeom) -> SeamPoints:
     """Bonding particles for every seam (both sides, same count) and hem points on the rest."""

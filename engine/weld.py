@@ -127,8 +127,7 @@ def _chain(model, s: int, side: int, ring: _Ring, bset: dict, tol_t: float
     """(vertices, t) of a piece's mesh boundary along one side of seam s, from the last vertex at
     or before t = 0 to the first at or after t = 1; None if the boundary there is not one chain."""
     pts = model.pts
-    sel = np.nonzero((pts.seam == s) & (pts.side == side))[0]
-    sel = sel[np.argsort(pts.order[sel])]
+    sel = pts.side_points(s, side)
     if len(sel) < 2 or not ring.ok:
         return None
     t = ring.t_of(sel)
