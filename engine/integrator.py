@@ -372,7 +372,7 @@ class Integrator:
                              np.ascontiguousarray(model.emb.w if on else np.zeros((0, 1))))
         self.self_contact = SelfContact(model, enabled=opt.self_collision, inv_mass=self.inv_mass,
                                         band=opt.self_contact_band,
-                                        fold_gap=opt.fold_guard if opt.fold_guard > 0.0 else None)
+                                        fold_gap=opt.fold_guard)
         self.selfc = self.self_contact.args() if len(self.self_contact.live) else None
         # the band's contact for the sew stage only (SimOptions.self_contact_band_sew_only): the empty group
         self._band_drape = band_group(model, self.inv_mass, False, 0) \
@@ -401,8 +401,8 @@ class Integrator:
                       ctrl.ramp >= 1.0, opt.projection_iters, ctrl.kinetic, ctrl.learn,
                       ctrl.pair_deadband)
         body = self.body_group(ctrl)
-        if self._band_drape is not None and state.stage != "sew":
-            self.selfc = self.selfc[:-1] + (self._band_drape,)
+        if self._band_drape is not None and state.stage != "sew":  # once, at the drape's first step
+            self.selfc, self._band_drape = self.selfc[:-1] + (self._band_drape,), None
         if self.body is not None and self.seam_group is not None and not state.welded.all():
             xe = self.embedded(state)
             update_routes(self.body, xe, sa.pair_a, sa.pair_b, self.model.pts.pair_seam, len(self.model.seam_names),
@@ -488,6 +488,13 @@ class Integrator:
         if self.body is None:
             return np.zeros(self.model.H * self.model.W, np.uint8)
         return self._body[5]
+
+    def carry_contacts(self, other: "Integrator") -> None:
+        """The body contacts of another Integrator on the same particles copied in (contact flags,
+        stuck particles' anchors, clearances: engine.softpath's switch of fabric mid-run)."""
+        if self.body is not None:
+            for a, b in zip(self._body[5:8], other._body[5:8]):
+                a[...] = b
 
     def start_from_rest(self, state: State) -> None:
         """Every velocity zeroed; the next step starts from rest with half a velocity step (as

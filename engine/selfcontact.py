@@ -63,11 +63,11 @@ every particle there within reach of two seams, the pieces meeting folded by des
 lie at those strips, every pair of them excluded. The one-seam rule removes most of that (s038 57),
 but s024 and the pencil dress stay above off; turning it on only for the drape was worse (s037 45: pairs already inside
 their radius then pushed at once), and a velocity-only response too (s037 34, s038 122).
-The fold guard (session 12, off by default: FOLD_GUARD = 0; fold_guard, _fold_guard), the zone's
+The fold guard (session 12, off by default: SimOptions.fold_guard = 0; fold_guard, _fold_guard), the zone's
 one-sided alternative: for each pair excluded only through one seam, its two grid neighbours one
 step farther from the seam form an outer pair; while that pair lies within FOLD_FLAT r (the seam
 folded flat into a fin, its outer rows held at r by the lists), the inner pair's separation along
-the outer pair's may not fall below FOLD_GUARD cells. At any open angle the two separations are
+the outer pair's may not fall below fold_guard cells. At any open angle the two separations are
 parallel and the inner one is its full length, so the guard never pushes a hinge the garment holds
 sharp (what the zone did); it stops only the inner rows passing through each other. GarmentCode's
 s037 (its leg seam's fin: the rows one cell out had passed, at cos -0.44 / -0.63 to the rows two
@@ -177,7 +177,6 @@ EXCLUDE_REACH = EXCLUDE_STEPS * math.sqrt(2.0) + 1e-6  # ... = those within this
 SEAM_EXCLUDE_REACH = 2.0 * math.sqrt(2.0) + 1e-6  # across a seam: those within this, cells (module doc)
 ZONE_SLOPE = math.sin(math.radians(20.0) / 2.0)  # the seam zone as built: a seam folded below ~20 deg meets itself
 SEAM_FOLD_SLOPE = 0.0  # the default: pairs beyond EXCLUDE_REACH across a seam collide at this x D b; 0: none (doc)
-FOLD_GUARD = 0.0  # the fold guard's gap, cells (fold_guard; an experiment, off by default): 0 = none
 FOLD_FLAT = 1.5  # the fold guard acts only while its outer pair is within this x r (the seam folded flat)
 MOVE_BLOCK = 64  # nodes per block of the move pass (_moves_one)
 DENSE_ROWS_PER_PARTICLE = 4  # the dense scan's rows of cells, and its cells along x, at most (build_dense;
@@ -1243,7 +1242,7 @@ def _outward(model, live_mask: np.ndarray, dseam: np.ndarray, g: np.ndarray) -> 
 
 
 def fold_guard(model, ex_ptr: np.ndarray, ex_nbr: np.ndarray, ex_d: np.ndarray, live_mask: np.ndarray,
-               gap: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+               gap: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The fold guard's quads (Z, 4) (p, q, p', q') and gaps (Z,), cells -> times b by the caller:
     every pair (p, q) excluded only through one seam (seam_zone's pairs, single_seam_zone) with, for
     each, its grid neighbour one step farther from the seam (p', q'). While the outer pair lies within
@@ -1251,8 +1250,7 @@ def fold_guard(model, ex_ptr: np.ndarray, ex_nbr: np.ndarray, ex_d: np.ndarray, 
     pair's separation: the inner rows beside a seam folded flat cannot pass through each other
     (GarmentCode s037's leg seam: the rows one cell out passed, the rows two out held at r, the two
     separations at cos -0.44 and -0.63), and at any open angle the guard never touches (there
-    p - q is parallel to p' - q'). gap default FOLD_GUARD; 0: none."""
-    gap = FOLD_GUARD if gap is None else gap
+    p - q is parallel to p' - q'). gap 0: none."""
     if not gap > 0.0:
         return np.zeros((0, 2), np.int64), np.zeros(0)
     pq, _ = seam_zone(ex_ptr, ex_nbr, ex_d, EXCLUDE_REACH, 1.0, 1.0, slope=1.0)
@@ -1366,7 +1364,7 @@ class SelfContact:
                  margin: float | None = None, skin: float | None = None, inner_skin: float | None = None,
                  exclude_seams: bool = True, enabled: bool = True,
                  pairs_per_particle: int = PAIRS_PER_PARTICLE, inv_mass: np.ndarray | None = None,
-                 zone_slope: float | None = None, fold_gap: float | None = None, band: bool = False):
+                 zone_slope: float | None = None, fold_gap: float = 0.0, band: bool = False):
         H, W = model.H, model.W
         N = H * W
         # inv_mass: the run's (mass scaling, pinned particles: those never move, so never collide)
@@ -1387,7 +1385,7 @@ class SelfContact:
         if len(self.zone_pq):
             keep = single_seam_zone(model, self.zone_pq, SEAM_EXCLUDE_REACH)
             self.zone_pq, self.zone_r = np.ascontiguousarray(self.zone_pq[keep]), self.zone_r[keep]
-        if fold_gap is not None or FOLD_GUARD > 0.0:
+        if fold_gap > 0.0:
             quads, gaps = fold_guard(model, self.ex_ptr, self.ex_nbr, ex_d, live_mask & enabled, fold_gap)
             if len(quads):  # the walk's one list: the zone, or the guard (zone_r = [flat, gaps...], m)
                 if len(self.zone_pq):

@@ -94,9 +94,7 @@ class SoftPath:
         The drift windows start afresh (stages.backed_off): the calm is measured on the real fabric."""
         real = Integrator(model, body, opt, pinned)
         real.held, real.way = soft.held, soft.way
-        if body is not None:
-            for a, b in zip(real._body[5:8], soft._body[5:8]):
-                a[...] = b
+        real.carry_contacts(soft)
         self.on = False
         stages.backed_off()
         self.report.update(t_switch=float(s.t), steps_soft=int(s.steps), dt_soft_us=float(soft.h * 1e6),

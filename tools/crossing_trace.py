@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reach", type=float, help="self-contact exclusion reach, cells (an experiment)")
     ap.add_argument("--tmax", type=float, help="stop at this simulated time, s (capped runs compare)")
     ap.add_argument("--zone-slope", type=float, help="the seam zone's SEAM_FOLD_SLOPE (default 0: off; 0.1736 = sin 10 deg: as built, ZONE_SLOPE; an experiment)")
-    ap.add_argument("--fold-gap", type=float, help="the fold guard's FOLD_GUARD, cells (default 0: off; an experiment)")
+    ap.add_argument("--fold-gap", type=float, help="the fold guard's gap, cells (SimOptions.fold_guard; default 0: off)")
     ap.add_argument("--band", action="store_true", help="the outline band in the self-contact (self_contact_band)")
     ap.add_argument("--band-sew", action="store_true", help="with --band: only while sewing (self_contact_band_sew_only)")
     ap.add_argument("--band-velocity", action="store_true", help="with --band: velocity only (bandcontact.BAND_PUSH off)")
@@ -151,12 +151,10 @@ def main(argv: list[str] | None = None) -> int:
     if a.zone_slope is not None:
         import engine.selfcontact
         engine.selfcontact.SEAM_FOLD_SLOPE = a.zone_slope
-    if a.fold_gap is not None:
-        import engine.selfcontact
-        engine.selfcontact.FOLD_GUARD = a.fold_gap
     opt = AssembleOptions(body=a.body, fit_body=a.fit_body, sim=SimOptions(self_collision=not a.no_self_collision,
                                                                              self_contact_band=a.band,
-                                                                             self_contact_band_sew_only=a.band_sew))
+                                                                             self_contact_band_sew_only=a.band_sew,
+                                                                             fold_guard=a.fold_gap or 0.0))
     model, body = prepare(Path(a.pattern), opt)
     snaps: list[tuple[float, str, np.ndarray]] = []
 
