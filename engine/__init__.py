@@ -22,12 +22,19 @@ import types
 __version__ = "0.1.0"
 
 
+# run_steps (step.py) and every module its kernels come from (tests/test_layers.py checks the closure)
+KERNEL_SOURCES = ("kernels.py", "body.py", "step.py", "selfcontact.py", "bandcontact.py", "exclusion.py",
+                  "outline_contact.py")
+
+
 def _guard_numba_cache() -> None:
     """Drop numba's on-disk cache when any kernel source changed.
 
-    numba keys a cached function on its own file only: run_steps (step.py) inlines kernels from
-    kernels.py, body.py and selfcontact.py, and a stale cached copy of it crashes after those
-    change. One hash over the kernel files, stored beside the cache, decides.
+    numba keys a cached function on its own file only: run_steps (step.py) compiles in the kernels of
+    every module it imports from (KERNEL_SOURCES), and a stale cached copy of it crashes, or runs the
+    old code, after those change (bandcontact.py and exclusion.py were missing until session 15: an
+    edit to them left the cached run_steps as it was). One hash over the kernel files, stored beside
+    the cache, decides.
     """
     import hashlib
     from pathlib import Path
@@ -35,7 +42,7 @@ def _guard_numba_cache() -> None:
     here = Path(__file__).parent
     cache = here / "__pycache__"
     h = hashlib.sha256()
-    for name in ("kernels.py", "body.py", "step.py", "selfcontact.py"):
+    for name in KERNEL_SOURCES:
         p = here / name
         if p.exists():
             h.update(p.read_bytes())

@@ -156,3 +156,30 @@ def test_submodule_import_does_not_shadow_a_public_function():
     import engine.simulate  # noqa: F401
     assert callable(engine.assemble) and engine.assemble.__module__ == "engine.assemble"
     assert callable(engine.simulate) and engine.simulate.__module__ == "engine.simulate"
+
+
+def _top_level_graph() -> dict[str, set[str]]:
+    """Our modules each module imports at its top level (where numba's compiled callees come from)."""
+    g: dict[str, set[str]] = {}
+    for m, path in MODULES.items():
+        g[m] = set()
+        for node in ast.parse(path.read_text(), str(path)).body:
+            if isinstance(node, ast.ImportFrom) and node.level:
+                base = m.split(".") if path.name == "__init__.py" else m.split(".")[:-1]
+                mod = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
+                g[m].update(t for t in _targets(mod, [a.name for a in node.names]) if t != "engine")
+    return g
+
+
+def test_the_numba_cache_guard_hashes_every_module_run_steps_compiles_in():
+    """engine.KERNEL_SOURCES: run_steps' cached machine code holds the kernels of every module
+    engine.step imports, directly or not; one left out of the hash leaves a stale run_steps."""
+    g = _top_level_graph()
+    seen, todo = set(), ["engine.step"]
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo.extend(g.get(m, ()))
+    files = {MODULES[m].name for m in seen}
+    assert files <= set(engine.KERNEL_SOURCES), sorted(files - set(engine.KERNEL_SOURCES))
