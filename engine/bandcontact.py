@@ -66,6 +66,31 @@ default's crossings: the committed 60 s table, s011 133 at 2.23 s, s027 16 at 1.
   same-piece crossings 0 -> 39; the default's: 0 -> 56 from 0.4 to 1.2 s): what passes there is
   the particle contact, not only the band. Not its push bound: selfcontact.PUSH_SPEED 20 m/s (not
   5) gave the default's counts at every snapshot to 1.0 s, and 84 crossings at 1.45 s (91).
+Session 15 (why s011's neckline passes: tools/crossing_birth.py, snapshots every 5 ms of simulated
+time, GarmentCode's body, the default options): the front torso's crossings of itself form in two
+bursts while sewing, 0 -> 31 from 0.47 to 0.90 s (the collar seams 30 -> 15 mm open) and -> 56
+from 1.10 to 1.20 s (7 -> 3 mm). Each is a band(seam) point of the neckline (its seams to the
+collar's front pieces are sewn right side to wrong side: the collar turns over onto the front)
+lying in the plane of the front's own rolled-over layer (within 0.1 r), the edge's grid particle
+held r on the near side by the particle contact (no particle of the edge or the triangle came
+within r before the crossing formed: the contact works), and the point's seam partner, the
+collar's point, 0.1-0.3 r BEYOND that layer: the seam pulls the neckline's band through the
+front's own fold towards a target on its far side. Not the lists (exact), the push bound (session
+14), the radius or the welding; measured to 1.32 s (the front's crossings of itself, default 54):
+  contact radius 0.95 b (not 0.85): 62; with this module's contact 65, 20 of them grid x grid
+  between particles that collide (the pull drives the fabric itself through);
+  weld_tol 0.3 mm (a pair uncapped later): 52;
+  this module's contact: 53 (none until 1.12 s; then the collar's points are held 1.00 r from the
+  front's particles, but the front's point welded 0.01 r from them lies 0.5 r beyond the layer:
+  the band's edge threads the triangle with every point-particle distance >= r);
+  its push bound x 10: the seams stop closing (60 s CPU cap while sewing: s011 12.3 mm open, 178
+  crossings, a back-off; s027 12.6 mm open, 252);
+  a seam point colliding with the other pieces' particles its partner's anchor does not exclude
+  (beyond the other side's own reach, not the anchor's seam reach): 73 (welded 279: it fights the
+  seam).
+So no contact stops it without stalling the seam: what is wrong is where the collar's points are
+when the pull starts (beyond the front's fold), a placement or routing question (engine.route),
+left open. None of these is kept (no option added).
 """
 
 from __future__ import annotations

@@ -93,6 +93,10 @@ through each other beside the centre front seam, pairs that do collide: the moti
 through); now equilibrium at 1.74 s, 3 crossings. At the 1.23x shorter row-sum step it had settled
 with sqrt(2) too (6 crossings), as if what a fight feeds in grows with h (not measured further).
 With 2 sqrt(2) a seam folds to 25 degrees before its sides two cells out touch.
+Session 15, shorter the other way: a seam reach of 2 cells (the pairs beyond 2 cells of fabric
+across a seam collide), on GarmentCode's s027 (its waistband seams fold into fins): 30 crossings at
+1.81 s (default 16 at 1.83 s), 25 at 2.11 s; the fins' rows still pass (wb_front's grid through
+itself and its seam band, pairs excluded by the piece's own box or colliding): kept at 2 sqrt(2).
 Measured (session 6, on the final exported mesh): until then the same piece was excluded within
 2 grid steps and each seam along its whole length, 2 cells deep on both sides; GarmentCode's s003
 collar folded through the back torso inside that seam band (35 crossings, 0 with fabric paths),
