@@ -261,23 +261,16 @@ def ring_loops(geom: PatternGeom, axis: np.ndarray) -> list[Loop]:
     return [lp for lp in round_trunk(garment_loops(geom, only=top), axis) if frozenset(lp.pieces) == top]
 
 
-class BodyGirth:
-    """The body's convex girth round its trunk (or legs) at a height (module docstring, step 2),
-    from its mesh's horizontal cross-sections (cached per LEVEL_STEP)."""
+class MeshSlicer:
+    """A mesh's cross-sections by the levels of its y coordinate (engine.limbfit slices a body
+    turned so that a limb's axis is y)."""
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, skin: float = 0.0):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
         self.V = np.asarray(vertices, np.float64)
         self.F = np.asarray(faces, np.int64)
-        self.skin = float(skin)
         fy = self.V[self.F, 1]
         self.fy_lo, self.fy_hi = fy.min(axis=1), fy.max(axis=1)
         self.ylo, self.yhi = float(self.V[:, 1].min()), float(self.V[:, 1].max())
-        self._girth: dict[int, float] = {}
-        self.axis = np.zeros(2)
-        H = self.yhi - self.ylo
-        cs = [_centre(max(s, key=len)) for f in (0.52, 0.58, 0.64, 0.70) if (s := self.sections(self.ylo + f * H))]
-        if cs:  # the trunk's axis point: the largest cross-section's centre, hips to chest (arms are smaller)
-            self.axis = np.mean(cs, axis=0)
 
     def sections(self, y: float) -> list[np.ndarray]:
         """The body's cross-sections at height y: each connected cut as its xz points (k, 2). Each
@@ -299,6 +292,21 @@ class BodyGirth:
         # the cut's segments joined into connected cuts (ends snapped to 1 um so they meet exactly)
         merged = shapely.line_merge(shapely.multilinestrings(shapely.linestrings(np.round(seg, 6))))
         return [shapely.get_coordinates(g) for g in shapely.get_parts(merged) if shapely.get_num_points(g) > 2]
+
+
+class BodyGirth(MeshSlicer):
+    """The body's convex girth round its trunk (or legs) at a height (module docstring, step 2),
+    from its mesh's horizontal cross-sections (cached per LEVEL_STEP)."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, skin: float = 0.0):
+        super().__init__(vertices, faces)
+        self.skin = float(skin)
+        self._girth: dict[int, float] = {}
+        self.axis = np.zeros(2)
+        H = self.yhi - self.ylo
+        cs = [_centre(max(s, key=len)) for f in (0.52, 0.58, 0.64, 0.70) if (s := self.sections(self.ylo + f * H))]
+        if cs:  # the trunk's axis point: the largest cross-section's centre, hips to chest (arms are smaller)
+            self.axis = np.mean(cs, axis=0)
 
     def girth(self, y: float) -> float:
         """m: the perimeter of the convex hull of the cross-sections at y (rounded to LEVEL_STEP)

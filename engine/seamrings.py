@@ -197,6 +197,8 @@ class RingFit:
     lower: Optional[SeamRing] = None  # a band: the ring below it, sewn to the same pieces
     height: float = 0.0  # m: a band's height (between the two rings, in its pieces' plane)
     forced_lower: float = 0.0  # a band: the lower ring's length error where the band fits best
+    limb: str = ""  # a ring round a limb (engine.limbfit): "arm" or "leg"; y_min is then m along it from y1's point
+    reach: tuple[float, float] = (0.0, 0.0)  # a limb ring: m along the limb it can go from where it ends (-, +)
 
 
 def basin_min(f: Callable[[float], float], y: float, lo: float, hi: float) -> tuple[float, float]:
@@ -266,18 +268,23 @@ def _hem(model, pieces: frozenset, ring: SeamRing) -> Optional[tuple[SeamRing, f
 
 def ring_fits(model, xe: np.ndarray, body, skin: float) -> list[RingFit]:
     """Every seam ring round the trunk with the body's girth it meets, and every band between two of
-    them (module docstring, steps 2 and 3)."""
+    them (module docstring, steps 2 and 3); every other sewn ring round a limb (engine.limbfit)."""
+    from .limbfit import limb_fit
     from .ringfit import BodyGirth, Loop, round_trunk
     if body is None or len(getattr(body, "faces", ())) == 0:
         return []
     bg = BodyGirth(body.vertices, body.faces, skin)
-    found = []
+    found, limbs = [], []
     for ring in seam_rings(model):
         P0, P1 = _ring_points(model, model.emb_x0, ring), _ring_points(model, xe, ring)
         sel = np.isin(model.pts.pair_seam, ring.seams)
         gap = np.linalg.norm(xe[model.pts.pair_a[sel]] - xe[model.pts.pair_b[sel]], axis=1).max()
-        if gap <= RING_CLOSED and ring.length > 0 and round_trunk([Loop((), 0.0, ring.length, P0[:, [0, 2]])], bg.axis):
+        if gap > RING_CLOSED or ring.length <= 0:
+            continue
+        if round_trunk([Loop((), 0.0, ring.length, P0[:, [0, 2]])], bg.axis):
             found.append((ring, float(P0[:, 1].mean()), float(P1[:, 1].mean())))
+        elif (lf := limb_fit(model, xe, body, ring, P0, P1, skin, 0.5 * (bg.ylo + bg.yhi))) is not None:
+            limbs.append(lf)
     out = []
     for ring, y0, y1 in found:
         f, y = basin_min(_misfit(bg, ring.length), y1, bg.ylo, bg.yhi)
@@ -305,7 +312,7 @@ def ring_fits(model, xe: np.ndarray, body, skin: float) -> list[RingFit]:
             f, y = basin_min(lambda z: max(fr(z), fh(z + dz)), y1, bg.ylo - min(dz, 0.0), bg.yhi - max(dz, 0.0))
             if np.isfinite(f):
                 out.append(RingFit(ring, y0, y1, bg.girth(y), y, bg.girth(y1), f, ring_h, h, fh(y + dz)))
-    return out
+    return out + limbs
 
 
 def _names(model, ring: SeamRing) -> str:
@@ -327,7 +334,9 @@ def ring_warnings(model, fits: list[RingFit], tol: float = 0.01) -> list[str]:
             continue
         pieces = sorted({model.pieces[int(p)].name for r in (f.ring, f.lower) if r for s in r.seams
                          for p in model.seam_pieces[s]})
-        if f.lower is None:
+        if f.limb:
+            what = _limb_what(model, f, pieces)
+        elif f.lower is None:
             what = (f"the closed seam ring {_names(model, f.ring)} (pieces {', '.join(pieces)}) is "
                     f"{f.ring.length * 100:.1f} cm as sewn (each seam at its shorter side{_split(f.ring)}), but the "
                     f"body is at least {f.girth_min * 100:.1f} cm round at every height it can slide to (the least at "
@@ -345,7 +354,8 @@ def ring_warnings(model, fits: list[RingFit], tol: float = 0.01) -> list[str]:
                     f"the body is {f.girth_min * 100:.1f} cm round ({f.forced_lower * 100:+.1f} % at its lower ring")
         then = (f"held level its fabric must stretch {f.forced * 100:.2f} % or more at its ring or its hem wherever "
                 f"it sits: woven, it pulls its seam long" if hem else
-                f"held level it must stretch {f.forced * 100:.2f} % or more wherever it sits (tilted a little less), "
+                f"held {'square to the ' + f.limb if f.limb else 'level'} it must stretch {f.forced * 100:.2f} % or "
+                f"more wherever it sits (tilted a little less), "
                 f"so its seam length error will not come under {tol * 100:.0f} %")
         out.append(f"fit: {what}; {f.girth_end * 100:.1f} cm where it ends, y {f.y1:.2f} m): {then}: "
                    f"the pattern is too small for this body there")
@@ -359,3 +369,16 @@ def _split(ring: SeamRing) -> str:
         return ""
     return (f"; its two sides' edges are {ring.sides[0] * 100:.1f} and {ring.sides[1] * 100:.1f} cm, but split "
             f"differently between its seams, each longer edge gathered to the shorter")
+
+
+def _limb_what(model, f: RingFit, pieces: list[str]) -> str:
+    """ring_warnings' account of a ring round a limb (engine.limbfit)."""
+    lo, hi = f.reach
+    end = "hand" if f.limb == "arm" else "foot"
+    up, down = (f"{-lo * 100:.0f} cm" if np.isfinite(lo) else "any distance"), \
+        (f"{hi * 100:.0f} cm" if np.isfinite(hi) else "any distance")
+    held = f"the seams of its pieces let it go {up} up and {down} down the {f.limb} (towards the {end}) from where it ends"
+    return (f"the closed seam ring {_names(model, f.ring)} (pieces {', '.join(pieces)}) round an {f.limb} is "
+            f"{f.ring.length * 100:.1f} cm as sewn (each seam at its shorter side{_split(f.ring)}), but the {f.limb} "
+            f"is at least {f.girth_min * 100:.1f} cm round wherever it can slide along it ({held}; the least "
+            f"{f.y_min * 100:+.0f} cm from there")
