@@ -124,13 +124,14 @@ def judge(m: dict) -> tuple[str, str]:
     if m.get("converged") and not misses:
         return "pass", ""
     reason = str(m.get("stop_reason", ""))
-    capped = " cap of " in reason  # wall or CPU cap: the metrics of where it stopped
-    if capped:
-        return "capped", reason
     fit = [w for w in m.get("warnings") or [] if w.startswith("fit: ")]  # engine.seamrings
-    if fit and any(x.startswith("seam_length_error_max") for x in misses):
-        misses.append(f"the pattern is too small for the body ({len(fit)} seam ring(s) or band(s) in the warnings, "
-                      f"seam_length_fit_min {m.get('seam_length_fit_min') or 0:.4g})")
+    too_small = (f"the pattern is too small for the body ({len(fit)} seam ring(s) or band(s) in the warnings, "
+                 f"seam_length_fit_min {m.get('seam_length_fit_min') or 0:.4g})"
+                 if fit and any(x.startswith(("seam_length_error_max", "seam_gap_max_mm")) for x in misses) else "")
+    if " cap of " in reason:  # wall or CPU cap: the metrics of where it stopped (a ring the body forces open says so)
+        return "capped", reason + (f"; {too_small}" if too_small else "")
+    if too_small:
+        misses.append(too_small)
     return "finished", reason + ("; misses " + ", ".join(misses) if misses else "")
 
 

@@ -44,6 +44,10 @@ Definitions
   that much to spare), 0 without a body or ring. One above 1 % is named in the warnings: no run
   of that pattern on that body passes. A band with a free hem (a hoodie's hem band) is named where
   its fabric must stretch more than 3 % at its ring or hem (not in this value: the hem may take it).
+  A sewn ring round a limb (engine.limbfit: a cuff round an arm) counts the same way against the
+  limb's least convex girth as far along it as the garment's other seams let it go (s007's cuffs
+  +51 / +55 %), and a crotch below a trunk ring (engine.crotchfit: centre front and back seams)
+  against the body's convex length from front to back under it (s018 +28 %).
 - outline_deviation_max_mm / _mean_mm: how far the simulated boundary is from the designed
   outline, measured in each piece's own fabric. For every embedded outline point e (bonding and
   hem) and every edge particle t of its piece within 1.5 b of the point's DESIGNED position

@@ -36,6 +36,8 @@ What is measured (seam_rings, ring_fits):
    A ring's side pieces with a free edge at one distance from it (a hoodie's hem band, s024: 84.3 cm,
    15.7 cm tall: +6.1 %) are a band with that hem; the hem is not a seam and may take the strain, so such a
    band is named only past HEM_TOL and is not in the metric.
+4. Rings round a limb (engine.limbfit) and crotches below a trunk ring (engine.crotchfit) are judged
+   by those modules and named here the same way.
 Diagnostic only: nothing in the run changes.
 """
 
@@ -268,7 +270,9 @@ def _hem(model, pieces: frozenset, ring: SeamRing) -> Optional[tuple[SeamRing, f
 
 def ring_fits(model, xe: np.ndarray, body, skin: float) -> list[RingFit]:
     """Every seam ring round the trunk with the body's girth it meets, and every band between two of
-    them (module docstring, steps 2 and 3); every other sewn ring round a limb (engine.limbfit)."""
+    them (module docstring, steps 2 and 3); every other sewn ring round a limb (engine.limbfit); every
+    crotch between the legs below a trunk ring (engine.crotchfit)."""
+    from .crotchfit import crotch_fits
     from .limbfit import limb_fit
     from .ringfit import BodyGirth, Loop, round_trunk
     if body is None or len(getattr(body, "faces", ())) == 0:
@@ -312,7 +316,7 @@ def ring_fits(model, xe: np.ndarray, body, skin: float) -> list[RingFit]:
             f, y = basin_min(lambda z: max(fr(z), fh(z + dz)), y1, bg.ylo - min(dz, 0.0), bg.yhi - max(dz, 0.0))
             if np.isfinite(f):
                 out.append(RingFit(ring, y0, y1, bg.girth(y), y, bg.girth(y1), f, ring_h, h, fh(y + dz)))
-    return out + limbs
+    return out + limbs + crotch_fits(model, xe, body, found, bg)
 
 
 def _names(model, ring: SeamRing) -> str:
@@ -334,7 +338,9 @@ def ring_warnings(model, fits: list[RingFit], tol: float = 0.01) -> list[str]:
             continue
         pieces = sorted({model.pieces[int(p)].name for r in (f.ring, f.lower) if r for s in r.seams
                          for p in model.seam_pieces[s]})
-        if f.limb:
+        if f.limb == "crotch":
+            what = _crotch_what(model, f, pieces)
+        elif f.limb:
             what = _limb_what(model, f, pieces)
         elif f.lower is None:
             what = (f"the closed seam ring {_names(model, f.ring)} (pieces {', '.join(pieces)}) is "
@@ -352,6 +358,11 @@ def ring_warnings(model, fits: list[RingFit], tol: float = 0.01) -> list[str]:
                     f"and {_names(model, f.lower)} ({f.lower.length * 100:.1f} cm, {f.height * 100:.1f} cm below; "
                     f"pieces {', '.join(pieces)}) fits the body best with its upper ring at y {f.y_min:.2f} m, where "
                     f"the body is {f.girth_min * 100:.1f} cm round ({f.forced_lower * 100:+.1f} % at its lower ring")
+        if f.limb == "crotch":
+            out.append(f"fit: {what}: its fabric must stretch {f.forced * 100:.2f} % or more along it, so its front "
+                       f"and back cannot meet under the body and its inseams' tops stay open: the pattern is too small "
+                       f"for this body there")
+            continue
         then = (f"held level its fabric must stretch {f.forced * 100:.2f} % or more at its ring or its hem wherever "
                 f"it sits: woven, it pulls its seam long" if hem else
                 f"held {'square to the ' + f.limb if f.limb else 'level'} it must stretch {f.forced * 100:.2f} % or "
@@ -382,3 +393,13 @@ def _limb_what(model, f: RingFit, pieces: list[str]) -> str:
             f"{f.ring.length * 100:.1f} cm as sewn (each seam at its shorter side{_split(f.ring)}), but the {f.limb} "
             f"is at least {f.girth_min * 100:.1f} cm round wherever it can slide along it ({held}; the least "
             f"{f.y_min * 100:+.0f} cm from there")
+
+
+def _crotch_what(model, f: RingFit, pieces: list[str]) -> str:
+    """ring_warnings' account of a crotch too short for the body (engine.crotchfit)."""
+    names = " + ".join(f"'{model.seam_names[s]}'" for s in f.ring.seams)
+    return (f"the crotch {names} (pieces {', '.join(pieces)}), from the front of a closed seam ring "
+            f"round the trunk down between the legs and up to its back, is {f.ring.length * 100:.1f} cm (each seam at "
+            f"its shorter side), but the body is {f.girth_min * 100:.1f} cm from front to back under its crotch "
+            f"(its convex section by the seam's plane) at the lowest the ring can slide to ({f.reach[1] * 100:.0f} cm "
+            f"below where it ends, y {f.y1:.2f} m; {f.girth_end * 100:.1f} cm there)")

@@ -78,6 +78,12 @@ def test_judge_names_the_limits_missed_and_the_travel():
     assert judge(tight)[1] == ("equilibrium; misses seam_length_error_max 0.0283 > 0.01, the pattern is too small for "
                                "the body (1 seam ring(s) or band(s) in the warnings, seam_length_fit_min 0.0419)")
     assert judge({**tight, "seam_length_error_max": 0.004})[0] == "pass"
+    # capped with a seam the body holds open (a cuff round an arm, engine.limbfit): still capped, and says so
+    cuff = {**tight, "converged": False, "stop_reason": "CPU-time cap of 60 s reached", "seam_gap_max_mm": 40.8,
+            "seam_length_error_max": 0.004}
+    assert judge(cuff) == ("capped", "CPU-time cap of 60 s reached; the pattern is too small for the body (1 seam "
+                                     "ring(s) or band(s) in the warnings, seam_length_fit_min 0.0419)")
+    assert judge({**cuff, "warnings": []}) == ("capped", "CPU-time cap of 60 s reached")
 
 
 
