@@ -107,10 +107,10 @@ def body_under(V: np.ndarray, F: np.ndarray, a: np.ndarray, b: np.ndarray) -> Ca
     return under
 
 
-def crotch_fits(model, xe: np.ndarray, body, rings: list, bg) -> list:
-    """The engine.seamrings.RingFit (limb "crotch") of every crotch path below or above the sewn
-    trunk rings `rings` ((ring, placed height, final height) each; module docstring)."""
-    from .seamrings import RingFit, SeamRing
+def crotch_fits(model, xe: np.ndarray, body, rings: list, bg) -> list[tuple[tuple[int, ...], float, dict]]:
+    """(seams, designed length, engine.seamrings.RingFit's other fields) of every crotch path below
+    or above the sewn trunk rings `rings` ((SeamRing, placed height, final height) each; module
+    docstring); bg: the body's engine.ringfit.BodyGirth."""
     G, pos = _nodes(model, xe)
     out = []
     for ring, _, y1 in rings:
@@ -126,7 +126,6 @@ def crotch_fits(model, xe: np.ndarray, body, rings: list, bg) -> list:
             u, d = min((under(y_top - d), d) for d in drops)
             if length <= 0.0 or u <= 0.0:
                 continue
-            path = SeamRing(tuple(seams), length)
-            out.append(RingFit(path, y1, y1, u, y_top - d, under(y_top), u / length - 1.0, limb="crotch",
-                               reach=(0.0, d)))
+            out.append((tuple(seams), length, dict(y0=y1, y1=y1, girth_min=u, y_min=y_top - d, girth_end=under(y_top),
+                                                   forced=u / length - 1.0, limb="crotch", reach=(0.0, d))))
     return out

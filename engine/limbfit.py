@@ -173,11 +173,11 @@ def limb_misfit(sl: _Slices, P: np.ndarray, length: float, reach: tuple[float, f
     return (*best, g0)
 
 
-def limb_fit(model, xe: np.ndarray, body, ring, P0: np.ndarray, P1: np.ndarray, skin: float, y_mid: float):
-    """The engine.seamrings.RingFit of a sewn ring (its bonding midpoints placed P0 and at the end
-    P1) round a limb, or None if it encloses none; y_mid: the body's mid height (above it a limb
-    is an arm)."""
-    from .seamrings import RingFit
+def limb_fit(model, xe: np.ndarray, body, ring, P0: np.ndarray, P1: np.ndarray, skin: float, y_mid: float
+             ) -> Optional[dict]:
+    """engine.seamrings.RingFit's fields (but its ring) for a sewn ring (its bonding midpoints placed
+    P0 and at the end P1) round a limb, or None if it encloses none; y_mid: the body's mid height
+    (above it a limb is an arm)."""
     sl = limb_axis(body.vertices, body.faces, P1, xe.mean(axis=0))
     if sl is None:
         return None
@@ -187,6 +187,5 @@ def limb_fit(model, xe: np.ndarray, body, ring, P0: np.ndarray, P1: np.ndarray, 
     if not np.isfinite(f):
         return None
     s0 = float(P1.mean(axis=0) @ axis)
-    return RingFit(ring, float(P0[:, 1].mean()), float(P1[:, 1].mean()), g, s - s0, g0, f,
-                   limb="arm" if P1[:, 1].mean() > y_mid else "leg",
-                   reach=(reach[0] - s0, reach[1] - s0))
+    return dict(y0=float(P0[:, 1].mean()), y1=float(P1[:, 1].mean()), girth_min=g, y_min=s - s0, girth_end=g0,
+                forced=f, limb="arm" if P1[:, 1].mean() > y_mid else "leg", reach=(reach[0] - s0, reach[1] - s0))

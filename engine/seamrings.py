@@ -288,7 +288,7 @@ def ring_fits(model, xe: np.ndarray, body, skin: float) -> list[RingFit]:
         if round_trunk([Loop((), 0.0, ring.length, P0[:, [0, 2]])], bg.axis):
             found.append((ring, float(P0[:, 1].mean()), float(P1[:, 1].mean())))
         elif (lf := limb_fit(model, xe, body, ring, P0, P1, skin, 0.5 * (bg.ylo + bg.yhi))) is not None:
-            limbs.append(lf)
+            limbs.append(RingFit(ring, **lf))
     out = []
     for ring, y0, y1 in found:
         f, y = basin_min(_misfit(bg, ring.length), y1, bg.ylo, bg.yhi)
@@ -316,7 +316,8 @@ def ring_fits(model, xe: np.ndarray, body, skin: float) -> list[RingFit]:
             f, y = basin_min(lambda z: max(fr(z), fh(z + dz)), y1, bg.ylo - min(dz, 0.0), bg.yhi - max(dz, 0.0))
             if np.isfinite(f):
                 out.append(RingFit(ring, y0, y1, bg.girth(y), y, bg.girth(y1), f, ring_h, h, fh(y + dz)))
-    return out + limbs + crotch_fits(model, xe, body, found, bg)
+    crotches = [RingFit(SeamRing(seams, length), **kw) for seams, length, kw in crotch_fits(model, xe, body, found, bg)]
+    return out + limbs + crotches
 
 
 def _names(model, ring: SeamRing) -> str:
