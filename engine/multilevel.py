@@ -45,6 +45,7 @@ grew them), with the usual equilibrium test.
 from __future__ import annotations
 
 import dataclasses
+import re
 import time
 from dataclasses import dataclass
 from typing import Callable, Optional
@@ -77,9 +78,33 @@ class Prolongation:
         return out
 
 
-def coarse_geom(geom: PatternGeom, factor: float = COARSEN) -> PatternGeom:
-    """The same pattern with every piece's cell `factor` times larger."""
-    return dataclasses.replace(geom, pieces=[dataclasses.replace(p, cell=p.cell * factor) for p in geom.pieces])
+def coarse_geom(geom: PatternGeom, factor: float = COARSEN, keep: frozenset = frozenset()) -> PatternGeom:
+    """The same pattern with every piece's cell `factor` times larger (the pieces named in `keep`:
+    their own cell)."""
+    return dataclasses.replace(geom, pieces=[dataclasses.replace(p, cell=p.cell * (1.0 if p.name in keep else factor))
+                                             for p in geom.pieces])
+
+
+_ON_PIECE = re.compile(r"on piece '([^']+)'")
+
+
+def coarse_model(geom: PatternGeom, fine: Model) -> tuple[Model, frozenset]:
+    """The coarse level's Model and the pieces kept at their own cell. A piece too thin or too
+    sharp for 2b (its seam points find no edge particles: SeamError naming it) keeps its cell b,
+    the others are coarsened: GarmentCode's s022 (tiered dress) has a tier band one coarse row wide,
+    and with every piece at 2b its coarse grid did not build (the whole run went single-level).
+    Raises SeamError / ValueError when the error names no piece left to keep, or when every piece
+    would be kept (no coarse level then)."""
+    keep: frozenset = frozenset()
+    names = {p.name for p in geom.pieces}
+    while True:
+        try:
+            return build_model(coarse_geom(geom, keep=keep), join=fine.join, retie_corners=fine.retie_corners), keep
+        except SeamError as e:
+            bad = set(_ON_PIECE.findall(str(e))) & (names - keep)
+            if not bad or keep | bad == names:
+                raise
+            keep = keep | bad
 
 
 def prolongation(fine: Model, coarse: Model) -> Prolongation:
@@ -262,7 +287,7 @@ def simulate_coarse_to_fine(geom: PatternGeom, fine: Model, body, opt: SimOption
         return res
 
     try:
-        coarse = build_model(coarse_geom(geom), join=fine.join, retie_corners=fine.retie_corners)
+        coarse, kept = coarse_model(geom, fine)
         prol = prolongation(fine, coarse)
     except (SeamError, ValueError) as e:
         return single(f"the grid at {COARSEN:g} x the cell does not build ({e})", [])
@@ -289,6 +314,9 @@ def simulate_coarse_to_fine(geom: PatternGeom, fine: Model, body, opt: SimOption
     res.backoffs += cres.backoffs
     res.guard_events = cres.guard_events + res.guard_events
     res.warnings = cres.warnings + res.warnings
+    if kept:
+        res.warnings.append(f"coarse-to-fine: {len(kept)} piece(s) too thin for {COARSEN:g} x the cell kept their "
+                            f"own on the coarse level: {', '.join(sorted(kept))}")
     return res
 
 

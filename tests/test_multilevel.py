@@ -14,8 +14,8 @@ import pytest
 from conftest import geom_of, pattern, rect, seam, side
 from engine import kernels
 from engine.model import build_model
-from engine.multilevel import (carry_chain_multipliers, carry_pair_multipliers, coarse_geom, prolong_state,
-                               prolongation, simulate_coarse_to_fine)
+from engine.multilevel import (carry_chain_multipliers, carry_pair_multipliers, coarse_geom, coarse_model,
+                               prolong_state, prolongation, simulate_coarse_to_fine)
 from engine.options import AssembleOptions, SimOptions
 
 
@@ -130,3 +130,16 @@ def test_a_run_reports_both_levels_and_a_coarse_grid_that_does_not_build_falls_b
     g = geom_of(_squares(1.5))  # 1.5 cm wide: one row of nodes at 2 cm
     res = simulate_coarse_to_fine(g, build_model(g), None, quick)
     assert res.levels == [] and "does not build" in res.warnings[-1] and "single-level run" in res.warnings[-1]
+
+
+def test_a_piece_too_thin_for_the_coarse_cell_keeps_its_own():
+    pat = pattern([rect("a", 1.5, 6), rect("b", 5.0, 6, placement={"translation": [2, 0, 0]})],
+                  [seam("s", side("a", 1, 2), side("b", 0, 3))], cell_size=1.0)
+    g = geom_of(pat)  # a: 1.5 cm wide, one row of nodes at 2 cm; b: 5 cm
+    fine = build_model(g)
+    coarse, kept = coarse_model(g, fine)
+    assert kept == {"a"}
+    assert [p.grid.cell for p in coarse.pieces] == pytest.approx([0.01, 0.02])
+    res = simulate_coarse_to_fine(g, fine, None, SimOptions(sew_time_max=0.15, drape_time_max=0.15,
+                                                              drape_time_min=0.0))
+    assert len(res.levels) == 2 and "kept their own" in res.warnings[-1] and "a" in res.warnings[-1]
