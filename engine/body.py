@@ -1016,31 +1016,57 @@ def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf:
     projection (_project_block), then every response (_respond_block): each stage's iterations are
     independent, so the core runs several contacts at once. The same operations on the same
     numbers as collide_body's particle by particle: bit-identical (particles are independent)."""
+    return collide_body_planes(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_kinetic, dt, active_out,
+                               x_ref, clear, lipschitz, near_limit, np.zeros((0, 4)), 0.0)
+
+
+
+@njit(cache=True, nogil=True)
+def collide_body_planes(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_kinetic, dt, active_out, x_ref,
+                        clear, lipschitz, near_limit, plane, plane_r):  # pragma: no cover - numba
+    """collide_body_serial with the contact plane cache (SimOptions.contact_plane, opt-in; plane_r 0:
+    off, and the results are collide_body_serial's bit for bit). Why: on a resting garment most
+    contacts are the same particles step after step (the trousers while sewing: ~1,400 of 9,634
+    particles, 92 % of the field samples), each paying two field samples for a displacement of
+    micrometres. A contact's projected point p0 (kept in x_ref, unused for a contact) and the unit
+    normal n0 there with the skin it was projected to (plane[i] = n0, s0) stand for the field
+    while the particle stays within plane_r of p0: phi(x) ~ s0 + n0.(x - p0), wrong by about
+    plane_r^2 / 2R on a skin of curvature radius R (0.5 mm on a 3 cm limb: 4 um). A plane contact
+    (clear[i] = -1, plane[i, 3] >= 0) is then projected onto the plane and responds as a sampled
+    one (_plane_contact); one leaving the disc is sampled again. Measured (session 15, 0.5 mm, README
+    "Contact planes"): a step 5-9 % cheaper, but the equilibrium's step count moves -4 to +14 % (the
+    five garments' CPU -8.6 % trousers to +6 % T-shirt): opt-in."""
     n_contacts = 0
     inv_dt = 1.0 / dt if dt > 0.0 else 0.0
     idx = np.empty(CONTACT_BLOCK, np.int64)
     s = np.empty((CONTACT_BLOCK, 7))
     n = x.shape[0]
+    r2 = plane_r * plane_r
     for start in range(0, n, CONTACT_BLOCK):
-        m = _test_block(x, inv_mass, sdf, origin, inv_h, skin, active_out, x_ref, clear, lipschitz, near_limit,
-                        start, min(start + CONTACT_BLOCK, n), idx, s)
+        m, k = _test_block(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, active_out,
+                           x_ref, clear, lipschitz, near_limit, start, min(start + CONTACT_BLOCK, n), idx, s,
+                           plane, r2)
         _project_block(x, sdf, origin, inv_h, skin, idx, s, m)
         _respond_block(x, v, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, idx, s, m)
-        n_contacts += m
+        if r2 > 0.0:
+            _keep_planes(x_ref, plane, skin, idx, s, m)
+        n_contacts += m + k
     return n_contacts
 
 
 @njit(cache=True, nogil=True)
-def _test_block(x, inv_mass, sdf, origin, inv_h, skin, active_out, x_ref, clear, lipschitz, near_limit, start,
-                stop, idx, s):  # pragma: no cover - numba
+def _test_block(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, active_out, x_ref, clear,
+                lipschitz, near_limit, start, stop, idx, s, plane, r2):  # pragma: no cover - numba
     """collide_body_serial's first stage for particles start..stop-1: the clearance check, then, for
     those it does not clear, the field's full sample (value and gradient: a contact's projection
     starts from it), then the verdict. Three loops, so that the samples run back to back (one after
     the clearance check's branches cost ~50 ns, in a loop of their own ~29: the T-shirt). The value
     is sdf_value's inside the grid, bit for bit (outside, where the two round differently, it is the
     field box's 5 cm margin or more away: no contact, clear at near_limit either way). A contact's
-    index goes to idx and its sample to s[:, 0:4]; returns how many."""
+    index goes to idx and its sample to s[:, 0:4]. With r2 > 0, a particle within its contact plane's
+    disc is answered by the plane here (collide_body_planes). Returns (sampled contacts, plane contacts)."""
     m = 0
+    k = 0
     for i in range(start, stop):
         active_out[i] = 0
         if inv_mass[i] <= 0.0:
@@ -1052,12 +1078,21 @@ def _test_block(x, inv_mass, sdf, origin, inv_h, skin, active_out, x_ref, clear,
             dz = x[i, 2] - x_ref[i, 2]
             if dx * dx + dy * dy + dz * dz < c * c:
                 continue
+        elif c < 0.0 and r2 > 0.0 and plane[i, 3] >= 0.0:  # a contact last step, with its plane
+            dx = x[i, 0] - x_ref[i, 0]
+            dy = x[i, 1] - x_ref[i, 1]
+            dz = x[i, 2] - x_ref[i, 2]
+            if dx * dx + dy * dy + dz * dz < r2:
+                if _plane_contact(x, v, i, x_ref, plane, skin, mu_static, mu_kinetic, inv_dt, dx, dy, dz):
+                    active_out[i] = 1
+                    k += 1
+                continue
         idx[m] = i
         m += 1
     for q in range(m):
         i = idx[q]
         s[q, 0], s[q, 1], s[q, 2], s[q, 3] = _sdf_sample_raw(sdf, origin, inv_h, x[i, 0], x[i, 1], x[i, 2])
-    k = 0
+    j = 0
     for q in range(m):
         i = idx[q]
         phi = s[q, 0]
@@ -1069,11 +1104,60 @@ def _test_block(x, inv_mass, sdf, origin, inv_h, skin, active_out, x_ref, clear,
             continue
         clear[i] = -1.0
         active_out[i] = 1
-        idx[k] = i
+        idx[j] = i
         for c in range(4):
-            s[k, c] = s[q, c]
-        k += 1
-    return k
+            s[j, c] = s[q, c]
+        j += 1
+    return j, k
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _plane_contact(x, v, i, x_ref, plane, skin, mu_static, mu_kinetic, inv_dt, dx, dy, dz):  # pragma: no cover - numba
+    """Particle i, (dx, dy, dz) from its plane's point x_ref[i]: below the plane's skin, projected onto it
+    and answered as _respond_from answers a sampled contact (the plane's normal for the field's
+    gradient). True if in contact."""
+    nx, ny, nz = plane[i, 0], plane[i, 1], plane[i, 2]
+    phi = plane[i, 3] + nx * dx + ny * dy + nz * dz
+    if phi >= skin:
+        return False
+    dep = skin - phi
+    px = x[i, 0] + nx * dep
+    py = x[i, 1] + ny * dep
+    pz = x[i, 2] + nz * dep
+    stuck, tx, ty, tz = _contact_velocity(v, i, nx * dep, ny * dep, nz * dep, nx, ny, nz, mu_static, mu_kinetic,
+                                          inv_dt)
+    if stuck:
+        px -= tx / inv_dt
+        py -= ty / inv_dt
+        pz -= tz / inv_dt
+        ph = plane[i, 3] + nx * (px - x_ref[i, 0]) + ny * (py - x_ref[i, 1]) + nz * (pz - x_ref[i, 2])
+        if ph < skin - PROJECTION_TOL:
+            px += nx * (skin - ph)
+            py += ny * (skin - ph)
+            pz += nz * (skin - ph)
+    x[i, 0] = px
+    x[i, 1] = py
+    x[i, 2] = pz
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _keep_planes(x_ref, plane, skin, idx, s, m):  # pragma: no cover - numba
+    """Each sampled contact's plane for the next steps (collide_body_planes): its projected point
+    s[:, 4:7] into x_ref, the unit gradient there and the skin into plane."""
+    for q in range(m):
+        i = idx[q]
+        gx, gy, gz = s[q, 1], s[q, 2], s[q, 3]
+        gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+        if gn < 1e-12:
+            gx, gy, gz, gn = 0.0, 1.0, 0.0, 1.0
+        x_ref[i, 0] = s[q, 4]
+        x_ref[i, 1] = s[q, 5]
+        x_ref[i, 2] = s[q, 6]
+        plane[i, 0] = gx / gn
+        plane[i, 1] = gy / gn
+        plane[i, 2] = gz / gn
+        plane[i, 3] = skin
 
 
 @njit(cache=True, nogil=True)

@@ -365,7 +365,8 @@ class Integrator:
         self._lam_chain = np.zeros(len(sa.chain_a))  # the used chains' multipliers (sa.chain_sel)
         if body is not None:  # + the collision clearance cache (engine.body.collide_body_serial)
             self._body = (body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing, float(opt.skin),
-                          float(body.lipschitz), np.zeros(N, np.uint8), np.zeros((N, 3)), np.full(N, -1.0))
+                          float(body.lipschitz), np.zeros(N, np.uint8), np.zeros((N, 3)), np.full(N, -1.0),
+                          np.full((N, 4) if opt.contact_plane > 0 else (0, 4), -1.0))
             # the outline points that collide too (engine.outline_contact)
             on = opt.outline_contact and len(model.emb.idx) > 0
             self._outline = (np.ascontiguousarray(model.emb.idx if on else np.zeros((0, 1), np.int64)),
@@ -436,10 +437,10 @@ class Integrator:
         """run_steps' body group for a chunk under ctrl (its friction), None without a body."""
         if self.body is None:
             return None
-        sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear = self._body
+        sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear, plane = self._body
         skin = skin if ctrl.skin is None else float(ctrl.skin)
         return (sdf, origin, inv_h, skin, self.opt.static_friction * ctrl.friction, ctrl.friction, lipschitz,
-                contact, x_ref, clear) + self._outline
+                contact, x_ref, clear) + self._outline + (plane, float(self.opt.contact_plane) * 1e-3)
 
     def _cap_limit(self, state: State) -> np.ndarray:
         """(P,) what each pair's cap may grow to this chunk: the strain cap (cap_max), or, for an open
@@ -491,10 +492,11 @@ class Integrator:
 
     def carry_contacts(self, other: "Integrator") -> None:
         """The body contacts of another Integrator on the same particles copied in (contact flags,
-        stuck particles' anchors, clearances: engine.softpath's switch of fabric mid-run)."""
+        stuck particles' anchors, clearances, contact planes: engine.softpath's switch of fabric mid-run)."""
         if self.body is not None:
-            for a, b in zip(self._body[5:8], other._body[5:8]):
-                a[...] = b
+            for a, b in zip(self._body[5:9], other._body[5:9]):
+                if a.shape == b.shape:
+                    a[...] = b
 
     def start_from_rest(self, state: State) -> None:
         """Every velocity zeroed; the next step starts from rest with half a velocity step (as

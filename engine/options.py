@@ -208,6 +208,10 @@ class Contact:
     outline_contact: bool = opt(False, "the seams' and hems' embedded points collide with the body too (they "
                                        "lie up to ~3 mm below the particles where the cloth bends): with a "
                                        "thin skin (1 mm) tight waists sit at their length")
+    contact_plane: float = opt(0.0, "a particle in contact with the body keeps its contact's tangent plane for "
+                                    "the next steps while it stays within this distance of the contact point "
+                                    "(engine.body.collide_body_planes: no field samples for resting contacts); "
+                                    "0: off", "mm", 0.0, 5.0)
     self_contact_band: bool = opt(False, "the seams' and hems' embedded points (the outline band's outer corners) "
                                          "collide with other cloth particles too (engine.bandcontact)")
     self_contact_band_sew_only: bool = opt(False, "with self_contact_band: the band's contact only while "

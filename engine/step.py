@@ -14,8 +14,9 @@ arrays and numbers, unpacked inside: no cost per step), each built once per run:
              chain_a, chain_b, chain_rest, k_chain, chain_cap, chain_floor,
              route, routed, push_slack)  or None (route: engine.route's waypoints; push_slack:
             SimOptions.seam_line_push_slack)
-    body    (sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w)  or None
-            (emb_idx, emb_w: the embedded points that collide too, engine.outline_contact; 0 rows: none)
+    body    (sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w, plane,
+             plane_r)  or None (emb_idx, emb_w: the embedded points that collide too, engine.outline_contact;
+            0 rows: none; plane, plane_r: the contact plane cache, body.collide_body_planes, plane_r 0: off)
     selfc   SelfContact.args() or None
     trace   (probe, out): out[s] = (x, v) of particle `probe` after step s, or None
 
@@ -35,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from . import kernels
-from .body import NEAR_LIMIT, collide_body_serial
+from .body import NEAR_LIMIT, collide_body_planes
 from .outline_contact import OUTLINE_FLOOR_M, collide_outline
 from .selfcontact import self_contact
 
@@ -73,9 +74,9 @@ def _project(x, v, inv_mass, welded, seams, chains_on, h, iters):
 
 @njit(cache=True, nogil=True)
 def _collide(x, v, inv_mass, h, body):
-    sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w = body
-    collide_body_serial(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact, x_ref, clear,
-                        lipschitz, NEAR_LIMIT)
+    sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w, plane, plane_r = body
+    collide_body_planes(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact, x_ref, clear,
+                        lipschitz, NEAR_LIMIT, plane, plane_r)
     if emb_idx.shape[0] > 0:
         collide_outline(x, v, inv_mass, emb_idx, emb_w, sdf, origin, inv_h, OUTLINE_FLOOR_M, mu_s, mu_k, clear)
 

@@ -338,6 +338,56 @@ def test_serial_kernel_with_clearance_cache_matches_uncached_over_steps(sphere):
     assert hits > 1000 and (clear > 0).sum() > 100  # both paths (contacts and cached skips) ran
 
 
+def _plane_run(sphere, plane_r, steps=40):
+    """Particles resting on the sphere under an inward pull, stepped with collide_body_planes: the
+    final state, the contacts per step and the plane cache."""
+    rng = np.random.default_rng(8)
+    x = _shell_points(rng, 2_000, R + 0.0015, R + 0.0025)
+    nrm = x / np.linalg.norm(x, axis=1, keepdims=True)
+    v = -0.05 * nrm + 0.01 * rng.normal(size=x.shape)
+    im = np.ones(len(x))
+    act, x_ref, clear = np.zeros(len(x), np.uint8), np.zeros_like(x), np.full(len(x), -1.0)
+    plane = np.full((len(x), 4), -1.0)
+    dt, counts = 1e-3, []
+    for _ in range(steps):
+        v -= dt * 2.0 * nrm  # pressed onto the skin, as gravity presses cloth
+        x += dt * v
+        counts.append(B.collide_body_planes(x, v, im, sphere.sdf, sphere.origin, sphere.inv_h, 0.002, 0.5, 0.3, dt,
+                                            act, x_ref, clear, sphere.lipschitz, B.NEAR_LIMIT, plane, plane_r))
+    return x, v, counts, plane
+
+
+def test_contact_planes_off_are_the_serial_kernel_bit_for_bit(sphere):
+    rng = np.random.default_rng(6)
+    x0 = _shell_points(rng, 3_000, R - 0.004, R + 0.02)
+    v0 = rng.normal(size=x0.shape)
+    outs = []
+    for planes in (False, True):
+        x, v = x0.copy(), v0.copy()
+        act, x_ref, clear = np.zeros(len(x0), np.uint8), np.zeros_like(x0), np.full(len(x0), -1.0)
+        args = (x, v, np.ones(len(x0)), sphere.sdf, sphere.origin, sphere.inv_h, 0.002, 0.5, 0.3, 1e-3, act, x_ref,
+                clear, sphere.lipschitz, B.NEAR_LIMIT)
+        for _ in range(3):
+            x += 1e-3 * v
+            n = B.collide_body_planes(*args, np.full((len(x0), 4), -1.0), 0.0) if planes else \
+                B.collide_body_serial(*args)
+        outs.append((x, v, act.copy(), n))
+    assert np.array_equal(outs[0][0], outs[1][0]) and np.array_equal(outs[0][1], outs[1][1])
+    assert np.array_equal(outs[0][2], outs[1][2]) and outs[0][3] == outs[1][3] > 0
+
+
+def test_contact_planes_answer_resting_contacts_close_to_the_field(sphere):
+    """With the plane cache resting contacts keep their planes (no field sample) and end within a few
+    micrometres of the sampled kernel's positions, on the skin, none below it."""
+    xa, va, ca, _ = _plane_run(sphere, 0.0)
+    xb, vb, cb, plane = _plane_run(sphere, 5e-4)
+    assert (plane[:, 3] >= 0).sum() > 1000  # planes were kept
+    assert abs(ca[-1] - cb[-1]) <= 0.02 * ca[-1] and ca[-1] > 1000
+    assert np.abs(np.linalg.norm(xa - xb, axis=1)).max() < 5e-5
+    phi, _ = sphere.sample(xb)
+    assert phi.min() >= 0.002 - 2e-5
+
+
 def _tangent_setup(sphere, speed_t, speed_n=0.05, depth=1e-4, skin=0.002):
     """One particle on the +x side, slightly below the skin, moving in at speed_n along the field's
     normal there (a facet's, not exactly +x) and tangentially (+y, made normal to it) at speed_t."""

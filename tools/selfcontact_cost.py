@@ -93,7 +93,7 @@ def cost(pattern: str, at: float, steps: int, reps: int, keep: Path | None, skin
         integ.selfc = integ.self_contact.args()
     sc = integ.self_contact
     n_live = len(sc.live)
-    clear0 = None if body is None else (body[7].copy(), body[8].copy(), body[9].copy())
+    clear0 = None if body is None else (body[7].copy(), body[8].copy(), body[9].copy(), body[12].copy())
     out = {"live": n_live}
     for k in range(2):  # the first run compiles
         st = s0.copy()
@@ -101,7 +101,7 @@ def cost(pattern: str, at: float, steps: int, reps: int, keep: Path | None, skin
         b0, i0 = sc.builds, sc.inner_builds
         lam_chain = st.lam_chain if integ.seams.chain_sel is None else st.lam_chain[integ.seams.chain_sel].copy()
         if clear0 is not None:
-            body[7][:], body[8][:], body[9][:] = clear0
+            body[7][:], body[8][:], body[9][:], body[12][:] = clear0
         acc = np.zeros(len(step_parts.PARTS), np.int64)
         step_parts.timed_steps(steps, (st.x, st.v, st.welded, st.lam_pair, lam_chain), integ.grid, integ.parts,
                                integ.bufs, ctl, integ.seam_group, body, integ.selfc, acc, step_parts.CLOCK["thread"])

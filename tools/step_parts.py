@@ -114,7 +114,7 @@ def parts(pattern: str, at: float, steps: int, repeat: int, keep: Path | None, c
     import step_profile as sp
     integ, s0, ctrl = sp.capture(pattern, at, keep)
     ctl, body = sp._args(integ, ctrl)
-    clear0 = None if body is None else (body[7].copy(), body[8].copy(), body[9].copy())
+    clear0 = None if body is None else (body[7].copy(), body[8].copy(), body[9].copy(), body[12].copy())
     H, W = integ.model.H, integ.model.W
     n_live = int(integ.free.sum())
     print(f"{pattern}: {n_live:,d} free particles of {H * W:,d} nodes ({H} x {W}), "
@@ -126,7 +126,7 @@ def parts(pattern: str, at: float, steps: int, repeat: int, keep: Path | None, c
             integ.self_contact.reset()
         lam_chain = st.lam_chain if integ.seams.chain_sel is None else st.lam_chain[integ.seams.chain_sel].copy()
         if clear0 is not None:
-            body[7][:], body[8][:], body[9][:] = clear0
+            body[7][:], body[8][:], body[9][:], body[12][:] = clear0
         acc = np.zeros(len(PARTS), np.int64)
         timed_steps(steps, (st.x, st.v, st.welded, st.lam_pair, lam_chain), integ.grid, integ.parts, integ.bufs,
                     ctl, integ.seam_group, body, integ.selfc, acc, CLOCK[clock])

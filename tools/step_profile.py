@@ -118,7 +118,7 @@ def profile(pattern: str, at: float, steps: int, reps: int, repeat: int, keep: P
     n_live = int(integ.free.sum())
     print(f"{pattern}: {n_live:,d} free particles, grid {integ.model.H} x {integ.model.W}, h {integ.h * 1e6:.1f} us, "
           f"captured at t = {s0.t:.3f} s ({s0.stage}), {steps} steps per timing")
-    clear0 = None if body is None else (body[7].copy(), body[8].copy(), body[9].copy())
+    clear0 = None if body is None else (body[7].copy(), body[8].copy(), body[9].copy(), body[12].copy())
 
     def run(seams=integ.seam_group, bdy=body, selfc=integ.selfc):
         st = s0.copy()
@@ -126,7 +126,7 @@ def profile(pattern: str, at: float, steps: int, reps: int, repeat: int, keep: P
             integ.self_contact.reset()
         lam_chain = st.lam_chain if integ.seams.chain_sel is None else st.lam_chain[integ.seams.chain_sel].copy()
         if clear0 is not None:
-            body[7][:], body[8][:], body[9][:] = clear0
+            body[7][:], body[8][:], body[9][:], body[12][:] = clear0
         bufs = integ.bufs
         t0 = time.process_time()
         run_steps(steps, (st.x, st.v, st.welded, st.lam_pair, lam_chain), integ.grid, integ.parts, bufs, ctl,
