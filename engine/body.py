@@ -1034,8 +1034,9 @@ def collide_body_planes(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_
     plane_r^2 / 2R on a skin of curvature radius R (0.5 mm on a 3 cm limb: 4 um). A plane contact
     (clear[i] = -1, plane[i, 3] >= 0) is then projected onto the plane and responds as a sampled
     one (_plane_contact); one leaving the disc is sampled again. Measured (session 15, 0.5 mm, README
-    "Contact planes"): a step 5-9 % cheaper, but the equilibrium's step count moves -4 to +14 % (the
-    five garments' CPU -8.6 % trousers to +6 % T-shirt): opt-in."""
+    "Contact planes"): a step 5-9 % cheaper, but the equilibrium's step count moves -4 to +20 % (the
+    five garments' CPU -8.6 % trousers to +6 % T-shirt) and GarmentCode's s002 no longer settles in
+    its 60 s CPU (the default passes): opt-in."""
     n_contacts = 0
     inv_dt = 1.0 / dt if dt > 0.0 else 0.0
     idx = np.empty(CONTACT_BLOCK, np.int64)
