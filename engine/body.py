@@ -1050,7 +1050,7 @@ def collide_body_planes(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_
         _project_block(x, sdf, origin, inv_h, skin, idx, s, m)
         _respond_block(x, v, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, idx, s, m)
         if r2 > 0.0:
-            _keep_planes(x_ref, plane, skin, idx, s, m)
+            _keep_planes(x_ref, plane, skin, mu_kinetic, idx, s, m)
         n_contacts += m + k
     return n_contacts
 
@@ -1127,6 +1127,8 @@ def _plane_contact(x, v, i, x_ref, plane, skin, mu_static, mu_kinetic, inv_dt, d
     pz = x[i, 2] + nz * dep
     stuck, tx, ty, tz = _contact_velocity(v, i, nx * dep, ny * dep, nz * dep, nx, ny, nz, mu_static, mu_kinetic,
                                           inv_dt)
+    if not stuck and mu_kinetic > 0.0:
+        plane[i, 3] = -1.0  # sliding under friction: sampled again next step (_keep_planes)
     if stuck:
         px -= tx / inv_dt
         py -= ty / inv_dt
@@ -1143,11 +1145,17 @@ def _plane_contact(x, v, i, x_ref, plane, skin, mu_static, mu_kinetic, inv_dt, d
 
 
 @njit(cache=True, nogil=True)
-def _keep_planes(x_ref, plane, skin, idx, s, m):  # pragma: no cover - numba
+def _keep_planes(x_ref, plane, skin, mu_kinetic, idx, s, m):  # pragma: no cover - numba
     """Each sampled contact's plane for the next steps (collide_body_planes): its projected point
-    s[:, 4:7] into x_ref, the unit gradient there and the skin into plane."""
+    s[:, 4:7] into x_ref, the unit gradient there and the skin into plane. Only a stuck contact's, or
+    any without friction (sewing): a particle sliding under friction on a fixed plane leaves the
+    curved skin along a straight line, without the skin's centripetal push (with every contact's
+    plane kept, GarmentCode's s002 crept and never settled; with this rule too: the cause is open)."""
     for q in range(m):
         i = idx[q]
+        if mu_kinetic > 0.0 and s[q, 0] == 0.0:
+            plane[i, 3] = -1.0
+            continue
         gx, gy, gz = s[q, 1], s[q, 2], s[q, 3]
         gn = math.sqrt(gx * gx + gy * gy + gz * gz)
         if gn < 1e-12:
@@ -1196,6 +1204,7 @@ def _respond_block(x, v, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt
         x[i, 0] = px
         x[i, 1] = py
         x[i, 2] = pz
+        s[q, 0] = 1.0 if stuck else 0.0  # for _keep_planes (the sample's value is spent)
 
 
 @njit(cache=True, nogil=True, parallel=True)

@@ -388,6 +388,19 @@ def test_contact_planes_answer_resting_contacts_close_to_the_field(sphere):
     assert phi.min() >= 0.002 - 2e-5
 
 
+def test_contact_planes_kept_only_for_stuck_contacts_under_friction(sphere):
+    """A contact sliding under friction is sampled again the next step (no plane kept); without
+    friction (sewing) its plane is kept."""
+    for mu, kept in ((0.3, False), (0.0, True)):
+        x, v = _tangent_setup(sphere, speed_t=1.0)
+        act, x_ref, clear, plane = np.zeros(1, np.uint8), np.zeros_like(x), np.full(1, -1.0), np.full((1, 4), -1.0)
+        for _ in range(3):
+            x += 1e-4 * v
+            n = B.collide_body_planes(x, v, np.ones(1), sphere.sdf, sphere.origin, sphere.inv_h, 0.002, 1.2 * mu,
+                                      mu, 1e-3, act, x_ref, clear, sphere.lipschitz, B.NEAR_LIMIT, plane, 5e-4)
+            assert n == 1 and (plane[0, 3] >= 0) == kept
+
+
 def _tangent_setup(sphere, speed_t, speed_n=0.05, depth=1e-4, skin=0.002):
     """One particle on the +x side, slightly below the skin, moving in at speed_n along the field's
     normal there (a facet's, not exactly +x) and tangentially (+y, made normal to it) at speed_t."""
