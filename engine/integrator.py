@@ -34,6 +34,8 @@ from .state import State
 from .step import buffers, control, grid_group, run_steps
 from .stepbound import Stiffness, max_eigenvalue
 from .threads import ThreadPicker
+from .untangle import Untangle, band_faces, cell_faces, vertex_terms
+from .weld import closed_seams
 
 # The Lanczos step is safety x NONLINEAR_MARGIN x 2 / omega_max: leapfrog's linear limit h omega < 2
 # is not the limit of a stretched cloth. Undamped, a cotton sheet stretched 3 % with a 1 mm ripple
@@ -374,6 +376,11 @@ class Integrator:
                                         band=opt.self_contact_band,
                                         fold_gap=opt.fold_guard)
         self.selfc = self.self_contact.args() if len(self.self_contact.live) else None
+        # the ICM passes after every chunk (SimOptions.untangle_iters; engine.untangle)
+        self.untangle = Untangle(cell_faces(model), self.inv_mass) if opt.untangle_iters > 0 else None
+        self._untangle_d = opt.untangle_step * float(model.rest[model.rest > 0].min()) if self.untangle else 0.0
+        self._untangle_seams = None  # with untangle_band: the closed seams its mesh welds
+        self._chunks = 0
         # the band's contact for the sew stage only (SimOptions.self_contact_band_sew_only): the empty group
         self._band_drape = band_group(model, self.inv_mass, False, 0) \
             if opt.self_contact_band and opt.self_contact_band_sew_only and self.selfc is not None else None
@@ -427,10 +434,27 @@ class Integrator:
             numba.set_num_threads(caller)
         if sa.chain_sel is not None:
             state.lam_chain[sa.chain_sel] = lam_chain
+        self._chunks += 1
+        if self.untangle is not None and finite and self._chunks % self.opt.untangle_every == 0:
+            self._untangle(state)
         state.steps += n
         state.t += n * h
         state.t_stage += n * h
         return StepStats(vmax, gmax, gmean, finite)
+
+    def _untangle(self, state: State) -> None:
+        """The ICM passes after a chunk (SimOptions.untangle_iters); with untangle_band on the exported
+        mesh of the seams closed now (its Untangle rebuilt when that set changes)."""
+        if self.opt.untangle_band:
+            seams = closed_seams(self.model, self.embedded(state))
+            if seams != self._untangle_seams:
+                topo = self.model.welded_topology(seams)
+                stats = (self.untangle.passes, self.untangle.found, self.untangle.left)
+                self.untangle = Untangle(band_faces(self.model, topo, seams), self.inv_mass,
+                                         vertex_terms(self.model, topo))
+                self.untangle.passes, self.untangle.found, self.untangle.left = stats
+                self._untangle_seams = seams
+        self.untangle.untangle(state.x, self.opt.untangle_iters, self._untangle_d)
 
     def body_group(self, ctrl: Control) -> Optional[tuple]:
         """run_steps' body group for a chunk under ctrl (its friction), None without a body."""

@@ -216,6 +216,17 @@ class Contact:
     fold_guard: float = opt(0.0, "a seam folded flat into a fin: the rows either side of it, excluded from "
                                  "each other, keep at least this gap along their outer rows (engine/selfcontact.py "
                                  "fold_guard); 0: off", "cells", 0.0, 1.0)
+    untangle_iters: int = opt(0, "cloth that has passed through cloth is moved back: after every chunk up to this "
+                                 "many intersection-contour-minimization passes over the grid cells' crossings "
+                                 "(engine/untangle.py); 0: off", "passes", 0, 1000)
+    untangle_step: float = opt(0.05, "with untangle_iters: each pass moves a crossing edge and triangle apart by "
+                                     "up to this", "cells", 0.0, 1.0, lo_open=True)
+    untangle_every: int = opt(1, "with untangle_iters: the passes after every this many chunks (a detection costs "
+                                 "~7 ms on the T-shirt's 12k triangles, a chunk of its steps ~25 ms)", "chunks", 1,
+                              1000)
+    untangle_band: bool = opt(False, "with untangle_iters: the mesh untangled is the exported one (the grid cells "
+                                     "and the outline band's triangles, the closed seams welded), not the grid "
+                                     "cells only")
     friction: Optional[float] = opt(None, "Coulomb friction against the body (static: 1.2 x)", lo=0.0, hi=10.0,
                                     none="the fabric's")
     static_friction: float = opt(1.2, "static / kinetic friction coefficient against the body (a contact sticks "

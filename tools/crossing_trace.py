@@ -133,6 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--band-sew", action="store_true", help="with --band: only while sewing (self_contact_band_sew_only)")
     ap.add_argument("--band-velocity", action="store_true", help="with --band: velocity only (bandcontact.BAND_PUSH off)")
     ap.add_argument("--save", type=Path, help="write the final state here (npz: x, xe)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a SimOptions field for this run (engine.options.parse_setting), repeatable")
     a = ap.parse_args(argv)
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     sys.path.insert(0, str(ROOT))
@@ -155,6 +157,10 @@ def main(argv: list[str] | None = None) -> int:
                                                                              self_contact_band=a.band,
                                                                              self_contact_band_sew_only=a.band_sew,
                                                                              fold_guard=a.fold_gap or 0.0))
+    if a.set:
+        import dataclasses
+        from engine.options import parse_setting
+        opt = dataclasses.replace(opt, sim=dataclasses.replace(opt.sim, **dict(parse_setting(s) for s in a.set)))
     model, body = prepare(Path(a.pattern), opt)
     snaps: list[tuple[float, str, np.ndarray]] = []
 
