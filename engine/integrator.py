@@ -381,6 +381,7 @@ class Integrator:
         self._untangle_d = opt.untangle_step * float(model.rest[model.rest > 0].min()) if self.untangle else 0.0
         self._untangle_seams = None  # with untangle_band: the closed seams its mesh welds
         self._chunks = 0
+        self._tangled = False  # the last detection found crossings: the next chunk looks again
         # the band's contact for the sew stage only (SimOptions.self_contact_band_sew_only): the empty group
         self._band_drape = band_group(model, self.inv_mass, False, 0) \
             if opt.self_contact_band and opt.self_contact_band_sew_only and self.selfc is not None else None
@@ -435,7 +436,7 @@ class Integrator:
         if sa.chain_sel is not None:
             state.lam_chain[sa.chain_sel] = lam_chain
         self._chunks += 1
-        if self.untangle is not None and finite and self._chunks % self.opt.untangle_every == 0:
+        if self.untangle is not None and finite and (self._chunks % self.opt.untangle_every == 0 or self._tangled):
             self._untangle(state)
         state.steps += n
         state.t += n * h
@@ -454,7 +455,7 @@ class Integrator:
                                          vertex_terms(self.model, topo))
                 self.untangle.passes, self.untangle.found, self.untangle.left = stats
                 self._untangle_seams = seams
-        self.untangle.untangle(state.x, self.opt.untangle_iters, self._untangle_d)
+        self._tangled = self.untangle.untangle(state.x, self.opt.untangle_iters, self._untangle_d)[0] > 0
 
     def body_group(self, ctrl: Control) -> Optional[tuple]:
         """run_steps' body group for a chunk under ctrl (its friction), None without a body."""

@@ -221,9 +221,9 @@ class Contact:
                                  "(engine/untangle.py); 0: off", "passes", 0, 1000)
     untangle_step: float = opt(0.05, "with untangle_iters: each pass moves a crossing edge and triangle apart by "
                                      "up to this", "cells", 0.0, 1.0, lo_open=True)
-    untangle_every: int = opt(1, "with untangle_iters: the passes after every this many chunks (a detection costs "
-                                 "~7 ms on the T-shirt's 12k triangles, a chunk of its steps ~25 ms)", "chunks", 1,
-                              1000)
+    untangle_every: int = opt(4, "with untangle_iters: look for crossings after every this many chunks, and after "
+                                 "every chunk while the last look found some (a look costs ~7 ms on the T-shirt's "
+                                 "12k triangles, a chunk of its steps ~25 ms)", "chunks", 1, 1000)
     untangle_band: bool = opt(False, "with untangle_iters: the mesh untangled is the exported one (the grid cells "
                                      "and the outline band's triangles, the closed seams welded), not the grid "
                                      "cells only")
