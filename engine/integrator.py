@@ -377,7 +377,8 @@ class Integrator:
                                         fold_gap=opt.fold_guard)
         self.selfc = self.self_contact.args() if len(self.self_contact.live) else None
         # the ICM passes after every chunk (SimOptions.untangle_iters; engine.untangle)
-        self.untangle = Untangle(cell_faces(model), self.inv_mass) if opt.untangle_iters > 0 else None
+        self.untangle = Untangle(cell_faces(model), self.inv_mass, skip=None if opt.untangle_excluded else
+                                 (self.self_contact.ex_ptr, self.self_contact.ex_nbr)) if opt.untangle_iters > 0 else None
         self._untangle_d = opt.untangle_step * float(model.rest[model.rest > 0].min()) if self.untangle else 0.0
         self._untangle_seams = None  # with untangle_band: the closed seams its mesh welds
         self._chunks = 0

@@ -224,6 +224,8 @@ class Contact:
     untangle_every: int = opt(4, "with untangle_iters: look for crossings after every this many chunks, and after "
                                  "every chunk while the last look found some (a look costs ~7 ms on the T-shirt's "
                                  "12k triangles, a chunk of its steps ~25 ms)", "chunks", 1, 1000)
+    untangle_excluded: bool = opt(True, "with untangle_iters: crossings between particles the self-contact excludes "
+                                        "(grid neighbours, across a seam within two cells) are untangled too")
     untangle_band: bool = opt(False, "with untangle_iters: the mesh untangled is the exported one (the grid cells "
                                      "and the outline band's triangles, the closed seams welded), not the grid "
                                      "cells only")

@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .exclusion import excluded
 from .crossings import QUANTUM_M, _EXACT_SPAN, _bin_triangles, mesh_edges, segment_crosses_triangle
 
 HIT_CAP_PER_EDGE = 0.05  # the hit buffer's size / the mesh's edges (grown when a pass overflows)
@@ -239,7 +240,7 @@ def gather(x, ptr, pid, pw, out):
 
 
 @njit(cache=True, nogil=True)
-def icm_apply(X, im, edges, opp, faces, hits, n, d, disp, x, inv_mass, ptr, pid, pw):
+def icm_apply(X, im, edges, opp, faces, hits, n, d, disp, x, inv_mass, ptr, pid, pw, ex_ptr, ex_nbr):
     """One ICM displacement of every hit (edge, triangle) of hits[:n], d (m) the step: summed in
     disp (N, 3) (zeroed here) then added to x, so the result does not depend on the hits' order
     within a pass. Returns the number of particles moved."""
@@ -247,6 +248,8 @@ def icm_apply(X, im, edges, opp, faces, hits, n, d, disp, x, inv_mass, ptr, pid,
         e, t = hits[k, 0], hits[k, 1]
         p, q = edges[e, 0], edges[e, 1]
         a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
+        if ex_ptr.shape[0] > 1 and (excluded(p, a, ex_ptr, ex_nbr) or excluded(q, a, ex_ptr, ex_nbr)):
+            continue  # (SimOptions.untangle_excluded off: near each other in the fabric or across a seam)
         g = icm_gradient(X, p, q, opp[e], a, b, c)
         gl = np.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
         if gl <= 0.0:
@@ -348,13 +351,16 @@ class Untangle:
     vertex v is particle v); inv_mass (N,): particles with 0 never move. untangle(x, iters, d) runs up to
     iters passes on x (N, 3) in place and returns (crossings before, crossings after)."""
 
-    def __init__(self, faces: np.ndarray, inv_mass: np.ndarray, terms: tuple | None = None):
+    def __init__(self, faces: np.ndarray, inv_mass: np.ndarray, terms: tuple | None = None,
+                 skip: tuple | None = None):
         self.faces = np.ascontiguousarray(np.asarray(faces, np.int64).reshape(-1, 3))
         self.inv_mass = np.ascontiguousarray(inv_mass, dtype=np.float64)
         if terms is None:
             n = len(self.inv_mass)
             terms = (np.arange(n + 1, dtype=np.int64), np.arange(n, dtype=np.int64), np.ones(n))
         self.ptr, self.pid, self.pw = terms
+        # (ex_ptr, ex_nbr): crossings between these particle pairs are left alone (a vertex id is a particle's)
+        self.skip = skip if skip is not None else (np.zeros(1, np.int64), np.zeros(0, np.int64))
         V = len(self.ptr) - 1
         im = np.zeros(V)  # a vertex's inverse mass: its particles', by weight
         np.add.at(im, np.repeat(np.arange(V), np.diff(self.ptr)), np.abs(self.pw) * self.inv_mass[self.pid])
@@ -400,7 +406,8 @@ class Untangle:
             if mode == "depth":
                 depth_apply(self.X, self.im, self.edges, self.faces, self.hits, n, float(d), self.disp, *args)
             else:
-                icm_apply(self.X, self.im, self.edges, self.opp, self.faces, self.hits, n, float(d), self.disp, *args)
+                icm_apply(self.X, self.im, self.edges, self.opp, self.faces, self.hits, n, float(d), self.disp, *args,
+                          *self.skip)
             self.passes += 1
             n = self.detect(x)
             since = 0 if n < best else since + 1
