@@ -29,8 +29,9 @@ vertex's move spread over its particles by least norm, vertex_terms); with untan
 pairs the self-contact excludes are left alone.
 
 Measured (session 15, GarmentCode's body, 60 s CPU cap, iters 20, step 0.05; README "Untangling"):
-early crossings fall (s010 15 -> 3, s038 14 -> 7 at 1.9-2.3 s) but they come back (240 s cap: s010
-38, s038 16; the default 14 and 14), and the bundled tube's seam never closes (its sides cross while
+looking after every chunk, early crossings fall (s010 15 -> 3-9, s038 14 -> 7 at 1.9-2.3 s); every 4
+chunks (the default) they do not (s010 37, s038 16 at 60 s), nor at the end (240 s cap: s010 38, s038
+16; the default 14 and 14), and the bundled tube's seam never closes (its sides cross while
 closing: 147,264 steps against 21,056); untangle_excluded off keeps the tube but is worse everywhere
 (s010 33, s038 17, s027 38, s011 115); untangle_band blew up s010 and s038 while sewing. Local ICM also
 stalls against a rigid layer (tests/test_untangle.py); the contour-global gradient (the paper's, summed
