@@ -111,6 +111,8 @@ def crotch_fits(model, xe: np.ndarray, body, rings: list, bg) -> list[tuple[tupl
     """(seams, designed length, engine.seamrings.RingFit's other fields) of every crotch path below
     or above the sewn trunk rings `rings` ((SeamRing, placed height, final height) each; module
     docstring); bg: the body's engine.ringfit.BodyGirth."""
+    if not rings or len(model.seam_names) == 0:
+        return []  # no sewn trunk ring, no crotch below it (and a seamless pattern has no seam ends)
     G, pos = _nodes(model, xe)
     out = []
     for ring, _, y1 in rings:
