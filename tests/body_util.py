@@ -1,4 +1,4 @@
-"""Small hand-made bodies shared by several test modules."""
+"""Small hand-made bodies shared by several test modules, and a sewn end state to judge on them."""
 
 from __future__ import annotations
 
@@ -25,3 +25,12 @@ def revolution_mesh(radius: Callable[[np.ndarray], np.ndarray], segments: int,
     for j in range(segments):
         F += [[lo, j, (j + 1) % segments], [hi, top + (j + 1) % segments, top + j]]
     return V, np.asarray(F)
+
+
+def sewn(model) -> np.ndarray:
+    """The embedded points as placed, each seam pair at its midpoint (the test's 'end of the run')."""
+    pts = model.pts
+    xe = np.array(model.emb_x0, dtype=np.float64)
+    mid = 0.5 * (xe[pts.pair_a] + xe[pts.pair_b])
+    xe[pts.pair_a], xe[pts.pair_b] = mid, mid
+    return xe

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from body_util import revolution_mesh
+from body_util import revolution_mesh, sewn
 from engine.body import body_from_arrays
 from engine.model import build_model
 from engine.pattern import load_pattern
@@ -64,15 +64,6 @@ def trousers(rise: float) -> dict:
              {"name": "outseam_r", "a": e("front_r", *left), "b": e("back_r", *right)},
              {"name": "outseam_l", "a": e("front_l", *right), "b": e("back_l", *left)}]
     return {"units": "cm", "cell_size": 2.0, "pieces": pieces, "seams": seams}
-
-
-def sewn(model) -> np.ndarray:
-    """The embedded points as placed, each seam pair at its midpoint (the test's 'end of the run')."""
-    pts = model.pts
-    xe = np.array(model.emb_x0, dtype=np.float64)
-    mid = 0.5 * (xe[pts.pair_a] + xe[pts.pair_b])
-    xe[pts.pair_a], xe[pts.pair_b] = mid, mid
-    return xe
 
 
 def under_expected(y_top: float) -> float:

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from body_util import revolution_mesh
+from body_util import revolution_mesh, sewn
 from engine.body import body_from_arrays
 from engine.limbfit import LIMB_REACH_SLACK, limb_axis
 from engine.model import build_model
@@ -70,15 +70,6 @@ def sleeve(cuff: float, sleeve_w: float = 14.0, held: bool = True) -> dict:
         p3, s3 = _tube("yoke", sleeve_w, 4, 130)
         pieces, seams = pieces + p3, seams + s3 + _join("sleeve", "yoke", "armhole")
     return {"units": "cm", "cell_size": 2.0, "pieces": pieces, "seams": seams}
-
-
-def sewn(model) -> np.ndarray:
-    """The embedded points as placed, each seam pair at its midpoint (the test's 'end of the run')."""
-    pts = model.pts
-    xe = np.array(model.emb_x0, dtype=np.float64)
-    mid = 0.5 * (xe[pts.pair_a] + xe[pts.pair_b])
-    xe[pts.pair_a], xe[pts.pair_b] = mid, mid
-    return xe
 
 
 def cuff_fits(p: dict, body) -> list:
