@@ -10,8 +10,9 @@ from conftest import two_rects
 BASE = "http://127.0.0.1"  # TestClient's Host: the service accepts only its own names (server/guard.py)
 # tiny jobs: two 10 x 10 cm panels at 2 cm cells, free space, short simulated-time caps: ~1 s each
 TINY_OPTIONS = {"body": "none", "sew_time_max": 0.2, "drape_time_max": 0.3}
-# a job that runs until cancelled (the tests cancel it)
-LONG_OPTIONS = {"body": "none", "sew_time_max": 60, "drape_time_max": 120}
+# a job that runs until cancelled (the tests cancel it): eq_speed 0 never settles, so a fast host
+# cannot finish it before the cancel (a 2 x 25-particle job settled in free space before test_ray's cancel)
+LONG_OPTIONS = {"body": "none", "sew_time_max": 60, "drape_time_max": 120, "eq_speed": 0.0}
 FINAL = ("done", "failed", "cancelled")
 
 
