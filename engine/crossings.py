@@ -130,21 +130,26 @@ def segment_crosses_triangle(P, p, q, a, b, c, exact):
 
 
 @njit(cache=True, nogil=True)
-def _count_kernel(P, faces, edges, lo, inv_cell, dims, tri_start, tri_list, exact_all, first_hit):
-    """first_hit[e] = the first triangle edge e crosses (-1 if none); returns the count."""
+def edge_hits(P, faces, edges, lo, inv_cell, dims, tri_start, tri_list, tb, exact_all, first_only, first_hit, out):
+    """The mesh's crossing (edge, triangle) pairs by the broad phase's grid (_bin_triangles); tb (F, 6):
+    the triangles' boxes (min, max). first_only (the metric): each edge's first crossed triangle in
+    first_hit[e] (-1: none), returns how many edges cross; else (engine.untangle) every pair into out
+    (cap, 2), returns how many pairs (more than cap: only cap stored)."""
     nf = faces.shape[0]
     stamp = np.full(nf, -1, np.int64)
     ny, nz = dims[1], dims[2]
+    cap = out.shape[0]
     count = 0
+    c0 = np.empty(3, np.int64)
+    c1 = np.empty(3, np.int64)
+    smn = np.empty(3, np.int64)
+    smx = np.empty(3, np.int64)
     for e in range(edges.shape[0]):
         p, q = edges[e, 0], edges[e, 1]
-        c0 = np.empty(3, np.int64)
-        c1 = np.empty(3, np.int64)
         for k in range(3):
-            mn = min(P[p, k], P[q, k])
-            mx = max(P[p, k], P[q, k])
-            c0[k] = max(0, min(dims[k] - 1, int((mn - lo[k]) * inv_cell)))
-            c1[k] = max(0, min(dims[k] - 1, int((mx - lo[k]) * inv_cell)))
+            smn[k], smx[k] = min(P[p, k], P[q, k]), max(P[p, k], P[q, k])
+            c0[k] = max(0, min(dims[k] - 1, int((smn[k] - lo[k]) * inv_cell)))
+            c1[k] = max(0, min(dims[k] - 1, int((smx[k] - lo[k]) * inv_cell)))
         hit = -1
         for ix in range(c0[0], c1[0] + 1):
             for iy in range(c0[1], c1[1] + 1):
@@ -155,35 +160,33 @@ def _count_kernel(P, faces, edges, lo, inv_cell, dims, tri_start, tri_list, exac
                         if stamp[t] == e:
                             continue
                         stamp[t] = e
+                        if (smx[0] < tb[t, 0] or tb[t, 3] < smn[0] or smx[1] < tb[t, 1] or tb[t, 4] < smn[1]
+                                or smx[2] < tb[t, 2] or tb[t, 5] < smn[2]):
+                            continue  # the boxes do not overlap
                         a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
                         if a == p or a == q or b == p or b == q or c == p or c == q:
                             continue
-                        ok = True  # bounding boxes overlap?
                         span = 0
                         for k in range(3):
-                            smn = min(P[p, k], P[q, k])
-                            smx = max(P[p, k], P[q, k])
-                            tmn = min(P[a, k], min(P[b, k], P[c, k]))
-                            tmx = max(P[a, k], max(P[b, k], P[c, k]))
-                            if smx < tmn or tmx < smn:
-                                ok = False
+                            span = max(span, max(smx[k], tb[t, 3 + k]) - min(smn[k], tb[t, k]))
+                        if segment_crosses_triangle(P, p, q, a, b, c, exact_all or span <= _EXACT_SPAN):
+                            if first_only:
+                                hit = t
                                 break
-                            span = max(span, max(smx, tmx) - min(smn, tmn))
-                        if not ok:
-                            continue
-                        exact = exact_all or span <= _EXACT_SPAN
-                        if segment_crosses_triangle(P, p, q, a, b, c, exact):
-                            hit = t
-                            break
+                            if count < cap:
+                                out[count, 0] = e
+                                out[count, 1] = t
+                            count += 1
                     if hit >= 0:
                         break
                 if hit >= 0:
                     break
             if hit >= 0:
                 break
-        first_hit[e] = hit
-        if hit >= 0:
-            count += 1
+        if first_only:
+            first_hit[e] = hit
+            if hit >= 0:
+                count += 1
     return count
 
 
@@ -238,9 +241,10 @@ def crossing_edges(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray,
     dims = (ext // cell).astype(np.int64) + 1
     inv = 1.0 / cell
     tri_start, tri_list = _bin_triangles(P, F, lo, inv, dims)
-    tri_ext = (np.max(P[F], axis=1) - np.min(P[F], axis=1)).max()
+    tb = np.ascontiguousarray(np.concatenate([np.min(P[F], axis=1), np.max(P[F], axis=1)], axis=1))
+    tri_ext = (tb[:, 3:] - tb[:, :3]).max()
     exact_all = bool(int(elen.max()) + int(tri_ext) <= _EXACT_SPAN)
-    _count_kernel(P, F, edges, lo, inv, dims, tri_start, tri_list, exact_all, hit)
+    edge_hits(P, F, edges, lo, inv, dims, tri_start, tri_list, tb, exact_all, True, hit, np.zeros((0, 2), np.int64))
     return edges, hit
 
 

@@ -45,57 +45,13 @@ import numpy as np
 from numba import njit
 
 from .exclusion import excluded
-from .crossings import QUANTUM_M, _EXACT_SPAN, _bin_triangles, mesh_edges, segment_crosses_triangle
+from .crossings import QUANTUM_M, _EXACT_SPAN, _bin_triangles, edge_hits, mesh_edges
 
 HIT_CAP_PER_EDGE = 0.05  # the hit buffer's size / the mesh's edges (grown when a pass overflows)
 CELL_FACTOR = 1.0  # the broad phase's grid cell / the mean edge (engine.crossings uses 2: a one-off count)
 STALL_PASSES = 4  # a call stops after this many passes without a new lowest count (a stalled contour)
+_NO_EDGES = np.zeros(0, np.int64)  # edge_hits' first-hit array, unused here (every hit kept)
 REGULARIZE = 1.0  # the step is d |G| / sqrt(|G|^2 + REGULARIZE): small gradients move less (Chaos' form)
-
-
-@njit(cache=True, nogil=True)
-def find_hits(P, faces, edges, lo, inv_cell, dims, tri_start, tri_list, tb, exact_all, out):
-    """Every (edge, triangle) pair of the mesh that crosses (engine.crossings' rules) into out (cap, 2);
-    returns the count (more than cap: only cap stored). tb (F, 6): the triangles' boxes (min, max)."""
-    nf = faces.shape[0]
-    stamp = np.full(nf, -1, np.int64)
-    ny, nz = dims[1], dims[2]
-    cap = out.shape[0]
-    count = 0
-    c0 = np.empty(3, np.int64)
-    c1 = np.empty(3, np.int64)
-    smn = np.empty(3, np.int64)
-    smx = np.empty(3, np.int64)
-    for e in range(edges.shape[0]):
-        p, q = edges[e, 0], edges[e, 1]
-        for k in range(3):
-            smn[k], smx[k] = min(P[p, k], P[q, k]), max(P[p, k], P[q, k])
-            c0[k] = max(0, min(dims[k] - 1, int((smn[k] - lo[k]) * inv_cell)))
-            c1[k] = max(0, min(dims[k] - 1, int((smx[k] - lo[k]) * inv_cell)))
-        for ix in range(c0[0], c1[0] + 1):
-            for iy in range(c0[1], c1[1] + 1):
-                for iz in range(c0[2], c1[2] + 1):
-                    cell = (ix * ny + iy) * nz + iz
-                    for s in range(tri_start[cell], tri_start[cell + 1]):
-                        t = tri_list[s]
-                        if stamp[t] == e:
-                            continue
-                        stamp[t] = e
-                        if (smx[0] < tb[t, 0] or tb[t, 3] < smn[0] or smx[1] < tb[t, 1] or tb[t, 4] < smn[1]
-                                or smx[2] < tb[t, 2] or tb[t, 5] < smn[2]):
-                            continue
-                        a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
-                        if a == p or a == q or b == p or b == q or c == p or c == q:
-                            continue
-                        span = 0
-                        for k in range(3):
-                            span = max(span, max(smx[k], tb[t, 3 + k]) - min(smn[k], tb[t, k]))
-                        if segment_crosses_triangle(P, p, q, a, b, c, exact_all or span <= _EXACT_SPAN):
-                            if count < cap:
-                                out[count, 0] = e
-                                out[count, 1] = t
-                            count += 1
-    return count
 
 
 @njit(cache=True, nogil=True)
@@ -399,10 +355,12 @@ class Untangle:
             return 0
         lo, cell, dims, exact_all = quantize(self.X, F, E, self.P, self.tb, CELL_FACTOR)
         start, lst = _bin_triangles(self.P, F, lo, 1.0 / cell, dims)
-        n = find_hits(self.P, F, E, lo, 1.0 / cell, dims, start, lst, self.tb, exact_all, self.hits)
+        n = edge_hits(self.P, F, E, lo, 1.0 / cell, dims, start, lst, self.tb, exact_all, False, _NO_EDGES,
+                      self.hits)
         if n > len(self.hits):
             self.hits = np.zeros((2 * n, 2), np.int64)
-            n = find_hits(self.P, F, E, lo, 1.0 / cell, dims, start, lst, self.tb, exact_all, self.hits)
+            n = edge_hits(self.P, F, E, lo, 1.0 / cell, dims, start, lst, self.tb, exact_all, False, _NO_EDGES,
+                          self.hits)
         return int(n)
 
     def untangle(self, x: np.ndarray, iters: int, d: float, mode: str = "icm",
