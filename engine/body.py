@@ -1020,7 +1020,6 @@ def collide_body_serial(x: np.ndarray, v: np.ndarray, inv_mass: np.ndarray, sdf:
                                x_ref, clear, lipschitz, near_limit, np.zeros((0, 4)), 0.0)
 
 
-
 @njit(cache=True, nogil=True)
 def collide_body_planes(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_kinetic, dt, active_out, x_ref,
                         clear, lipschitz, near_limit, plane, plane_r):  # pragma: no cover - numba
