@@ -42,6 +42,7 @@ What is done (fit_rings, before the model is built), with a body:
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -99,27 +100,49 @@ class _Cutter:
         self.ok = float(np.abs(A @ coef - y).max()) <= AFFINE_TOL and float(np.hypot(*self.g)) > 0.3
         self.ylo, self.yhi = float(y.min()), float(y.max())
         self.sides = [(a, b) for sm in geom.seams for a, b in ((sm.a, sm.b), (sm.b, sm.a)) if a.piece == pg.index]
+        # what every cut and height needs, computed once per piece (a garment's loops take ~20k cuts):
+        # the same arithmetic as per call, so the same bits
+        P = self.o.points
+        self._h = P @ self.g + self.c  # outline points' world heights
+        self._h1 = np.roll(self._h, -1)
+        self._dP = np.roll(P, -1, axis=0) - P
+        self._perp = np.array([-self.g[1], self.g[0]])
+        self._cum = self.o.cum.tolist()
 
     def height(self, s: float) -> float:
         """World height of the outline point at arc length s."""
-        return float(self.g @ self.o.point_at(np.array([s]))[0] + self.c)
+        return float(self.g @ self._point(s) + self.c)
+
+    def _point(self, s: float) -> np.ndarray:
+        """Outline.point_at for one arc length, without its array overhead (the same arithmetic:
+        Python's float % and bisect are numpy's mod and searchsorted on one value)."""
+        o = self.o
+        s = float(s) % o.length
+        k = min(max(bisect.bisect_right(self._cum, s) - 1, 0), len(o.points) - 1)
+        seg = o.seg_len[k]
+        t = (s - o.cum[k]) / (seg if seg > 0 else 1.0)
+        a = o.points[k]
+        return a + (o.points[(k + 1) % len(o.points)] - a) * t
 
     def cuts(self, y: float) -> list[tuple[float, float, float]]:
         """The cut at world height y, each part inside the piece as (arc length of one end, of the
         other, its length): the outline's crossings of the level, in order along it, paired."""
-        P = self.o.points
-        h = P @ self.g + self.c - y
-        h1 = np.roll(h, -1)
+        h, h1 = self._h - y, self._h1 - y
         k = np.nonzero((h >= 0.0) != (h1 >= 0.0))[0]
         if len(k) < 2:
             return []
-        t = h[k] / (h[k] - h1[k])
-        X = P[k] + t[:, None] * (np.roll(P, -1, axis=0)[k] - P[k])
+        hk = h[k]
+        t = hk / (hk - h1[k])
+        X = self.o.points[k] + t[:, None] * self._dP[k]
         s = self.o.cum[k] + t * self.o.seg_len[k]
-        order = np.argsort(X @ np.array([-self.g[1], self.g[0]]))
+        order = np.argsort(X @ self._perp)
         X, s = X[order], s[order]
-        return [(float(s[i]), float(s[i + 1]), float(np.linalg.norm(X[i + 1] - X[i])))
-                for i in range(0, len(s) - 1, 2) if np.linalg.norm(X[i + 1] - X[i]) > 1e-6]
+        out = []
+        for i in range(0, len(s) - 1, 2):
+            d = float(np.linalg.norm(X[i + 1] - X[i]))
+            if d > 1e-6:
+                out.append((float(s[i]), float(s[i + 1]), d))
+        return out
 
     def near(self, s: float, s2: float) -> bool:
         """Arc lengths s and s2 on the outline within END_TOL (round the closed outline)."""
@@ -204,7 +227,7 @@ def _trace(cutters: list[_Cutter], start: int, part: tuple[float, float, float],
         if piece == start and ct.near(s, part[0]):
             if bands and not crossed:
                 return None
-            W = np.vstack([cutters[k].pg.to_world(cutters[k].o.point_at(np.array([q]))) for k, q in ends])
+            W = np.vstack([cutters[k].pg.to_world(cutters[k]._point(q)[None]) for k, q in ends])
             return Loop(tuple(pieces), float(W[:, 1].mean()), length, W[:, [0, 2]])
         cut = [c for c in ct.cuts(y) if ct.near(c[0], s) or ct.near(c[1], s)]
         c = cut[0] if cut else None
@@ -319,6 +342,23 @@ class BodyGirth(MeshSlicer):
         return self._girth[k]
 
 
+_GIRTHS: dict[tuple[str, float], BodyGirth] = {}  # (body content hash, skin) -> its BodyGirth
+GIRTHS_KEPT = 4  # bodies whose girths stay cached
+
+
+def body_girth(body: "Body", skin: float) -> BodyGirth:
+    """The body's BodyGirth, built once per body (content hash) and skin: its axis slices and the
+    girths met so far depend on nothing else, and building them was ~0.05 s of every job."""
+    key = (body.content_hash, float(skin))
+    if not body.content_hash:
+        return BodyGirth(body.vertices, body.faces, skin)
+    if key not in _GIRTHS:
+        if len(_GIRTHS) >= GIRTHS_KEPT:
+            _GIRTHS.pop(next(iter(_GIRTHS)))
+        _GIRTHS[key] = BodyGirth(body.vertices, body.faces, skin)
+    return _GIRTHS[key]
+
+
 def _centre(p: np.ndarray) -> np.ndarray:
     """The centre of a cross-section's points (k, 2): the middle of their bounding box."""
     return (p.min(axis=0) + p.max(axis=0)) / 2
@@ -425,7 +465,7 @@ def ring_shift(geom: PatternGeom, body: Optional["Body"], skin: float, tol: floa
     """(dy, warnings) for fit_rings: how far up to move the garment (m, 0: not) and why."""
     if body is None or len(getattr(body, "faces", ())) == 0:
         return 0.0, []
-    bg = BodyGirth(body.vertices, body.faces, skin)
+    bg = body_girth(body, skin)
     top = ring_loops(geom, bg.axis)
     m0 = misfit(top, bg, 0.0)
     if not top or m0 <= tol:

@@ -274,10 +274,10 @@ def ring_fits(model, xe: np.ndarray, body, skin: float) -> list[RingFit]:
     crotch between the legs below a trunk ring (engine.crotchfit)."""
     from .crotchfit import crotch_fits
     from .limbfit import limb_fit
-    from .ringfit import BodyGirth, Loop, round_trunk
+    from .ringfit import Loop, body_girth, round_trunk
     if body is None or len(getattr(body, "faces", ())) == 0:
         return []
-    bg = BodyGirth(body.vertices, body.faces, skin)
+    bg = body_girth(body, skin)
     found, limbs = [], []
     for ring in seam_rings(model):
         P0, P1 = _ring_points(model, model.emb_x0, ring), _ring_points(model, xe, ring)

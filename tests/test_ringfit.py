@@ -166,3 +166,45 @@ def test_a_curved_band_with_short_slanted_sides_is_a_loop():
     flat = load_pattern(curved_band(sag_cm=0.0))  # a flat back: the levels cross it as before
     assert all(lp.girth == pytest.approx(0.42 + 0.42 + 0.04 * (lp.y - 0.9) / 0.04, abs=1e-6)
                for lp in round_trunk(garment_loops(flat), np.zeros(2)))
+
+
+def _reference_cuts(ct, y: float) -> list[tuple[float, float, float]]:
+    """_Cutter.cuts as it was written before its per-piece arrays (the same arithmetic per call)."""
+    P = ct.o.points
+    h = P @ ct.g + ct.c - y
+    h1 = np.roll(h, -1)
+    k = np.nonzero((h >= 0.0) != (h1 >= 0.0))[0]
+    if len(k) < 2:
+        return []
+    t = h[k] / (h[k] - h1[k])
+    X = P[k] + t[:, None] * (np.roll(P, -1, axis=0)[k] - P[k])
+    s = ct.o.cum[k] + t * ct.o.seg_len[k]
+    order = np.argsort(X @ np.array([-ct.g[1], ct.g[0]]))
+    X, s = X[order], s[order]
+    return [(float(s[i]), float(s[i + 1]), float(np.linalg.norm(X[i + 1] - X[i])))
+            for i in range(0, len(s) - 1, 2) if np.linalg.norm(X[i + 1] - X[i]) > 1e-6]
+
+
+def test_cutter_points_heights_and_cuts_are_those_of_the_outline_bit_for_bit():
+    from pathlib import Path
+    from engine.ringfit import _Cutter
+    geom = load_pattern(Path(__file__).parent.parent / "patterns" / "skirt.json")
+    rng = np.random.default_rng(3)
+    for pg in geom.pieces:
+        ct = _Cutter(pg, geom)
+        L = ct.o.length
+        s = np.concatenate([rng.uniform(-L, 2 * L, 50), ct.o.cum[:5], [0.0, L, -L, 2 * L]])
+        ref = ct.o.point_at(s)
+        assert np.array_equal(np.array([ct._point(v) for v in s]), ref)
+        assert [ct.height(v) for v in s] == [float(ct.g @ ct.o.point_at(np.array([v]))[0] + ct.c) for v in s]
+        for y in np.linspace(ct.ylo - 0.01, ct.yhi + 0.01, 40):
+            assert ct.cuts(float(y)) == _reference_cuts(ct, float(y))
+
+
+def test_body_girth_is_built_once_per_body_and_skin(body):
+    from engine.ringfit import body_girth
+    a = body_girth(body, 0.003)
+    assert body_girth(body, 0.003) is a
+    b = body_girth(body, 0.004)
+    assert b is not a and b.girth(1.0) == pytest.approx(a.girth(1.0) + 2 * math.pi * 0.001)
+    assert a.girth(1.0) == BodyGirth(body.vertices, body.faces, 0.003).girth(1.0)
