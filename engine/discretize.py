@@ -18,6 +18,7 @@ segment that crosses the outline has both ends within 3 nodes of an outline samp
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Optional
@@ -235,6 +236,16 @@ def _crumbs(mask: np.ndarray, links: np.ndarray) -> np.ndarray:
         pair = links[k] & (deg == 1) & _shift(deg == 1, -di, -dj)
         out |= pair | _shift(pair, di, dj)
     return out
+
+
+def with_area(grid: PieceGrid, pg: PieceGeom) -> PieceGrid:
+    """A grid that discretize_piece(pg, with_area=False) made, with its masses' areas (the same as
+    discretize_piece(pg) gives: the same grid nodes, polygon and mask)."""
+    b = grid.cell
+    poly = shapely.Polygon(pg.outline.points @ grid.frame)
+    ny, nx = grid.mask.shape
+    X, Y = np.meshgrid(grid.origin[0] + b * np.arange(nx), grid.origin[1] + b * np.arange(ny))
+    return dataclasses.replace(grid, area=_dual_areas(poly, X, Y, grid.mask, b))
 
 
 def discretize_piece(pg: PieceGeom, with_area: bool = True) -> PieceGrid:

@@ -6,7 +6,7 @@ build the grids and ties while validating (engine.discretize and engine.seams im
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 import shapely
@@ -64,6 +64,7 @@ class PatternGeom:
     warnings: list[Problem] = field(default_factory=list)
     placement_warnings: list[str] = field(default_factory=list)  # what moved the placement (engine.ringfit)
     ring_shift: float = 0.0  # m the garment was moved up to where its top ring fits (engine.ringfit)
+    built: Any = field(default=None, compare=False, repr=False)  # validation's grids and ties (engine.seams.Validated)
 
     def summary(self) -> str:
         lines = [f"pattern {self.name!r}: {len(self.pieces)} pieces, {len(self.seams)} seams"]

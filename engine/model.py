@@ -17,7 +17,7 @@ from functools import cached_property
 import numpy as np
 
 from . import kernels
-from .discretize import PieceGrid, discretize_piece
+from .discretize import PieceGrid, discretize_piece, with_area
 from .material import LatticeStiffness, lattice_for
 from .pattern import PatternGeom
 from .seams import TIE_RADIUS, Embedding, SeamPoints, embed_pattern
@@ -269,7 +269,11 @@ def build_model(pat: PatternGeom, join: str = "bonding", retie_corners: bool = F
     (engine/tiespread.py)."""
     if join not in ("bonding", "naive"):
         raise ValueError(f"join must be 'bonding' or 'naive', not {join!r}")
-    grids = [discretize_piece(pg) for pg in pat.pieces]
+    # validation's grids and ties where they are this build's (the default join, no re-ties): ~0.1-0.3 s
+    built = pat.built if join == "bonding" and not retie_corners and pat.built is not None \
+        and pat.built.fits(pat) else None
+    grids = [discretize_piece(pg) for pg in pat.pieces] if built is None else \
+        [with_area(g, pg) for g, pg in zip(built.grids, pat.pieces)]
     H = max(g.shape[0] for g in grids)
     W = sum(g.shape[1] + 1 for g in grids)
     z = lambda *s: np.zeros((H, W) + s)  # noqa: E731
@@ -312,8 +316,9 @@ def build_model(pat: PatternGeom, join: str = "bonding", retie_corners: bool = F
                                area=pg.polygon.area, mass=float(mass[sl].sum()), loop=np.zeros(0, np.int64)))
         col += nx + 1
     naive = join == "naive"
-    pts, emb = embed_pattern(pat, grids, [gidx[:i.shape[0], i.col0:i.col0 + i.shape[1]] for i in infos], naive,
-                             retie=retie_corners)
+    piece_idx = [gidx[:i.shape[0], i.col0:i.col0 + i.shape[1]] for i in infos]
+    pts, emb = embed_pattern(pat, grids, piece_idx, naive, retie=retie_corners) if built is None else \
+        (built.pts, built.embedding(piece_idx))
     emb_x0 = np.zeros((len(pts.uv), 3))
     for pi, (pg, info) in enumerate(zip(pat.pieces, infos)):
         sel = np.nonzero(pts.piece == pi)[0]

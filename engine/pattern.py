@@ -619,8 +619,9 @@ def check_pattern(source: Union[str, bytes, Path, dict], *, max_particles: int =
     name = pat.name or (source.stem if isinstance(source, Path) else "pattern")
     geom = PatternGeom(name=name, pieces=pieces, seams=seams, warnings=[p for p in probs if p.level == "warning"])
     # build the grids and the ties (no masses, no simulation): a pattern that validates also builds
-    from .seams import build_problems
-    probs += [Problem("error", where, msg) for where, msg in build_problems(geom, max_points=MAX_TIE_POINTS)]
+    from .seams import validate_build
+    found, geom.built = validate_build(geom, max_points=MAX_TIE_POINTS)
+    probs += [Problem("error", where, msg) for where, msg in found]
     if any(p.level == "error" for p in probs):
         return None, probs
     return geom, probs

@@ -61,7 +61,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .discretize import PieceGrid, discretize_piece, linked_layers
-from .geom import PatternGeom, SideGeom
+from .geom import PatternGeom, PieceGeom, SideGeom
 from .tiebatch import Rules, embed_many
 from .tiespread import SPREAD_BOUND, SPREAD_REACH, least_spread, spread
 
@@ -491,10 +491,46 @@ def build_problems(pat: PatternGeom, max_points: int | None = None) -> list[tupl
     check_pattern reports these, so a pattern that validates also builds. max_points: the most
     bonding and hem points validation ties (bounded work; garments have far fewer, see
     engine/pattern.py MAX_TIE_POINTS)."""
+    return validate_build(pat, max_points)[0]
+
+
+@dataclass
+class Validated:
+    """What validation built (validate_build): build_model reuses it for the same pieces and seams
+    rather than discretising and tying them a second time (~0.1-0.3 s of every job's preparation).
+    The grids carry no masses; the ties index each piece's own grid (i * nx + j)."""
+
+    pieces: list[PieceGeom]
+    seams: list
+    grids: list[PieceGrid]
+    pts: SeamPoints
+    emb: Embedding
+
+    def fits(self, pat: PatternGeom) -> bool:
+        """True if pat's grids and ties are these: the same outlines, cells, grains and seams (what
+        they depend on; a piece's placement in the world is not)."""
+        same = lambda a, b: all(getattr(a, f) is getattr(b, f) or getattr(a, f) == getattr(b, f)  # noqa: E731
+                                for f in ("index", "name", "outline", "polygon", "ccw", "grain", "cell"))
+        return (len(pat.pieces) == len(self.pieces) and all(same(a, b) for a, b in zip(pat.pieces, self.pieces))
+                and len(pat.seams) == len(self.seams) and all(a is b for a, b in zip(pat.seams, self.seams)))
+
+    def embedding(self, gidx: list[np.ndarray]) -> Embedding:
+        """The ties with each piece's grid index mapped through gidx[p] (embed_pattern's argument)."""
+        idx = self.emb.idx.copy()
+        for p, g in enumerate(gidx):
+            sel = self.pts.piece == p
+            local = self.emb.idx[sel]
+            idx[sel] = np.where(local >= 0, g.reshape(-1)[np.maximum(local, 0)], -1)
+        return Embedding(idx=idx, w=self.emb.w.copy(), n_ties=self.emb.n_ties.copy(), retied=self.emb.retied.copy())
+
+
+def validate_build(pat: PatternGeom, max_points: int | None = None
+                   ) -> tuple[list[tuple[str, str]], Validated | None]:
+    """build_problems, and what it built when there are none (Validated), else None."""
     pts = place_bonding(pat)
     if max_points is not None and len(pts.uv) > max_points:
         return [("pattern", f"{len(pts.uv):,} bonding particles and hem points, over the limit of {max_points:,}: "
-                            "the outlines are too long for their cells (use a larger cell size)")]
+                             "the outlines are too long for their cells (use a larger cell size)")], None
     grids, out = [], []
     for pg in pat.pieces:
         try:
@@ -502,9 +538,9 @@ def build_problems(pat: PatternGeom, max_points: int | None = None) -> list[tupl
         except ValueError as e:
             out.append((f"piece {pg.name!r}", str(e)))
     if out:
-        return out
+        return out, None
     try:
-        embed_pattern(pat, grids, [np.arange(g.mask.size).reshape(g.shape) for g in grids], pts=pts)
+        _, emb = embed_pattern(pat, grids, [np.arange(g.mask.size).reshape(g.shape) for g in grids], pts=pts)
     except SeamError as e:
-        out.append((e.where, e.message))
-    return out
+        return [(e.where, e.message)], None
+    return [], Validated(pieces=list(pat.pieces), seams=list(pat.seams), grids=grids, pts=pts, emb=emb)

@@ -281,3 +281,14 @@ def test_corner_tip_node_linked_to_nothing_is_no_particle():
     assert lone.sum() == 4 and not grid.mask.reshape(-1)[lone].any()
     assert (grid.area * 0.2).sum() == pytest.approx(0.2 * pg.polygon.area, rel=1e-9)
     assert _linked_count(grid) == int(grid.mask.sum())
+
+
+def test_areas_added_to_a_grid_are_those_of_a_full_discretisation():
+    from pathlib import Path
+    from engine.discretize import with_area
+    from engine.pattern import load_pattern
+    geom = load_pattern(Path(__file__).parent.parent / "patterns" / "dress.json")
+    for pg in geom.pieces:
+        full, bare = discretize_piece(pg), discretize_piece(pg, with_area=False)
+        assert not bare.area.any()
+        assert np.array_equal(with_area(bare, pg).area, full.area)

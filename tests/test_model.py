@@ -279,3 +279,45 @@ def test_model_is_read_only_and_state_holds_the_run():
     s1.restore(snap)
     assert s1.x is x_arr and np.array_equal(s1.x, snap.x) and not s1.welded.any()
     assert (s1.t, s1.stage, s1.steps) == (0.0, "sew", 0)
+
+
+def _arrays(m) -> dict:
+    """Every array of a Model, its embedding, points and pieces' grids, by name."""
+    import dataclasses
+    out = {}
+    for name, obj in (("model", m), ("emb", m.emb), ("pts", m.pts)):
+        out.update({f"{name}.{f.name}": getattr(obj, f.name) for f in dataclasses.fields(obj)
+                    if isinstance(getattr(obj, f.name), np.ndarray)})
+    for k, p in enumerate(m.pieces):
+        out.update({f"piece{k}.{f}": getattr(p.grid, f) for f in ("mask", "area", "uv", "links", "origin")})
+        out[f"piece{k}.loop"] = p.loop
+    return out
+
+
+@pytest.mark.parametrize("name", ["tshirt", "skirt", "trousers"])
+def test_a_build_from_validations_grids_and_ties_is_bit_identical(name):
+    import dataclasses
+    from pathlib import Path
+    from engine.pattern import load_pattern
+    geom = load_pattern(Path(__file__).parent.parent / "patterns" / f"{name}.json")
+    assert geom.built is not None and geom.built.fits(geom)
+    moved = dataclasses.replace(geom, pieces=[dataclasses.replace(pg, translation=pg.translation + 0.1)
+                                              for pg in geom.pieces])
+    assert moved.built.fits(moved)  # a placement moved (engine.ringfit) keeps the grids and ties
+    fresh = dataclasses.replace(moved, built=None)
+    a, b = _arrays(build_model(moved)), _arrays(build_model(fresh))
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
+
+
+def test_validations_grids_are_not_reused_for_other_pieces_or_joins():
+    import dataclasses
+    from pathlib import Path
+    from engine.pattern import load_pattern
+    geom = load_pattern(Path(__file__).parent.parent / "patterns" / "tube.json")
+    coarser = dataclasses.replace(geom, pieces=[dataclasses.replace(pg, cell=pg.cell * 2) for pg in geom.pieces])
+    assert not geom.built.fits(coarser)
+    assert not geom.built.fits(dataclasses.replace(geom, seams=geom.seams[:-1]))
+    naive = build_model(geom, join="naive")
+    assert np.array_equal(naive.emb.idx, build_model(dataclasses.replace(geom, built=None), join="naive").emb.idx)
