@@ -89,13 +89,45 @@ class PieceGrid:
         coords[1::2] = q[todo]
         segs = shapely.linestrings(coords, indices=np.repeat(np.arange(len(todo)), 2))
         cov = shapely.covers(self.inside, segs)
-        for k in np.flatnonzero(~cov):  # few: only near a concave stretch of the outline
-            cov[k] = self._dips_only(segs[k])
+        bad = np.flatnonzero(~cov)  # few: only near a concave stretch of the outline
+        if len(bad):
+            cov[bad] = self._dips_only(shapely.difference(segs[bad], self.inside))
         ok[todo] = cov
         return ok
 
-    def _dips_only(self, seg: shapely.LineString) -> bool:
-        """Whether every part of seg outside the piece crosses a shallow dip of the outline, not a cut.
+    def _dips_only(self, outside: np.ndarray) -> np.ndarray:
+        """Per segment, whether every part of it outside the piece (`outside`: the segments less the
+        piece) crosses a shallow dip of the outline, not a cut: _dips_only_one for all at once (the
+        same arithmetic; ~0.1-0.3 s of a corpus design's validation was shapely's per-call overhead)."""
+        parts, owner = shapely.get_parts(outside, return_index=True)
+        if (shapely.get_num_coordinates(parts) < 1).any():
+            return np.array([self._dips_only_one(g) for g in outside], dtype=bool)
+        xy, pid = shapely.get_coordinates(parts, return_index=True)
+        A = xy[np.searchsorted(pid, np.arange(len(parts)))]  # each part's first point ...
+        C = xy[np.searchsorted(pid, np.arange(len(parts)), side="right") - 1]  # ... and its last
+        L = self.outline.length
+        ok = np.ones(len(outside), dtype=bool)
+        undecided = []
+        for j in range(len(parts)):
+            d = C[j] - A[j]
+            chord = DIP_RATIO * math.sqrt(d.dot(d))  # np.linalg.norm's arithmetic for a vector
+            s1, s2 = self._index.arc_at(A[j]), self._index.arc_at(C[j])
+            if s1 is not None and s2 is not None:
+                arc = min(abs(s1 - s2), L - abs(s1 - s2))
+                if abs(arc - chord) > 1e-8:
+                    ok[owner[j]] &= not arc > chord
+                    continue
+            undecided.append((j, chord))
+        if undecided:
+            js = [j for j, _ in undecided]
+            s = shapely.line_locate_point(self.outline, shapely.points(np.stack([A[js], C[js]], axis=1)))
+            for (j, chord), (s1, s2) in zip(undecided, s):
+                ok[owner[j]] &= not min(abs(s1 - s2), L - abs(s1 - s2)) > chord
+        return ok
+
+    def _dips_only_one(self, outside: shapely.Geometry) -> bool:
+        """Whether every part of a segment outside the piece (`outside`: the segment less the piece)
+        crosses a shallow dip of the outline, not a cut.
 
         A cut (a dart's wedge, a slit, a notch narrower than 60 deg) separates the fabric on its two
         sides: the outline around the outside part is much longer than the part (for a wedge of
@@ -104,7 +136,7 @@ class PieceGrid:
         is a tie of the paper's, as it always was. DIP_RATIO = 2: wedges under 60 deg are cuts."""
         ring = self.outline
         L = ring.length
-        for part in shapely.get_parts(shapely.difference(seg, self.inside)):
+        for part in shapely.get_parts(outside):
             xy = shapely.get_coordinates(part)
             a, c = xy[0], xy[-1]
             chord = DIP_RATIO * float(np.linalg.norm(c - a))
@@ -117,7 +149,7 @@ class PieceGrid:
                     if arc > chord:
                         return False
                     continue
-            s1, s2 = ring.project(shapely.Point(a)), ring.project(shapely.Point(c))
+            s1, s2 = shapely.line_locate_point(ring, shapely.points(xy[[0, -1]]))  # ring.project of each
             arc = min(abs(s1 - s2), L - abs(s1 - s2))
             if arc > chord:
                 return False

@@ -108,6 +108,8 @@ class _Cutter:
         self._dP = np.roll(P, -1, axis=0) - P
         self._perp = np.array([-self.g[1], self.g[0]])
         self._cum = self.o.cum.tolist()
+        self._memo: dict[float, list[tuple[float, float, float]]] = {}
+        self.edges: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}  # _band_cut's chains by sides
 
     def height(self, s: float) -> float:
         """World height of the outline point at arc length s."""
@@ -126,7 +128,15 @@ class _Cutter:
 
     def cuts(self, y: float) -> list[tuple[float, float, float]]:
         """The cut at world height y, each part inside the piece as (arc length of one end, of the
-        other, its length): the outline's crossings of the level, in order along it, paired."""
+        other, its length): the outline's crossings of the level, in order along it, paired.
+        Remembered per y: the scans retrace the same chains (with and without bands, then the ring's
+        pieces alone) through the same heights."""
+        got = self._memo.get(y)
+        if got is None:
+            got = self._memo[y] = self._cuts(y)
+        return got
+
+    def _cuts(self, y: float) -> list[tuple[float, float, float]]:
         h, h1 = self._h - y, self._h1 - y
         k = np.nonzero((h >= 0.0) != (h1 >= 0.0))[0]
         if len(k) < 2:
@@ -139,7 +149,8 @@ class _Cutter:
         X, s = X[order], s[order]
         out = []
         for i in range(0, len(s) - 1, 2):
-            d = float(np.linalg.norm(X[i + 1] - X[i]))
+            dx = X[i + 1] - X[i]
+            d = math.sqrt(dx.dot(dx))  # np.linalg.norm's own arithmetic for a vector
             if d > 1e-6:
                 out.append((float(s[i]), float(s[i + 1]), d))
         return out
@@ -184,21 +195,24 @@ def _band_cut(cutters: list[_Cutter], piece: int, s: float, within: Optional[fro
     to the other; every level leaves it by its top or bottom edge."""
     ct = cutters[piece]
     L = ct.o.length
-    on = [(a, f) for a, _ in ct.sides if (f := _on_side(s, a, L)) is not None]
+    on = [(i, a, f) for i, (a, _) in enumerate(ct.sides) if (f := _on_side(s, a, L)) is not None]
     if not on:
         return None
-    A, f = on[0]
+    iA, A, f = on[0]
     a0, la = _side_span(A, L)
     g = f if A.direction > 0 else 1.0 - f  # s's fraction along A in the outline's order
-    far = [(abs(((_side_span(a, L)[0] + a.length / 2) - (a0 + la / 2)) % L - L / 2), a) for a, b in ct.sides
+    far = [(abs(((_side_span(a, L)[0] + a.length / 2) - (a0 + la / 2)) % L - L / 2), i, a)
+           for i, (a, b) in enumerate(ct.sides)
            if a is not A and cutters[b.piece].ok and (within is None or b.piece in within)]
     if not far or la <= 0.0:
         return None
-    C = min(far, key=lambda t: t[0])[1]
+    _, iC, C = min(far, key=lambda t: t[0])
     c0, lc = _side_span(C, L)
-    t = np.linspace(0.0, 1.0, 65)
-    near_edge = ct.o.point_at((a0 + la + t * ((c0 - a0 - la) % L)) % L)  # A's end to C's start
-    far_edge = ct.o.point_at((a0 - t * ((a0 - c0 - lc) % L)) % L)  # A's start back to C's end
+    if (iA, iC) not in ct.edges:  # the two outline chains between A and C (whatever s is along A)
+        t = np.linspace(0.0, 1.0, 65)
+        ct.edges[iA, iC] = (ct.o.point_at((a0 + la + t * ((c0 - a0 - la) % L)) % L),  # A's end to C's start
+                            ct.o.point_at((a0 - t * ((a0 - c0 - lc) % L)) % L))  # A's start back to C's end
+    near_edge, far_edge = ct.edges[iA, iC]
     P = g * near_edge + (1.0 - g) * far_edge
     return s, (c0 + (1.0 - g) * lc) % L, float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum())
 
@@ -244,13 +258,14 @@ def _trace(cutters: list[_Cutter], start: int, part: tuple[float, float, float],
 
 
 def garment_loops(geom: PatternGeom, only: Optional[frozenset] = None,
-                  first: Optional[Callable[[Loop], bool]] = None) -> list[Loop]:
+                  first: Optional[Callable[[Loop], bool]] = None, cutters: Optional[list[_Cutter]] = None
+                  ) -> list[Loop]:
     """Every loop (module docstring, step 1), each found once, scanning the levels from the top
     down: from the first of its pieces cut at a level that no loop or chain found before has cut;
     then, in a second scan, the loops that cross a curved band (_trace's bands: none of the first
     scan's). only: the loops through these pieces alone; first(loop) true: return [the highest such
-    loop] (each scan stops at its first)."""
-    cutters = [_Cutter(pg, geom) for pg in geom.pieces]
+    loop] (each scan stops at its first). cutters: geom's _Cutters, to share their cuts between calls."""
+    cutters = [_Cutter(pg, geom) for pg in geom.pieces] if cutters is None else cutters
     loops: list[Loop] = []
     hits: list[Loop] = []
     levels = sorted(((float(y), k) for k, ct in enumerate(cutters) if ct.ok and (only is None or k in only)
@@ -277,11 +292,13 @@ def ring_loops(geom: PatternGeom, axis: np.ndarray) -> list[Loop]:
     """The top ring's loops round the trunk (top_ring of all of them), found without tracing the
     pieces below it: the highest loop round the trunk names the ring's pieces, then only those
     are cut."""
-    found = garment_loops(geom, first=lambda lp: bool(round_trunk([lp], axis)))
+    cutters = [_Cutter(pg, geom) for pg in geom.pieces]
+    found = garment_loops(geom, first=lambda lp: bool(round_trunk([lp], axis)), cutters=cutters)
     if not found:
         return []
     top = frozenset(found[0].pieces)
-    return [lp for lp in round_trunk(garment_loops(geom, only=top), axis) if frozenset(lp.pieces) == top]
+    return [lp for lp in round_trunk(garment_loops(geom, only=top, cutters=cutters), axis)
+            if frozenset(lp.pieces) == top]
 
 
 class MeshSlicer:

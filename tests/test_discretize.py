@@ -292,3 +292,27 @@ def test_areas_added_to_a_grid_are_those_of_a_full_discretisation():
         full, bare = discretize_piece(pg), discretize_piece(pg, with_area=False)
         assert not bare.area.any()
         assert np.array_equal(with_area(bare, pg).area, full.area)
+
+
+def test_dips_of_many_segments_are_those_of_each_one():
+    from pathlib import Path
+    from engine.pattern import load_pattern
+    from engine.visibility import OutlineIndex
+    rng = np.random.default_rng(7)
+    seen = cuts = 0
+    for name in ("tshirt", "trousers", "dress", "skirt"):
+        geom = load_pattern(Path(__file__).parent.parent / "patterns" / f"{name}.json")
+        for pg in geom.pieces:
+            g = discretize_piece(pg, with_area=False)
+            g._index = OutlineIndex(shapely.get_coordinates(g.outline)[:-1], shapely.is_ccw(g.outline), g.cell)
+            o = pg.outline
+            p = o.point_at(rng.uniform(0, o.length, 200))  # from the outline (as ties are) ...
+            q = p + rng.normal(0, 3 * g.cell, p.shape)  # ... to points around it
+            segs = shapely.linestrings(np.stack([p, q], axis=1))
+            outside = shapely.difference(segs[~shapely.covers(g.inside, segs)], g.inside)
+            outside = outside[[bool((shapely.get_num_coordinates(shapely.get_parts(x)) > 0).all()) for x in outside]]
+            many = g._dips_only(outside)
+            assert many.tolist() == [g._dips_only_one(x) for x in outside]
+            seen += len(outside)
+            cuts += int((~many).sum())
+    assert seen > 100 and 0 < cuts < seen  # both answers met
