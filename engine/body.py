@@ -212,11 +212,61 @@ def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
     hit = _MESH_MEMO.get(key)
     if hit is None:
-        hit = _parse_mesh(path)
+        hit = _parse_mesh_cached(path)
         if len(_MESH_MEMO) >= MESH_MEMO_SIZE:
             _MESH_MEMO.pop(next(iter(_MESH_MEMO)))
         _MESH_MEMO[key] = hit
     return hit[0].copy(), hit[1].copy()
+
+
+MESH_CACHE_VERSION = 1  # bump when _parse_mesh changes what it makes of a file
+
+
+def _parse_mesh_cached(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """_parse_mesh, its arrays kept on disk (cache_dir(), mesh_<key>.npz) by the file's content
+    hash and trimesh's version: a new process (a CLI run, a corpus worker) reading a body seen
+    before neither imports trimesh (1-3 s) nor parses the file (0.15 s for the mannequin)."""
+    data = path.read_bytes()
+    try:
+        from importlib.metadata import version
+        reader = version("trimesh")
+    except Exception:  # no metadata: key on the file alone
+        reader = "?"
+    key = hashlib.sha256(data + f"|mesh {MESH_CACHE_VERSION}|trimesh {reader}".encode()).hexdigest()[:32]
+    cached = cache_dir() / f"mesh_{key}.npz"
+    if cached.is_file():
+        try:
+            with open(cached, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+                V, F = np.ascontiguousarray(z["vertices"]), np.ascontiguousarray(z["faces"])
+            if V.dtype == np.float64 and F.dtype == np.int64 and V.ndim == 2 and F.ndim == 2 and len(F):
+                return V, F
+        except Exception:  # corrupt or foreign: parse again (and rewrite it)
+            pass
+    V, F = _parse_mesh(path)
+    _store_npz(cached, vertices=V, faces=F)
+    return V, F
+
+
+def _store_npz(path: Path, **arrays: np.ndarray) -> None:
+    """Write arrays to path atomically (a tmp file beside it, then os.replace); failures are ignored
+    (a cache that cannot be written is only slower)."""
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=path.stem, suffix=".tmp", dir=path.parent)
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+        tmp = None
+    except OSError:
+        pass
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
 
 
 def _parse_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:

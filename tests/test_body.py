@@ -736,3 +736,23 @@ def test_friction_slides_down_a_slope_with_coulomb_acceleration(deg):
     a = 9.81 * (np.sin(th) - 0.5 * np.cos(th))
     assert s == pytest.approx(0.5 * a * t * t, rel=2e-3)
     assert vs == pytest.approx(a * t, rel=2e-3)
+
+
+def test_parsed_meshes_are_kept_on_disk_by_content(cache_dir, sphere_path, tmp_path, monkeypatch):
+    V0, F0 = B._parse_mesh(sphere_path)
+    V1, F1 = B._parse_mesh_cached(sphere_path)  # parses (or finds what an earlier test kept)
+    files = list(cache_dir.glob("mesh_*.npz"))
+    assert len(files) >= 1 and not list(cache_dir.glob("*.tmp"))
+    copy = tmp_path / "same.ply"  # the same bytes elsewhere: the same cache file, never parsed
+    copy.write_bytes(sphere_path.read_bytes())
+    monkeypatch.setattr(B, "_parse_mesh", lambda p: pytest.fail("parsed again"))
+    V2, F2 = B._parse_mesh_cached(copy)
+    for V, F in ((V1, F1), (V2, F2)):
+        assert V.dtype == V0.dtype and F.dtype == F0.dtype
+        assert np.array_equal(V, V0) and np.array_equal(F, F0)
+    monkeypatch.undo()
+    for f in cache_dir.glob("mesh_*.npz"):
+        f.write_bytes(b"not an npz")  # corrupt: parsed again and rewritten
+    V3, F3 = B._parse_mesh_cached(copy)
+    assert np.array_equal(V3, V0) and np.array_equal(F3, F0)
+    assert np.array_equal(B._parse_mesh_cached(copy)[0], V0)
