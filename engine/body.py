@@ -1036,15 +1036,28 @@ def collide_body_planes(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_
     "Contact planes"): a step 5-9 % cheaper, but the equilibrium's step count moves -4 to +20 % (the
     five garments' CPU -8.6 % trousers to +6 % T-shirt) and GarmentCode's s002 no longer settles in
     its 60 s CPU (the default passes): opt-in."""
+    return collide_body_live(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_kinetic, dt, active_out, x_ref,
+                             clear, lipschitz, near_limit, plane, plane_r, np.arange(x.shape[0]))
+
+
+@njit(cache=True, nogil=True)
+def collide_body_live(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_kinetic, dt, active_out, x_ref,
+                      clear, lipschitz, near_limit, plane, plane_r, live):  # pragma: no cover - numba
+    """collide_body_planes over the particles live (int64, ascending; every particle that can have
+    inv_mass > 0: Integrator's body group takes the model's fabric nodes). Why: the atlas's dead
+    nodes (zero mass, never moved) cost a read and a write each; GarmentCode's s022 has 18,057
+    fabric nodes of 152,832 (its tier bands), so the full walk spent most of its pass on nothing.
+    Particles are independent, so the results are collide_body_planes' bit for bit (a node not in
+    live keeps its active_out, 0 from the start)."""
     n_contacts = 0
     inv_dt = 1.0 / dt if dt > 0.0 else 0.0
     idx = np.empty(CONTACT_BLOCK, np.int64)
     s = np.empty((CONTACT_BLOCK, 7))
-    n = x.shape[0]
+    n = live.shape[0]
     r2 = plane_r * plane_r
     for start in range(0, n, CONTACT_BLOCK):
         m, k = _test_block(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, active_out,
-                           x_ref, clear, lipschitz, near_limit, start, min(start + CONTACT_BLOCK, n), idx, s,
+                           x_ref, clear, lipschitz, near_limit, live[start:min(start + CONTACT_BLOCK, n)], idx, s,
                            plane, r2)
         _project_block(x, sdf, origin, inv_h, skin, idx, s, m)
         _respond_block(x, v, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, idx, s, m)
@@ -1056,8 +1069,8 @@ def collide_body_planes(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_
 
 @njit(cache=True, nogil=True)
 def _test_block(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_kinetic, inv_dt, active_out, x_ref, clear,
-                lipschitz, near_limit, start, stop, idx, s, plane, r2):  # pragma: no cover - numba
-    """collide_body_serial's first stage for particles start..stop-1: the clearance check, then, for
+                lipschitz, near_limit, block, idx, s, plane, r2):  # pragma: no cover - numba
+    """collide_body_serial's first stage for the particles block (indices): the clearance check, then, for
     those it does not clear, the field's full sample (value and gradient: a contact's projection
     starts from it), then the verdict. Three loops, so that the samples run back to back (one after
     the clearance check's branches cost ~50 ns, in a loop of their own ~29: the T-shirt). The value
@@ -1067,7 +1080,7 @@ def _test_block(x, v, inv_mass, sdf, origin, inv_h, skin, mu_static, mu_kinetic,
     disc is answered by the plane here (collide_body_planes). Returns (sampled contacts, plane contacts)."""
     m = 0
     k = 0
-    for i in range(start, stop):
+    for i in block:
         active_out[i] = 0
         if inv_mass[i] <= 0.0:
             continue

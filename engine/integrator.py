@@ -369,6 +369,7 @@ class Integrator:
             self._body = (body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing, float(opt.skin),
                           float(body.lipschitz), np.zeros(N, np.uint8), np.zeros((N, 3)), np.full(N, -1.0),
                           np.full((N, 4) if opt.contact_plane > 0 else (0, 4), -1.0))
+            self._live = np.flatnonzero(model.inv_mass.ravel() > 0)  # the nodes body contact walks
             # the outline points that collide too (engine.outline_contact)
             on = opt.outline_contact and len(model.emb.idx) > 0
             self._outline = (np.ascontiguousarray(model.emb.idx if on else np.zeros((0, 1), np.int64)),
@@ -466,7 +467,7 @@ class Integrator:
         sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear, plane = self._body
         skin = skin if ctrl.skin is None else float(ctrl.skin)
         return (sdf, origin, inv_h, skin, self.opt.static_friction * ctrl.friction, ctrl.friction, lipschitz,
-                contact, x_ref, clear) + self._outline + (plane, float(self.opt.contact_plane) * 1e-3)
+                contact, x_ref, clear) + self._outline + (plane, float(self.opt.contact_plane) * 1e-3, self._live)
 
     def _cap_limit(self, state: State) -> np.ndarray:
         """(P,) what each pair's cap may grow to this chunk: the strain cap (cap_max), or, for an open

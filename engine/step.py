@@ -15,8 +15,9 @@ arrays and numbers, unpacked inside: no cost per step), each built once per run:
              route, routed, push_slack)  or None (route: engine.route's waypoints; push_slack:
             SimOptions.seam_line_push_slack)
     body    (sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w, plane,
-             plane_r)  or None (emb_idx, emb_w: the embedded points that collide too, engine.outline_contact;
-            0 rows: none; plane, plane_r: the contact plane cache, body.collide_body_planes, plane_r 0: off)
+             plane_r, live)  or None (emb_idx, emb_w: the embedded points that collide too, engine.outline_contact;
+            0 rows: none; plane, plane_r: the contact plane cache, body.collide_body_planes, plane_r 0: off;
+            live: the fabric nodes, the only ones body contact walks, body.collide_body_live)
     selfc   SelfContact.args() or None
     trace   (probe, out): out[s] = (x, v) of particle `probe` after step s, or None
 
@@ -36,7 +37,7 @@ import numpy as np
 from numba import njit
 
 from . import kernels
-from .body import NEAR_LIMIT, collide_body_planes
+from .body import NEAR_LIMIT, collide_body_live
 from .outline_contact import OUTLINE_FLOOR_M, collide_outline
 from .selfcontact import self_contact
 
@@ -74,9 +75,9 @@ def _project(x, v, inv_mass, welded, seams, chains_on, h, iters):
 
 @njit(cache=True, nogil=True)
 def _collide(x, v, inv_mass, h, body):
-    sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w, plane, plane_r = body
-    collide_body_planes(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact, x_ref, clear,
-                        lipschitz, NEAR_LIMIT, plane, plane_r)
+    sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w, plane, plane_r, live = body
+    collide_body_live(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact, x_ref, clear,
+                      lipschitz, NEAR_LIMIT, plane, plane_r, live)
     if emb_idx.shape[0] > 0:
         collide_outline(x, v, inv_mass, emb_idx, emb_w, sdf, origin, inv_h, OUTLINE_FLOOR_M, mu_s, mu_k, clear)
 

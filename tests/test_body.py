@@ -338,6 +338,36 @@ def test_serial_kernel_with_clearance_cache_matches_uncached_over_steps(sphere):
     assert hits > 1000 and (clear > 0).sum() > 100  # both paths (contacts and cached skips) ran
 
 
+def test_live_walk_matches_the_full_walk_over_steps(sphere):
+    """collide_body_live over the fabric nodes only gives collide_body_serial's walk over every node
+    bit for bit (positions, velocities, contact counts and flags), dead nodes (inverse mass 0, as an
+    atlas's) left untouched, with a live list longer than one block."""
+    rng = np.random.default_rng(9)
+    x0 = _shell_points(rng, 6_000, R - 0.005, R + 0.03)
+    v0 = -0.3 * x0 / np.linalg.norm(x0, axis=1, keepdims=True) + 0.1 * rng.normal(size=x0.shape)
+    im = np.where(rng.random(len(x0)) < 0.3, 1.0, 0.0)  # 70 % dead, scattered as an atlas's gaps
+    live = np.flatnonzero(im > 0)
+    assert len(live) > 2 * B.CONTACT_BLOCK
+    runs = [[x0.copy(), v0.copy(), np.zeros(len(x0), np.uint8), np.zeros_like(x0), np.full(len(x0), -1.0)]
+            for _ in range(2)]
+    dt, hits = 2e-3, 0
+    for _ in range(10):
+        for s in runs:
+            s[0] += dt * s[1] * im[:, None]
+        full, part = runs
+        na = B.collide_body_serial(full[0], full[1], im, sphere.sdf, sphere.origin, sphere.inv_h, 0.002, 0.5, 0.3,
+                                   dt, full[2], full[3], full[4], sphere.lipschitz, B.NEAR_LIMIT)
+        nb = B.collide_body_live(part[0], part[1], im, sphere.sdf, sphere.origin, sphere.inv_h, 0.002, 0.5, 0.3, dt,
+                                 part[2], part[3], part[4], sphere.lipschitz, B.NEAR_LIMIT, np.zeros((0, 4)), 0.0,
+                                 live)
+        assert na == nb and np.array_equal(full[2], part[2])
+        assert np.array_equal(full[0], part[0]) and np.array_equal(full[1], part[1])
+        hits += nb
+    assert hits > 500
+    dead = im == 0
+    assert np.array_equal(runs[1][0][dead], x0[dead]) and not runs[1][2][dead].any()
+
+
 def _plane_run(sphere, plane_r, steps=40):
     """Particles resting on the sphere under an inward pull, stepped with collide_body_planes: the
     final state, the contacts per step and the plane cache."""
