@@ -110,7 +110,7 @@ def _args(integ, ctrl):
 def profile(pattern: str, at: float, steps: int, reps: int, repeat: int, keep: Path | None = None,
             quick: bool = False) -> None:
     from engine import kernels
-    from engine.body import NEAR_LIMIT, collide_body_serial
+    from engine.body import NEAR_LIMIT, collide_body_live
     from engine.selfcontact import self_contact
     from engine.step import _seam_step, run_steps
     integ, s0, ctrl = capture(pattern, at, keep)
@@ -186,8 +186,8 @@ def profile(pattern: str, at: float, steps: int, reps: int, repeat: int, keep: P
         for _ in range(reps):
             xx, vv = x.copy(), v.copy()
             clear[:] = -1.0
-            collide_body_serial(xx, vv, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact, x_ref, clear,
-                                lip, NEAR_LIMIT)
+            collide_body_live(xx, vv, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact, x_ref, clear,
+                              lip, NEAR_LIMIT, np.zeros((0, 4)), 0.0, body[-1])
 
     def k_copy():
         for _ in range(reps):
