@@ -534,6 +534,27 @@ def force_scratch(H: int, W: int, blocks: int = 0) -> np.ndarray:
     return np.zeros((blocks, ROW_SLOTS, 18, W + 2))
 
 
+LANES = np.uint64(4)  # doubles per AVX2 vector: the grid pass's runs are widened to multiples of it
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lo(runs, r):
+    """Start of run r widened down to a multiple of LANES (see _hi)."""
+    return runs[r, 0] - runs[r, 0] % LANES
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _hi(runs, r, W):
+    """End of run r widened up to a multiple of LANES (at most W). The grid pass walks the widened
+    runs, so its vector loops have no scalar remainder (up to 3 iterations with a scalar square root
+    and divide per loop, ~11 loops a run: most of a short run's cost). The added nodes are dead: k,
+    kb and the live mask are 0 there, so every term they give is 0 (their f is written 0, their XS
+    0 as before); widened runs of one row may overlap, each node then computed twice, the same way."""
+    hi = runs[r, 1] + (LANES - runs[r, 1] % LANES) % LANES
+    Wu = np.uint64(W)
+    return hi if hi < Wu else Wu
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _soa_link(XS, S, o, I, i, j0, j1, di, dj1, k, rest, l0f):
     """One link family (node (i, j) -> (i + di, j + dj)) over columns [j0, j1) of row i.
@@ -567,8 +588,8 @@ def _row_terms(XS, S, i, runs, q0, q1, rest, kx, ky, kd1, kd2, kbx, kby, bending
     one = np.uint64(1)
     I = i + 1
     for r in range(q0, q1):
-        lo = runs[r, 0]
-        hi = runs[r, 1]
+        lo = _lo(runs, r)
+        hi = _hi(runs, r, rest.shape[1])
         _soa_link(XS, S, 0, I, i, lo, hi, 0, np.uint64(2), kx, rest, 1.0)
         _soa_link(XS, S, 3, I, i, lo, hi, 1, np.uint64(1), ky, rest, 1.0)
         _soa_link(XS, S, 6, I, i, lo, hi, 1, np.uint64(2), kd1, rest, SQRT2)
@@ -592,23 +613,23 @@ def _zero_cols(S, a, b):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _clear_stale(S, runs, p0, p1, q0, q1):
+def _clear_stale(S, runs, p0, p1, q0, q1, W):
     """Zero what a row buffer still holds of its previous row (runs[p0:p1]) outside the runs of the
     row it is about to hold (runs[q0:q1]); both lists sorted and disjoint. What stays is
     overwritten by _row_terms, so the buffer is then 0 off the new row's runs."""
     q = q0
     for r in range(p0, p1):
-        a = runs[r, 0]
-        b = runs[r, 1]
-        while q < q1 and runs[q, 1] <= a:
+        a = _lo(runs, r)
+        b = _hi(runs, r, W)
+        while q < q1 and _hi(runs, q, W) <= a:
             q += 1
         c = a
         k = q
         while c < b:
-            if k < q1 and runs[k, 0] < b:
-                if runs[k, 0] > c:
-                    _zero_cols(S, c, runs[k, 0])
-                c = max(c, runs[k, 1])
+            if k < q1 and _lo(runs, k) < b:
+                if _lo(runs, k) > c:
+                    _zero_cols(S, c, _lo(runs, k))
+                c = max(c, _hi(runs, k, W))
                 k += 1
             else:
                 _zero_cols(S, c, b)
@@ -645,14 +666,57 @@ def _row_runs(run_ptr, i, H):
     return run_ptr[i], run_ptr[i + 1]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _copy_row(x, rest, XS, run_ptr, runs, i):
+    """Row i of x into XS (positions per component, 0/1 live mask) over its widened runs (_hi); a
+    dead node's XS stays 0 whatever x holds there."""
+    one = np.uint64(1)
+    W = rest.shape[1]
+    for r in range(run_ptr[i], run_ptr[i + 1]):
+        for j in range(_lo(runs, r), _hi(runs, r, W)):
+            live = rest[i, j] > 0.0
+            for c in range(3):
+                XS[c, i + 1, j + one] = x[i, j, c] if live else 0.0
+            XS[3, i + 1, j + one] = 1.0 if live else 0.0
+
+
+ROW_COST = 8  # a row's fixed cost in grid_forces_soa's block split, in live nodes (its loop set-ups)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _block_start(run_ptr, runs, b, nb):
+    """First row of block b of nb: the rows split where the cumulative cost (live nodes + ROW_COST
+    per row) passes b / nb of the whole, so each thread gets the same work on an atlas whose live
+    nodes crowd into some rows (an even split of rows gave one thread most of them)."""
+    H = run_ptr.shape[0] - 1
+    if b <= 0:
+        return 0
+    if b >= nb:
+        return H
+    total = H * ROW_COST
+    for r in range(runs.shape[0]):
+        total += np.int64(runs[r, 1] - runs[r, 0])
+    cum = 0
+    for i in range(H):
+        if cum * nb >= b * total:
+            return i
+        cum += ROW_COST
+        for r in range(run_ptr[i], run_ptr[i + 1]):
+            cum += np.int64(runs[r, 1] - runs[r, 0])
+    return H
+
+
 @njit(parallel=True, cache=True, nogil=True)
 def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, runs, bending=True, blocks=0):
     """The grid's internal forces (each link evaluated once), in structure-of-arrays rows.
 
     XS (4, H + 2, W + 2): positions per component and the live mask, with a zero border (it also
-    feeds grid_normals afterwards); FB: force_scratch(H, W), row buffers. Pass 1 copies x into XS.
-    Pass 2 splits the rows into contiguous blocks (`blocks`; 0: FB.shape[0], one per thread it was made for); a block walks its rows once,
-    keeping three rows' terms (_row_terms: unit-stride, branch-free loops, SIMD) in a rolling
+    feeds grid_normals afterwards); FB: force_scratch(H, W), row buffers. The rows are split into
+    contiguous blocks of equal work (`blocks`; 0: FB.shape[0], one per thread it was made for;
+    _block_start); a block walks its rows once, copying each row of x into XS just before the row
+    above it needs it (one parallel region, and the copy is still in cache when read: a separate
+    copy pass was a second region and, on 512^2, a round trip of XS through memory; the two rows
+    next to a block are copied by both blocks, the same values), keeping three rows' terms (_row_terms: unit-stride, branch-free loops, SIMD) in a rolling
     buffer that stays in cache, and gathers each row's f as soon as the row below is done. A
     block also evaluates the row above it and the row below it (for their warp/diagonal links and
     bending): 2 rows per block computed twice, and no row is shared between threads, so every
@@ -667,41 +731,40 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
     The elastic energy is not computed here (see grid_energy), to keep the loops reduction-free.
     """
     H, W = rest.shape
-    one = np.uint64(1)
-    for i0 in prange(H):
-        i = np.int64(i0)
-        for r in range(run_ptr[i], run_ptr[i + 1]):
-            for j in range(runs[r, 0], runs[r, 1]):
-                for c in range(3):
-                    XS[c, i + 1, j + one] = x[i, j, c]
-                XS[3, i + 1, j + one] = 1.0 if rest[i, j] > 0.0 else 0.0
     # blocks <= 0: one per row-buffer set of FB. Never numba.get_num_threads() here: a function that
     # reads it holds a dynamic global and numba cannot cache it (nor run_steps, which calls it)
     nb = max(1, min(blocks if blocks > 0 else FB.shape[0], FB.shape[0], H))
     for b0 in prange(nb):
         b = np.int64(b0)
-        r0 = b * H // nb
-        r1 = (b + 1) * H // nb
+        r0 = _block_start(run_ptr, runs, b, nb)
+        r1 = _block_start(run_ptr, runs, b + 1, nb)
         if FB[b, 3, 0, 0] != FB_CLEAN:  # whatever an earlier call or the caller left
             for s in range(3):
                 for o in range(FB.shape[2]):
                     for J in range(FB.shape[3]):
                         FB[b, s, o, J] = 0.0
+        if r0 >= r1:  # an empty block (more blocks than rows with work)
+            FB[b, 3, 0, 0] = FB_CLEAN
+            continue
+        for i in range(max(0, r0 - 2), r0 + 1):
+            _copy_row(x, rest, XS, run_ptr, runs, i)
         for i in range(r0 - 1, r1 + 1):
+            if i + 1 > r0 and i + 1 < H:
+                _copy_row(x, rest, XS, run_ptr, runs, i + 1)
             q0, q1 = _row_runs(run_ptr, i, H)
             if i - 3 >= r0 - 1:
                 p0, p1 = _row_runs(run_ptr, i - 3, H)
-                _clear_stale(FB[b, (i + 3) % 3], runs, p0, p1, q0, q1)
+                _clear_stale(FB[b, (i + 3) % 3], runs, p0, p1, q0, q1, W)
             _row_terms(XS, FB[b, (i + 3) % 3], i, runs, q0, q1, rest, kx, ky, kd1, kd2, kbx, kby, bending)
             g = i - 1
             if g >= r0:
                 for r in range(run_ptr[g], run_ptr[g + 1]):
                     _row_gather(f, FB[b, (g + 2) % 3], FB[b, g % 3], FB[b, i % 3], FB[b, 3], g,
-                                runs[r, 0], runs[r, 1])
+                                _lo(runs, r), _hi(runs, r, W))
         for i in range(max(r0 - 1, r1 - 2), r1 + 1):  # the three rows the buffers hold: left zero
             q0, q1 = _row_runs(run_ptr, i, H)
             for r in range(q0, q1):
-                _zero_cols(FB[b, (i + 3) % 3], runs[r, 0], runs[r, 1])
+                _zero_cols(FB[b, (i + 3) % 3], _lo(runs, r), _hi(runs, r, W))
         FB[b, 3, 0, 0] = FB_CLEAN
 
 
