@@ -302,3 +302,29 @@ def test_chain_push_learns_only_beyond_the_compression_slack():
     assert _chain_error(0.00995, rest, -0.1, slack) == pytest.approx(0.00003)  # pushing, back in: unlearn
     for d, lam in ((0.0102, 0.0), (0.0098, 0.1), (0.00995, 0.0), (0.0098, -0.1)):
         assert _chain_error(d, rest, lam, 0.0) == d - rest
+
+
+def test_grid_blocks_split_the_live_nodes_evenly():
+    """kernels._block_start: contiguous blocks covering every row once, each with ~1/nb of the live
+    nodes (give or take two rows) even when they crowd into a few rows (an even split of rows gave
+    one thread most of them)."""
+    H, W = 40, 50
+    live = np.zeros((H, W), bool)
+    live[:10, :] = True  # a wide piece in the first rows, a narrow one below
+    live[10:, 20:25] = True
+    ptr, runs = kernels.row_spans(live)
+    per_row = live.sum(axis=1)
+    for nb in (1, 2, 3, 7):
+        starts = [kernels._block_start.py_func(ptr, runs, b, nb) for b in range(nb + 1)]
+        assert starts[0] == 0 and starts[-1] == H and starts == sorted(starts)
+        work = np.array([per_row[a:b].sum() + kernels.ROW_COST * (b - a) for a, b in zip(starts, starts[1:])])
+        assert work.max() - work.min() <= 2 * (per_row.max() + kernels.ROW_COST), (nb, work)  # within 2 rows
+    halves = [per_row[:H // 2].sum(), per_row[H // 2:].sum()]
+    assert max(halves) > 0.8 * per_row.sum()  # what the even split of rows would have given
+
+
+def test_widened_runs_stay_inside_the_row_and_cover_the_runs():
+    """kernels._lo/_hi widen a run to multiples of LANES, never past the row's end."""
+    runs = np.array([[0, 3], [5, 6], [9, 13], [14, 17]], np.uint64)
+    got = [(int(kernels._lo.py_func(runs, r)), int(kernels._hi.py_func(runs, r, 17))) for r in range(4)]
+    assert got == [(0, 4), (4, 8), (8, 16), (12, 17)]
