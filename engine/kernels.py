@@ -547,9 +547,10 @@ def _lo(runs, r):
 def _hi(runs, r, W):
     """End of run r widened up to a multiple of LANES (at most W). The grid pass walks the widened
     runs, so its vector loops have no scalar remainder (up to 3 iterations with a scalar square root
-    and divide per loop, ~11 loops a run: most of a short run's cost). The added nodes are dead: k,
-    kb and the live mask are 0 there, so every term they give is 0 (their f is written 0, their XS
-    0 as before); widened runs of one row may overlap, each node then computed twice, the same way."""
+    and divide per loop, ~11 loops a run: 0-12 % of the pass on runs of 16-36 nodes). The added
+    nodes are dead: k, kb and the live mask are 0 there, so every term they give is 0 (their f is
+    written +-0, their XS stays 0: _copy_row skips them); widened runs of one row may overlap, each
+    node then computed twice, the same way."""
     hi = runs[r, 1] + (LANES - runs[r, 1] % LANES) % LANES
     Wu = np.uint64(W)
     return hi if hi < Wu else Wu
@@ -668,16 +669,14 @@ def _row_runs(run_ptr, i, H):
 
 @njit(cache=True, nogil=True, inline="always")
 def _copy_row(x, rest, XS, run_ptr, runs, i):
-    """Row i of x into XS (positions per component, 0/1 live mask) over its widened runs (_hi); a
-    dead node's XS stays 0 whatever x holds there."""
+    """Row i of x into XS (positions per component, 0/1 live mask) over its runs (not widened: the
+    dead nodes _hi adds keep the 0 XS was allocated with)."""
     one = np.uint64(1)
-    W = rest.shape[1]
     for r in range(run_ptr[i], run_ptr[i + 1]):
-        for j in range(_lo(runs, r), _hi(runs, r, W)):
-            live = rest[i, j] > 0.0
+        for j in range(runs[r, 0], runs[r, 1]):
             for c in range(3):
-                XS[c, i + 1, j + one] = x[i, j, c] if live else 0.0
-            XS[3, i + 1, j + one] = 1.0 if live else 0.0
+                XS[c, i + 1, j + one] = x[i, j, c]
+            XS[3, i + 1, j + one] = 1.0 if rest[i, j] > 0.0 else 0.0
 
 
 ROW_COST = 8  # a row's fixed cost in grid_forces_soa's block split, in live nodes (its loop set-ups)
@@ -711,19 +710,17 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
     """The grid's internal forces (each link evaluated once), in structure-of-arrays rows.
 
     XS (4, H + 2, W + 2): positions per component and the live mask, with a zero border (it also
-    feeds grid_normals afterwards); FB: force_scratch(H, W), row buffers. The rows are split into
-    contiguous blocks of equal work (`blocks`; 0: FB.shape[0], one per thread it was made for;
-    _block_start); a block walks its rows once, copying each row of x into XS just before the row
-    above it needs it (one parallel region, and the copy is still in cache when read: a separate
-    copy pass was a second region and, on 512^2, a round trip of XS through memory; the two rows
-    next to a block are copied by both blocks, the same values), keeping three rows' terms (_row_terms: unit-stride, branch-free loops, SIMD) in a rolling
-    buffer that stays in cache, and gathers each row's f as soon as the row below is done. A
+    feeds grid_normals afterwards); FB: force_scratch(H, W), row buffers. Pass 1 copies x into XS
+    (in the blocks' loop instead, each row just before use, it was 0.92-0.93x on full sheets). Pass
+    2 splits the rows into contiguous blocks of equal work (`blocks`; 0: FB.shape[0], one per
+    thread it was made for; _block_start); a block walks its rows once, keeping three rows'
+    terms (_row_terms: unit-stride, branch-free loops, SIMD) in a rolling buffer that stays in cache, and gathers each row's f as soon as the row below is done. A
     block also evaluates the row above it and the row below it (for their warp/diagonal links and
     bending): 2 rows per block computed twice, and no row is shared between threads, so every
     force is the same expression evaluated in the same order whatever the thread count: results
     are bit-identical with 1, 2 or n threads (and to the earlier full-grid FB form of this kernel).
-    Only the nodes in the runs (row_spans of the live mask, or full_spans) are computed and
-    written, dead nodes between runs included nowhere (a row buffer's columns that held an earlier
+    Only the nodes in the runs (row_spans of the live mask, or full_spans), widened to multiples
+    of 4 (_hi: the dead nodes added give 0), are computed and written (a row buffer's columns that held an earlier
     row are zeroed, _clear_stale; FB may hold anything on entry: a block zeroes its buffers whole
     unless its last call left them zero, each row's runs cleared at its end and marked FB_CLEAN; the
     whole zeroing was ~10 % of the pass on 654-column atlases). Every link with k > 0 starts at a
@@ -731,6 +728,8 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
     The elastic energy is not computed here (see grid_energy), to keep the loops reduction-free.
     """
     H, W = rest.shape
+    for i0 in prange(H):
+        _copy_row(x, rest, XS, run_ptr, runs, np.int64(i0))
     # blocks <= 0: one per row-buffer set of FB. Never numba.get_num_threads() here: a function that
     # reads it holds a dynamic global and numba cannot cache it (nor run_steps, which calls it)
     nb = max(1, min(blocks if blocks > 0 else FB.shape[0], FB.shape[0], H))
@@ -746,11 +745,7 @@ def grid_forces_soa(x, rest, kx, ky, kd1, kd2, kbx, kby, f, XS, FB, run_ptr, run
         if r0 >= r1:  # an empty block (more blocks than rows with work)
             FB[b, 3, 0, 0] = FB_CLEAN
             continue
-        for i in range(max(0, r0 - 2), r0 + 1):
-            _copy_row(x, rest, XS, run_ptr, runs, i)
         for i in range(r0 - 1, r1 + 1):
-            if i + 1 > r0 and i + 1 < H:
-                _copy_row(x, rest, XS, run_ptr, runs, i + 1)
             q0, q1 = _row_runs(run_ptr, i, H)
             if i - 3 >= r0 - 1:
                 p0, p1 = _row_runs(run_ptr, i - 3, H)
