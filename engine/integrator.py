@@ -29,6 +29,7 @@ from .bandcontact import band_group
 from .model import Model
 from .options import SimOptions
 from .route import fabric_probes, fabric_sides, pair_neighbours, seam_partners, seam_tangents, update_routes
+from .seamhinge import empty_group, stencil
 from .selfcontact import SelfContact
 from .state import State
 from .step import buffers, control, grid_group, run_steps
@@ -79,6 +80,7 @@ class SeamArrays:
     chain_cap: np.ndarray  # |multiplier| cap per chain link, N (as cap_max)
     near: np.ndarray  # m per pair: nearer than this, its cap may grow to what a welded pair holds
     chain_sel: Optional[np.ndarray] = None  # the chains' indices in Model.seam_chains if not all of them
+    hinges: Optional[tuple] = None  # the step's hinge group (engine.seamhinge; SimOptions.seam_bending), None: off
 
 
 def pull_width(Rs: float, n: int, cell: float) -> float:
@@ -129,7 +131,8 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
                     chain_a=ch.a[sel].copy(), chain_b=ch.b[sel].copy(),
                     chain_r0=pts.seam_R[cs, side].astype(np.float64), chain_r1=pts.seam_Rs[cs].astype(np.float64),
                     k_chain=kfac[cs] * np.maximum(kmax[piece], 1e-9) if len(sel) else np.zeros(0),
-                    chain_cap=capmax_seam[cs], chain_sel=sel if len(sel) < len(ch.a) else None)
+                    chain_cap=capmax_seam[cs], chain_sel=sel if len(sel) < len(ch.a) else None,
+                    hinges=model.seam_hinges.scaled(opt.seam_bending) if opt.seam_bending > 0 else None)
     _fit_seam_stiffness(model, sa, opt.seam_dt_budget)
     return sa
 
@@ -144,7 +147,7 @@ def _fit_seam_stiffness(model: Model, sa: SeamArrays, budget: float) -> None:
     of the fabric's own (instead of several times smaller at light, heavily extrapolated corners).
     """
     empty = SeamArrays(*(np.zeros(0, np.int64) if f in ("pair_a", "pair_b", "chain_a", "chain_b") else np.zeros(0)
-                         for f in SeamArrays.__dataclass_fields__ if f != "chain_sel"))
+                         for f in SeamArrays.__dataclass_fields__ if f not in ("chain_sel", "hinges")))
     lam = stiffness_bound(model, empty)
     m = model.mass.reshape(-1)
     live = m > 0
@@ -194,6 +197,10 @@ def stiffness_bound(model: Model, sa: SeamArrays) -> np.ndarray:
             rows = idx[e]
             contrib = k[:, None] * np.abs(w[e]) * (absw[e] + absw[other])[:, None]
             np.add.at(lam, rows[rows >= 0], contrib[rows >= 0])
+    if sa.hinges is not None and len(sa.hinges[0]):  # each hinge's row sums k |c_t| sum_s |c_s|
+        r, c, wv, k = stencil(sa.hinges, idx, w, sa.pair_a, sa.pair_b)
+        absrow = np.bincount(r, np.abs(wv), len(k))
+        np.add.at(lam, c, k[r] * np.abs(wv) * absrow[r])
     return lam
 
 
@@ -363,7 +370,8 @@ class Integrator:
         self.seam_group = (model.emb.idx, model.emb.w, sa.pair_a, sa.pair_b, sa.k_pair, self.cap,
                            self.lam_cap, sa.chain_a, sa.chain_b, self.chain_rest, sa.k_chain,
                            chain_cap, chain_floor, self.route, self.routed,
-                           float(opt.seam_line_push_slack)) if len(sa.pair_a) else None
+                           float(opt.seam_line_push_slack),
+                           sa.hinges if sa.hinges is not None else empty_group()) if len(sa.pair_a) else None
         self._lam_chain = np.zeros(len(sa.chain_a))  # the used chains' multipliers (sa.chain_sel)
         if body is not None:  # + the collision clearance cache (engine.body.collide_body_serial)
             self._body = (body.sdf, np.asarray(body.origin, np.float64), 1.0 / body.spacing, float(opt.skin),

@@ -139,6 +139,14 @@ class Model:
         return SeamChains(*_read_only(*cols))
 
     @cached_property
+    def seam_hinges(self):
+        """The bending stencils across the seams (engine.seamhinge.SeamHinges), built on first use."""
+        from .seamhinge import build_hinges
+        h = build_hinges(self)
+        _read_only(h.pair, h.idx, h.w, h.k)
+        return h
+
+    @cached_property
     def outline_pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(point e, grid particle t, designed distance |uv_e - uv_t|): the outline deviation's
         references (engine.metrics). t runs over the edge particles of e's piece within TIE_RADIUS

@@ -220,6 +220,9 @@ class Contact:
     fold_guard: float = opt(0.0, "a seam folded flat into a fin: the rows either side of it, excluded from "
                                  "each other, keep at least this gap along their outer rows (engine/selfcontact.py "
                                  "fold_guard); 0: off", "cells", 0.0, 1.0)
+    seam_bending: float = opt(0.0, "a welded seam bends like its fabric: a bending stencil across each closed "
+                                   "bonding pair at this multiple of the fabric's own stiffness, flat at rest "
+                                   "(engine/seamhinge.py); 0: off (a seam is a free hinge)", "x fabric", 0.0, 100.0)
     untangle_iters: int = opt(0, "cloth that has passed through cloth is moved back: after every chunk up to this "
                                  "many intersection-contour-minimization passes over the grid cells' crossings "
                                  "(engine/untangle.py); 0: off", "passes", 0, 1000)

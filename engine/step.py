@@ -12,8 +12,8 @@ arrays and numbers, unpacked inside: no cost per step), each built once per run:
              blocks)  this chunk's settings
     seams   (emb_idx, emb_w, pair_a, pair_b, k_pair, cap, lam_cap,
              chain_a, chain_b, chain_rest, k_chain, chain_cap, chain_floor,
-             route, routed, push_slack)  or None (route: engine.route's waypoints; push_slack:
-            SimOptions.seam_line_push_slack)
+             route, routed, push_slack, hinges)  or None (route: engine.route's waypoints; push_slack:
+            SimOptions.seam_line_push_slack; hinges: engine.seamhinge's (pair, idx, w, k), 0 rows: off)
     body    (sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w, plane,
              plane_r)  or None (emb_idx, emb_w: the embedded points that collide too, engine.outline_contact;
             0 rows: none; plane, plane_r: the contact plane cache, body.collide_body_planes, plane_r 0: off)
@@ -38,6 +38,7 @@ from numba import njit
 from . import kernels
 from .body import NEAR_LIMIT, collide_body_planes
 from .outline_contact import OUTLINE_FLOOR_M, collide_outline
+from .seamhinge import hinge_forces
 from .selfcontact import self_contact
 
 # run_steps (serial, cached) calls parallel kernels. Loaded from numba's cache it does not start
@@ -56,17 +57,20 @@ NORMAL_EVERY = 8  # steps between updates of the node normals used by air drag (
 @njit(cache=True, nogil=True)
 def _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, chains_on, pairs_learn, pair_deadband):
     (idx, w, pair_a, pair_b, k_pair, cap, lam_cap, chain_a, chain_b, chain_rest, k_chain, chain_cap, chain_floor,
-     route, routed, push_slack) = seams
+     route, routed, push_slack, hinges) = seams
     gmax, gmean, _ = kernels.seam_forces(x, idx, w, xe, pair_a, pair_b, k_pair, cap, weld_tol, welded, chain_a,
                                          chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor,
                                          lam_cap, chain_cap, beta, chains_on, SEAM_DEADBAND, route, routed,
                                          pairs_learn, pair_deadband, push_slack)
+    h_pair, h_idx, h_w, h_k = hinges
+    if h_pair.shape[0] > 0:
+        hinge_forces(x, f, xe, idx, w, pair_a, pair_b, welded, h_pair, h_idx, h_w, h_k)
     return gmax, gmean
 
 
 @njit(cache=True, nogil=True)
 def _project(x, v, inv_mass, welded, seams, chains_on, h, iters):
-    idx, w, pair_a, pair_b, _, _, _, chain_a, chain_b, chain_rest, _, _, _, _, _, _ = seams
+    idx, w, pair_a, pair_b, _, _, _, chain_a, chain_b, chain_rest, _, _, _, _, _, _, _ = seams
     if iters > 0 and pair_a.shape[0] > 0:
         kernels.project_seams(x, v, inv_mass, idx, w, pair_a, pair_b, welded, chain_a, chain_b, chain_rest,
                               chains_on, h, iters, PROJECTION_RELAX, WELD_CLOSE_SPEED * h / iters)

@@ -10,7 +10,9 @@ itself (a few tens of products K u, each one numpy pass over the grid).
 K is the linear part at a state x: each link k d d^T (d its direction at x; the tension term
 (T/l)(I - d d^T) is left out: a few % at the strains a garment sees, inside the step's safety),
 each bending stencil kb c c^T (isotropic, as in kernels._node_bending), each seam pair and chain
-spring k c c^T through the embedding weights, taken isotropic (an upper bound of k d d^T).
+spring k c c^T through the embedding weights, taken isotropic (an upper bound of k d d^T), and
+each seam hinge's stencil k c c^T (engine.seamhinge, SimOptions.seam_bending), as if every pair
+were welded.
 """
 
 from __future__ import annotations
@@ -60,6 +62,15 @@ class Stiffness:
                 cols.append(i[ok])
                 vals.append(sign * wt[ok])
             ks.append(np.asarray(k, np.float64))
+        hinges = getattr(seams, "hinges", None)
+        if hinges is not None and len(hinges[0]):  # the seam hinges' stencils (engine.seamhinge): C rows too
+            from .seamhinge import stencil
+            base = sum(len(x) for x in ks)
+            r, c, v, k = stencil(hinges, idx, w, seams.pair_a, seams.pair_b)
+            rows.append(base + r)
+            cols.append(c)
+            vals.append(v)
+            ks.append(k)
         self.n_springs = sum(len(x) for x in ks)
         self.c_rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
         self.c_cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)

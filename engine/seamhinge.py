@@ -1,0 +1,191 @@
+"""Bending across closed seams (SimOptions.seam_bending; off by default): a sewn seam bends like its fabric.
+
+Why: the grid's bending stencils (kernels._node_bending) stop at each piece's outline, so a sewn
+seam is a hinge with no stiffness across it (engine/selfcontact.py, "Why the seam reach is
+longer"), and self-contact excludes the pairs within 2 sqrt 2 cells across it: nothing stops a
+seam folding shut into a fin whose two sides pass through each other. In GarmentCode's and CLO's
+simulators the two sides of a seam become one welded mesh, and the fabric's dihedral bending runs
+on across the seam line with a flat rest angle (Marvelous Designer's seam fold angle: 180 deg).
+
+The term: per bonding pair, once it is welded (state.welded, set by kernels._pair_forces when the
+pair has closed within weld_tol in the pull's linear range; before that its two points are apart
+and their mean is no point of either piece), the second difference across the seam
+    L = x_a - 2 x_m + x_b,   x_m = (e_I + e_II) / 2
+with e_I, e_II the pair's bonding points and x_a, x_b points HINGE_REACH cells inward from them on
+either piece, square to the seam line (bilinear weights over the four grid particles of the cell
+they lie in: affine, so a flat sheet gives L = 0 exactly), energy k |L|^2 / 2 as a grid stencil's.
+Forces -k L on x_a and x_b, +k L on each bonding point, passed to grid particles by the embedding
+weights (virtual work); they sum to zero. k = B R_s / d^3, d the inward distance, R_s the seam's
+pair spacing and B the fabric's bending rigidity along the stencil (the mean of the two sides'
+B_weft n_weft^2 + B_warp n_warp^2): per unit area of seam strip the energy B kappa^2 / 2 of the
+grid's own stencils (kb = B / b^2 at spacing b, engine/material.py). Pairs whose inward point has
+no whole grid cell or sits behind a cut (a dart, a corner) get no hinge.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numba import njit
+
+from .kernels import _scatter
+
+HINGE_REACH = 1.0  # cells inward from the seam line to each side's stencil point
+
+
+@dataclass(frozen=True)
+class SeamHinges:
+    """The hinges of a model, at the fabric's own stiffness (scale 1)."""
+
+    pair: np.ndarray  # (Q,) bonding pair index
+    idx: np.ndarray  # (2Q, 4) atlas particle indices of the inward points: row 2q side I, 2q + 1 side II
+    w: np.ndarray  # (2Q, 4) bilinear weights
+    k: np.ndarray  # (Q,) N/m
+
+    def scaled(self, scale: float) -> tuple:
+        """(pair, idx, w, k * scale): the step's hinge group."""
+        return (self.pair, self.idx, self.w, self.k * float(scale))
+
+
+def empty_group() -> tuple:
+    """A hinge group with no hinges (the option off): the step walks nothing."""
+    return (np.zeros(0, np.int64), np.zeros((0, 4), np.int64), np.zeros((0, 4)), np.zeros(0))
+
+
+def _normals(p: np.ndarray) -> np.ndarray:
+    """Unit normals (m, 2) to the polyline p (m >= 2 points; central differences, one-sided at the ends)."""
+    t = np.zeros_like(p)
+    t[1:-1] = p[2:] - p[:-2]
+    t[0], t[-1] = p[1] - p[0], p[-1] - p[-2]
+    n = np.stack([-t[:, 1], t[:, 0]], axis=1)
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(ln > 0, n / np.where(ln > 0, ln, 1.0), 0.0)
+
+
+def _embed_inward(model, piece: int, P: np.ndarray, nrm: np.ndarray, d: np.ndarray):
+    """For points P (m, 2) on piece's outline with unit normals nrm: (ok, idx (m, 4), w (m, 4), n_in (m, 2)),
+    the point d inward embedded bilinearly in its grid cell (all four nodes live and visible)."""
+    info = model.pieces[piece]
+    g = info.grid
+    ny, nx = g.shape
+    m = len(P)
+    inside_p = shapely.contains_xy(g.inside, *(P + 0.3 * d[:, None] * nrm).T)
+    inside_m = shapely.contains_xy(g.inside, *(P - 0.3 * d[:, None] * nrm).T)
+    sign = np.where(inside_p & ~inside_m, 1.0, np.where(inside_m & ~inside_p, -1.0, 0.0))
+    n_in = nrm * sign[:, None]
+    Q = P + d[:, None] * n_in
+    f = (Q @ g.frame - g.origin) / g.cell
+    j0, i0 = np.floor(f[:, 0]).astype(np.int64), np.floor(f[:, 1]).astype(np.int64)
+    fx, fy = f[:, 0] - j0, f[:, 1] - i0
+    ok = (sign != 0) & (i0 >= 0) & (i0 + 1 < ny) & (j0 >= 0) & (j0 + 1 < nx)
+    i0c, j0c = np.clip(i0, 0, ny - 2), np.clip(j0, 0, nx - 2)
+    ii = np.stack([i0c, i0c, i0c + 1, i0c + 1], axis=1)
+    jj = np.stack([j0c, j0c + 1, j0c, j0c + 1], axis=1)
+    w = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], axis=1)
+    ok &= g.mask[ii, jj].all(axis=1)
+    node_uv = g.uv[ii, jj]  # (m, 4, 2)
+    ok &= np.linalg.norm((w[:, :, None] * node_uv).sum(axis=1) - Q, axis=1) <= 1e-9 + 1e-6 * g.cell
+    rows = np.flatnonzero(ok)
+    if len(rows):
+        ok[rows] &= g.visible(P[rows], Q[rows])
+        for c in range(4):
+            rows = np.flatnonzero(ok)
+            ok[rows] &= g.visible(Q[rows], node_uv[rows, c])
+    idx = ii * model.W + info.col0 + jj
+    return ok, idx, w, n_in @ g.frame
+
+
+def build_hinges(model) -> SeamHinges:
+    """Every bonding pair's hinge whose two inward points embed (SeamHinges), in pair order."""
+    pts = model.pts
+    P = len(pts.pair_a)
+    K = len(pts.uv)
+    nrm = np.zeros((K, 2))
+    for s in range(len(model.seam_names)):
+        for side in (0, 1):
+            sel = pts.side_points(s, side)
+            if len(sel) >= 2:
+                nrm[sel] = _normals(pts.uv[sel])
+    cell = np.array([p.grid.cell for p in model.pieces])
+    ends = (pts.pair_a, pts.pair_b)
+    d = HINGE_REACH * np.maximum(cell[pts.piece[pts.pair_a]], cell[pts.piece[pts.pair_b]]) if P else np.zeros(0)
+    ok = np.ones(P, bool)
+    idx = np.zeros((P, 2, 4), np.int64)
+    w = np.zeros((P, 2, 4))
+    B = np.zeros((P, 2))
+    for t, e in enumerate(ends):
+        for piece in np.unique(pts.piece[e]) if P else []:
+            rows = np.flatnonzero(pts.piece[e] == piece)
+            okp, ip, wp, ng = _embed_inward(model, int(piece), pts.uv[e[rows]], nrm[e[rows]], d[rows])
+            lat, b = model.pieces[piece].lattice, model.pieces[piece].grid.cell
+            ok[rows] &= okp
+            idx[rows, t], w[rows, t] = ip, wp
+            B[rows, t] = (lat.kb_weft * ng[:, 0] ** 2 + lat.kb_warp * ng[:, 1] ** 2) * b * b
+    q = np.flatnonzero(ok)
+    k = B[q].mean(axis=1) * pts.seam_Rs[pts.pair_seam[q]] / d[q] ** 3 if len(q) else np.zeros(0)
+    return SeamHinges(pair=q.astype(np.int64), idx=np.ascontiguousarray(idx[q].reshape(-1, 4)),
+                      w=np.ascontiguousarray(w[q].reshape(-1, 4)), k=np.asarray(k, np.float64))
+
+
+def stencil(hinges: tuple, emb_idx: np.ndarray, emb_w: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The hinges' stencils as a sparse matrix C (hinge x particle): (rows, cols, vals, k), so that
+    L = C x per component and K = C^T diag(k) C (engine/stepbound.py, integrator.stiffness_bound)."""
+    h_pair, h_idx, h_w, h_k = hinges
+    Q = len(h_pair)
+    rows, cols, vals = [], [], []
+    parts = [(h_idx[0::2], h_w[0::2], 1.0), (h_idx[1::2], h_w[1::2], 1.0),
+             (emb_idx[pair_a[h_pair]], emb_w[pair_a[h_pair]], -1.0), (emb_idx[pair_b[h_pair]], emb_w[pair_b[h_pair]], -1.0)]
+    for i, wt, sign in parts:
+        okc = i >= 0
+        rows.append(np.arange(Q)[:, None].repeat(i.shape[1], axis=1)[okc])
+        cols.append(i[okc])
+        vals.append(sign * wt[okc])
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), np.asarray(h_k, np.float64)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _point(x, idx, w, r):
+    px = py = pz = 0.0
+    for t in range(4):
+        q = idx[r, t]
+        px += w[r, t] * x[q, 0]
+        py += w[r, t] * x[q, 1]
+        pz += w[r, t] * x[q, 2]
+    return px, py, pz
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _spread(f, idx, w, r, fx, fy, fz):
+    for t in range(4):
+        q = idx[r, t]
+        f[q, 0] += w[r, t] * fx
+        f[q, 1] += w[r, t] * fy
+        f[q, 2] += w[r, t] * fz
+
+
+@njit(cache=True, nogil=True)
+def hinge_forces(x, f, xe, emb_idx, emb_w, pair_a, pair_b, welded, h_pair, h_idx, h_w, h_k):
+    """Add the welded pairs' hinge forces to f (N, 3); xe holds the bonding points' positions this
+    step (kernels.seam_forces placed them). Returns the hinges' energy."""
+    energy = 0.0
+    for q in range(h_pair.shape[0]):
+        p = h_pair[q]
+        if welded[p] == 0:
+            continue
+        a, b = pair_a[p], pair_b[p]
+        ax, ay, az = _point(x, h_idx, h_w, 2 * q)
+        bx, by, bz = _point(x, h_idx, h_w, 2 * q + 1)
+        lx = ax + bx - xe[a, 0] - xe[b, 0]
+        ly = ay + by - xe[a, 1] - xe[b, 1]
+        lz = az + bz - xe[a, 2] - xe[b, 2]
+        k = h_k[q]
+        energy += 0.5 * k * (lx * lx + ly * ly + lz * lz)
+        fx, fy, fz = k * lx, k * ly, k * lz
+        _spread(f, h_idx, h_w, 2 * q, -fx, -fy, -fz)
+        _spread(f, h_idx, h_w, 2 * q + 1, -fx, -fy, -fz)
+        _scatter(f, emb_idx, emb_w, a, fx, fy, fz)
+        _scatter(f, emb_idx, emb_w, b, fx, fy, fz)
+    return energy

@@ -1,0 +1,105 @@
+"""engine/seamhinge.py: bending across welded seams (SimOptions.seam_bending)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import geom_of, pattern, rect, seam, side
+from engine.integrator import seam_arrays, stiffness_bound
+from engine.kernels import embedded_positions
+from engine.model import build_model
+from engine.options import SimOptions
+from engine.seamhinge import hinge_forces
+from engine.stepbound import Stiffness, max_eigenvalue
+
+SEAM_X = 0.20  # m: the seam line, front's right edge = back's left edge (the sheet laid flat)
+
+
+@pytest.fixture(scope="module")
+def sheet():
+    """Front and back 20 x 30 cm, 1 cm cells, sewn along x = 20 cm, laid out as one flat sheet."""
+    d = pattern([rect("front", 20, 30), rect("back", 20, 30, placement={"translation": [20, 0, 0]})],
+                [seam("side", side("front", 1, 2, "+"), side("back", 0, 3, "-"))], cell_size=1.0)
+    return build_model(geom_of(d))
+
+
+def _forces(m, x, welded=None):
+    N = m.H * m.W
+    xe = np.zeros((len(m.pts.uv), 3))
+    embedded_positions(x, m.emb.idx, m.emb.w, xe)
+    f = np.zeros((N, 3))
+    P = len(m.pts.pair_a)
+    welded = np.ones(P, np.uint8) if welded is None else welded
+    h = m.seam_hinges
+    e = hinge_forces(x, f, xe, m.emb.idx, m.emb.w, m.pts.pair_a, m.pts.pair_b, welded, h.pair, h.idx, h.w, h.k)
+    return f, e
+
+
+def _folded(m, angle_deg):
+    """The back piece turned about the seam line by angle_deg (180: folded shut onto the front)."""
+    N = m.H * m.W
+    x = m.x0.reshape(N, 3).copy()
+    back = m.piece_id.reshape(N) == 1
+    t = np.radians(angle_deg)
+    r = x[back, 0] - SEAM_X
+    x[back, 0] = SEAM_X + r * np.cos(t)
+    x[back, 2] = r * np.sin(t)
+    return x, back, r, t
+
+
+def test_hinges_cover_the_seam(sheet):
+    h = sheet.seam_hinges
+    P = len(sheet.pts.pair_a)
+    assert len(h.pair) >= P - 2  # only pairs at the corners may lack a whole inward cell
+    # 1 cm cells, R_s ~ 1 cm, inward 1 cell: k = B R_s / b^3 = the grid's own kb = B / b^2
+    kb = sheet.pieces[0].lattice.kb_weft
+    assert np.allclose(h.k, kb * sheet.pts.seam_Rs[0] / 0.01, rtol=1e-9)
+    assert np.allclose(h.w.sum(axis=1), 1.0) and (h.w >= -1e-12).all()
+
+
+def test_flat_sewn_sheet_has_no_force(sheet):
+    f, e = _forces(sheet, sheet.x0.reshape(-1, 3).copy())
+    assert np.abs(f).max() < 1e-12 and e < 1e-20
+
+
+def test_folded_seam_is_pushed_open(sheet):
+    energies = []
+    for angle in (45, 120, 170):
+        x, back, r, t = _folded(sheet, angle)
+        f, e = _forces(sheet, x)
+        energies.append(e)
+        # power of the force along the motion that opens the fold (the angle shrinking): positive
+        opening = np.zeros((int(back.sum()), 3))
+        opening[:, 0], opening[:, 2] = r * np.sin(t), -r * np.cos(t)
+        assert float(np.sum(f[back] * opening)) > 0.0
+    assert 0.0 < energies[0] < energies[1] < energies[2]
+
+
+def test_forces_are_internal_and_gradient(sheet):
+    x, *_ = _folded(sheet, 150)
+    x += np.random.default_rng(3).normal(0, 1e-3, x.shape) * (sheet.mass.reshape(-1, 1) > 0)
+    f, e = _forces(sheet, x)
+    assert np.abs(f.sum(axis=0)).max() < 1e-12 * max(1.0, np.abs(f).max())
+    # f = -dE/dx: a small move along f lowers the energy by |f|^2 eps to first order
+    eps = 1e-7
+    _, e2 = _forces(sheet, x + eps * f)
+    assert e2 == pytest.approx(e - eps * float(np.sum(f * f)), rel=1e-3)
+
+
+def test_open_pairs_have_no_hinge(sheet):
+    x, *_ = _folded(sheet, 170)
+    f, e = _forces(sheet, x, welded=np.zeros(len(sheet.pts.pair_a), np.uint8))
+    assert e == 0.0 and not f.any()
+
+
+def test_step_bound_includes_hinges(sheet):
+    off = seam_arrays(sheet, SimOptions())
+    on = seam_arrays(sheet, SimOptions(seam_bending=50.0))
+    assert off.hinges is None and on.hinges is not None
+    lam_off, lam_on = stiffness_bound(sheet, off), stiffness_bound(sheet, on)
+    touched = np.unique(sheet.seam_hinges.idx[sheet.seam_hinges.w > 1e-6])
+    assert (lam_on >= lam_off).all() and (lam_on[touched] > lam_off[touched]).all()
+    inv_mass = sheet.inv_mass.reshape(-1)
+    x = sheet.x0.reshape(-1, 3)
+    assert max_eigenvalue(Stiffness(sheet, x, on), inv_mass) > max_eigenvalue(Stiffness(sheet, x, off), inv_mass)
