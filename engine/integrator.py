@@ -404,6 +404,7 @@ class Integrator:
                 + ["damping"]
                 + (["gravity"] if body is not None or opt.free_space_gravity or opt.sew_gravity > 0 else [])
                 + (["seams"] if self.seam_group is not None else [])
+                + (["seam_bending"] if self.seam_group is not None and self.seams.hinges is not None else [])
                 + (["self_collision"] if self.selfc is not None else [])
                 + (["body_collision"] if body is not None else []))
 

@@ -103,3 +103,11 @@ def test_step_bound_includes_hinges(sheet):
     inv_mass = sheet.inv_mass.reshape(-1)
     x = sheet.x0.reshape(-1, 3)
     assert max_eigenvalue(Stiffness(sheet, x, on), inv_mass) > max_eigenvalue(Stiffness(sheet, x, off), inv_mass)
+
+
+def test_integrator_carries_the_option(sheet):
+    from engine.integrator import Integrator
+    off = Integrator(sheet, None, SimOptions())
+    on = Integrator(sheet, None, SimOptions(seam_bending=2.0))
+    assert len(off.seam_group[-1][0]) == 0 and "seam_bending" not in off.passes
+    assert np.allclose(on.seam_group[-1][3], 2.0 * sheet.seam_hinges.k) and "seam_bending" in on.passes
