@@ -132,7 +132,7 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
                     chain_r0=pts.seam_R[cs, side].astype(np.float64), chain_r1=pts.seam_Rs[cs].astype(np.float64),
                     k_chain=kfac[cs] * np.maximum(kmax[piece], 1e-9) if len(sel) else np.zeros(0),
                     chain_cap=capmax_seam[cs], chain_sel=sel if len(sel) < len(ch.a) else None,
-                    hinges=model.seam_hinges.scaled(opt.seam_bending) if opt.seam_bending > 0 else None)
+                    hinges=model.seam_hinges.scaled(opt.seam_bending, opt.seam_bending_open) if opt.seam_bending > 0 else None)
     _fit_seam_stiffness(model, sa, opt.seam_dt_budget)
     return sa
 

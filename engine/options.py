@@ -223,6 +223,9 @@ class Contact:
     seam_bending: float = opt(0.0, "a welded seam bends like its fabric: a bending stencil across each closed "
                                    "bonding pair at this multiple of the fabric's own stiffness, flat at rest "
                                    "(engine/seamhinge.py); 0: off (a seam is a free hinge)", "x fabric", 0.0, 100.0)
+    seam_bending_open: float = opt(180.0, "with seam_bending: the seam bending acts only where a seam has folded "
+                                          "sharper than this angle between its two sides (180: always, a flat "
+                                          "rest; 90: only a seam folding towards a fin)", "deg", 0.0, 180.0)
     untangle_iters: int = opt(0, "cloth that has passed through cloth is moved back: after every chunk up to this "
                                  "many intersection-contour-minimization passes over the grid cells' crossings "
                                  "(engine/untangle.py); 0: off", "passes", 0, 1000)

@@ -24,6 +24,7 @@ no whole grid cell or sits behind a cut (a dart, a corner) get no hinge.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,15 +44,18 @@ class SeamHinges:
     idx: np.ndarray  # (2Q, 4) atlas particle indices of the inward points: row 2q side I, 2q + 1 side II
     w: np.ndarray  # (2Q, 4) bilinear weights
     k: np.ndarray  # (Q,) N/m
+    d: np.ndarray  # (Q,) m: the inward distance on each side
 
-    def scaled(self, scale: float) -> tuple:
-        """(pair, idx, w, k * scale): the step's hinge group."""
-        return (self.pair, self.idx, self.w, self.k * float(scale))
+    def scaled(self, scale: float, open_deg: float = 180.0) -> tuple:
+        """(pair, idx, w, k * scale, l0): the step's hinge group. open_deg < 180: the hinge acts only
+        where the seam has folded to a sharper angle than this (|L| > l0 = 2 d cos(open_deg / 2))."""
+        l0 = 2.0 * self.d * np.cos(np.radians(open_deg) / 2.0) if open_deg < 180.0 else np.zeros(len(self.d))
+        return (self.pair, self.idx, self.w, self.k * float(scale), l0)
 
 
 def empty_group() -> tuple:
     """A hinge group with no hinges (the option off): the step walks nothing."""
-    return (np.zeros(0, np.int64), np.zeros((0, 4), np.int64), np.zeros((0, 4)), np.zeros(0))
+    return (np.zeros(0, np.int64), np.zeros((0, 4), np.int64), np.zeros((0, 4)), np.zeros(0), np.zeros(0))
 
 
 def _normals(p: np.ndarray) -> np.ndarray:
@@ -126,14 +130,15 @@ def build_hinges(model) -> SeamHinges:
     q = np.flatnonzero(ok)
     k = B[q].mean(axis=1) * pts.seam_Rs[pts.pair_seam[q]] / d[q] ** 3 if len(q) else np.zeros(0)
     return SeamHinges(pair=q.astype(np.int64), idx=np.ascontiguousarray(idx[q].reshape(-1, 4)),
-                      w=np.ascontiguousarray(w[q].reshape(-1, 4)), k=np.asarray(k, np.float64))
+                      w=np.ascontiguousarray(w[q].reshape(-1, 4)), k=np.asarray(k, np.float64),
+                      d=np.asarray(d[q], np.float64))
 
 
 def stencil(hinges: tuple, emb_idx: np.ndarray, emb_w: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The hinges' stencils as a sparse matrix C (hinge x particle): (rows, cols, vals, k), so that
     L = C x per component and K = C^T diag(k) C (engine/stepbound.py, integrator.stiffness_bound)."""
-    h_pair, h_idx, h_w, h_k = hinges
+    h_pair, h_idx, h_w, h_k = hinges[:4]
     Q = len(h_pair)
     rows, cols, vals = [], [], []
     parts = [(h_idx[0::2], h_w[0::2], 1.0), (h_idx[1::2], h_w[1::2], 1.0),
@@ -167,9 +172,10 @@ def _spread(f, idx, w, r, fx, fy, fz):
 
 
 @njit(cache=True, nogil=True)
-def hinge_forces(x, f, xe, emb_idx, emb_w, pair_a, pair_b, welded, h_pair, h_idx, h_w, h_k):
+def hinge_forces(x, f, xe, emb_idx, emb_w, pair_a, pair_b, welded, h_pair, h_idx, h_w, h_k, h_l0):
     """Add the welded pairs' hinge forces to f (N, 3); xe holds the bonding points' positions this
-    step (kernels.seam_forces placed them). Returns the hinges' energy."""
+    step (kernels.seam_forces placed them). h_l0 > 0: energy k (|L| - l0)^2 / 2 beyond |L| = l0 only
+    (SimOptions.seam_bending_open). Returns the hinges' energy."""
     energy = 0.0
     for q in range(h_pair.shape[0]):
         p = h_pair[q]
@@ -182,7 +188,14 @@ def hinge_forces(x, f, xe, emb_idx, emb_w, pair_a, pair_b, welded, h_pair, h_idx
         ly = ay + by - xe[a, 1] - xe[b, 1]
         lz = az + bz - xe[a, 2] - xe[b, 2]
         k = h_k[q]
-        energy += 0.5 * k * (lx * lx + ly * ly + lz * lz)
+        if h_l0[q] > 0.0:  # one-sided: only the part of |L| beyond l0
+            ln = math.sqrt(lx * lx + ly * ly + lz * lz)
+            if ln <= h_l0[q]:
+                continue
+            energy += 0.5 * k * (ln - h_l0[q]) * (ln - h_l0[q])
+            k *= (ln - h_l0[q]) / ln
+        else:
+            energy += 0.5 * k * (lx * lx + ly * ly + lz * lz)
         fx, fy, fz = k * lx, k * ly, k * lz
         _spread(f, h_idx, h_w, 2 * q, -fx, -fy, -fz)
         _spread(f, h_idx, h_w, 2 * q + 1, -fx, -fy, -fz)

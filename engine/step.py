@@ -62,9 +62,9 @@ def _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, cha
                                          chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor,
                                          lam_cap, chain_cap, beta, chains_on, SEAM_DEADBAND, route, routed,
                                          pairs_learn, pair_deadband, push_slack)
-    h_pair, h_idx, h_w, h_k = hinges
+    h_pair, h_idx, h_w, h_k, h_l0 = hinges
     if h_pair.shape[0] > 0:
-        hinge_forces(x, f, xe, idx, w, pair_a, pair_b, welded, h_pair, h_idx, h_w, h_k)
+        hinge_forces(x, f, xe, idx, w, pair_a, pair_b, welded, h_pair, h_idx, h_w, h_k, h_l0)
     return gmax, gmean
 
 

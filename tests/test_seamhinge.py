@@ -24,15 +24,15 @@ def sheet():
     return build_model(geom_of(d))
 
 
-def _forces(m, x, welded=None):
+def _forces(m, x, welded=None, open_deg=180.0):
     N = m.H * m.W
     xe = np.zeros((len(m.pts.uv), 3))
     embedded_positions(x, m.emb.idx, m.emb.w, xe)
     f = np.zeros((N, 3))
     P = len(m.pts.pair_a)
     welded = np.ones(P, np.uint8) if welded is None else welded
-    h = m.seam_hinges
-    e = hinge_forces(x, f, xe, m.emb.idx, m.emb.w, m.pts.pair_a, m.pts.pair_b, welded, h.pair, h.idx, h.w, h.k)
+    pair, idx, w, k, l0 = m.seam_hinges.scaled(1.0, open_deg)
+    e = hinge_forces(x, f, xe, m.emb.idx, m.emb.w, m.pts.pair_a, m.pts.pair_b, welded, pair, idx, w, k, l0)
     return f, e
 
 
@@ -111,3 +111,16 @@ def test_integrator_carries_the_option(sheet):
     on = Integrator(sheet, None, SimOptions(seam_bending=2.0))
     assert len(off.seam_group[-1][0]) == 0 and "seam_bending" not in off.passes
     assert np.allclose(on.seam_group[-1][3], 2.0 * sheet.seam_hinges.k) and "seam_bending" in on.passes
+
+
+def test_one_sided_hinge_leaves_open_seams_alone(sheet):
+    """seam_bending_open = 90: no force on a seam open wider than 90 degrees, a restoring one sharper."""
+    for fold, acts in ((60, False), (80, False), (120, True), (170, True)):  # fold 120: 60 deg between the sides
+        x, back, r, t = _folded(sheet, fold)
+        f, e = _forces(sheet, x, open_deg=90.0)
+        assert (e > 0.0) == acts and bool(np.abs(f).max() > 0.0) == acts
+    x += np.random.default_rng(5).normal(0, 1e-3, x.shape) * (sheet.mass.reshape(-1, 1) > 0)
+    f, e = _forces(sheet, x, open_deg=90.0)
+    eps = 1e-7
+    _, e2 = _forces(sheet, x + eps * f, open_deg=90.0)
+    assert e2 == pytest.approx(e - eps * float(np.sum(f * f)), rel=1e-3)
