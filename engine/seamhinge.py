@@ -26,9 +26,10 @@ Measured (session 16, GarmentCode's body, 60 s CPU cap, NUMBA_NUM_THREADS=1, def
 side by side on a host at load 9-12, so the cap stops both at similar simulated times; crossings
 at the cap, default -> seam_bending = 1): s008 18 -> 12 (t 2.65 / 2.58 s), s038 14 -> 7 (1.96 /
 1.92), s020 11 -> 7 (1.86 / 1.82), s037 10 -> 10, but s010 16 -> 34 (2.11 / 2.10; its sew "not
-closing", gap 1.75 mm) and s006 39 -> 66 (3.54 / 3.28); s027 33 at 1.37 s (drape) against 179 at
-1.22 s (still sewing: not comparable). At 4x: s037 10, s008 26. Passes kept: s004 (48,192 ->
-52,288 steps), s033 (41,600 -> 87,936), s012 (52,160 -> 89,920). Bundled garments (steps, all
+closing", gap 1.75 mm), s006 39 -> 66 (3.54 / 3.28) and s027 32 -> 133 (both at 1.70 s, 39,296
+steps, on a quieter host); s011 113 -> 99 (2.17 s). At 4x: s037 10, s008 26. Passes kept: s004
+(48,192 -> 52,288 steps), s033 (41,600 -> 87,936), s012 (52,160 -> 89,920), GarmentCode's hoody
+(32,896 -> 36,096). Bundled garments (steps, all
 converge, 0 crossings): T-shirt 4,992 -> 5,056, tube 21,056 -> 23,488, skirt 36,672 -> 43,840,
 dress 39,104 -> 42,496, trousers 41,280 -> 36,224. One-sided at seam_bending_open = 90: s033 45,312
 steps but 6 crossings (pass lost), s010 44 crossings at 2.54 s, skirt 40,320, T-shirt 5,120. So
