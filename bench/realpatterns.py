@@ -128,10 +128,13 @@ def judge(m: dict) -> tuple[str, str]:
     too_small = (f"the pattern is too small for the body ({len(fit)} seam ring(s) or band(s) in the warnings, "
                  f"seam_length_fit_min {m.get('seam_length_fit_min') or 0:.4g})"
                  if fit and any(x.startswith(("seam_length_error_max", "seam_gap_max_mm")) for x in misses) else "")
+    legs = [w for w in m.get("warnings") or [] if w.startswith("legs: ")]  # engine.legcleft
+    between = (f"{len(legs)} seam(s) held open between the body's touching thighs (the pose: its legs must be apart)"
+               if legs and any(x.startswith("seam_gap_max_mm") for x in misses) else "")
+    named = "; ".join(t for t in (too_small, between) if t)
     if " cap of " in reason:  # wall or CPU cap: the metrics of where it stopped (a ring the body forces open says so)
-        return "capped", reason + (f"; {too_small}" if too_small else "")
-    if too_small:
-        misses.append(too_small)
+        return "capped", reason + (f"; {named}" if named else "")
+    misses += [t for t in (too_small, between) if t]
     return "finished", reason + ("; misses " + ", ".join(misses) if misses else "")
 
 

@@ -93,6 +93,7 @@ from . import kernels
 from .drift import SpanDrift, garment_groups, shape_drift_speed
 from .guard import judge_chunk, on_body
 from .heldopen import run_warnings
+from .legcleft import run_warnings as cleft_run_warnings
 from .hold import HeightHold, SewTravel, held_pieces
 from .integrator import Control, Integrator, StepStats
 from .model import Model
@@ -599,7 +600,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      sleep_potential=stages.sleep.potential(state.steps), sew_end=state.sew_end,
                      sew_time=state.sew_time, sew_travel=stages.travel.travel if stages.travel is not None else 0.0,
                      warnings=start_warnings + (stages.travel.warnings() if stages.travel is not None else []),
-                     held_open=run_warnings(model, integ, state),
+                     held_open=run_warnings(model, integ, state) + cleft_run_warnings(model, integ, state,
+                                                                                      integ.self_contact.r),
                      guard_events=guard_events, soft_path={} if soft is None else soft.report,
                      history=watch.hist)
     result.skin = stages.skin.at(state.t)  # the skin the run ended on (engine.skinramp)
