@@ -64,7 +64,7 @@ def prepare_geom(pattern: Union[str, bytes, Path, dict], opt: AssembleOptions
         body = load_body(opt.body)
     if opt.ring_fit and body is not None:
         from .ringfit import fit_rings
-        geom = fit_rings(geom, body, opt.sim.skin, opt.sim.seam_strain_cap)
+        geom = fit_rings(geom, body, opt.sim.skin, opt.sim.seam_strain_cap, opt.ring_fit_all)
     model = build_model(geom, join=opt.join, retie_corners=opt.retie_corners)
     return geom, model, body
 

@@ -345,6 +345,8 @@ class Integrator:
                      if body is not None and len(sa.pair_a) and opt.route_square else None)
         # each routed pair's last way round (opt.route_keep; engine.route: Kept)
         self.way = np.zeros((len(sa.pair_a), 3)) if body is not None and opt.route_keep else None
+        # the strip between touching thighs, where routes take their shortest way (opt.route_cleft; on first use)
+        self._cleft: object = False
         # which side of the body each routed seam closes on (engine.route: fabric_sides)
         self.sides = None
         if body is not None and len(sa.pair_a) and opt.route_side:
@@ -420,7 +422,7 @@ class Integrator:
                           None if self.sides is None else
                           fabric_sides(state.x, xe, self.sides[0], sa.pair_a, sa.pair_b, *self.sides[1:]),
                           None if self.nbrs is None else seam_tangents(xe, sa.pair_a, sa.pair_b, *self.nbrs),
-                          self.way)
+                          self.way, self._leg_cleft())
         lam_chain = state.lam_chain if sa.chain_sel is None else self._lam_chain
         if sa.chain_sel is not None:
             lam_chain[:] = state.lam_chain[sa.chain_sel]
@@ -533,6 +535,15 @@ class Integrator:
     def halve_step(self) -> None:
         """A back-off: the step h is halved for the rest of the run."""
         self.h *= 0.5
+
+    def _leg_cleft(self):
+        """The body's engine.legcleft.Cleft for engine.route (opt.route_cleft), computed once; None."""
+        if self._cleft is False:
+            self._cleft = None
+            if self.opt.route_cleft and len(getattr(self.body, "faces", ())):
+                from .legcleft import leg_cleft
+                self._cleft = leg_cleft(self.body.vertices, self.body.faces, float(self.opt.skin), self.self_contact.r)
+        return self._cleft
 
     def pair_gaps(self, state: State) -> np.ndarray:
         """(P,) the bonding pairs' gaps at state.x, m."""

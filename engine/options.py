@@ -56,6 +56,9 @@ class Assembly:
     ring_fit: bool = opt(True, "with a body, a garment whose top ring (a waistband: pieces sewn into a closed loop "
                                "round the trunk) is too tight where it is placed is moved up the body to where it "
                                "fits, and held there while sewing (engine/ringfit.py)")
+    ring_fit_all: bool = opt(False, "the ring fit measures every loop round the trunk (a trouser's top under a "
+                                     "gathered waistband), and moves the garment once one is over 1 % too tight "
+                                     "(engine/ringfit.py ring_shift; measured, not the default)")
     coarse_to_fine: bool = opt(False, "sew and settle on a grid of twice the cell first, then carry that state to "
                                       "the real grid and relax there (engine/multilevel.py)")
     retie_corners: bool = opt(False, "re-tie the bonding particles whose paper ties extrapolate far (sum |w| over 4: "
@@ -244,6 +247,9 @@ class Contact:
                                     "line (engine.route), not along it: that slid a shoulder seam off the shoulder")
     route_side: bool = opt(False, "a seam routed round the body closes on the side away from the fabric that "
                                   "joins its two sides (engine.route); off: each pair's shortest way round")
+    route_cleft: bool = opt(False, "a pair routed round the body whose line is deepest between touching thighs "
+                                    "takes its shortest way out (down the cleft), not one square to its seam "
+                                    "(engine.route, engine/legcleft.py; measured, not the default)")
     route_keep: bool = opt(True, "a pair routed round the body keeps its way round (within 60 deg of the way it "
                                   "last went, where one leads out: engine.route) until it is near, welded or clear")
 

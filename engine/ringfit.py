@@ -33,6 +33,18 @@ What is done (fit_rings, before the model is built), with a body:
    started. The pieces keep their shapes, rotations and relative places; a warning names the
    ring's pieces, the girths and the distance. Garments whose ring fits are untouched (the same
    geometry: bit-identical runs).
+   Opt-in (AssembleOptions.ring_fit_all): every loop round the trunk counts, not only the top
+   ring's, and one over ALL_RINGS_TOL (1 %, the pass limit on length) too tight moves the garment.
+   Why: GarmentCode's s006 sews a 132 cm gathered waistband (loose by its fabric length) onto a
+   pants top 93.8 cm round at y 0.93 m, on 102.4 cm of hips (9 % tight, under the 10 % strain cap:
+   not moved), and GarmentCode's own simulator pulls that top up to the waist (its sim config
+   attaches the 'lower_interface' edge to the waist level, y 1.088 m on mean_all, for 400 frames,
+   under 0.5 body friction). Measured (60 s CPU cap, loaded host, against main's corpus row): s006
+   moved 9 cm, sew travel -490 -> -120 mm, 62 -> 8 crossings, gap 1.06 -> 1.11 mm, but length
+   0.8 -> 12.4 % (its crotch, placed 5-6 cm below the body's, is lifted into it: the rise is
+   stretched); with sew_centre_band 0.02 too it blew up (4 back-offs); s037 (already moved 12 cm,
+   13 now) with the centre band 1.41 -> 1.81 mm, 8.4 -> 7.7 %, 11 -> 10 crossings; s013, s020
+   not moved. No pass gained: opt-in.
 4. A moved garment sews with engine.hold's height band (sew_options, RING_HOLD_BAND): a flared
    skirt's far panels, hinging on their hems, otherwise drag the band off the waist again while
    its side seams are still open (s016, s030); opt-in (SimOptions.ring_sew_gravity), under a
@@ -73,6 +85,7 @@ RING_HOLD_BAND = 0.1  # m: a moved garment's placed pieces are held this near th
 RING_SEW_GRAVITY = 0.3  # the tried fraction of gravity for a moved garment's sewing (SimOptions.ring_sew_gravity)
 BAND_REACH = 0.1  # m: a band's loop reaches at most this far above the level it is started from (a curved band's dip)
 HANG_MARGIN = 0.05  # m: a piece reaching this far above the top ring's highest loop hangs the garment
+ALL_RINGS_TOL = 0.01  # ring_shift(all_rings): a loop tighter than this moves the garment (the pass limit on length)
 
 
 @dataclass
@@ -383,12 +396,14 @@ def best_shift(top: list[Loop], body: BodyGirth, clear: Optional[Callable[[float
     return (best, m_best) if m0 - m_best >= RING_GAIN else (0.0, m0)
 
 
-def fit_rings(geom: PatternGeom, body: Optional["Body"], skin: float, tol: float) -> PatternGeom:
+def fit_rings(geom: PatternGeom, body: Optional["Body"], skin: float, tol: float,
+              all_rings: bool = False) -> PatternGeom:
     """The pattern with the garment moved to where its top ring fits (module docstring, steps 1-3),
     what was done (or why not) in its placement_warnings; geom itself when the ring fits or there
     is none round the trunk. body: engine.body.Body (its mesh and signed distance); skin: the
-    collision offset (m); tol: the misfit a ring may take (the seams' strain cap)."""
-    dy, notes = ring_shift(geom, body, skin, tol)
+    collision offset (m); tol: the misfit a ring may take (the seams' strain cap); all_rings:
+    every loop round the trunk counts, at tol ALL_RINGS_TOL (ring_shift)."""
+    dy, notes = ring_shift(geom, body, skin, tol, all_rings)
     if not notes:
         return geom
     pieces = [dataclasses.replace(pg, translation=pg.translation + np.array([0.0, dy, 0.0])) for pg in geom.pieces] \
@@ -421,12 +436,17 @@ def sew_options(geom: PatternGeom, sim: "SimOptions") -> "SimOptions":
     return dataclasses.replace(sim, sew_height_band=band, sew_gravity=gravity)
 
 
-def ring_shift(geom: PatternGeom, body: Optional["Body"], skin: float, tol: float) -> tuple[float, list[str]]:
-    """(dy, warnings) for fit_rings: how far up to move the garment (m, 0: not) and why."""
+def ring_shift(geom: PatternGeom, body: Optional["Body"], skin: float, tol: float,
+               all_rings: bool = False) -> tuple[float, list[str]]:
+    """(dy, warnings) for fit_rings: how far up to move the garment (m, 0: not) and why. all_rings
+    (AssembleOptions.ring_fit_all): the misfit is the largest over every loop round the trunk (a
+    trouser's top under a gathered waistband, whose fabric length says nothing of the ring it is
+    sewn into), against ALL_RINGS_TOL (what a seam line may end long, not what the pulls stretch)."""
     if body is None or len(getattr(body, "faces", ())) == 0:
         return 0.0, []
     bg = BodyGirth(body.vertices, body.faces, skin)
-    top = ring_loops(geom, bg.axis)
+    top = round_trunk(garment_loops(geom), bg.axis) if all_rings else ring_loops(geom, bg.axis)
+    tol = min(tol, ALL_RINGS_TOL) if all_rings else tol
     m0 = misfit(top, bg, 0.0)
     if not top or m0 <= tol:
         return 0.0, []
@@ -434,7 +454,8 @@ def ring_shift(geom: PatternGeom, body: Optional["Body"], skin: float, tol: floa
     worst = max(top, key=lambda lp: bg.girth(lp.y) / lp.girth)
     what = (f"placement: the closed ring of pieces {names} is {worst.girth * 100:.1f} cm round at y {worst.y:.2f} m, "
             f"where the body is {bg.girth(worst.y) * 100:.1f} cm round ({m0 * 100:.0f} % too tight, over the "
-            f"{tol * 100:.0f} % its seams stretch it: sewing would squeeze it, and the garment, along the body)")
+            f"{tol * 100:.0f} % {'a seam line may end long' if all_rings else 'its seams stretch it'}: sewing would "
+            f"squeeze it, and the garment, along the body)")
     y_top = max(lp.y for lp in top)
     above = [pg.name for pg in geom.pieces if float(pg.to_world(pg.outline.points)[:, 1].max()) > y_top + HANG_MARGIN]
     if above:  # a bodice places the garment (no warning: at the armpits the girth takes in the arms)

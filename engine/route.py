@@ -48,6 +48,20 @@ a 25-27 cm upper arm), against 75 mm; s032 is all welded at 1.35 s and 0.60 mm o
 the cap (94 mm). A run whose pairs never flip is unchanged: the bundled T-shirt's final state is
 bit-identical (5,376 steps), with Square too (its routed pairs are under SQUARE_GAP).
 
+Cleft (SimOptions.route_cleft, opt-in): a pair whose line is deepest in the strip between touching
+thighs (engine.legcleft) takes its shortest way out, not one square to its seam. Why: a trouser's
+inseam runs down the leg, so square to it is sideways; GarmentCode places the inseams' tops at the
+body's midline (x 1-21 mm) at its crotch, where mean_all's thighs are 7-16 mm apart, and the lines
+of those pairs (front panel to back, 45 cm) were sent round the outside of a thigh: s013's crotch
+junction was dragged down the right leg (y 0.63 m, x -0.07 to -0.17 m at 1.24 s of sewing), its
+inseam and crotch seams 13-14 cm open at their strain caps. The shortest way there is down the
+cleft, under it, between the legs (route_square off: s013 all welded at 1.04 s, 0.80 mm at 1.85 s
+of a 40 s CPU trace). Measured with the rule (60 s CPU cap, loaded host, against main's corpus
+row): the bundled trousers unchanged (41,280 steps, gap 0.257 mm: the mannequin's cleft is 5 mm
+tall); s013 58 -> 69 mm open, still slid 45 cm while sewing (travel -455 mm: the slide, not the
+route, takes its crotch out of the cleft, engine/hold.py); s006 1.06 -> 1.14 mm, 62 -> 72
+crossings, length 0.8 -> 1.5 %. No pass gained: opt-in.
+
 Side: a seam closes on the side of the limb away from the fabric that already joins its two sides.
 A sleeve's front and back panels, placed in front of and behind the arm, are sewn over the top and
 under it: the underarm seam taken over the top would close around nothing, and its pull presses
@@ -277,13 +291,15 @@ def _kept(dirs: np.ndarray, u: np.ndarray, way: np.ndarray) -> np.ndarray:
 def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, pair_seam: np.ndarray,
                   n_seams: int, welded: np.ndarray, skin: float, route: np.ndarray,
                   routed: np.ndarray, fabric: np.ndarray | None = None,
-                  tangent: np.ndarray | None = None, way: np.ndarray | None = None) -> int:
+                  tangent: np.ndarray | None = None, way: np.ndarray | None = None, cleft=None) -> int:
     """Set route (P, 3) and routed (P,) uint8 in place from the embedded positions xe (k, 3): a
     pair whose line comes within `skin` of the body gets a waypoint ROUTE_CLEAR beyond the skin,
     on the side away from its fabric (P, 3: fabric_sides; None: any side); with `tangent` (P, 3:
     seam_tangents) square to its seam's own direction where a way round leads out so; with `way`
     (P, 3, in/out: each pair's last way round, a unit vector, 0 for none) within 60 deg of the way it
-    last went, where one leads out (module docstring: Kept); returns the number of pairs routed."""
+    last went, where one leads out (module docstring: Kept); with `cleft` (engine.legcleft.Cleft) a
+    pair whose line is deepest in the strip between touching thighs takes its shortest way, not one
+    square to its seam (module docstring: Cleft); returns the number of pairs routed."""
     clear = skin + ROUTE_CLEAR
     routed[:] = 0
     a, b = xe[pair_a], xe[pair_b]
@@ -309,6 +325,9 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
     u = d[cand] / dist[cand, None]
     deep = a[cand] + t[k][:, None] * d[cand]
     tq = None if tangent is None else np.where((dist[cand] >= SQUARE_GAP)[:, None], tangent[cand], 0.0)
+    if tq is not None and cleft is not None:  # between touching thighs: out down the cleft, not round a leg
+        from .legcleft import in_cleft
+        tq[in_cleft(deep, cleft)] = 0.0
     dirs = _square_dirs(u, tq)  # (n, D, 3)
     probe = deep[:, None, None, :] + ROUTE_STEPS[None, None, :, None] * dirs[:, :, None, :]  # (n, D, S, 3)
     ph, _ = body.sample(probe.reshape(-1, 3))

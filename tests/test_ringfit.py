@@ -166,3 +166,28 @@ def test_a_curved_band_with_short_slanted_sides_is_a_loop():
     flat = load_pattern(curved_band(sag_cm=0.0))  # a flat back: the levels cross it as before
     assert all(lp.girth == pytest.approx(0.42 + 0.42 + 0.04 * (lp.y - 0.9) / 0.04, abs=1e-6)
                for lp in round_trunk(garment_loops(flat), np.zeros(2)))
+
+
+def test_every_ring_counts_and_one_over_a_percent_too_tight_moves_the_garment_with_ring_fit_all(body):
+    """AssembleOptions.ring_fit_all: a 92 cm band on the column's 96.7 cm hips (5 % too tight, under
+    the 10 % strain cap: not moved by default) moves up to where it fits; so does a garment whose
+    top ring is loose (a 120 cm band above) when a ring below it is that tight."""
+    geom = load_pattern(band(92.0, 60.0))
+    assert ring_shift(geom, body, 0.004, 0.1) == (0.0, [])
+    dy, (w,) = ring_shift(geom, body, 0.004, 0.1, all_rings=True)
+    g = BodyGirth(body.vertices, body.faces, 0.004)
+    loops = round_trunk(garment_loops(geom), g.axis)
+    assert misfit(loops, g, dy) <= 0.0 < misfit(loops, g, dy - 0.01) and 0.01 < misfit(loops, g, 0.0) < 0.1
+    assert "92.0 cm round" in w and "where it fits" in w
+    assert fit_rings(geom, body, 0.004, 0.1, all_rings=True).ring_shift == pytest.approx(dy)
+    two = band(92.0, 60.0)
+    top = band(120.0, 75.0)
+    for p in top["pieces"]:
+        p["name"] = "top_" + p["name"]
+    for s in top["seams"]:
+        s["a"]["piece"], s["b"]["piece"] = "top_" + s["a"]["piece"], "top_" + s["b"]["piece"]
+    two["pieces"] += top["pieces"]
+    two["seams"] += top["seams"]
+    geom = load_pattern(two)
+    assert ring_shift(geom, body, 0.004, 0.1) == (0.0, [])  # its top ring (the loose band) fits
+    assert ring_shift(geom, body, 0.004, 0.1, all_rings=True)[0] == pytest.approx(dy)

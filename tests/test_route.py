@@ -254,3 +254,35 @@ def test_routes_go_round_square_to_their_seam(ball):
     route, routed = np.zeros((3, 3)), np.zeros(3, np.uint8)
     assert update_routes(ball, near, a, b, seam, 1, np.zeros(3, np.uint8), 0.004, route, routed, tangent=tangent) == 3
     assert (route[:, 0] > 0.06).all()
+
+
+class _Legs:
+    """A distance field (sample only) of two short vertical legs, radius 6 cm, y 0.4-0.5 m, their inner
+    sides 6 mm apart at x = 0, under a trunk (a box, y 0.5-1.0 m): a crotch with touching thighs."""
+
+    def sample(self, p: np.ndarray):
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        legs = [np.maximum(np.hypot(x - s * 0.063, z) - 0.06, np.maximum(0.4 - y, y - 0.5)) for s in (-1, 1)]
+        trunk = np.maximum.reduce([np.abs(x) - 0.2, np.abs(z) - 0.15, 0.5 - y, y - 1.0])
+        return np.minimum.reduce([*legs, trunk]), None
+
+
+def test_an_inseam_pair_between_touching_thighs_goes_down_the_cleft_not_round_a_leg():
+    # a vertical seam (an inseam's top) whose pairs' lines run front to back at x = 0 just below the
+    # crotch, through the 6 mm between the thighs. Square to the seam is sideways: round a leg (out
+    # 16 cm); in the cleft (engine.legcleft) the shortest way, down under the legs (out 12 cm)
+    from engine.legcleft import Cleft
+    from engine.route import pair_neighbours, seam_tangents
+    ys = np.array([0.47, 0.475, 0.48])
+    xe = np.concatenate([np.stack([np.zeros(3), ys, np.full(3, 0.2)], 1), np.stack([np.zeros(3), ys, np.full(3, -0.2)], 1)])
+    a, b, seam = np.arange(3), np.arange(3, 6), np.zeros(3, np.int64)
+    tangent = seam_tangents(xe, a, b, *pair_neighbours(seam, np.arange(3)))
+    cleft = Cleft(y_lo=0.4, y_hi=0.5, x=0.0, z_lo=-0.06, z_hi=0.06, need=0.0165, gaps=[(0.495, 0.006), (0.4, 0.006)])
+    out = {}
+    for c in (None, cleft):
+        route, routed = np.zeros((3, 3)), np.zeros(3, np.uint8)
+        assert update_routes(_Legs(), xe, a, b, seam, 1, np.zeros(3, np.uint8), 0.004, route, routed,
+                             tangent=tangent, cleft=c) == 3
+        out[c is None] = route
+    assert (np.abs(out[True][:, 0]) > 0.12).all()  # square to the seam: beside a leg
+    assert (np.abs(out[False][:, 0]) < 0.01).all() and (out[False][:, 1] < 0.4).all()  # down, between the legs
