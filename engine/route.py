@@ -60,7 +60,8 @@ of a 40 s CPU trace). Measured with the rule (60 s CPU cap, loaded host, against
 row): the bundled trousers unchanged (41,280 steps, gap 0.257 mm: the mannequin's cleft is 5 mm
 tall); s013 58 -> 69 mm open, still slid 45 cm while sewing (travel -455 mm: the slide, not the
 route, takes its crotch out of the cleft, engine/hold.py); s006 1.06 -> 1.14 mm, 62 -> 72
-crossings, length 0.8 -> 1.5 %. No pass gained: opt-in.
+crossings, length 0.8 -> 1.5 %; s037 1.41 -> 1.11 mm (8.4 % long, 11 -> 10 crossings); s020
+1.24 -> 1.70 mm, 1.7 -> 1.3 %, 14 -> 13 crossings. No pass gained: opt-in.
 
 Side: a seam closes on the side of the limb away from the fabric that already joins its two sides.
 A sleeve's front and back panels, placed in front of and behind the arm, are sewn over the top and
