@@ -247,8 +247,8 @@ class Contact:
                                     "line (engine.route), not along it: that slid a shoulder seam off the shoulder")
     route_side: bool = opt(False, "a seam routed round the body closes on the side away from the fabric that "
                                   "joins its two sides (engine.route); off: each pair's shortest way round")
-    route_cleft: bool = opt(False, "a pair routed round the body whose line is deepest between touching thighs "
-                                    "takes its shortest way out (down the cleft), not one square to its seam "
+    route_cleft: bool = opt(False, "on a body whose thighs touch, a pair routed round it whose line is deepest "
+                                    "below the crotch takes its shortest way out, not one square to its seam "
                                     "(engine.route, engine/legcleft.py; measured, not the default)")
     route_keep: bool = opt(True, "a pair routed round the body keeps its way round (within 60 deg of the way it "
                                   "last went, where one leads out: engine.route) until it is near, welded or clear")

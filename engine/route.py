@@ -48,20 +48,22 @@ a 25-27 cm upper arm), against 75 mm; s032 is all welded at 1.35 s and 0.60 mm o
 the cap (94 mm). A run whose pairs never flip is unchanged: the bundled T-shirt's final state is
 bit-identical (5,376 steps), with Square too (its routed pairs are under SQUARE_GAP).
 
-Cleft (SimOptions.route_cleft, opt-in): a pair whose line is deepest in the strip between touching
-thighs (engine.legcleft) takes its shortest way out, not one square to its seam. Why: a trouser's
-inseam runs down the leg, so square to it is sideways; GarmentCode places the inseams' tops at the
-body's midline (x 1-21 mm) at its crotch, where mean_all's thighs are 7-16 mm apart, and the lines
-of those pairs (front panel to back, 45 cm) were sent round the outside of a thigh: s013's crotch
-junction was dragged down the right leg (y 0.63 m, x -0.07 to -0.17 m at 1.24 s of sewing), its
-inseam and crotch seams 13-14 cm open at their strain caps. The shortest way there is down the
-cleft, under it, between the legs (route_square off: s013 all welded at 1.04 s, 0.80 mm at 1.85 s
-of a 40 s CPU trace). Measured with the rule (60 s CPU cap, loaded host, against main's corpus
-row): the bundled trousers unchanged (41,280 steps, gap 0.257 mm: the mannequin's cleft is 5 mm
-tall); s013 58 -> 69 mm open, still slid 45 cm while sewing (travel -455 mm: the slide, not the
-route, takes its crotch out of the cleft, engine/hold.py); s006 1.06 -> 1.14 mm, 62 -> 72
-crossings, length 0.8 -> 1.5 %; s037 1.41 -> 1.11 mm (8.4 % long, 11 -> 10 crossings); s020
-1.24 -> 1.70 mm, 1.7 -> 1.3 %, 14 -> 13 crossings. No pass gained: opt-in.
+Cleft (SimOptions.route_cleft, opt-in): on a body whose thighs touch (engine.legcleft finds the
+cleft), a pair whose line is deepest below the crotch (the cleft's top + CLEFT_MARGIN: the legs)
+takes its shortest way out, not one square to its seam. Why: a trouser's inseam runs down the leg,
+so square to it is sideways; GarmentCode places the inseams' tops at the body's midline (x 1-21 mm)
+near its crotch, where mean_all's thighs are 7-16 mm apart, and those pairs' lines (front panel to
+back, 45 cm) were sent round the outside of a thigh: s013's crotch junction was dragged down the
+right leg (y 0.63 m, x -0.07 to -0.17 m at 1.24 s of sewing), its inseam and crotch seams 13-14 cm
+open at their strain caps, and the routed pulls slid the trousers 47 cm down. The shortest way is
+down, between the legs. Measured (60 s CPU cap, loaded host, against main's corpus row): s013 from
+capped 58 mm open, 119 crossings, travel -469 mm to equilibrium at 50.8 CPU s, 0.55 mm, 0 crossings,
+travel -50 mm, but 1.32 % long (route_square off everywhere: 0.50 mm, 1.02 %, 0 crossings, -59 mm;
+s006 then still slid, -506 mm); s037 1.41 -> 1.24 mm, 8.4 -> 8.8 %, 11 -> 10 crossings; the bundled
+trousers 41,280 -> 40,384 steps (gap 0.265 mm, 0.25 % long). An earlier form (only pairs deepest in
+the cleft's strip) left s013 sliding (-455 mm, 69 mm open) and s006 at 1.14 mm, 72 crossings, s020
+at 1.70 mm; this form was not run on s006, s020 or the skirts and dresses (their hems and godets
+route below the crotch too): opt-in.
 
 Side: a seam closes on the side of the limb away from the fabric that already joins its two sides.
 A sleeve's front and back panels, placed in front of and behind the arm, are sewn over the top and
@@ -326,9 +328,9 @@ def update_routes(body, xe: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray, 
     u = d[cand] / dist[cand, None]
     deep = a[cand] + t[k][:, None] * d[cand]
     tq = None if tangent is None else np.where((dist[cand] >= SQUARE_GAP)[:, None], tangent[cand], 0.0)
-    if tq is not None and cleft is not None:  # between touching thighs: out down the cleft, not round a leg
-        from .legcleft import in_cleft
-        tq[in_cleft(deep, cleft)] = 0.0
+    if tq is not None and cleft is not None:  # on the legs (below the crotch): the shortest way, not round a leg
+        from .legcleft import CLEFT_MARGIN
+        tq[deep[:, 1] <= cleft.y_hi + CLEFT_MARGIN] = 0.0
     dirs = _square_dirs(u, tq)  # (n, D, 3)
     probe = deep[:, None, None, :] + ROUTE_STEPS[None, None, :, None] * dirs[:, :, None, :]  # (n, D, S, 3)
     ph, _ = body.sample(probe.reshape(-1, 3))
