@@ -286,3 +286,17 @@ def test_an_inseam_pair_between_touching_thighs_goes_down_the_cleft_not_round_a_
         out[c is None] = route
     assert (np.abs(out[True][:, 0]) > 0.12).all()  # square to the seam: beside a leg
     assert (np.abs(out[False][:, 0]) < 0.01).all() and (out[False][:, 1] < 0.4).all()  # down, between the legs
+
+
+def test_the_cleft_rule_is_opt_in_and_needs_two_legs(leg):
+    # SimOptions.route_cleft: off by default (no cleft looked for); on, the integrator slices the body
+    # once (engine.legcleft) and a single limb has no cleft
+    from engine.integrator import Integrator
+    from engine.model import build_model
+    from engine.options import SimOptions
+    from engine.pattern import load_pattern
+    model = build_model(load_pattern(tube_pattern(1, 20)))
+    off = Integrator(model, leg, SimOptions())
+    assert off._leg_cleft() is None and off._cleft is None
+    on = Integrator(model, leg, SimOptions(route_cleft=True))
+    assert on._leg_cleft() is None and on._cleft is None
