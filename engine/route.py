@@ -61,8 +61,9 @@ capped 58 mm open, 119 crossings, travel -469 mm to equilibrium at 50.8 CPU s, 0
 travel -50 mm, but 1.32 % long (route_square off everywhere: 0.50 mm, 1.02 %, 0 crossings, -59 mm;
 s006 then still slid, -506 mm); s037 1.41 -> 1.24 mm, 8.4 -> 8.8 %, 11 -> 10 crossings; the bundled
 trousers 41,280 -> 40,384 steps (gap 0.265 mm, 0.25 % long). An earlier form (only pairs deepest in
-the cleft's strip) left s013 sliding (-455 mm, 69 mm open) and s006 at 1.14 mm, 72 crossings, s020
-at 1.70 mm; this form was not run on s006, s020 or the skirts and dresses (their hems and godets
+the cleft's strip) left s013 sliding (-455 mm, 69 mm open). This form costs s006 (1.06 -> 1.34 mm,
+0.8 -> 3.7 %, 62 -> 87 crossings, still sliding -506 mm: not its routes) and s020 (1.24 -> 0.93 mm
+but 1.7 -> 4.4 %, travel -528 -> +173 mm); not run on the skirts and dresses (their hems and godets
 route below the crotch too): opt-in.
 
 Side: a seam closes on the side of the limb away from the fabric that already joins its two sides.
