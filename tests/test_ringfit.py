@@ -208,3 +208,28 @@ def test_body_girth_is_built_once_per_body_and_skin(body):
     b = body_girth(body, 0.004)
     assert b is not a and b.girth(1.0) == pytest.approx(a.girth(1.0) + 2 * math.pi * 0.001)
     assert a.girth(1.0) == BodyGirth(body.vertices, body.faces, 0.003).girth(1.0)
+
+
+def test_every_ring_counts_and_one_over_a_percent_too_tight_moves_the_garment_with_ring_fit_all(body):
+    """AssembleOptions.ring_fit_all: a 92 cm band on the column's 96.7 cm hips (5 % too tight, under
+    the 10 % strain cap: not moved by default) moves up to where it fits; so does a garment whose
+    top ring is loose (a 120 cm band above) when a ring below it is that tight."""
+    geom = load_pattern(band(92.0, 60.0))
+    assert ring_shift(geom, body, 0.004, 0.1) == (0.0, [])
+    dy, (w,) = ring_shift(geom, body, 0.004, 0.1, all_rings=True)
+    g = BodyGirth(body.vertices, body.faces, 0.004)
+    loops = round_trunk(garment_loops(geom), g.axis)
+    assert misfit(loops, g, dy) <= 0.0 < misfit(loops, g, dy - 0.01) and 0.01 < misfit(loops, g, 0.0) < 0.1
+    assert "92.0 cm round" in w and "where it fits" in w
+    assert fit_rings(geom, body, 0.004, 0.1, all_rings=True).ring_shift == pytest.approx(dy)
+    two = band(92.0, 60.0)
+    top = band(120.0, 75.0)
+    for p in top["pieces"]:
+        p["name"] = "top_" + p["name"]
+    for s in top["seams"]:
+        s["a"]["piece"], s["b"]["piece"] = "top_" + s["a"]["piece"], "top_" + s["b"]["piece"]
+    two["pieces"] += top["pieces"]
+    two["seams"] += top["seams"]
+    geom = load_pattern(two)
+    assert ring_shift(geom, body, 0.004, 0.1) == (0.0, [])  # its top ring (the loose band) fits
+    assert ring_shift(geom, body, 0.004, 0.1, all_rings=True)[0] == pytest.approx(dy)
