@@ -14,8 +14,12 @@ What (leg_cleft): the body's horizontal sections every LEVEL_STEP, down from the
 the trunk near its axis is one section (the crotch); at each level, the distance between the
 sections left and right of the axis; the cleft is the heights from the crotch down to the last
 level closer than 2 skin + r, and the strip between the legs there (its middle x, its depth in z).
-cleft_warnings: at the end of a run, a seam with open pairs wider than HELD_OPEN_GAP whose midpoint
-lies in (or within CLEFT_MARGIN of) that strip is named, with the zone. Diagnostic only.
+cleft_warnings: at the end of a run, a seam with open pairs wider than HELD_OPEN_GAP whose two sides
+both lie in (or within CLEFT_MARGIN of) that strip is named, with the zone. Diagnostic only. Both
+sides, not the pair's midpoint: a dress capped while sewing has front and back skirt points 25 cm
+apart whose midpoint lies between the legs (GarmentCode's s015: 4 seams named by the midpoint rule).
+And only once sewing has ended (engine.simulate): a seam still closing at a cap is not held open
+(s015 capped while sewing at 0.67 s still had 1 seam with both sides in the strip).
 """
 
 from __future__ import annotations
@@ -99,11 +103,12 @@ def in_cleft(p: np.ndarray, c: Cleft, margin: float = CLEFT_MARGIN) -> np.ndarra
             & (p[:, 2] >= c.z_lo - margin) & (p[:, 2] <= c.z_hi + margin))
 
 
-def cleft_seams(mid: np.ndarray, gap: np.ndarray, open_: np.ndarray, pair_seam: np.ndarray, n_seams: int, c: Cleft,
+def cleft_seams(xa: np.ndarray, xb: np.ndarray, open_: np.ndarray, pair_seam: np.ndarray, n_seams: int, c: Cleft,
                 min_gap: float = HELD_OPEN_GAP) -> tuple[np.ndarray, np.ndarray]:
-    """Per seam (n_seams,): how many of its open pairs (open_ (P,) bool, gap (P,) m wider than min_gap)
-    have their midpoint (mid (P, 3)) in the cleft, and the widest of them (m)."""
-    sel = open_ & (gap > min_gap) & in_cleft(mid, c)
+    """Per seam (n_seams,): how many of its open pairs (open_ (P,) bool, sides xa, xb (P, 3) farther
+    apart than min_gap) have both sides in the cleft, and the widest of them (m)."""
+    gap = np.linalg.norm(xa - xb, axis=1)
+    sel = open_ & (gap > min_gap) & in_cleft(xa, c) & in_cleft(xb, c)
     count = np.bincount(pair_seam[sel], minlength=n_seams)
     widest = np.zeros(n_seams)
     np.maximum.at(widest, pair_seam[sel], gap[sel])
@@ -141,6 +146,5 @@ def run_warnings(model, integ, state, radius: float) -> list[str]:
     c = leg_cleft(body.vertices, body.faces, skin, radius)
     if c is None:
         return []
-    count, widest = cleft_seams(0.5 * (xe[pts.pair_a] + xe[pts.pair_b]), gap, open_, pts.pair_seam,
-                                len(model.seam_names), c)
+    count, widest = cleft_seams(xe[pts.pair_a], xe[pts.pair_b], open_, pts.pair_seam, len(model.seam_names), c)
     return cleft_warnings(list(model.seam_names), count, widest, c, skin, radius)

@@ -600,8 +600,8 @@ def simulate(model: Model, body=None, opt: Optional[SimOptions] = None,
                      sleep_potential=stages.sleep.potential(state.steps), sew_end=state.sew_end,
                      sew_time=state.sew_time, sew_travel=stages.travel.travel if stages.travel is not None else 0.0,
                      warnings=start_warnings + (stages.travel.warnings() if stages.travel is not None else []),
-                     held_open=run_warnings(model, integ, state) + cleft_run_warnings(model, integ, state,
-                                                                                      integ.self_contact.r),
+                     held_open=run_warnings(model, integ, state) + (  # a seam still closing is not held open
+                         [] if state.stage == "sew" else cleft_run_warnings(model, integ, state, integ.self_contact.r)),
                      guard_events=guard_events, soft_path={} if soft is None else soft.report,
                      history=watch.hist)
     result.skin = stages.skin.at(state.t)  # the skin the run ended on (engine.skinramp)

@@ -52,17 +52,19 @@ def _mean_all():
 CLEFT = Cleft(y_lo=0.72, y_hi=0.78, x=0.0, z_lo=-0.1, z_hi=0.09, need=0.0165, gaps=[(0.775, 0.009), (0.72, 0.016)])
 
 
-def test_open_pairs_whose_middle_lies_between_the_thighs_are_counted_per_seam():
+def test_open_pairs_with_both_sides_between_the_thighs_are_counted_per_seam():
     mid = np.array([[0.0, 0.75, 0.0], [0.02, 0.70, 0.05], [0.15, 0.75, 0.0], [0.0, 0.60, 0.0],
-                    [0.0, 0.76, 0.3], [0.0, 0.75, 0.0], [0.0, 0.75, 0.0]])
-    assert in_cleft(mid, CLEFT).tolist() == [True, True, False, False, False, True, True]
-    gap = np.array([0.05, 0.03, 0.05, 0.05, 0.05, 0.005, 0.06])
-    open_ = np.array([True, True, True, True, True, True, False])
-    seam = np.array([0, 0, 1, 1, 1, 2, 2])
-    # seam 0: both in the strip; seam 1: beside a thigh, below the cleft, in front of the body; seam 2:
-    # one within HELD_OPEN_GAP, one welded
-    count, widest = cleft_seams(mid, gap, open_, seam, 3, CLEFT)
-    assert count.tolist() == [2, 0, 0] and widest.tolist() == [0.05, 0.0, 0.0]
+                    [0.0, 0.76, 0.3], [0.0, 0.75, 0.0], [0.0, 0.75, 0.0], [0.0, 0.75, 0.0]])
+    assert in_cleft(mid, CLEFT).tolist() == [True, True, False, False, False, True, True, True]
+    half = np.array([0.025, 0.015, 0.025, 0.025, 0.025, 0.0025, 0.03, 0.0])[:, None] * np.array([1.0, 0.0, 0.0])
+    xa, xb = mid - half, mid + half
+    xa[7], xb[7] = [0.0, 0.75, 0.2], [0.0, 0.75, -0.2]  # a front and a back panel 40 cm apart: the middle only
+    open_ = np.array([True, True, True, True, True, True, False, True])
+    seam = np.array([0, 0, 1, 1, 1, 2, 2, 3])
+    # seam 0: both pairs in the strip (sides 5 and 3 cm apart); seam 1: beside a thigh, below the cleft,
+    # in front of the body; seam 2: one within HELD_OPEN_GAP, one welded; seam 3: its sides out of the strip
+    count, widest = cleft_seams(xa, xb, open_, seam, 4, CLEFT)
+    assert count.tolist() == [2, 0, 0, 0] and widest == pytest.approx([0.05, 0.0, 0.0, 0.0])
 
 
 def test_the_sentence_names_the_seam_the_zone_and_the_room_two_layers_take():
