@@ -247,20 +247,21 @@ def _parse_mesh_cached(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
-def _store_npz(path: Path, **arrays: np.ndarray) -> None:
-    """Write arrays to path atomically (a tmp file beside it, then os.replace); failures are ignored
-    (a cache that cannot be written is only slower)."""
+def _store_npz(path: Path, **arrays: np.ndarray) -> OSError | None:
+    """Write arrays to path atomically (a tmp file beside it, then os.replace); returns the error
+    instead of raising it (a cache that cannot be written is only slower: the callers decide)."""
     tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=path.stem, suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
-        os.chmod(tmp, 0o644)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; the cache may be shared between users
         os.replace(tmp, path)
         tmp = None
-    except OSError:
-        pass
+        return None
+    except OSError as exc:
+        return exc
     finally:
         if tmp is not None:
             try:
@@ -340,7 +341,7 @@ def body_from_arrays(vertices: np.ndarray, faces: np.ndarray, *, name: str = "me
     if vol < 0.0:
         # inside-out (inward normals): the sign of every distance would be flipped
         warnings.warn(f"body mesh {label} is inside out (negative volume): flipping its faces",
-                      UserWarning, stacklevel=3)
+                      UserWarning, stacklevel=4)
         F = np.ascontiguousarray(F[:, [0, 2, 1]])
     F32 = F.astype(np.int32)
     content_hash = hashlib.sha256(V.astype("<f8").tobytes() + F32.astype("<i4").tobytes()).hexdigest()
@@ -372,7 +373,7 @@ def body_from_arrays(vertices: np.ndarray, faces: np.ndarray, *, name: str = "me
                 _lipschitz=check.get("lipschitz"))
     _refuse_broken_field(body, label)
     for w in body.warnings:
-        warnings.warn(w, UserWarning, stacklevel=3)
+        warnings.warn(w, UserWarning, stacklevel=4)
     return body
 
 
@@ -673,25 +674,11 @@ def _cache_load(key: str, shape: tuple[int, int, int]) -> tuple[np.ndarray, dict
 
 
 def _cache_store(key: str, sdf: np.ndarray, check: dict) -> None:
-    """Write atomically (tmp file in the same directory + os.replace); failures only warn."""
+    """Write atomically (_store_npz); failures only warn."""
     path = _cache_path(key)
-    tmp = None
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=path.stem, suffix=".tmp", dir=path.parent)
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, sdf=sdf, key=np.array(key), check=np.array(json.dumps(check)))
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; the cache may be shared between users
-        os.replace(tmp, path)
-        tmp = None
-    except OSError as exc:
+    exc = _store_npz(path, sdf=sdf, key=np.array(key), check=np.array(json.dumps(check)))
+    if exc is not None:
         warnings.warn(f"cannot write SDF cache {path}: {exc}", UserWarning, stacklevel=4)
-    finally:
-        if tmp is not None:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
 
 
 # --------------------------------------------------------------------------------------------
