@@ -132,7 +132,8 @@ def seam_arrays(model: Model, opt: SimOptions) -> SeamArrays:
                     chain_r0=pts.seam_R[cs, side].astype(np.float64), chain_r1=pts.seam_Rs[cs].astype(np.float64),
                     k_chain=kfac[cs] * np.maximum(kmax[piece], 1e-9) if len(sel) else np.zeros(0),
                     chain_cap=capmax_seam[cs], chain_sel=sel if len(sel) < len(ch.a) else None,
-                    hinges=model.seam_hinges.scaled(opt.seam_bending, opt.seam_bending_open) if opt.seam_bending > 0 else None)
+                    hinges=model.seam_hinges.scaled(opt.seam_bending, opt.seam_bending_open, opt.seam_bending_rest,
+                                                    len(pts.pair_a)) if opt.seam_bending > 0 else None)
     _fit_seam_stiffness(model, sa, opt.seam_dt_budget)
     return sa
 
@@ -438,6 +439,9 @@ class Integrator:
             lam_chain[:] = state.lam_chain[sa.chain_sel]
         if self.push_floor is not None:
             self.chain_floor[:] = self.push_floor if ctrl.push else 0.0
+        rest = self.seam_group[-1][5] if self.seam_group is not None else np.zeros(0)
+        if len(rest):  # the hinges' weld-time rest (SimOptions.seam_bending_rest) lives in the State
+            rest[:] = state.hinge_rest
         caller = numba.get_num_threads()
         ctl = ctl[:-1] + (self.threads.use(),)  # the grid pass's row blocks: one per thread of this chunk
         try:
@@ -449,6 +453,8 @@ class Integrator:
             numba.set_num_threads(caller)
         if sa.chain_sel is not None:
             state.lam_chain[sa.chain_sel] = lam_chain
+        if len(rest):
+            state.hinge_rest[:] = rest
         self._chunks += 1
         if self.untangle is not None and finite and (self._chunks % self.opt.untangle_every == 0 or self._tangled):
             self._untangle(state)

@@ -109,8 +109,8 @@ class Model:
             x[live] += rng.normal(0.0, SEED_JITTER_M, size=(int(live.sum()), 3))
         P = len(self.pts.pair_a)
         return State(x=x, v=np.zeros((N, 3)), welded=np.zeros(P, np.uint8), lam_pair=np.zeros((P, 3)),
-                     lam_chain=np.zeros(len(self.seam_chains.a)), stage="sew" if P else "drape",
-                     sew_end="" if P else "no seams")
+                     lam_chain=np.zeros(len(self.seam_chains.a)), hinge_rest=np.full(P, -1.0),
+                     stage="sew" if P else "drape", sew_end="" if P else "no seams")
 
     @cached_property
     def spans(self) -> tuple[np.ndarray, np.ndarray]:

@@ -229,6 +229,10 @@ class Contact:
     seam_bending_open: float = opt(180.0, "with seam_bending: the seam bending acts only where a seam has folded "
                                           "sharper than this angle between its two sides (180: always, a flat "
                                           "rest; 90: only a seam folding towards a fin)", "deg", 0.0, 180.0)
+    seam_bending_rest: str = opt("flat", "with seam_bending: the hinges' rest shape: flat (180 deg), weld (the "
+                                         "fold each pair had when it welded, both ways) or weld_fold (only folding "
+                                         "sharper than at the weld: a fin closing; engine/seamhinge.py)",
+                                 choices=("flat", "weld", "weld_fold"))
     untangle_iters: int = opt(0, "cloth that has passed through cloth is moved back: after every chunk up to this "
                                  "many intersection-contour-minimization passes over the grid cells' crossings "
                                  "(engine/untangle.py); 0: off", "passes", 0, 1000)

@@ -49,6 +49,10 @@ from numba import njit
 from .kernels import _scatter
 
 HINGE_REACH = 1.0  # cells inward from the seam line to each side's stencil point
+# SimOptions.seam_bending_rest: 0 flat (rest |L| = 0, or l0 of seam_bending_open); 1 weld: energy
+# k (|L| - l0)^2 / 2 both ways, l0 = |L| when the pair welded (or the open angle's, the larger);
+# 2 weld_fold: the same, only where |L| > l0 (folded sharper than at the weld)
+REST_MODES = {"flat": 0, "weld": 1, "weld_fold": 2}
 
 
 @dataclass(frozen=True)
@@ -61,16 +65,20 @@ class SeamHinges:
     k: np.ndarray  # (Q,) N/m
     d: np.ndarray  # (Q,) m: the inward distance on each side
 
-    def scaled(self, scale: float, open_deg: float = 180.0) -> tuple:
-        """(pair, idx, w, k * scale, l0): the step's hinge group. open_deg < 180: the hinge acts only
-        where the seam has folded to a sharper angle than this (|L| > l0 = 2 d cos(open_deg / 2))."""
+    def scaled(self, scale: float, open_deg: float = 180.0, rest: str = "flat", n_pairs: int = 0) -> tuple:
+        """(pair, idx, w, k * scale, l0, rest, mode): the step's hinge group. open_deg < 180: the hinge
+        acts only where the seam has folded to a sharper angle than this (|L| > l0 = 2 d cos(open_deg / 2)).
+        rest (REST_MODES): "weld" / "weld_fold" measure from |L| at the weld instead, kept per pair
+        in the group's rest (n_pairs,) (the Integrator copies it from and to State.hinge_rest)."""
         l0 = 2.0 * self.d * np.cos(np.radians(open_deg) / 2.0) if open_deg < 180.0 else np.zeros(len(self.d))
-        return (self.pair, self.idx, self.w, self.k * float(scale), l0)
+        mode = REST_MODES[rest]
+        return (self.pair, self.idx, self.w, self.k * float(scale), l0, np.full(n_pairs if mode else 0, -1.0), mode)
 
 
 def empty_group() -> tuple:
     """A hinge group with no hinges (the option off): the step walks nothing."""
-    return (np.zeros(0, np.int64), np.zeros((0, 4), np.int64), np.zeros((0, 4)), np.zeros(0), np.zeros(0))
+    return (np.zeros(0, np.int64), np.zeros((0, 4), np.int64), np.zeros((0, 4)), np.zeros(0), np.zeros(0),
+            np.zeros(0), 0)
 
 
 def _normals(p: np.ndarray) -> np.ndarray:
@@ -187,10 +195,13 @@ def _spread(f, idx, w, r, fx, fy, fz):
 
 
 @njit(cache=True, nogil=True)
-def hinge_forces(x, f, xe, emb_idx, emb_w, pair_a, pair_b, welded, h_pair, h_idx, h_w, h_k, h_l0):
+def hinge_forces(x, f, xe, emb_idx, emb_w, pair_a, pair_b, welded, h_pair, h_idx, h_w, h_k, h_l0, h_rest, mode):
     """Add the welded pairs' hinge forces to f (N, 3); xe holds the bonding points' positions this
-    step (kernels.seam_forces placed them). h_l0 > 0: energy k (|L| - l0)^2 / 2 beyond |L| = l0 only
-    (SimOptions.seam_bending_open). Returns the hinges' energy."""
+    step (kernels.seam_forces placed them). mode 0 (flat): h_l0 > 0: energy k (|L| - l0)^2 / 2 beyond
+    |L| = l0 only (SimOptions.seam_bending_open), else k |L|^2 / 2. mode 1, 2 (REST_MODES): l0 is
+    the larger of h_l0 and h_rest[p], |L| the step the pair was first seen welded (recorded here:
+    the pair welds in kernels.seam_forces earlier in the same step); mode 1 both ways, mode 2 only
+    beyond l0. Returns the hinges' energy."""
     energy = 0.0
     for q in range(h_pair.shape[0]):
         p = h_pair[q]
@@ -203,12 +214,22 @@ def hinge_forces(x, f, xe, emb_idx, emb_w, pair_a, pair_b, welded, h_pair, h_idx
         ly = ay + by - xe[a, 1] - xe[b, 1]
         lz = az + bz - xe[a, 2] - xe[b, 2]
         k = h_k[q]
-        if h_l0[q] > 0.0:  # one-sided: only the part of |L| beyond l0
+        l0 = h_l0[q]
+        if mode > 0:
             ln = math.sqrt(lx * lx + ly * ly + lz * lz)
-            if ln <= h_l0[q]:
+            if h_rest[p] < 0.0:
+                h_rest[p] = ln
+            l0 = max(l0, h_rest[p])
+            if ln <= 1e-12 or (mode == 2 and ln <= l0):
                 continue
-            energy += 0.5 * k * (ln - h_l0[q]) * (ln - h_l0[q])
-            k *= (ln - h_l0[q]) / ln
+            energy += 0.5 * k * (ln - l0) * (ln - l0)
+            k *= (ln - l0) / ln
+        elif l0 > 0.0:  # one-sided: only the part of |L| beyond l0
+            ln = math.sqrt(lx * lx + ly * ly + lz * lz)
+            if ln <= l0:
+                continue
+            energy += 0.5 * k * (ln - l0) * (ln - l0)
+            k *= (ln - l0) / ln
         else:
             energy += 0.5 * k * (lx * lx + ly * ly + lz * lz)
         fx, fy, fz = k * lx, k * ly, k * lz

@@ -20,6 +20,7 @@ class State:
     welded: np.ndarray  # (P,) uint8: bonding pair p has closed and is welded
     lam_pair: np.ndarray  # (P, 3) seam pairs' multipliers (the load they have learnt), N
     lam_chain: np.ndarray  # (C,) seam chains' multipliers, N (Model.seam_chains)
+    hinge_rest: np.ndarray  # (P,) |L| of pair p's seam hinge when it welded, m; -1: not yet (engine.seamhinge)
     t: float = 0.0  # s of simulated time
     stage: str = "sew"  # "sew" or "drape"
     t_stage: float = 0.0  # s since the stage began

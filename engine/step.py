@@ -13,7 +13,8 @@ arrays and numbers, unpacked inside: no cost per step), each built once per run:
     seams   (emb_idx, emb_w, pair_a, pair_b, k_pair, cap, lam_cap,
              chain_a, chain_b, chain_rest, k_chain, chain_cap, chain_floor,
              route, routed, push_slack, hinges)  or None (route: engine.route's waypoints; push_slack:
-            SimOptions.seam_line_push_slack; hinges: engine.seamhinge's (pair, idx, w, k), 0 rows: off)
+            SimOptions.seam_line_push_slack; hinges: engine.seamhinge's (pair, idx, w, k, l0, rest, mode),
+            0 rows: off)
     body    (sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w, plane,
              plane_r, live)  or None (emb_idx, emb_w: the embedded points that collide too, engine.outline_contact;
             0 rows: none; plane, plane_r: the contact plane cache, body.collide_body_planes, plane_r 0: off;
@@ -63,9 +64,9 @@ def _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, cha
                                          chain_b, chain_rest, k_chain, f, lam_pair, lam_chain, chain_floor,
                                          lam_cap, chain_cap, beta, chains_on, SEAM_DEADBAND, route, routed,
                                          pairs_learn, pair_deadband, push_slack)
-    h_pair, h_idx, h_w, h_k, h_l0 = hinges
+    h_pair, h_idx, h_w, h_k, h_l0, h_rest, h_mode = hinges
     if h_pair.shape[0] > 0:
-        hinge_forces(x, f, xe, idx, w, pair_a, pair_b, welded, h_pair, h_idx, h_w, h_k, h_l0)
+        hinge_forces(x, f, xe, idx, w, pair_a, pair_b, welded, h_pair, h_idx, h_w, h_k, h_l0, h_rest, h_mode)
     return gmax, gmean
 
 
