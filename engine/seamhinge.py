@@ -35,6 +35,26 @@ dress 39,104 -> 42,496, trousers 41,280 -> 36,224. One-sided at seam_bending_ope
 steps but 6 crossings (pass lost), s010 44 crossings at 2.54 s, skirt 40,320, T-shirt 5,120. So
 opt-in: fewer crossings on four of seven fin/godet designs, more on two, and slower settling (a
 flat rest fights the seams a garment holds bent: s033 and s012 take 1.7-2.1x the steps).
+
+seam_bending_rest (round 2): "weld" / "weld_fold" take each hinge's rest from the fold it had when
+its pair welded: l0 = |L| at that step (kernels.seam_forces welds the pair earlier in the same step;
+State.hinge_rest keeps it per pair, -1 until then, so a back-off restores it with the welds), the
+larger of it and seam_bending_open's; "weld" k (|L| - l0)^2 / 2 both ways, "weld_fold" only beyond
+l0 (the seam folding sharper than it was sewn: a fin closing). |L| and not the vector L0: a stored
+world vector would push back on a seam that only turns with the garment. Measured (1x, 60 s CPU
+cap, default and weld_fold side by side at load 6-10, crossings default -> weld_fold, round 1's
+flat in brackets): s027 23 -> 95 (t 2.03 / 1.74 s) [133], s010 15 -> 33 (2.96 / 2.80 s) [34], s006
+68 -> 62 (4.14 / 3.99 s) [66], s038 14 -> 70 (2.69 / 2.49 s) [7], s008 8 -> 6 (3.67 / 3.48 s)
+[12], s020 13 -> 9 (2.66 / 2.60 s) [7]. Passes kept, steps: s033 53,760
+(default 41,600) [87,936], s012 56,960 (52,160) [89,920]; bundled T-shirt 4,992 (= default), skirt
+37,440 (36,672) [43,840], dress 41,472 (39,104) [42,496], all 0 crossings. So it settles nearly like
+the default, but crossings: fewer on s006, s008, s020, no fewer than flat's on s027 and s010, and
+5x on s038 (where flat helped): not a fix; opt-in. "weld" (two-sided) is built and tested, not measured.
+Where s027's crossings form at 1x flat (tools/crossing_trace.py, 50 s cap, t = 1.61 s: 132): 790
+already at t = 0.2 s while sewing, 104-337 through the sew, 161 at the drape's start; 110 of the
+132 are the front waistband x the front torso, most between particles the self-contact does NOT
+exclude, 5.6-15 mm from the seam (the torso's edge strip through the waistband beside their seam;
+the default's were fins between excluded pairs, session 14).
 """
 
 from __future__ import annotations
