@@ -24,7 +24,7 @@ __version__ = "0.1.0"
 
 # run_steps (step.py) and every module its kernels come from (tests/test_layers.py checks the closure)
 KERNEL_SOURCES = ("kernels.py", "body.py", "step.py", "selfcontact.py", "bandcontact.py", "exclusion.py",
-                  "outline_contact.py", "seamhinge.py")
+                  "outline_contact.py", "seamhinge.py", "tophold.py")
 
 
 def _guard_numba_cache() -> None:

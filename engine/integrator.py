@@ -35,6 +35,7 @@ from .state import State
 from .step import buffers, control, grid_group, run_steps
 from .stepbound import Stiffness, max_eigenvalue
 from .threads import ThreadPicker
+from .tophold import TopHold
 from .untangle import Untangle, band_faces, cell_faces, vertex_terms
 from .weld import closed_seams
 
@@ -307,6 +308,7 @@ class Control:
     held: bool = False  # sewing past the ramp: held pairs' caps grow besides (SimOptions.held_doubling_time)
     skin: Optional[float] = None  # m: the body contact's offset for this chunk (None: SimOptions.skin; engine.skinramp)
     push: bool = True  # the seam lines may push (SimOptions.seam_line_push); False: their bound is 0 (sewing)
+    top_hold: bool = False  # the top edge's vertical hold acts (SimOptions.sew_top_hold, engine.tophold: sewing)
 
 
 @dataclass
@@ -384,6 +386,9 @@ class Integrator:
             on = opt.outline_contact and len(model.emb.idx) > 0
             self._outline = (np.ascontiguousarray(model.emb.idx if on else np.zeros((0, 1), np.int64)),
                              np.ascontiguousarray(model.emb.w if on else np.zeros((0, 1))))
+        # the top edge's vertical hold while sewing (opt.sew_top_hold, engine.tophold; none held: off)
+        self.top_hold = TopHold(model, body, float(opt.skin), opt.sew_top_hold, opt.sew_top_hold_depth, self.free) \
+            if body is not None else None
         self.self_contact = SelfContact(model, enabled=opt.self_collision, inv_mass=self.inv_mass,
                                         band=opt.self_contact_band,
                                         fold_gap=opt.fold_guard)
@@ -478,7 +483,8 @@ class Integrator:
         sdf, origin, inv_h, skin, lipschitz, contact, x_ref, clear, plane = self._body
         skin = skin if ctrl.skin is None else float(ctrl.skin)
         return (sdf, origin, inv_h, skin, self.opt.static_friction * ctrl.friction, ctrl.friction, lipschitz,
-                contact, x_ref, clear) + self._outline + (plane, float(self.opt.contact_plane) * 1e-3, self._live)
+                contact, x_ref, clear) + self._outline + (plane, float(self.opt.contact_plane) * 1e-3, self._live) \
+            + self.top_hold.group(ctrl.top_hold)
 
     def _cap_limit(self, state: State) -> np.ndarray:
         """(P,) what each pair's cap may grow to this chunk: the strain cap (cap_max), or, for an open

@@ -122,6 +122,14 @@ class Staging:
                                                  "height it is placed at (engine.hold): far-placed panels that hinge "
                                                  "on the seams closing first turned a skirt inside out", "m", 0.0, 10.0,
                                            none="off")
+    sew_top_hold: Optional[float] = opt(None, "with a body, sewing holds the top edge of a bottom garment (pants, a "
+                                              "skirt: its highest hem points, round the trunk below the chest) at "
+                                              "its placed height, per particle: an upward spring on each particle "
+                                              "below its start, capped at this many g (engine/tophold.py; "
+                                              "GarmentCode attaches that edge to the waist; measured, not the "
+                                              "default)", "g", 0.0, 1e4, none="off")
+    sew_top_hold_depth: float = opt(0.0, "with sew_top_hold: every particle starting at most this far below the "
+                                         "top edge is held too (0: the edge's own particles)", "m", 0.0, 2.0)
     sew_centre_band: Optional[float] = opt(None, "with a body, sewing keeps the whole garment's centre of mass from "
                                                  "going more than this below where it starts, moved back rigidly "
                                                  "(engine.hold): the body's push on pants squeezed round the hips slid "

@@ -345,7 +345,8 @@ class Stages:
                        kinetic=self.kinetic and not sewing, damped_learning=not sewing,
                        pair_deadband=0.0 if sewing else DRAPE_LEARN_GAP * opt.weld_tol,
                        learn_damping=None if sewing else opt.drape_damping,
-                       held=sewing and ramp >= 1.0, skin=self.skin.at(s.t) if self.skin.active else None)
+                       held=sewing and ramp >= 1.0, skin=self.skin.at(s.t) if self.skin.active else None,
+                       top_hold=sewing)
 
     def backed_off(self) -> None:
         """The state went back to a snapshot: the drift windows start afresh."""

@@ -15,9 +15,11 @@ arrays and numbers, unpacked inside: no cost per step), each built once per run:
              route, routed, push_slack, hinges)  or None (route: engine.route's waypoints; push_slack:
             SimOptions.seam_line_push_slack; hinges: engine.seamhinge's (pair, idx, w, k), 0 rows: off)
     body    (sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w, plane,
-             plane_r, live)  or None (emb_idx, emb_w: the embedded points that collide too, engine.outline_contact;
-            0 rows: none; plane, plane_r: the contact plane cache, body.collide_body_planes, plane_r 0: off;
-            live: the fabric nodes, the only ones body contact walks, body.collide_body_live)
+             plane_r, live, hold_idx, hold_y0, hold_m, hold_par)  or None (emb_idx, emb_w: the embedded
+            points that collide too, engine.outline_contact; 0 rows: none; plane, plane_r: the contact
+            plane cache, body.collide_body_planes, plane_r 0: off;
+            live: the fabric nodes, the only ones body contact walks, body.collide_body_live; hold_*: the
+            top edge's vertical hold, engine.tophold, 0 rows: off)
     selfc   SelfContact.args() or None
     trace   (probe, out): out[s] = (x, v) of particle `probe` after step s, or None
 
@@ -41,6 +43,7 @@ from .body import NEAR_LIMIT, collide_body_live
 from .outline_contact import OUTLINE_FLOOR_M, collide_outline
 from .seamhinge import hinge_forces
 from .selfcontact import self_contact
+from .tophold import top_hold_forces
 
 # run_steps (serial, cached) calls parallel kernels. Loaded from numba's cache it does not start
 # numba's threading layer itself (numba issue 8578), and its first parallel region then crashed
@@ -79,7 +82,8 @@ def _project(x, v, inv_mass, welded, seams, chains_on, h, iters):
 
 @njit(cache=True, nogil=True)
 def _collide(x, v, inv_mass, h, body):
-    sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w, plane, plane_r, live = body
+    (sdf, origin, inv_h, skin, mu_s, mu_k, lipschitz, contact, x_ref, clear, emb_idx, emb_w, plane, plane_r, live,
+     _, _, _, _) = body
     collide_body_live(x, v, inv_mass, sdf, origin, inv_h, skin, mu_s, mu_k, h, contact, x_ref, clear,
                       lipschitz, NEAR_LIMIT, plane, plane_r, live)
     if emb_idx.shape[0] > 0:
@@ -136,6 +140,8 @@ def run_steps(n, state, grid, parts, bufs, ctl, seams, body, selfc, trace):
             if welded.shape[0] > 0:
                 gmax, gmean = _seam_step(x, f, xe, welded, lam_pair, lam_chain, seams, beta, weld_tol, chains_on,
                                          pairs_learn, pair_deadband)
+        if body is not None and body[15].shape[0] > 0:  # the top edge's hold (engine.tophold; sewing, opt-in)
+            top_hold_forces(x, v, f, body[15], body[16], body[17], body[18])
         vmax = kernels.leapfrog(x, v, f, inv_mass, 0.0, gy, 0.0, damping, h, speed2, normals, drag_area, gscale,
                                 0.5 * h if ke[2] > 0.0 else h, run_ptr, runs)
         ke[2] = 0.0
