@@ -30,7 +30,10 @@ mm, 1.02 % without the hold); s037 1.41 -> 1.24 mm, 8.4 -> 8.8 %, 11 -> 10 cross
 (s006 +19 mm, 0.74 mm, 25 crossings) but the rise is held stretched on the hips (12 % long), as with
 engine.hold's centre band; s013 still slides (-208 mm, 109 mm open). The bundled trousers
 41,280 -> 37,888 steps, the skirt 36,672 -> 32,960 (both at equilibrium, 0 crossings); tops and
-dresses are never held (bit-identical). No pass gained: opt-in.
+dresses are never held (bit-identical). With route_cleft s013: equilibrium, 0.53 mm, 1.62 % (0.55 mm,
+1.32 % without). Passing designs with a waistband still pass: s026 0.52 mm, 0.88 % (45,120 -> 44,672
+steps), s012 (52,160 -> 54,784 steps), the gathered two-panel skirt (123,072 -> 61,952 steps).
+No pass gained: opt-in.
 
 The force is added in the step (engine.step.run_steps, before the leapfrog: true mass x the
 acceleration, so mass scaling leaves it the acceleration it is), from static arrays built once
