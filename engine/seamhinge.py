@@ -235,18 +235,15 @@ def hinge_forces(x, f, xe, emb_idx, emb_w, pair_a, pair_b, welded, h_pair, h_idx
         lz = az + bz - xe[a, 2] - xe[b, 2]
         k = h_k[q]
         l0 = h_l0[q]
-        if mode > 0:
+        if mode > 0 or l0 > 0.0:  # measured from a rest length l0 (the weld's, or the open angle's)
             ln = math.sqrt(lx * lx + ly * ly + lz * lz)
-            if h_rest[p] < 0.0:
-                h_rest[p] = ln
-            l0 = max(l0, h_rest[p])
-            if ln <= 1e-12 or (mode == 2 and ln <= l0):
-                continue
-            energy += 0.5 * k * (ln - l0) * (ln - l0)
-            k *= (ln - l0) / ln
-        elif l0 > 0.0:  # one-sided: only the part of |L| beyond l0
-            ln = math.sqrt(lx * lx + ly * ly + lz * lz)
-            if ln <= l0:
+            if mode > 0:
+                if h_rest[p] < 0.0:
+                    h_rest[p] = ln
+                l0 = max(l0, h_rest[p])
+                if ln <= 1e-12 or (mode == 2 and ln <= l0):
+                    continue
+            elif ln <= l0:  # one-sided: only the part of |L| beyond l0
                 continue
             energy += 0.5 * k * (ln - l0) * (ln - l0)
             k *= (ln - l0) / ln
